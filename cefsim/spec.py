@@ -1,0 +1,165 @@
+"""The campaign spec of SPEC §10, with every bound a user can hit.
+
+``CampaignSpec.model_validate(dict)`` refuses unknown fields, out-of-range values and
+impossible combinations; :func:`parse_spec` turns pydantic's errors into a
+:class:`~cefsim.errors.ParameterError` that names the field and the allowed range, so
+the CLI and the API report the same words.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+
+from .errors import ParameterError
+from .grid import GRID_ALLOWED, MAX_GRID, MIN_GRID
+
+ROBOT_NAMES = ("jaco2", "puma761", "al5d")
+ACCELERATOR_NAMES = ("A1", "A2", "A3", "A3_scaled", "A4")
+DENSITY_PRESET_NAMES = ("D1", "D2", "D3", "D4")
+MODES = ("cef-aware", "uniform", "exhaustive")
+M_POLICIES = ("per-group", "highest-cef")
+
+# Service-wide ceilings (paper scale fits with room to spare; beyond them a campaign
+# would not fit one machine's memory).
+MAX_POSES = 65_536
+MAX_MOTIONS = 131_072
+MAX_ENVIRONMENTS = 100_000
+MAX_DENSITIES = 8
+MAX_M = 10_000_000
+MAX_SEED = 2**32 - 1
+MIN_DENSITY_PERCENT = 0.05
+MAX_DENSITY_PERCENT = 30.0
+
+Seed = Annotated[int, Field(ge=0, le=MAX_SEED, description=f"integer from 0 to {MAX_SEED}")]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class MotionSetSpec(_Strict):
+    """How to build the motion set (SPEC §2)."""
+
+    poses: int = Field(16_384, ge=2, le=MAX_POSES, description="poses sampled in C-space")
+    motions: int = Field(32_768, ge=1, le=MAX_MOTIONS, description="edges between nearby poses")
+    grid: int = Field(32, ge=MIN_GRID, le=MAX_GRID, description=f"voxels per axis, {GRID_ALLOWED}")
+    seed: Seed = 1
+
+    @field_validator("grid")
+    @classmethod
+    def _power_of_two(cls, value: int) -> int:
+        if value & (value - 1):
+            raise ValueError(f"{value} is not {GRID_ALLOWED}")
+        return value
+
+    @field_validator("motions")
+    @classmethod
+    def _enough_pose_pairs(cls, motions: int, info: ValidationInfo) -> int:
+        poses = info.data.get("poses")
+        if poses is not None and motions > poses * (poses - 1) // 2:
+            pairs = poses * (poses - 1) // 2
+            raise ValueError(f"{motions} exceeds the {pairs} pose pairs of {poses} poses (allowed: 1 to {pairs})")
+        return motions
+
+
+DENSITY_ALLOWED = f"D1, D2, D3, D4 or a percent from {MIN_DENSITY_PERCENT} to {MAX_DENSITY_PERCENT}"
+
+
+class EnvironmentsSpec(_Strict):
+    """Which obstacle environments Phase 2 uses (SPEC §3)."""
+
+    densities: list[str | float] = Field(
+        default_factory=lambda: list(DENSITY_PRESET_NAMES),
+        min_length=1,
+        max_length=MAX_DENSITIES,
+        description=DENSITY_ALLOWED,
+    )
+    count: int = Field(10_000, ge=1, le=MAX_ENVIRONMENTS, description="environments per density")
+    seed: Seed = 2
+
+    @field_validator("densities")
+    @classmethod
+    def _presets_or_percent(cls, values: list) -> list:
+        for value in values:
+            is_preset = isinstance(value, str) and value in DENSITY_PRESET_NAMES
+            is_percent = isinstance(value, (int, float)) and not isinstance(value, bool) and (
+                MIN_DENSITY_PERCENT <= value <= MAX_DENSITY_PERCENT
+            )
+            if not (is_preset or is_percent):
+                raise ValueError(f"{value!r} is not {DENSITY_ALLOWED}")
+        labels = [density_label(v) for v in values]
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"densities must be distinct, got {labels}")
+        return values
+
+
+class CampaignSpec(_Strict):
+    """A whole campaign (SPEC §10). Defaults are the paper's."""
+
+    robot: Literal["jaco2", "puma761", "al5d"] = "jaco2"
+    accelerator: Literal["A1", "A2", "A3", "A3_scaled", "A4"] = "A2"
+    motion_set: MotionSetSpec = Field(default_factory=MotionSetSpec)
+    environments: EnvironmentsSpec = Field(default_factory=EnvironmentsSpec)
+    mode: Literal["cef-aware", "uniform", "exhaustive"] = "cef-aware"
+    confidence: float = Field(0.95, gt=0.5, lt=1.0, description="confidence level, 0.5 < c < 1")
+    error_margin: float = Field(0.025, gt=0.0, lt=0.5, description="error margin, 0 < e < 0.5")
+    M: int | None = Field(None, ge=1, le=MAX_M, description="bits sampled per CEF group; null = Leveugle")
+    m_policy: Literal["per-group", "highest-cef"] = Field(
+        "per-group", description="per-group Leveugle M, or the paper's single M from the highest-CEF group"
+    )
+    expected_p: float | None = Field(
+        None, gt=0.0, lt=1.0, description="pilot estimate of the SDC-C proportion; null = 0.5"
+    )
+    fit_raw: float = Field(20.49, gt=0.0, le=1e6, description="raw FIT per Mb")
+    reuse_n: int | None = Field(None, ge=1, le=10**9, description="executions per reload; null = accelerator default")
+    seed: Seed = 3
+
+    def canonical(self) -> dict[str, Any]:
+        """The spec with defaults filled in, as plain JSON types (report.json ``spec``)."""
+        return json.loads(self.model_dump_json())
+
+    def density_labels(self) -> list[str]:
+        return [density_label(v) for v in self.environments.densities]
+
+    def digest(self) -> str:
+        """SHA-256 of the canonical spec: equal specs, equal digests."""
+        return hashlib.sha256(json.dumps(self.canonical(), sort_keys=True).encode()).hexdigest()
+
+
+def density_label(value: str | float) -> str:
+    """``"D2"`` stays ``"D2"``; a percent such as ``2.5`` becomes ``"2.5"`` (file-name safe)."""
+    if isinstance(value, str):
+        return value
+    return f"{float(value):g}"
+
+
+def _field_path(loc: tuple) -> str:
+    return ".".join(str(p) for p in loc if not (isinstance(p, str) and p.startswith("function-")))
+
+
+def parse_spec(data: Any) -> CampaignSpec:
+    """Validate a spec dict, raising :class:`ParameterError` for the first problem found."""
+    try:
+        return CampaignSpec.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        message = first["msg"].removeprefix("Value error, ")
+        raise ParameterError(_field_path(first["loc"]) or "spec", message, _allowed(first)) from None
+
+
+def _allowed(error: dict) -> str | None:
+    ctx = error.get("ctx") or {}
+    kind = error.get("type", "")
+    if kind == "extra_forbidden":
+        return "fields of SPEC §10 only"
+    if kind == "literal_error":
+        return ctx.get("expected")
+    bounds = {k: ctx[k] for k in ("ge", "gt", "le", "lt") if k in ctx}
+    if bounds:
+        words = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
+        return " and ".join(f"{words[k]} {v}" for k, v in bounds.items())
+    return None
