@@ -1,0 +1,60 @@
+"""CampaignSpec (SPEC §10): defaults, canonical form, and refusals that name field and range."""
+
+import pytest
+
+from cefsim.errors import ParameterError
+from cefsim.spec import CampaignSpec, parse_spec
+
+
+def test_defaults_are_the_papers():
+    spec = parse_spec({})
+    assert spec.canonical()["motion_set"] == {"poses": 16384, "motions": 32768, "grid": 32, "seed": 1}
+    assert spec.canonical()["environments"]["count"] == 10000
+    assert spec.density_labels() == ["D1", "D2", "D3", "D4"]
+    assert (spec.confidence, spec.error_margin, spec.fit_raw, spec.M, spec.reuse_n) == (0.95, 0.025, 20.49, None, None)
+
+
+def test_digest_is_stable_and_sensitive():
+    a = parse_spec({"robot": "al5d"})
+    assert a.digest() == parse_spec({"robot": "al5d", "seed": 3}).digest()
+    assert a.digest() != parse_spec({"robot": "al5d", "seed": 4}).digest()
+
+
+def test_custom_density_labels():
+    spec = parse_spec({"environments": {"densities": [2.5, "D1", 3]}})
+    assert spec.density_labels() == ["2.5", "D1", "3"]
+
+
+@pytest.mark.parametrize(
+    "data, field, words",
+    [
+        ({"robot": "r2d2"}, "robot", "jaco2"),
+        ({"accelerator": "A5"}, "accelerator", "A3_scaled"),
+        ({"mode": "random"}, "mode", "exhaustive"),
+        ({"motion_set": {"grid": 12}}, "motion_set.grid", "power of two from 8 to 128"),
+        ({"motion_set": {"grid": 256}}, "motion_set.grid", "<= 128"),
+        ({"motion_set": {"poses": 0}}, "motion_set.poses", ">= 2"),
+        ({"motion_set": {"poses": 4, "motions": 7}}, "motion_set.motions", "1 to 6"),
+        ({"motion_set": {"seed": -1}}, "motion_set.seed", ">= 0"),
+        ({"environments": {"densities": ["D9"]}}, "environments.densities", "D1, D2, D3, D4 or a percent"),
+        ({"environments": {"densities": [99]}}, "environments.densities", "0.05 to 30"),
+        ({"environments": {"densities": []}}, "environments.densities", None),
+        ({"environments": {"count": 0}}, "environments.count", ">= 1"),
+        ({"confidence": 1.0}, "confidence", "< 1"),
+        ({"error_margin": 0}, "error_margin", "> 0"),
+        ({"M": 0}, "M", ">= 1"),
+        ({"colour": "red"}, "colour", "SPEC §10"),
+    ],
+)
+def test_refusals_name_field_and_range(data, field, words):
+    with pytest.raises(ParameterError) as err:
+        parse_spec(data)
+    assert err.value.field == field
+    if words:
+        assert words in str(err.value)
+
+
+def test_spec_is_immutable():
+    spec = CampaignSpec()
+    with pytest.raises(Exception):
+        spec.robot = "al5d"
