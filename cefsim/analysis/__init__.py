@@ -1,0 +1,34 @@
+"""Phase 2, confidence intervals, FIT/SIL, selective mitigation and reports (SPEC §6–§11)."""
+
+from .fit import SIL_BOUNDS, fit_rate, sil_level
+from .mitigation import (
+    BitProbabilities,
+    MitigationPlan,
+    Ordering,
+    bit_probabilities,
+    fit_per_probability,
+    fit_reduction_curve,
+    make_ordering,
+    mitigation_plan,
+    placement_map,
+    protection_profile,
+    structure_fit,
+)
+from .phase2 import (
+    Phase2Counts,
+    Phase2Plan,
+    estimate,
+    group_estimates,
+    plan_phase2,
+    run_phase2_shard,
+)
+from .report import build_report, render_html
+from .sampling import group_sample_sizes, leveugle_n
+
+__all__ = [
+    "SIL_BOUNDS", "BitProbabilities", "MitigationPlan", "Ordering", "Phase2Counts", "Phase2Plan",
+    "bit_probabilities", "build_report", "estimate", "fit_per_probability", "fit_rate",
+    "fit_reduction_curve", "group_estimates", "group_sample_sizes", "leveugle_n", "make_ordering",
+    "mitigation_plan", "placement_map", "plan_phase2", "protection_profile", "render_html",
+    "run_phase2_shard", "sil_level", "structure_fit",
+]

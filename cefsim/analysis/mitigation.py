@@ -1,0 +1,474 @@
+"""Selective mitigation (SPEC §8, paper §3.2, §6.2).
+
+A *structure* is one word of the image (voxel, box, octree entry, 64-bit word); its id is
+the global word index ``w = image.indptr[motion] + address`` and fault site ``s`` lies in
+word ``s // word_bits``. Per-bit SDC-C probabilities are a :class:`BitProbabilities`: one
+``base`` value for every bit plus sparse exceptions, so images of ~10⁹ bits (A4) are never
+expanded bit by bit.
+
+Per-bit probabilities (documented choice): exhaustive — each bit its exact fraction;
+cef-aware — each bit its CEF group's estimate, measured bits their own measurement;
+uniform — each bit its CEF group's estimate (a single-environment pair says nothing about
+one bit), the overall estimate for groups no pair fell into.
+
+Ordering: a heuristic scores structures (``bit_position`` scores bits); higher scores are
+protected first; ties break by one seeded random permutation of the structures
+(``stream_rng(seed, "mitigation", "ties")``), ``uniform`` is the seeded permutation
+``stream_rng(seed, "mitigation", "uniform")`` alone. ``bit_position`` protects the most
+significant bit of every field of every structure first, then the next, ...; within one
+significance level structures follow the tie permutation and, inside a structure, higher
+bits come first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import require
+from .fit import MBIT, SIL_BOUNDS
+from .sampling import stream_rng
+
+HEURISTICS = ("cef", "cs_volume", "bit_position", "access_frequency", "box_volume", "uniform", "ideal")
+LATCH_ACCELERATORS = ("A1", "A2")
+# SEC-DED check bits per word (SPEC §8); corrects every single-bit error.
+ECC_CHECK_BITS = {"A3": 7, "A3_scaled": 7, "A4": 8}
+# (name, area factor, FIT reduction factor) of the latch-hardening techniques (paper Table).
+LATCHES = (("none", 1.0, 1.0), ("RCC", 1.15, 6.3), ("SEUT", 2.0, 37.0), ("TMR", 3.5, 1e6))
+CURVE_POINTS = 201
+
+
+@dataclass(frozen=True)
+class BitProbabilities:
+    """Per-bit ``P(SDC-C)``: ``base`` for every fault site except ``site[i]`` → ``p[i]``.
+
+    Attributes
+    ----------
+    base : float
+    site : int64 (K,) ascending
+    p : float64 (K,)
+    fault_sites : int
+    """
+
+    base: float
+    site: np.ndarray
+    p: np.ndarray
+    fault_sites: int
+
+    def total(self) -> float:
+        """``Σ_b P(SDC-C | b)`` over all fault sites."""
+        return self.base * self.fault_sites + float(np.sum(self.p - self.base))
+
+
+def bit_probabilities(plan, phase1, counts, groups) -> BitProbabilities:
+    """Per-bit model of one density from Phase-2 results (rules in the module docstring).
+
+    Parameters
+    ----------
+    plan : Phase2Plan
+    phase1 : Phase1Result
+    counts : Phase2Counts
+    groups : GroupEstimates
+    """
+    if plan.mode == "exhaustive":
+        keep = counts.sdc > 0
+        return BitProbabilities(0.0, counts.site[keep], counts.sdc[keep] / float(plan.n_environments), plan.fault_sites)
+    p_group = groups.p_sdc.copy()
+    if np.isnan(p_group).any():
+        overall = float(counts.sdc.sum()) / max(int(counts.n_eval.sum()), 1)
+        p_group = np.where(np.isnan(p_group), overall, p_group)
+    zero = np.searchsorted(groups.cef, 0)
+    base = float(p_group[zero]) if zero < groups.cef.size and groups.cef[zero] == 0 else 0.0
+    row_site = np.asarray(phase1.site, dtype=np.int64)
+    row_p = p_group[np.searchsorted(groups.cef, np.asarray(phase1.cef, dtype=np.int64))]
+    if plan.mode == "cef-aware":
+        own = counts.sdc / np.maximum(counts.n_eval, 1).astype(np.float64)
+        site = np.union1d(row_site, counts.site)
+        p = np.full(site.size, base)
+        p[np.searchsorted(site, row_site)] = row_p
+        p[np.searchsorted(site, counts.site)] = own
+    else:
+        site, p = row_site, row_p
+    keep = p != base
+    return BitProbabilities(base, site[keep], p[keep], plan.fault_sites)
+
+
+def fit_per_probability(bits_cdm: int, fault_sites: int, fit_raw: float, reuse_n: int) -> float:
+    """FIT contributed by one fault site of ``P(SDC-C) = 1`` (Eq. 2 divided over the sites)."""
+    return float(bits_cdm) / MBIT * float(fit_raw) * float(reuse_n) / float(fault_sites)
+
+
+def structure_fit(model: BitProbabilities, n_words: int, word_bits: int, scale: float) -> np.ndarray:
+    """FIT of each structure (float64, shape ``(n_words,)``): ``scale · Σ_{b∈w} P(b)``."""
+    extra = np.bincount(model.site // word_bits, weights=model.p - model.base, minlength=n_words)
+    return scale * (model.base * word_bits + extra)
+
+
+def box_volumes(words: np.ndarray, grid: int) -> np.ndarray:
+    """Voxels covered by each A2 box word (SPEC §4 layout), int64; invalid boxes 0."""
+    k = int(grid).bit_length() - 1
+    w = np.asarray(words, dtype=np.uint64)
+    coord = lambda i: ((w >> np.uint64(i * k)) & np.uint64(grid - 1)).astype(np.int64)
+    ext = [coord(i + 3) - coord(i) + 1 for i in range(3)]
+    return np.where((ext[0] > 0) & (ext[1] > 0) & (ext[2] > 0), ext[0] * ext[1] * ext[2], 0)
+
+
+def structure_scores(
+    heuristic: str,
+    *,
+    phase1,
+    image,
+    word_bits: int,
+    access: np.ndarray | None = None,
+    ideal: BitProbabilities | None = None,
+) -> np.ndarray:
+    """Score of every structure for a structure-ranking heuristic (float64, ``(n_words,)``).
+
+    ``ideal`` is the per-bit model whose structure sums rank ``ideal`` (exhaustive when
+    available). ``uniform`` scores all structures equal (order = seeded permutation).
+    """
+    n_words = int(image.indptr[-1])
+    word = np.asarray(phase1.site, dtype=np.int64) // word_bits
+    if heuristic == "cef":
+        return np.bincount(word, weights=phase1.cef, minlength=n_words)
+    if heuristic == "cs_volume":
+        return np.bincount(word, weights=phase1.cs_volume, minlength=n_words)
+    if heuristic == "access_frequency":
+        require(access is not None, "access", "access counts are needed", "int64 reads per word")
+        return np.asarray(access, dtype=np.float64)
+    if heuristic == "box_volume":
+        require(image.accelerator == "A2", "heuristic", "box_volume needs box words", "A2 only")
+        return box_volumes(image.words, image.grid).astype(np.float64)
+    if heuristic == "ideal":
+        require(ideal is not None, "ideal", "a per-bit model is needed", "BitProbabilities")
+        return structure_fit(ideal, n_words, word_bits, 1.0)
+    require(heuristic == "uniform", "heuristic", f"{heuristic!r} is unknown", " | ".join(HEURISTICS))
+    return np.zeros(n_words)
+
+
+def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
+    """Protection order of structures: descending score, ties by the seeded permutation.
+
+    Returns ``rank`` (int64, ``(n_words,)``): position of each structure in the order.
+    """
+    n = scores.size
+    stream = "uniform" if heuristic == "uniform" else "ties"
+    tie = stream_rng(seed, "mitigation", stream).permutation(n)
+    order = np.lexsort((tie, -scores))
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n)
+    return rank
+
+
+@dataclass(frozen=True)
+class Ordering:
+    """A protection order over bits.
+
+    ``position(site)`` is the index of a fault site in the order; the first ``k`` bits of
+    the order are the protected set of budget ``k``. Structure heuristics protect whole
+    structures: ``granule = word_bits``; ``bit_position`` has ``granule = 1``.
+
+    Attributes
+    ----------
+    heuristic : str
+    word_rank : int64 (n_words,)  rank of each structure (structure heuristics), or the
+        tie rank within a significance level (bit_position)
+    word_bits : int
+    bit_level : int64 (word_bits,)  significance level of each bit (bit_position)
+    bit_slot : int64 (word_bits,)  index of the bit among its level's bits
+    level_bits : int64 (L,)  bits per word at each level
+    """
+
+    heuristic: str
+    word_rank: np.ndarray
+    word_bits: int
+    bit_level: np.ndarray | None = None
+    bit_slot: np.ndarray | None = None
+    level_bits: np.ndarray | None = None
+
+    @property
+    def granule(self) -> int:
+        return 1 if self.bit_level is not None else self.word_bits
+
+    @property
+    def n_words(self) -> int:
+        return self.word_rank.size
+
+    def position(self, site: np.ndarray) -> np.ndarray:
+        """Order position of each fault site (int64)."""
+        word, bit = np.divmod(np.asarray(site, dtype=np.int64), self.word_bits)
+        if self.bit_level is None:
+            return self.word_rank[word] * self.word_bits + (self.word_bits - 1 - bit)
+        level = self.bit_level[bit]
+        offset = np.concatenate([[0], np.cumsum(self.level_bits)])[level] * self.n_words
+        return offset + self.word_rank[word] * self.level_bits[level] + self.bit_slot[bit]
+
+    def protected_bits(self, fraction: float) -> int:
+        """Budget in bits for a fraction of all bits, rounded to whole granules."""
+        total_granules = self.n_words * self.word_bits // self.granule
+        return int(round(float(fraction) * total_granules)) * self.granule
+
+
+def bit_position_ordering(fields, word_bits: int, seed, n_words: int) -> Ordering:
+    """Ordering for ``bit_position``: level = distance from the field's MSB.
+
+    ``fields`` is the accelerator's ``fields(grid)``: ``(name, lo_bit, hi_bit)`` with the
+    field occupying bits ``[lo_bit, hi_bit)``.
+    """
+    level = np.zeros(word_bits, dtype=np.int64)
+    for _, lo, hi in fields:
+        level[lo:hi] = hi - 1 - np.arange(lo, hi)
+    levels = int(level.max()) + 1
+    slot = np.zeros(word_bits, dtype=np.int64)
+    level_bits = np.zeros(levels, dtype=np.int64)
+    for bit in range(word_bits - 1, -1, -1):
+        slot[bit] = level_bits[level[bit]]
+        level_bits[level[bit]] += 1
+    tie = structure_order(np.zeros(n_words), seed, "bit_position")
+    return Ordering("bit_position", tie, word_bits, level, slot, level_bits)
+
+
+def make_ordering(heuristic: str, *, phase1, image, seed, fields=None, access=None, ideal=None) -> Ordering:
+    """The protection order of one heuristic (see :func:`structure_scores`)."""
+    wb = int(image.word_bits)
+    if heuristic == "bit_position":
+        return bit_position_ordering(fields, wb, seed, int(image.indptr[-1]))
+    scores = structure_scores(heuristic, phase1=phase1, image=image, word_bits=wb, access=access, ideal=ideal)
+    return Ordering(heuristic, structure_order(scores, seed, heuristic), wb)
+
+
+@dataclass(frozen=True)
+class ProtectionProfile:
+    """Cumulative FIT removed along an ordering, evaluable at any budget.
+
+    ``removed(k) = scale · (k · base + Σ_{position(b) < k} (P(b) − base))``.
+    """
+
+    scale: float
+    base: float
+    position: np.ndarray  # int64 (K,) ascending
+    cum_extra: np.ndarray  # float64 (K + 1,)
+    total_fit: float
+
+    def removed(self, k: np.ndarray) -> np.ndarray:
+        k = np.asarray(k, dtype=np.int64)
+        idx = np.searchsorted(self.position, k)
+        return self.scale * (k * self.base + self.cum_extra[idx])
+
+    def fit_left(self, k: np.ndarray) -> np.ndarray:
+        return np.maximum(self.total_fit - self.removed(k), 0.0)
+
+
+def protection_profile(model: BitProbabilities, ordering: Ordering, scale: float) -> ProtectionProfile:
+    """Precompute :class:`ProtectionProfile` of ``model`` under ``ordering``."""
+    pos = ordering.position(model.site)
+    order = np.argsort(pos, kind="stable")
+    cum = np.concatenate([[0.0], np.cumsum((model.p - model.base)[order])])
+    return ProtectionProfile(scale, model.base, pos[order], cum, scale * model.total())
+
+
+def fit_reduction_curve(profile: ProtectionProfile, ordering: Ordering, points: int = CURVE_POINTS) -> dict:
+    """FIT reduction vs protected fraction ``f`` (SPEC §8) on ``points`` budgets in [0, 1].
+
+    Returns ``{"fraction", "protected_bits", "fit_left", "reduction"}`` lists;
+    ``reduction = FIT / FIT_left`` is ``None`` where nothing is left.
+    """
+    total_bits = ordering.n_words * ordering.word_bits
+    k = np.array([ordering.protected_bits(f) for f in np.linspace(0.0, 1.0, points)], dtype=np.int64)
+    left = profile.fit_left(k)
+    tiny = 1e-12 * max(profile.total_fit, 1e-300)
+    return {
+        "fraction": (k / total_bits).tolist(),
+        "protected_bits": k.tolist(),
+        "fit_left": left.tolist(),
+        "reduction": [profile.total_fit / x if x > tiny else None for x in left.tolist()],
+    }
+
+
+def placement_map(
+    model: BitProbabilities,
+    ordering: Ordering,
+    image,
+    scale: float,
+    budget: float | int,
+) -> dict:
+    """Structures that go into protected memory for a budget (SPEC §8).
+
+    Parameters
+    ----------
+    budget : float or int
+        A float is a fraction of all bits in [0, 1]; an int is a number of bits. It is
+        rounded to whole structures (down for bits, to nearest for a fraction), as the
+        curves are.
+
+    Returns
+    -------
+    dict with ``heuristic``, ``protected_bits``, ``fraction``, ``fit_total``,
+    ``fit_left`` and ``rows``: ``{motion, address, bits, fit}`` per structure in
+    protection order (``bits`` protected in it, ``fit`` the FIT its protection removes).
+    """
+    total_bits = ordering.n_words * ordering.word_bits
+    if isinstance(budget, (int, np.integer)) and not isinstance(budget, bool):
+        require(0 <= budget <= total_bits, "budget", f"{budget} bits", f"0..{total_bits} bits")
+        k = int(budget) // ordering.granule * ordering.granule
+    else:
+        require(0.0 <= float(budget) <= 1.0, "budget", f"{budget} is not a fraction", "0..1 or a bit count")
+        k = ordering.protected_bits(float(budget))
+    profile = protection_profile(model, ordering, scale)
+    words, bits = _protected_words(ordering, k)
+    removed = _word_bit_fit(model, ordering, words, bits, k, scale)
+    motion = np.searchsorted(image.indptr, words, side="right") - 1
+    rows = [
+        {"motion": int(m), "address": int(w - image.indptr[m]), "bits": int(b), "fit": float(f)}
+        for m, w, b, f in zip(motion, words, bits, removed)
+    ]
+    return {
+        "heuristic": ordering.heuristic,
+        "protected_bits": k,
+        "fraction": k / total_bits,
+        "fit_total": profile.total_fit,
+        "fit_left": float(profile.fit_left(np.array([k]))[0]),
+        "rows": rows,
+    }
+
+
+def _protected_words(ordering: Ordering, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Structures touched by the first ``k`` bits of the order and bits protected in each."""
+    order = np.argsort(ordering.word_rank)
+    if ordering.bit_level is None:
+        n = k // ordering.word_bits
+        return order[:n], np.full(n, ordering.word_bits, dtype=np.int64)
+    bits = np.zeros(ordering.n_words, dtype=np.int64)
+    left = k
+    for lb in ordering.level_bits.tolist():
+        take = min(left, lb * ordering.n_words)
+        full, part = divmod(take, lb)
+        bits[order[:full]] += lb
+        if part:
+            bits[order[full]] += part
+        left -= take
+    words = order[bits[order] > 0]
+    return words, bits[words]
+
+
+def _word_bit_fit(
+    model: BitProbabilities, ordering: Ordering, words: np.ndarray, bits: np.ndarray, k: int, scale: float
+) -> np.ndarray:
+    """FIT removed per listed structure by protecting its ``bits`` among the first ``k``."""
+    inside = ordering.position(model.site) < k
+    lookup = np.full(ordering.n_words, -1, dtype=np.int64)
+    lookup[words] = np.arange(words.size)
+    idx = lookup[model.site[inside] // ordering.word_bits]
+    ok = idx >= 0
+    extra = np.bincount(idx[ok], weights=(model.p[inside] - model.base)[ok], minlength=words.size)
+    return scale * (bits * model.base + extra)
+
+
+def technique_table(accelerator: str, word_bits: int) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    """Techniques available to an accelerator: names, area factors, FIT factors (residual
+    FIT = FIT · factor). Latches for A1/A2; SEC-DED ECC (check bits / data bits extra
+    area, every single-bit error corrected) for A3/A3_scaled/A4. Index 0 is "none"."""
+    if accelerator in LATCH_ACCELERATORS:
+        names = tuple(t[0] for t in LATCHES)
+        return names, np.array([t[1] for t in LATCHES]), np.array([1.0 / t[2] for t in LATCHES])
+    require(accelerator in ECC_CHECK_BITS, "accelerator", f"{accelerator!r} is unknown", "A1 | A2 | A3 | A3_scaled | A4")
+    return ("none", "SEC-DED"), np.array([1.0, 1.0 + ECC_CHECK_BITS[accelerator] / word_bits]), np.array([1.0, 0.0])
+
+
+@dataclass(frozen=True)
+class MitigationPlan:
+    """Technique per structure for a SIL target.
+
+    Attributes
+    ----------
+    technique : int8 (n_words,)  index into ``names``
+    names : tuple of str
+    summary : dict  JSON-ready: target, bounds, FIT before/after, overheads, counts,
+        and ``protect_all`` (the strongest technique on every structure).
+    """
+
+    technique: np.ndarray
+    names: tuple[str, ...]
+    summary: dict
+
+    def rows(self, image) -> list[dict]:
+        """``{motion, address, technique}`` of every protected structure, word order."""
+        words = np.flatnonzero(self.technique > 0)
+        motion = np.searchsorted(image.indptr, words, side="right") - 1
+        return [
+            {"motion": int(m), "address": int(w - image.indptr[m]), "technique": self.names[self.technique[w]]}
+            for m, w in zip(motion, words)
+        ]
+
+
+def mitigation_plan(
+    fit_per_structure: np.ndarray,
+    *,
+    accelerator: str,
+    word_bits: int,
+    storage_share: tuple[float, float],
+    sil_target: int,
+) -> MitigationPlan:
+    """Cheapest technique assignment meeting the SIL target's FIT bound (SPEC §8).
+
+    Greedy multiple-choice knapsack: every upgrade of a structure to the next technique
+    (none → RCC → SEUT → TMR, or none → ECC) has a FIT gain and an area cost; upgrades are
+    taken in descending gain per area until the FIT left is within the bound. The
+    techniques' (area, residual FIT) points are convex, so this is the LP-relaxation
+    optimum up to the last structure's upgrade.
+
+    Overheads are in % of the CDM's total area / power: the storage share (area, power)
+    times the extra storage area relative to the unprotected storage (power assumed to
+    scale with area, as in the paper).
+
+    Parameters
+    ----------
+    fit_per_structure : float64 (n_words,)
+        FIT of each structure, e.g. :func:`structure_fit`.
+    accelerator : str
+    word_bits : int
+    storage_share : (area, power)
+        Fractions of the CDM's area and power in storage.
+    sil_target : int
+        1..4.
+    """
+    require(sil_target in SIL_BOUNDS, "sil_target", f"{sil_target!r}", "1 | 2 | 3 | 4")
+    names, area, factor = technique_table(accelerator, word_bits)
+    f = np.asarray(fit_per_structure, dtype=np.float64)
+    n = f.size
+    bound = SIL_BOUNDS[sil_target]
+    total = float(f.sum())
+    gain_step = factor[:-1] - factor[1:]  # FIT removed per unit structure FIT, per step
+    cost_step = area[1:] - area[:-1]
+    tech = np.zeros(n, dtype=np.int8)
+    if total > bound:
+        eff = (f[None, :] * (gain_step / cost_step)[:, None]).ravel()
+        order = np.argsort(-eff, kind="stable")
+        gain = (f[None, :] * gain_step[:, None]).ravel()[order]
+        need = total - bound
+        cum = np.cumsum(gain)
+        take = min(int(np.searchsorted(cum, need * (1 - 1e-12))) + 1, cum.size)
+        chosen = order[:take]
+        step, word = np.divmod(chosen, n)
+        np.maximum.at(tech, word, (step + 1).astype(np.int8))
+    left = float(np.sum(f * factor[tech]))
+    extra = float(np.sum(area[tech] - 1.0)) / max(n, 1)
+    full_left = total * float(factor[-1])
+    summary = {
+        "sil_target": sil_target,
+        "fit_bound": bound,
+        "fit_before": total,
+        "fit_after": left,
+        "feasible": bool(left <= bound * (1 + 1e-9)),
+        "area_overhead_percent": 100.0 * storage_share[0] * extra,
+        "power_overhead_percent": 100.0 * storage_share[1] * extra,
+        "structures": {name: int(np.count_nonzero(tech == i)) for i, name in enumerate(names) if i > 0},
+        "protect_all": {
+            "technique": names[-1],
+            "fit_after": full_left,
+            "area_overhead_percent": 100.0 * storage_share[0] * float(area[-1] - 1.0),
+            "power_overhead_percent": 100.0 * storage_share[1] * float(area[-1] - 1.0),
+        },
+    }
+    return MitigationPlan(tech, names, summary)

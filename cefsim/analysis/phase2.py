@@ -1,0 +1,419 @@
+"""Phase 2: SDC-C probability in three modes (SPEC §6, paper §4.1).
+
+* ``plan_phase2`` fixes, deterministically, what is measured: the sampled fault sites per
+  CEF group (``cef-aware``), the (site, environment) pairs (``uniform``) or nothing
+  (``exhaustive``: every fault site with ``C_b ≠ ∅`` from Phase 1, every environment).
+* ``run_phase2_shard`` measures the plan for the motions ``[start, stop)``; shards merge
+  with :meth:`Phase2Counts.merge` into integer counts independent of the sharding.
+* ``estimate`` turns counts into the SPEC §11 density entry with intervals, FIT and SIL.
+
+A bit whose critical space is empty can never give SDC-C (``S'_b ⊇ S_m``), so exhaustive
+mode enumerates only Phase-1 rows and counts every other (bit, environment) as measured
+with no SDC-C; the FI-run count still charges every bit against every environment.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from ..errors import require
+from .fit import fit_summary
+from .kernels import count_sdc_all_envs, pair_sdc
+from .sampling import group_sample_sizes, leveugle_n, sample_excluding, sample_without_replacement, stream_rng
+from .stats import INTERVAL_METHOD, effective_size, mover_interval, wilson_interval
+
+MODES = ("cef-aware", "uniform", "exhaustive")
+# Candidate bits per kernel call; bounds the memory of fault effects and indices.
+MAX_CANDIDATES_PER_CHUNK = 4_000_000
+
+
+def _to_npz(obj) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **{f.name: np.asarray(getattr(obj, f.name)) for f in fields(obj)})
+    return buf.getvalue()
+
+
+def _from_npz(cls, data: bytes):
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        values = {}
+        for f in fields(cls):
+            a = z[f.name]
+            values[f.name] = a.item() if a.ndim == 0 else a
+        return cls(**values)
+
+
+@dataclass(frozen=True, eq=False)
+class Phase2Plan:
+    """What Phase 2 measures for one density.
+
+    Attributes
+    ----------
+    mode, label : str
+        Phase-2 mode and density label.
+    fault_sites, word_bits, n_environments : int
+    confidence, error_margin : float
+    group_cef, group_bits, group_target : int64 (H,)
+        CEF value, bits ``N_h`` and bits to measure ``M_h`` of each CEF group (ascending
+        CEF, zero group included). ``M_h = N_h`` for exhaustive, 0 for uniform.
+    sites : int64 (S,)
+        Measured fault sites, ascending: the cef-aware sample or, for exhaustive, every
+        Phase-1 row (each against every environment), or the site of each uniform pair.
+    pair_env : int64 (S,) or (0,)
+        Environment of each uniform pair (pairs ascending by ``site·E + env``).
+    """
+
+    mode: str
+    label: str
+    fault_sites: int
+    word_bits: int
+    n_environments: int
+    confidence: float
+    error_margin: float
+    group_cef: np.ndarray
+    group_bits: np.ndarray
+    group_target: np.ndarray
+    sites: np.ndarray
+    pair_env: np.ndarray
+
+    def to_bytes(self) -> bytes:
+        return _to_npz(self)
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "Phase2Plan":
+        return _from_npz(cls, data)
+
+
+@dataclass(frozen=True, eq=False)
+class Phase2Counts:
+    """Integer Phase-2 measurements, one row per measured fault site.
+
+    Attributes
+    ----------
+    site : int64 (R,)  ascending fault-site ids
+    n_eval : int64 (R,)  environments evaluated for the site
+    sdc : int64 (R,)  of those, environments giving SDC-C
+    """
+
+    site: np.ndarray
+    n_eval: np.ndarray
+    sdc: np.ndarray
+
+    @classmethod
+    def merge(cls, parts: list["Phase2Counts"]) -> "Phase2Counts":
+        """Concatenate shard results (any order; rows are re-sorted by site)."""
+        site = np.concatenate([p.site for p in parts]) if parts else np.zeros(0, np.int64)
+        order = np.argsort(site, kind="stable")
+        site = site[order]
+        require(bool(np.all(np.diff(site) > 0)), "parts", "shards overlap", "disjoint motion ranges")
+        cat = lambda name: np.concatenate([getattr(p, name) for p in parts])[order] if parts else site.copy()
+        return cls(site=site, n_eval=cat("n_eval"), sdc=cat("sdc"))
+
+    def to_bytes(self) -> bytes:
+        return _to_npz(self)
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "Phase2Counts":
+        return _from_npz(cls, data)
+
+
+def site_motion(indptr: np.ndarray, word_bits: int, sites: np.ndarray) -> np.ndarray:
+    """Motion of each fault site (int64, shape of ``sites``), from the image's word CSR."""
+    return np.searchsorted(indptr, np.asarray(sites, dtype=np.int64) // word_bits, side="right") - 1
+
+
+def plan_phase2(
+    mode: str,
+    phase1,
+    image,
+    n_environments: int,
+    *,
+    seed: int | np.random.SeedSequence,
+    label: str = "",
+    confidence: float = 0.95,
+    error_margin: float = 0.025,
+    M: int | None = None,
+    expected_p: float | None = None,
+    m_policy: str = "per-group",
+) -> Phase2Plan:
+    """Deterministic Phase-2 plan for one density.
+
+    Parameters
+    ----------
+    mode : {"cef-aware", "uniform", "exhaustive"}
+    phase1 : Phase1Result
+        Its ``cef_groups()`` define the strata.
+    image : Image
+        The accelerator image Phase 1 ran on (checked against ``phase1.fault_sites``).
+    n_environments : int
+        Environments of the density.
+    seed : int or numpy.random.SeedSequence
+        The density's sampling seed; with ``label`` it names the random streams
+        ``stream_rng(seed, "phase2", mode, label, "cef=<v>")`` (one per CEF group, so a
+        group's sample does not depend on the others') and
+        ``stream_rng(seed, "phase2", "uniform", label)``.
+    label : str
+        Density label (part of the stream names; may be empty when ``seed`` already
+        identifies the density).
+    M : int, optional
+        Bits per CEF group (cef-aware); ``None`` = Leveugle per ``m_policy``.
+    expected_p : float, optional
+        Pilot estimate of the proportion for Leveugle; ``None`` = 0.5.
+    """
+    require(mode in MODES, "mode", f"{mode!r} is unknown", " | ".join(MODES))
+    require(n_environments >= 1, "environments.count", f"{n_environments} environments", ">= 1")
+    require(
+        phase1.fault_sites == image.indptr[-1] * image.word_bits,
+        "phase1",
+        "Phase 1 result does not belong to this image",
+        "the image Phase 1 ran on",
+    )
+    p = 0.5 if expected_p is None else float(expected_p)
+    cef, bits = (np.asarray(a, dtype=np.int64) for a in phase1.cef_groups())
+    empty = np.zeros(0, dtype=np.int64)
+    common = dict(
+        mode=mode, label=str(label), fault_sites=int(phase1.fault_sites),
+        word_bits=int(image.word_bits), n_environments=int(n_environments),
+        confidence=float(confidence), error_margin=float(error_margin),
+        group_cef=cef, group_bits=bits,
+    )
+    if mode == "exhaustive":
+        sites = np.asarray(phase1.site, dtype=np.int64).copy()
+        return Phase2Plan(**common, group_target=bits.copy(), sites=sites, pair_env=empty)
+    if mode == "uniform":
+        population = int(phase1.fault_sites) * int(n_environments)
+        n = min(population, math.ceil(leveugle_n(population, confidence, error_margin, p)))
+        ids = sample_without_replacement(stream_rng(seed, "phase2", "uniform", label), population, n)
+        return Phase2Plan(
+            **common, group_target=np.zeros_like(bits),
+            sites=ids // n_environments, pair_env=ids % n_environments,
+        )
+    target = group_sample_sizes(
+        cef, bits, confidence=confidence, error_margin=error_margin, M=M, expected_p=p, m_policy=m_policy
+    )
+    row_site = np.asarray(phase1.site, dtype=np.int64)
+    row_cef = np.asarray(phase1.cef)
+    chosen = []
+    for value, size in zip(cef.tolist(), target.tolist()):
+        rng = stream_rng(seed, "phase2", mode, label, f"cef={value}")
+        if value == 0:
+            chosen.append(sample_excluding(rng, int(phase1.fault_sites), row_site[row_cef != 0], size))
+        else:
+            members = row_site[row_cef == value]
+            chosen.append(np.sort(rng.choice(members, size=size, replace=False)))
+    sites = np.sort(np.concatenate(chosen)) if chosen else empty
+    return Phase2Plan(**common, group_target=target, sites=sites, pair_env=empty)
+
+
+def _effect_csr(effects) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(crit_indptr, crit, added_indptr, added)`` of a Phase-1 ``FaultEffects``."""
+    return (
+        np.asarray(effects.critical_indptr, dtype=np.int64),
+        np.asarray(effects.critical, dtype=np.int32),
+        np.asarray(effects.added_indptr, dtype=np.int64),
+        np.asarray(effects.added, dtype=np.int32),
+    )
+
+
+def _chunks(motion: np.ndarray, start: int, stop: int, limit: int) -> list[tuple[int, int, int, int]]:
+    """Split ascending per-site motions into ``(m0, m1, lo, hi)`` motion ranges holding at
+    most ``limit`` sites each (a motion is never split)."""
+    bounds = np.searchsorted(motion, np.arange(start, stop + 1))
+    out, m0 = [], start
+    while m0 < stop:
+        m1 = int(np.searchsorted(bounds, bounds[m0 - start] + limit, side="right")) - 1 + start
+        m1 = min(stop, max(m1, m0 + 1))
+        out.append((m0, m1, int(bounds[m0 - start]), int(bounds[m1 - start])))
+        m0 = m1
+    return out
+
+
+def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, stop: int | None = None) -> Phase2Counts:
+    """Measure ``plan`` for the motions ``[start, stop)``.
+
+    Parameters
+    ----------
+    plan : Phase2Plan
+    image : Image
+    motion_set : MotionSet
+        ``swept_indptr`` / ``swept_voxels`` give ``S_m``.
+    envs : EnvironmentSet
+        ``obstacle_indptr`` / ``obstacle_voxels``; ``n_environments`` must match the plan.
+    start, stop : int
+        Motion range of the shard.
+
+    Returns
+    -------
+    Phase2Counts
+        One row per measured site in the range (exhaustive: one per Phase-1 row).
+    """
+    from ..phase1 import fault_effects
+
+    stop = motion_set.n_motions if stop is None else int(stop)
+    require(envs.n_environments == plan.n_environments, "envs", "environment count differs from the plan", f"{plan.n_environments}")
+    lo_site = int(image.indptr[start]) * plan.word_bits
+    hi_site = int(image.indptr[stop]) * plan.word_bits
+    sites = np.asarray(plan.sites, dtype=np.int64)
+    lo, hi = np.searchsorted(sites, [lo_site, hi_site])
+    sites = sites[lo:hi]
+    swept_indptr = np.asarray(motion_set.swept_indptr, dtype=np.int64)
+    swept_voxels = np.asarray(motion_set.swept_voxels, dtype=np.int32)
+    env_indptr = np.asarray(envs.obstacle_indptr, dtype=np.int64)
+    env_voxels = np.asarray(envs.obstacle_voxels, dtype=np.int32)
+    n_voxels = int(motion_set.grid) ** 3
+    motion = site_motion(image.indptr, plan.word_bits, sites)
+    if plan.mode == "uniform":
+        pair_env = np.asarray(plan.pair_env[lo:hi], dtype=np.int64)
+        uniq, row = np.unique(sites, return_inverse=True)
+        effects = _effect_csr(fault_effects(image, motion_set, uniq))
+        verdict = pair_sdc(motion, row.astype(np.int64), pair_env, swept_indptr, swept_voxels, *effects, env_indptr, env_voxels)
+        return Phase2Counts(
+            site=uniq, n_eval=np.bincount(row, minlength=uniq.size).astype(np.int64),
+            sdc=np.bincount(row, weights=verdict, minlength=uniq.size).astype(np.int64),
+        )
+    sdc = np.zeros(sites.size, dtype=np.int64)
+    n_blocks = max(1, min(os.cpu_count() or 1, plan.n_environments))
+    for m0, m1, a, b in _chunks(motion, start, stop, MAX_CANDIDATES_PER_CHUNK):
+        if a == b:
+            continue
+        crit_indptr, crit, added_indptr, added = _effect_csr(fault_effects(image, motion_set, sites[a:b]))
+        sdc[a:b] = count_sdc_all_envs(
+            motion[a:b], m0, m1, swept_indptr, swept_voxels, crit_indptr, crit, added_indptr, added,
+            env_indptr, env_voxels, n_voxels, n_blocks,
+        )
+    return Phase2Counts(site=sites, n_eval=np.full(sites.size, plan.n_environments, dtype=np.int64), sdc=sdc)
+
+
+def site_cef(phase1, sites: np.ndarray) -> np.ndarray:
+    """CEF of each fault site (int64); sites without a Phase-1 row have CEF 0."""
+    row_site = np.asarray(phase1.site, dtype=np.int64)
+    sites = np.asarray(sites, dtype=np.int64)
+    if row_site.size == 0:
+        return np.zeros(sites.size, dtype=np.int64)
+    pos = np.minimum(np.searchsorted(row_site, sites), row_site.size - 1)
+    return np.where(row_site[pos] == sites, np.asarray(phase1.cef, dtype=np.int64)[pos], 0)
+
+
+@dataclass(frozen=True)
+class GroupEstimates:
+    """Per-CEF-group SDC-C estimates (arrays of shape (H,), ascending CEF).
+
+    ``sampled`` counts measured bits (cef-aware, exhaustive) or pairs (uniform);
+    ``p_sdc`` is NaN for a uniform group that no pair fell into.
+    """
+
+    cef: np.ndarray
+    bits: np.ndarray
+    sampled: np.ndarray
+    sdc: np.ndarray
+    p_sdc: np.ndarray
+    ci_low: np.ndarray
+    ci_high: np.ndarray
+
+
+def group_estimates(plan: Phase2Plan, phase1, counts: Phase2Counts) -> GroupEstimates:
+    """Per-group SDC-C probability with Wilson / Clopper–Pearson intervals (see ``stats``)."""
+    g = np.searchsorted(plan.group_cef, site_cef(phase1, counts.site))
+    H = plan.group_cef.size
+    sampled = np.bincount(g, weights=counts.n_eval if plan.mode == "uniform" else None, minlength=H).astype(np.int64)
+    runs = np.bincount(g, weights=counts.n_eval, minlength=H)
+    sdc = np.bincount(g, weights=counts.sdc, minlength=H).astype(np.int64)
+    E = plan.n_environments
+    if plan.mode == "exhaustive":
+        p = sdc / (plan.group_bits * float(E))
+        return GroupEstimates(plan.group_cef, plan.group_bits, plan.group_bits.copy(), sdc, p, p.copy(), p.copy())
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = np.where(runs > 0, sdc / np.maximum(runs, 1), np.nan)
+    population = plan.group_bits * (E if plan.mode == "uniform" else 1)
+    n_eff = effective_size(np.maximum(sampled, 1), population)
+    low, high = wilson_interval(np.nan_to_num(p), n_eff, plan.confidence)
+    low = np.where(sampled > 0, low, np.nan)
+    high = np.where(sampled > 0, high, np.nan)
+    return GroupEstimates(plan.group_cef, plan.group_bits, sampled, sdc, p, low, high)
+
+
+def overall_estimate(plan: Phase2Plan, groups: GroupEstimates, counts: Phase2Counts) -> dict:
+    """``{estimate, ci_low, ci_high}`` of ``P(SDC-C_CDM)`` (Eq. 1).
+
+    cef-aware: MOVER over the group intervals with weights ``N_h/N``; uniform: Wilson of
+    all pairs (population ``fault_sites · E``); exhaustive: exact.
+    """
+    if plan.mode == "uniform":
+        n = int(counts.n_eval.sum())
+        p = float(counts.sdc.sum()) / max(n, 1)
+        lo, hi = wilson_interval(np.array([p]), effective_size(np.array([max(n, 1)]), np.array([plan.fault_sites * plan.n_environments])), plan.confidence)
+        return {"estimate": p, "ci_low": float(lo[0]), "ci_high": float(hi[0])}
+    w = groups.bits / float(plan.fault_sites)
+    est, lo, hi = mover_interval(w, groups.p_sdc, groups.ci_low, groups.ci_high)
+    if plan.mode == "exhaustive":
+        return {"estimate": est, "ci_low": est, "ci_high": est}
+    return {"estimate": est, "ci_low": lo, "ci_high": hi}
+
+
+def fi_runs(plan: Phase2Plan, counts: Phase2Counts) -> int:
+    """FI runs of the mode: exhaustive ``fault_sites·E``; uniform the pairs; cef-aware
+    ``fault_sites`` (Phase 1, one run per bit) plus ``Σ M_h·E``."""
+    if plan.mode == "exhaustive":
+        return plan.fault_sites * plan.n_environments
+    measured = int(counts.n_eval.sum())
+    return measured if plan.mode == "uniform" else plan.fault_sites + measured
+
+
+def estimate(
+    plan: Phase2Plan,
+    phase1,
+    counts: Phase2Counts,
+    *,
+    bits_cdm: int,
+    fit_raw: float,
+    reuse_n: int,
+    exact: float | None = None,
+) -> dict:
+    """The SPEC §11 ``densities.<label>`` entry (without the report-level extras).
+
+    Parameters
+    ----------
+    exact : float, optional
+        Exhaustive ``P(SDC-C_CDM)`` of the same density, for the error fields.
+
+    Returns
+    -------
+    dict with ``mode``, ``environments``, ``p_sdc``, ``fit``, ``sil`` (judged on the FIT
+    upper bound), ``sil_estimate``, ``fi_runs``, ``fi_runs_exhaustive``, ``speedup``,
+    ``cef_groups`` and, with ``exact``, ``exhaustive`` {``p_sdc``, ``abs_error``,
+    ``rel_error``}.
+    """
+    groups = group_estimates(plan, phase1, counts)
+    p_sdc = overall_estimate(plan, groups, counts)
+    runs = fi_runs(plan, counts)
+    exhaustive_runs = plan.fault_sites * plan.n_environments
+    out = {
+        "mode": plan.mode,
+        "environments": plan.n_environments,
+        "p_sdc": p_sdc,
+        **fit_summary(bits_cdm, p_sdc, fit_raw, reuse_n),
+        "fi_runs": runs,
+        "fi_runs_exhaustive": exhaustive_runs,
+        "speedup": exhaustive_runs / runs if runs else None,
+        "interval_method": INTERVAL_METHOD,
+        "cef_groups": group_rows(groups),
+    }
+    if exact is not None:
+        err = abs(p_sdc["estimate"] - exact)
+        out["exhaustive"] = {"p_sdc": float(exact), "abs_error": err, "rel_error": err / exact if exact > 0 else None}
+    return out
+
+
+def group_rows(groups: GroupEstimates) -> list[dict]:
+    """SPEC §11 ``cef_groups`` rows; NaN (unsampled uniform group) becomes ``None``."""
+    num = lambda x: None if not np.isfinite(x) else float(x)
+    return [
+        {"cef": int(c), "bits": int(b), "sampled": int(s), "sdc": int(k), "p_sdc": num(p), "ci_low": num(lo), "ci_high": num(hi)}
+        for c, b, s, k, p, lo, hi in zip(
+            groups.cef, groups.bits, groups.sampled, groups.sdc, groups.p_sdc, groups.ci_low, groups.ci_high
+        )
+    ]

@@ -1,0 +1,273 @@
+"""report.json (SPEC §11) and the self-contained report.html.
+
+The report holds no wall-clock times, hostnames or paths: the same spec gives the same
+bytes in process and through the service. Numbers are plain ``int``/``float``; values
+that do not exist (an infinite FIT reduction, an unsampled group) are ``None``.
+"""
+
+from __future__ import annotations
+
+import html
+import io
+import math
+
+import numpy as np
+
+from .fit import SIL_BOUNDS
+from .mitigation import (
+    HEURISTICS,
+    bit_probabilities,
+    fit_per_probability,
+    fit_reduction_curve,
+    make_ordering,
+    mitigation_plan,
+    protection_profile,
+    structure_fit,
+)
+from .phase2 import estimate, group_estimates
+
+
+def plain(value):
+    """Recursively convert numpy scalars/arrays to JSON types; NaN and ±inf → ``None``."""
+    if isinstance(value, dict):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [plain(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def cef_distribution(phase1) -> dict:
+    """CEF distribution of all fault sites: groups and the paper's §6.1.3 statistics."""
+    cef, bits = (np.asarray(a, dtype=np.int64) for a in phase1.cef_groups())
+    total = max(int(bits.sum()), 1)
+    cdf = np.cumsum(bits) / total
+    quantile = lambda q: int(cef[min(int(np.searchsorted(cdf, q)), cef.size - 1)]) if cef.size else 0
+    return {
+        "cef": cef.tolist(),
+        "bits": bits.tolist(),
+        "fraction_cef_0": float(bits[cef == 0].sum() / total),
+        "fraction_cef_gt_6": float(bits[cef > 6].sum() / total),
+        "fraction_cef_gt_10": float(bits[cef > 10].sum() / total),
+        "mean": float(np.dot(cef, bits) / total),
+        "max": int(cef.max()) if cef.size else 0,
+        "median": quantile(0.5),
+        "p90": quantile(0.9),
+        "p99": quantile(0.99),
+    }
+
+
+def applicable_heuristics(accelerator: str) -> tuple[str, ...]:
+    """SPEC §8 heuristics that apply (``box_volume`` is A2 only)."""
+    return tuple(h for h in HEURISTICS if h != "box_volume" or accelerator == "A2")
+
+
+def mitigation_section(model, orderings, *, image, scale, accelerator, storage_share) -> dict:
+    """Curves of every heuristic and SIL 1–4 plans for one density's per-bit model."""
+    curves = {
+        name: fit_reduction_curve(protection_profile(model, ordering, scale), ordering)
+        for name, ordering in orderings.items()
+    }
+    per_structure = structure_fit(model, int(image.indptr[-1]), int(image.word_bits), scale)
+    plans = [
+        mitigation_plan(
+            per_structure, accelerator=accelerator, word_bits=int(image.word_bits),
+            storage_share=storage_share, sil_target=level,
+        ).summary
+        for level in SIL_BOUNDS
+    ]
+    return {"curves": curves, "plans": plans}
+
+
+def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, access) -> dict:
+    """report.json content (SPEC §11).
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+        ``canonical()`` goes to ``spec``; ``fit_raw``, ``reuse_n`` and ``seed`` are used.
+    motion_set : MotionSet
+    envs_by_label : dict[str, EnvironmentSet]
+    image : Image
+    phase1 : Phase1Result
+    plans, counts : dict[str, Phase2Plan], dict[str, Phase2Counts]
+        Keyed by density label, as ``envs_by_label``.
+    access : int64 (n_words,)
+        Reads per word per collision query (``access_counts``).
+    """
+    from ..accelerators import get_accelerator
+
+    acc = get_accelerator(image.accelerator)
+    bits_cdm = int(acc.bits_cdm(image))
+    reuse_n = int(spec.reuse_n if spec.reuse_n is not None else acc.reuse_n)
+    fit_raw = float(spec.fit_raw)
+    fault_sites = int(phase1.fault_sites)
+    scale = fit_per_probability(bits_cdm, fault_sites, fit_raw, reuse_n)
+    orderings = {
+        name: make_ordering(name, phase1=phase1, image=image, seed=spec.seed, fields=acc.fields(image.grid), access=access)
+        for name in applicable_heuristics(image.accelerator)
+        if name != "ideal"
+    }
+    densities = {}
+    for label, envs in envs_by_label.items():
+        plan, cnt = plans[label], counts[label]
+        entry = estimate(plan, phase1, cnt, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n)
+        model = bit_probabilities(plan, phase1, cnt, group_estimates(plan, phase1, cnt))
+        ideal = make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, ideal=model)
+        entry["density_percent"] = float(envs.density_percent)
+        entry["mitigation"] = mitigation_section(
+            model, {**orderings, "ideal": ideal}, image=image, scale=scale,
+            accelerator=image.accelerator, storage_share=tuple(acc.storage_share),
+        )
+        entry["mitigation"]["ideal_source"] = "exhaustive" if plan.mode == "exhaustive" else "estimated per-bit P(SDC-C)"
+        densities[label] = entry
+    return plain({
+        "spec": spec.canonical(),
+        "accelerator": image.accelerator,
+        "bits_cdm": bits_cdm,
+        "fault_sites": fault_sites,
+        "word_bits": int(image.word_bits),
+        "structures": int(image.indptr[-1]),
+        "motions": int(motion_set.n_motions),
+        "reuse_n": reuse_n,
+        "fit_raw": fit_raw,
+        "cef_distribution": cef_distribution(phase1),
+        "densities": densities,
+    })
+
+
+def _svg(fig) -> str:
+    buf = io.StringIO()
+    fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})
+    text = buf.getvalue()
+    return text[text.index("<svg"):]
+
+
+def _figures(report: dict) -> list[tuple[str, str]]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams["svg.hashsalt"] = "cefsim-report"
+    out = []
+    dist = report["cef_distribution"]
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    total = max(sum(dist["bits"]), 1)
+    ax.step(dist["cef"], np.cumsum(dist["bits"]) / total, where="post")
+    ax.set_xlabel("CEF")
+    ax.set_ylabel("fraction of bits with CEF ≤ x")
+    ax.set_title(f"{report['accelerator']}: CEF distribution (CDF of bits)")
+    ax.grid(alpha=0.3)
+    out.append(("CEF distribution", _svg(fig)))
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    for label, d in report["densities"].items():
+        rows = [g for g in d["cef_groups"] if g["p_sdc"] is not None]
+        x = np.array([g["cef"] for g in rows], dtype=float)
+        y = np.array([g["p_sdc"] for g in rows])
+        err = np.array([[g["p_sdc"] - g["ci_low"], g["ci_high"] - g["p_sdc"]] for g in rows]).T.reshape(2, -1)
+        ax.errorbar(x, y, yerr=err, fmt="o-", ms=3, capsize=2, label=f"{label} ({d['density_percent']:.2f} %)")
+    ax.set_xlabel("CEF")
+    ax.set_ylabel("P(SDC-C)")
+    ax.set_title("SDC-C probability vs CEF (95 % CI bars)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    out.append(("SDC-C probability vs CEF", _svg(fig)))
+    plt.close(fig)
+
+    for label, d in report["densities"].items():
+        fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.4))
+        for name, c in d["mitigation"]["curves"].items():
+            y = [r if r is not None else np.nan for r in c["reduction"]]
+            ax.plot(c["fraction"], y, label=name)
+        ax.set_yscale("log")
+        ax.set_xlabel("protected fraction of bits")
+        ax.set_ylabel("FIT reduction (×)")
+        ax.set_title(f"{label}: FIT reduction vs protected fraction")
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+        plans = d["mitigation"]["plans"]
+        bx.plot([p["area_overhead_percent"] for p in plans], [max(p["fit_after"], 1e-12) for p in plans], "o-", label="CEF-aware plan")
+        for p in plans:
+            bx.annotate(f"SIL {p['sil_target']}", (p["area_overhead_percent"], max(p["fit_after"], 1e-12)), fontsize=7)
+        full = plans[0]["protect_all"]
+        bx.plot([full["area_overhead_percent"]], [max(full["fit_after"], 1e-12)], "s", label=f"all {full['technique']}")
+        for level, bound in SIL_BOUNDS.items():
+            bx.axhline(bound, ls="--", lw=0.7, color="grey")
+            bx.text(0, bound, f" SIL {level}", fontsize=7, va="bottom")
+        bx.axhline(plans[0]["fit_before"], lw=0.7, color="red", label="unprotected")
+        bx.set_yscale("log")
+        bx.set_xlabel("area overhead (% of CDM)")
+        bx.set_ylabel("FIT")
+        bx.set_title(f"{label}: area overhead vs FIT")
+        bx.legend(fontsize=7)
+        bx.grid(alpha=0.3)
+        out.append((f"Selective mitigation, {label}", _svg(fig)))
+        plt.close(fig)
+    return out
+
+
+def _fmt(x, digits=4) -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return f"{x:,}" if isinstance(x, int) else html.escape(str(x))
+
+
+def render_html(report: dict) -> str:
+    """A self-contained HTML page (inline SVG plots, no external resources)."""
+    spec = report["spec"]
+    head = [
+        f"<h1>CEF campaign: {html.escape(str(spec.get('robot')))} / {html.escape(report['accelerator'])}, {html.escape(str(spec.get('mode')))}</h1>",
+        "<p>bits<sub>CDM</sub> = {} · fault sites = {} · word = {} bits · N = {} · FIT<sub>raw</sub> = {} FIT/Mb · confidence {} · error margin {}</p>".format(
+            _fmt(report["bits_cdm"]), _fmt(report["fault_sites"]), report["word_bits"], _fmt(report["reuse_n"]),
+            _fmt(report["fit_raw"]), _fmt(spec.get("confidence")), _fmt(spec.get("error_margin")),
+        ),
+    ]
+    rows = ["<tr><th>density</th><th>achieved %</th><th>P(SDC-C)</th><th>CI</th><th>FIT</th><th>FIT CI</th>"
+            "<th>SIL (upper bound)</th><th>SIL (estimate)</th><th>FI runs</th><th>speedup</th></tr>"]
+    for label, d in report["densities"].items():
+        p, f = d["p_sdc"], d["fit"]
+        rows.append(
+            f"<tr><td>{html.escape(label)}</td><td>{_fmt(d['density_percent'])}</td><td>{_fmt(p['estimate'])}</td>"
+            f"<td>[{_fmt(p['ci_low'])}, {_fmt(p['ci_high'])}]</td><td>{_fmt(f['estimate'])}</td>"
+            f"<td>[{_fmt(f['ci_low'])}, {_fmt(f['ci_high'])}]</td><td>{d['sil']}</td><td>{d['sil_estimate']}</td>"
+            f"<td>{_fmt(d['fi_runs'])}</td><td>{_fmt(d['speedup'])}</td></tr>"
+        )
+    plan_rows = ["<tr><th>density</th><th>SIL target</th><th>FIT after</th><th>feasible</th><th>area %</th><th>power %</th>"
+                 "<th>structures</th><th>protect all: area % / power %</th></tr>"]
+    for label, d in report["densities"].items():
+        for p in d["mitigation"]["plans"]:
+            full = p["protect_all"]
+            plan_rows.append(
+                f"<tr><td>{html.escape(label)}</td><td>{p['sil_target']}</td><td>{_fmt(p['fit_after'])}</td><td>{p['feasible']}</td>"
+                f"<td>{_fmt(p['area_overhead_percent'])}</td><td>{_fmt(p['power_overhead_percent'])}</td>"
+                f"<td>{html.escape(', '.join(f'{k}: {v:,}' for k, v in p['structures'].items()))}</td>"
+                f"<td>{full['technique']}: {_fmt(full['area_overhead_percent'])} / {_fmt(full['power_overhead_percent'])}</td></tr>"
+            )
+    dist = report["cef_distribution"]
+    body = head + [
+        "<h2>SDC-C probability, FIT and SIL</h2>",
+        "<p>SIL is judged on the upper end of the FIT interval; intervals: "
+        + html.escape(next(iter(report["densities"].values()), {}).get("interval_method", "")) + ".</p>",
+        "<table>" + "".join(rows) + "</table>",
+        "<h2>CEF distribution</h2>",
+        f"<p>CEF 0: {dist['fraction_cef_0']:.2%} of bits · CEF &gt; 6: {dist['fraction_cef_gt_6']:.2%} · "
+        f"CEF &gt; 10: {dist['fraction_cef_gt_10']:.2%} · mean {dist['mean']:.3g} · max {dist['max']}</p>",
+        "<h2>Mitigation plans (cheapest technique assignment per SIL target)</h2>",
+        "<table>" + "".join(plan_rows) + "</table>",
+    ]
+    for title, svg in _figures(report):
+        body.append(f"<h2>{html.escape(title)}</h2><figure>{svg}</figure>")
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse;font-size:13px}"
+             "td,th{border:1px solid #ccc;padding:3px 6px;text-align:right}figure{margin:0}")
+    return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>CEF campaign report</title>"
+            f"<style>{style}</style></head><body>" + "\n".join(body) + "</body></html>\n")
