@@ -213,9 +213,9 @@ def _effect_csr(effects) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     """``(crit_indptr, crit, added_indptr, added)`` of a Phase-1 ``FaultEffects``."""
     return (
         np.asarray(effects.critical_indptr, dtype=np.int64),
-        np.asarray(effects.critical, dtype=np.int32),
+        np.asarray(effects.critical_voxels, dtype=np.int32),
         np.asarray(effects.added_indptr, dtype=np.int64),
-        np.asarray(effects.added, dtype=np.int32),
+        np.asarray(effects.added_voxels, dtype=np.int32),
     )
 
 
