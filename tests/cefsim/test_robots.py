@@ -1,0 +1,80 @@
+"""Robot models: FK against pybullet, reach, self-collision, errors."""
+
+import numpy as np
+import pybullet
+import pytest
+
+from cefsim.errors import ParameterError
+from cefsim.robots import ROBOTS, load_robot
+from cefsim.robots import bullet
+
+
+def uniform_configs(robot, n, seed):
+    low, high = robot.joint_limits.T
+    return low + (high - low) * np.random.default_rng(seed).random((n, robot.dof))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_fk_matches_pybullet_link_poses(name):
+    robot = load_robot(name)
+    q = uniform_configs(robot, 1000, 0)
+    ours, theirs = robot.fk(q), bullet.link_poses(robot, q)
+    # pybullet 3.2.7 keeps URDF joint frames in float32 (0.15675 reads back as
+    # 0.1567499936), so agreement is bounded by float32 rounding, not by 1e-9 m.
+    assert np.abs(ours[..., :3, 3] - theirs[..., :3, 3]).max() < 1e-6
+    assert np.abs(ours[..., :3, :3] - theirs[..., :3, :3]).max() < 2e-6
+
+
+def test_dof_and_published_facts():
+    assert [load_robot(n).dof for n in ROBOTS] == [7, 6, 4]
+    # The reach is computed from the model and is at least the published figure.
+    assert load_robot("jaco2").reach_m >= 0.9 and load_robot("puma761").reach_m >= 1.5
+    assert 0.27 < load_robot("al5d").reach_m < 0.6
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_geometry_stays_inside_the_cube(name):
+    robot = load_robot(name)
+    frames = robot.fk(uniform_configs(robot, 2000, 1))
+    segments = robot.capsule_segments(frames)
+    far = np.linalg.norm(segments, axis=-1).max(axis=-1) + robot.capsules.radius
+    corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T  # (8, 3)
+    poses = robot.box_poses(frames)
+    local = corners[None, :, :] * robot.boxes.half[:, None, :]  # (B, 8, 3)
+    world = np.einsum("nbij,bkj->nbki", poses[..., :3, :3], local) + poses[:, :, None, :3, 3]
+    assert far.max() <= robot.reach_m + 1e-9
+    assert np.linalg.norm(world, axis=-1).max() <= robot.reach_m + 1e-9
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_stretched_arm_reaches_close_to_the_bound(name):
+    robot = load_robot(name)
+    frames = robot.fk(uniform_configs(robot, 20000, 2))
+    far = np.linalg.norm(robot.capsule_segments(frames), axis=-1).max(axis=-1) + robot.capsules.radius
+    assert far.max() > 0.85 * robot.reach_m
+
+
+def test_self_collision_is_detected():
+    robot = load_robot("al5d")
+    # Shoulder at its lower limit points the upper arm straight down through the base.
+    down = np.array([[np.pi / 2, np.pi / 2, -0.0427, -0.0427 - np.pi / 2]])
+    up = np.array([[np.pi / 2, 3 * np.pi / 2 - 0.1, -0.0427, -0.0427 - np.pi / 2]])
+    assert bullet.self_colliding(robot, np.concatenate([down, up])).tolist() == [True, False]
+
+
+def test_collision_pairs_skip_joined_links_only():
+    robot = load_robot("jaco2")
+    pairs = {tuple(p) for p in bullet.collision_pairs(robot).tolist()}
+    assert (0, 1) not in pairs and (1, 2) not in pairs
+    assert (0, 2) in pairs and (2, 7) in pairs
+
+
+def test_one_client_per_process():
+    assert bullet.client() == bullet.client()
+    assert pybullet.isConnected(bullet.client())
+
+
+def test_unknown_robot_is_refused():
+    with pytest.raises(ParameterError) as error:
+        load_robot("r2d2")
+    assert error.value.field == "robot" and "jaco2" in str(error.value)
