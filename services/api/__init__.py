@@ -1,0 +1,1 @@
+"""``cef-api``: the FastAPI app under ``/v1``."""

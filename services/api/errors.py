@@ -1,0 +1,81 @@
+"""Every error leaves as JSON ``{"detail": [{"field", "message", "allowed"}]}``: 422 for
+bad input (naming the field and the allowed range), 4xx for refusals, and 500 without a
+traceback or path for anything unexpected (logged server-side)."""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from cefsim.errors import ParameterError
+from cefsim.spec import parse_spec
+
+log = logging.getLogger(__name__)
+
+
+class ApiError(Exception):
+    """A refusal with an HTTP status, in the same field/message/allowed words."""
+
+    def __init__(self, status: int, field: str, message: str, allowed: str | None = None):
+        super().__init__(message)
+        self.status, self.field, self.message, self.allowed = status, field, message, allowed
+
+
+def _body(status: int, field: str, message: str, allowed: str | None) -> JSONResponse:
+    return JSONResponse({"detail": [{"field": field, "message": message, "allowed": allowed}]}, status_code=status)
+
+
+def _bounds(ctx: dict) -> str | None:
+    words = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
+    parts = [f"{words[k]} {ctx[k]}" for k in words if k in ctx]
+    return " and ".join(parts) or ctx.get("expected")
+
+
+def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+    errors = exc.errors()
+    first = errors[0]
+    loc = tuple(first.get("loc", ()))
+    if loc[:1] == ("body",) and first.get("type") != "json_invalid" and isinstance(exc.body, dict):
+        # The body is a CampaignSpec: parse_spec words the refusal exactly as the CLI does.
+        try:
+            parse_spec(exc.body)
+        except ParameterError as err:
+            return _body(422, err.field, err.message, err.allowed)
+    if first.get("type") == "json_invalid":
+        return _body(422, "body", "is not valid JSON", "a JSON object (SPEC §10)")
+    detail = [
+        {
+            "field": ".".join(str(p) for p in e.get("loc", ())[1:]) or "body",
+            "message": e.get("msg", "invalid"),
+            "allowed": _bounds(e.get("ctx") or {}),
+        }
+        for e in errors
+    ]
+    return JSONResponse({"detail": detail}, status_code=422)
+
+
+def install(app: FastAPI) -> None:
+    @app.exception_handler(RequestValidationError)
+    async def validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return _validation(request, exc)
+
+    @app.exception_handler(ParameterError)
+    async def parameter(request: Request, exc: ParameterError) -> JSONResponse:
+        return _body(422, exc.field, exc.message, exc.allowed)
+
+    @app.exception_handler(ApiError)
+    async def api_error(request: Request, exc: ApiError) -> JSONResponse:
+        return _body(exc.status, exc.field, exc.message, exc.allowed)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return _body(exc.status_code, "path" if exc.status_code in (404, 405) else "request", str(exc.detail), None)
+
+    @app.exception_handler(Exception)
+    async def unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return _body(500, "server", "internal error; the server log has details", None)

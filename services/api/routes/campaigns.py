@@ -1,0 +1,84 @@
+"""Submitting, listing, inspecting and cancelling campaigns."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response
+from kombu.exceptions import OperationalError as BrokerError
+from sqlalchemy.orm import Session
+
+from cefsim.spec import CampaignSpec
+
+from ...campaigns import service as campaigns
+from ...campaigns.models import Campaign, Status
+from ...campaigns.schemas import CampaignPage, CampaignRead, ErrorBody
+from ...worker.app import enqueue_start
+from ..deps import CampaignDep, SessionDep
+from ..errors import ApiError
+
+router = APIRouter(prefix="/campaigns", tags=["campaigns"])
+
+MAX_PAGE = 200
+ERRORS = {404: {"model": ErrorBody}, 409: {"model": ErrorBody}, 422: {"model": ErrorBody}}
+
+
+def to_read(campaign: Campaign, db_session: Session) -> CampaignRead:
+    files = campaigns.file_names(db_session=db_session, campaign_id=campaign.id) if campaign.status == Status.succeeded.value else []
+    return CampaignRead(
+        id=campaign.id,
+        status=campaign.status,
+        phase=campaign.phase,
+        progress=campaigns.progress(db_session=db_session, campaign=campaign),
+        error=campaign.error,
+        spec=campaign.spec,
+        created_at=campaign.created_at,
+        started_at=campaign.started_at,
+        finished_at=campaign.finished_at,
+        files=files,
+    )
+
+
+@router.post("", status_code=202, response_model=CampaignRead, responses={**ERRORS, 503: {"model": ErrorBody}})
+def submit(spec: CampaignSpec, db_session: SessionDep, response: Response) -> CampaignRead:
+    """Queue a campaign (SPEC §10 spec; unknown fields and out-of-range values are refused)."""
+    campaign = campaigns.create(db_session=db_session, spec=spec)
+    db_session.commit()
+    try:
+        enqueue_start(campaign.id)
+    except BrokerError as exc:
+        campaigns.fail(db_session=db_session, campaign_ids=[campaign.id], message="broker unreachable")
+        db_session.commit()
+        raise ApiError(503, "broker", "the broker is unreachable; the campaign was not queued", None) from exc
+    db_session.refresh(campaign)
+    response.headers["Location"] = f"/v1/campaigns/{campaign.id}"
+    return to_read(campaign, db_session)
+
+
+@router.get("", response_model=CampaignPage, responses=ERRORS)
+def list_campaigns(
+    db_session: SessionDep,
+    limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = 50,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> CampaignPage:
+    """Campaigns, newest first."""
+    rows, total = campaigns.page(db_session=db_session, limit=limit, offset=offset)
+    return CampaignPage(items=[to_read(c, db_session) for c in rows], total=total, limit=limit, offset=offset)
+
+
+@router.get("/{campaign_id}", response_model=CampaignRead, responses=ERRORS)
+def status(campaign: CampaignDep, db_session: SessionDep) -> CampaignRead:
+    """Status, phase, progress (shards per phase and a 0..1 fraction) and any error."""
+    return to_read(campaign, db_session)
+
+
+@router.post("/{campaign_id}/cancel", response_model=CampaignRead, responses=ERRORS)
+def cancel(campaign: CampaignDep, db_session: SessionDep) -> CampaignRead:
+    """Cancel a queued or running campaign; cancelling a cancelled one is a no-op."""
+    if not campaigns.cancel(db_session=db_session, campaign_id=campaign.id):
+        db_session.refresh(campaign)
+        if campaign.status != Status.cancelled.value:
+            raise ApiError(409, "campaign_id", f"campaign already {campaign.status}", "queued or running campaigns")
+    db_session.commit()
+    db_session.refresh(campaign)
+    return to_read(campaign, db_session)

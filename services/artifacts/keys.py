@@ -1,0 +1,31 @@
+"""Content keys of the artifacts a campaign uses. Equal keys, equal bytes: the motion set
+key comes from cefsim (it includes the geometry version); the rest derive from it or from
+the spec digest, of which the Phase 2 plan and counts are pure functions."""
+
+from __future__ import annotations
+
+from cefsim.spec import CampaignSpec
+
+
+def motion_set_key(spec: CampaignSpec) -> str:
+    from cefsim import campaign as cc  # heavy import, only where cefsim work happens
+
+    ms = spec.motion_set
+    return cc.motion_set_key(spec.robot, ms.poses, ms.motions, ms.grid, ms.seed)
+
+
+def image_key(accelerator: str, motion_set_key: str) -> str:
+    return f"image/{accelerator}/{motion_set_key}"
+
+
+def phase1_key(accelerator: str, motion_set_key: str) -> str:
+    return f"phase1/{accelerator}/{motion_set_key}"
+
+
+def plan_key(spec: CampaignSpec, density: str) -> str:
+    return f"plan/{spec.digest()}/{density}"
+
+
+def counts_key(spec: CampaignSpec, density: str) -> str:
+    """Merged Phase 2 counts of one density (stored by finalize, read by /placement)."""
+    return f"counts/{spec.digest()}/{density}"

@@ -1,0 +1,79 @@
+"""Read and write content-keyed artifacts; decoded objects are cached per process
+(artifacts never change under a key, so the cache cannot go stale)."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Callable
+from threading import Lock
+from typing import TypeVar
+
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from ..config import get_settings
+from ..database import session_scope
+from .models import Artifact
+
+T = TypeVar("T")
+
+_cache: OrderedDict[str, object] = OrderedDict()
+_cache_lock = Lock()
+
+
+def _remember(key: str, obj: object) -> None:
+    limit = get_settings().artifact_cache
+    with _cache_lock:
+        _cache[key] = obj
+        _cache.move_to_end(key)
+        while len(_cache) > limit:
+            _cache.popitem(last=False)
+
+
+def exists(*, db_session: Session, key: str) -> bool:
+    return db_session.scalar(select(Artifact.key).where(Artifact.key == key)) is not None
+
+
+def load(key: str, kind: type[T]) -> T | None:
+    """The artifact under ``key`` decoded with ``kind.from_bytes``, or None."""
+    with _cache_lock:
+        if key in _cache:
+            _cache.move_to_end(key)
+            return _cache[key]  # type: ignore[return-value]
+    with session_scope() as db_session:
+        data = db_session.scalar(select(Artifact.data).where(Artifact.key == key))
+    if data is None:
+        return None
+    obj = kind.from_bytes(data)
+    _remember(key, obj)
+    return obj
+
+
+def save(key: str, obj: object) -> None:
+    """Store ``obj.to_bytes()`` under ``key`` unless someone already did (same bytes)."""
+    data = obj.to_bytes()
+    try:
+        with session_scope() as db_session:
+            if not exists(db_session=db_session, key=key):
+                db_session.add(Artifact(key=key, kind=type(obj).__name__, size=len(data), data=data))
+    except IntegrityError:
+        pass  # a concurrent worker stored the same content first
+    _remember(key, obj)
+
+
+def get_or_create(key: str, build: Callable[[], T], kind: type[T]) -> T:
+    found = load(key, kind)
+    if found is not None:
+        return found
+    obj = build()
+    save(key, obj)
+    return obj
+
+
+class DatabaseArtifactStore:
+    """The ``get_or_create(key, build, kind)`` interface of ``cefsim.store.ArtifactStore``,
+    backed by the artifacts table, so ``cefsim.campaign.prepare_*`` reuse across workers."""
+
+    def get_or_create(self, key: str, build: Callable[[], T], kind: type[T]) -> T:
+        return get_or_create(key, build, kind)

@@ -1,0 +1,1 @@
+"""API keys (the table exists now; issuing and checking keys is the security issue's work)."""

@@ -1,0 +1,136 @@
+"""Service functions on campaigns, shards and files. Each takes the session as
+``db_session=`` and leaves committing to the caller, except where a step must be
+atomic on its own (the conditional UPDATEs that move a campaign forward)."""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Sequence
+
+from sqlalchemy import case, func, select, update
+from sqlalchemy.orm import Session
+
+from cefsim.spec import CampaignSpec
+
+from ..database import utcnow
+from .models import ACTIVE, Campaign, CampaignFile, Phase, Shard, ShardStatus, Status
+
+# How much of the whole run each phase stands for in ``progress.fraction``.
+_WEIGHTS = {Phase.prepare: 0.05, Phase.phase1: 0.45, Phase.phase2: 0.45, Phase.report: 0.05}
+_ORDER = [Phase.queued, Phase.prepare, Phase.phase1, Phase.phase2, Phase.report, Phase.done]
+
+MEDIA_TYPES = {
+    ".json": "application/json",
+    ".html": "text/html; charset=utf-8",
+    ".npz": "application/octet-stream",
+    ".parquet": "application/vnd.apache.parquet",
+}
+
+
+def phase1_scope(phase1_key: str) -> str:
+    return f"phase1/{phase1_key}"
+
+
+def phase2_scope(campaign_id: str, density: str) -> str:
+    return f"phase2/{campaign_id}/{density}"
+
+
+def create(*, db_session: Session, spec: CampaignSpec, owner_id: int | None = None) -> Campaign:
+    campaign = Campaign(
+        id=uuid.uuid4().hex,
+        owner_id=owner_id,
+        spec=spec.canonical(),
+        spec_digest=spec.digest(),
+        status=Status.queued.value,
+        phase=Phase.queued.value,
+    )
+    db_session.add(campaign)
+    db_session.flush()
+    return campaign
+
+
+def get(*, db_session: Session, campaign_id: str) -> Campaign | None:
+    return db_session.get(Campaign, campaign_id)
+
+
+def page(*, db_session: Session, limit: int, offset: int) -> tuple[Sequence[Campaign], int]:
+    """Newest first; ``total`` counts every campaign."""
+    total = db_session.scalar(select(func.count()).select_from(Campaign))
+    rows = db_session.scalars(
+        select(Campaign).order_by(Campaign.created_at.desc(), Campaign.id).limit(limit).offset(offset)
+    ).all()
+    return rows, int(total or 0)
+
+
+def cancel(*, db_session: Session, campaign_id: str) -> bool:
+    """Mark an active campaign cancelled; its queued shards see it and exit."""
+    result = db_session.execute(
+        update(Campaign)
+        .where(Campaign.id == campaign_id, Campaign.status.in_(ACTIVE))
+        .values(status=Status.cancelled.value, finished_at=utcnow())
+    )
+    return result.rowcount == 1
+
+
+def advance(*, db_session: Session, campaign_id: str, frm: Phase, to: Phase) -> bool:
+    """Move a running campaign from one phase to the next; True for exactly one caller."""
+    result = db_session.execute(
+        update(Campaign)
+        .where(Campaign.id == campaign_id, Campaign.phase == frm.value, Campaign.status == Status.running.value)
+        .values(phase=to.value)
+    )
+    db_session.commit()
+    return result.rowcount == 1
+
+
+def fail(*, db_session: Session, campaign_ids: Sequence[str], message: str) -> None:
+    db_session.execute(
+        update(Campaign)
+        .where(Campaign.id.in_(list(campaign_ids)), Campaign.status.in_(ACTIVE))
+        .values(status=Status.failed.value, error=message, finished_at=utcnow())
+    )
+
+
+def shard_counts(*, db_session: Session, scope_filter) -> tuple[int, int]:
+    """(done, total) shards matching ``scope_filter`` (a SQL condition)."""
+    done = func.sum(case((Shard.status == ShardStatus.done.value, 1), else_=0))
+    row = db_session.execute(select(func.count(), done).where(scope_filter)).one()
+    return int(row[1] or 0), int(row[0] or 0)
+
+
+def progress(*, db_session: Session, campaign: Campaign) -> dict:
+    if campaign.phase1_key:
+        p1_done, p1_total = shard_counts(db_session=db_session, scope_filter=Shard.scope == phase1_scope(campaign.phase1_key))
+    else:
+        p1_done = p1_total = 0
+    p2_done, p2_total = shard_counts(
+        db_session=db_session, scope_filter=(Shard.campaign_id == campaign.id) & (Shard.kind == "phase2")
+    )
+    phase = Phase(campaign.phase)
+    fraction = sum(_WEIGHTS.get(p, 0.0) for p in _ORDER[: _ORDER.index(phase)])
+    if phase is Phase.phase1 and p1_total:
+        fraction += _WEIGHTS[Phase.phase1] * p1_done / p1_total
+    elif phase is Phase.phase2 and p2_total:
+        fraction += _WEIGHTS[Phase.phase2] * p2_done / p2_total
+    return {
+        "phase1": {"done": p1_done, "total": p1_total, "reused": campaign.phase1_reused},
+        "phase2": {"done": p2_done, "total": p2_total},
+        "fraction": round(min(1.0, fraction), 4),
+    }
+
+
+def file_names(*, db_session: Session, campaign_id: str) -> list[str]:
+    return list(
+        db_session.scalars(
+            select(CampaignFile.name).where(CampaignFile.campaign_id == campaign_id).order_by(CampaignFile.name)
+        )
+    )
+
+
+def get_file(*, db_session: Session, campaign_id: str, name: str) -> CampaignFile | None:
+    return db_session.get(CampaignFile, (campaign_id, name))
+
+
+def media_type(name: str) -> str:
+    suffix = name[name.rfind(".") :] if "." in name else ""
+    return MEDIA_TYPES.get(suffix, "application/octet-stream")

@@ -1,0 +1,137 @@
+"""CefClient: the campaign service over HTTP."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+FINAL = ("succeeded", "failed", "cancelled")
+
+
+class CefError(Exception):
+    """The service refused a request; ``detail`` is its list of {field, message, allowed}."""
+
+    def __init__(self, status: int, detail: list[dict]):
+        self.status, self.detail = status, detail
+        words = "; ".join(
+            f"{d.get('field')}: {d.get('message')}" + (f" (allowed: {d['allowed']})" if d.get("allowed") else "")
+            for d in detail
+        )
+        super().__init__(f"HTTP {status}: {words}")
+
+
+class CefClient:
+    """``url`` defaults to $CEF_URL or http://127.0.0.1:8000, ``key`` to $CEF_API_KEY."""
+
+    def __init__(self, url: str | None = None, key: str | None = None, timeout: float = 60.0):
+        self.url = (url or os.environ.get("CEF_URL") or "http://127.0.0.1:8000").rstrip("/")
+        key = key or os.environ.get("CEF_API_KEY")
+        headers = {"Authorization": f"Bearer {key}"} if key else {}
+        self._http = httpx.Client(base_url=f"{self.url}/v1", headers=headers, timeout=timeout)
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> "CefClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _request(self, method: str, path: str, **kwargs) -> httpx.Response:
+        response = self._http.request(method, path, **kwargs)
+        if response.status_code >= 400:
+            try:
+                detail = response.json()["detail"]
+            except (ValueError, KeyError, TypeError):
+                detail = [{"field": "response", "message": response.text[:200]}]
+            raise CefError(response.status_code, detail)
+        return response
+
+    def health(self) -> dict:
+        return self._request("GET", "/healthz").json()
+
+    def catalog(self) -> dict:
+        return self._request("GET", "/catalog").json()
+
+    def submit(self, spec: dict[str, Any]) -> dict:
+        return self._request("POST", "/campaigns", json=spec).json()
+
+    def list(self, limit: int = 50, offset: int = 0) -> dict:
+        return self._request("GET", "/campaigns", params={"limit": limit, "offset": offset}).json()
+
+    def status(self, campaign_id: str) -> dict:
+        return self._request("GET", f"/campaigns/{campaign_id}").json()
+
+    def cancel(self, campaign_id: str) -> dict:
+        return self._request("POST", f"/campaigns/{campaign_id}/cancel").json()
+
+    def wait(self, campaign_id: str, *, interval: float = 0.5, timeout: float | None = None,
+             on_status: Callable[[dict], None] | None = None) -> dict:
+        """Poll until the campaign succeeded, failed or was cancelled; return its last status."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            status = self.status(campaign_id)
+            if on_status:
+                on_status(status)
+            if status["status"] in FINAL:
+                return status
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError(f"campaign {campaign_id} still {status['status']} after {timeout} s")
+            time.sleep(interval)
+
+    def watch(self, campaign_id: str, *, interval: float = 0.5, timeout: float | None = None) -> dict:
+        """``wait`` with a tqdm progress bar (0..100 % of the whole campaign, phase in the label)."""
+        from tqdm import tqdm
+
+        with tqdm(total=100, unit="%", bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f}% [{elapsed}]") as bar:
+
+            def show(status: dict) -> None:
+                p = status["progress"]
+                shards = p["phase2"] if status["phase"] in ("phase2", "report", "done") else p["phase1"]
+                bar.set_description(f"{status['status']} {status['phase']} {shards['done']}/{shards['total']}")
+                bar.n = round(100 * p["fraction"], 1)
+                bar.refresh()
+
+            return self.wait(campaign_id, interval=interval, timeout=timeout, on_status=show)
+
+    def report(self, campaign_id: str, part: str = "report.json") -> Any:
+        """report.json (default), a slice (``cef-groups``, ``sdc``, ``fit``, ``sil``,
+        ``mitigation``) or ``report.html`` (as text)."""
+        if part == "report.json":
+            return self._request("GET", f"/campaigns/{campaign_id}/files/report.json").json()
+        response = self._request("GET", f"/campaigns/{campaign_id}/{part}")
+        return response.text if part == "report.html" else response.json()
+
+    def placement(self, campaign_id: str, budget: float, heuristic: str = "cef", *,
+                  density: str | None = None, csv: bool = False) -> Any:
+        params = {"budget": budget, "heuristic": heuristic, "format": "csv" if csv else "json"}
+        if density:
+            params["density"] = density
+        response = self._request("GET", f"/campaigns/{campaign_id}/placement", params=params)
+        return response.text if csv else response.json()
+
+    def files(self, campaign_id: str) -> list[str]:
+        return self._request("GET", f"/campaigns/{campaign_id}/files").json()["files"]
+
+    def download(self, campaign_id: str, name: str, out_dir: str | Path = ".") -> Path:
+        """Stream one bundle file into ``out_dir``; returns its path."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        target = out / Path(name).name
+        with self._http.stream("GET", f"/campaigns/{campaign_id}/files/{name}") as response:
+            if response.status_code >= 400:
+                response.read()
+                raise CefError(response.status_code, response.json().get("detail", []))
+            with open(target, "wb") as fh:
+                for chunk in response.iter_bytes():
+                    fh.write(chunk)
+        return target
+
+    def download_all(self, campaign_id: str, out_dir: str | Path = ".") -> list[Path]:
+        return [self.download(campaign_id, name, out_dir) for name in self.files(campaign_id)]

@@ -1,0 +1,55 @@
+"""Service settings: one pydantic-settings class, read from ``CEF_*`` environment variables.
+
+With nothing set, everything lives under ``./.cef``: SQLite for the database and a
+SQLite-backed kombu transport for the broker, so the embedded service needs no Redis.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="CEF_", extra="ignore")
+
+    data_dir: Path = Field(Path(".cef"), description="where the embedded SQLite files live")
+    database_url: str = Field("", description="SQLAlchemy URL; default sqlite:///<data_dir>/cef.sqlite")
+    broker_url: str = Field("", description="Celery broker; default sqla+sqlite:///<data_dir>/broker.sqlite")
+    queue: str = Field("cef", description="Celery queue name (lets several deployments share one Redis)")
+    # A shard is a contiguous motion range; enough shards to keep every worker busy,
+    # few enough that per-task overhead (loading blobs) stays small.
+    shard_motions: int = Field(4096, ge=1, description="target motions per shard")
+    max_shards: int = Field(64, ge=1, description="upper bound on shards per phase and density")
+    worker_concurrency: int = Field(1, ge=1, description="processes per cef-worker (scale out with more workers)")
+    # Redis redelivers an unacknowledged message after this many seconds when the
+    # whole worker host disappears (a crashed pool child is requeued at once).
+    visibility_timeout: int = Field(3600, ge=1)
+    artifact_cache: int = Field(32, ge=0, description="decoded artifacts kept per worker process")
+
+    @model_validator(mode="after")
+    def _embedded_defaults(self) -> "Settings":
+        if not self.database_url:
+            self.database_url = f"sqlite:///{self.data_dir.resolve() / 'cef.sqlite'}"
+        if not self.broker_url:
+            self.broker_url = f"sqla+sqlite:///{self.data_dir.resolve() / 'broker.sqlite'}"
+        return self
+
+    @property
+    def embedded(self) -> bool:
+        """True when a SQLite file is involved, so the data dir must exist."""
+        return self.database_url.startswith("sqlite") or "sqlite" in self.broker_url.split(":", 1)[0]
+
+    def shard_count(self, n_motions: int) -> int:
+        return max(1, min(self.max_shards, -(-n_motions // self.shard_motions)))
+
+
+@lru_cache
+def get_settings() -> Settings:
+    settings = Settings()
+    if settings.embedded:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+    return settings

@@ -1,0 +1,65 @@
+"""``alembic upgrade head`` from code, safe when the API and several workers start at once."""
+
+from __future__ import annotations
+
+import fcntl
+from contextlib import contextmanager
+from pathlib import Path
+
+from alembic import command
+from alembic.config import Config
+from sqlalchemy import text
+
+from .config import get_settings
+from .database import engine_for
+
+# Source checkouts and the Docker image (WORKDIR holds the repo) both have these files
+# next to the package directory.
+ROOT = Path(__file__).resolve().parent.parent
+_MIGRATE_LOCK_ID = 0x0CEF_0001  # PostgreSQL advisory lock key
+
+
+def alembic_config(url: str) -> Config:
+    ini = ROOT / "alembic.ini"
+    if not ini.exists():
+        ini = Path.cwd() / "alembic.ini"
+    cfg = Config(str(ini))
+    cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return cfg
+
+
+@contextmanager
+def _exclusive(url: str, connection):
+    """Serialize concurrent upgrades: an advisory lock on PostgreSQL, a file lock on SQLite."""
+    if connection.dialect.name == "postgresql":
+        connection.execute(text("SELECT pg_advisory_lock(:k)"), {"k": _MIGRATE_LOCK_ID})
+        connection.commit()
+        try:
+            yield
+        finally:
+            connection.execute(text("SELECT pg_advisory_unlock(:k)"), {"k": _MIGRATE_LOCK_ID})
+            connection.commit()
+    elif connection.dialect.name == "sqlite" and connection.engine.url.database not in (None, "", ":memory:"):
+        with open(f"{connection.engine.url.database}.migrate-lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            yield
+    else:
+        yield
+
+
+def upgrade(url: str | None = None, revision: str = "head") -> None:
+    url = url or get_settings().database_url
+    cfg = alembic_config(url)
+    with engine_for(url).connect() as connection, _exclusive(url, connection):
+        cfg.attributes["connection"] = connection
+        command.upgrade(cfg, revision)
+        connection.commit()
+
+
+def downgrade(url: str | None = None, revision: str = "base") -> None:
+    url = url or get_settings().database_url
+    cfg = alembic_config(url)
+    with engine_for(url).connect() as connection, _exclusive(url, connection):
+        cfg.attributes["connection"] = connection
+        command.downgrade(cfg, revision)
+        connection.commit()

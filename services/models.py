@@ -1,0 +1,8 @@
+"""Every ORM model, imported in one place so Alembic and ``create_all`` see all tables."""
+
+from .artifacts.models import Artifact
+from .auth.models import ApiKey
+from .campaigns.models import Campaign, CampaignFile, Shard
+from .database import Base
+
+__all__ = ["ApiKey", "Artifact", "Base", "Campaign", "CampaignFile", "Shard"]

@@ -1,0 +1,1 @@
+"""``cef-worker``: Celery workers that run campaign steps (see ``pipeline``)."""

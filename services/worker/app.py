@@ -1,0 +1,43 @@
+"""The Celery app. Campaign state lives in the service tables, so there is no result
+backend: tasks return nothing and nobody waits on an AsyncResult."""
+
+from __future__ import annotations
+
+from celery import Celery
+
+from ..config import Settings, get_settings
+
+START = "cef.start"
+
+
+def create_celery(settings: Settings) -> Celery:
+    app = Celery("cef", broker=settings.broker_url, include=["services.worker.tasks"])
+    transport_options: dict = {}
+    if settings.broker_url.startswith("redis"):
+        transport_options["visibility_timeout"] = settings.visibility_timeout
+    elif settings.broker_url.startswith("sqla+sqlite"):
+        transport_options["connect_args"] = {"timeout": 60}  # passed to create_engine
+    app.conf.update(
+        # A message is acknowledged only after its step committed; a pool process that
+        # dies mid-shard gets its message requeued, and the step is idempotent.
+        task_acks_late=True,
+        task_reject_on_worker_lost=True,
+        worker_prefetch_multiplier=1,
+        task_ignore_result=True,
+        result_backend=None,
+        task_default_queue=settings.queue,
+        task_serializer="json",
+        accept_content=["json"],
+        broker_transport_options=transport_options,
+        broker_connection_retry_on_startup=True,
+        worker_hijack_root_logger=False,
+    )
+    return app
+
+
+celery_app = create_celery(get_settings())
+
+
+def enqueue_start(campaign_id: str) -> None:
+    """Send the first step by name, so the API process need not import cefsim."""
+    celery_app.signature(START, args=(campaign_id,)).apply_async()

@@ -1,0 +1,317 @@
+"""The campaign state machine, free of Celery: each step reads ids from the database,
+does its cefsim work, writes its result idempotently and returns the ids of the
+messages to send next. ``tasks.py`` sends them.
+
+Every step may run twice (a redelivered message after a worker died, or a duplicate):
+shard results are written with ``UPDATE ... WHERE status != 'done'``, phases move
+forward with conditional UPDATEs so exactly one caller wins, and artifacts are keyed
+by content so a second write is a no-op.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from sqlalchemy import select, update
+from sqlalchemy.exc import IntegrityError
+
+from cefsim import campaign as cc
+from cefsim.spec import CampaignSpec, parse_spec
+
+from ..artifacts import service as artifacts
+from ..artifacts.keys import counts_key, image_key, motion_set_key, phase1_key, plan_key
+from ..campaigns import service as campaigns
+from ..campaigns.models import ACTIVE, Campaign, CampaignFile, Phase, Shard, ShardStatus, Status
+from ..config import get_settings
+from ..database import session_scope, utcnow
+
+STORE = artifacts.DatabaseArtifactStore()
+
+
+@dataclass
+class Next:
+    """Messages a step asks to send."""
+
+    phase1_shards: list[int] = field(default_factory=list)
+    plan: list[str] = field(default_factory=list)
+    phase2_shards: list[int] = field(default_factory=list)
+    finalize: list[str] = field(default_factory=list)
+
+
+def _load(key: str, kind):
+    obj = artifacts.load(key, kind)
+    if obj is None:
+        raise RuntimeError(f"artifact {key} is missing")
+    return obj
+
+
+def _inputs(spec: CampaignSpec):
+    """Motion set and image of a spec (built by ``start``)."""
+    ms_key = motion_set_key(spec)
+    return _load(ms_key, cc.MotionSet), _load(image_key(spec.accelerator, ms_key), cc.Image)
+
+
+def _ensure_shards(scope: str, kind: str, campaign_id: str, n_motions: int, density: str | None = None) -> bool:
+    """Create the shard rows of one scope unless they exist; True if this call created them."""
+    ranges = cc.motion_shards(n_motions, get_settings().shard_count(n_motions))
+    try:
+        with session_scope() as db_session:
+            if db_session.scalar(select(Shard.id).where(Shard.scope == scope).limit(1)) is not None:
+                return False
+            db_session.add_all(
+                Shard(scope=scope, index=i, kind=kind, campaign_id=campaign_id, density=density, start=a, stop=b)
+                for i, (a, b) in enumerate(ranges)
+            )
+        return True
+    except IntegrityError:
+        return False  # a concurrent step created them
+
+
+def _pending(scope_filter) -> list[int]:
+    with session_scope() as db_session:
+        return list(
+            db_session.scalars(
+                select(Shard.id).where(scope_filter, Shard.status != ShardStatus.done.value).order_by(Shard.index)
+            )
+        )
+
+
+def start(campaign_id: str) -> Next:
+    """Motion set and image (reused by content key), then Phase 1 shards or a reused Phase 1."""
+    with session_scope() as db_session:
+        db_session.execute(
+            update(Campaign)
+            .where(Campaign.id == campaign_id, Campaign.status == Status.queued.value)
+            .values(status=Status.running.value, phase=Phase.prepare.value, started_at=utcnow())
+        )
+        campaign = campaigns.get(db_session=db_session, campaign_id=campaign_id)
+        if campaign is None or campaign.status != Status.running.value:
+            return Next()
+        spec = parse_spec(campaign.spec)
+    motion_set = cc.prepare_motion_set(spec, STORE)
+    ms_key = motion_set_key(spec)
+    image = STORE.get_or_create(image_key(spec.accelerator, ms_key), lambda: cc.prepare_image(spec, motion_set), cc.Image)
+    p1_key = phase1_key(spec.accelerator, ms_key)
+    with session_scope() as db_session:
+        db_session.execute(
+            update(Campaign)
+            .where(Campaign.id == campaign_id, Campaign.phase == Phase.prepare.value)
+            .values(motion_set_key=ms_key, phase1_key=p1_key, phase=Phase.phase1.value)
+        )
+    # Phase is committed before we look for the result: whoever merges Phase 1 later
+    # then sees this campaign waiting (see ``_phase1_landed``).
+    scope = campaigns.phase1_scope(p1_key)
+    created = _ensure_shards(scope, "phase1", campaign_id, motion_set.n_motions)
+    with session_scope() as db_session:
+        db_session.execute(update(Campaign).where(Campaign.id == campaign_id).values(phase1_reused=not created))
+        have_result = artifacts.exists(db_session=db_session, key=p1_key)
+    if have_result:
+        return _phase1_landed(p1_key)
+    return Next(phase1_shards=_pending(Shard.scope == scope))
+
+
+def _write_shard(shard_id: int, result: bytes) -> bool:
+    with session_scope() as db_session:
+        written = db_session.execute(
+            update(Shard)
+            .where(Shard.id == shard_id, Shard.status != ShardStatus.done.value)
+            .values(status=ShardStatus.done.value, result=result)
+        )
+        return written.rowcount == 1
+
+
+def _claim(shard_id: int) -> Shard | None:
+    """Mark a shard running (for progress and attempts); None if it is already done."""
+    with session_scope() as db_session:
+        shard = db_session.get(Shard, shard_id)
+        if shard is None or shard.status == ShardStatus.done.value:
+            return None
+        shard.status = ShardStatus.running.value
+        shard.attempts += 1
+        return shard
+
+
+def _campaigns_on(p1_key: str, phase: Phase | None = None) -> list[Campaign]:
+    with session_scope() as db_session:
+        query = select(Campaign).where(Campaign.phase1_key == p1_key, Campaign.status.in_(ACTIVE))
+        if phase is not None:
+            query = query.where(Campaign.phase == phase.value)
+        return list(db_session.scalars(query))
+
+
+def phase1_shard(shard_id: int) -> Next:
+    with session_scope() as db_session:
+        shard = db_session.get(Shard, shard_id)
+        if shard is None:
+            return Next()
+        creator = campaigns.get(db_session=db_session, campaign_id=shard.campaign_id)
+        p1_key = creator.phase1_key
+        spec = parse_spec(creator.spec)
+    if not _campaigns_on(p1_key):
+        return Next()  # every campaign waiting for this Phase 1 was cancelled or failed
+    claimed = _claim(shard_id)
+    if claimed is None:
+        return _redelivered_phase1(p1_key)
+    motion_set, image = _inputs(spec)
+    part = cc.phase1_shard(image, motion_set, claimed.start, claimed.stop)
+    if not _write_shard(shard_id, part.to_bytes()):
+        return _redelivered_phase1(p1_key)
+    if _pending(Shard.scope == campaigns.phase1_scope(p1_key)):
+        return Next()
+    return _phase1_landed(p1_key)
+
+
+def _phase1_landed(p1_key: str) -> Next:
+    """All Phase 1 shards are done: store the merged result once, move waiting campaigns on."""
+    with session_scope() as db_session:
+        have_result = artifacts.exists(db_session=db_session, key=p1_key)
+        blobs = [] if have_result else list(
+            db_session.scalars(select(Shard.result).where(Shard.scope == campaigns.phase1_scope(p1_key)).order_by(Shard.index))
+        )
+    if not have_result:
+        artifacts.save(p1_key, cc.merge_phase1([cc.Phase1Result.from_bytes(b) for b in blobs]))
+    won = []
+    for campaign in _campaigns_on(p1_key, Phase.phase1):
+        with session_scope() as db_session:
+            if campaigns.advance(db_session=db_session, campaign_id=campaign.id, frm=Phase.phase1, to=Phase.phase2):
+                won.append(campaign.id)
+    return Next(plan=won)
+
+
+def _redelivered_phase1(p1_key: str) -> Next:
+    """A duplicate delivery of a finished shard: the first delivery may have died between
+    moving campaigns to Phase 2 and sending their plan messages, so send them again."""
+    if _pending(Shard.scope == campaigns.phase1_scope(p1_key)):
+        return Next()
+    nxt = _phase1_landed(p1_key)
+    for campaign in _campaigns_on(p1_key, Phase.phase2):
+        if not _has_phase2_shards(campaign.id) and campaign.id not in nxt.plan:
+            nxt.plan.append(campaign.id)
+    return nxt
+
+
+def _phase2_of(campaign_id: str):
+    return (Shard.campaign_id == campaign_id) & (Shard.kind == "phase2")
+
+
+def _has_phase2_shards(campaign_id: str) -> bool:
+    with session_scope() as db_session:
+        return db_session.scalar(select(Shard.id).where(_phase2_of(campaign_id)).limit(1)) is not None
+
+
+def _running(campaign_id: str, phase: Phase) -> CampaignSpec | None:
+    with session_scope() as db_session:
+        campaign = campaigns.get(db_session=db_session, campaign_id=campaign_id)
+        if campaign is None or campaign.status != Status.running.value or campaign.phase != phase.value:
+            return None
+        return parse_spec(campaign.spec)
+
+
+def plan(campaign_id: str) -> Next:
+    """Environments and a Phase 2 plan per density, then the Phase 2 shards."""
+    spec = _running(campaign_id, Phase.phase2)
+    if spec is None:
+        return Next()
+    motion_set, image = _inputs(spec)
+    phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
+    for density in spec.density_labels():
+        envs = cc.prepare_environments(spec, density, STORE)
+        STORE.get_or_create(
+            plan_key(spec, density), lambda: cc.plan_density(spec, density, phase1, image, envs), cc.Phase2Plan
+        )
+        _ensure_shards(campaigns.phase2_scope(campaign_id, density), "phase2", campaign_id, motion_set.n_motions, density)
+    return Next(phase2_shards=_pending(_phase2_of(campaign_id)))
+
+
+def phase2_shard(shard_id: int) -> Next:
+    with session_scope() as db_session:
+        shard = db_session.get(Shard, shard_id)
+        if shard is None:
+            return Next()
+        campaign_id, density = shard.campaign_id, shard.density
+    spec = _running(campaign_id, Phase.phase2)
+    if spec is None:
+        return _redelivered_phase2(campaign_id)
+    claimed = _claim(shard_id)
+    if claimed is None:
+        return _redelivered_phase2(campaign_id)
+    motion_set, image = _inputs(spec)
+    envs = cc.prepare_environments(spec, density, STORE)
+    density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
+    part = cc.phase2_shard(density_plan, image, motion_set, envs, claimed.start, claimed.stop)
+    if not _write_shard(shard_id, part.to_bytes()):
+        return _redelivered_phase2(campaign_id)
+    return _phase2_landed(campaign_id)
+
+
+def _phase2_landed(campaign_id: str) -> Next:
+    if _pending(_phase2_of(campaign_id)):
+        return Next()
+    with session_scope() as db_session:
+        won = campaigns.advance(db_session=db_session, campaign_id=campaign_id, frm=Phase.phase2, to=Phase.report)
+    return Next(finalize=[campaign_id] if won else [])
+
+
+def _redelivered_phase2(campaign_id: str) -> Next:
+    """As ``_redelivered_phase1``: resend finalize if the first delivery died after advancing."""
+    nxt = _phase2_landed(campaign_id)
+    if not nxt.finalize and _running(campaign_id, Phase.report) is not None:
+        nxt.finalize.append(campaign_id)
+    return nxt
+
+
+def finalize(campaign_id: str) -> Next:
+    """Merge Phase 2, build report.json and the bundle, store them and finish, once."""
+    spec = _running(campaign_id, Phase.report)
+    if spec is None:
+        return Next()
+    motion_set, image = _inputs(spec)
+    phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
+    environments, plans, counts = {}, {}, {}
+    for density in spec.density_labels():
+        environments[density] = cc.prepare_environments(spec, density, STORE)
+        plans[density] = _load(plan_key(spec, density), cc.Phase2Plan)
+        with session_scope() as db_session:
+            blobs = db_session.scalars(
+                select(Shard.result)
+                .where(Shard.scope == campaigns.phase2_scope(campaign_id, density))
+                .order_by(Shard.index)
+            ).all()
+        counts[density] = cc.merge_phase2([cc.Phase2Counts.from_bytes(b) for b in blobs])
+        artifacts.save(counts_key(spec, density), counts[density])
+    results = cc.CampaignResults(spec, motion_set, image, phase1, environments, plans, counts)
+    report = cc.finish_report(results)
+    files = cc.bundle_files(results, report)
+    with session_scope() as db_session:
+        # Row lock (a no-op on SQLite, whose writers are serialized anyway): a second
+        # finalize waits here, then sees the campaign finished and writes nothing.
+        campaign = db_session.scalars(select(Campaign).where(Campaign.id == campaign_id).with_for_update()).one()
+        if campaign.status != Status.running.value or campaign.phase != Phase.report.value:
+            return Next()
+        db_session.add_all(
+            CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=len(data), data=data)
+            for name, data in files.items()
+        )
+        campaign.status, campaign.phase, campaign.finished_at = Status.succeeded.value, Phase.done.value, utcnow()
+    return Next()
+
+
+def fail_campaign(campaign_id: str, message: str) -> None:
+    with session_scope() as db_session:
+        campaigns.fail(db_session=db_session, campaign_ids=[campaign_id], message=message)
+
+
+def fail_shard(shard_id: int, message: str) -> None:
+    """A shard raised: mark it failed and fail the campaigns that depend on it. A later
+    campaign with the same Phase 1 key re-sends failed Phase 1 shards."""
+    with session_scope() as db_session:
+        shard = db_session.get(Shard, shard_id)
+        if shard is None:
+            return
+        shard.status = ShardStatus.failed.value
+        if shard.kind == "phase1":
+            p1_key = db_session.get(Campaign, shard.campaign_id).phase1_key
+            ids = [c.id for c in db_session.scalars(select(Campaign).where(Campaign.phase1_key == p1_key))]
+        else:
+            ids = [shard.campaign_id]
+        campaigns.fail(db_session=db_session, campaign_ids=ids, message=message)

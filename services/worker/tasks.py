@@ -1,0 +1,82 @@
+"""Celery tasks: thin wrappers that run one pipeline step and send the messages it asks for.
+
+Tasks receive ids only; everything else is in the database.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+from kombu.exceptions import OperationalError as BrokerError
+from sqlalchemy.exc import OperationalError as DatabaseError
+
+from cefsim.errors import CefsimError
+
+from . import pipeline
+from .app import START, celery_app
+
+log = logging.getLogger(__name__)
+
+# Worth retrying: the database or broker was briefly unreachable or locked.
+TRANSIENT = (DatabaseError, BrokerError)
+MAX_RETRIES = 5
+
+
+def user_message(exc: BaseException) -> str:
+    """What a client sees for a failed campaign: the message, never a traceback."""
+    if isinstance(exc, CefsimError):
+        return str(exc)
+    return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+
+
+def _run(task, step: Callable[[object], pipeline.Next], arg, on_error: Callable[[object, str], None]) -> None:
+    try:
+        nxt = step(arg)
+    except TRANSIENT as exc:
+        if task.request.retries < MAX_RETRIES:
+            raise task.retry(exc=exc, countdown=min(30, 2**task.request.retries))
+        log.exception("%s(%s) gave up after %d retries", task.name, arg, MAX_RETRIES)
+        on_error(arg, user_message(exc))
+        return
+    except Exception as exc:
+        log.exception("%s(%s) failed", task.name, arg)
+        on_error(arg, user_message(exc))
+        return
+    _send(nxt)
+
+
+def _send(nxt: pipeline.Next) -> None:
+    for shard_id in nxt.phase1_shards:
+        phase1_shard.delay(shard_id)
+    for campaign_id in nxt.plan:
+        plan.delay(campaign_id)
+    for shard_id in nxt.phase2_shards:
+        phase2_shard.delay(shard_id)
+    for campaign_id in nxt.finalize:
+        finalize.delay(campaign_id)
+
+
+@celery_app.task(name=START, bind=True)
+def start(self, campaign_id: str) -> None:
+    _run(self, pipeline.start, campaign_id, pipeline.fail_campaign)
+
+
+@celery_app.task(name="cef.phase1_shard", bind=True)
+def phase1_shard(self, shard_id: int) -> None:
+    _run(self, pipeline.phase1_shard, shard_id, pipeline.fail_shard)
+
+
+@celery_app.task(name="cef.plan", bind=True)
+def plan(self, campaign_id: str) -> None:
+    _run(self, pipeline.plan, campaign_id, pipeline.fail_campaign)
+
+
+@celery_app.task(name="cef.phase2_shard", bind=True)
+def phase2_shard(self, shard_id: int) -> None:
+    _run(self, pipeline.phase2_shard, shard_id, pipeline.fail_shard)
+
+
+@celery_app.task(name="cef.finalize", bind=True)
+def finalize(self, campaign_id: str) -> None:
+    _run(self, pipeline.finalize, campaign_id, pipeline.fail_campaign)

@@ -1,0 +1,103 @@
+"""Fixtures for the service tests.
+
+Unit tests run the FastAPI app in process with eager Celery on a temporary SQLite
+database. Integration tests start real ``cef-api`` and ``cef-worker`` processes on
+Redis and a fresh PostgreSQL database, or on the embedded default (SQLite, no Redis).
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from collections.abc import Iterator
+
+import psycopg
+import pytest
+
+# Tiny campaign: a few seconds end to end, still several shards per phase.
+TINY_SPEC = {
+    "robot": "jaco2",
+    "accelerator": "A2",
+    "motion_set": {"poses": 64, "motions": 96, "grid": 16, "seed": 1},
+    "environments": {"densities": ["D1", "D2"], "count": 20, "seed": 2},
+    "mode": "cef-aware",
+}
+SHARD_MOTIONS = "32"  # 96 motions → 3 shards per phase and density
+
+PG_ADMIN = os.environ.get("CEF_TEST_PG_ADMIN", "postgresql://postgres@127.0.0.1:5432/postgres")
+REDIS = os.environ.get("CEF_TEST_REDIS", "redis://127.0.0.1:6379/13")
+
+
+@pytest.fixture(scope="session")
+def unit_env(tmp_path_factory) -> Iterator[dict]:
+    """Settings for in-process tests: a temporary data dir, eager Celery."""
+    data = tmp_path_factory.mktemp("cef-unit")
+    mp = pytest.MonkeyPatch()
+    for name in ("CEF_DATABASE_URL", "CEF_BROKER_URL"):
+        mp.delenv(name, raising=False)
+    mp.setenv("CEF_DATA_DIR", str(data))
+    mp.setenv("CEF_SHARD_MOTIONS", SHARD_MOTIONS)
+    from services.config import get_settings
+
+    get_settings.cache_clear()
+    from services import migrate
+    from services.worker import tasks  # registers the tasks so apply_async runs them eagerly
+    from services.worker.app import celery_app
+
+    migrate.upgrade()
+    celery_app.conf.task_always_eager = True
+    yield {"data_dir": data, "tasks": tasks}
+    celery_app.conf.task_always_eager = False
+    mp.undo()
+    get_settings.cache_clear()
+
+
+@pytest.fixture(scope="session")
+def client(unit_env):
+    from fastapi.testclient import TestClient
+
+    from services.api.main import app
+
+    with TestClient(app, raise_server_exceptions=False) as test_client:
+        yield test_client
+
+
+@pytest.fixture(scope="session")
+def finished(client) -> dict:
+    """One tiny campaign run to completion (eagerly, inside the POST)."""
+    response = client.post("/v1/campaigns", json=TINY_SPEC)
+    assert response.status_code == 202, response.text
+    status = client.get(response.headers["Location"]).json()
+    assert status["status"] == "succeeded", status
+    return status
+
+
+@pytest.fixture(scope="session")
+def in_process_report() -> bytes:
+    """report.json of TINY_SPEC computed in process, the reference for the service."""
+    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.spec import parse_spec
+
+    report, _ = run_campaign(parse_spec(TINY_SPEC))
+    return report_json_bytes(report)
+
+
+@pytest.fixture(scope="session")
+def pg_url() -> Iterator[str]:
+    """A fresh PostgreSQL database for this test session, dropped afterwards."""
+    name = f"cef_test_{secrets.token_hex(4)}"
+    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    base = PG_ADMIN.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://", 1)
+    yield f"{base}/{name}"
+    from services.database import engine_for
+
+    engine_for(f"{base}/{name}").dispose()
+    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+        conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@pytest.fixture
+def queue_name() -> str:
+    """A queue of our own on the shared Redis, so nothing else consumes our messages."""
+    return f"cef-test-{secrets.token_hex(4)}"
