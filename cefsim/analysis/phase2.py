@@ -25,7 +25,7 @@ from ..errors import require
 from .fit import fit_summary
 from .kernels import count_sdc_all_envs, pair_sdc
 from .sampling import group_sample_sizes, leveugle_n, sample_excluding, sample_without_replacement, stream_rng
-from .stats import INTERVAL_METHOD, effective_size, mover_interval, wilson_interval
+from .stats import INTERVAL_METHOD, clopper_pearson, effective_size, mover_interval, wilson_interval
 
 MODES = ("cef-aware", "uniform", "exhaustive")
 # Candidate bits per kernel call; bounds the memory of fault effects and indices.
@@ -316,7 +316,7 @@ class GroupEstimates:
 
 
 def group_estimates(plan: Phase2Plan, phase1, counts: Phase2Counts) -> GroupEstimates:
-    """Per-group SDC-C probability with Wilson / Clopper–Pearson intervals (see ``stats``)."""
+    """Per-group SDC-C probability and interval (rules in :mod:`cefsim.analysis.stats`)."""
     g = np.searchsorted(plan.group_cef, site_cef(phase1, counts.site))
     H = plan.group_cef.size
     sampled = np.bincount(g, weights=counts.n_eval if plan.mode == "uniform" else None, minlength=H).astype(np.int64)
@@ -328,9 +328,11 @@ def group_estimates(plan: Phase2Plan, phase1, counts: Phase2Counts) -> GroupEsti
         return GroupEstimates(plan.group_cef, plan.group_bits, plan.group_bits.copy(), sdc, p, p.copy(), p.copy())
     with np.errstate(invalid="ignore", divide="ignore"):
         p = np.where(runs > 0, sdc / np.maximum(runs, 1), np.nan)
-    population = plan.group_bits * (E if plan.mode == "uniform" else 1)
-    n_eff = effective_size(np.maximum(sampled, 1), population)
-    low, high = wilson_interval(np.nan_to_num(p), n_eff, plan.confidence)
+    if plan.mode == "uniform":
+        low, high = clopper_pearson(sdc, np.maximum(sampled, 1), plan.confidence)
+    else:
+        n_eff = effective_size(np.maximum(sampled, 1), plan.group_bits)
+        low, high = wilson_interval(np.nan_to_num(p), n_eff, plan.confidence)
     low = np.where(sampled > 0, low, np.nan)
     high = np.where(sampled > 0, high, np.nan)
     return GroupEstimates(plan.group_cef, plan.group_bits, sampled, sdc, p, low, high)
@@ -339,14 +341,13 @@ def group_estimates(plan: Phase2Plan, phase1, counts: Phase2Counts) -> GroupEsti
 def overall_estimate(plan: Phase2Plan, groups: GroupEstimates, counts: Phase2Counts) -> dict:
     """``{estimate, ci_low, ci_high}`` of ``P(SDC-C_CDM)`` (Eq. 1).
 
-    cef-aware: MOVER over the group intervals with weights ``N_h/N``; uniform: Wilson of
-    all pairs (population ``fault_sites · E``); exhaustive: exact.
+    cef-aware: MOVER over the group intervals with weights ``N_h/N``; uniform:
+    Clopper–Pearson of all pairs; exhaustive: exact.
     """
     if plan.mode == "uniform":
-        n = int(counts.n_eval.sum())
-        p = float(counts.sdc.sum()) / max(n, 1)
-        lo, hi = wilson_interval(np.array([p]), effective_size(np.array([max(n, 1)]), np.array([plan.fault_sites * plan.n_environments])), plan.confidence)
-        return {"estimate": p, "ci_low": float(lo[0]), "ci_high": float(hi[0])}
+        n, k = max(int(counts.n_eval.sum()), 1), int(counts.sdc.sum())
+        lo, hi = clopper_pearson(np.array([k]), np.array([n]), plan.confidence)
+        return {"estimate": k / n, "ci_low": float(lo[0]), "ci_high": float(hi[0])}
     w = groups.bits / float(plan.fault_sites)
     est, lo, hi = mover_interval(w, groups.p_sdc, groups.ci_low, groups.ci_high)
     if plan.mode == "exhaustive":

@@ -15,18 +15,23 @@ Conventions (documented in ``docs`` of the report as ``interval_method``):
   ``L = P − sqrt(Σ W_h² (p̂_h − l_h)²)``, ``U = P + sqrt(Σ W_h² (u_h − p̂_h)²)``. It keeps
   the asymmetry of the Wilson/Clopper–Pearson ends and gives zero-failure groups their
   upper bound, which a plain stratified normal interval would drop.
+* **Uniform mode** samples genuine Bernoulli (bit, environment) pairs, so its overall and
+  per-group intervals are exact Clopper–Pearson intervals on the pair counts (Wilson
+  under-covers at the handful of SDC-C a uniform sample of a rare event sees).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
 
 from .sampling import normal_quantile
 
 INTERVAL_METHOD = (
     "per group: Wilson score interval, bit as sampling unit, finite-population "
     "effective size n(N-1)/(N-n), exact one-sided Clopper-Pearson upper bound when no "
-    "SDC-C was seen; overall: MOVER combination of the group intervals with weights N_h/N"
+    "SDC-C was seen; overall: MOVER combination of the group intervals with weights N_h/N; "
+    "uniform mode: exact Clopper-Pearson on the (bit, environment) pair counts"
 )
 
 
@@ -93,3 +98,15 @@ def mover_interval(
     lo = est - float(np.sqrt(np.sum((w * (p - low)) ** 2)))
     hi = est + float(np.sqrt(np.sum((w * (high - p)) ** 2)))
     return est, max(0.0, lo), min(1.0, hi)
+
+
+def clopper_pearson(k: np.ndarray, n: np.ndarray, confidence: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact two-sided Clopper–Pearson interval for ``k`` successes in ``n`` Bernoulli trials;
+    ``k = 0`` gets the one-sided upper bound ``1 − α^(1/n)`` (vectorized, ``n > 0``)."""
+    k = np.asarray(k, dtype=np.float64)
+    n = np.asarray(n, dtype=np.float64)
+    alpha = 1.0 - confidence
+    with np.errstate(invalid="ignore"):
+        low = np.where(k > 0, stats.beta.ppf(alpha / 2, k, n - k + 1), 0.0)
+        high = np.where(k < n, stats.beta.ppf(1 - alpha / 2, k + 1, n - k), 1.0)
+    return np.nan_to_num(low), np.where(k > 0, np.nan_to_num(high, nan=1.0), 1.0 - alpha ** (1.0 / n))

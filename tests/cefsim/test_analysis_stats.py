@@ -95,3 +95,15 @@ def test_fit_and_sil_hand_computed():
     s = fit_summary(10 * 2**20, {"estimate": 0.001, "ci_low": 0.0005, "ci_high": 0.002}, 20.49, 3600)
     assert s["fit"]["ci_high"] == pytest.approx(1475.28)
     assert s["sil"] == 1 and s["sil_estimate"] == 2
+
+
+@pytest.mark.parametrize("k, n", [(0, 50), (2, 1067), (40, 100)])
+def test_clopper_pearson_matches_scipy(k, n):
+    from cefsim.analysis.stats import clopper_pearson
+
+    lo, hi = clopper_pearson(np.array([k]), np.array([n]), 0.95)
+    if k == 0:
+        assert lo[0] == 0.0 and hi[0] == pytest.approx(1 - 0.05 ** (1 / n))
+    else:
+        ref = stats.binomtest(k, n).proportion_ci(0.95, method="exact")
+        assert lo[0] == pytest.approx(ref.low) and hi[0] == pytest.approx(ref.high)
