@@ -1,0 +1,369 @@
+"""A3 and A3_scaled — octree in SRAM (SPEC §4, paper §3.1, Lian et al. 2018).
+
+Each motion owns ``2^a`` entries of ``16 + a`` bits (``a = 8``): octant ``o`` of the
+node has its partial flag at bit ``2o`` and its full flag at bit ``2o+1``;
+``[16, 16+a)`` is ``next_addr``. Octant ``o`` of a cube at ``(X, Y, Z)`` with half size
+``h`` sits at ``(X + (o&1)h, Y + ((o>>1)&1)h, Z + ((o>>2)&1)h)``, which is Morton
+order: a node's cube is one contiguous range of Morton codes.
+
+The collision circuit traverses the tree from the root for each obstacle voxel, reading
+one entry per level, until it meets a full octant (collision), an empty one (none) or
+a one-voxel partial octant (collision). The child of a partial octant is at
+``(next_addr + r) mod 2^a``, ``r`` the number of earlier partial-not-full octants of
+the node. Every step halves the cube, so even faulty pointers end after ``k`` reads.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ..errors import ParameterError
+from ..grid import check_grid
+from .base import Accelerator, MotionSlice, contains, neighbour, output_arrays, sites_by_motion
+
+ADDRESS_BITS = 8
+A3_CDCS = 128  # collision-detection circuits of A3, SPEC §4
+
+
+class Octree(Accelerator):
+    name = "A3"
+    reuse_n = 1
+    storage_share = (0.4, 0.3)
+    address_bits = ADDRESS_BITS
+
+    @property
+    def entries(self) -> int:
+        """``2^a`` entries per motion."""
+        return 1 << self.address_bits
+
+    def word_bits(self, grid: int) -> int:
+        return 16 + self.address_bits
+
+    def fields(self, grid: int) -> list[tuple[str, int, int]]:
+        return [("status", 0, 16), ("next_addr", 16, 16 + self.address_bits)]
+
+    def bits_cdm(self, image) -> int:
+        return A3_CDCS * self.entries * self.word_bits(image.grid)
+
+    def encode_motions(self, voxels, indptr, grid, first_motion=0):
+        k = check_grid(grid)
+        indptr = np.asarray(indptr, dtype=np.int64)
+        words, nodes = _encode(np.asarray(voxels, dtype=np.int32), indptr, k, self.entries)
+        over = np.flatnonzero(nodes > self.entries)
+        if over.size:
+            m, n = int(over[0]), int(nodes[over[0]])
+            raise ParameterError(
+                "motion_set",
+                f"motion {first_motion + m} needs {n} octree nodes, more than the {self.entries} entries of "
+                f"{self.name}; storing it needs an address width of {int(n - 1).bit_length()} bits",
+                f"at most {self.entries} octree nodes per motion (address width {self.address_bits} bits)",
+            )
+        return words.ravel(), np.arange(indptr.size, dtype=np.int64) * self.entries
+
+    def decode(self, words, grid):
+        words = [int(w) for w in words]
+        mask = self.entries - 1
+        space = np.zeros((grid, grid, grid), dtype=bool)  # indexed [z, y, x]
+        stack = [(0, 0, 0, 0, grid)]
+        while stack:
+            address, x, y, z, size = stack.pop()
+            w, h, r = words[address], size // 2, 0
+            for o in range(8):
+                ox, oy, oz = x + (o & 1) * h, y + (o >> 1 & 1) * h, z + (o >> 2 & 1) * h
+                status = w >> 2 * o & 3
+                if status & 2 or (status == 1 and h == 1):
+                    space[oz : oz + h, oy : oy + h, ox : ox + h] = True
+                elif status == 1:
+                    stack.append(((w >> 16) + r & mask, ox, oy, oz, h))
+                r += status == 1
+        return np.flatnonzero(space.ravel()).astype(np.int32)
+
+    def collision_vector(self, words, grid, obstacles, reads=None):
+        words = np.asarray(words, dtype=np.int64)  # entries are 16 + a < 63 bits
+        v = np.asarray(obstacles, dtype=np.int64)
+        point = np.stack([v % grid, v // grid % grid, v // (grid * grid)])
+        hit = np.zeros(v.size, dtype=bool)
+        todo = np.arange(v.size)  # obstacle voxels still descending
+        address = np.zeros(v.size, dtype=np.int64)
+        origin = np.zeros((3, v.size), dtype=np.int64)
+        h = grid // 2
+        while todo.size:
+            if reads is not None:
+                np.add.at(reads, address, 1)
+            w = words[address]
+            upper = point[:, todo] - origin >= h
+            o = upper[0] | upper[1].astype(np.int64) << 1 | upper[2].astype(np.int64) << 2
+            status = w >> 2 * o & 3
+            partial = status == 1
+            hit[todo[(status & 2) > 0]] = True
+            if h == 1:
+                hit[todo[partial]] = True
+                break
+            r = sum((j < o) & ((w >> 2 * j & 3) == 1) for j in range(7))
+            todo, origin = todo[partial], (origin + upper * h)[:, partial]
+            address = (w >> 16) + r & self.entries - 1
+            address = address[partial]
+            h //= 2
+        return hit
+
+    def fault_context(self, part: MotionSlice) -> tuple:
+        k = check_grid(part.grid)
+        codes, by_code = _morton_order(part.voxels, part.voxel_indptr, k)
+        cube = _node_cubes(part.words, part.word_indptr, part.grid, self.entries - 1)
+        return codes, by_code, cube
+
+    def candidate_sites(self, part, context):
+        # Entries the fault-free traversal never reads (unused ones) cannot change S'_b.
+        reached = np.flatnonzero(context[2][:, 3] > 0)
+        wb = part.word_bits
+        return (reached[:, None] * wb + np.arange(wb)).ravel()
+
+    def site_effects(self, part, context, sites, with_added, out):
+        codes, by_code, cube = context
+        return _site_effects(
+            part.words, part.word_indptr, part.voxels, part.voxel_indptr, codes, by_code, cube, part.grid,
+            check_grid(part.grid), self.entries - 1, part.word_bits, sites, sites_by_motion(part, sites), with_added,
+            *output_arrays(out),
+        )  # fmt: skip
+
+
+class OctreeScaled(Octree):
+    """A3 with one CDC per motion and inter-query reuse: same words, own ``N`` and
+    ``|bits_CDM|`` (everything the motions store)."""
+
+    name = "A3_scaled"
+    reuse_n = 3600
+
+    def bits_cdm(self, image) -> int:
+        return Accelerator.bits_cdm(self, image)
+
+
+@njit(cache=True, inline="always")
+def _morton(x, y, z, k):
+    """Morton code with x in the lowest bit of each 3-bit group (= octant order)."""
+    code = np.int64(0)
+    for i in range(k):
+        code |= ((x >> i) & 1) << (3 * i) | ((y >> i) & 1) << (3 * i + 1) | ((z >> i) & 1) << (3 * i + 2)
+    return code
+
+
+@njit(cache=True, parallel=True)
+def _morton_order(voxels, indptr, k):
+    """Each motion's swept voxels in Morton order: ``(codes int64, voxels int32)``."""
+    size = 1 << k
+    codes = np.empty(voxels.size, dtype=np.int64)
+    ordered = np.empty(voxels.size, dtype=np.int32)
+    for m in prange(indptr.size - 1):
+        v = voxels[indptr[m] : indptr[m + 1]]
+        c = np.empty(v.size, dtype=np.int64)
+        for i in range(v.size):
+            c[i] = _morton(v[i] % size, (v[i] // size) % size, v[i] // (size * size), k)
+        order = np.argsort(c)
+        codes[indptr[m] : indptr[m + 1]] = c[order]
+        ordered[indptr[m] : indptr[m + 1]] = v[order]
+    return codes, ordered
+
+
+@njit(cache=True, parallel=True)
+def _encode(voxels, indptr, k, entries):
+    """Breadth-first octree of each motion: ``(words (M, entries) uint64, nodes (M,))``.
+    ``nodes`` may exceed ``entries``; then only the first ``entries`` words are kept."""
+    size = 1 << k
+    words = np.zeros((indptr.size - 1, entries), dtype=np.uint64)
+    nodes = np.zeros(indptr.size - 1, dtype=np.int64)
+    for m in prange(indptr.size - 1):
+        v = voxels[indptr[m] : indptr[m + 1]]
+        codes = np.empty(v.size, dtype=np.int64)
+        for i in range(v.size):
+            codes[i] = _morton(v[i] % size, (v[i] // size) % size, v[i] // (size * size), k)
+        codes.sort()
+        cap = 1 + v.size * k  # one node per level per voxel at most
+        base = np.zeros(cap, dtype=np.int64)  # Morton code of the node's origin
+        lo = np.zeros(cap, dtype=np.int64)  # its voxels are codes[lo:hi]
+        hi = np.zeros(cap, dtype=np.int64)
+        level = np.zeros(cap, dtype=np.int64)
+        hi[0] = v.size
+        tail = 1
+        for node in range(cap):
+            if node == tail:
+                break
+            q = np.int64(1) << 3 * (k - 1 - level[node])  # voxels per octant
+            status = np.int64(0)
+            first_child = -1
+            cursor = lo[node]
+            for o in range(8):
+                end = cursor + np.searchsorted(codes[cursor : hi[node]], base[node] + (o + 1) * q)
+                n = end - cursor
+                if n == q:
+                    status |= np.int64(2) << 2 * o
+                elif n > 0:
+                    status |= np.int64(1) << 2 * o
+                    if first_child < 0:
+                        first_child = tail
+                    base[tail], lo[tail], hi[tail], level[tail] = base[node] + o * q, cursor, end, level[node] + 1
+                    tail += 1
+                cursor = end
+            if node < entries:
+                words[m, node] = np.uint64(status | max(first_child, 0) << 16)
+        nodes[m] = tail
+    return words, nodes
+
+
+@njit(cache=True, parallel=True)
+def _node_cubes(words, word_indptr, size, address_mask):
+    """Cube ``(x, y, z, size)`` of every entry in the fault-free tree, int64 (n_words, 4);
+    size 0 for entries the traversal never reaches."""
+    cube = np.zeros((words.size, 4), dtype=np.int64)
+    for m in prange(word_indptr.size - 1):
+        off = word_indptr[m]
+        queue = np.zeros(word_indptr[m + 1] - off, dtype=np.int64)
+        cube[off, 3] = size
+        tail = 1
+        for head in range(queue.size):
+            if head == tail:
+                break
+            a = queue[head]
+            w = np.int64(words[off + a])
+            h = cube[off + a, 3] // 2
+            r = 0
+            for o in range(8):
+                if (w >> 2 * o) & 3 == 1:
+                    c = ((w >> 16) + r) & address_mask
+                    r += 1
+                    if h > 1 and cube[off + c, 3] == 0:
+                        cube[off + c, 0] = cube[off + a, 0] + (o & 1) * h
+                        cube[off + c, 1] = cube[off + a, 1] + ((o >> 1) & 1) * h
+                        cube[off + c, 2] = cube[off + a, 2] + ((o >> 2) & 1) * h
+                        cube[off + c, 3] = h
+                        queue[tail] = c
+                        tail += 1
+    return cube
+
+
+@njit(cache=True, inline="always")
+def _entry(entries, p, faulty, address):
+    """Entry ``address`` of the motion with entry ``p`` replaced by ``faulty``."""
+    return faulty if address == p else np.int64(entries[address])
+
+
+@njit(cache=True)
+def _detects(entries, p, faulty, x, y, z, ox, oy, oz, size, address_mask):
+    """The hardware traversal for voxel ``(x, y, z)`` inside the cube of node ``p``
+    (origin ``o*``, ``size``), started at ``p`` — the path from the root to ``p`` reads
+    only its unchanged ancestors."""
+    address = p
+    h = size >> 1
+    while True:
+        w = _entry(entries, p, faulty, address)
+        o = (1 if x - ox >= h else 0) | (2 if y - oy >= h else 0) | (4 if z - oz >= h else 0)
+        status = (w >> 2 * o) & 3
+        if status & 2:
+            return True
+        if status == 0:
+            return False
+        if h == 1:
+            return True
+        r = 0
+        for j in range(o):
+            r += (w >> 2 * j) & 3 == 1
+        address = ((w >> 16) + r) & address_mask
+        ox += (o & 1) * h
+        oy += ((o >> 1) & 1) * h
+        oz += ((o >> 2) & 1) * h
+        h >>= 1
+
+
+@njit(cache=True)
+def _added(entries, p, faulty, cube, swept, size, k, address_mask, avox, start, fill):
+    """Decode the faulty subtree of node ``p``; count (and write from ``start``) the
+    decoded voxels outside ``swept``. Descent halves the cube, so it terminates."""
+    stack = np.empty((8 * k + 1, 5), dtype=np.int64)
+    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, cube[0], cube[1], cube[2], cube[3]
+    top = 1
+    n = 0
+    while top:
+        top -= 1
+        address, x, y, z, s = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
+        w = _entry(entries, p, faulty, address)
+        h = s // 2
+        r = 0
+        for o in range(8):
+            ox, oy, oz = x + (o & 1) * h, y + ((o >> 1) & 1) * h, z + ((o >> 2) & 1) * h
+            status = (w >> 2 * o) & 3
+            if status & 2 or (status == 1 and h == 1):
+                for vz in range(oz, oz + h):
+                    for vy in range(oy, oy + h):
+                        for vx in range(ox, ox + h):
+                            v = vx + size * (vy + size * vz)
+                            if not contains(swept, v):
+                                if fill:
+                                    avox[start + n] = v
+                                n += 1
+            elif status == 1:
+                stack[top, 0] = ((w >> 16) + r) & address_mask
+                stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = ox, oy, oz, h
+                top += 1
+            if status == 1:
+                r += 1
+    return n
+
+
+@njit(cache=True, parallel=True)
+def _site_effects(
+    words, word_indptr, voxels, voxel_indptr, codes, by_code, cube, size, k, address_mask, wb,
+    sites, site_ptr, with_added, fill, cip, cvox, aip, avox,
+):  # fmt: skip
+    """A flip in node ``p`` can only change the space inside ``p``'s cube. Run the
+    hardware traversal from ``p`` on the faulty entries for each swept voxel of that
+    cube (Morton range): undetected ones are ``C_b``. A face of a critical voxel is
+    covered when its neighbour is in ``S_m`` or, inside the cube, detected (``A_b``);
+    outside the cube ``S'_b`` equals ``S_m``. Status flips (which also shift ``r`` of
+    later siblings) and ``next_addr`` flips (which redirect every child, possibly into
+    unused entries or other nodes, even ``p`` itself) are handled alike."""
+    cef = np.zeros(sites.size, dtype=np.int32)
+    cs = np.zeros(sites.size, dtype=np.int32)
+    n_added = np.zeros(sites.size, dtype=np.int32)
+    for m in prange(word_indptr.size - 1):
+        entries = words[word_indptr[m] : word_indptr[m + 1]]
+        v0, v1 = voxel_indptr[m], voxel_indptr[m + 1]
+        swept = voxels[v0:v1]
+        motion_codes = codes[v0:v1]
+        for s in range(site_ptr[m], site_ptr[m + 1]):
+            word = sites[s] // wb
+            bit = sites[s] % wb
+            ox, oy, oz, side = cube[word, 0], cube[word, 1], cube[word, 2], cube[word, 3]
+            if side == 0:
+                continue
+            p = word - word_indptr[m]
+            faulty = np.int64(entries[p]) ^ (np.int64(1) << bit)
+            first = _morton(ox, oy, oz, k)
+            lo = np.searchsorted(motion_codes, first)
+            hi = np.searchsorted(motion_codes, first + side * side * side)
+            n = 0
+            for i in range(lo, hi):
+                v = by_code[v0 + i]
+                x, y, z = v % size, (v // size) % size, v // (size * size)
+                if _detects(entries, p, faulty, x, y, z, ox, oy, oz, side, address_mask):
+                    continue
+                if fill:
+                    cvox[cip[s] + n] = v
+                n += 1
+                for d in range(6):
+                    u = neighbour(v, d, size)
+                    if u < 0:
+                        cef[s] += 1
+                    elif not contains(swept, u):
+                        ux, uy, uz = u % size, (u // size) % size, u // (size * size)
+                        inside = ox <= ux < ox + side and oy <= uy < oy + side and oz <= uz < oz + side
+                        if not (inside and _detects(entries, p, faulty, ux, uy, uz, ox, oy, oz, side, address_mask)):
+                            cef[s] += 1
+            cs[s] = n
+            if fill:
+                cvox[cip[s] : cip[s] + n].sort()
+            if with_added or fill:
+                n_added[s] = _added(entries, p, faulty, cube[word], swept, size, k, address_mask, avox, aip[s], fill)
+                if fill:
+                    avox[aip[s] : aip[s] + n_added[s]].sort()
+    return cef, cs, n_added
+
