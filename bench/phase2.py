@@ -1,0 +1,207 @@
+"""Paper-scale Phase-2 benchmark (SPEC §9): modes, intervals, speedups and mitigation.
+
+    .venv/bin/python bench/phase2.py [--accelerators A1 A2 ...] [--densities D1 D2 D3 D4]
+                                     [--count 10000] [--cache /tmp/cefsim-bench]
+
+Builds (or loads from ``--cache``) the jaco2 motion set (16,384 poses, 32,768 motions,
+G = 32) and the density environment sets, then per accelerator runs Phase 1 and, per
+density, exhaustive, cef-aware (95 %, 2.5 %) and uniform Phase 2, and prints:
+
+* time of each mode and the peak resident memory of the process;
+* Spearman correlation between CEF and per-bit exhaustive P(SDC-C) over all bits (ties
+  averaged; the ~10⁹ zero bits of A4 enter as one weighted point);
+* cef-aware relative error vs exhaustive, whether the interval holds the exact value, and
+  its FI-run reduction (exhaustive runs / cef-aware runs);
+* FIT-reduction ratio of ``cef`` over ``uniform``, ``bit_position``, ``access_frequency``
+  and ``ideal`` (exhaustive): geometric mean over the curve points 0 < f < 1 at which
+  both reductions are finite of ``reduction_cef(f) / reduction_other(f)``, all curves
+  evaluated with the exhaustive per-bit P(SDC-C); ``cef`` ranks by Phase-1 CEF only.
+
+Each figure is printed beside the paper's (SPEC §9) for comparison, not for tuning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cefsim.accelerators import encode_image, get_accelerator
+from cefsim.analysis import (
+    bit_probabilities,
+    estimate,
+    fit_per_probability,
+    fit_reduction_curve,
+    group_estimates,
+    make_ordering,
+    plan_phase2,
+    protection_profile,
+    run_phase2_shard,
+)
+from cefsim.environments import EnvironmentSet, generate_environments
+from cefsim.motion_set import MotionSet, generate_motion_set
+from cefsim.phase1 import Phase1Result, access_counts, run_phase1
+
+PAPER = {
+    "speedup_geomean": 23_000,
+    "ratio": {"uniform": 12.3, "bit_position": 9.6, "access_frequency": 4.2},
+    "cef_zero": {"A1": "20 % of bits CEF 0", "A4": "> 99 % CEF 0"},
+}
+COMPARED = ("uniform", "bit_position", "access_frequency", "ideal")
+
+
+def peak_gib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
+def cached(path: Path, build, load, save):
+    if path.exists():
+        return load(path)
+    obj = build()
+    save(obj, path)
+    return obj
+
+
+def spearman_cef_p(phase1, model) -> float:
+    """Spearman ρ of CEF and per-bit P(SDC-C) over all fault sites, ties averaged.
+
+    Sites without a Phase-1 row have CEF 0 and (exhaustively) P = 0; they enter as one
+    point of weight ``fault_sites − rows``.
+    """
+    rows = np.asarray(phase1.site)
+    p_rows = np.zeros(rows.size)
+    pos = np.searchsorted(rows, model.site)
+    p_rows[pos] = model.p
+    rest = phase1.fault_sites - rows.size
+    x = np.concatenate([np.asarray(phase1.cef, dtype=np.float64), [0.0]])
+    y = np.concatenate([p_rows, [0.0]])
+    w = np.concatenate([np.ones(rows.size), [float(rest)]])
+    rx, ry = weighted_ranks(x, w), weighted_ranks(y, w)
+    mx, my = np.average(rx, weights=w), np.average(ry, weights=w)
+    cov = np.sum(w * (rx - mx) * (ry - my))
+    return float(cov / np.sqrt(np.sum(w * (rx - mx) ** 2) * np.sum(w * (ry - my) ** 2)))
+
+
+def weighted_ranks(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Average rank of each value when it stands for ``weights`` tied copies."""
+    uniq, inv = np.unique(values, return_inverse=True)
+    per = np.bincount(inv, weights=weights)
+    start = np.concatenate([[0.0], np.cumsum(per)[:-1]])
+    return (start + (per + 1) / 2)[inv]
+
+
+def geomean_ratio(cef_curve: dict, other_curve: dict) -> float | None:
+    f = np.array(cef_curve["fraction"])
+    a = np.array([np.nan if r is None else r for r in cef_curve["reduction"]], dtype=float)
+    b = np.array([np.nan if r is None else r for r in other_curve["reduction"]], dtype=float)
+    ok = (f > 0) & (f < 1) & np.isfinite(a) & np.isfinite(b)
+    return float(np.exp(np.mean(np.log(a[ok] / b[ok])))) if ok.any() else None
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--accelerators", nargs="+", default=["A1", "A2", "A3", "A3_scaled", "A4"])
+    ap.add_argument("--densities", nargs="+", default=["D1", "D2", "D3", "D4"])
+    ap.add_argument("--count", type=int, default=10_000)
+    ap.add_argument("--poses", type=int, default=16_384)
+    ap.add_argument("--motions", type=int, default=32_768)
+    ap.add_argument("--grid", type=int, default=32)
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/cefsim-bench"))
+    args = ap.parse_args()
+    args.cache.mkdir(parents=True, exist_ok=True)
+    robot, seed = "jaco2", 3
+
+    t = time.perf_counter()
+    ms = cached(
+        args.cache / f"ms-{robot}-{args.poses}-{args.motions}-{args.grid}.npz",
+        lambda: generate_motion_set(robot, args.poses, args.motions, args.grid, 1),
+        MotionSet.load, lambda o, p: o.save(p),
+    )
+    print(f"motion set: {ms.n_motions} motions, {int(ms.swept_indptr[-1])} swept voxels ({time.perf_counter() - t:.1f} s)")
+    envs = {}
+    for label in args.densities:
+        t = time.perf_counter()
+        envs[label] = cached(
+            args.cache / f"env-{robot}-{args.grid}-{label}-{args.count}.npz",
+            lambda: generate_environments(robot, args.grid, label, args.count, 2),
+            EnvironmentSet.load, lambda o, p: o.save(p),
+        )
+        print(f"environments {label}: {envs[label].n_environments}, achieved {envs[label].density_percent:.2f} % "
+              f"({time.perf_counter() - t:.1f} s)")
+
+    speedups = []
+    ratios = {name: [] for name in COMPARED}
+    for name in args.accelerators:
+        acc = get_accelerator(name)
+        image = encode_image(name, ms)
+        t = time.perf_counter()
+        phase1 = cached(
+            args.cache / f"phase1-{name}-{args.poses}-{args.motions}-{args.grid}.bin",
+            lambda: run_phase1(image, ms), lambda p: Phase1Result.from_bytes(p.read_bytes()),
+            lambda o, p: p.write_bytes(o.to_bytes()),
+        )
+        access = access_counts(image, ms)
+        cef, bits = phase1.cef_groups()
+        zero = bits[cef == 0].sum() / phase1.fault_sites
+        print(f"\n== {name}: {phase1.fault_sites:,} fault sites, {phase1.site.size:,} Phase-1 rows, "
+              f"{cef.size} CEF groups, CEF 0: {zero:.1%} (paper: {PAPER['cef_zero'].get(name, '-')}), "
+              f"CEF>6 {bits[cef > 6].sum() / phase1.fault_sites:.1%}, CEF>10 {bits[cef > 10].sum() / phase1.fault_sites:.1%} "
+              f"(phase 1 + access {time.perf_counter() - t:.1f} s)")
+        bits_cdm, reuse_n = acc.bits_cdm(image), acc.reuse_n
+        scale = fit_per_probability(bits_cdm, phase1.fault_sites, 20.49, reuse_n)
+        orderings = {h: make_ordering(h, phase1=phase1, image=image, seed=seed, fields=acc.fields(args.grid), access=access)
+                     for h in ("cef", "uniform", "bit_position", "access_frequency")}
+        for label in args.densities:
+            env = envs[label]
+            E = env.n_environments
+            timing = {}
+            results = {}
+            for mode in ("exhaustive", "cef-aware", "uniform"):
+                t = time.perf_counter()
+                plan = plan_phase2(mode, phase1, image, E, seed=seed, label=label, confidence=0.95, error_margin=0.025)
+                counts = run_phase2_shard(plan, image, ms, env)
+                timing[mode] = time.perf_counter() - t
+                results[mode] = (plan, counts)
+            ex_plan, ex_counts = results["exhaustive"]
+            exact = estimate(ex_plan, phase1, ex_counts, bits_cdm=bits_cdm, fit_raw=20.49, reuse_n=reuse_n)
+            p_exact = exact["p_sdc"]["estimate"]
+            model = bit_probabilities(ex_plan, phase1, ex_counts, group_estimates(ex_plan, phase1, ex_counts))
+            rho = spearman_cef_p(phase1, model)
+            line = [f"  {label} ({env.density_percent:.2f} %): exhaustive P={p_exact:.4g} FIT={exact['fit']['estimate']:.4g} "
+                    f"SIL {exact['sil']} [{timing['exhaustive']:.1f} s]; Spearman(CEF, P)={rho:.3f}"]
+            for mode in ("cef-aware", "uniform"):
+                plan, counts = results[mode]
+                d = estimate(plan, phase1, counts, bits_cdm=bits_cdm, fit_raw=20.49, reuse_n=reuse_n, exact=p_exact)
+                p = d["p_sdc"]
+                inside = p["ci_low"] <= p_exact <= p["ci_high"]
+                rel = d["exhaustive"]["rel_error"]
+                line.append(f"    {mode}: P={p['estimate']:.4g} CI [{p['ci_low']:.3g}, {p['ci_high']:.3g}] "
+                            f"{'holds' if inside else 'MISSES'} exact, rel. error {'-' if rel is None else f'{rel:.1%}'}, "
+                            f"FI runs {d['fi_runs']:,} → reduction {d['speedup']:.0f}× [{timing[mode]:.1f} s]"
+                            + (f" (paper: {PAPER['speedup_geomean']:,}× geo-mean at 2.5 %)" if mode == "cef-aware" else ""))
+                if mode == "cef-aware":
+                    speedups.append(d["speedup"])
+            ideal = make_ordering("ideal", phase1=phase1, image=image, seed=seed, ideal=model)
+            curves = {h: fit_reduction_curve(protection_profile(model, o, scale), o)
+                      for h, o in {**orderings, "ideal": ideal}.items()}
+            parts = []
+            for other in COMPARED:
+                r = geomean_ratio(curves["cef"], curves[other])
+                if r is not None:
+                    ratios[other].append(r)
+                paper = PAPER["ratio"].get(other)
+                parts.append(f"{other} {'-' if r is None else f'{r:.2f}×'}" + (f" (paper {paper}×)" if paper else ""))
+            line.append("    FIT reduction of cef over: " + ", ".join(parts))
+            line.append(f"    peak memory {peak_gib():.2f} GiB")
+            print("\n".join(line), flush=True)
+    gm = lambda xs: float(np.exp(np.mean(np.log(xs)))) if xs else float("nan")
+    print(f"\nSUMMARY cef-aware FI-run reduction geo-mean {gm(speedups):,.0f}× (paper 23,000×); "
+          + "; ".join(f"cef/{k} geo-mean {gm(v):.2f}×" for k, v in ratios.items())
+          + f"; peak memory {peak_gib():.2f} GiB")
+
+
+if __name__ == "__main__":
+    main()
