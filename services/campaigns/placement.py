@@ -25,7 +25,6 @@ def _need(key: str, kind):
 @lru_cache(maxsize=8)
 def _ordering_inputs(spec_json: str, density: str, heuristic: str):
     from cefsim import campaign as cc
-    from cefsim.accelerators import access_counts, get_accelerator
     from cefsim.analysis import bit_probabilities, fit_per_probability, group_estimates, make_ordering
 
     spec = CampaignSpec.model_validate_json(spec_json)
@@ -34,14 +33,14 @@ def _ordering_inputs(spec_json: str, density: str, heuristic: str):
     phase1 = _need(phase1_key(spec.accelerator, ms_key), cc.Phase1Result)
     plan = _need(plan_key(spec, density), cc.Phase2Plan)
     counts = _need(counts_key(spec, density), cc.Phase2Counts)
-    acc = get_accelerator(spec.accelerator)
+    acc = cc.get_accelerator(spec.accelerator)
     reuse_n = spec.reuse_n if spec.reuse_n is not None else acc.reuse_n
     scale = fit_per_probability(int(acc.bits_cdm(image)), int(phase1.fault_sites), float(spec.fit_raw), int(reuse_n))
     model = bit_probabilities(plan, phase1, counts, group_estimates(plan, phase1, counts))
     if heuristic == "ideal":
         ordering = make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, ideal=model)
     else:
-        access = access_counts(image, _need(ms_key, cc.MotionSet)) if heuristic == "access_frequency" else None
+        access = cc.access_counts(image, _need(ms_key, cc.MotionSet)) if heuristic == "access_frequency" else None
         ordering = make_ordering(heuristic, phase1=phase1, image=image, seed=spec.seed,
                                  fields=acc.fields(image.grid), access=access)
     return model, ordering, image, scale

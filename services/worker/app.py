@@ -15,8 +15,15 @@ def create_celery(settings: Settings) -> Celery:
     transport_options: dict = {}
     if settings.broker_url.startswith("redis"):
         transport_options["visibility_timeout"] = settings.visibility_timeout
-    elif settings.broker_url.startswith("sqla+sqlite"):
-        transport_options["connect_args"] = {"timeout": 60}  # passed to create_engine
+    elif settings.broker_url.startswith("sqla+"):
+        from kombu.transport import sqlalchemy as sqla
+
+        if settings.broker_url.startswith("sqla+sqlite"):
+            transport_options["connect_args"] = {"timeout": 60}  # passed to create_engine
+        # Idle consumers poll the table; kombu's 1 s default would add up to a second
+        # per step. (The option cannot go through transport_options: this transport
+        # hands those to create_engine.)
+        sqla.Transport.polling_interval = settings.broker_poll_interval
     app.conf.update(
         # A message is acknowledged only after its step committed; a pool process that
         # dies mid-shard gets its message requeued, and the step is idempotent.

@@ -1,30 +1,41 @@
-"""``cef-worker [--concurrency N] [celery worker options...]``: migrate, then consume."""
+"""``cef-worker [--concurrency N] [--resume | --no-resume] [celery worker options...]``:
+migrate the database, then consume campaign steps."""
 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 
 from .. import migrate
 from ..config import get_settings
+from .app import celery_app
+
+log = logging.getLogger("cef.worker")
 
 
 def main(argv: list[str] | None = None) -> None:
     settings = get_settings()
     parser = argparse.ArgumentParser(prog="cef-worker", description=__doc__)
     parser.add_argument("--concurrency", type=int, default=settings.worker_concurrency,
-                        help="worker processes (default CEF_WORKER_CONCURRENCY or 1)")
+                        help="worker processes (default CEF_WORKER_CONCURRENCY, 1)")
     parser.add_argument("--loglevel", default="INFO")
+    parser.add_argument("--resume", action=argparse.BooleanOptionalAction, default=None,
+                        help="re-send the steps active campaigns wait for (default: on for the SQLite "
+                             "broker, which loses the message of a worker that died; Redis redelivers it)")
     args, celery_args = parser.parse_known_args(argv)
+    logging.basicConfig(level=args.loglevel.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     migrate.upgrade(settings.database_url)
-    from .app import celery_app  # after migrating: importing tasks pulls in cefsim
+    if args.resume if args.resume is not None else settings.broker_url.startswith("sqla+"):
+        from .tasks import resume_active
 
+        log.info("resumed %d active campaigns", resume_active())
     celery_app.worker_main([
         "worker",
         f"--loglevel={args.loglevel}",
         f"--concurrency={args.concurrency}",
         f"--queues={settings.queue}",
-        f"--hostname=cef-{os.getpid()}@%h",  # unique per process, so several workers per host are fine
+        f"--hostname=cef-{os.getpid()}@%h",  # unique per process: several workers per host are fine
         # No broadcast chatter: workers coordinate through the database.
         "--without-gossip", "--without-mingle", "--without-heartbeat",
         *celery_args,

@@ -51,20 +51,18 @@ def _inputs(spec: CampaignSpec):
     return _load(ms_key, cc.MotionSet), _load(image_key(spec.accelerator, ms_key), cc.Image)
 
 
-def _ensure_shards(scope: str, kind: str, campaign_id: str, n_motions: int, density: str | None = None) -> bool:
-    """Create the shard rows of one scope unless they exist; True if this call created them."""
+def _ensure_shards(scope: str, kind: str, campaign_id: str, n_motions: int, density: str | None = None) -> None:
+    """Create the shard rows of one scope unless they exist."""
     ranges = cc.motion_shards(n_motions, get_settings().shard_count(n_motions))
     try:
         with session_scope() as db_session:
-            if db_session.scalar(select(Shard.id).where(Shard.scope == scope).limit(1)) is not None:
-                return False
-            db_session.add_all(
-                Shard(scope=scope, index=i, kind=kind, campaign_id=campaign_id, density=density, start=a, stop=b)
-                for i, (a, b) in enumerate(ranges)
-            )
-        return True
+            if db_session.scalar(select(Shard.id).where(Shard.scope == scope).limit(1)) is None:
+                db_session.add_all(
+                    Shard(scope=scope, index=i, kind=kind, campaign_id=campaign_id, density=density, start=a, stop=b)
+                    for i, (a, b) in enumerate(ranges)
+                )
     except IntegrityError:
-        return False  # a concurrent step created them
+        pass  # a concurrent step created them
 
 
 def _pending(scope_filter) -> list[int]:
@@ -101,13 +99,37 @@ def start(campaign_id: str) -> Next:
     # Phase is committed before we look for the result: whoever merges Phase 1 later
     # then sees this campaign waiting (see ``_phase1_landed``).
     scope = campaigns.phase1_scope(p1_key)
-    created = _ensure_shards(scope, "phase1", campaign_id, motion_set.n_motions)
+    _ensure_shards(scope, "phase1", campaign_id, motion_set.n_motions)
     with session_scope() as db_session:
-        db_session.execute(update(Campaign).where(Campaign.id == campaign_id).values(phase1_reused=not created))
+        creator = db_session.scalar(select(Shard.campaign_id).where(Shard.scope == scope).limit(1))
+        db_session.execute(update(Campaign).where(Campaign.id == campaign_id).values(phase1_reused=creator != campaign_id))
         have_result = artifacts.exists(db_session=db_session, key=p1_key)
     if have_result:
         return _phase1_landed(p1_key)
     return Next(phase1_shards=_pending(Shard.scope == scope))
+
+
+def resume(campaign_id: str) -> Next:
+    """Send again whatever an active campaign waits for (after its message was lost:
+    the SQLite broker does not redeliver the message of a worker that died)."""
+    with session_scope() as db_session:
+        campaign = campaigns.get(db_session=db_session, campaign_id=campaign_id)
+        if campaign is None or campaign.status not in ACTIVE:
+            return Next()
+        phase, p1_key = Phase(campaign.phase), campaign.phase1_key
+    if phase in (Phase.queued, Phase.prepare):
+        return start(campaign_id)
+    if phase is Phase.phase1:
+        pending = _pending(Shard.scope == campaigns.phase1_scope(p1_key))
+        return Next(phase1_shards=pending) if pending else _phase1_landed(p1_key)
+    if phase is Phase.phase2:
+        return plan(campaign_id)
+    return Next(finalize=[campaign_id])
+
+
+def active_campaigns() -> list[str]:
+    with session_scope() as db_session:
+        return list(db_session.scalars(select(Campaign.id).where(Campaign.status.in_(ACTIVE))))
 
 
 def _write_shard(shard_id: int, result: bytes) -> bool:

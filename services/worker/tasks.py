@@ -77,6 +77,19 @@ def phase2_shard(self, shard_id: int) -> None:
     _run(self, pipeline.phase2_shard, shard_id, pipeline.fail_shard)
 
 
+@celery_app.task(name="cef.resume", bind=True)
+def resume(self, campaign_id: str) -> None:
+    _run(self, pipeline.resume, campaign_id, pipeline.fail_campaign)
+
+
+def resume_active() -> int:
+    """Send ``resume`` for every active campaign; returns how many."""
+    ids = pipeline.active_campaigns()
+    for campaign_id in ids:
+        resume.delay(campaign_id)
+    return len(ids)
+
+
 @celery_app.task(name="cef.finalize", bind=True)
 def finalize(self, campaign_id: str) -> None:
     _run(self, pipeline.finalize, campaign_id, pipeline.fail_campaign)

@@ -1,0 +1,22 @@
+# One image for the API, the workers and the one-shot migration (docker-compose.yml).
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
+# pybullet builds from source on some platforms.
+RUN apt-get update && apt-get install -y --no-install-recommends build-essential \
+    && rm -rf /var/lib/apt/lists/*
+
+WORKDIR /app
+COPY pyproject.toml ./
+COPY cefsim ./cefsim
+COPY services ./services
+RUN pip install '.[service]'
+# Migrations are read from the working directory (services/migrate.py).
+COPY alembic.ini ./
+COPY migrations ./migrations
+
+RUN useradd --create-home cef && mkdir -p /data && chown cef /data
+USER cef
+ENV CEF_DATA_DIR=/data
+EXPOSE 8000
+CMD ["cef-api", "--host", "0.0.0.0", "--port", "8000"]

@@ -1,0 +1,109 @@
+"""The same mid-size campaign in process (run_campaign), then through the service with
+one worker and with two worker processes (Redis + a fresh PostgreSQL database per run,
+so nothing is reused between runs). Prints wall times and ratios.
+
+    .venv/bin/python bench/service.py [--embedded] [--motions 2048 ...]
+
+Targets: service with one worker ≤ 1.5× in process; two workers faster than one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import secrets
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import psycopg
+
+from services.client import CefClient
+from services.launcher import LocalService
+
+PG_ADMIN = "postgresql://postgres@127.0.0.1:5432/postgres"
+REDIS = "redis://127.0.0.1:6379/14"
+
+IN_PROCESS = """
+import json, sys, time
+from cefsim.campaign import run_campaign
+from cefsim.spec import parse_spec
+spec = parse_spec(json.loads(sys.argv[1]))
+t0 = time.perf_counter()
+run_campaign(spec)
+print(time.perf_counter() - t0)
+"""
+
+
+def spec_of(args) -> dict:
+    return {
+        "robot": "jaco2",
+        "accelerator": args.accelerator,
+        "motion_set": {"poses": args.poses, "motions": args.motions, "grid": 32, "seed": 1},
+        "environments": {"densities": ["D1", "D2", "D3", "D4"], "count": args.environments, "seed": 2},
+        "mode": "cef-aware",
+    }
+
+
+def in_process(spec: dict) -> float:
+    """Wall time of run_campaign in a fresh interpreter (JIT compilation included, as in a worker)."""
+    out = subprocess.run([sys.executable, "-c", IN_PROCESS, json.dumps(spec)], check=True, capture_output=True, text=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+@contextmanager
+def fresh_backend(embedded: bool, tmp: Path):
+    if embedded:
+        yield {"CEF_DATA_DIR": str(tmp), "CEF_DATABASE_URL": "", "CEF_BROKER_URL": ""}
+        return
+    name = f"cef_bench_{secrets.token_hex(4)}"
+    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield {"CEF_DATA_DIR": str(tmp), "CEF_BROKER_URL": REDIS, "CEF_QUEUE": f"cef-bench-{name}",
+               "CEF_DATABASE_URL": f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}"}
+    finally:
+        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def through_service(spec: dict, workers: int, args) -> float:
+    with tempfile.TemporaryDirectory(prefix="cef-bench-") as tmp, fresh_backend(args.embedded, Path(tmp)) as env:
+        env["CEF_SHARD_MOTIONS"] = str(max(1, args.motions // args.shards))
+        with LocalService(env, workers=workers, log_dir=Path(tmp) / "logs") as service, CefClient(service.url) as client:
+            time.sleep(2)  # let the workers finish booting; their start-up is not campaign time
+            t0 = time.perf_counter()
+            status = client.wait(client.submit(spec)["id"], interval=0.1)
+            elapsed = time.perf_counter() - t0
+            if status["status"] != "succeeded":
+                raise SystemExit(f"campaign {status['status']}: {status['error']}")
+            return elapsed
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--poses", type=int, default=1024)
+    parser.add_argument("--motions", type=int, default=2048)
+    parser.add_argument("--environments", type=int, default=1000)
+    parser.add_argument("--accelerator", default="A2")
+    parser.add_argument("--shards", type=int, default=8, help="shards per phase and density")
+    parser.add_argument("--embedded", action="store_true", help="SQLite database and broker instead of PostgreSQL + Redis")
+    args = parser.parse_args()
+    spec = spec_of(args)
+    backend = "embedded SQLite" if args.embedded else "PostgreSQL + Redis"
+    print(f"spec: {json.dumps(spec)}")
+    print(f"service backend: {backend}, {args.shards} shards per phase and density")
+    t_in = in_process(spec)
+    print(f"in process (run_campaign):      {t_in:8.1f} s")
+    t_one = through_service(spec, 1, args)
+    print(f"service, 1 worker:              {t_one:8.1f} s   {t_one / t_in:5.2f}x in process (target <= 1.5x)")
+    t_two = through_service(spec, 2, args)
+    print(f"service, 2 worker processes:    {t_two:8.1f} s   {t_two / t_in:5.2f}x in process, "
+          f"{t_one / t_two:4.2f}x faster than 1 worker (target > 1x)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,69 @@
+# Scale-out deployment: PostgreSQL for state, Redis as the broker, one API, N workers:
+#   docker compose up -d --scale worker=4
+# `migrate` runs `alembic upgrade head` once; api and worker start after it succeeded
+# (both also upgrade on start, under a lock, so running them alone is safe too).
+x-cef-env: &cef-env
+  CEF_DATABASE_URL: postgresql+psycopg://cef:cef@postgres:5432/cef
+  CEF_BROKER_URL: redis://redis:6379/0
+  CEF_WORKER_CONCURRENCY: "1"
+
+services:
+  postgres:
+    image: postgres:15
+    environment:
+      POSTGRES_USER: cef
+      POSTGRES_PASSWORD: cef
+      POSTGRES_DB: cef
+    volumes:
+      - pgdata:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U cef -d cef"]
+      interval: 2s
+      retries: 30
+
+  redis:
+    image: redis:7
+    command: ["redis-server", "--appendonly", "yes"]
+    volumes:
+      - redisdata:/data
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 2s
+      retries: 30
+
+  migrate:
+    build: .
+    image: cef-campaigns
+    environment: *cef-env
+    command: ["cef-api", "migrate"]
+    depends_on:
+      postgres: {condition: service_healthy}
+    restart: "no"
+
+  api:
+    image: cef-campaigns
+    environment: *cef-env
+    command: ["cef-api", "--host", "0.0.0.0", "--port", "8000"]
+    ports:
+      - "8000:8000"
+    depends_on:
+      migrate: {condition: service_completed_successfully}
+      redis: {condition: service_healthy}
+    healthcheck:
+      test: ["CMD", "python", "-c", "import httpx; httpx.get('http://127.0.0.1:8000/v1/healthz').raise_for_status()"]
+      interval: 5s
+      retries: 10
+
+  worker:
+    image: cef-campaigns
+    environment: *cef-env
+    command: ["cef-worker"]
+    # Celery's warm shutdown finishes the running shard; unfinished ones are redelivered.
+    stop_grace_period: 5m
+    depends_on:
+      migrate: {condition: service_completed_successfully}
+      redis: {condition: service_healthy}
+
+volumes:
+  pgdata:
+  redisdata:

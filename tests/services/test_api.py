@@ -1,0 +1,240 @@
+"""The HTTP API in process, eager Celery, temporary SQLite database."""
+
+from __future__ import annotations
+
+import copy
+import csv
+import io
+import json
+
+import pytest
+
+from .conftest import TINY_SPEC
+
+
+def spec_with(path: str, value) -> dict:
+    spec = copy.deepcopy(TINY_SPEC)
+    *parents, leaf = path.split(".")
+    node = spec
+    for part in parents:
+        node = node.setdefault(part, {})
+    node[leaf] = value
+    return spec
+
+
+def only_error(response) -> dict:
+    assert response.status_code == 422, response.text
+    detail = response.json()["detail"]
+    assert len(detail) >= 1 and set(detail[0]) == {"field", "message", "allowed"}
+    return detail[0]
+
+
+def test_submit_answers_202_with_location(client, finished):
+    assert finished["phase"] == "done"
+    assert finished["progress"]["fraction"] == 1.0
+    p = finished["progress"]
+    assert p["phase1"]["total"] == 3 and p["phase1"]["done"] == 3
+    assert p["phase2"]["total"] == 6 and p["phase2"]["done"] == 6  # 3 shards × 2 densities
+    assert {"report.json", "report.html", "motion_set.npz", "image-A2.npz", "bits-A2.parquet",
+            "environments-D1.npz", "environments-D2.npz"} == set(finished["files"])
+
+
+def test_report_matches_in_process_run(client, finished, in_process_report):
+    response = client.get(f"/v1/campaigns/{finished['id']}/files/report.json")
+    assert response.status_code == 200
+    assert response.content == in_process_report
+
+
+@pytest.mark.parametrize(
+    ("spec", "field", "words"),
+    [
+        (spec_with("motion_set.grid", 33), "motion_set.grid", "power of two from 8 to 128"),
+        (spec_with("bogus", 1), "bogus", "fields of SPEC §10 only"),
+        (spec_with("motion_set.extra", 1), "motion_set.extra", "fields of SPEC §10 only"),
+        (spec_with("robot", "r2d2"), "robot", "'jaco2', 'puma761' or 'al5d'"),
+        (spec_with("motion_set.motions", 2017), "motion_set.motions", "allowed: 1 to 2016"),
+        (spec_with("confidence", 1.5), "confidence", "< 1.0"),
+        (spec_with("environments.densities", ["D9"]), "environments.densities", "D1, D2, D3, D4 or a percent"),
+        (spec_with("environments.count", 0), "environments.count", ">= 1"),
+    ],
+)
+def test_bad_specs_are_refused_naming_field_and_range(client, spec, field, words):
+    error = only_error(client.post("/v1/campaigns", json=spec))
+    assert error["field"] == field
+    assert words in f"{error['message']} {error['allowed']}"
+
+
+def test_malformed_json_is_a_422(client):
+    error = only_error(client.post("/v1/campaigns", content=b"{nope", headers={"content-type": "application/json"}))
+    assert error["field"] == "body"
+
+
+def test_pagination(client, unit_env):
+    from cefsim.spec import parse_spec
+    from services.campaigns import service
+    from services.database import session_scope
+
+    with session_scope() as db_session:
+        for seed in range(5):
+            service.create(db_session=db_session, spec=parse_spec(spec_with("seed", 100 + seed)))
+    total = client.get("/v1/campaigns?limit=1").json()["total"]
+    assert total >= 5
+    pages = [client.get(f"/v1/campaigns?limit=2&offset={o}").json() for o in range(0, total, 2)]
+    ids = [c["id"] for page in pages for c in page["items"]]
+    assert len(ids) == total == len(set(ids))
+    assert all(page["limit"] == 2 and page["total"] == total for page in pages)
+    created = [c["created_at"] for page in pages for c in page["items"]]
+    assert created == sorted(created, reverse=True)
+    assert only_error(client.get("/v1/campaigns?limit=0"))["field"] == "limit"
+    assert only_error(client.get("/v1/campaigns?limit=100000"))["allowed"] == "<= 200"
+
+
+def _queued_campaign(spec: dict) -> str:
+    """A campaign row that no task has been sent for."""
+    from cefsim.spec import parse_spec
+    from services.campaigns import service
+    from services.database import session_scope
+
+    with session_scope() as db_session:
+        return service.create(db_session=db_session, spec=parse_spec(spec)).id
+
+
+def test_cancel(client, finished):
+    campaign_id = _queued_campaign(spec_with("seed", 7))
+    response = client.post(f"/v1/campaigns/{campaign_id}/cancel")
+    assert response.status_code == 200 and response.json()["status"] == "cancelled"
+    assert client.post(f"/v1/campaigns/{campaign_id}/cancel").json()["status"] == "cancelled"
+    done = client.post(f"/v1/campaigns/{finished['id']}/cancel")
+    assert done.status_code == 409 and done.json()["detail"][0]["allowed"] == "queued or running campaigns"
+    assert client.get(f"/v1/campaigns/{campaign_id}/sdc").status_code == 409
+
+
+def test_cancelled_campaign_shards_exit_without_work(client):
+    """Shards still queued when a campaign is cancelled find it cancelled and do nothing."""
+    from services.campaigns.models import Shard
+    from services.database import session_scope
+    from services.worker import pipeline
+
+    # A motion set of its own, so Phase 1 is not already stored by another test.
+    campaign_id = _queued_campaign(spec_with("motion_set.seed", 7))
+    nxt = pipeline.start(campaign_id)
+    assert len(nxt.phase1_shards) == 3
+    client.post(f"/v1/campaigns/{campaign_id}/cancel")
+    assert pipeline.phase1_shard(nxt.phase1_shards[0]) == pipeline.Next()
+    with session_scope() as db_session:
+        shard = db_session.get(Shard, nxt.phase1_shards[0])
+        assert shard.status == "queued" and shard.result is None
+    assert pipeline.start(campaign_id) == pipeline.Next()
+
+
+def test_unknown_ids_and_paths_are_404(client):
+    for path in ("/v1/campaigns/nope", "/v1/campaigns/nope/sdc", "/v1/campaigns/nope/files/report.json",
+                 "/v1/nothing-here"):
+        response = client.get(path)
+        assert response.status_code == 404, path
+        assert response.json()["detail"][0]["field"] in ("campaign_id", "path")
+    assert client.post("/v1/campaigns/nope/cancel").status_code == 404
+
+
+@pytest.mark.parametrize("name", ["../report.json", "..%2F..%2Fetc%2Fpasswd", "%2e%2e", "report.json%00",
+                                  "cef.sqlite", "/etc/passwd"])
+def test_file_names_outside_the_bundle_are_refused(client, finished, name):
+    response = client.get(f"/v1/campaigns/{finished['id']}/files/{name}")
+    assert response.status_code == 404
+    assert b"root:" not in response.content
+
+
+def test_file_download(client, finished):
+    response = client.get(f"/v1/campaigns/{finished['id']}/files/motion_set.npz")
+    assert response.status_code == 200
+    assert response.headers["content-type"] == "application/octet-stream"
+    assert int(response.headers["content-length"]) == len(response.content)
+    assert response.content[:2] == b"PK"  # an npz is a zip archive
+    error = client.get(f"/v1/campaigns/{finished['id']}/files/missing.npz").json()["detail"][0]
+    assert error["field"] == "name" and "motion_set.npz" in error["allowed"]
+
+
+def test_report_slices(client, finished):
+    report = client.get(f"/v1/campaigns/{finished['id']}/files/report.json").json()
+    base = f"/v1/campaigns/{finished['id']}"
+    groups = client.get(f"{base}/cef-groups").json()["densities"]
+    assert groups == {d: e["cef_groups"] for d, e in report["densities"].items()}
+    assert client.get(f"{base}/fit").json()["densities"]["D1"] == report["densities"]["D1"]["fit"]
+    assert client.get(f"{base}/sil").json()["densities"] == {d: e["sil"] for d, e in report["densities"].items()}
+    assert client.get(f"{base}/sdc").json()["densities"]["D2"]["p_sdc"] == report["densities"]["D2"]["p_sdc"]
+    assert client.get(f"{base}/mitigation").json()["densities"]["D2"] == report["densities"]["D2"]["mitigation"]
+    html = client.get(f"{base}/report.html")
+    assert html.status_code == 200 and html.headers["content-type"].startswith("text/html")
+
+
+def test_placement_json_and_csv(client, finished):
+    base = f"/v1/campaigns/{finished['id']}/placement"
+    report = client.get(f"/v1/campaigns/{finished['id']}/files/report.json").json()
+    as_json = client.get(base, params={"budget": 0.1, "heuristic": "cef"}).json()
+    assert as_json["density"] == "D1" and as_json["heuristic"] == "cef" and as_json["rows"]
+    # Same FIT left as the report's curve at that fraction.
+    curve = report["densities"]["D1"]["mitigation"]["curves"]["cef"]
+    at = curve["protected_bits"].index(as_json["protected_bits"])
+    assert as_json["fit_left"] == pytest.approx(curve["fit_left"][at])
+    as_csv = client.get(base, params={"budget": 0.1, "heuristic": "cef", "format": "csv"})
+    assert as_csv.headers["content-type"].startswith("text/csv")
+    rows = list(csv.DictReader(io.StringIO(as_csv.text)))
+    assert [(int(r["motion"]), int(r["address"])) for r in rows] == [(r["motion"], r["address"]) for r in as_json["rows"]]
+    by_accept = client.get(base, params={"budget": 0.1}, headers={"Accept": "text/csv"})
+    assert by_accept.text == as_csv.text
+    bits = client.get(base, params={"budget": 480, "heuristic": "uniform", "density": "D2"}).json()
+    assert bits["protected_bits"] <= 480 and bits["density"] == "D2"
+
+
+@pytest.mark.parametrize(
+    ("params", "field"),
+    [({"budget": 0.1, "heuristic": "astrology"}, "heuristic"), ({"budget": 1.5}, "budget"),
+     ({"budget": -1}, "budget"), ({"budget": 0.1, "density": "D7"}, "density"), ({}, "budget"),
+     ({"budget": 0.1, "format": "xml"}, "format")],
+)
+def test_bad_placement_queries(client, finished, params, field):
+    error = only_error(client.get(f"/v1/campaigns/{finished['id']}/placement", params=params))
+    assert error["field"] == field
+
+
+def test_failed_campaign_records_why(client):
+    # 0.06 % is allowed by the spec but below what the smallest obstacles reach on this grid.
+    response = client.post("/v1/campaigns", json=spec_with("environments.densities", [0.06]))
+    status = client.get(response.headers["Location"]).json()
+    assert status["status"] == "failed"
+    assert "environments" in status["error"] or "density" in status["error"]
+    assert "Traceback" not in status["error"]
+
+
+def test_unexpected_errors_are_500_without_internals():
+    from fastapi.testclient import TestClient
+
+    from services.api.main import create_app
+
+    app = create_app()
+
+    @app.get("/boom")
+    def boom():
+        raise RuntimeError("/secret/path/to/file.py exploded")
+
+    response = TestClient(app, raise_server_exceptions=False).get("/boom")
+    assert response.status_code == 500
+    assert "secret" not in response.text and "Traceback" not in response.text
+    assert response.json()["detail"][0]["field"] == "server"
+
+
+def test_catalog_health_and_openapi(client):
+    from cefsim.analysis.mitigation import HEURISTICS
+
+    catalog = client.get("/v1/catalog").json()
+    assert catalog["robots"] == ["jaco2", "puma761", "al5d"]
+    assert tuple(catalog["heuristics"]) == HEURISTICS
+    assert catalog["limits"]["grid"]["max"] == 128
+    assert client.get("/v1/healthz").json() == {"status": "ok", "database": "ok", "broker": "ok"}
+    paths = client.get("/v1/openapi.json").json()["paths"]
+    for path in ("/v1/campaigns", "/v1/campaigns/{campaign_id}", "/v1/campaigns/{campaign_id}/cancel",
+                 "/v1/campaigns/{campaign_id}/placement", "/v1/campaigns/{campaign_id}/files/{name}",
+                 "/v1/catalog", "/v1/healthz"):
+        assert path in paths
+    body = paths["/v1/campaigns"]["post"]["requestBody"]["content"]["application/json"]["schema"]
+    assert "CampaignSpec" in json.dumps(body)

@@ -1,0 +1,96 @@
+"""Real processes: cef-api and cef-worker started as subprocesses, on Redis + PostgreSQL
+and on the embedded default (SQLite database, SQLite broker, no Redis)."""
+
+from __future__ import annotations
+
+import copy
+import os
+import signal
+import time
+
+import pytest
+from sqlalchemy import create_engine, text
+
+from services.client import CefClient
+from services.client.cli import main as cef_cli
+from services.launcher import LocalService
+
+from .conftest import REDIS, SHARD_MOTIONS, TINY_SPEC
+
+pytestmark = pytest.mark.integration
+
+
+def _shards(db_url: str, campaign_id: str, kind: str) -> list[tuple]:
+    engine = create_engine(db_url)
+    try:
+        with engine.connect() as conn:
+            return conn.execute(
+                text("SELECT status, attempts FROM shards WHERE campaign_id = :c AND kind = :k ORDER BY id"),
+                {"c": campaign_id, "k": kind},
+            ).all()
+    finally:
+        engine.dispose()
+
+
+def _other_environments(spec: dict) -> dict:
+    spec = copy.deepcopy(spec)
+    spec["environments"] = {"densities": ["D3"], "count": 15, "seed": 5}
+    return spec
+
+
+def test_redis_postgres_real_worker(pg_url, queue_name, tmp_path, in_process_report):
+    env = {"CEF_DATABASE_URL": pg_url, "CEF_BROKER_URL": REDIS, "CEF_QUEUE": queue_name,
+           "CEF_SHARD_MOTIONS": SHARD_MOTIONS, "CEF_DATA_DIR": str(tmp_path)}
+    with LocalService(env, workers=1, log_dir=tmp_path / "logs") as service, CefClient(service.url) as client:
+        first = client.submit(TINY_SPEC)
+        status = client.wait(first["id"], timeout=240)
+        assert status["status"] == "succeeded", status
+        assert client.download(first["id"], "report.json", tmp_path / "out").read_bytes() == in_process_report
+
+        # Same motion set and accelerator, other environments: Phase 1 is reused.
+        second = client.wait(client.submit(_other_environments(TINY_SPEC))["id"], timeout=240)
+        assert second["status"] == "succeeded", second
+        assert second["progress"]["phase1"]["reused"] is True
+        assert _shards(pg_url, second["id"], "phase1") == []
+        assert len(_shards(pg_url, second["id"], "phase2")) == 3
+
+
+def test_embedded_default_no_redis(tmp_path, in_process_report, capsys):
+    env = {"CEF_DATA_DIR": str(tmp_path), "CEF_DATABASE_URL": "", "CEF_BROKER_URL": "",
+           "CEF_SHARD_MOTIONS": SHARD_MOTIONS, "CEF_BROKER_POLL_INTERVAL": "0.1"}
+    with LocalService(env, workers=1, log_dir=tmp_path / "logs") as service:
+        spec_file = tmp_path / "spec.json"
+        spec_file.write_text(__import__("json").dumps(TINY_SPEC))
+        assert cef_cli(["--url", service.url, "submit", str(spec_file), "--watch"]) == 0
+        campaign_id = capsys.readouterr().out.split()[0]
+        assert cef_cli(["--url", service.url, "download", campaign_id, "--all", "--out", str(tmp_path / "out")]) == 0
+        assert (tmp_path / "out" / "report.json").read_bytes() == in_process_report
+        assert (tmp_path / "out" / "bits-A2.parquet").stat().st_size > 0
+        assert cef_cli(["--url", service.url, "placement", campaign_id, "--budget", "0.1", "--csv"]) == 0
+        assert capsys.readouterr().out.startswith("motion,address,bits,fit\n")
+        assert cef_cli(["--url", service.url, "status", "nope"]) == 2
+    assert (tmp_path / "cef.sqlite").exists() and (tmp_path / "broker.sqlite").exists()
+
+
+def test_worker_killed_mid_campaign_loses_nothing(pg_url, queue_name, tmp_path):
+    """SIGKILL the whole worker (the machine 'dies') mid Phase 1: Redis redelivers the
+    unacknowledged shard to a new worker, finished shards are not recomputed."""
+    env = {"CEF_DATABASE_URL": pg_url, "CEF_BROKER_URL": REDIS, "CEF_QUEUE": queue_name,
+           "CEF_SHARD_MOTIONS": "8", "CEF_VISIBILITY_TIMEOUT": "2", "CEF_DATA_DIR": str(tmp_path)}
+    spec = copy.deepcopy(TINY_SPEC)
+    spec["motion_set"]["seed"] = 11  # a Phase 1 of its own
+    with LocalService(env, workers=1, log_dir=tmp_path / "logs") as service, CefClient(service.url) as client:
+        campaign_id = client.submit(spec)["id"]
+        deadline = time.monotonic() + 120
+        while not any(s == "done" for s, _ in _shards(pg_url, campaign_id, "phase1")):
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        LocalService.stop_process(service.workers[0], signal.SIGKILL)
+        done_before = sum(s == "done" for s, _ in _shards(pg_url, campaign_id, "phase1"))
+        time.sleep(3)  # past the visibility timeout: the new worker restores the message
+        service.start_worker()
+        status = client.wait(campaign_id, timeout=240)
+        assert status["status"] == "succeeded", status
+        shards = _shards(pg_url, campaign_id, "phase1")
+        assert all(s == "done" for s, _ in shards)
+        assert sum(a == 1 for _, a in shards) >= done_before
