@@ -7,7 +7,7 @@ motion set the way that accelerator does (:class:`Image`, SPEC §11 ``image-<acc
 from __future__ import annotations
 
 from ..errors import require
-from .base import Accelerator, EffectBuffers, Image, MotionSlice, encode_image, motion_slice
+from .base import Accelerator, EffectBuffers, Image, MotionSlice, access_counts, encode_image, motion_slice
 from .box import BoxRegisters
 from .flat import FlatOctree
 from .octree import Octree, OctreeScaled
@@ -32,6 +32,7 @@ __all__ = [
     "EffectBuffers",
     "Image",
     "MotionSlice",
+    "access_counts",
     "encode_image",
     "get_accelerator",
     "motion_slice",

@@ -278,7 +278,13 @@ class Image:
             return cls._from_arrays(a)
 
 
-ENCODE_BATCH = 4096  # motions per progress step
+MOTIONS_PER_STEP = 4096  # motions per progress step
+
+
+def _model(name: str) -> Accelerator:
+    from . import get_accelerator  # the registry imports this module
+
+    return get_accelerator(name)
 
 
 def encode_image(accelerator: str, motion_set, progress: Progress = None) -> Image:
@@ -288,17 +294,15 @@ def encode_image(accelerator: str, motion_set, progress: Progress = None) -> Ima
     (int32, ascending per motion). Raises ``ParameterError`` for a motion the
     accelerator cannot store (A3 octree overflow).
     """
-    from . import get_accelerator
-
-    acc = get_accelerator(accelerator)
+    acc = _model(accelerator)
     grid = int(motion_set.grid)
     check_grid(grid)
     indptr = np.asarray(motion_set.swept_indptr, dtype=np.int64)
     voxels = np.asarray(motion_set.swept_voxels, dtype=np.int32)
     n = indptr.size - 1
     words, counts = [], [np.zeros(1, dtype=np.int64)]
-    for lo in range(0, n, ENCODE_BATCH):
-        hi = min(n, lo + ENCODE_BATCH)
+    for lo in range(0, n, MOTIONS_PER_STEP):
+        hi = min(n, lo + MOTIONS_PER_STEP)
         w, wip = acc.encode_motions(voxels[indptr[lo] : indptr[hi]], indptr[lo : hi + 1] - indptr[lo], grid, lo)
         words.append(w)
         counts.append(np.diff(wip))
@@ -311,6 +315,27 @@ def encode_image(accelerator: str, motion_set, progress: Progress = None) -> Ima
         indptr=np.cumsum(np.concatenate(counts)),
         words=np.concatenate(words) if words else np.zeros(0, dtype=np.uint64),
     )
+
+
+def access_counts(image: Image, motion_set, progress: Progress = None) -> np.ndarray:
+    """Reads of every word (int64, aligned with ``image.words``) in one collision query
+    per motion, measured by the CDM model.
+
+    Workload: motion ``m`` is queried once with its own swept voxels ``S_m`` as the
+    obstacle voxels — the fault-free query of Algorithm 1, deterministic and
+    environment-free. A1/A2 read every register once per query (parallel compare);
+    A3 counts one entry read per tree level visited per obstacle voxel; A4 reads each
+    word holding at least one obstacle voxel once.
+    """
+    acc = _model(image.accelerator)
+    reads = np.zeros(image.words.size, dtype=np.int64)
+    sip = motion_set.swept_indptr
+    for m in range(image.n_motions):
+        lo, hi = image.indptr[m], image.indptr[m + 1]
+        acc.collision_vector(image.words[lo:hi], image.grid, motion_set.swept_voxels[sip[m] : sip[m + 1]], reads[lo:hi])
+        if progress is not None and ((m + 1) % MOTIONS_PER_STEP == 0 or m + 1 == image.n_motions):
+            progress(m + 1, image.n_motions)
+    return reads
 
 
 # --- shared kernels --------------------------------------------------------------
