@@ -28,7 +28,7 @@ class Settings(BaseSettings):
     # Redis redelivers an unacknowledged message after this many seconds when the
     # whole worker host disappears (a crashed pool child is requeued at once).
     visibility_timeout: int = Field(3600, ge=1)
-    broker_poll_interval: float = Field(0.2, gt=0, description="seconds between polls of the SQLite broker")
+    broker_poll_interval: float = Field(0.05, gt=0, description="seconds between polls of the SQLite broker")
     artifact_cache: int = Field(32, ge=0, description="decoded artifacts kept per worker process")
 
     @model_validator(mode="after")

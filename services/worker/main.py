@@ -21,15 +21,15 @@ def main(argv: list[str] | None = None) -> None:
                         help="worker processes (default CEF_WORKER_CONCURRENCY, 1)")
     parser.add_argument("--loglevel", default="INFO")
     parser.add_argument("--resume", action=argparse.BooleanOptionalAction, default=None,
-                        help="re-send the steps active campaigns wait for (default: on for the SQLite "
+                        help="re-send the steps running campaigns wait for (default: on for the SQLite "
                              "broker, which loses the message of a worker that died; Redis redelivers it)")
     args, celery_args = parser.parse_known_args(argv)
     logging.basicConfig(level=args.loglevel.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     migrate.upgrade(settings.database_url)
     if args.resume if args.resume is not None else settings.broker_url.startswith("sqla+"):
-        from .tasks import resume_active
+        from .tasks import resume_running
 
-        log.info("resumed %d active campaigns", resume_active())
+        log.info("resumed %d running campaigns", resume_running())
     celery_app.worker_main([
         "worker",
         f"--loglevel={args.loglevel}",

@@ -127,9 +127,9 @@ def resume(campaign_id: str) -> Next:
     return Next(finalize=[campaign_id])
 
 
-def active_campaigns() -> list[str]:
+def running_campaigns() -> list[str]:
     with session_scope() as db_session:
-        return list(db_session.scalars(select(Campaign.id).where(Campaign.status.in_(ACTIVE))))
+        return list(db_session.scalars(select(Campaign.id).where(Campaign.status == Status.running.value)))
 
 
 def _write_shard(shard_id: int, result: bytes) -> bool:
@@ -161,7 +161,7 @@ def _campaigns_on(p1_key: str, phase: Phase | None = None) -> list[Campaign]:
         return list(db_session.scalars(query))
 
 
-def phase1_shard(shard_id: int) -> Next:
+def phase1_shard(shard_id: int, redelivered: bool = False) -> Next:
     with session_scope() as db_session:
         shard = db_session.get(Shard, shard_id)
         if shard is None:
@@ -173,11 +173,11 @@ def phase1_shard(shard_id: int) -> Next:
         return Next()  # every campaign waiting for this Phase 1 was cancelled or failed
     claimed = _claim(shard_id)
     if claimed is None:
-        return _redelivered_phase1(p1_key)
+        return _redelivered_phase1(p1_key) if redelivered else Next()
     motion_set, image = _inputs(spec)
     part = cc.phase1_shard(image, motion_set, claimed.start, claimed.stop)
     if not _write_shard(shard_id, part.to_bytes()):
-        return _redelivered_phase1(p1_key)
+        return Next()  # a concurrent duplicate wrote it and carries on
     if _pending(Shard.scope == campaigns.phase1_scope(p1_key)):
         return Next()
     return _phase1_landed(p1_key)
@@ -201,8 +201,9 @@ def _phase1_landed(p1_key: str) -> Next:
 
 
 def _redelivered_phase1(p1_key: str) -> Next:
-    """A duplicate delivery of a finished shard: the first delivery may have died between
-    moving campaigns to Phase 2 and sending their plan messages, so send them again."""
+    """A redelivered message of a finished shard: its first delivery may have died between
+    moving campaigns to Phase 2 and sending their plan messages, so send them again.
+    (Plain duplicates, e.g. from ``resume``, do not get here: that would multiply work.)"""
     if _pending(Shard.scope == campaigns.phase1_scope(p1_key)):
         return Next()
     nxt = _phase1_landed(p1_key)
@@ -245,24 +246,22 @@ def plan(campaign_id: str) -> Next:
     return Next(phase2_shards=_pending(_phase2_of(campaign_id)))
 
 
-def phase2_shard(shard_id: int) -> Next:
+def phase2_shard(shard_id: int, redelivered: bool = False) -> Next:
     with session_scope() as db_session:
         shard = db_session.get(Shard, shard_id)
         if shard is None:
             return Next()
         campaign_id, density = shard.campaign_id, shard.density
     spec = _running(campaign_id, Phase.phase2)
-    if spec is None:
-        return _redelivered_phase2(campaign_id)
-    claimed = _claim(shard_id)
+    claimed = _claim(shard_id) if spec is not None else None
     if claimed is None:
-        return _redelivered_phase2(campaign_id)
+        return _redelivered_phase2(campaign_id) if redelivered else Next()
     motion_set, image = _inputs(spec)
     envs = cc.prepare_environments(spec, density, STORE)
     density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
     part = cc.phase2_shard(density_plan, image, motion_set, envs, claimed.start, claimed.stop)
     if not _write_shard(shard_id, part.to_bytes()):
-        return _redelivered_phase2(campaign_id)
+        return Next()
     return _phase2_landed(campaign_id)
 
 
@@ -275,7 +274,7 @@ def _phase2_landed(campaign_id: str) -> Next:
 
 
 def _redelivered_phase2(campaign_id: str) -> Next:
-    """As ``_redelivered_phase1``: resend finalize if the first delivery died after advancing."""
+    """As ``_redelivered_phase1``: send finalize again if the first delivery died after advancing."""
     nxt = _phase2_landed(campaign_id)
     if not nxt.finalize and _running(campaign_id, Phase.report) is not None:
         nxt.finalize.append(campaign_id)

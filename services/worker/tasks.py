@@ -30,9 +30,9 @@ def user_message(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
 
 
-def _run(task, step: Callable[[object], pipeline.Next], arg, on_error: Callable[[object, str], None]) -> None:
+def _run(task, step: Callable[..., pipeline.Next], arg, on_error: Callable[[object, str], None], **kw) -> None:
     try:
-        nxt = step(arg)
+        nxt = step(arg, **kw)
     except TRANSIENT as exc:
         if task.request.retries < MAX_RETRIES:
             raise task.retry(exc=exc, countdown=min(30, 2**task.request.retries))
@@ -44,6 +44,13 @@ def _run(task, step: Callable[[object], pipeline.Next], arg, on_error: Callable[
         on_error(arg, user_message(exc))
         return
     _send(nxt)
+
+
+def _redelivered(task) -> bool:
+    """The broker says an earlier delivery of this message was not acknowledged (its
+    worker died). Redis marks restored and requeued messages; the SQLite transport does
+    not, and relies on ``resume`` at worker start instead."""
+    return bool((task.request.delivery_info or {}).get("redelivered"))
 
 
 def _send(nxt: pipeline.Next) -> None:
@@ -64,7 +71,7 @@ def start(self, campaign_id: str) -> None:
 
 @celery_app.task(name="cef.phase1_shard", bind=True)
 def phase1_shard(self, shard_id: int) -> None:
-    _run(self, pipeline.phase1_shard, shard_id, pipeline.fail_shard)
+    _run(self, pipeline.phase1_shard, shard_id, pipeline.fail_shard, redelivered=_redelivered(self))
 
 
 @celery_app.task(name="cef.plan", bind=True)
@@ -74,7 +81,7 @@ def plan(self, campaign_id: str) -> None:
 
 @celery_app.task(name="cef.phase2_shard", bind=True)
 def phase2_shard(self, shard_id: int) -> None:
-    _run(self, pipeline.phase2_shard, shard_id, pipeline.fail_shard)
+    _run(self, pipeline.phase2_shard, shard_id, pipeline.fail_shard, redelivered=_redelivered(self))
 
 
 @celery_app.task(name="cef.resume", bind=True)
@@ -82,9 +89,10 @@ def resume(self, campaign_id: str) -> None:
     _run(self, pipeline.resume, campaign_id, pipeline.fail_campaign)
 
 
-def resume_active() -> int:
-    """Send ``resume`` for every active campaign; returns how many."""
-    ids = pipeline.active_campaigns()
+def resume_running() -> int:
+    """Send ``resume`` for every running campaign; returns how many. (Queued ones still
+    have their start message in the broker.)"""
+    ids = pipeline.running_campaigns()
     for campaign_id in ids:
         resume.delay(campaign_id)
     return len(ids)

@@ -4,7 +4,7 @@ and on the embedded default (SQLite database, SQLite broker, no Redis)."""
 from __future__ import annotations
 
 import copy
-import os
+import json
 import signal
 import time
 
@@ -60,10 +60,11 @@ def test_embedded_default_no_redis(tmp_path, in_process_report, capsys):
            "CEF_SHARD_MOTIONS": SHARD_MOTIONS, "CEF_BROKER_POLL_INTERVAL": "0.1"}
     with LocalService(env, workers=1, log_dir=tmp_path / "logs") as service:
         spec_file = tmp_path / "spec.json"
-        spec_file.write_text(__import__("json").dumps(TINY_SPEC))
+        spec_file.write_text(json.dumps(TINY_SPEC))
         assert cef_cli(["--url", service.url, "submit", str(spec_file), "--watch"]) == 0
         campaign_id = capsys.readouterr().out.split()[0]
         assert cef_cli(["--url", service.url, "download", campaign_id, "--all", "--out", str(tmp_path / "out")]) == 0
+        assert len(capsys.readouterr().out.splitlines()) == 7
         assert (tmp_path / "out" / "report.json").read_bytes() == in_process_report
         assert (tmp_path / "out" / "bits-A2.parquet").stat().st_size > 0
         assert cef_cli(["--url", service.url, "placement", campaign_id, "--budget", "0.1", "--csv"]) == 0
@@ -86,6 +87,7 @@ def test_worker_killed_mid_campaign_loses_nothing(pg_url, queue_name, tmp_path):
             assert time.monotonic() < deadline
             time.sleep(0.02)
         LocalService.stop_process(service.workers[0], signal.SIGKILL)
+        assert client.status(campaign_id)["status"] == "running"
         done_before = sum(s == "done" for s, _ in _shards(pg_url, campaign_id, "phase1"))
         time.sleep(3)  # past the visibility timeout: the new worker restores the message
         service.start_worker()
