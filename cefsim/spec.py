@@ -37,6 +37,14 @@ MAX_DENSITY_PERCENT = 30.0
 Seed = Annotated[int, Field(ge=0, le=MAX_SEED, description=f"integer from 0 to {MAX_SEED}")]
 
 
+class _Refusal(ValueError):
+    """A validator's refusal that carries the allowed range for :class:`ParameterError`."""
+
+    def __init__(self, message: str, allowed: str):
+        super().__init__(message)
+        self.allowed = allowed
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -53,7 +61,7 @@ class MotionSetSpec(_Strict):
     @classmethod
     def _power_of_two(cls, value: int) -> int:
         if value & (value - 1):
-            raise ValueError(f"{value} is not {GRID_ALLOWED}")
+            raise _Refusal(f"{value} is not a power of two", GRID_ALLOWED)
         return value
 
     @field_validator("motions")
@@ -62,7 +70,7 @@ class MotionSetSpec(_Strict):
         poses = info.data.get("poses")
         if poses is not None and motions > poses * (poses - 1) // 2:
             pairs = poses * (poses - 1) // 2
-            raise ValueError(f"{motions} exceeds the {pairs} pose pairs of {poses} poses (allowed: 1 to {pairs})")
+            raise _Refusal(f"{motions} exceeds the {pairs} pose pairs of {poses} poses", f"1 to {pairs}")
         return motions
 
 
@@ -90,10 +98,10 @@ class EnvironmentsSpec(_Strict):
                 MIN_DENSITY_PERCENT <= value <= MAX_DENSITY_PERCENT
             )
             if not (is_preset or is_percent):
-                raise ValueError(f"{value!r} is not {DENSITY_ALLOWED}")
+                raise _Refusal(f"{value!r} is not a density preset or percent", DENSITY_ALLOWED)
         labels = [density_label(v) for v in values]
         if len(set(labels)) != len(labels):
-            raise ValueError(f"densities must be distinct, got {labels}")
+            raise _Refusal(f"densities must be distinct, got {labels}", "each density once")
         return values
 
 
@@ -154,6 +162,8 @@ def parse_spec(data: Any) -> CampaignSpec:
 def _allowed(error: dict) -> str | None:
     ctx = error.get("ctx") or {}
     kind = error.get("type", "")
+    if isinstance(ctx.get("error"), _Refusal):
+        return ctx["error"].allowed
     if kind == "extra_forbidden":
         return "fields of SPEC §10 only"
     if kind == "literal_error":

@@ -1,0 +1,123 @@
+"""The in-process campaign: SPEC §11 bundle, determinism, shard invariance, CLI contract."""
+
+import io
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from cefsim.campaign import report_json_bytes, run_campaign
+from cefsim.cli import main as cefsim_main
+from cefsim.spec import parse_spec
+
+SMALL = {
+    "robot": "al5d",
+    "accelerator": "A2",
+    "motion_set": {"poses": 48, "motions": 64, "grid": 16, "seed": 5},
+    "environments": {"densities": ["D1", "D3"], "count": 40, "seed": 6},
+    "mode": "cef-aware",
+    "error_margin": 0.1,
+    "seed": 7,
+}
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bundle")
+    report, results = run_campaign(parse_spec(SMALL), out)
+    return out, report, results
+
+
+def test_bundle_has_every_spec_file_with_spec_keys(small_run):
+    out, report, results = small_run
+    names = {p.name for p in out.iterdir()}
+    assert names == {
+        "motion_set.npz", "image-A2.npz", "bits-A2.parquet", "report.json", "report.html",
+        "environments-D1.npz", "environments-D3.npz",
+    }
+    ms = np.load(out / "motion_set.npz")
+    assert {"poses", "edges", "swept_indptr", "swept_voxels", "grid", "reach_m", "robot"} <= set(ms.files)
+    assert ms["poses"].dtype == np.float64 and ms["edges"].dtype == np.int32
+    assert ms["swept_indptr"].dtype == np.int64 and ms["swept_voxels"].dtype == np.int32
+    env = np.load(out / "environments-D1.npz")
+    assert {"obstacle_indptr", "obstacle_voxels", "density_percent"} <= set(env.files)
+    img = np.load(out / "image-A2.npz")
+    assert img["words"].dtype == np.uint64 and img["indptr"].dtype == np.int64
+    table = pq.read_table(out / "bits-A2.parquet")
+    assert table.column_names[:5] == ["motion", "address", "bit", "cef", "cs_volume"]
+    assert {"sdc_D1", "sdc_D3"} <= set(table.column_names)
+    keys = list(zip(*(table.column(c).to_numpy() for c in ("motion", "address", "bit"))))
+    assert keys == sorted(keys)
+
+
+def test_report_json_has_machine_reader_keys(small_run):
+    out, report, _ = small_run
+    on_disk = json.loads((out / "report.json").read_text())
+    assert on_disk == json.loads(report_json_bytes(report))
+    assert on_disk["spec"] == parse_spec(SMALL).canonical()
+    assert on_disk["fault_sites"] > 0 and on_disk["bits_cdm"] > 0
+    for label in ("D1", "D3"):
+        d = on_disk["densities"][label]
+        for key in ("p_sdc", "fit"):
+            assert d[key]["ci_low"] <= d[key]["estimate"] <= d[key]["ci_high"]
+        assert d["sil"] in (0, 1, 2, 3, 4)
+        assert d["fi_runs"] > 0
+        assert sum(g["bits"] for g in d["cef_groups"]) == on_disk["fault_sites"]
+    assert "<svg" in (out / "report.html").read_text() or "data:image/png" in (out / "report.html").read_text()
+
+
+def test_same_spec_same_bytes_and_shards_do_not_matter(small_run, tmp_path):
+    _, report, _ = small_run
+    again, _ = run_campaign(parse_spec(SMALL), None, n_shards=5)
+    assert report_json_bytes(again) == report_json_bytes(report)
+
+
+def test_cli_run_writes_bundle(tmp_path, capsys):
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps(SMALL))
+    assert cefsim_main(["-q", "run", str(spec), "--out", str(tmp_path / "b"), "--no-cache"]) == 0
+    assert (tmp_path / "b" / "report.json").exists()
+    assert "SIL" in capsys.readouterr().out
+
+
+def test_cli_refuses_bad_spec_naming_field(tmp_path, capsys):
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({**SMALL, "motion_set": {"grid": 20}}))
+    assert cefsim_main(["-q", "run", str(spec), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "motion_set.grid" in err and "power of two" in err
+    assert "Traceback" not in err
+
+
+def test_cli_geometry_and_phase1_commands(tmp_path):
+    ms = tmp_path / "ms.npz"
+    assert cefsim_main(["-q", "motion-set", "--robot", "al5d", "--poses", "32", "--motions", "40",
+                        "--grid", "16", "--seed", "1", "--out", str(ms)]) == 0
+    env = tmp_path / "env.npz"
+    assert cefsim_main(["-q", "environments", "--robot", "al5d", "--grid", "16", "--density", "D2",
+                        "--count", "20", "--seed", "1", "--out", str(env)]) == 0
+    assert np.load(env)["obstacle_indptr"].shape == (21,)
+    out = tmp_path / "p1"
+    assert cefsim_main(["-q", "phase1", "--motion-set", str(ms), "--accelerator", "A1", "--out", str(out)]) == 0
+    summary = json.loads((out / "phase1-A1.json").read_text())
+    assert summary["fault_sites"] == int(np.load(out / "image-A1.npz")["indptr"][-1]) * 12
+    assert (out / "bits-A1.parquet").exists()
+
+
+def test_cli_unknown_robot_is_a_clear_error(tmp_path, capsys):
+    code = cefsim_main(["-q", "motion-set", "--robot", "r2d2", "--poses", "8", "--motions", "8",
+                        "--grid", "16", "--seed", "1", "--out", str(tmp_path / "x.npz")])
+    assert code == 2
+    assert "robot" in capsys.readouterr().err
+
+
+def test_check_spec_refuses_unreachable_density_with_interval():
+    from cefsim.campaign import check_spec
+    from cefsim.errors import ParameterError
+
+    check_spec(parse_spec(SMALL))
+    with pytest.raises(ParameterError) as err:
+        check_spec(parse_spec({**SMALL, "environments": {"densities": [0.06], "count": 10}}))
+    assert err.value.field == "environments.densities"
+    assert "percent" in err.value.allowed and " to " in err.value.allowed
