@@ -110,17 +110,51 @@ def self_colliding(robot: Robot, q: np.ndarray) -> np.ndarray:
     return out
 
 
+def quaternion_matrix(quaternion: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(..., 4)`` in pybullet order ``(x, y, z, w)`` → rotations ``(..., 3, 3)``, float64."""
+    x, y, z, w = np.moveaxis(np.asarray(quaternion, dtype=np.float64), -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def link_frames(states) -> np.ndarray:
+    """URDF link frames, shape ``(K, 4, 4)``, from ``K`` ``pybullet.getLinkState(s)`` results,
+    composed in float64 as ``COM frame · inverse(local inertial frame)``.
+
+    pybullet's own ``worldLinkFramePosition``/``worldLinkFrameOrientation`` (state indices
+    4 and 5) are that same product, but ``b3GetLinkState`` in the client library computes it
+    with Bullet3Common's ``b3Transform``, whose ``b3Scalar`` is float32 in the pybullet 3.2.7
+    wheel (the same holds for ``multiplyTransforms``: 0.15675 comes back as 0.1567499936, the
+    value the previous tolerance blamed on URDF parsing). Indices 0-3
+    (the COM frame and the local inertial frame) come from the double-precision server
+    unchanged. Reproduction: a joint origin ``z = 0.15675`` with an inertial origin offset
+    reports index 4 ``z = 0.15675000846``, i.e. 8.5e-9 m off, and orientations off by 1.5e-7,
+    while this composition gives 0.15675 to 1e-16.
+    """
+    pos = np.array([s[0] for s in states], dtype=np.float64).reshape(-1, 3)
+    com = quaternion_matrix(np.array([s[1] for s in states]).reshape(-1, 4))
+    inertial_pos = np.array([s[2] for s in states], dtype=np.float64).reshape(-1, 3)
+    inertial = quaternion_matrix(np.array([s[3] for s in states]).reshape(-1, 4))
+    out = np.tile(np.eye(4), (len(pos), 1, 1))
+    out[:, :3, :3] = com @ np.swapaxes(inertial, -1, -2)
+    out[:, :3, 3] = pos - np.einsum("kij,kj->ki", out[:, :3, :3], inertial_pos)
+    return out
+
+
 def link_poses(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """Link frames computed by pybullet, shape ``(n, L, 4, 4)``, for ``q`` ``(n, dof)``."""
+    """Link frames computed by pybullet, shape ``(n, L, 4, 4)``, for ``q`` ``(n, dof)``
+    (URDF link frames, not COM frames, in float64: see :func:`link_frames`)."""
     uid, cid = body(robot), client()
-    link_ids = indices(robot)[1]
+    link_ids = [int(k) for k in indices(robot)[1][1:]]
     out = np.tile(np.eye(4), (len(q), robot.n_links, 1, 1))
     for i, config in enumerate(np.asarray(q, dtype=np.float64)):
         set_configuration(robot, config)
-        states = pybullet.getLinkStates(
-            uid, [int(k) for k in link_ids[1:]], computeForwardKinematics=True, physicsClientId=cid
-        )
-        for k, state in enumerate(states, start=1):
-            out[i, k, :3, 3] = state[4]
-            out[i, k, :3, :3] = np.reshape(pybullet.getMatrixFromQuaternion(state[5]), (3, 3))
+        states = pybullet.getLinkStates(uid, link_ids, computeForwardKinematics=True, physicsClientId=cid)
+        out[i, 1:] = link_frames(states)
     return out

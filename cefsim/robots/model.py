@@ -45,16 +45,17 @@ def homogeneous(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
 
 
 def _numbers(text: str) -> np.ndarray:
-    """URDF numbers → float64 array. pybullet's URDF parser reads numbers as float32, so
-    they are rounded the same way here: the model is exactly the one pybullet simulates."""
-    return np.array([float(v) for v in text.split()], dtype=np.float32).astype(np.float64)
+    """URDF numbers → float64 array, read exactly as written. pybullet's URDF importer reads
+    them in double precision too (``getJointInfo`` returns joint origin 0.15675 exactly and
+    ``getCollisionShapeData`` the exact radii), so no rounding is applied here."""
+    return np.array([float(v) for v in text.split()], dtype=np.float64)
 
 
 def _origin(element: ET.Element | None) -> np.ndarray:
     """The transform of a URDF ``<origin>`` element (identity when absent)."""
     if element is None:
         return np.eye(4)
-    rpy = np.array([float(v) for v in element.get("rpy", "0 0 0").split()])
+    rpy = _numbers(element.get("rpy", "0 0 0"))
     return homogeneous(rpy_matrix(rpy), _numbers(element.get("xyz", "0 0 0")))
 
 

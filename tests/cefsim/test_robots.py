@@ -19,10 +19,45 @@ def test_fk_matches_pybullet_link_poses(name):
     robot = load_robot(name)
     q = uniform_configs(robot, 1000, 0)
     ours, theirs = robot.fk(q), bullet.link_poses(robot, q)
-    # pybullet 3.2.7 keeps URDF joint frames in float32 (0.15675 reads back as
-    # 0.1567499936), so agreement is bounded by float32 rounding, not by 1e-9 m.
-    assert np.abs(ours[..., :3, 3] - theirs[..., :3, 3]).max() < 1e-6
-    assert np.abs(ours[..., :3, :3] - theirs[..., :3, :3]).max() < 2e-6
+    # pybullet's URDF import and FK are double precision; link_poses composes the URDF link
+    # frame from the (double) COM and local inertial frames itself, because getLinkState's
+    # worldLinkFrame* fields are computed in float32 (see bullet.link_frames).
+    assert np.abs(ours[..., :3, 3] - theirs[..., :3, 3]).max() < 1e-9
+    assert np.abs(ours[..., :3, :3] - theirs[..., :3, :3]).max() < 1e-9
+
+
+URDF_WITH_OFFSET_INERTIAL = """<?xml version="1.0"?>
+<robot name="two">
+  <link name="a"><inertial><mass value="1"/><inertia ixx="1" iyy="1" izz="1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="b">
+    <inertial><origin xyz="0.0123456789 0 0.3" rpy="0.1 0.2 0.3"/><mass value="1"/>
+      <inertia ixx="1" iyy="1" izz="1" ixy="0" ixz="0" iyz="0"/></inertial>
+  </link>
+  <joint name="j" type="revolute"><parent link="a"/><child link="b"/>
+    <origin xyz="0 0 0.15675" rpy="0 3.141592653589793 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+</robot>
+"""
+
+
+def test_link_frame_is_the_urdf_frame_in_double_precision(tmp_path):
+    # The link frame, not the COM frame, even when the inertial origin is offset and
+    # rotated; and to 1e-12, which pybullet's own worldLinkFramePosition misses (8.5e-9 m).
+    path = tmp_path / "two.urdf"
+    path.write_text(URDF_WITH_OFFSET_INERTIAL)
+    cid = bullet.client()
+    uid = pybullet.loadURDF(str(path), useFixedBase=True, physicsClientId=cid)
+    try:
+        angle = 1.234567890123
+        pybullet.resetJointState(uid, 0, angle, physicsClientId=cid)
+        state = pybullet.getLinkState(uid, 0, computeForwardKinematics=True, physicsClientId=cid)
+        frame = bullet.link_frames([state])[0]
+        c, s = np.cos(angle), np.sin(angle)
+        expected = np.array([[-c, s, 0], [s, c, 0], [0, 0, -1.0]])  # Ry(pi) Rz(angle)
+        assert np.abs(frame[:3, 3] - [0, 0, 0.15675]).max() < 1e-12
+        assert np.abs(frame[:3, :3] - expected).max() < 1e-12
+    finally:
+        pybullet.removeBody(uid, physicsClientId=cid)
 
 
 def test_dof_and_published_facts():
