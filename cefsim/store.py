@@ -20,7 +20,7 @@ from typing import TypeVar
 from .environments import EnvironmentSet, parse_density
 from .motion_set import MotionSet
 
-GEOMETRY_VERSION = 1
+GEOMETRY_VERSION = 2
 
 KINDS: dict[str, type] = {"motion_set": MotionSet, "environments": EnvironmentSet}
 
