@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import secrets
 import subprocess
 import sys
@@ -27,14 +28,17 @@ from services.launcher import LocalService
 PG_ADMIN = "postgresql://postgres@127.0.0.1:5432/postgres"
 REDIS = "redis://127.0.0.1:6379/14"
 
+# The service delivers report.json and the SPEC §11 bundle, so in process writes it too
+# (what `cefsim run SPEC --out DIR` does).
 IN_PROCESS = """
-import json, sys, time
+import json, sys, tempfile, time
 from cefsim.campaign import run_campaign
 from cefsim.spec import parse_spec
 spec = parse_spec(json.loads(sys.argv[1]))
-t0 = time.perf_counter()
-run_campaign(spec)
-print(time.perf_counter() - t0)
+with tempfile.TemporaryDirectory() as out:
+    t0 = time.perf_counter()
+    run_campaign(spec, out)
+    print(time.perf_counter() - t0)
 """
 
 
@@ -49,7 +53,8 @@ def spec_of(args) -> dict:
 
 
 def in_process(spec: dict) -> float:
-    """Wall time of run_campaign in a fresh interpreter (JIT compilation included, as in a worker)."""
+    """Wall time of run_campaign writing the bundle, in a fresh interpreter (JIT
+    compilation included, as in a worker)."""
     out = subprocess.run([sys.executable, "-c", IN_PROCESS, json.dumps(spec)], check=True, capture_output=True, text=True)
     return float(out.stdout.strip().splitlines()[-1])
 
@@ -73,6 +78,8 @@ def fresh_backend(embedded: bool, tmp: Path):
 def through_service(spec: dict, workers: int, args) -> float:
     with tempfile.TemporaryDirectory(prefix="cef-bench-") as tmp, fresh_backend(args.embedded, Path(tmp)) as env:
         env["CEF_SHARD_MOTIONS"] = str(max(1, args.motions // args.shards))
+        if args.split_cores:
+            env["CEF_NUMBA_THREADS"] = str(max(1, (os.cpu_count() or 1) // workers))
         with LocalService(env, workers=workers, log_dir=Path(tmp) / "logs") as service, CefClient(service.url) as client:
             time.sleep(2)  # let the workers finish booting; their start-up is not campaign time
             t0 = time.perf_counter()
@@ -90,6 +97,8 @@ def main() -> None:
     parser.add_argument("--environments", type=int, default=1000)
     parser.add_argument("--accelerator", default="A2")
     parser.add_argument("--shards", type=int, default=8, help="shards per phase and density")
+    parser.add_argument("--split-cores", action="store_true",
+                        help="give each worker cores/workers numba threads (CEF_NUMBA_THREADS)")
     parser.add_argument("--embedded", action="store_true", help="SQLite database and broker instead of PostgreSQL + Redis")
     args = parser.parse_args()
     spec = spec_of(args)
@@ -97,7 +106,7 @@ def main() -> None:
     print(f"spec: {json.dumps(spec)}")
     print(f"service backend: {backend}, {args.shards} shards per phase and density")
     t_in = in_process(spec)
-    print(f"in process (run_campaign):      {t_in:8.1f} s")
+    print(f"in process (run_campaign + bundle): {t_in:5.1f} s")
     t_one = through_service(spec, 1, args)
     print(f"service, 1 worker:              {t_one:8.1f} s   {t_one / t_in:5.2f}x in process (target <= 1.5x)")
     t_two = through_service(spec, 2, args)

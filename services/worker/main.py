@@ -25,6 +25,8 @@ def main(argv: list[str] | None = None) -> None:
                              "broker, which loses the message of a worker that died; Redis redelivers it)")
     args, celery_args = parser.parse_known_args(argv)
     logging.basicConfig(level=args.loglevel.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if settings.numba_threads:
+        os.environ["NUMBA_NUM_THREADS"] = str(settings.numba_threads)  # before the tasks import numba
     migrate.upgrade(settings.database_url)
     if args.resume if args.resume is not None else settings.broker_url.startswith("sqla+"):
         from .tasks import resume_running

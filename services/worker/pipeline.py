@@ -237,11 +237,14 @@ def plan(campaign_id: str) -> Next:
         return Next()
     motion_set, image = _inputs(spec)
     phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
-    for density in spec.density_labels():
+    densities = spec.density_labels()
+    for density in densities:
         envs = cc.prepare_environments(spec, density, STORE)
         STORE.get_or_create(
             plan_key(spec, density), lambda: cc.plan_density(spec, density, phase1, image, envs), cc.Phase2Plan
         )
+    # Shard rows only once every density is planned, so progress totals do not grow.
+    for density in densities:
         _ensure_shards(campaigns.phase2_scope(campaign_id, density), "phase2", campaign_id, motion_set.n_motions, density)
     return Next(phase2_shards=_pending(_phase2_of(campaign_id)))
 
