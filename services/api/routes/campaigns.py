@@ -20,6 +20,7 @@ from ..errors import ApiError
 router = APIRouter(prefix="/campaigns", tags=["campaigns"])
 
 MAX_PAGE = 200
+MAX_OFFSET = 2**31 - 1  # beyond what SQLite and PostgreSQL take as OFFSET
 ERRORS = {404: {"model": ErrorBody}, 409: {"model": ErrorBody}, 422: {"model": ErrorBody}}
 
 
@@ -59,7 +60,7 @@ def submit(spec: CampaignSpec, db_session: SessionDep, response: Response) -> Ca
 def list_campaigns(
     db_session: SessionDep,
     limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = 50,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ) -> CampaignPage:
     """Campaigns, newest first."""
     rows, total = campaigns.page(db_session=db_session, limit=limit, offset=offset)
