@@ -341,6 +341,15 @@ def access_counts(image: Image, motion_set, progress: Progress = None) -> np.nda
 # --- shared kernels --------------------------------------------------------------
 
 
+CHUNKS = 64  # motion chunks per parallel kernel; each reuses one dense G³ scratch mask
+
+
+@njit(cache=True, inline="always")
+def chunk_range(n, chunk):
+    """Motions ``[lo, hi)`` of chunk ``chunk`` of ``CHUNKS`` over ``n`` motions."""
+    return chunk * n // CHUNKS, (chunk + 1) * n // CHUNKS
+
+
 @njit(cache=True, inline="always")
 def contains(sorted_values, value) -> bool:
     """Binary search: is ``value`` in the ascending array ``sorted_values``?"""
@@ -349,33 +358,28 @@ def contains(sorted_values, value) -> bool:
 
 
 @njit(cache=True, inline="always")
-def neighbour(v, d, size):
+def neighbour(v, d, k):
     """Linear index of the neighbour of voxel ``v`` in direction ``d`` (SPEC order
-    -x, +x, -y, +y, -z, +z), or -1 outside the grid."""
-    x = v % size
-    y = (v // size) % size
-    z = v // (size * size)
+    -x, +x, -y, +y, -z, +z) on a grid of side ``2^k``, or -1 outside the grid."""
     axis = d >> 1
-    step = 1 if d & 1 else -1
-    c = x if axis == 0 else (y if axis == 1 else z)
-    c += step
-    if c < 0 or c >= size:
-        return -1
-    return v + step * (1 if axis == 0 else (size if axis == 1 else size * size))
+    c = (v >> (axis * k)) & ((1 << k) - 1)  # shifts: G = 2^k, and division is slow
+    if d & 1:
+        return -1 if c == (1 << k) - 1 else v + (1 << (axis * k))
+    return -1 if c == 0 else v - (1 << (axis * k))
 
 
 @njit(cache=True, parallel=True)
-def exposed_face_counts(voxels, indptr, size):
+def exposed_face_counts(voxels, indptr, k):
     """Per voxel of each motion, the number of its faces not covered by the motion's own
-    swept space (grid boundary exposed): CEF of that voxel alone, int8 aligned with
-    ``voxels``."""
+    swept space on a grid of side ``2^k`` (grid boundary exposed): CEF of that voxel
+    alone, int8 aligned with ``voxels``."""
     out = np.empty(voxels.size, dtype=np.int8)
     for m in prange(indptr.size - 1):
         swept = voxels[indptr[m] : indptr[m + 1]]
         for i in range(swept.size):
             n = 0
             for d in range(6):
-                u = neighbour(swept[i], d, size)
+                u = neighbour(swept[i], d, k)
                 if u < 0 or not contains(swept, u):
                     n += 1
             out[indptr[m] + i] = n

@@ -66,7 +66,7 @@ class BoxRegisters(Accelerator):
 
     def fault_context(self, part: MotionSlice) -> tuple:
         k = check_grid(part.grid)
-        faces = exposed_face_counts(part.voxels, part.voxel_indptr, part.grid)
+        faces = exposed_face_counts(part.voxels, part.voxel_indptr, check_grid(part.grid))
         cover = _cover_counts(part.words, part.word_indptr, part.voxels, part.voxel_indptr, part.grid, k)
         return faces, cover
 

@@ -45,7 +45,7 @@ class FlatOctree(Accelerator):
         return ((words[word] >> (obstacles & 63).astype(np.uint64)) & np.uint64(1)).astype(bool)
 
     def fault_context(self, part: MotionSlice) -> tuple:
-        return (exposed_face_counts(part.voxels, part.voxel_indptr, part.grid),)
+        return (exposed_face_counts(part.voxels, part.voxel_indptr, check_grid(part.grid)),)
 
     def candidate_sites(self, part, context):
         # Only bits of swept voxels can remove space; the others only add it (CEF 0).

@@ -20,7 +20,7 @@ from numba import njit, prange
 
 from ..errors import ParameterError
 from ..grid import check_grid
-from .base import Accelerator, MotionSlice, contains, neighbour, output_arrays, sites_by_motion
+from .base import CHUNKS, Accelerator, MotionSlice, chunk_range, neighbour, output_arrays, sites_by_motion
 
 ADDRESS_BITS = 8
 A3_CDCS = 128  # collision-detection circuits of A3, SPEC §4
@@ -123,7 +123,7 @@ class Octree(Accelerator):
         codes, by_code, cube = context
         return _site_effects(
             part.words, part.word_indptr, part.voxels, part.voxel_indptr, codes, by_code, cube, part.grid,
-            check_grid(part.grid), self.entries - 1, part.word_bits, sites, sites_by_motion(part, sites), with_added,
+            check_grid(part.grid), self.entries - 1, part.word_bits, int(np.diff(part.voxel_indptr).max(initial=0)), sites, sites_by_motion(part, sites), with_added,
             *output_arrays(out),
         )  # fmt: skip
 
@@ -242,6 +242,15 @@ def _node_cubes(words, word_indptr, size, address_mask):
 
 
 @njit(cache=True, inline="always")
+def _partials_before(w, o):
+    """``r``: octants before ``o`` in entry ``w`` with partial flag set and full flag clear."""
+    t = w & ~(w >> 1) & 0x5555 & ((1 << 2 * o) - 1)  # one bit per such octant, at even positions
+    t = (t & 0x3333) + ((t >> 2) & 0x3333)
+    t = (t & 0x0F0F) + ((t >> 4) & 0x0F0F)
+    return (t & 0xFF) + (t >> 8)
+
+
+@njit(cache=True, inline="always")
 def _entry(entries, p, faulty, address):
     """Entry ``address`` of the motion with entry ``p`` replaced by ``faulty``."""
     return faulty if address == p else np.int64(entries[address])
@@ -264,10 +273,7 @@ def _detects(entries, p, faulty, x, y, z, ox, oy, oz, size, address_mask):
             return False
         if h == 1:
             return True
-        r = 0
-        for j in range(o):
-            r += (w >> 2 * j) & 3 == 1
-        address = ((w >> 16) + r) & address_mask
+        address = ((w >> 16) + _partials_before(w, o)) & address_mask
         ox += (o & 1) * h
         oy += ((o >> 1) & 1) * h
         oz += ((o >> 2) & 1) * h
@@ -275,9 +281,44 @@ def _detects(entries, p, faulty, x, y, z, ox, oy, oz, size, address_mask):
 
 
 @njit(cache=True)
-def _added(entries, p, faulty, cube, swept, size, k, address_mask, avox, start, fill):
+def _undetected(entries, p, faulty, address_mask, side, first, codes, lo, hi, stack, lost):
+    """Swept voxels ``codes[lo:hi]`` (Morton order, inside the cube of node ``p`` of
+    side ``side`` and Morton code ``first``) that the faulty tree does not detect, found
+    by descending the tree and the Morton range together: an empty octant loses its
+    whole sub-range, a full or one-voxel partial octant keeps it, a partial one is
+    descended. Writes their positions in ``codes`` to ``lost``; returns how many."""
+    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, first, side, lo, hi
+    top = 1
+    n = 0
+    while top:
+        top -= 1
+        address, base, s, a, b = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
+        w = _entry(entries, p, faulty, address)
+        h = s >> 1
+        q = h * h * h
+        cursor = a
+        for o in range(8):
+            if cursor == b:
+                break
+            end = cursor + np.searchsorted(codes[cursor:b], base + (o + 1) * q)
+            if end > cursor:
+                status = (w >> 2 * o) & 3
+                if status == 0:
+                    for i in range(cursor, end):
+                        lost[n] = i
+                        n += 1
+                elif status == 1 and h > 1:
+                    stack[top, 0] = ((w >> 16) + _partials_before(w, o)) & address_mask
+                    stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = base + o * q, h, cursor, end
+                    top += 1
+            cursor = end
+    return n
+
+
+@njit(cache=True)
+def _added(entries, p, faulty, cube, in_swept, size, k, address_mask, avox, start, fill):
     """Decode the faulty subtree of node ``p``; count (and write from ``start``) the
-    decoded voxels outside ``swept``. Descent halves the cube, so it terminates."""
+    decoded voxels outside the swept space (dense mask ``in_swept``). Descent halves the cube, so it terminates."""
     stack = np.empty((8 * k + 1, 5), dtype=np.int64)
     stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, cube[0], cube[1], cube[2], cube[3]
     top = 1
@@ -296,7 +337,7 @@ def _added(entries, p, faulty, cube, swept, size, k, address_mask, avox, start, 
                     for vy in range(oy, oy + h):
                         for vx in range(ox, ox + h):
                             v = vx + size * (vy + size * vz)
-                            if not contains(swept, v):
+                            if not in_swept[v]:
                                 if fill:
                                     avox[start + n] = v
                                 n += 1
@@ -311,12 +352,12 @@ def _added(entries, p, faulty, cube, swept, size, k, address_mask, avox, start, 
 
 @njit(cache=True, parallel=True)
 def _site_effects(
-    words, word_indptr, voxels, voxel_indptr, codes, by_code, cube, size, k, address_mask, wb,
+    words, word_indptr, voxels, voxel_indptr, codes, by_code, cube, size, k, address_mask, wb, max_voxels,
     sites, site_ptr, with_added, fill, cip, cvox, aip, avox,
 ):  # fmt: skip
     """A flip in node ``p`` can only change the space inside ``p``'s cube. Run the
-    hardware traversal from ``p`` on the faulty entries for each swept voxel of that
-    cube (Morton range): undetected ones are ``C_b``. A face of a critical voxel is
+    hardware traversal from ``p`` on the faulty entries for each swept voxel of the
+    octants of that cube that changed (Morton ranges): undetected ones are ``C_b``. A face of a critical voxel is
     covered when its neighbour is in ``S_m`` or, inside the cube, detected (``A_b``);
     outside the cube ``S'_b`` equals ``S_m``. Status flips (which also shift ``r`` of
     later siblings) and ``next_addr`` flips (which redirect every child, possibly into
@@ -324,46 +365,72 @@ def _site_effects(
     cef = np.zeros(sites.size, dtype=np.int32)
     cs = np.zeros(sites.size, dtype=np.int32)
     n_added = np.zeros(sites.size, dtype=np.int32)
-    for m in prange(word_indptr.size - 1):
-        entries = words[word_indptr[m] : word_indptr[m + 1]]
-        v0, v1 = voxel_indptr[m], voxel_indptr[m + 1]
-        swept = voxels[v0:v1]
-        motion_codes = codes[v0:v1]
-        for s in range(site_ptr[m], site_ptr[m + 1]):
-            word = sites[s] // wb
-            bit = sites[s] % wb
-            ox, oy, oz, side = cube[word, 0], cube[word, 1], cube[word, 2], cube[word, 3]
-            if side == 0:
-                continue
-            p = word - word_indptr[m]
-            faulty = np.int64(entries[p]) ^ (np.int64(1) << bit)
-            first = _morton(ox, oy, oz, k)
-            lo = np.searchsorted(motion_codes, first)
-            hi = np.searchsorted(motion_codes, first + side * side * side)
-            n = 0
-            for i in range(lo, hi):
-                v = by_code[v0 + i]
-                x, y, z = v % size, (v // size) % size, v // (size * size)
-                if _detects(entries, p, faulty, x, y, z, ox, oy, oz, side, address_mask):
+    n_motions = word_indptr.size - 1
+    for chunk in prange(CHUNKS):
+        in_swept = np.zeros(size**3, dtype=np.bool_)
+        stack = np.empty((8 * k + 1, 5), dtype=np.int64)
+        lost = np.empty(max_voxels, dtype=np.int64)
+        first_motion, stop_motion = chunk_range(n_motions, chunk)
+        for m in range(first_motion, stop_motion):
+            entries = words[word_indptr[m] : word_indptr[m + 1]]
+            v0, v1 = voxel_indptr[m], voxel_indptr[m + 1]
+            in_swept[voxels[v0:v1]] = True
+            motion_codes = codes[v0:v1]
+            for s in range(site_ptr[m], site_ptr[m + 1]):
+                word = sites[s] // wb
+                bit = sites[s] % wb
+                ox, oy, oz, side = cube[word, 0], cube[word, 1], cube[word, 2], cube[word, 3]
+                if side == 0:
                     continue
+                p = word - word_indptr[m]
+                faulty = np.int64(entries[p]) ^ (np.int64(1) << bit)
+                # Only octants whose state or child address changed can lose voxels: the
+                # flipped octant, and every partial octant whose child moved (all of them for a
+                # next_addr flip, the later ones when a status flip changes r).
+                w = np.int64(entries[p])
+                octant = bit >> 1
+                shifts_r = bit < 16 and ((w >> 2 * octant) & 3 == 1) != ((faulty >> 2 * octant) & 3 == 1)
+                changed = 0  # bit o set when octant o of p changed
+                for o in range(8):
+                    if o == octant or ((w >> 2 * o) & 3 == 1 and (bit >= 16 or (shifts_r and o > octant))):
+                        changed |= 1 << o
+                first = _morton(ox, oy, oz, k)
+                half = side >> 1
+                q = half * half * half  # voxels per octant
+                n = 0
+                for o in range(8):
+                    if not (changed >> o) & 1:
+                        continue
+                    lo = np.searchsorted(motion_codes, first + o * q)
+                    hi = np.searchsorted(motion_codes, first + (o + 1) * q)
+                    n_lost = _undetected(entries, p, faulty, address_mask, side, first, motion_codes, lo, hi, stack, lost)
+                    for i in range(n_lost):
+                        v = by_code[v0 + lost[i]]
+                        if fill:
+                            cvox[cip[s] + n] = v
+                        n += 1
+                        for d in range(6):
+                            u = neighbour(v, d, k)
+                            if u < 0:
+                                cef[s] += 1
+                            elif not in_swept[u]:
+                                # Outside S_m, u is covered only by A_b, which lies in changed octants.
+                                ux, uy, uz = (u & (size - 1)) - ox, ((u >> k) & (size - 1)) - oy, (u >> 2 * k) - oz
+                                inside = 0 <= ux < side and 0 <= uy < side and 0 <= uz < side
+                                uo = (1 if ux >= half else 0) | (2 if uy >= half else 0) | (4 if uz >= half else 0)
+                                if not (
+                                    inside
+                                    and (changed >> uo) & 1
+                                    and _detects(entries, p, faulty, ux, uy, uz, 0, 0, 0, side, address_mask)
+                                ):
+                                    cef[s] += 1
+                cs[s] = n
                 if fill:
-                    cvox[cip[s] + n] = v
-                n += 1
-                for d in range(6):
-                    u = neighbour(v, d, size)
-                    if u < 0:
-                        cef[s] += 1
-                    elif not contains(swept, u):
-                        ux, uy, uz = u % size, (u // size) % size, u // (size * size)
-                        inside = ox <= ux < ox + side and oy <= uy < oy + side and oz <= uz < oz + side
-                        if not (inside and _detects(entries, p, faulty, ux, uy, uz, ox, oy, oz, side, address_mask)):
-                            cef[s] += 1
-            cs[s] = n
-            if fill:
-                cvox[cip[s] : cip[s] + n].sort()
-            if with_added or fill:
-                n_added[s] = _added(entries, p, faulty, cube[word], swept, size, k, address_mask, avox, aip[s], fill)
-                if fill:
-                    avox[aip[s] : aip[s] + n_added[s]].sort()
+                    cvox[cip[s] : cip[s] + n].sort()
+                if with_added or fill:
+                    n_added[s] = _added(entries, p, faulty, cube[word], in_swept, size, k, address_mask, avox, aip[s], fill)
+                    if fill:
+                        avox[aip[s] : aip[s] + n_added[s]].sort()
+            in_swept[voxels[v0:v1]] = False
     return cef, cs, n_added
 

@@ -40,7 +40,7 @@ class VoxelRegisters(Accelerator):
         return np.isin(np.asarray(obstacles, dtype=np.uint64), words)
 
     def fault_context(self, part: MotionSlice) -> tuple:
-        return (exposed_face_counts(part.voxels, part.voxel_indptr, part.grid),)
+        return (exposed_face_counts(part.voxels, part.voxel_indptr, check_grid(part.grid)),)
 
     def candidate_sites(self, part, context):
         # Every flip moves a voxel, so every bit matters.
