@@ -24,6 +24,20 @@ from .accelerators.base import Progress
 from .errors import require
 from .grid import exposed_faces, to_mask
 
+__all__ = [
+    "FaultEffect",
+    "FaultEffects",
+    "Phase1Result",
+    "access_counts",  # lives with the CDM models; re-exported as part of the Phase 1 API
+    "cef_fractions",
+    "fault_effects",
+    "golden_fault_effect",
+    "phase1_summary",
+    "run_phase1",
+    "swept_space",
+    "write_bits_parquet",
+]
+
 PHASE1_BATCH = 2048  # motions per kernel call (bounds memory, paces progress)
 
 

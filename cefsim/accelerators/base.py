@@ -368,21 +368,41 @@ def neighbour(v, d, k):
     return -1 if c == 0 else v - (1 << (axis * k))
 
 
+@njit(cache=True, inline="always")
+def index_voxels(where, swept):
+    """Dense voxel → position map of one motion: ``where[swept[i]] = i``. A chunk of
+    motions shares one scratch ``where`` (all -1), cleared by :func:`clear_voxels`."""
+    for i in range(swept.size):
+        where[swept[i]] = i
+
+
+@njit(cache=True, inline="always")
+def clear_voxels(where, swept):
+    for i in range(swept.size):
+        where[swept[i]] = -1
+
+
 @njit(cache=True, parallel=True)
 def exposed_face_counts(voxels, indptr, k):
     """Per voxel of each motion, the number of its faces not covered by the motion's own
     swept space on a grid of side ``2^k`` (grid boundary exposed): CEF of that voxel
     alone, int8 aligned with ``voxels``."""
     out = np.empty(voxels.size, dtype=np.int8)
-    for m in prange(indptr.size - 1):
-        swept = voxels[indptr[m] : indptr[m + 1]]
-        for i in range(swept.size):
-            n = 0
-            for d in range(6):
-                u = neighbour(swept[i], d, k)
-                if u < 0 or not contains(swept, u):
-                    n += 1
-            out[indptr[m] + i] = n
+    n_motions = indptr.size - 1
+    for chunk in prange(CHUNKS):
+        where = np.full(1 << 3 * k, -1, dtype=np.int32)
+        first, stop = chunk_range(n_motions, chunk)
+        for m in range(first, stop):
+            swept = voxels[indptr[m] : indptr[m + 1]]
+            index_voxels(where, swept)
+            for i in range(swept.size):
+                n = 0
+                for d in range(6):
+                    u = neighbour(swept[i], d, k)
+                    if u < 0 or where[u] < 0:
+                        n += 1
+                out[indptr[m] + i] = n
+            clear_voxels(where, swept)
     return out
 
 

@@ -22,7 +22,17 @@ import numpy as np
 from numba import njit, prange
 
 from ..grid import check_grid, index_to_coords
-from .base import Accelerator, MotionSlice, contains, exposed_face_counts, output_arrays, sites_by_motion
+from .base import (
+    CHUNKS,
+    Accelerator,
+    MotionSlice,
+    chunk_range,
+    clear_voxels,
+    exposed_face_counts,
+    index_voxels,
+    output_arrays,
+    sites_by_motion,
+)
 
 
 class BoxRegisters(Accelerator):
@@ -184,48 +194,53 @@ def _site_effects(
     cef = np.zeros(sites.size, dtype=np.int32)
     cs = np.zeros(sites.size, dtype=np.int32)
     n_added = np.zeros(sites.size, dtype=np.int32)
-    for m in prange(word_indptr.size - 1):
-        off = voxel_indptr[m]
-        swept = voxels[off : voxel_indptr[m + 1]]
-        for s in range(site_ptr[m], site_ptr[m + 1]):
-            word = sites[s] // wb
-            bit = sites[s] % wb
-            w = np.int64(words[word])
-            old = _corners(w, k)
-            new = _corners(w ^ (np.int64(1) << bit), k)
-            field = bit // k
-            axis = field % 3
-            grows = new[field] < old[field] if field < 3 else new[field] > old[field]
-            if grows:
-                if not (with_added or fill):
-                    continue
-                a, b = (new[field], old[field] - 1) if field < 3 else (old[field] + 1, new[field])
-            elif new[0] <= new[3] and new[1] <= new[4] and new[2] <= new[5]:
-                a, b = (old[axis], new[field] - 1) if field < 3 else (new[field] + 1, old[axis + 3])
-            else:
-                a, b = old[axis], old[axis + 3]
-            x0, x1 = (a, b) if axis == 0 else (old[0], old[3])
-            y0, y1 = (a, b) if axis == 1 else (old[1], old[4])
-            z0, z1 = (a, b) if axis == 2 else (old[2], old[5])
-            n = 0
-            for z in range(z0, z1 + 1):
-                for y in range(y0, y1 + 1):
-                    for x in range(x0, x1 + 1):
-                        v = x + size * (y + size * z)
-                        if grows:
-                            if not contains(swept, v):
-                                if fill:
-                                    avox[aip[s] + n] = v
-                                n += 1
-                        else:
-                            i = np.searchsorted(swept, v)
-                            if cover[off + i] == 1:
-                                if fill:
-                                    cvox[cip[s] + n] = v
-                                n += 1
-                                cef[s] += faces[off + i]
-            if grows:
-                n_added[s] = n
-            else:
-                cs[s] = n
+    n_motions = word_indptr.size - 1
+    for chunk in prange(CHUNKS):
+        where = np.full(size**3, -1, dtype=np.int32)
+        first, stop = chunk_range(n_motions, chunk)
+        for m in range(first, stop):
+            off = voxel_indptr[m]
+            swept = voxels[off : voxel_indptr[m + 1]]
+            index_voxels(where, swept)
+            for s in range(site_ptr[m], site_ptr[m + 1]):
+                word, bit = divmod(sites[s], wb)
+                w = np.int64(words[word])
+                old = _corners(w, k)
+                new = _corners(w ^ (np.int64(1) << bit), k)
+                field = bit // k
+                axis = field % 3
+                grows = new[field] < old[field] if field < 3 else new[field] > old[field]
+                if grows:
+                    if not (with_added or fill):
+                        continue
+                    a, b = (new[field], old[field] - 1) if field < 3 else (old[field] + 1, new[field])
+                elif new[0] <= new[3] and new[1] <= new[4] and new[2] <= new[5]:
+                    a, b = (old[axis], new[field] - 1) if field < 3 else (new[field] + 1, old[axis + 3])
+                else:
+                    a, b = old[axis], old[axis + 3]
+                x0, x1 = (a, b) if axis == 0 else (old[0], old[3])
+                y0, y1 = (a, b) if axis == 1 else (old[1], old[4])
+                z0, z1 = (a, b) if axis == 2 else (old[2], old[5])
+                n = 0
+                for z in range(z0, z1 + 1):
+                    for y in range(y0, y1 + 1):
+                        for x in range(x0, x1 + 1):
+                            v = x + size * (y + size * z)
+                            if grows:
+                                if where[v] < 0:
+                                    if fill:
+                                        avox[aip[s] + n] = v
+                                    n += 1
+                            else:
+                                i = where[v]
+                                if cover[off + i] == 1:
+                                    if fill:
+                                        cvox[cip[s] + n] = v
+                                    n += 1
+                                    cef[s] += faces[off + i]
+                if grows:
+                    n_added[s] = n
+                else:
+                    cs[s] = n
+            clear_voxels(where, swept)
     return cef, cs, n_added

@@ -12,7 +12,17 @@ import numpy as np
 from numba import njit, prange
 
 from ..grid import check_grid
-from .base import Accelerator, MotionSlice, exposed_face_counts, output_arrays, sites_by_motion
+from .base import (
+    CHUNKS,
+    Accelerator,
+    MotionSlice,
+    chunk_range,
+    clear_voxels,
+    exposed_face_counts,
+    index_voxels,
+    output_arrays,
+    sites_by_motion,
+)
 
 
 class FlatOctree(Accelerator):
@@ -55,7 +65,7 @@ class FlatOctree(Accelerator):
     def site_effects(self, part, context, sites, with_added, out):
         (faces,) = context
         return _site_effects(
-            part.word_indptr, part.voxels, part.voxel_indptr, faces, sites, sites_by_motion(part, sites),
+            part.word_indptr, part.voxels, part.voxel_indptr, faces, part.grid**3, sites, sites_by_motion(part, sites),
             *output_arrays(out),
         )  # fmt: skip
 
@@ -71,24 +81,30 @@ def _pack(voxels, indptr, words_per_motion):
 
 
 @njit(cache=True, parallel=True)
-def _site_effects(word_indptr, voxels, voxel_indptr, faces, sites, site_ptr, fill, cip, cvox, aip, avox):
+def _site_effects(word_indptr, voxels, voxel_indptr, faces, n_voxels, sites, site_ptr, fill, cip, cvox, aip, avox):
     """Bit ``i`` of word ``w`` is voxel ``v = 64w + i`` alone: in ``S_m`` its flip gives
     ``C_b = {v}`` with the voxel's own exposed faces as CEF, else ``A_b = {v}``."""
     cef = np.zeros(sites.size, dtype=np.int32)
     cs = np.zeros(sites.size, dtype=np.int32)
     n_added = np.zeros(sites.size, dtype=np.int32)
-    for m in prange(word_indptr.size - 1):
-        swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
-        for s in range(site_ptr[m], site_ptr[m + 1]):
-            v = sites[s] - word_indptr[m] * 64
-            i = np.searchsorted(swept, v)
-            if i < swept.size and swept[i] == v:
-                cef[s] = faces[voxel_indptr[m] + i]
-                cs[s] = 1
-                if fill:
-                    cvox[cip[s]] = v
-            else:
-                n_added[s] = 1
-                if fill:
-                    avox[aip[s]] = v
+    n_motions = word_indptr.size - 1
+    for chunk in prange(CHUNKS):
+        where = np.full(n_voxels, -1, dtype=np.int32)
+        first, stop = chunk_range(n_motions, chunk)
+        for m in range(first, stop):
+            swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
+            index_voxels(where, swept)
+            for s in range(site_ptr[m], site_ptr[m + 1]):
+                v = sites[s] - word_indptr[m] * 64
+                i = where[v]
+                if i >= 0:
+                    cef[s] = faces[voxel_indptr[m] + i]
+                    cs[s] = 1
+                    if fill:
+                        cvox[cip[s]] = v
+                else:
+                    n_added[s] = 1
+                    if fill:
+                        avox[aip[s]] = v
+            clear_voxels(where, swept)
     return cef, cs, n_added

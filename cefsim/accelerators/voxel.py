@@ -12,7 +12,17 @@ import numpy as np
 from numba import njit, prange
 
 from ..grid import check_grid
-from .base import Accelerator, MotionSlice, contains, exposed_face_counts, output_arrays, sites_by_motion
+from .base import (
+    CHUNKS,
+    Accelerator,
+    MotionSlice,
+    chunk_range,
+    clear_voxels,
+    exposed_face_counts,
+    index_voxels,
+    output_arrays,
+    sites_by_motion,
+)
 
 
 class VoxelRegisters(Accelerator):
@@ -64,19 +74,23 @@ def _site_effects(words, word_indptr, voxels, voxel_indptr, faces, k, sites, sit
     cef = np.zeros(sites.size, dtype=np.int32)
     cs = np.ones(sites.size, dtype=np.int32)
     n_added = np.zeros(sites.size, dtype=np.int32)
-    for m in prange(word_indptr.size - 1):
-        swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
-        for s in range(site_ptr[m], site_ptr[m + 1]):
-            word = sites[s] // wb
-            bit = sites[s] % wb
-            address = word - word_indptr[m]
-            v = np.int64(words[word])
-            moved = v ^ (np.int64(1) << bit)
-            added = not contains(swept, moved)
-            cef[s] = faces[voxel_indptr[m] + address] - (1 if added and bit % k == 0 else 0)
-            n_added[s] = 1 if added else 0
-            if fill:
-                cvox[cip[s]] = v
-                if added:
-                    avox[aip[s]] = moved
+    n_motions = word_indptr.size - 1
+    for chunk in prange(CHUNKS):
+        where = np.full(1 << wb, -1, dtype=np.int32)
+        first, stop = chunk_range(n_motions, chunk)
+        for m in range(first, stop):
+            swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
+            index_voxels(where, swept)
+            for s in range(site_ptr[m], site_ptr[m + 1]):
+                word, bit = divmod(sites[s], wb)
+                v = np.int64(words[word])
+                moved = v ^ (np.int64(1) << bit)
+                added = where[moved] < 0
+                cef[s] = faces[voxel_indptr[m] + word - word_indptr[m]] - (1 if added and bit % k == 0 else 0)
+                n_added[s] = 1 if added else 0
+                if fill:
+                    cvox[cip[s]] = v
+                    if added:
+                        avox[aip[s]] = moved
+            clear_voxels(where, swept)
     return cef, cs, n_added
