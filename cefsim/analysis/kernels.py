@@ -102,10 +102,14 @@ def pair_sdc(
 def _build_indices(cand_motion, m0, m1, swept_indptr, swept_voxels, crit_indptr, crit, n_voxels):
     """Inverted indices for :func:`count_sdc_all_envs`.
 
-    Returns ``inv_indptr`` (n_voxels + 1) with ``inv_motion`` / ``inv_pos`` (local motion,
-    global swept position) of every swept voxel of a motion that has candidates;
+    Returns ``inv_indptr`` (n_voxels + 1) with ``inv_motion`` / ``inv_lp`` / ``inv_ncand``
+    (local motion, position within the motion's swept voxels, candidates holding the
+    voxel) of every swept voxel of a motion that has candidates — streamed by the
+    environment pass, so it never gathers from the large arrays;
     ``cand_indptr`` (swept positions of the chunk + 1) with ``cand_list`` (candidate rows
-    whose ``C_b`` holds that voxel); ``max_crit`` per local motion.
+    whose ``C_b`` holds that voxel); ``max_crit`` per local motion; ``n_words`` (uint64
+    words of a bitset over a motion's swept positions), ``bits_off`` / ``crit_bits``:
+    each candidate's ``C_b`` as such a bitset.
     """
     n_local = m1 - m0
     has = np.zeros(n_local, dtype=np.bool_)
@@ -123,16 +127,6 @@ def _build_indices(cand_motion, m0, m1, swept_indptr, swept_voxels, crit_indptr,
                 inv_indptr[swept_voxels[p] + 1] += 1
     for v in range(n_voxels):
         inv_indptr[v + 1] += inv_indptr[v]
-    fill = inv_indptr[:-1].copy()
-    inv_motion = np.empty(inv_indptr[-1], dtype=np.int32)
-    inv_pos = np.empty(inv_indptr[-1], dtype=np.int64)
-    for lm in range(n_local):
-        if has[lm]:
-            for p in range(swept_indptr[m0 + lm], swept_indptr[m0 + lm + 1]):
-                v = swept_voxels[p]
-                inv_motion[fill[v]] = lm
-                inv_pos[fill[v]] = p
-                fill[v] += 1
     base = swept_indptr[m0]
     n_pos = swept_indptr[m1] - base
     cand_indptr = np.zeros(n_pos + 1, dtype=np.int64)
@@ -151,7 +145,32 @@ def _build_indices(cand_motion, m0, m1, swept_indptr, swept_voxels, crit_indptr,
         for j in range(crit_indptr[b], crit_indptr[b + 1]):
             cand_list[cfill[pos_of[j]]] = b
             cfill[pos_of[j]] += 1
-    return inv_indptr, inv_motion, inv_pos, cand_indptr, cand_list, max_crit
+    fill = inv_indptr[:-1].copy()
+    inv_motion = np.empty(inv_indptr[-1], dtype=np.int32)
+    inv_lp = np.empty(inv_indptr[-1], dtype=np.int32)
+    inv_ncand = np.empty(inv_indptr[-1], dtype=np.int32)
+    for lm in range(n_local):
+        if has[lm]:
+            for p in range(swept_indptr[m0 + lm], swept_indptr[m0 + lm + 1]):
+                v = swept_voxels[p]
+                inv_motion[fill[v]] = lm
+                inv_lp[fill[v]] = p - swept_indptr[m0 + lm]
+                inv_ncand[fill[v]] = cand_indptr[p - base + 1] - cand_indptr[p - base]
+                fill[v] += 1
+    # C_b as a bitset over the local swept positions of its motion
+    n_words = np.empty(n_local, dtype=np.int64)
+    for lm in range(n_local):
+        n_words[lm] = (swept_indptr[m0 + lm + 1] - swept_indptr[m0 + lm] + 63) >> 6
+    bits_off = np.zeros(cand_motion.size + 1, dtype=np.int64)
+    for b in range(cand_motion.size):
+        bits_off[b + 1] = bits_off[b] + n_words[cand_motion[b] - m0]
+    crit_bits = np.zeros(bits_off[-1], dtype=np.uint64)
+    for b in range(cand_motion.size):
+        first = swept_indptr[cand_motion[b]] - base
+        for j in range(crit_indptr[b], crit_indptr[b + 1]):
+            lp = pos_of[j] - first
+            crit_bits[bits_off[b] + (lp >> 6)] |= np.uint64(1) << np.uint64(lp & 63)
+    return inv_indptr, inv_motion, inv_lp, inv_ncand, cand_indptr, cand_list, max_crit, n_words, bits_off, crit_bits
 
 
 @nb.njit(cache=True, parallel=True)
@@ -163,10 +182,12 @@ def count_sdc_all_envs(
 ):
     """SDC-C counts of candidate bits against every environment.
 
-    Per environment, the hit count ``|E ∩ S_m|`` and the first hit voxel of every motion
-    come from a voxel → motions inverted index (cost ``Σ_{v∈E} #motions(v)``). Only the
-    candidates whose ``C_b`` contains the first hit and whose ``|C_b| ≥ |H|`` are checked
-    (``|E ∩ C_b| = |H|`` with a dense environment mask, then ``E ∩ A_b = ∅``).
+    Per environment, the hits ``H = E ∩ S_m`` of every motion come from a voxel → motions
+    inverted index (cost ``Σ_{v∈E} #motions(v)``). A motion is dismissed as soon as a hit
+    lies in no candidate's ``C_b`` or ``|H|`` exceeds its largest ``|C_b|``; otherwise
+    only the candidates of the hit voxel with the fewest candidates are checked:
+    ``H ⊆ C_b`` on bitsets over the motion's swept positions, then ``E ∩ A_b = ∅`` on a
+    dense environment mask.
 
     Parameters
     ----------
@@ -181,16 +202,25 @@ def count_sdc_all_envs(
     -------
     int64 (B,) — environments giving SDC-C per candidate.
     """
-    inv_indptr, inv_motion, inv_pos, cand_indptr, cand_list, max_crit = _build_indices(
+    (inv_indptr, inv_motion, inv_lp, inv_ncand, cand_indptr, cand_list,
+     max_crit, n_words, bits_off, crit_bits) = _build_indices(
         cand_motion, m0, m1, swept_indptr, swept_voxels, crit_indptr, crit, n_voxels
     )
     n_env = env_indptr.size - 1
     n_local = m1 - m0
     base = swept_indptr[m0]
+    motion_first = swept_indptr[m0:m1] - base
+    hit_off = np.zeros(n_local + 1, dtype=np.int64)
+    for lm in range(n_local):
+        hit_off[lm + 1] = hit_off[lm] + n_words[lm]
     counts = np.zeros((n_blocks, cand_motion.size), dtype=np.int64)
     for blk in nb.prange(n_blocks):
-        cnt = np.zeros(n_local, dtype=np.int64)
-        first = np.zeros(n_local, dtype=np.int64)
+        # per-motion state in one cache line: hit count, best hit position (-1 =
+        # dismissed), its candidate count, max |C_b|, bitset offset
+        st = np.zeros((n_local, 8), dtype=np.int64)
+        st[:, 3] = max_crit
+        st[:, 4] = hit_off[:-1]
+        hits = np.zeros(hit_off[-1], dtype=np.uint64)  # H as a bitset over swept positions
         touched = np.empty(n_local, dtype=np.int64)
         mask = np.zeros(n_voxels, dtype=np.bool_)
         e_lo = blk * n_env // n_blocks
@@ -203,36 +233,108 @@ def count_sdc_all_envs(
                 mask[v] = True
                 for j in range(inv_indptr[v], inv_indptr[v + 1]):
                     lm = inv_motion[j]
-                    if cnt[lm] == 0:
+                    c = st[lm, 0]
+                    st[lm, 0] = c + 1
+                    if c == 0:
                         touched[nt] = lm
                         nt += 1
-                        first[lm] = inv_pos[j]
-                    cnt[lm] += 1
+                        st[lm, 2] = 1 << 62
+                    elif st[lm, 1] < 0:
+                        continue
+                    n_cand = inv_ncand[j]
+                    if n_cand == 0 or c >= st[lm, 3]:
+                        st[lm, 1] = -1
+                        continue
+                    lp = inv_lp[j]
+                    if n_cand < st[lm, 2]:
+                        st[lm, 1] = lp
+                        st[lm, 2] = n_cand
+                    hits[st[lm, 4] + (lp >> 6)] |= np.uint64(1) << np.uint64(lp & 63)
             for t in range(nt):
                 lm = touched[t]
-                h = cnt[lm]
-                cnt[lm] = 0
-                if h > max_crit[lm]:
-                    continue
-                p = first[lm] - base
-                for q in range(cand_indptr[p], cand_indptr[p + 1]):
-                    b = cand_list[q]
-                    c0, c1 = crit_indptr[b], crit_indptr[b + 1]
-                    if c1 - c0 < h:
-                        continue
-                    k = 0
-                    for j in range(c0, c1):
-                        if mask[crit[j]]:
-                            k += 1
-                    if k != h:
-                        continue
-                    clear = True
-                    for j in range(added_indptr[b], added_indptr[b + 1]):
-                        if mask[added[j]]:
-                            clear = False
-                            break
-                    if clear:
-                        counts[blk, b] += 1
+                st[lm, 0] = 0
+                h0, nw = hit_off[lm], n_words[lm]
+                if st[lm, 1] >= 0:
+                    p = motion_first[lm] + st[lm, 1]
+                    for q in range(cand_indptr[p], cand_indptr[p + 1]):
+                        b = cand_list[q]
+                        c0 = bits_off[b]
+                        inside = True
+                        for w in range(nw):
+                            if hits[h0 + w] & ~crit_bits[c0 + w]:
+                                inside = False
+                                break
+                        if not inside:
+                            continue
+                        clear = True
+                        for j in range(added_indptr[b], added_indptr[b + 1]):
+                            if mask[added[j]]:
+                                clear = False
+                                break
+                        if clear:
+                            counts[blk, b] += 1
+                for w in range(nw):
+                    hits[h0 + w] = 0
             for o in range(o0, o1):
                 mask[env_voxels[o]] = False
     return counts.sum(axis=0)
+
+
+@nb.njit(cache=True, inline="always")
+def _popcount(x):
+    """Set bits of a uint64 (SWAR)."""
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return (x * np.uint64(0x0101010101010101)) >> np.uint64(56)
+
+
+@nb.njit(cache=True, parallel=True)
+def count_sdc_env_bitsets(
+    cand_motion,
+    swept_indptr, swept_voxels,
+    crit_indptr, crit, added_indptr, added,
+    env_indptr, env_voxels, n_voxels,
+):
+    """SDC-C counts of candidate bits against every environment, bit by bit.
+
+    Every voxel gets the bitset of the environments that occupy it (``W = ⌈E/64⌉``
+    words). For bit ``b`` the environments giving SDC-C are
+    ``OR_{v∈C_b} env(v) & ~OR_{v∈S_m\\C_b} env(v) & ~OR_{v∈A_b} env(v)``; cost
+    ``(|S_m| + |A_b|)·W`` per bit, so this suits sparse candidate sets (cef-aware
+    samples), while :func:`count_sdc_all_envs` suits dense ones (exhaustive).
+
+    Parameters and result as :func:`count_sdc_all_envs` (no motion range needed).
+    """
+    n_env = env_indptr.size - 1
+    W = (n_env + 63) >> 6
+    env_bits = np.zeros((n_voxels, W), dtype=np.uint64)
+    for e in range(n_env):
+        for o in range(env_indptr[e], env_indptr[e + 1]):
+            env_bits[env_voxels[o], e >> 6] |= np.uint64(1) << np.uint64(e & 63)
+    out = np.zeros(cand_motion.size, dtype=np.int64)
+    for b in nb.prange(cand_motion.size):
+        c0, c1 = crit_indptr[b], crit_indptr[b + 1]
+        if c0 == c1:
+            continue
+        m = cand_motion[b]
+        in_crit = np.zeros(W, dtype=np.uint64)
+        elsewhere = np.zeros(W, dtype=np.uint64)
+        c = c0
+        for p in range(swept_indptr[m], swept_indptr[m + 1]):
+            v = swept_voxels[p]
+            if c < c1 and crit[c] == v:
+                c += 1
+                for w in range(W):
+                    in_crit[w] |= env_bits[v, w]
+            else:
+                for w in range(W):
+                    elsewhere[w] |= env_bits[v, w]
+        for j in range(added_indptr[b], added_indptr[b + 1]):
+            for w in range(W):
+                elsewhere[w] |= env_bits[added[j], w]
+        total = 0
+        for w in range(W):
+            total += _popcount(in_crit[w] & ~elsewhere[w])
+        out[b] = total
+    return out

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import require
 from .fit import fit_summary
-from .kernels import count_sdc_all_envs, pair_sdc
+from .kernels import count_sdc_all_envs, count_sdc_env_bitsets, pair_sdc
 from .sampling import group_sample_sizes, leveugle_n, sample_excluding, sample_without_replacement, stream_rng
 from .stats import INTERVAL_METHOD, clopper_pearson, effective_size, mover_interval, wilson_interval
 
@@ -232,6 +232,17 @@ def _chunks(motion: np.ndarray, start: int, stop: int, limit: int) -> list[tuple
     return out
 
 
+def prefer_env_bitsets(cand_motion: np.ndarray, density: float) -> bool:
+    """Pick the SDC-C kernel (both exact): per motion, the environment pass costs about
+    ``4·density·|S_m|·E`` operations whatever its candidate count ``k``, the
+    environment-bitset kernel ``k·|S_m|·E/64``; so bitsets win when ``k < 256·density``
+    (constants measured on the paper-scale jaco2 set)."""
+    if cand_motion.size == 0:
+        return True
+    k = cand_motion.size / np.unique(cand_motion).size
+    return bool(k < 256.0 * density)
+
+
 def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, stop: int | None = None) -> Phase2Counts:
     """Measure ``plan`` for the motions ``[start, stop)``.
 
@@ -277,14 +288,17 @@ def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, 
         )
     sdc = np.zeros(sites.size, dtype=np.int64)
     n_blocks = max(1, min(os.cpu_count() or 1, plan.n_environments))
+    density = env_voxels.size / max(plan.n_environments, 1) / n_voxels
     for m0, m1, a, b in _chunks(motion, start, stop, MAX_CANDIDATES_PER_CHUNK):
         if a == b:
             continue
-        crit_indptr, crit, added_indptr, added = _effect_csr(fault_effects(image, motion_set, sites[a:b]))
-        sdc[a:b] = count_sdc_all_envs(
-            motion[a:b], m0, m1, swept_indptr, swept_voxels, crit_indptr, crit, added_indptr, added,
-            env_indptr, env_voxels, n_voxels, n_blocks,
-        )
+        effects = _effect_csr(fault_effects(image, motion_set, sites[a:b]))
+        if prefer_env_bitsets(motion[a:b], density):
+            sdc[a:b] = count_sdc_env_bitsets(motion[a:b], swept_indptr, swept_voxels, *effects, env_indptr, env_voxels, n_voxels)
+        else:
+            sdc[a:b] = count_sdc_all_envs(
+                motion[a:b], m0, m1, swept_indptr, swept_voxels, *effects, env_indptr, env_voxels, n_voxels, n_blocks,
+            )
     return Phase2Counts(site=sites, n_eval=np.full(sites.size, plan.n_environments, dtype=np.int64), sdc=sdc)
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cefsim.analysis.kernels import count_sdc_all_envs, pair_sdc
+from cefsim.analysis.kernels import count_sdc_all_envs, count_sdc_env_bitsets, pair_sdc
 from cefsim.analysis.mitigation import (
     BitProbabilities,
     Ordering,
@@ -61,6 +61,7 @@ def test_kernels_match_set_model(seed):
     assert truth.sum() > 10  # the case exercises SDC-C
     got = count_sdc_all_envs(cm, 0, len(swept), si, sv, ci, cv, ai, av, ei, ev, 512, 2)
     assert np.array_equal(got, truth.sum(axis=1))
+    assert np.array_equal(count_sdc_env_bitsets(cm, si, sv, ci, cv, ai, av, ei, ev, 512), truth.sum(axis=1))
     pb, pe = np.divmod(np.arange(truth.size), len(obstacles))
     verdict = pair_sdc(cm[pb], pb.astype(np.int64), pe.astype(np.int64), si, sv, ci, cv, ai, av, ei, ev)
     assert np.array_equal(verdict, truth.ravel())
