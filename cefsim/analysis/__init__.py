@@ -10,6 +10,7 @@ from .mitigation import (
     fit_reduction_curve,
     make_ordering,
     mitigation_plan,
+    mitigation_plans,
     placement_map,
     protection_profile,
     structure_fit,
@@ -29,6 +30,6 @@ __all__ = [
     "SIL_BOUNDS", "BitProbabilities", "MitigationPlan", "Ordering", "Phase2Counts", "Phase2Plan",
     "bit_probabilities", "build_report", "estimate", "fit_per_probability", "fit_rate",
     "fit_reduction_curve", "group_estimates", "group_sample_sizes", "leveugle_n", "make_ordering",
-    "mitigation_plan", "placement_map", "plan_phase2", "protection_profile", "render_html",
+    "mitigation_plan", "mitigation_plans", "placement_map", "plan_phase2", "protection_profile", "render_html",
     "run_phase2_shard", "sil_level", "structure_fit",
 ]

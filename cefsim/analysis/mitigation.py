@@ -433,42 +433,58 @@ def mitigation_plan(
     sil_target : int
         1..4.
     """
-    require(sil_target in SIL_BOUNDS, "sil_target", f"{sil_target!r}", "1 | 2 | 3 | 4")
+    return mitigation_plans(
+        fit_per_structure, accelerator=accelerator, word_bits=word_bits,
+        storage_share=storage_share, sil_targets=(sil_target,),
+    )[0]
+
+
+def mitigation_plans(
+    fit_per_structure: np.ndarray,
+    *,
+    accelerator: str,
+    word_bits: int,
+    storage_share: tuple[float, float],
+    sil_targets=tuple(SIL_BOUNDS),
+) -> list[MitigationPlan]:
+    """:func:`mitigation_plan` for several SIL targets, sharing one sort of the upgrades."""
+    for level in sil_targets:
+        require(level in SIL_BOUNDS, "sil_target", f"{level!r}", "1 | 2 | 3 | 4")
     names, area, factor = technique_table(accelerator, word_bits)
     f = np.asarray(fit_per_structure, dtype=np.float64)
     n = f.size
-    bound = SIL_BOUNDS[sil_target]
     total = float(f.sum())
-    gain_step = factor[:-1] - factor[1:]  # FIT removed per unit structure FIT, per step
+    gain_step = factor[:-1] - factor[1:]  # FIT removed per unit of structure FIT, per step
     cost_step = area[1:] - area[:-1]
-    tech = np.zeros(n, dtype=np.int8)
-    if total > bound:
-        eff = (f[None, :] * (gain_step / cost_step)[:, None]).ravel()
-        order = np.argsort(-eff, kind="stable")
-        gain = (f[None, :] * gain_step[:, None]).ravel()[order]
-        need = total - bound
-        cum = np.cumsum(gain)
-        take = min(int(np.searchsorted(cum, need * (1 - 1e-12))) + 1, cum.size)
-        chosen = order[:take]
-        step, word = np.divmod(chosen, n)
-        np.maximum.at(tech, word, (step + 1).astype(np.int8))
-    left = float(np.sum(f * factor[tech]))
-    extra = float(np.sum(area[tech] - 1.0)) / max(n, 1)
-    full_left = total * float(factor[-1])
-    summary = {
-        "sil_target": sil_target,
-        "fit_bound": bound,
-        "fit_before": total,
-        "fit_after": left,
-        "feasible": bool(left <= bound * (1 + 1e-9)),
-        "area_overhead_percent": 100.0 * storage_share[0] * extra,
-        "power_overhead_percent": 100.0 * storage_share[1] * extra,
-        "structures": {name: int(np.count_nonzero(tech == i)) for i, name in enumerate(names) if i > 0},
-        "protect_all": {
-            "technique": names[-1],
-            "fit_after": full_left,
-            "area_overhead_percent": 100.0 * storage_share[0] * float(area[-1] - 1.0),
-            "power_overhead_percent": 100.0 * storage_share[1] * float(area[-1] - 1.0),
-        },
+    eff = (f[None, :] * (gain_step / cost_step)[:, None]).ravel()
+    order = np.argsort(-eff, kind="stable")
+    cum = np.cumsum((f[None, :] * gain_step[:, None]).ravel()[order])
+    protect_all = {
+        "technique": names[-1],
+        "fit_after": total * float(factor[-1]),
+        "area_overhead_percent": 100.0 * storage_share[0] * float(area[-1] - 1.0),
+        "power_overhead_percent": 100.0 * storage_share[1] * float(area[-1] - 1.0),
     }
-    return MitigationPlan(tech, names, summary)
+    plans = []
+    for level in sil_targets:
+        bound = SIL_BOUNDS[level]
+        tech = np.zeros(n, dtype=np.int8)
+        if total > bound:
+            take = min(int(np.searchsorted(cum, (total - bound) * (1 - 1e-12))) + 1, cum.size)
+            step, word = np.divmod(order[:take], n)
+            np.maximum.at(tech, word, (step + 1).astype(np.int8))
+        left = float(np.sum(f * factor[tech]))
+        extra = float(np.sum(area[tech] - 1.0)) / max(n, 1)
+        summary = {
+            "sil_target": level,
+            "fit_bound": bound,
+            "fit_before": total,
+            "fit_after": left,
+            "feasible": bool(left <= bound * (1 + 1e-9)),
+            "area_overhead_percent": 100.0 * storage_share[0] * extra,
+            "power_overhead_percent": 100.0 * storage_share[1] * extra,
+            "structures": {name: int(np.count_nonzero(tech == i)) for i, name in enumerate(names) if i > 0},
+            "protect_all": dict(protect_all),
+        }
+        plans.append(MitigationPlan(tech, names, summary))
+    return plans

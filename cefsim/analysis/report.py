@@ -20,7 +20,7 @@ from .mitigation import (
     fit_per_probability,
     fit_reduction_curve,
     make_ordering,
-    mitigation_plan,
+    mitigation_plans,
     protection_profile,
     structure_fit,
 )
@@ -75,11 +75,10 @@ def mitigation_section(model, orderings, *, image, scale, accelerator, storage_s
     }
     per_structure = structure_fit(model, int(image.indptr[-1]), int(image.word_bits), scale)
     plans = [
-        mitigation_plan(
-            per_structure, accelerator=accelerator, word_bits=int(image.word_bits),
-            storage_share=storage_share, sil_target=level,
-        ).summary
-        for level in SIL_BOUNDS
+        plan.summary
+        for plan in mitigation_plans(
+            per_structure, accelerator=accelerator, word_bits=int(image.word_bits), storage_share=storage_share
+        )
     ]
     return {"curves": curves, "plans": plans}
 
