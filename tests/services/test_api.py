@@ -52,7 +52,8 @@ def test_report_matches_in_process_run(client, finished, in_process_report):
         (spec_with("bogus", 1), "bogus", "fields of SPEC §10 only"),
         (spec_with("motion_set.extra", 1), "motion_set.extra", "fields of SPEC §10 only"),
         (spec_with("robot", "r2d2"), "robot", "'jaco2', 'puma761' or 'al5d'"),
-        (spec_with("motion_set.motions", 2017), "motion_set.motions", "allowed: 1 to 2016"),
+        (spec_with("motion_set.motions", 2017), "motion_set.motions", "exceeds the 2016 pose pairs of 64 poses 1 to 2016"),
+        (spec_with("environments.densities", [0.06]), "environments.densities", "cannot be reached by jaco2"),
         (spec_with("confidence", 1.5), "confidence", "< 1.0"),
         (spec_with("environments.densities", ["D9"]), "environments.densities", "D1, D2, D3, D4 or a percent"),
         (spec_with("environments.count", 0), "environments.count", ">= 1"),
@@ -198,11 +199,15 @@ def test_bad_placement_queries(client, finished, params, field):
 
 
 def test_failed_campaign_records_why(client):
-    # 0.06 % is allowed by the spec but below what the smallest obstacles reach on this grid.
-    response = client.post("/v1/campaigns", json=spec_with("environments.densities", [0.06]))
-    status = client.get(response.headers["Location"]).json()
-    assert status["status"] == "failed"
-    assert "environments" in status["error"] or "density" in status["error"]
+    """A step that raises fails the campaign with the message. The API refuses this spec
+    (unreachable density), so the row is written directly, as an older client could have."""
+    from services.worker.app import enqueue_start
+
+    campaign_id = _queued_campaign(spec_with("environments.densities", [0.06]))
+    enqueue_start(campaign_id)
+    status = client.get(f"/v1/campaigns/{campaign_id}").json()
+    assert status["status"] == "failed" and status["phase"] == "phase2"
+    assert status["error"].startswith("density: 0.06 % is not reachable for jaco2")
     assert "Traceback" not in status["error"]
 
 

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Query, Response
 from kombu.exceptions import OperationalError as BrokerError
 from sqlalchemy.orm import Session
 
+from cefsim.campaign import check_spec
 from cefsim.spec import CampaignSpec
 
 from ...campaigns import service as campaigns
@@ -42,7 +43,9 @@ def to_read(campaign: Campaign, db_session: Session) -> CampaignRead:
 
 @router.post("", status_code=202, response_model=CampaignRead, responses={**ERRORS, 503: {"model": ErrorBody}})
 def submit(spec: CampaignSpec, db_session: SessionDep, response: Response) -> CampaignRead:
-    """Queue a campaign (SPEC §10 spec; unknown fields and out-of-range values are refused)."""
+    """Queue a campaign (SPEC §10 spec; unknown fields, out-of-range values and densities
+    the robot's obstacles cannot reach are refused)."""
+    check_spec(spec)
     campaign = campaigns.create(db_session=db_session, spec=spec)
     db_session.commit()
     try:

@@ -5,11 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from cefsim import spec as s
+from cefsim.analysis.mitigation import HEURISTICS
 from cefsim.grid import GRID_ALLOWED, MAX_GRID, MIN_GRID
-
-# SPEC §8 (also cefsim.analysis.mitigation.HEURISTICS; not imported so the API starts
-# without compiling the analysis kernels).
-HEURISTICS = ("cef", "cs_volume", "bit_position", "access_frequency", "box_volume", "uniform", "ideal")
 
 router = APIRouter(tags=["catalog"])
 
