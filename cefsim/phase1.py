@@ -120,6 +120,16 @@ def _check_pair(image: Image, motion_set) -> None:
     )
 
 
+def _sorted_unique(values: np.ndarray) -> np.ndarray:
+    """``np.unique`` for int arrays, without a copy when already ascending and unique
+    (the usual case: Phase 1 rows), and sort-based otherwise (NumPy's hash unique is slow
+    for millions of ids)."""
+    if values.size and not np.all(values[1:] > values[:-1]):
+        values = np.sort(values)
+        values = values[np.concatenate([[True], values[1:] != values[:-1]])]
+    return values
+
+
 def _csr(counts: np.ndarray) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(counts, dtype=np.int64)])
 
@@ -131,7 +141,7 @@ def fault_effects(image: Image, motion_set, sites: np.ndarray) -> FaultEffects:
     ``FaultEffects.site``; look one up with ``np.searchsorted(effects.site, s)``.
     """
     _check_pair(image, motion_set)
-    sites = np.unique(np.asarray(sites, dtype=np.int64))
+    sites = _sorted_unique(np.asarray(sites, dtype=np.int64))
     require(
         sites.size == 0 or (sites[0] >= 0 and sites[-1] < image.fault_sites),
         "sites",

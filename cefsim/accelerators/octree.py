@@ -316,10 +316,12 @@ def _undetected(entries, p, faulty, address_mask, side, first, codes, lo, hi, st
 
 
 @njit(cache=True)
-def _added(entries, p, faulty, cube, in_swept, size, k, address_mask, avox, start, fill):
-    """Decode the faulty subtree of node ``p``; count (and write from ``start``) the
-    decoded voxels outside the swept space (dense mask ``in_swept``). Descent halves the cube, so it terminates."""
-    stack = np.empty((8 * k + 1, 5), dtype=np.int64)
+def _added(entries, p, faulty, cube, in_swept, codes, size, k, address_mask, stack, avox, start, fill):
+    """Decode the faulty subtree of node ``p`` and count the decoded voxels outside the
+    swept space (dense mask ``in_swept``, Morton ``codes``); with ``fill`` also write them
+    from ``avox[start]``. Counting alone needs no enumeration: a decoded cube adds its
+    volume minus the swept voxels in its Morton range. Descent halves the cube, so it
+    terminates."""
     stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, cube[0], cube[1], cube[2], cube[3]
     top = 1
     n = 0
@@ -327,26 +329,26 @@ def _added(entries, p, faulty, cube, in_swept, size, k, address_mask, avox, star
         top -= 1
         address, x, y, z, s = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
         w = _entry(entries, p, faulty, address)
-        h = s // 2
-        r = 0
+        h = s >> 1
         for o in range(8):
             ox, oy, oz = x + (o & 1) * h, y + ((o >> 1) & 1) * h, z + ((o >> 2) & 1) * h
             status = (w >> 2 * o) & 3
             if status & 2 or (status == 1 and h == 1):
+                if not fill:
+                    first = _morton(ox, oy, oz, k)
+                    n += h * h * h - (np.searchsorted(codes, first + h * h * h) - np.searchsorted(codes, first))
+                    continue
                 for vz in range(oz, oz + h):
                     for vy in range(oy, oy + h):
                         for vx in range(ox, ox + h):
                             v = vx + size * (vy + size * vz)
                             if not in_swept[v]:
-                                if fill:
-                                    avox[start + n] = v
+                                avox[start + n] = v
                                 n += 1
             elif status == 1:
-                stack[top, 0] = ((w >> 16) + r) & address_mask
+                stack[top, 0] = ((w >> 16) + _partials_before(w, o)) & address_mask
                 stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = ox, oy, oz, h
                 top += 1
-            if status == 1:
-                r += 1
     return n
 
 
@@ -428,7 +430,9 @@ def _site_effects(
                 if fill:
                     cvox[cip[s] : cip[s] + n].sort()
                 if with_added or fill:
-                    n_added[s] = _added(entries, p, faulty, cube[word], in_swept, size, k, address_mask, avox, aip[s], fill)
+                    n_added[s] = _added(
+                        entries, p, faulty, cube[word], in_swept, motion_codes, size, k, address_mask, stack, avox, aip[s], fill
+                    )
                     if fill:
                         avox[aip[s] : aip[s] + n_added[s]].sort()
             in_swept[voxels[v0:v1]] = False
