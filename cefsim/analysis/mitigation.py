@@ -7,9 +7,11 @@ word ``s // word_bits``. Per-bit SDC-C probabilities are a :class:`BitProbabilit
 expanded bit by bit.
 
 Per-bit probabilities (documented choice): exhaustive — each bit its exact fraction;
-cef-aware — each bit its CEF group's estimate, measured bits their own measurement;
-uniform — each bit its CEF group's estimate (a single-environment pair says nothing about
-one bit), the overall estimate for groups no pair fell into.
+cef-aware — each bit its CEF group's estimate, measured bits their own measurement, bits
+without a Phase-1 row (``C_b = ∅``) exactly 0 and the CEF-0 group's estimate spread over
+its bits with ``C_b ≠ ∅``; uniform — each bit its CEF group's estimate (a
+single-environment pair says nothing about one bit), the overall estimate for groups no
+pair fell into.
 
 Ordering: a heuristic scores structures (``bit_position`` scores bits); higher scores are
 protected first; ties break by one seeded random permutation of the structures
@@ -78,17 +80,24 @@ def bit_probabilities(plan, phase1, counts, groups) -> BitProbabilities:
     if np.isnan(p_group).any():
         overall = float(counts.sdc.sum()) / max(int(counts.n_eval.sum()), 1)
         p_group = np.where(np.isnan(p_group), overall, p_group)
-    zero = np.searchsorted(groups.cef, 0)
-    base = float(p_group[zero]) if zero < groups.cef.size and groups.cef[zero] == 0 else 0.0
     row_site = np.asarray(phase1.site, dtype=np.int64)
-    row_p = p_group[np.searchsorted(groups.cef, np.asarray(phase1.cef, dtype=np.int64))]
+    row_cef = np.asarray(phase1.cef, dtype=np.int64)
+    row_p = p_group[np.searchsorted(groups.cef, row_cef)]
+    base = 0.0
     if plan.mode == "cef-aware":
+        # bits without a Phase-1 row are exactly 0; the zero group's estimate belongs to
+        # its bits with C_b ≠ ∅ (see phase2.zero_group_estimate)
+        n_c = int(np.count_nonzero(row_cef == 0))
+        if n_c:
+            row_p = np.where(row_cef == 0, p_group[0] * groups.bits[0] / n_c, row_p)
         own = counts.sdc / np.maximum(counts.n_eval, 1).astype(np.float64)
         site = np.union1d(row_site, counts.site)
         p = np.full(site.size, base)
         p[np.searchsorted(site, row_site)] = row_p
         p[np.searchsorted(site, counts.site)] = own
     else:
+        zero = np.searchsorted(groups.cef, 0)
+        base = float(p_group[zero]) if zero < groups.cef.size and groups.cef[zero] == 0 else 0.0
         site, p = row_site, row_p
     keep = p != base
     return BitProbabilities(base, site[keep], p[keep], plan.fault_sites)

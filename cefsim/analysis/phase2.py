@@ -349,7 +349,38 @@ def group_estimates(plan: Phase2Plan, phase1, counts: Phase2Counts) -> GroupEsti
         low, high = wilson_interval(np.nan_to_num(p), n_eff, plan.confidence)
     low = np.where(sampled > 0, low, np.nan)
     high = np.where(sampled > 0, high, np.nan)
+    if plan.mode == "cef-aware" and H and plan.group_cef[0] == 0:
+        p[0], low[0], high[0] = zero_group_estimate(plan, phase1, counts)
     return GroupEstimates(plan.group_cef, plan.group_bits, sampled, sdc, p, low, high)
+
+
+def zero_group_estimate(plan: Phase2Plan, phase1, counts: Phase2Counts) -> tuple[float, float, float]:
+    """CEF-0 group of a cef-aware plan, post-stratified by Phase 1.
+
+    The group is sampled as the paper does (uniformly over all its bits), but Phase 1
+    already proved that its bits without a Phase-1 row have ``C_b = ∅`` and hence
+    ``P(SDC-C) = 0`` exactly (``S'_b ⊇ S_m``). Only the zero-CEF bits with ``C_b ≠ ∅``
+    (``N_c`` of the group's ``N_0``) are uncertain: their mean ``p_c`` is estimated from the
+    sampled ones with the group rule (Wilson, bits as units, finite-population size; no
+    sampled one → estimate 0, interval [0, 1]). Returns the group's
+    ``(N_c/N_0)·(p_c, low_c, high_c)``.
+    """
+    row_site = np.asarray(phase1.site, dtype=np.int64)
+    zero_rows = row_site[np.asarray(phase1.cef) == 0]
+    n_c, n_0 = zero_rows.size, int(plan.group_bits[0])
+    if n_c == 0:
+        return 0.0, 0.0, 0.0
+    pos = np.minimum(np.searchsorted(zero_rows, counts.site), n_c - 1)
+    measured = zero_rows[pos] == counts.site
+    m = int(measured.sum())
+    if m == 0:
+        p_c, lo_c, hi_c = 0.0, 0.0, 1.0
+    else:
+        p_c = float(counts.sdc[measured].sum()) / float(counts.n_eval[measured].sum())
+        lo, hi = wilson_interval(np.array([p_c]), effective_size(np.array([m]), np.array([n_c])), plan.confidence)
+        lo_c, hi_c = float(lo[0]), float(hi[0])
+    w = n_c / n_0
+    return w * p_c, w * lo_c, w * hi_c
 
 
 def overall_estimate(plan: Phase2Plan, groups: GroupEstimates, counts: Phase2Counts) -> dict:

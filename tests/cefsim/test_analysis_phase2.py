@@ -150,6 +150,9 @@ def test_cef_aware_counts_runs_and_groups(built, motion_set, envs):
     assert d["exhaustive"]["abs_error"] == pytest.approx(abs(d["p_sdc"]["estimate"] - exact["p_sdc"]["estimate"]))
     ex = exact["cef_groups"]
     assert all(g["ci_low"] == g["p_sdc"] == g["ci_high"] for g in ex)
+    # CEF-0 group: only its bits with C_b ≠ ∅ (zero-CEF Phase-1 rows) can fault
+    share = np.count_nonzero(phase1.cef == 0) / d["cef_groups"][0]["bits"]
+    assert d["cef_groups"][0]["cef"] == 0 and d["cef_groups"][0]["ci_high"] <= share + 1e-12
     # Eq. 1: the overall estimate is the bit-weighted mean of the groups
     assert d["p_sdc"]["estimate"] == pytest.approx(
         sum(g["bits"] * g["p_sdc"] for g in d["cef_groups"]) / phase1.fault_sites)
