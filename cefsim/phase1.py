@@ -38,7 +38,7 @@ __all__ = [
     "write_bits_parquet",
 ]
 
-PHASE1_BATCH = 2048  # motions per kernel call (bounds memory, paces progress)
+PHASE1_BATCH = 1024  # motions per kernel call (bounds memory, paces progress)
 
 
 # --- golden path ---------------------------------------------------------------------

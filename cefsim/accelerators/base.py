@@ -341,20 +341,13 @@ def access_counts(image: Image, motion_set, progress: Progress = None) -> np.nda
 # --- shared kernels --------------------------------------------------------------
 
 
-CHUNKS = 64  # motion chunks per parallel kernel; each reuses one dense G³ scratch mask
+CHUNKS = 32  # motion chunks per parallel kernel; each reuses one dense G³ scratch mask
 
 
 @njit(cache=True, inline="always")
 def chunk_range(n, chunk):
     """Motions ``[lo, hi)`` of chunk ``chunk`` of ``CHUNKS`` over ``n`` motions."""
     return chunk * n // CHUNKS, (chunk + 1) * n // CHUNKS
-
-
-@njit(cache=True, inline="always")
-def contains(sorted_values, value) -> bool:
-    """Binary search: is ``value`` in the ascending array ``sorted_values``?"""
-    i = np.searchsorted(sorted_values, value)
-    return i < sorted_values.size and sorted_values[i] == value
 
 
 @njit(cache=True, inline="always")
@@ -409,16 +402,6 @@ def exposed_face_counts(voxels, indptr, k):
 def sites_by_motion(part: MotionSlice, sites: np.ndarray) -> np.ndarray:
     """CSR pointer (int64, n_motions + 1) of ascending local ``sites`` by motion."""
     return np.searchsorted(sites, part.word_indptr * part.word_bits).astype(np.int64)
-
-
-def word_range_sites(word_lo: np.ndarray, word_hi: np.ndarray, word_bits: int) -> np.ndarray:
-    """All site ids of words ``[word_lo[i], word_hi[i])`` for every ``i``, ascending."""
-    n_words = (word_hi - word_lo).astype(np.int64)
-    starts = np.repeat(word_lo * word_bits, n_words * word_bits)
-    offs = np.arange(starts.size, dtype=np.int64) - np.repeat(
-        np.cumsum(n_words * word_bits) - n_words * word_bits, n_words * word_bits
-    )
-    return starts + offs
 
 
 _NO_POINTER = np.zeros(1, dtype=np.int64)

@@ -357,13 +357,19 @@ def _site_effects(
     words, word_indptr, voxels, voxel_indptr, codes, by_code, cube, size, k, address_mask, wb, max_voxels,
     sites, site_ptr, with_added, fill, cip, cvox, aip, avox,
 ):  # fmt: skip
-    """A flip in node ``p`` can only change the space inside ``p``'s cube. Run the
-    hardware traversal from ``p`` on the faulty entries for each swept voxel of the
-    octants of that cube that changed (Morton ranges): undetected ones are ``C_b``. A face of a critical voxel is
-    covered when its neighbour is in ``S_m`` or, inside the cube, detected (``A_b``);
-    outside the cube ``S'_b`` equals ``S_m``. Status flips (which also shift ``r`` of
-    later siblings) and ``next_addr`` flips (which redirect every child, possibly into
-    unused entries or other nodes, even ``p`` itself) are handled alike."""
+    """Exact effect of flips in A3 entries.
+
+    A flip in node ``p`` only changes the space inside ``p``'s cube: the path to any
+    other voxel never reads ``p``. Inside, only octants of ``p`` whose state or child
+    address changed can differ: the flipped octant, plus every partial octant whose
+    child moved — all of them for a ``next_addr`` flip, the later ones when a status
+    flip changes ``r``. Their swept voxels (one Morton range each) are checked by
+    descending the faulty tree together with the range; the undetected ones are
+    ``C_b``. A face of a critical voxel is covered when its neighbour is in ``S_m`` or in
+    ``A_b``, which can only lie in a changed octant (checked by the hardware traversal).
+    Faulty pointers may lead into unused entries, other nodes or ``p`` itself; every
+    read of ``p`` sees the faulty word.
+    """
     cef = np.zeros(sites.size, dtype=np.int32)
     cs = np.zeros(sites.size, dtype=np.int32)
     n_added = np.zeros(sites.size, dtype=np.int32)
@@ -386,9 +392,6 @@ def _site_effects(
                     continue
                 p = word - word_indptr[m]
                 faulty = np.int64(entries[p]) ^ (np.int64(1) << bit)
-                # Only octants whose state or child address changed can lose voxels: the
-                # flipped octant, and every partial octant whose child moved (all of them for a
-                # next_addr flip, the later ones when a status flip changes r).
                 w = np.int64(entries[p])
                 octant = bit >> 1
                 shifts_r = bit < 16 and ((w >> 2 * octant) & 3 == 1) != ((faulty >> 2 * octant) & 3 == 1)
@@ -416,7 +419,6 @@ def _site_effects(
                             if u < 0:
                                 cef[s] += 1
                             elif not in_swept[u]:
-                                # Outside S_m, u is covered only by A_b, which lies in changed octants.
                                 ux, uy, uz = (u & (size - 1)) - ox, ((u >> k) & (size - 1)) - oy, (u >> 2 * k) - oz
                                 inside = 0 <= ux < side and 0 <= uy < side and 0 <= uz < side
                                 uo = (1 if ux >= half else 0) | (2 if uy >= half else 0) | (4 if uz >= half else 0)
