@@ -14,7 +14,16 @@ def create_celery(settings: Settings) -> Celery:
     app = Celery("cef", broker=settings.broker_url, include=["services.worker.tasks"])
     transport_options: dict = {}
     if settings.broker_url.startswith("redis"):
-        transport_options["visibility_timeout"] = settings.visibility_timeout
+        transport_options.update(
+            visibility_timeout=settings.visibility_timeout,
+            # Sweep for messages of vanished workers every few seconds (kombu's default
+            # is about 100 s), one cheap sorted-set query per worker.
+            unacked_restore_interval=min(10, settings.visibility_timeout),
+            unacked_restore_throttle=1,
+            # Our keys (queue, unacked index and its mutex) apart from anyone else's on
+            # the same Redis database.
+            global_keyprefix=f"{settings.queue}:",
+        )
     elif settings.broker_url.startswith("sqla+"):
         from kombu.transport import sqlalchemy as sqla
 
