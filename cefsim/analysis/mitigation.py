@@ -163,8 +163,8 @@ def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
     """
     n = scores.size
     stream = "uniform" if heuristic == "uniform" else "ties"
-    tie = stream_rng(seed, "mitigation", stream).permutation(n)
-    order = np.lexsort((tie, -scores))
+    perm = stream_rng(seed, "mitigation", stream).permutation(n)
+    order = perm if heuristic == "uniform" else perm[np.argsort(-scores[perm], kind="stable")]
     rank = np.empty(n, dtype=np.int64)
     rank[order] = np.arange(n)
     return rank
