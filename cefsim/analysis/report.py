@@ -175,7 +175,7 @@ def _figures(report: dict) -> list[tuple[str, str]]:
         ax.errorbar(x, y, yerr=err, fmt="o-", ms=3, capsize=2, label=f"{label} ({d['density_percent']:.2f} %)")
     ax.set_xlabel("CEF")
     ax.set_ylabel("P(SDC-C)")
-    ax.set_title("SDC-C probability vs CEF (95 % CI bars)")
+    ax.set_title(f"SDC-C probability vs CEF ({report['spec'].get('confidence', 0.95):.0%} CI bars)")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     out.append(("SDC-C probability vs CEF", _svg(fig)))
