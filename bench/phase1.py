@@ -9,7 +9,8 @@ in its own process so that its peak RSS is its own (motion set and image include
 
 Speedup per FI run = golden seconds per bit (measured on ``--golden-bits`` uniformly
 random bits) / fast seconds per bit (Phase 1 wall time over all fault sites, numba
-compilation excluded). The "simulated" column divides only by the bits the fast engine
+compilation excluded; "cpu s" is the process CPU time of that run, all threads, which
+shows how much of the wall time other load on the machine took). The "simulated" column divides only by the bits the fast engine
 actually computes (the rest are provably effect-free: unused A3 entries, A4 empty voxels).
 """
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -93,9 +95,9 @@ def worker(name: str, path: str, golden_bits: int) -> dict:
     run_phase1(image, ms, 0, 1)  # numba compilation / cache load
     fault_effects(image, ms, [0])
     warm_s = time.perf_counter() - t
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     phase1 = run_phase1(image, ms)
-    phase1_s = time.perf_counter() - t
+    phase1_s, phase1_cpu_s = time.perf_counter() - t, time.process_time() - cpu
     acc = get_accelerator(name)
     part = motion_slice(image, ms, 0, image.n_motions)
     simulated = acc.candidate_sites(part, acc.fault_context(part)).size
@@ -118,6 +120,7 @@ def worker(name: str, path: str, golden_bits: int) -> dict:
         "encode_s": encode_s,
         "warmup_s": warm_s,
         "phase1_s": phase1_s,
+        "phase1_cpu_s": phase1_cpu_s,
         "bits_per_s": image.fault_sites / phase1_s,
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "golden_ms_per_bit": golden_per_bit * 1e3,
@@ -166,7 +169,7 @@ def main() -> None:
         f"(per motion median {np.median(sizes):.0f}, p99 {np.percentile(sizes, 99):.0f}, max {sizes.max()})"
     )
     print(
-        f"{'acc':9} {'fault sites':>14} {'rows':>11} {'encode s':>8} {'phase1 s':>8} {'Mbit/s':>8} {'peak MiB':>8} "
+        f"{'acc':9} {'fault sites':>14} {'rows':>11} {'encode s':>8} {'phase1 s':>8} {'cpu s':>6} {'Mbit/s':>8} {'peak MiB':>8} "
         f"{'golden ms':>9} {'speedup':>10} {'(simul.)':>9} {'effects/s':>10}  CEF 0 / >6 / >10      paper"
     )
     for name in args.accelerators:
@@ -178,7 +181,7 @@ def main() -> None:
         r = json.loads(run.stdout)
         f = r["fractions"]
         print(
-            f"{name:9} {r['fault_sites']:>14,} {r['rows']:>11,} {r['encode_s']:>8.1f} {r['phase1_s']:>8.2f} "
+            f"{name:9} {r['fault_sites']:>14,} {r['rows']:>11,} {r['encode_s']:>8.1f} {r['phase1_s']:>8.2f} {r['phase1_cpu_s']:>6.1f} "
             f"{r['bits_per_s'] / 1e6:>8.1f} {r['peak_rss_mib']:>8.0f} {r['golden_ms_per_bit']:>9.3f} "
             f"{r['speedup']:>9.0f}x {r['speedup_simulated']:>8.0f}x {r['fault_effects_sites'] / r['fault_effects_s']:>10.2e}  "
             f"{f['cef_0']:6.1%} {f['cef_gt_6']:6.1%} {f['cef_gt_10']:6.1%}   {PAPER[name]}"

@@ -341,7 +341,9 @@ def access_counts(image: Image, motion_set, progress: Progress = None) -> np.nda
 # --- shared kernels --------------------------------------------------------------
 
 
-CHUNKS = 32  # motion chunks per parallel kernel; each reuses one dense G³ scratch mask
+# Motion chunks per parallel kernel; each chunk reuses one dense G³ scratch map. Kernels
+# cached by numba in other modules freeze this value, which only affects load balance.
+CHUNKS = 32
 
 
 @njit(cache=True, inline="always")
