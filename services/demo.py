@@ -53,8 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         print_summary(client.report(campaign["id"]))
         out = data / f"campaign-{campaign['id']}"
         client.download_all(campaign["id"], out)
-        print(f"\nreport: {out / 'report.html'} (and {service.url}/v1/campaigns/{campaign['id']}/report.html while running)")
-        print(f"bundle: {out}")
+        print(f"\nreport: {out / 'report.html'}")
+        print(f"bundle: {out} (also kept in the database {data / 'cef.sqlite'})")
     print("stopped cef-api and cef-worker")
     return 0
 

@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-from typing import Any, Literal
+from datetime import datetime, timezone
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import AfterValidator, BaseModel, Field
+
+
+def _utc(value: datetime | None) -> datetime | None:
+    """SQLite hands back naive datetimes; every stored time is UTC."""
+    return value.replace(tzinfo=timezone.utc) if value is not None and value.tzinfo is None else value
+
+
+UtcDatetime = Annotated[datetime, AfterValidator(_utc)]
 
 StatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 PhaseName = Literal["queued", "prepare", "phase1", "phase2", "report", "done"]
@@ -33,9 +41,9 @@ class CampaignRead(BaseModel):
     progress: Progress
     error: str | None = Field(None, description="why the campaign failed")
     spec: dict[str, Any]
-    created_at: datetime
-    started_at: datetime | None
-    finished_at: datetime | None
+    created_at: UtcDatetime
+    started_at: UtcDatetime | None
+    finished_at: UtcDatetime | None
     files: list[str] = Field(default_factory=list, description="bundle files, once succeeded")
 
 

@@ -31,6 +31,7 @@ def only_error(response) -> dict:
 
 def test_submit_answers_202_with_location(client, finished):
     assert finished["phase"] == "done"
+    assert finished["created_at"].endswith(("+00:00", "Z"))
     assert finished["progress"]["fraction"] == 1.0
     p = finished["progress"]
     assert p["phase1"]["total"] == 3 and p["phase1"]["done"] == 3
