@@ -378,11 +378,11 @@ def clear_voxels(where, swept):
 
 
 @njit(cache=True, parallel=True)
-def exposed_face_counts(voxels, indptr, k):
-    """Per voxel of each motion, the number of its faces not covered by the motion's own
-    swept space on a grid of side ``2^k`` (grid boundary exposed): CEF of that voxel
-    alone, int8 aligned with ``voxels``."""
-    out = np.empty(voxels.size, dtype=np.int8)
+def exposed_directions(voxels, indptr, k):
+    """Per voxel of each motion, bit ``d`` set (uint8) when its neighbour in direction
+    ``d`` (SPEC order -x, +x, -y, +y, -z, +z) is outside the motion's swept space or the
+    grid of side ``2^k``. Aligned with ``voxels``."""
+    out = np.empty(voxels.size, dtype=np.uint8)
     n_motions = indptr.size - 1
     for chunk in prange(CHUNKS):
         where = np.full(1 << 3 * k, -1, dtype=np.int32)
@@ -391,14 +391,20 @@ def exposed_face_counts(voxels, indptr, k):
             swept = voxels[indptr[m] : indptr[m + 1]]
             index_voxels(where, swept)
             for i in range(swept.size):
-                n = 0
+                e = 0
                 for d in range(6):
                     u = neighbour(swept[i], d, k)
                     if u < 0 or where[u] < 0:
-                        n += 1
-                out[indptr[m] + i] = n
+                        e |= 1 << d
+                out[indptr[m] + i] = e
             clear_voxels(where, swept)
     return out
+
+
+def exposed_face_counts(voxels: np.ndarray, indptr: np.ndarray, k: int) -> np.ndarray:
+    """Per voxel, the number of its faces not covered by its motion's swept space (grid
+    boundary exposed): the CEF of losing that voxel alone; int8 aligned with ``voxels``."""
+    return np.bitwise_count(exposed_directions(voxels, indptr, k)).astype(np.int8)
 
 
 def sites_by_motion(part: MotionSlice, sites: np.ndarray) -> np.ndarray:

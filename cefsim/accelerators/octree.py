@@ -20,7 +20,16 @@ from numba import njit, prange
 
 from ..errors import ParameterError
 from ..grid import check_grid
-from .base import CHUNKS, Accelerator, MotionSlice, chunk_range, neighbour, output_arrays, sites_by_motion
+from .base import (
+    CHUNKS,
+    Accelerator,
+    MotionSlice,
+    chunk_range,
+    exposed_directions,
+    neighbour,
+    output_arrays,
+    sites_by_motion,
+)
 
 ADDRESS_BITS = 8
 A3_CDCS = 128  # collision-detection circuits of A3, SPEC §4
@@ -109,20 +118,22 @@ class Octree(Accelerator):
 
     def fault_context(self, part: MotionSlice) -> tuple:
         k = check_grid(part.grid)
-        codes, by_code = _morton_order(part.voxels, part.voxel_indptr, k)
+        codes, positions = _morton_order(part.voxels, part.voxel_indptr, k)
+        by_code = part.voxels[positions]
+        exposed = exposed_directions(part.voxels, part.voxel_indptr, k)[positions]
         cube = _node_cubes(part.words, part.word_indptr, part.grid, self.entries - 1)
-        return codes, by_code, cube
+        return codes, by_code, exposed, cube
 
     def candidate_sites(self, part, context):
         # Entries the fault-free traversal never reads (unused ones) cannot change S'_b.
-        reached = np.flatnonzero(context[2][:, 3] > 0)
+        reached = np.flatnonzero(context[3][:, 3] > 0)
         wb = part.word_bits
         return (reached[:, None] * wb + np.arange(wb)).ravel()
 
     def site_effects(self, part, context, sites, with_added, out):
-        codes, by_code, cube = context
+        codes, by_code, exposed, cube = context
         return _site_effects(
-            part.words, part.word_indptr, part.voxels, part.voxel_indptr, codes, by_code, cube, part.grid,
+            part.words, part.word_indptr, part.voxels, part.voxel_indptr, codes, by_code, exposed, cube, part.grid,
             check_grid(part.grid), self.entries - 1, part.word_bits, int(np.diff(part.voxel_indptr).max(initial=0)), sites, sites_by_motion(part, sites), with_added,
             *output_arrays(out),
         )  # fmt: skip
@@ -150,19 +161,20 @@ def _morton(x, y, z, k):
 
 @njit(cache=True, parallel=True)
 def _morton_order(voxels, indptr, k):
-    """Each motion's swept voxels in Morton order: ``(codes int64, voxels int32)``."""
-    size = 1 << k
+    """Each motion's swept voxels in Morton order: ``(codes int64, positions int64)``,
+    ``positions`` indexing ``voxels``."""
     codes = np.empty(voxels.size, dtype=np.int64)
-    ordered = np.empty(voxels.size, dtype=np.int32)
+    positions = np.empty(voxels.size, dtype=np.int64)
+    mask = (1 << k) - 1
     for m in prange(indptr.size - 1):
         v = voxels[indptr[m] : indptr[m + 1]]
         c = np.empty(v.size, dtype=np.int64)
         for i in range(v.size):
-            c[i] = _morton(v[i] % size, (v[i] // size) % size, v[i] // (size * size), k)
+            c[i] = _morton(v[i] & mask, (v[i] >> k) & mask, v[i] >> 2 * k, k)
         order = np.argsort(c)
         codes[indptr[m] : indptr[m + 1]] = c[order]
-        ordered[indptr[m] : indptr[m + 1]] = v[order]
-    return codes, ordered
+        positions[indptr[m] : indptr[m + 1]] = indptr[m] + order
+    return codes, positions
 
 
 @njit(cache=True, parallel=True)
@@ -354,7 +366,7 @@ def _added(entries, p, faulty, cube, in_swept, codes, size, k, address_mask, sta
 
 @njit(cache=True, parallel=True)
 def _site_effects(
-    words, word_indptr, voxels, voxel_indptr, codes, by_code, cube, size, k, address_mask, wb, max_voxels,
+    words, word_indptr, voxels, voxel_indptr, codes, by_code, exposed, cube, size, k, address_mask, wb, max_voxels,
     sites, site_ptr, with_added, fill, cip, cvox, aip, avox,
 ):  # fmt: skip
     """Exact effect of flips in A3 entries.
@@ -414,11 +426,14 @@ def _site_effects(
                         if fill:
                             cvox[cip[s] + n] = v
                         n += 1
+                        e = exposed[v0 + lost[i]]  # faces toward S_m are covered anyway
                         for d in range(6):
+                            if not (e >> d) & 1:
+                                continue
                             u = neighbour(v, d, k)
                             if u < 0:
                                 cef[s] += 1
-                            elif not in_swept[u]:
+                            else:
                                 ux, uy, uz = (u & (size - 1)) - ox, ((u >> k) & (size - 1)) - oy, (u >> 2 * k) - oz
                                 inside = 0 <= ux < side and 0 <= uy < side and 0 <= uz < side
                                 uo = (1 if ux >= half else 0) | (2 if uy >= half else 0) | (4 if uz >= half else 0)
