@@ -256,8 +256,10 @@ class ProtectionProfile:
 
     scale: float
     base: float
+    n_bits: int
     position: np.ndarray  # int64 (K,) ascending
-    cum_extra: np.ndarray  # float64 (K + 1,)
+    cum_extra: np.ndarray  # float64 (K + 1,) prefix sums of P − base in order
+    tail_extra: np.ndarray  # float64 (K + 1,) suffix sums of P − base in order
     total_fit: float
 
     def removed(self, k: np.ndarray) -> np.ndarray:
@@ -266,15 +268,23 @@ class ProtectionProfile:
         return self.scale * (k * self.base + self.cum_extra[idx])
 
     def fit_left(self, k: np.ndarray) -> np.ndarray:
-        return np.maximum(self.total_fit - self.removed(k), 0.0)
+        """FIT of the unprotected rest, summed directly (no ``total − removed``
+        cancellation, so an exactly safe rest is exactly 0)."""
+        k = np.asarray(k, dtype=np.int64)
+        idx = np.searchsorted(self.position, k)
+        rest = self.cum_extra[-1] - self.cum_extra[idx] if self.base else self.tail_extra[idx]
+        return np.maximum(self.scale * ((self.n_bits - k) * self.base + rest), 0.0)
 
 
 def protection_profile(model: BitProbabilities, ordering: Ordering, scale: float) -> ProtectionProfile:
     """Precompute :class:`ProtectionProfile` of ``model`` under ``ordering``."""
     pos = ordering.position(model.site)
     order = np.argsort(pos, kind="stable")
-    cum = np.concatenate([[0.0], np.cumsum((model.p - model.base)[order])])
-    return ProtectionProfile(scale, model.base, pos[order], cum, scale * model.total())
+    extra = (model.p - model.base)[order]
+    cum = np.concatenate([[0.0], np.cumsum(extra)])
+    tail = np.concatenate([np.cumsum(extra[::-1])[::-1], [0.0]])
+    n_bits = ordering.n_words * ordering.word_bits
+    return ProtectionProfile(scale, model.base, n_bits, pos[order], cum, tail, scale * model.total())
 
 
 def fit_reduction_curve(profile: ProtectionProfile, ordering: Ordering, points: int = CURVE_POINTS) -> dict:
@@ -286,12 +296,11 @@ def fit_reduction_curve(profile: ProtectionProfile, ordering: Ordering, points: 
     total_bits = ordering.n_words * ordering.word_bits
     k = np.array([ordering.protected_bits(f) for f in np.linspace(0.0, 1.0, points)], dtype=np.int64)
     left = profile.fit_left(k)
-    tiny = 1e-12 * max(profile.total_fit, 1e-300)
     return {
         "fraction": (k / total_bits).tolist(),
         "protected_bits": k.tolist(),
         "fit_left": left.tolist(),
-        "reduction": [profile.total_fit / x if x > tiny else None for x in left.tolist()],
+        "reduction": [profile.total_fit / x if x > 0 else None for x in left.tolist()],
     }
 
 

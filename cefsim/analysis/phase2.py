@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import require
 from .fit import fit_summary
 from .kernels import count_sdc_all_envs, count_sdc_env_bitsets, pair_sdc
-from .sampling import group_sample_sizes, leveugle_n, sample_excluding, sample_without_replacement, stream_rng
+from .sampling import group_sample_sizes, leveugle_n, sample_without_replacement, stream_rng
 from .stats import INTERVAL_METHOD, clopper_pearson, effective_size, mover_interval, wilson_interval
 
 MODES = ("cef-aware", "uniform", "exhaustive")
@@ -59,7 +59,9 @@ class Phase2Plan:
     confidence, error_margin : float
     group_cef, group_bits, group_target : int64 (H,)
         CEF value, bits ``N_h`` and bits to measure ``M_h`` of each CEF group (ascending
-        CEF, zero group included). ``M_h = N_h`` for exhaustive, 0 for uniform.
+        CEF, zero group included). ``M_h = N_h`` for exhaustive, 0 for uniform; for the
+        CEF-0 group of cef-aware, ``M_0`` is sized for (and drawn from) its bits with
+        ``C_b ≠ ∅`` only.
     sites : int64 (S,)
         Measured fault sites, ascending: the cef-aware sample or, for exhaustive, every
         Phase-1 row (each against every environment), or the site of each uniform pair.
@@ -192,19 +194,20 @@ def plan_phase2(
             **common, group_target=np.zeros_like(bits),
             sites=ids // n_environments, pair_env=ids % n_environments,
         )
-    target = group_sample_sizes(
-        cef, bits, confidence=confidence, error_margin=error_margin, M=M, expected_p=p, m_policy=m_policy
-    )
     row_site = np.asarray(phase1.site, dtype=np.int64)
     row_cef = np.asarray(phase1.cef)
+    # The CEF-0 group is sampled among its bits with C_b ≠ ∅ (its Phase-1 rows): the
+    # others provably never give SDC-C (see zero_group_estimate).
+    uncertain = bits.copy()
+    uncertain[cef == 0] = np.count_nonzero(row_cef == 0)
+    target = group_sample_sizes(
+        cef, uncertain, confidence=confidence, error_margin=error_margin, M=M, expected_p=p, m_policy=m_policy
+    )
     chosen = []
     for value, size in zip(cef.tolist(), target.tolist()):
         rng = stream_rng(seed, "phase2", mode, label, f"cef={value}")
-        if value == 0:
-            chosen.append(sample_excluding(rng, int(phase1.fault_sites), row_site[row_cef != 0], size))
-        else:
-            members = row_site[row_cef == value]
-            chosen.append(np.sort(rng.choice(members, size=size, replace=False)))
+        members = row_site[row_cef == value]
+        chosen.append(np.sort(rng.choice(members, size=size, replace=False)))
     sites = np.sort(np.concatenate(chosen)) if chosen else empty
     return Phase2Plan(**common, group_target=target, sites=sites, pair_env=empty)
 
@@ -355,32 +358,24 @@ def group_estimates(plan: Phase2Plan, phase1, counts: Phase2Counts) -> GroupEsti
 
 
 def zero_group_estimate(plan: Phase2Plan, phase1, counts: Phase2Counts) -> tuple[float, float, float]:
-    """CEF-0 group of a cef-aware plan, post-stratified by Phase 1.
+    """CEF-0 group of a cef-aware plan, stratified by Phase 1.
 
-    The group is sampled as the paper does (uniformly over all its bits), but Phase 1
-    already proved that its bits without a Phase-1 row have ``C_b = ∅`` and hence
-    ``P(SDC-C) = 0`` exactly (``S'_b ⊇ S_m``). Only the zero-CEF bits with ``C_b ≠ ∅``
-    (``N_c`` of the group's ``N_0``) are uncertain: their mean ``p_c`` is estimated from the
-    sampled ones with the group rule (Wilson, bits as units, finite-population size; no
-    sampled one → estimate 0, interval [0, 1]). Returns the group's
-    ``(N_c/N_0)·(p_c, low_c, high_c)``.
+    Phase 1 proved that the group's bits without a Phase-1 row have ``C_b = ∅`` and hence
+    ``P(SDC-C) = 0`` exactly (``S'_b ⊇ S_m``): they form a fully enumerated stratum. Only
+    the zero-CEF bits with ``C_b ≠ ∅`` (``N_c`` of the group's ``N_0``) are sampled; their
+    mean ``p_c`` gets the group rule (Wilson, bits as units, finite-population size).
+    Returns the group's ``(N_c/N_0)·(p_c, low_c, high_c)``.
     """
-    row_site = np.asarray(phase1.site, dtype=np.int64)
-    zero_rows = row_site[np.asarray(phase1.cef) == 0]
+    zero_rows = np.asarray(phase1.site, dtype=np.int64)[np.asarray(phase1.cef) == 0]
     n_c, n_0 = zero_rows.size, int(plan.group_bits[0])
-    if n_c == 0:
-        return 0.0, 0.0, 0.0
-    pos = np.minimum(np.searchsorted(zero_rows, counts.site), n_c - 1)
-    measured = zero_rows[pos] == counts.site
+    measured = np.isin(counts.site, zero_rows, assume_unique=True)
     m = int(measured.sum())
-    if m == 0:
-        p_c, lo_c, hi_c = 0.0, 0.0, 1.0
-    else:
-        p_c = float(counts.sdc[measured].sum()) / float(counts.n_eval[measured].sum())
-        lo, hi = wilson_interval(np.array([p_c]), effective_size(np.array([m]), np.array([n_c])), plan.confidence)
-        lo_c, hi_c = float(lo[0]), float(hi[0])
+    if n_c == 0 or m == 0:
+        return 0.0, 0.0, 0.0
+    p_c = float(counts.sdc[measured].sum()) / float(counts.n_eval[measured].sum())
+    lo, hi = wilson_interval(np.array([p_c]), effective_size(np.array([m]), np.array([n_c])), plan.confidence)
     w = n_c / n_0
-    return w * p_c, w * lo_c, w * hi_c
+    return w * p_c, w * float(lo[0]), w * float(hi[0])
 
 
 def overall_estimate(plan: Phase2Plan, groups: GroupEstimates, counts: Phase2Counts) -> dict:

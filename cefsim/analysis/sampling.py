@@ -97,54 +97,24 @@ def group_sample_sizes(
     return np.minimum(group_bits, np.asarray(n, dtype=np.int64))
 
 
-def sample_excluding(
-    rng: np.random.Generator, population: int, excluded: np.ndarray, size: int
-) -> np.ndarray:
-    """``size`` distinct ids drawn uniformly from ``[0, population)`` minus ``excluded``.
+def sample_without_replacement(rng: np.random.Generator, population: int, size: int) -> np.ndarray:
+    """``size`` distinct ids drawn uniformly from ``[0, population)`` (int64, ascending).
 
-    The complement is never materialized when it is large: ids are drawn in batches and
-    rejected when excluded or already drawn (deterministic for a given ``rng``). When the
-    complement is small (or sparse in the range) it is enumerated and sampled directly.
-
-    Parameters
-    ----------
-    rng : numpy.random.Generator
-    population : int
-        Size of the id range.
-    excluded : int64 array, shape (k,)
-        Sorted, unique ids not to draw.
-    size : int
-        Number of ids; at most ``population − k``.
-
-    Returns
-    -------
-    int64 array, shape (size,), ascending.
+    A large range (e.g. the ~10¹³ (bit, environment) pairs of a uniform campaign) is never
+    materialized: ids are drawn in batches and repeats rejected, deterministically for a
+    given ``rng``. A range at most four times the sample is enumerated and sampled.
     """
-    excluded = np.asarray(excluded, dtype=np.int64)
-    free = population - excluded.size
-    require(0 <= size <= free, "M", f"cannot draw {size} of {free} sites", f"0..{free}")
-    if size == 0:
-        return np.zeros(0, dtype=np.int64)
-    if size == free or free < 0.05 * population or free <= 4 * size:
-        keep = np.ones(population, dtype=bool)
-        keep[excluded] = False
-        pool = np.flatnonzero(keep).astype(np.int64)
-        return np.sort(rng.choice(pool, size=size, replace=False)) if size < free else pool
+    require(0 <= size <= population, "M", f"cannot draw {size} of {population}", f"0..{population}")
+    if size == population:
+        return np.arange(population, dtype=np.int64)
+    if population <= 4 * size:
+        return np.sort(rng.choice(population, size=size, replace=False)).astype(np.int64)
     chosen = np.zeros(0, dtype=np.int64)
     while chosen.size < size:
         need = size - chosen.size
-        draw = rng.integers(0, population, size=int(need * population / free) + 16, dtype=np.int64)
-        if excluded.size:
-            pos = np.minimum(np.searchsorted(excluded, draw), excluded.size - 1)
-            draw = draw[excluded[pos] != draw]
-        # keep first occurrences in draw order, then drop ids already chosen
-        _, first = np.unique(draw, return_index=True)
+        draw = rng.integers(0, population, size=need + 16, dtype=np.int64)
+        _, first = np.unique(draw, return_index=True)  # first occurrences, in draw order
         draw = draw[np.sort(first)]
         draw = draw[~np.isin(draw, chosen)]
         chosen = np.concatenate([chosen, draw[:need]])
     return np.sort(chosen)
-
-
-def sample_without_replacement(rng: np.random.Generator, population: int, size: int) -> np.ndarray:
-    """``size`` distinct ids from ``[0, population)`` (int64, ascending)."""
-    return sample_excluding(rng, population, np.zeros(0, dtype=np.int64), size)

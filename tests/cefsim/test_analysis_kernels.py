@@ -144,3 +144,12 @@ def test_mitigation_plan_latches_and_ecc():
     assert ecc["structures"] == {"SEC-DED": 3} and ecc["fit_after"] == pytest.approx(50.0)
     assert ecc["area_overhead_percent"] == pytest.approx(98.0 * 3 / 5 * 8 / 64)
     assert ecc["protect_all"]["area_overhead_percent"] == pytest.approx(12.25)
+
+
+def test_curve_reaches_exact_zero_without_cancellation():
+    # tiny and large probabilities mixed: "total − removed" would leave round-off
+    model = BitProbabilities(0.0, np.array([0, 5, 9]), np.array([0.7, 1e-9, 0.3]), 16)
+    ordering = Ordering("ideal", structure_order(structure_fit(model, 4, 4, 1.0), 0, "ideal"), 4)
+    curve = fit_reduction_curve(protection_profile(model, ordering, 3.0), ordering, points=5)
+    assert curve["fit_left"][3] == 0.0 and curve["reduction"][3] is None
+    assert curve["fit_left"][2] == pytest.approx(3e-9)

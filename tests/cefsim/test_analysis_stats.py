@@ -9,7 +9,7 @@ from cefsim.analysis.sampling import (
     group_sample_sizes,
     leveugle_n,
     normal_quantile,
-    sample_excluding,
+    sample_without_replacement,
     stream_rng,
 )
 from cefsim.analysis.stats import effective_size, mover_interval, wilson_interval
@@ -46,24 +46,16 @@ def test_stream_rng_is_deterministic_and_label_dependent():
     assert not np.array_equal(a, stream_rng(3, "phase2", "D2").integers(0, 2**62, 4))
 
 
-@pytest.mark.parametrize("population, excluded_every, size", [(10**9, 7, 1000), (5000, 1, 300), (200, 3, 120)])
-def test_sample_excluding(population, excluded_every, size):
-    rng = np.random.default_rng(5)
-    excluded = np.unique(rng.integers(0, population, size=min(population // excluded_every, 10**6)))
-    got = sample_excluding(np.random.default_rng(1), population, excluded, size)
-    assert got.size == size and np.all(np.diff(got) > 0)
-    assert not np.isin(got, excluded).any() and got.min() >= 0 and got.max() < population
-    assert np.array_equal(got, sample_excluding(np.random.default_rng(1), population, excluded, size))
+@pytest.mark.parametrize("population, size", [(10**13, 1537), (5000, 300), (200, 120), (7, 7)])
+def test_sample_without_replacement(population, size):
+    got = sample_without_replacement(np.random.default_rng(1), population, size)
+    assert got.size == size and np.all(np.diff(got) > 0) and got.min() >= 0 and got.max() < population
+    assert np.array_equal(got, sample_without_replacement(np.random.default_rng(1), population, size))
 
 
-def test_sample_excluding_full_enumeration_and_uniformity():
-    excluded = np.array([1, 4, 5], dtype=np.int64)
-    assert sample_excluding(np.random.default_rng(0), 8, excluded, 5).tolist() == [0, 2, 3, 6, 7]
-    # rejection path: each free id is drawn with equal frequency
-    draws = np.concatenate([sample_excluding(np.random.default_rng(s), 1000, np.arange(0, 1000, 2), 10) for s in range(2000)])
-    freq = np.bincount(draws, minlength=1000)
-    assert freq[::2].sum() == 0
-    assert stats.chisquare(freq[1::2]).pvalue > 1e-3
+def test_sampling_is_uniform():
+    draws = np.concatenate([sample_without_replacement(np.random.default_rng(s), 1000, 10) for s in range(2000)])
+    assert stats.chisquare(np.bincount(draws, minlength=1000)).pvalue > 1e-3
 
 
 @pytest.mark.parametrize("k, n", [(5, 100), (81, 263), (1, 10)])
