@@ -110,6 +110,8 @@ def main() -> None:
     ap.add_argument("--motions", type=int, default=32_768)
     ap.add_argument("--grid", type=int, default=32)
     ap.add_argument("--cache", type=Path, default=Path("/tmp/cefsim-bench"))
+    ap.add_argument("--no-exhaustive", nargs="*", default=[], metavar="ACC",
+                    help="accelerators to measure without the exhaustive reference (no error, ρ or ratios)")
     args = ap.parse_args()
     args.cache.mkdir(parents=True, exist_ok=True)
     robot, seed = "jaco2", 3
@@ -159,6 +161,18 @@ def main() -> None:
             E = env.n_environments
             timing = {}
             results = {}
+            if name in args.no_exhaustive:
+                for mode in ("cef-aware", "uniform"):
+                    t = time.perf_counter()
+                    plan = plan_phase2(mode, phase1, image, E, seed=seed, label=label, confidence=0.95, error_margin=0.025)
+                    d = estimate(plan, phase1, run_phase2_shard(plan, image, ms, env), bits_cdm=bits_cdm, fit_raw=20.49, reuse_n=reuse_n)
+                    p = d["p_sdc"]
+                    print(f"  {label} ({env.density_percent:.2f} %) {mode}: P={p['estimate']:.4g} CI [{p['ci_low']:.3g}, {p['ci_high']:.3g}] "
+                          f"FIT={d['fit']['estimate']:.4g} SIL {d['sil']} (estimate: SIL {d['sil_estimate']}), FI runs {d['fi_runs']:,} → "
+                          f"reduction {d['speedup']:.0f}× [{time.perf_counter() - t:.1f} s]; no exhaustive reference", flush=True)
+                    if mode == "cef-aware":
+                        speedups.append(d["speedup"])
+                continue
             for mode in ("exhaustive", "cef-aware", "uniform"):
                 t = time.perf_counter()
                 plan = plan_phase2(mode, phase1, image, E, seed=seed, label=label, confidence=0.95, error_margin=0.025)
