@@ -307,22 +307,24 @@ def _undetected(entries, p, faulty, address_mask, side, first, codes, lo, hi, st
         address, base, s, a, b = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
         w = _entry(entries, p, faulty, address)
         h = s >> 1
-        q = h * h * h
+        shift = 0  # log2 of the voxels per octant, h³
+        while (1 << shift) < h * h * h:
+            shift += 1
         cursor = a
-        for o in range(8):
-            if cursor == b:
-                break
-            end = cursor + np.searchsorted(codes[cursor:b], base + (o + 1) * q)
-            if end > cursor:
-                status = (w >> 2 * o) & 3
-                if status == 0:
-                    for i in range(cursor, end):
-                        lost[n] = i
-                        n += 1
-                elif status == 1 and h > 1:
-                    stack[top, 0] = ((w >> 16) + _partials_before(w, o)) & address_mask
-                    stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = base + o * q, h, cursor, end
-                    top += 1
+        while cursor < b:  # runs of equal octant; ranges are short, so scan linearly
+            o = (codes[cursor] - base) >> shift
+            end = cursor + 1
+            while end < b and (codes[end] - base) >> shift == o:
+                end += 1
+            status = (w >> 2 * o) & 3
+            if status == 0:
+                for i in range(cursor, end):
+                    lost[n] = i
+                    n += 1
+            elif status == 1 and h > 1:
+                stack[top, 0] = ((w >> 16) + _partials_before(w, o)) & address_mask
+                stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = base + (o << shift), h, cursor, end
+                top += 1
             cursor = end
     return n
 
