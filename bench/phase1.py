@@ -164,6 +164,7 @@ def main() -> None:
         print(f"motion set: {source} ({time.perf_counter() - t:.1f} s)")
     ms = load_motion_set(path)
     sizes = np.diff(ms.swept_indptr)
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other processes slow every column)")
     print(
         f"motions {ms.n_motions:,}, G = {ms.grid}, swept voxels {sizes.sum():,} "
         f"(per motion median {np.median(sizes):.0f}, p99 {np.percentile(sizes, 99):.0f}, max {sizes.max()})"
