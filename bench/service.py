@@ -23,6 +23,7 @@ from pathlib import Path
 import psycopg
 
 from services.client import CefClient
+from services.config import Settings
 from services.launcher import LocalService
 
 PG_ADMIN = "postgresql://postgres@127.0.0.1:5432/postgres"
@@ -77,11 +78,11 @@ def fresh_backend(embedded: bool, tmp: Path):
 
 def through_service(spec: dict, workers: int, args) -> float:
     with tempfile.TemporaryDirectory(prefix="cef-bench-") as tmp, fresh_backend(args.embedded, Path(tmp)) as env:
-        env["CEF_SHARD_MOTIONS"] = str(max(1, args.motions // args.shards))
+        if args.shards:
+            env["CEF_SHARD_MOTIONS"] = str(max(1, -(-args.motions // args.shards)))
         if args.split_cores:
             env["CEF_NUMBA_THREADS"] = str(max(1, (os.cpu_count() or 1) // workers))
         with LocalService(env, workers=workers, log_dir=Path(tmp) / "logs") as service, CefClient(service.url) as client:
-            time.sleep(2)  # let the workers finish booting; their start-up is not campaign time
             t0 = time.perf_counter()
             status = client.wait(client.submit(spec)["id"], interval=0.1)
             elapsed = time.perf_counter() - t0
@@ -96,7 +97,7 @@ def main() -> None:
     parser.add_argument("--motions", type=int, default=2048)
     parser.add_argument("--environments", type=int, default=1000)
     parser.add_argument("--accelerator", default="A2")
-    parser.add_argument("--shards", type=int, default=8, help="shards per phase and density")
+    parser.add_argument("--shards", type=int, help="shards per phase and density (default: the service's, CEF_SHARD_MOTIONS)")
     parser.add_argument("--split-cores", action="store_true",
                         help="give each worker cores/workers numba threads (CEF_NUMBA_THREADS)")
     parser.add_argument("--embedded", action="store_true", help="SQLite database and broker instead of PostgreSQL + Redis")
@@ -104,7 +105,9 @@ def main() -> None:
     spec = spec_of(args)
     backend = "embedded SQLite" if args.embedded else "PostgreSQL + Redis"
     print(f"spec: {json.dumps(spec)}")
-    print(f"service backend: {backend}, {args.shards} shards per phase and density")
+    shards = args.shards or Settings().shard_count(args.motions)
+    print(f"service backend: {backend}, {shards} shards per phase and density; "
+          f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} (a shared machine makes wall times noisy)")
     t_in = in_process(spec)
     print(f"in process (run_campaign + bundle): {t_in:5.1f} s")
     t_one = through_service(spec, 1, args)
@@ -112,6 +115,7 @@ def main() -> None:
     t_two = through_service(spec, 2, args)
     print(f"service, 2 worker processes:    {t_two:8.1f} s   {t_two / t_in:5.2f}x in process, "
           f"{t_one / t_two:4.2f}x faster than 1 worker (target > 1x)")
+    print(f"load average at the end: {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ class Settings(BaseSettings):
     queue: str = Field("cef", description="Celery queue name (lets several deployments share one Redis)")
     # A shard is a contiguous motion range; enough shards to keep every worker busy,
     # few enough that per-task overhead (loading blobs) stays small.
-    shard_motions: int = Field(256, ge=1, description="target motions per shard")
+    shard_motions: int = Field(512, ge=1, description="target motions per shard")
     max_shards: int = Field(64, ge=1, description="upper bound on shards per phase and density")
     worker_concurrency: int = Field(1, ge=1, description="processes per cef-worker (scale out with more workers)")
     # cefsim's numba kernels use every core by default; with several workers on one host,

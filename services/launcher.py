@@ -44,9 +44,19 @@ class LocalService:
         return subprocess.Popen([str(BIN / args[0]), *args[1:]], env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                 start_new_session=True)
 
-    def start_worker(self) -> subprocess.Popen:
-        worker = self._spawn(f"worker-{len(self.workers)}", "cef-worker")
+    def start_worker(self, timeout: float = 120.0) -> subprocess.Popen:
+        """Start one more cef-worker and wait until it consumes (its log says "ready.")."""
+        log = self.log_dir / f"worker-{len(self.workers)}.log"
+        offset = log.stat().st_size if log.exists() else 0
+        worker = self._spawn(log.stem, "cef-worker")
         self.workers.append(worker)
+        deadline = time.monotonic() + timeout
+        while b" ready." not in log.read_bytes()[offset:]:
+            if worker.poll() is not None:
+                raise RuntimeError(f"cef-worker exited with {worker.returncode}; see {log}")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"cef-worker not ready after {timeout} s; see {log}")
+            time.sleep(0.2)
         return worker
 
     def start(self, timeout: float = 60.0) -> "LocalService":
@@ -54,7 +64,7 @@ class LocalService:
         self.api = self._spawn("api", "cef-api", "--port", str(self.port), "--log-level", "warning")
         self.wait_healthy(timeout)
         for _ in range(self.n_workers):
-            self.start_worker()
+            self.start_worker(timeout)
         return self
 
     def wait_healthy(self, timeout: float) -> None:
