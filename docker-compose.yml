@@ -6,6 +6,8 @@ x-cef-env: &cef-env
   CEF_DATABASE_URL: postgresql+psycopg://cef:cef@postgres:5432/cef
   CEF_BROKER_URL: redis://redis:6379/0
   CEF_WORKER_CONCURRENCY: "1"
+  # With several workers per host, CEF_NUMBA_THREADS = cores / workers avoids oversubscription.
+  # CEF_NUMBA_THREADS: "2"
 
 services:
   postgres:
