@@ -24,6 +24,7 @@ from .analysis import (
     Phase2Counts,
     Phase2Plan,
     build_report,
+    density_placement,
     plan_phase2,
     render_html,
     run_phase2_shard,
@@ -38,7 +39,7 @@ from .store import ArtifactStore, environments_key, motion_set_key
 __all__ = [
     "CampaignResults", "EnvironmentSet", "Image", "MotionSet", "Phase1Result", "Phase2Counts", "Phase2Plan",
     "access_counts", "bundle_files", "check_spec", "environments_key", "finish_report", "get_accelerator",
-    "merge_phase1", "merge_phase2", "motion_set_key", "motion_shards", "phase1_shard", "phase2_shard",
+    "merge_phase1", "merge_phase2", "motion_set_key", "motion_shards", "phase1_shard", "phase2_shard", "placement",
     "plan_density", "prepare_environments", "prepare_image", "prepare_motion_set", "report_json_bytes",
     "run_campaign", "write_bundle",
 ]
@@ -161,6 +162,23 @@ def finish_report(results: CampaignResults) -> dict:
         dict(results.counts),
         access,
     )
+
+
+def placement(
+    spec: CampaignSpec,
+    image: Image,
+    motion_set: MotionSet,
+    phase1: Phase1Result,
+    plan: Phase2Plan,
+    counts: Phase2Counts,
+    heuristic: str,
+    budget: float | int,
+) -> dict:
+    """Placement map (SPEC §8) for one density: the structures, by motion and address,
+    that go into protected memory for ``budget`` (a fraction of bits, or a bit count),
+    with the FIT left — on the same FIT scale and orderings as the report's curves."""
+    access = access_counts(image, motion_set) if heuristic == "access_frequency" else None
+    return density_placement(spec, image, phase1, plan, counts, heuristic, budget, access=access)
 
 
 def report_json_bytes(report: dict) -> bytes:

@@ -21,9 +21,11 @@ from .mitigation import (
     fit_reduction_curve,
     make_ordering,
     mitigation_plans,
+    placement_map,
     protection_profile,
     structure_fit,
 )
+from ..errors import require
 from .phase2 import estimate, group_estimates
 
 
@@ -83,6 +85,37 @@ def mitigation_section(model, orderings, *, image, scale, accelerator, storage_s
     return {"curves": curves, "plans": plans}
 
 
+def fit_scale(spec, image, phase1) -> tuple[int, int, float, float]:
+    """``(bits_cdm, reuse_n, fit_raw, FIT per unit of mean P(SDC-C))`` of a campaign (Eq. 2)."""
+    from ..accelerators import get_accelerator
+
+    acc = get_accelerator(image.accelerator)
+    bits_cdm = int(acc.bits_cdm(image))
+    reuse_n = int(spec.reuse_n if spec.reuse_n is not None else acc.reuse_n)
+    fit_raw = float(spec.fit_raw)
+    return bits_cdm, reuse_n, fit_raw, fit_per_probability(bits_cdm, int(phase1.fault_sites), fit_raw, reuse_n)
+
+
+def heuristic_ordering(name: str, *, spec, image, phase1, access=None, model=None):
+    """The seeded protection order of heuristic ``name`` (``model`` for ``ideal``,
+    ``access`` for ``access_frequency``)."""
+    from ..accelerators import get_accelerator
+
+    if name == "ideal":
+        return make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, ideal=model)
+    fields = get_accelerator(image.accelerator).fields(image.grid)
+    return make_ordering(name, phase1=phase1, image=image, seed=spec.seed, fields=fields, access=access)
+
+
+def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget, access=None) -> dict:
+    """Placement map (SPEC §8) of one density's results, on the report's FIT scale and orderings."""
+    allowed = applicable_heuristics(image.accelerator)
+    require(heuristic in allowed, "heuristic", f"{heuristic!r} does not apply to {image.accelerator}", ", ".join(allowed))
+    model = bit_probabilities(plan, phase1, counts, group_estimates(plan, phase1, counts))
+    ordering = heuristic_ordering(heuristic, spec=spec, image=image, phase1=phase1, access=access, model=model)
+    return placement_map(model, ordering, image, fit_scale(spec, image, phase1)[3], budget)
+
+
 def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, access) -> dict:
     """report.json content (SPEC §11).
 
@@ -102,13 +135,10 @@ def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, 
     from ..accelerators import get_accelerator
 
     acc = get_accelerator(image.accelerator)
-    bits_cdm = int(acc.bits_cdm(image))
-    reuse_n = int(spec.reuse_n if spec.reuse_n is not None else acc.reuse_n)
-    fit_raw = float(spec.fit_raw)
+    bits_cdm, reuse_n, fit_raw, scale = fit_scale(spec, image, phase1)
     fault_sites = int(phase1.fault_sites)
-    scale = fit_per_probability(bits_cdm, fault_sites, fit_raw, reuse_n)
     orderings = {
-        name: make_ordering(name, phase1=phase1, image=image, seed=spec.seed, fields=acc.fields(image.grid), access=access)
+        name: heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access)
         for name in applicable_heuristics(image.accelerator)
         if name != "ideal"
     }
@@ -117,7 +147,7 @@ def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, 
         plan, cnt = plans[label], counts[label]
         entry = estimate(plan, phase1, cnt, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n)
         model = bit_probabilities(plan, phase1, cnt, group_estimates(plan, phase1, cnt))
-        ideal = make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, ideal=model)
+        ideal = heuristic_ordering("ideal", spec=spec, image=image, phase1=phase1, model=model)
         entry["density_percent"] = float(envs.density_percent)
         entry["mitigation"] = mitigation_section(
             model, {**orderings, "ideal": ideal}, image=image, scale=scale,

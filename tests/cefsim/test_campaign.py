@@ -121,3 +121,29 @@ def test_check_spec_refuses_unreachable_density_with_interval():
         check_spec(parse_spec({**SMALL, "environments": {"densities": [0.06], "count": 10}}))
     assert err.value.field == "environments.densities"
     assert "percent" in err.value.allowed and " to " in err.value.allowed
+
+
+@pytest.mark.parametrize("heuristic", ["cef", "bit_position", "access_frequency", "uniform", "ideal", "box_volume"])
+def test_placement_fit_left_is_the_reports_curve_at_its_budget(small_run, heuristic):
+    from cefsim.campaign import placement
+
+    _, report, r = small_run
+    curve = report["densities"]["D1"]["mitigation"]["curves"][heuristic]
+    i = len(curve["fraction"]) // 3
+    k = curve["protected_bits"][i]
+    spec = r.spec
+    result = placement(spec, r.image, r.motion_set, r.phase1, r.plans["D1"], r.counts["D1"], heuristic, int(k))
+    assert result["protected_bits"] == k
+    assert result["fit_left"] == pytest.approx(curve["fit_left"][i], rel=1e-12, abs=1e-15)
+    assert sum(row["bits"] for row in result["rows"]) == k
+
+
+def test_placement_refuses_unknown_heuristic_naming_the_allowed(small_run):
+    from cefsim.campaign import placement
+    from cefsim.errors import ParameterError
+
+    _, _, r = small_run
+    with pytest.raises(ParameterError) as err:
+        placement(r.spec, r.image, r.motion_set, r.phase1, r.plans["D1"], r.counts["D1"], "alphabetical", 0.1)
+    assert err.value.field == "heuristic"
+    assert "cef" in err.value.allowed and "box_volume" in err.value.allowed
