@@ -62,7 +62,7 @@ def large_set():
     return synthetic_motion_set(1024, 32, seed=21)
 
 
-@pytest.mark.parametrize("name", ["A1", "A2", "A3", "A4"])
+@pytest.mark.parametrize("name", ACCELERATORS)
 def test_fast_equals_golden_on_random_bits_at_g32(name, large_set):
     """10,000 uniform random bits, plus 2,000 among those with an effect (for A3/A4 the
     uniform ones mostly hit unused entries and empty voxels)."""
