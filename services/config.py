@@ -33,6 +33,13 @@ class Settings(BaseSettings):
     visibility_timeout: int = Field(3600, ge=1)
     broker_poll_interval: float = Field(0.05, gt=0, description="seconds between polls of the SQLite broker")
     artifact_cache: int = Field(32, ge=0, description="decoded artifacts kept per worker process")
+    # Limits (docs/security.md).
+    max_body_bytes: int = Field(64 * 1024, ge=1024, description="largest request body; larger → 413")
+    max_active_campaigns: int = Field(4, ge=1, description="queued + running campaigns per API key; more → 429")
+    # Recovery of lost messages (broker restarted empty, a send that failed): a worker
+    # sweep re-sends the next step of a running campaign with no progress for this long.
+    stall_seconds: float = Field(300.0, gt=0, description="a running campaign idle this long is resumed")
+    sweep_interval: float = Field(10.0, gt=0, description="seconds between a worker's stalled-campaign sweeps")
 
     @model_validator(mode="after")
     def _embedded_defaults(self) -> "Settings":
@@ -46,6 +53,11 @@ class Settings(BaseSettings):
     def embedded(self) -> bool:
         """True when a SQLite file is involved, so the data dir must exist."""
         return self.database_url.startswith("sqlite") or "sqlite" in self.broker_url.split(":", 1)[0]
+
+    @property
+    def key_file(self) -> Path:
+        """Where the embedded default keeps its local API key (mode 0600)."""
+        return self.data_dir.resolve() / "api-key"
 
     def shard_count(self, n_motions: int) -> int:
         return max(1, min(self.max_shards, -(-n_motions // self.shard_motions)))

@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     data = Path(args.data_dir).resolve()
     env = {"CEF_DATA_DIR": str(data), "CEF_DATABASE_URL": "", "CEF_BROKER_URL": ""}
     print(f"starting cef-api and {args.workers} cef-worker on the embedded default in {data} ...")
-    with LocalService(env, workers=args.workers, log_dir=data / "logs") as service, CefClient(service.url) as client:
+    with LocalService(env, workers=args.workers, log_dir=data / "logs") as service, CefClient(service.url, data_dir=data) as client:
         print(f"API at {service.url}/docs, healthy: {client.health()}")
         campaign = client.submit(DEMO_SPEC)
         print(f"submitted campaign {campaign['id']}")

@@ -14,6 +14,9 @@ from pathlib import Path
 import httpx
 
 BIN = Path(sys.executable).parent
+# The checkout this module comes from: child processes import the same code even when
+# the environment's editable install points at another checkout.
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def free_port() -> int:
@@ -30,6 +33,7 @@ class LocalService:
 
     def __init__(self, env: dict[str, str], *, workers: int = 1, log_dir: str | Path, port: int | None = None):
         self.env = {**os.environ, **env}
+        self.env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), self.env.get("PYTHONPATH", "")) if p)
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log_dir = Path(log_dir)
@@ -41,7 +45,7 @@ class LocalService:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = open(self.log_dir / f"{name}.log", "ab")
         # Own process group: stopping it also stops a worker's pool children.
-        return subprocess.Popen([str(BIN / args[0]), *args[1:]], env=self.env, stdout=log, stderr=subprocess.STDOUT,
+        return subprocess.Popen([sys.executable, str(BIN / args[0]), *args[1:]], env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                 start_new_session=True)
 
     def start_worker(self, timeout: float = 120.0) -> subprocess.Popen:

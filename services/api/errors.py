@@ -20,13 +20,16 @@ log = logging.getLogger(__name__)
 class ApiError(Exception):
     """A refusal with an HTTP status, in the same field/message/allowed words."""
 
-    def __init__(self, status: int, field: str, message: str, allowed: str | None = None):
+    def __init__(self, status: int, field: str, message: str, allowed: str | None = None,
+                 headers: dict[str, str] | None = None):
         super().__init__(message)
         self.status, self.field, self.message, self.allowed = status, field, message, allowed
+        self.headers = headers
 
 
-def _body(status: int, field: str, message: str, allowed: str | None) -> JSONResponse:
-    return JSONResponse({"detail": [{"field": field, "message": message, "allowed": allowed}]}, status_code=status)
+def _body(status: int, field: str, message: str, allowed: str | None, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse({"detail": [{"field": field, "message": message, "allowed": allowed}]}, status_code=status,
+                        headers=headers)
 
 
 def _bounds(ctx: dict) -> str | None:
@@ -69,7 +72,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(ApiError)
     async def api_error(request: Request, exc: ApiError) -> JSONResponse:
-        return _body(exc.status, exc.field, exc.message, exc.allowed)
+        return _body(exc.status, exc.field, exc.message, exc.allowed, exc.headers)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:

@@ -1,25 +1,30 @@
-"""The FastAPI app and ``cef-api [--host H] [--port P]`` / ``cef-api migrate``."""
+"""The FastAPI app and ``cef-api [serve] [--host H] [--port P]``, ``cef-api migrate``,
+``cef-api keys create --name NAME | list | revoke ID``."""
 
 from __future__ import annotations
 
 import argparse
 import logging
+import sys
 
 from fastapi import APIRouter, FastAPI
 
 from .. import migrate
 from ..config import get_settings
 from . import errors
+from .limits import BodyLimit
 from .routes import campaigns, catalog, health, reports
 
 API_PREFIX = "/v1"
+log = logging.getLogger("cef.api")
 
 
 def create_app() -> FastAPI:
     app = FastAPI(
         title="CEF campaign service",
         version="1",
-        description="CEF-aware fault-injection campaigns (SPEC §10–§12).",
+        description="CEF-aware fault-injection campaigns (SPEC §10–§12). Clients authenticate with "
+                    "`Authorization: Bearer <key>` once keys exist; `/v1/healthz` and `/v1/catalog` are open.",
         openapi_url=f"{API_PREFIX}/openapi.json",
         docs_url="/docs",
     )
@@ -28,28 +33,80 @@ def create_app() -> FastAPI:
         v1.include_router(module.router)
     app.include_router(v1)
     errors.install(app)
+    app.add_middleware(BodyLimit, max_bytes=get_settings().max_body_bytes)
     return app
 
 
 app = create_app()
 
 
-def main(argv: list[str] | None = None) -> None:
+def _keys(args: argparse.Namespace) -> int:
+    from ..auth import service as keys
+    from ..database import session_scope
+
+    with session_scope() as db_session:
+        if args.keys_command == "create":
+            key, secret = keys.create(db_session=db_session, name=args.name)
+            print(f"key {key.id} ({key.name}); shown once, keep it:", file=sys.stderr)
+            print(secret)
+        elif args.keys_command == "list":
+            for key in keys.list_keys(db_session=db_session):
+                state = f"revoked {key.revoked_at:%Y-%m-%d %H:%M:%S}" if key.revoked_at else "active"
+                print(f"{key.id}\t{key.name}\t{key.created_at:%Y-%m-%d %H:%M:%S}\t{state}")
+        elif args.keys_command == "revoke":
+            if not keys.revoke(db_session=db_session, key_id=args.id):
+                print(f"cef-api: no active key {args.id}", file=sys.stderr)
+                return 1
+            print(f"revoked key {args.id}")
+    return 0
+
+
+def local_key() -> None:
+    """Embedded default (SQLite database): on first start issue a key into the data dir."""
+    from ..auth import service as keys
+    from ..database import session_scope
+
+    settings = get_settings()
+    if not settings.database_url.startswith("sqlite"):
+        return
+    path = settings.key_file
+    with session_scope() as db_session:
+        outcome = keys.ensure_local_key(db_session=db_session, path=path)
+    if outcome == "created":
+        log.warning("created a local API key in %s (mode 0600); cef and the demo read it from there", path)
+    elif outcome == "exists":
+        log.warning("local API key: %s", path)
+    else:
+        log.warning("keys exist but %s holds no active key; issue one with 'cef-api keys create --name NAME'", path)
+
+
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cef-api", description="CEF campaign HTTP API")
-    parser.add_argument("command", nargs="?", choices=["serve", "migrate"], default="serve",
-                        help="serve (default; migrates first) or only migrate the database to head")
-    parser.add_argument("--host", default="127.0.0.1")
-    parser.add_argument("--port", type=int, default=8000)
-    parser.add_argument("--log-level", default="info")
+    sub = parser.add_subparsers(dest="command")
+    serve = sub.add_parser("serve", help="(default) migrate, then serve")
+    sub.add_parser("migrate", help="only migrate the database to head")
+    keys_parser = sub.add_parser("keys", help="API keys")
+    keys_sub = keys_parser.add_subparsers(dest="keys_command", required=True)
+    keys_sub.add_parser("create", help="issue a key (printed once)").add_argument("--name", required=True)
+    keys_sub.add_parser("list", help="id, name, created, state")
+    keys_sub.add_parser("revoke", help="revoke a key by id").add_argument("id", type=int)
+    for p, default in ((parser, lambda v: v), (serve, lambda v: argparse.SUPPRESS)):
+        p.add_argument("--host", default=default("127.0.0.1"))
+        p.add_argument("--port", type=int, default=default(8000))
+        p.add_argument("--log-level", default=default("info"))
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     migrate.upgrade(get_settings().database_url)
     if args.command == "migrate":
-        return
+        return 0
+    if args.command == "keys":
+        return _keys(args)
+    local_key()
     import uvicorn
 
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

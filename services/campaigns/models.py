@@ -53,6 +53,8 @@ class Campaign(Base):
     # Content key of the Phase 1 result this campaign uses (shared across campaigns).
     phase1_key: Mapped[str | None] = mapped_column(String(255), index=True)
     phase1_reused: Mapped[bool] = mapped_column(default=False)
+    # SHA-256 over the bundle files' SHA-256s (``service.results_checksum``), once succeeded.
+    checksum: Mapped[str | None] = mapped_column(String(64))
     created_at: Mapped[datetime] = mapped_column(default=utcnow, index=True)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
     started_at: Mapped[datetime | None]

@@ -44,6 +44,8 @@ class CampaignRead(BaseModel):
     created_at: UtcDatetime
     started_at: UtcDatetime | None
     finished_at: UtcDatetime | None
+    checksum: str | None = Field(None, description="SHA-256 over the bundle files' SHA-256s (report.json among them), "
+                                                   "once succeeded; same spec and seeds, same checksum")
     files: list[str] = Field(default_factory=list, description="bundle files, once succeeded")
 
 

@@ -4,6 +4,7 @@ atomic on its own (the conditional UPDATEs that move a campaign forward)."""
 
 from __future__ import annotations
 
+import hashlib
 import uuid
 from collections.abc import Sequence
 
@@ -49,17 +50,47 @@ def create(*, db_session: Session, spec: CampaignSpec, owner_id: int | None = No
     return campaign
 
 
-def get(*, db_session: Session, campaign_id: str) -> Campaign | None:
-    return db_session.get(Campaign, campaign_id)
+class _Any:
+    """``owner_id=ANY``: no owner filter (workers; the API before any key exists)."""
+
+    def __repr__(self) -> str:
+        return "ANY"
 
 
-def page(*, db_session: Session, limit: int, offset: int) -> tuple[Sequence[Campaign], int]:
-    """Newest first; ``total`` counts every campaign."""
-    total = db_session.scalar(select(func.count()).select_from(Campaign))
+ANY = _Any()
+
+
+def _owned(query, owner_id):
+    if owner_id is ANY:
+        return query
+    return query.where(Campaign.owner_id.is_(None) if owner_id is None else Campaign.owner_id == owner_id)
+
+
+def get(*, db_session: Session, campaign_id: str, owner_id: int | None | _Any = ANY) -> Campaign | None:
+    """The campaign, or None if it does not exist or belongs to another owner."""
+    return db_session.scalar(_owned(select(Campaign).where(Campaign.id == campaign_id), owner_id))
+
+
+def page(*, db_session: Session, limit: int, offset: int, owner_id: int | None | _Any = ANY) -> tuple[Sequence[Campaign], int]:
+    """Newest first; ``total`` counts every campaign of the owner."""
+    total = db_session.scalar(_owned(select(func.count()).select_from(Campaign), owner_id))
     rows = db_session.scalars(
-        select(Campaign).order_by(Campaign.created_at.desc(), Campaign.id).limit(limit).offset(offset)
+        _owned(select(Campaign), owner_id).order_by(Campaign.created_at.desc(), Campaign.id).limit(limit).offset(offset)
     ).all()
     return rows, int(total or 0)
+
+
+def count_active(*, db_session: Session, owner_id: int | None | _Any = ANY) -> int:
+    """Queued plus running campaigns of one owner."""
+    query = _owned(select(func.count()).select_from(Campaign).where(Campaign.status.in_(ACTIVE)), owner_id)
+    return int(db_session.scalar(query) or 0)
+
+
+def results_checksum(files: dict[str, bytes]) -> str:
+    """SHA-256 over the sorted lines ``<name> <sha256 of its bytes>`` of the bundle
+    (report.json among them): equal bundles, equal checksums."""
+    lines = "".join(f"{name} {hashlib.sha256(files[name]).hexdigest()}\n" for name in sorted(files))
+    return hashlib.sha256(lines.encode()).hexdigest()
 
 
 def cancel(*, db_session: Session, campaign_id: str) -> bool:

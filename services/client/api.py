@@ -25,12 +25,26 @@ class CefError(Exception):
         super().__init__(f"HTTP {status}: {words}")
 
 
-class CefClient:
-    """``url`` defaults to $CEF_URL or http://127.0.0.1:8000, ``key`` to $CEF_API_KEY."""
+def default_key(data_dir: str | Path | None = None) -> str | None:
+    """$CEF_API_KEY, else the embedded default's key file ``<data dir>/api-key``
+    (``data_dir``, else $CEF_DATA_DIR, else ./.cef), else None."""
+    if os.environ.get("CEF_API_KEY"):
+        return os.environ["CEF_API_KEY"].strip()
+    base = Path(data_dir or os.environ.get("CEF_DATA_DIR") or ".cef")
+    try:
+        return (base / "api-key").read_text().strip() or None
+    except OSError:
+        return None
 
-    def __init__(self, url: str | None = None, key: str | None = None, timeout: float = 60.0):
+
+class CefClient:
+    """``url`` defaults to $CEF_URL or http://127.0.0.1:8000, ``key`` to ``default_key()``
+    ($CEF_API_KEY, then the key file in $CEF_DATA_DIR)."""
+
+    def __init__(self, url: str | None = None, key: str | None = None, timeout: float = 60.0,
+                 data_dir: str | Path | None = None):
         self.url = (url or os.environ.get("CEF_URL") or "http://127.0.0.1:8000").rstrip("/")
-        key = key or os.environ.get("CEF_API_KEY")
+        key = key or default_key(data_dir)
         headers = {"Authorization": f"Bearer {key}"} if key else {}
         self._http = httpx.Client(base_url=f"{self.url}/v1", headers=headers, timeout=timeout)
 

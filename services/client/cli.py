@@ -26,7 +26,7 @@ def _summary(status: dict) -> str:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cef", description="Client of the CEF campaign service.")
     parser.add_argument("--url", help="service URL (default $CEF_URL or http://127.0.0.1:8000)")
-    parser.add_argument("--key", help="API key sent as Authorization: Bearer (default $CEF_API_KEY)")
+    parser.add_argument("--key", help="API key sent as Authorization: Bearer (default $CEF_API_KEY, then $CEF_DATA_DIR/api-key)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("submit", help="submit a campaign spec (SPEC §10 JSON file, - for stdin)")

@@ -32,6 +32,14 @@ def main(argv: list[str] | None = None) -> None:
         from .tasks import resume_running
 
         log.info("resumed %d running campaigns", resume_running())
+    from celery.signals import worker_ready
+
+    @worker_ready.connect(weak=False)
+    def _sweep(**_kw) -> None:
+        from .tasks import start_sweeper
+
+        start_sweeper(settings.sweep_interval, settings.stall_seconds)
+
     celery_app.worker_main([
         "worker",
         f"--loglevel={args.loglevel}",

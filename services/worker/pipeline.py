@@ -12,7 +12,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from sqlalchemy import select, update
+from datetime import datetime, timedelta, timezone
+
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 
 from cefsim import campaign as cc
@@ -125,6 +127,42 @@ def resume(campaign_id: str) -> Next:
     if phase is Phase.phase2:
         return plan(campaign_id)
     return Next(finalize=[campaign_id])
+
+
+def claim_stalled(stall_seconds: float) -> list[str]:
+    """Active campaigns with no progress for ``stall_seconds`` (no change to the campaign
+    row nor to any of its shards), each claimed by touching its row with a conditional
+    UPDATE, so among several sweeping workers one resumes it, once per stall period.
+
+    Their next message was lost: the broker restarted empty, a send failed, a worker
+    died with the SQLite broker. Resuming is idempotent; if the message was only slow,
+    the duplicate costs one shard's time."""
+    cutoff = utcnow() - timedelta(seconds=stall_seconds)
+    claimed = []
+    with session_scope() as db_session:
+        active = db_session.execute(
+            select(Campaign.id, Campaign.phase1_key).where(Campaign.status.in_(ACTIVE), Campaign.updated_at < cutoff)
+        ).all()
+    for campaign_id, p1_key in active:
+        with session_scope() as db_session:
+            scopes = Shard.campaign_id == campaign_id
+            if p1_key:
+                scopes = scopes | (Shard.scope == campaigns.phase1_scope(p1_key))
+            last = db_session.scalar(select(func.max(Shard.updated_at)).where(scopes))
+            if last is not None and _aware(last) >= cutoff:
+                continue
+            won = db_session.execute(
+                update(Campaign)
+                .where(Campaign.id == campaign_id, Campaign.status.in_(ACTIVE), Campaign.updated_at < cutoff)
+                .values(updated_at=utcnow())
+            ).rowcount == 1
+        if won:
+            claimed.append(campaign_id)
+    return claimed
+
+
+def _aware(value: datetime) -> datetime:
+    return value.replace(tzinfo=timezone.utc) if value.tzinfo is None else value
 
 
 def running_campaigns() -> list[str]:
@@ -316,6 +354,7 @@ def finalize(campaign_id: str) -> Next:
             CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=len(data), data=data)
             for name, data in files.items()
         )
+        campaign.checksum = campaigns.results_checksum(files)
         campaign.status, campaign.phase, campaign.finished_at = Status.succeeded.value, Phase.done.value, utcnow()
     return Next()
 

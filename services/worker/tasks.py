@@ -6,6 +6,8 @@ Tasks receive ids only; everything else is in the database.
 from __future__ import annotations
 
 import logging
+import re
+import threading
 from collections.abc import Callable
 
 from kombu.exceptions import OperationalError as BrokerError
@@ -23,11 +25,23 @@ TRANSIENT = (DatabaseError, BrokerError)
 MAX_RETRIES = 5
 
 
-def user_message(exc: BaseException) -> str:
-    """What a client sees for a failed campaign: the message, never a traceback."""
+# Anything that looks like a file path or a source location.
+_PATH = re.compile(r"(?:[A-Za-z]:)?(?:[\\/][\w.\-+~@]+){2,}[\\/]?|[\w\-]+\.py\b|line \d+")
+
+
+def user_message(exc: BaseException, step: str = "") -> str:
+    """What a client sees for a failed campaign: why, never a traceback, path or SQL."""
     if isinstance(exc, CefsimError):
-        return str(exc)
-    return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        return _PATH.sub("<path>", str(exc))
+    where = f" in {step}" if step else ""
+    if isinstance(exc, TRANSIENT):
+        return f"the database or broker stayed unreachable{where} after {MAX_RETRIES} retries"
+    text = _PATH.sub("<path>", str(exc).splitlines()[0] if str(exc) else "")[:300]
+    return f"internal error{where} ({type(exc).__name__}{': ' + text if text else ''}); the worker log has details"
+
+
+_STEP = {"cef.start": "prepare", "cef.phase1_shard": "a phase 1 shard", "cef.plan": "phase 2 planning",
+         "cef.phase2_shard": "a phase 2 shard", "cef.finalize": "the report", "cef.resume": "resume"}
 
 
 def _run(task, step: Callable[..., pipeline.Next], arg, on_error: Callable[[object, str], None], **kw) -> None:
@@ -37,11 +51,11 @@ def _run(task, step: Callable[..., pipeline.Next], arg, on_error: Callable[[obje
         if task.request.retries < MAX_RETRIES:
             raise task.retry(exc=exc, countdown=min(30, 2**task.request.retries))
         log.exception("%s(%s) gave up after %d retries", task.name, arg, MAX_RETRIES)
-        on_error(arg, user_message(exc))
+        on_error(arg, user_message(exc, _STEP.get(task.name, "")))
         return
     except Exception as exc:
         log.exception("%s(%s) failed", task.name, arg)
-        on_error(arg, user_message(exc))
+        on_error(arg, user_message(exc, _STEP.get(task.name, "")))
         return
     _send(nxt)
 
@@ -96,6 +110,34 @@ def resume_running() -> int:
     for campaign_id in ids:
         resume.delay(campaign_id)
     return len(ids)
+
+
+def sweep_stalled(stall_seconds: float) -> list[str]:
+    """Send ``resume`` for every active campaign that made no progress for ``stall_seconds``."""
+    ids = pipeline.claim_stalled(stall_seconds)
+    for campaign_id in ids:
+        resume.delay(campaign_id)
+    if ids:
+        log.warning("resumed %d stalled campaigns: %s", len(ids), ", ".join(ids))
+    return ids
+
+
+def start_sweeper(interval: float, stall_seconds: float) -> threading.Thread:
+    """A daemon thread of the worker's main process that sweeps every ``interval`` s; a
+    database or broker that is down only skips a round."""
+    stop = threading.Event()
+
+    def loop() -> None:
+        while not stop.wait(interval):
+            try:
+                sweep_stalled(stall_seconds)
+            except Exception as exc:  # down database or broker: try again next round
+                log.warning("stalled-campaign sweep skipped: %s", type(exc).__name__)
+
+    thread = threading.Thread(target=loop, name="cef-sweeper", daemon=True)
+    thread.stop = stop  # type: ignore[attr-defined]
+    thread.start()
+    return thread
 
 
 @celery_app.task(name="cef.finalize", bind=True)

@@ -24,6 +24,9 @@ TINY_SPEC = {
 }
 SHARD_MOTIONS = "32"  # 96 motions → 3 shards per phase and density
 
+# Ids of the unit tests' keys ("key_id", "other_key_id"), filled by ``unit_env``.
+KEYS: dict[str, int] = {}
+
 PG_ADMIN = os.environ.get("CEF_TEST_PG_ADMIN", "postgresql://postgres@127.0.0.1:5432/postgres")
 REDIS = os.environ.get("CEF_TEST_REDIS", "redis://127.0.0.1:6379/13")
 
@@ -45,8 +48,16 @@ def unit_env(tmp_path_factory) -> Iterator[dict]:
     from services.worker.app import celery_app
 
     migrate.upgrade()
+    from services.auth import service as keys
+    from services.database import session_scope
+
+    with session_scope() as db_session:
+        key, secret = keys.create(db_session=db_session, name="unit")
+        other, other_secret = keys.create(db_session=db_session, name="other")
+    KEYS.update(key_id=key.id, other_key_id=other.id)
     celery_app.conf.task_always_eager = True
-    yield {"data_dir": data, "tasks": tasks}
+    yield {"data_dir": data, "tasks": tasks, "key": secret, "key_id": key.id,
+           "other_key": other_secret, "other_key_id": other.id}
     celery_app.conf.task_always_eager = False
     mp.undo()
     get_settings.cache_clear()
@@ -58,7 +69,8 @@ def client(unit_env):
 
     from services.api.main import app
 
-    with TestClient(app, raise_server_exceptions=False) as test_client:
+    with TestClient(app, raise_server_exceptions=False,
+                    headers={"Authorization": f"Bearer {unit_env['key']}"}) as test_client:
         yield test_client
 
 

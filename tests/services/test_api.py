@@ -78,7 +78,9 @@ def test_pagination(client, unit_env):
 
     with session_scope() as db_session:
         for seed in range(5):
-            service.create(db_session=db_session, spec=parse_spec(spec_with("seed", 100 + seed)))
+            row = service.create(db_session=db_session, spec=parse_spec(spec_with("seed", 100 + seed)),
+                                 owner_id=unit_env["key_id"])
+            row.status = "cancelled"  # not active: stays out of the per-key limit
     total = client.get("/v1/campaigns?limit=1").json()["total"]
     assert total >= 5
     pages = [client.get(f"/v1/campaigns?limit=2&offset={o}").json() for o in range(0, total, 2)]
@@ -91,14 +93,16 @@ def test_pagination(client, unit_env):
     assert only_error(client.get("/v1/campaigns?limit=100000"))["allowed"] == "<= 200"
 
 
-def _queued_campaign(spec: dict) -> str:
-    """A campaign row that no task has been sent for."""
+def _queued_campaign(spec: dict, owner: str = "key_id") -> str:
+    """A campaign row of the test key that no task has been sent for."""
     from cefsim.spec import parse_spec
     from services.campaigns import service
     from services.database import session_scope
 
+    from .conftest import KEYS
+
     with session_scope() as db_session:
-        return service.create(db_session=db_session, spec=parse_spec(spec)).id
+        return service.create(db_session=db_session, spec=parse_spec(spec), owner_id=KEYS[owner]).id
 
 
 def test_cancel(client, finished):

@@ -55,10 +55,17 @@ def test_redis_postgres_real_worker(pg_url, queue_name, tmp_path, in_process_rep
         assert len(_shards(pg_url, second["id"], "phase2")) == 3
 
 
-def test_embedded_default_no_redis(tmp_path, in_process_report, capsys):
+def test_embedded_default_no_redis(tmp_path, in_process_report, capsys, monkeypatch):
+    """Also: the first start issues a local key into the data dir, which cef reads."""
+    monkeypatch.setenv("CEF_DATA_DIR", str(tmp_path))
+    monkeypatch.delenv("CEF_API_KEY", raising=False)
     env = {"CEF_DATA_DIR": str(tmp_path), "CEF_DATABASE_URL": "", "CEF_BROKER_URL": "",
            "CEF_SHARD_MOTIONS": SHARD_MOTIONS, "CEF_BROKER_POLL_INTERVAL": "0.1"}
     with LocalService(env, workers=1, log_dir=tmp_path / "logs") as service:
+        assert (tmp_path / "api-key").stat().st_mode & 0o777 == 0o600
+        assert str(tmp_path / "api-key") in (tmp_path / "logs" / "api.log").read_text()
+        assert cef_cli(["--url", service.url, "--key", "wrong", "list"]) == 2
+        assert "HTTP 401" in capsys.readouterr().err
         spec_file = tmp_path / "spec.json"
         spec_file.write_text(json.dumps(TINY_SPEC))
         assert cef_cli(["--url", service.url, "submit", str(spec_file), "--watch"]) == 0

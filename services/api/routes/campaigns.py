@@ -6,23 +6,26 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 from kombu.exceptions import OperationalError as BrokerError
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from cefsim.campaign import check_spec
 from cefsim.spec import CampaignSpec
 
+from ...auth.models import ApiKey
 from ...campaigns import service as campaigns
 from ...campaigns.models import Campaign, Status
-from ...campaigns.schemas import CampaignPage, CampaignRead, ErrorBody
+from ...campaigns.schemas import CampaignPage, CampaignRead
 from ...worker.app import enqueue_start
-from ..deps import CampaignDep, SessionDep
+from ..deps import CallerDep, CampaignDep, SessionDep, SettingsDep, owner_filter
 from ..errors import ApiError
+from ..responses import CAMPAIGN_ERRORS as ERRORS
+from ..responses import errors
 
 router = APIRouter(prefix="/campaigns", tags=["campaigns"])
 
 MAX_PAGE = 200
 MAX_OFFSET = 2**31 - 1  # beyond what SQLite and PostgreSQL take as OFFSET
-ERRORS = {404: {"model": ErrorBody}, 409: {"model": ErrorBody}, 422: {"model": ErrorBody}}
 
 
 def to_read(campaign: Campaign, db_session: Session) -> CampaignRead:
@@ -37,16 +40,30 @@ def to_read(campaign: Campaign, db_session: Session) -> CampaignRead:
         created_at=campaign.created_at,
         started_at=campaign.started_at,
         finished_at=campaign.finished_at,
+        checksum=campaign.checksum,
         files=files,
     )
 
 
-@router.post("", status_code=202, response_model=CampaignRead, responses={**ERRORS, 503: {"model": ErrorBody}})
-def submit(spec: CampaignSpec, db_session: SessionDep, response: Response) -> CampaignRead:
+@router.post("", status_code=202, response_model=CampaignRead, responses={**ERRORS, **errors(429, 503)})
+def submit(spec: CampaignSpec, db_session: SessionDep, caller: CallerDep, settings: SettingsDep,
+           response: Response) -> CampaignRead:
     """Queue a campaign (SPEC §10 spec; unknown fields, out-of-range values and densities
-    the robot's obstacles cannot reach are refused)."""
+    the robot's obstacles cannot reach are refused). At most CEF_MAX_ACTIVE_CAMPAIGNS
+    queued + running campaigns per key."""
     check_spec(spec)
-    campaign = campaigns.create(db_session=db_session, spec=spec)
+    owner_id = None if caller is None else caller.id
+    if caller is not None:
+        # Serialize this key's submissions (row lock on PostgreSQL; SQLite writers are
+        # serialized anyway) so two concurrent POSTs cannot both pass the limit.
+        db_session.scalar(select(ApiKey.id).where(ApiKey.id == caller.id).with_for_update())
+    active = campaigns.count_active(db_session=db_session, owner_id=owner_id)
+    if active >= settings.max_active_campaigns:
+        db_session.rollback()
+        raise ApiError(429, "campaigns", f"{active} campaigns of this key are queued or running",
+                       f"at most {settings.max_active_campaigns} (CEF_MAX_ACTIVE_CAMPAIGNS); wait or cancel one",
+                       headers={"Retry-After": "30"})
+    campaign = campaigns.create(db_session=db_session, spec=spec, owner_id=owner_id)
     db_session.commit()
     try:
         enqueue_start(campaign.id)
@@ -62,11 +79,12 @@ def submit(spec: CampaignSpec, db_session: SessionDep, response: Response) -> Ca
 @router.get("", response_model=CampaignPage, responses=ERRORS)
 def list_campaigns(
     db_session: SessionDep,
+    caller: CallerDep,
     limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = 50,
     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ) -> CampaignPage:
     """Campaigns, newest first."""
-    rows, total = campaigns.page(db_session=db_session, limit=limit, offset=offset)
+    rows, total = campaigns.page(db_session=db_session, limit=limit, offset=offset, owner_id=owner_filter(caller))
     return CampaignPage(items=[to_read(c, db_session) for c in rows], total=total, limit=limit, offset=offset)
 
 

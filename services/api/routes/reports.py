@@ -17,13 +17,12 @@ from cefsim.spec import CampaignSpec
 from ...campaigns import placement as placement_service
 from ...campaigns import service as campaigns
 from ...campaigns.models import Campaign
-from ...campaigns.schemas import ErrorBody
 from ..deps import CampaignDep, FinishedCampaignDep, SessionDep
 from ..errors import ApiError
+from ..responses import CAMPAIGN_ERRORS as ERRORS
 
 router = APIRouter(prefix="/campaigns/{campaign_id}", tags=["reports"])
 
-ERRORS = {404: {"model": ErrorBody}, 409: {"model": ErrorBody}, 422: {"model": ErrorBody}}
 CHUNK = 1 << 20
 
 
