@@ -338,3 +338,238 @@ def count_sdc_env_bitsets(
             total += _popcount(in_crit[w] & ~elsewhere[w])
         out[b] = total
     return out
+
+
+# ---------------------------------------------------------------------------
+# A3 / A3_scaled: SDC-C counts straight from the octree words (no C_b / A_b lists).
+#
+# A flip in reachable node ``p`` only changes the space inside ``p``'s cube, so
+# ``S'_b = (S_m \ cube_p) ∪ D_b`` with ``D_b`` the decode of the faulty subtree of ``p``.
+# With per-cube environment bitsets (every aligned Morton cube of every level, OR of its
+# voxels' environment bitsets) the environments hitting a decoded cube are one lookup,
+# and a fault-free subtree reached at its own cube is the cached hit set of its node.
+# SDC-C set = hit(S_m) & ~hit(S_m \ cube_p) & ~hit(D_b).
+
+
+@nb.njit(cache=True, inline="always")
+def _morton3(x, y, z, k):
+    code = np.int64(0)
+    for i in range(k):
+        code |= ((x >> i) & 1) << (3 * i) | ((y >> i) & 1) << (3 * i + 1) | ((z >> i) & 1) << (3 * i + 2)
+    return code
+
+
+@nb.njit(cache=True)
+def cube_env_bitsets(env_indptr, env_voxels, k):
+    """Environment bitsets of every aligned cube: ``(bits (n_cubes, W) uint64, level_off)``;
+    the cube of side ``2^L`` with Morton-code origin ``c`` is row ``level_off[L] + (c >> 3L)``."""
+    n_env = env_indptr.size - 1
+    W = (n_env + 63) >> 6
+    G = 1 << k
+    level_off = np.zeros(k + 2, dtype=np.int64)
+    for L in range(k + 1):
+        level_off[L + 1] = level_off[L] + (np.int64(1) << (3 * (k - L)))
+    bits = np.zeros((level_off[k + 1], W), dtype=np.uint64)
+    mask = G - 1
+    for e in range(n_env):
+        word = e >> 6
+        one = np.uint64(1) << np.uint64(e & 63)
+        for o in range(env_indptr[e], env_indptr[e + 1]):
+            v = env_voxels[o]
+            bits[_morton3(v & mask, (v >> k) & mask, v >> (2 * k), k), word] |= one
+    for L in range(k):
+        a, b = level_off[L], level_off[L + 1]
+        for i in range(level_off[L + 2] - level_off[L + 1]):
+            for c in range(8):
+                for w in range(W):
+                    bits[b + i, w] |= bits[a + 8 * i + c, w]
+    return bits, level_off
+
+
+@nb.njit(cache=True, inline="always")
+def _or_into(dst, src):
+    for w in range(dst.size):
+        dst[w] |= src[w]
+
+
+@nb.njit(cache=True)
+def _octree_site_counts(
+    entries, sites_bits, sites_addr, out_counts, cube_bits, level_off, k, address_mask,
+    ncube, parent, poct, order, inhit, acc, fh, stack,
+):
+    """Counts for the listed (address, bit) flips of one motion's entries (see above)."""
+    n_entries = entries.size
+    G = 1 << k
+    # fault-free tree: cube (x, y, z, side, level) per reached entry, parent, octant
+    for a in range(n_entries):
+        ncube[a, 3] = 0
+    ncube[0, 0], ncube[0, 1], ncube[0, 2], ncube[0, 3], ncube[0, 4] = 0, 0, 0, G, k
+    parent[0] = -1
+    order[0] = 0
+    tail = 1
+    head = 0
+    while head < tail:
+        a = order[head]
+        head += 1
+        w = np.int64(entries[a])
+        h = ncube[a, 3] >> 1
+        r = 0
+        for o in range(8):
+            if (w >> 2 * o) & 3 == 1:
+                c = ((w >> 16) + r) & address_mask
+                r += 1
+                if h > 1 and ncube[c, 3] == 0 and c != 0:
+                    ncube[c, 0] = ncube[a, 0] + (o & 1) * h
+                    ncube[c, 1] = ncube[a, 1] + ((o >> 1) & 1) * h
+                    ncube[c, 2] = ncube[a, 2] + ((o >> 2) & 1) * h
+                    ncube[c, 3] = h
+                    ncube[c, 4] = ncube[a, 4] - 1
+                    parent[c] = a
+                    poct[c] = o
+                    order[tail] = c
+                    tail += 1
+    # hit set of each reached node's subtree, bottom-up
+    for i in range(tail - 1, -1, -1):
+        a = order[i]
+        row = inhit[a]
+        row[:] = 0
+        w = np.int64(entries[a])
+        h = ncube[a, 3] >> 1
+        lev = ncube[a, 4] - 1
+        r = 0
+        for o in range(8):
+            st = (w >> 2 * o) & 3
+            if st == 0:
+                continue
+            if st & 2 or h == 1:
+                code = _morton3(ncube[a, 0] + (o & 1) * h, ncube[a, 1] + ((o >> 1) & 1) * h, ncube[a, 2] + ((o >> 2) & 1) * h, k)
+                _or_into(row, cube_bits[level_off[lev] + (code >> (3 * lev))])
+            else:
+                _or_into(row, inhit[((w >> 16) + r) & address_mask])
+            if st == 1:
+                r += 1
+    hit_s = inhit[0]
+    for s in range(sites_addr.size):
+        p = sites_addr[s]
+        if ncube[p, 3] == 0:
+            out_counts[s] = 0
+            continue
+        # acc = hit(S_m) & ~hit(S_m \ cube_p): the other octants of every ancestor
+        acc[:] = hit_s
+        c = p
+        while parent[c] >= 0:
+            a = parent[c]
+            w = np.int64(entries[a])
+            h = ncube[a, 3] >> 1
+            lev = ncube[a, 4] - 1
+            r = 0
+            for o in range(8):
+                st = (w >> 2 * o) & 3
+                if st == 0:
+                    continue
+                if o != poct[c]:
+                    if st & 2 or h == 1:
+                        code = _morton3(ncube[a, 0] + (o & 1) * h, ncube[a, 1] + ((o >> 1) & 1) * h, ncube[a, 2] + ((o >> 2) & 1) * h, k)
+                        src = cube_bits[level_off[lev] + (code >> (3 * lev))]
+                    else:
+                        src = inhit[((w >> 16) + r) & address_mask]
+                    for ww in range(acc.size):
+                        acc[ww] &= ~src[ww]
+                if st == 1:
+                    r += 1
+            c = a
+        any_left = np.uint64(0)
+        for ww in range(acc.size):
+            any_left |= acc[ww]
+        if any_left == 0:
+            out_counts[s] = 0
+            continue
+        # fh = hit(D_b): decode the faulty subtree of p
+        faulty = np.int64(entries[p]) ^ (np.int64(1) << sites_bits[s])
+        fh[:] = 0
+        stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, ncube[p, 0], ncube[p, 1], ncube[p, 2], ncube[p, 3]
+        top = 1
+        while top:
+            top -= 1
+            addr, x, y, z, side = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
+            if addr != p and ncube[addr, 3] == side and ncube[addr, 0] == x and ncube[addr, 1] == y and ncube[addr, 2] == z:
+                _or_into(fh, inhit[addr])
+                continue
+            w = faulty if addr == p else np.int64(entries[addr])
+            h = side >> 1
+            lev = 0
+            while (1 << lev) < h:
+                lev += 1
+            r = 0
+            for o in range(8):
+                st = (w >> 2 * o) & 3
+                if st == 0:
+                    continue
+                ox, oy, oz = x + (o & 1) * h, y + ((o >> 1) & 1) * h, z + ((o >> 2) & 1) * h
+                if st & 2 or h == 1:
+                    code = _morton3(ox, oy, oz, k)
+                    _or_into(fh, cube_bits[level_off[lev] + (code >> (3 * lev))])
+                else:
+                    stack[top, 0] = ((w >> 16) + r) & address_mask
+                    stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = ox, oy, oz, h
+                    top += 1
+                if st == 1:
+                    r += 1
+        total = 0
+        for ww in range(acc.size):
+            total += _popcount(acc[ww] & ~fh[ww])
+        out_counts[s] = total
+
+
+@nb.njit(cache=True, parallel=True)
+def count_sdc_octree(sites, words, word_indptr, word_bits, k, address_bits, cube_bits, level_off, n_blocks):
+    """SDC-C counts of A3 / A3_scaled fault sites (global ids, ascending) against every
+    environment of ``cube_bits`` (from :func:`cube_env_bitsets`); exact, same verdicts as
+    the ``C_b`` / ``A_b`` kernels."""
+    n = sites.size
+    out = np.zeros(n, dtype=np.int64)
+    if n == 0:
+        return out
+    W = cube_bits.shape[1]
+    address_mask = (1 << address_bits) - 1
+    word = sites // word_bits
+    motion = np.searchsorted(word_indptr, word, side="right") - 1
+    # motion boundaries within ``sites``
+    n_groups = 1
+    for i in range(1, n):
+        if motion[i] != motion[i - 1]:
+            n_groups += 1
+    bounds = np.empty(n_groups + 1, dtype=np.int64)
+    bounds[0] = 0
+    g = 1
+    for i in range(1, n):
+        if motion[i] != motion[i - 1]:
+            bounds[g] = i
+            g += 1
+    bounds[n_groups] = n
+    for blk in nb.prange(n_blocks):
+        g0 = blk * n_groups // n_blocks
+        g1 = (blk + 1) * n_groups // n_blocks
+        max_entries = 1
+        for g in range(g0, g1):
+            m = motion[bounds[g]]
+            max_entries = max(max_entries, word_indptr[m + 1] - word_indptr[m])
+        ncube = np.zeros((max_entries, 5), dtype=np.int64)
+        parent = np.zeros(max_entries, dtype=np.int64)
+        poct = np.zeros(max_entries, dtype=np.int64)
+        order = np.zeros(max_entries, dtype=np.int64)
+        inhit = np.zeros((max_entries, W), dtype=np.uint64)
+        acc = np.zeros(W, dtype=np.uint64)
+        fh = np.zeros(W, dtype=np.uint64)
+        stack = np.zeros((8 * k + 8, 5), dtype=np.int64)
+        for g in range(g0, g1):
+            a, b = bounds[g], bounds[g + 1]
+            m = motion[a]
+            w0, w1 = word_indptr[m], word_indptr[m + 1]
+            addr = word[a:b] - w0
+            bits = sites[a:b] - word[a:b] * word_bits
+            _octree_site_counts(
+                words[w0:w1], bits, addr, out[a:b], cube_bits, level_off, k, address_mask,
+                ncube[: w1 - w0], parent, poct, order, inhit[: w1 - w0], acc, fh, stack,
+            )
+    return out

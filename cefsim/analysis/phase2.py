@@ -23,13 +23,17 @@ import numpy as np
 
 from ..errors import require
 from .fit import fit_summary
-from .kernels import count_sdc_all_envs, count_sdc_env_bitsets, pair_sdc
+from .kernels import count_sdc_all_envs, count_sdc_env_bitsets, count_sdc_octree, cube_env_bitsets, pair_sdc
 from .sampling import group_sample_sizes, leveugle_n, sample_without_replacement, stream_rng
 from .stats import INTERVAL_METHOD, clopper_pearson, effective_size, mover_interval, wilson_interval
 
 MODES = ("cef-aware", "uniform", "exhaustive")
 # Candidate bits per kernel call; bounds the memory of fault effects and indices.
 MAX_CANDIDATES_PER_CHUNK = 4_000_000
+# Accelerators whose cef-aware / exhaustive counts come from the octree words directly.
+OCTREE_ACCELERATORS = ("A3", "A3_scaled")
+# Work blocks of the octree kernel (load balance across threads).
+OCTREE_BLOCKS = 256
 
 
 def _to_npz(obj) -> bytes:
@@ -204,9 +208,13 @@ def plan_phase2(
         cef, uncertain, confidence=confidence, error_margin=error_margin, M=M, expected_p=p, m_policy=m_policy
     )
     chosen = []
-    for value, size in zip(cef.tolist(), target.tolist()):
+    # rows grouped by CEF once (stable: each group's members stay ascending)
+    by_cef = np.argsort(row_cef, kind="stable")
+    sorted_cef = row_cef[by_cef].astype(np.int64)
+    g_lo, g_hi = np.searchsorted(sorted_cef, cef), np.searchsorted(sorted_cef, cef + 1)
+    for value, size, g0, g1 in zip(cef.tolist(), target.tolist(), g_lo.tolist(), g_hi.tolist()):
         rng = stream_rng(seed, "phase2", mode, label, f"cef={value}")
-        members = row_site[row_cef == value]
+        members = row_site[by_cef[g0:g1]]
         chosen.append(np.sort(rng.choice(members, size=size, replace=False)))
     sites = np.sort(np.concatenate(chosen)) if chosen else empty
     return Phase2Plan(**common, group_target=target, sites=sites, pair_env=empty)
@@ -289,6 +297,17 @@ def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, 
             site=uniq, n_eval=np.bincount(row, minlength=uniq.size).astype(np.int64),
             sdc=np.bincount(row, weights=verdict, minlength=uniq.size).astype(np.int64),
         )
+    if image.accelerator in OCTREE_ACCELERATORS:
+        # straight from the octree words: no C_b / A_b lists (A_b of upper nodes is huge)
+        from ..accelerators import get_accelerator
+
+        k = int(motion_set.grid).bit_length() - 1
+        cube_bits, level_off = cube_env_bitsets(env_indptr, env_voxels, k)
+        sdc = count_sdc_octree(
+            sites, np.asarray(image.words, dtype=np.uint64), np.asarray(image.indptr, dtype=np.int64), plan.word_bits,
+            k, get_accelerator(image.accelerator).address_bits, cube_bits, level_off, OCTREE_BLOCKS,
+        )
+        return Phase2Counts(site=sites, n_eval=np.full(sites.size, plan.n_environments, dtype=np.int64), sdc=sdc)
     sdc = np.zeros(sites.size, dtype=np.int64)
     n_blocks = max(1, min(os.cpu_count() or 1, plan.n_environments))
     density = env_voxels.size / max(plan.n_environments, 1) / n_voxels

@@ -3,7 +3,13 @@
 import numpy as np
 import pytest
 
-from cefsim.analysis.kernels import count_sdc_all_envs, count_sdc_env_bitsets, pair_sdc
+from cefsim.analysis.kernels import (
+    count_sdc_all_envs,
+    count_sdc_env_bitsets,
+    count_sdc_octree,
+    cube_env_bitsets,
+    pair_sdc,
+)
 from cefsim.analysis.mitigation import (
     BitProbabilities,
     Ordering,
@@ -14,7 +20,7 @@ from cefsim.analysis.mitigation import (
     structure_fit,
     structure_order,
 )
-from cefsim.analysis.phase2 import Phase2Counts, _chunks
+from cefsim.analysis.phase2 import Phase2Counts, _chunks, _effect_csr, site_motion
 
 
 def _csr(sets):
@@ -71,6 +77,34 @@ def test_kernels_match_set_model(seed):
     ai2, av2 = _csr([added[b] for b in sel])
     part = count_sdc_all_envs(cm[sel], 5, 15, si, sv, ci2, cv2, ai2, av2, ei, ev, 512, 1)
     assert np.array_equal(part, truth[sel].sum(axis=1))
+
+
+@pytest.mark.parametrize("name", ["A3", "A3_scaled"])
+def test_octree_kernel_matches_effect_kernel_on_every_site(name):
+    """The octree-word kernel (no C_b / A_b lists) gives the counts of the C_b / A_b
+    bitset kernel fed by the fast engine (itself checked against the golden path)."""
+    from cefsim.accelerators import encode_image, get_accelerator
+    from cefsim.environments import generate_environments
+    from cefsim.motion_set import generate_motion_set
+    from cefsim.phase1 import fault_effects
+
+    ms = generate_motion_set("jaco2", 48, 64, 16, 1)
+    envs = generate_environments("jaco2", 16, 4.0, 130, 2)  # 130: a partial last bitset word
+    image = encode_image(name, ms)
+    ei, ev = np.asarray(envs.obstacle_indptr, np.int64), np.asarray(envs.obstacle_voxels, np.int32)
+    rng = np.random.default_rng(5)
+    for sites in (np.arange(image.fault_sites, dtype=np.int64),
+                  np.unique(rng.integers(0, image.fault_sites, 3000)).astype(np.int64)):
+        effects = _effect_csr(fault_effects(image, ms, sites))
+        motion = site_motion(image.indptr, image.word_bits, sites)
+        ref = count_sdc_env_bitsets(motion, np.asarray(ms.swept_indptr, np.int64), np.asarray(ms.swept_voxels, np.int32),
+                                    *effects, ei, ev, 16**3)
+        assert ref.sum() > 100
+        cube_bits, level_off = cube_env_bitsets(ei, ev, 4)
+        for blocks in (1, 7):
+            got = count_sdc_octree(sites, image.words, image.indptr, image.word_bits, 4,
+                                   get_accelerator(name).address_bits, cube_bits, level_off, blocks)
+            assert np.array_equal(got, ref)
 
 
 def test_chunks_bound_sites_and_keep_motions_whole():
