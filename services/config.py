@@ -41,6 +41,10 @@ class Settings(BaseSettings):
     stall_seconds: float = Field(300.0, gt=0, description="a running campaign idle this long is resumed")
     sweep_interval: float = Field(10.0, gt=0, description="seconds between a worker's stalled-campaign sweeps")
 
+    # Fault-injection tests only: widens the window in which a shard is in flight, so a
+    # SIGKILL or an outage lands mid-shard deterministically. Never set in production.
+    shard_delay: float = Field(0.0, ge=0, le=60, description="seconds each shard sleeps after being claimed (tests)")
+
     @model_validator(mode="after")
     def _embedded_defaults(self) -> "Settings":
         if not self.database_url:

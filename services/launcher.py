@@ -63,10 +63,15 @@ class LocalService:
             time.sleep(0.2)
         return worker
 
-    def start(self, timeout: float = 60.0) -> "LocalService":
-        # The API migrates the database first, so workers start against the final schema.
+    def start_api(self, timeout: float = 60.0) -> subprocess.Popen:
+        """Start cef-api on ``self.port`` (again, after a restart) and wait until it is healthy."""
         self.api = self._spawn("api", "cef-api", "--port", str(self.port), "--log-level", "warning")
         self.wait_healthy(timeout)
+        return self.api
+
+    def start(self, timeout: float = 60.0) -> "LocalService":
+        # The API migrates the database first, so workers start against the final schema.
+        self.start_api(timeout)
         for _ in range(self.n_workers):
             self.start_worker(timeout)
         return self

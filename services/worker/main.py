@@ -14,6 +14,20 @@ from .app import celery_app
 log = logging.getLogger("cef.worker")
 
 
+def _fork_safe_database() -> None:
+    """Pool children must not share the parent's pooled connections (the parent's sweeper
+    uses its own): drop them in the parent before forking, and in each child at start."""
+    from celery.signals import worker_process_init
+
+    from ..database import get_engine
+
+    get_engine().dispose()
+
+    @worker_process_init.connect(weak=False)
+    def _fresh_pool(**_kw) -> None:
+        get_engine().dispose(close=False)
+
+
 def main(argv: list[str] | None = None) -> None:
     settings = get_settings()
     parser = argparse.ArgumentParser(prog="cef-worker", description=__doc__)
@@ -32,6 +46,7 @@ def main(argv: list[str] | None = None) -> None:
         from .tasks import resume_running
 
         log.info("resumed %d running campaigns", resume_running())
+    _fork_safe_database()
     from celery.signals import worker_ready
 
     @worker_ready.connect(weak=False)

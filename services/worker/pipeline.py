@@ -10,6 +10,7 @@ by content so a second write is a no-op.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 from datetime import datetime, timedelta, timezone
@@ -180,6 +181,11 @@ def _write_shard(shard_id: int, result: bytes) -> bool:
         return written.rowcount == 1
 
 
+def _delay() -> None:
+    if (seconds := get_settings().shard_delay) > 0:
+        time.sleep(seconds)
+
+
 def _claim(shard_id: int) -> Shard | None:
     """Mark a shard running (for progress and attempts); None if it is already done."""
     with session_scope() as db_session:
@@ -212,6 +218,7 @@ def phase1_shard(shard_id: int, redelivered: bool = False) -> Next:
     claimed = _claim(shard_id)
     if claimed is None:
         return _redelivered_phase1(p1_key) if redelivered else Next()
+    _delay()
     motion_set, image = _inputs(spec)
     part = cc.phase1_shard(image, motion_set, claimed.start, claimed.stop)
     if not _write_shard(shard_id, part.to_bytes()):
@@ -297,6 +304,7 @@ def phase2_shard(shard_id: int, redelivered: bool = False) -> Next:
     claimed = _claim(shard_id) if spec is not None else None
     if claimed is None:
         return _redelivered_phase2(campaign_id) if redelivered else Next()
+    _delay()
     motion_set, image = _inputs(spec)
     envs = cc.prepare_environments(spec, density, STORE)
     density_plan = _load(plan_key(spec, density), cc.Phase2Plan)

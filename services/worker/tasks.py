@@ -132,7 +132,7 @@ def start_sweeper(interval: float, stall_seconds: float) -> threading.Thread:
             try:
                 sweep_stalled(stall_seconds)
             except Exception as exc:  # down database or broker: try again next round
-                log.warning("stalled-campaign sweep skipped: %s", type(exc).__name__)
+                log.warning("stalled-campaign sweep skipped: %s: %s", type(exc).__name__, str(exc).splitlines()[0][:200])
 
     thread = threading.Thread(target=loop, name="cef-sweeper", daemon=True)
     thread.stop = stop  # type: ignore[attr-defined]

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import copy
 import json
-import signal
-import time
 
 import pytest
 from sqlalchemy import create_engine, text
@@ -79,27 +77,4 @@ def test_embedded_default_no_redis(tmp_path, in_process_report, capsys, monkeypa
         assert cef_cli(["--url", service.url, "status", "nope"]) == 2
     assert (tmp_path / "cef.sqlite").exists() and (tmp_path / "broker.sqlite").exists()
 
-
-def test_worker_killed_mid_campaign_loses_nothing(pg_url, queue_name, tmp_path):
-    """SIGKILL the whole worker (the machine 'dies') mid Phase 1: Redis redelivers the
-    unacknowledged shard to a new worker, finished shards are not recomputed."""
-    env = {"CEF_DATABASE_URL": pg_url, "CEF_BROKER_URL": REDIS, "CEF_QUEUE": queue_name,
-           "CEF_SHARD_MOTIONS": "8", "CEF_VISIBILITY_TIMEOUT": "2", "CEF_DATA_DIR": str(tmp_path)}
-    spec = copy.deepcopy(TINY_SPEC)
-    spec["motion_set"]["seed"] = 11  # a Phase 1 of its own
-    with LocalService(env, workers=1, log_dir=tmp_path / "logs") as service, CefClient(service.url) as client:
-        campaign_id = client.submit(spec)["id"]
-        deadline = time.monotonic() + 120
-        while not any(s == "done" for s, _ in _shards(pg_url, campaign_id, "phase1")):
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
-        LocalService.stop_process(service.workers[0], signal.SIGKILL)
-        assert client.status(campaign_id)["status"] == "running"
-        done_before = sum(s == "done" for s, _ in _shards(pg_url, campaign_id, "phase1"))
-        time.sleep(3)  # past the visibility timeout: the new worker restores the message
-        service.start_worker()
-        status = client.wait(campaign_id, timeout=240)
-        assert status["status"] == "succeeded", status
-        shards = _shards(pg_url, campaign_id, "phase1")
-        assert all(s == "done" for s, _ in shards)
-        assert sum(a == 1 for _, a in shards) >= done_before
+# Worker, broker, API and database faults: test_faults.py.
