@@ -573,3 +573,84 @@ def count_sdc_octree(sites, words, word_indptr, word_bits, k, address_bits, cube
                 ncube[: w1 - w0], parent, poct, order, inhit[: w1 - w0], acc, fh, stack,
             )
     return out
+
+
+# ---------------------------------------------------------------------------
+# A1 exhaustive: environment-major. A flip of bit ``i`` of the register of ``v`` gives
+# ``C_b = {v}``, ``A_b = {v ^ 2^i}`` or ∅ (when that voxel is swept), so SDC-C iff
+# ``E ∩ S_m = {v}`` and ``v ^ 2^i ∉ E`` (a swept ``v ^ 2^i`` in ``E`` would be a second
+# hit). Per environment only motions with exactly one hit can fault.
+
+
+@nb.njit(cache=True, parallel=True)
+def count_sdc_voxel_registers(sites, words, word_indptr, word_bits, m0, m1, env_indptr, env_voxels, n_voxels, n_blocks):
+    """SDC-C counts of A1 fault sites (global ids, ascending, all in motions
+    ``[m0, m1)``) against every environment; exact, same verdicts as the ``C_b`` /
+    ``A_b`` kernels. Motions are split into ``n_blocks`` blocks (balanced by words),
+    each scanning every environment through its own voxel → (motion, register) index."""
+    out = np.zeros(sites.size, dtype=np.int64)
+    if sites.size == 0:
+        return out
+    n_env = env_indptr.size - 1
+    w_lo, w_hi = word_indptr[m0], word_indptr[m1]
+    # sites of each word of the range
+    site_ptr = np.searchsorted(sites, np.arange(w_lo, w_hi + 1) * word_bits)
+    cuts = np.empty(n_blocks + 1, dtype=np.int64)
+    for i in range(n_blocks + 1):
+        target = w_lo + (w_hi - w_lo) * i // n_blocks
+        cuts[i] = np.searchsorted(word_indptr[m0 : m1 + 1], target) + m0
+    cuts[0], cuts[n_blocks] = m0, m1
+    for blk in nb.prange(n_blocks):
+        b0, b1 = cuts[blk], cuts[blk + 1]
+        if b0 >= b1:
+            continue
+        # skip motions without sites
+        inv_indptr = np.zeros(n_voxels + 1, dtype=np.int64)
+        for m in range(b0, b1):
+            if site_ptr[word_indptr[m] - w_lo] == site_ptr[word_indptr[m + 1] - w_lo]:
+                continue
+            for w in range(word_indptr[m], word_indptr[m + 1]):
+                inv_indptr[np.int64(words[w]) + 1] += 1
+        for v in range(n_voxels):
+            inv_indptr[v + 1] += inv_indptr[v]
+        fill = inv_indptr[:-1].copy()
+        inv_motion = np.empty(inv_indptr[-1], dtype=np.int32)
+        inv_word = np.empty(inv_indptr[-1], dtype=np.int64)
+        for m in range(b0, b1):
+            if site_ptr[word_indptr[m] - w_lo] == site_ptr[word_indptr[m + 1] - w_lo]:
+                continue
+            for w in range(word_indptr[m], word_indptr[m + 1]):
+                v = np.int64(words[w])
+                inv_motion[fill[v]] = m - b0
+                inv_word[fill[v]] = w
+                fill[v] += 1
+        cnt = np.zeros(b1 - b0, dtype=np.int32)
+        hit_word = np.zeros(b1 - b0, dtype=np.int64)
+        touched = np.empty(b1 - b0, dtype=np.int64)
+        mask = np.zeros(n_voxels, dtype=np.bool_)
+        for e in range(n_env):
+            o0, o1 = env_indptr[e], env_indptr[e + 1]
+            nt = 0
+            for o in range(o0, o1):
+                v = env_voxels[o]
+                mask[v] = True
+                for j in range(inv_indptr[v], inv_indptr[v + 1]):
+                    lm = inv_motion[j]
+                    if cnt[lm] == 0:
+                        touched[nt] = lm
+                        nt += 1
+                    cnt[lm] += 1
+                    hit_word[lm] = inv_word[j]
+            for t in range(nt):
+                lm = touched[t]
+                if cnt[lm] == 1:
+                    w = hit_word[lm]
+                    v = np.int64(words[w])
+                    for s in range(site_ptr[w - w_lo], site_ptr[w - w_lo + 1]):
+                        bit = sites[s] - w * word_bits
+                        if not mask[v ^ (np.int64(1) << bit)]:
+                            out[s] += 1
+                cnt[lm] = 0
+            for o in range(o0, o1):
+                mask[env_voxels[o]] = False
+    return out

@@ -23,7 +23,14 @@ import numpy as np
 
 from ..errors import require
 from .fit import fit_summary
-from .kernels import count_sdc_all_envs, count_sdc_env_bitsets, count_sdc_octree, cube_env_bitsets, pair_sdc
+from .kernels import (
+    count_sdc_all_envs,
+    count_sdc_env_bitsets,
+    count_sdc_octree,
+    count_sdc_voxel_registers,
+    cube_env_bitsets,
+    pair_sdc,
+)
 from .sampling import group_sample_sizes, leveugle_n, sample_without_replacement, stream_rng
 from .stats import INTERVAL_METHOD, clopper_pearson, effective_size, mover_interval, wilson_interval
 
@@ -34,6 +41,8 @@ MAX_CANDIDATES_PER_CHUNK = 4_000_000
 OCTREE_ACCELERATORS = ("A3", "A3_scaled")
 # Work blocks of the octree kernel (load balance across threads).
 OCTREE_BLOCKS = 256
+# Motion blocks of the A1 exhaustive kernel (each scans every environment).
+VOXEL_BLOCKS = 8
 
 
 def _to_npz(obj) -> bytes:
@@ -188,7 +197,7 @@ def plan_phase2(
         group_cef=cef, group_bits=bits,
     )
     if mode == "exhaustive":
-        sites = np.asarray(phase1.site, dtype=np.int64).copy()
+        sites = np.asarray(phase1.site, dtype=np.int64)  # shared, read-only (A1: ~10⁸ rows)
         return Phase2Plan(**common, group_target=bits.copy(), sites=sites, pair_env=empty)
     if mode == "uniform":
         population = int(phase1.fault_sites) * int(n_environments)
@@ -241,6 +250,12 @@ def _chunks(motion: np.ndarray, start: int, stop: int, limit: int) -> list[tuple
         out.append((m0, m1, int(bounds[m0 - start]), int(bounds[m1 - start])))
         m0 = m1
     return out
+
+
+def _every_env(n: int, n_environments: int) -> np.ndarray:
+    """``n_eval`` of sites measured against every environment: a read-only broadcast
+    (no memory for the ~10⁸ rows of A1 exhaustive)."""
+    return np.broadcast_to(np.int64(n_environments), (n,))
 
 
 def prefer_env_bitsets(cand_motion: np.ndarray, density: float) -> bool:
@@ -307,7 +322,14 @@ def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, 
             sites, np.asarray(image.words, dtype=np.uint64), np.asarray(image.indptr, dtype=np.int64), plan.word_bits,
             k, get_accelerator(image.accelerator).address_bits, cube_bits, level_off, OCTREE_BLOCKS,
         )
-        return Phase2Counts(site=sites, n_eval=np.full(sites.size, plan.n_environments, dtype=np.int64), sdc=sdc)
+        return Phase2Counts(site=sites, n_eval=_every_env(sites.size, plan.n_environments), sdc=sdc)
+    if image.accelerator == "A1" and plan.mode == "exhaustive":
+        # environment-major: only motions hit by exactly one obstacle voxel can fault
+        sdc = count_sdc_voxel_registers(
+            sites, np.asarray(image.words, dtype=np.uint64), np.asarray(image.indptr, dtype=np.int64), plan.word_bits,
+            start, stop, env_indptr, env_voxels, n_voxels, VOXEL_BLOCKS,
+        )
+        return Phase2Counts(site=sites, n_eval=_every_env(sites.size, plan.n_environments), sdc=sdc)
     sdc = np.zeros(sites.size, dtype=np.int64)
     n_blocks = max(1, min(os.cpu_count() or 1, plan.n_environments))
     density = env_voxels.size / max(plan.n_environments, 1) / n_voxels
@@ -321,7 +343,7 @@ def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, 
             sdc[a:b] = count_sdc_all_envs(
                 motion[a:b], m0, m1, swept_indptr, swept_voxels, *effects, env_indptr, env_voxels, n_voxels, n_blocks,
             )
-    return Phase2Counts(site=sites, n_eval=np.full(sites.size, plan.n_environments, dtype=np.int64), sdc=sdc)
+    return Phase2Counts(site=sites, n_eval=_every_env(sites.size, plan.n_environments), sdc=sdc)
 
 
 def site_cef(phase1, sites: np.ndarray) -> np.ndarray:

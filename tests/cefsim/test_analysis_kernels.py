@@ -7,6 +7,7 @@ from cefsim.analysis.kernels import (
     count_sdc_all_envs,
     count_sdc_env_bitsets,
     count_sdc_octree,
+    count_sdc_voxel_registers,
     cube_env_bitsets,
     pair_sdc,
 )
@@ -105,6 +106,35 @@ def test_octree_kernel_matches_effect_kernel_on_every_site(name):
             got = count_sdc_octree(sites, image.words, image.indptr, image.word_bits, 4,
                                    get_accelerator(name).address_bits, cube_bits, level_off, blocks)
             assert np.array_equal(got, ref)
+
+
+def test_voxel_register_kernel_matches_effect_kernel():
+    """A1 environment-major kernel == C_b / A_b bitset kernel, on all sites, a random
+    subset and a motion sub-range."""
+    from cefsim.accelerators import encode_image
+    from cefsim.environments import generate_environments
+    from cefsim.motion_set import generate_motion_set
+    from cefsim.phase1 import fault_effects
+
+    ms = generate_motion_set("jaco2", 48, 64, 16, 1)
+    envs = generate_environments("jaco2", 16, 4.0, 130, 2)
+    image = encode_image("A1", ms)
+    ei, ev = np.asarray(envs.obstacle_indptr, np.int64), np.asarray(envs.obstacle_voxels, np.int32)
+    rng = np.random.default_rng(6)
+    lo, hi = int(image.indptr[10]) * image.word_bits, int(image.indptr[40]) * image.word_bits
+    cases = [
+        (np.arange(image.fault_sites, dtype=np.int64), 0, 64, 3),
+        (np.unique(rng.integers(0, image.fault_sites, 2000)).astype(np.int64), 0, 64, 5),
+        (np.arange(lo, hi, dtype=np.int64)[rng.random(hi - lo) < 0.5], 10, 40, 2),
+    ]
+    for sites, m0, m1, blocks in cases:
+        effects = _effect_csr(fault_effects(image, ms, sites))
+        motion = site_motion(image.indptr, image.word_bits, sites)
+        ref = count_sdc_env_bitsets(motion, np.asarray(ms.swept_indptr, np.int64), np.asarray(ms.swept_voxels, np.int32),
+                                    *effects, ei, ev, 16**3)
+        assert ref.sum() > 100
+        got = count_sdc_voxel_registers(sites, image.words, image.indptr, image.word_bits, m0, m1, ei, ev, 16**3, blocks)
+        assert np.array_equal(got, ref)
 
 
 def test_chunks_bound_sites_and_keep_motions_whole():
