@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel
 from sqlalchemy import text
 
 from ...worker.app import celery_app
@@ -12,7 +13,13 @@ from ..deps import SessionDep
 router = APIRouter(tags=["health"])
 
 
-@router.get("/healthz")
+class Health(BaseModel):
+    status: str
+    database: str
+    broker: str
+
+
+@router.get("/healthz", response_model=Health, responses={503: {"model": Health, "description": "a dependency is down"}})
 def healthz(db_session: SessionDep) -> JSONResponse:
     """200 when the database and the broker answer, 503 naming the one that does not."""
     checks = {}

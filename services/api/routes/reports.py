@@ -78,7 +78,8 @@ def mitigation(campaign: FinishedCampaignDep, db_session: SessionDep) -> dict:
     return {"densities": per_density(report, "mitigation")}
 
 
-@router.get("/report.html", response_class=HTMLResponse, responses=ERRORS)
+@router.get("/report.html", response_model=None,
+            responses={**ERRORS, 200: {"description": "report.html", "content": {"text/html": {"schema": {"type": "string"}}}}})
 def report_html(campaign: FinishedCampaignDep, db_session: SessionDep) -> HTMLResponse:
     stored = campaigns.get_file(db_session=db_session, campaign_id=campaign.id, name="report.html")
     if stored is None:
