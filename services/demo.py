@@ -44,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"starting cef-api and {args.workers} cef-worker on the embedded default in {data} ...")
     with LocalService(env, workers=args.workers, log_dir=data / "logs") as service, CefClient(service.url, data_dir=data) as client:
         print(f"API at {service.url}/docs, healthy: {client.health()}")
+        print(f"API key: {data / 'api-key'} (cef reads it with CEF_DATA_DIR={data})")
         campaign = client.submit(DEMO_SPEC)
         print(f"submitted campaign {campaign['id']}")
         status = client.watch(campaign["id"], timeout=900)

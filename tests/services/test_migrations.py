@@ -37,3 +37,27 @@ def test_sqlite_upgrade_and_downgrade(tmp_path):
 @pytest.mark.integration
 def test_postgresql_upgrade_and_downgrade(pg_url):
     _roundtrip(pg_url)
+
+
+def test_0002_keeps_rows_across_upgrade_and_downgrade(tmp_path):
+    """0001 → head adds campaigns.checksum (null for old rows) without losing data; back
+    to 0001 drops it (SQLite batch mode: the table is copied)."""
+    from sqlalchemy import text
+
+    url = f"sqlite:///{tmp_path / 'm2.sqlite'}"
+    migrate.upgrade(url, "0001")
+    engine = create_engine(url)
+    try:
+        with engine.begin() as conn:
+            conn.execute(text(
+                "INSERT INTO campaigns (id, spec, spec_digest, status, phase, phase1_reused, created_at, updated_at) "
+                "VALUES ('c1', '{}', 'd', 'succeeded', 'done', 0, '2026-01-01', '2026-01-01')"))
+        migrate.upgrade(url)
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT id, checksum FROM campaigns")).all() == [("c1", None)]
+        migrate.downgrade(url, "0001")
+        assert "checksum" not in {c["name"] for c in inspect(engine).get_columns("campaigns")}
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT id FROM campaigns")).all() == [("c1",)]
+    finally:
+        engine.dispose()
