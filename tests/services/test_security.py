@@ -337,3 +337,58 @@ def test_downloads_cannot_leave_the_campaign(client, finished, name):
     assert response.status_code == 404, (name, response.status_code)
     assert b"root:" not in response.content and b"SQLite" not in response.content
     assert_no_internals(response.text)
+
+
+# --- real processes on PostgreSQL -------------------------------------------------------
+
+@pytest.mark.integration
+def test_keys_cli_and_concurrent_submissions_on_postgres(tmp_path, queue_name):
+    """A fresh PostgreSQL deployment is open until `cef-api keys create`; then keys are
+    required, and 8 concurrent submissions of one key get exactly CEF_MAX_ACTIVE_CAMPAIGNS
+    accepted (the key's row lock), the rest 429. No worker: the campaigns stay queued."""
+    import secrets
+    import subprocess
+    import sys
+    from concurrent.futures import ThreadPoolExecutor
+
+    import httpx
+    import psycopg
+
+    from services.launcher import BIN, LocalService
+
+    from .conftest import PG_ADMIN, REDIS
+
+    name = f"cef_test_keys_{secrets.token_hex(4)}"
+    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    base = PG_ADMIN.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://", 1)
+    env = {"CEF_DATABASE_URL": f"{base}/{name}", "CEF_BROKER_URL": REDIS, "CEF_QUEUE": queue_name,
+           "CEF_DATA_DIR": str(tmp_path), "CEF_MAX_ACTIVE_CAMPAIGNS": "3"}
+    try:
+        service = LocalService(env, workers=0, log_dir=tmp_path / "logs")
+        with service:
+            url = f"{service.url}/v1"
+            assert httpx.get(f"{url}/campaigns").status_code == 200  # no key yet: open
+            assert not (tmp_path / "api-key").exists()  # only the embedded default issues one
+            cli = [sys.executable, str(BIN / "cef-api"), "keys"]
+            made = subprocess.run([*cli, "create", "--name", "alice"], env=service.env, capture_output=True,
+                                  text=True, check=True)
+            alice = made.stdout.strip()
+            assert "shown once" in made.stderr and alice.startswith("cef_")
+            assert httpx.get(f"{url}/campaigns").status_code == 401
+            headers = bearer(alice)
+
+            def submit(seed: int) -> int:
+                return httpx.post(f"{url}/campaigns", json=spec_with("seed", seed), headers=headers,
+                                  timeout=60).status_code
+
+            with ThreadPoolExecutor(8) as pool:
+                codes = sorted(pool.map(submit, range(8)))
+            assert codes == [202] * 3 + [429] * 5, codes
+            listed = subprocess.run([*cli, "list"], env=service.env, capture_output=True, text=True, check=True)
+            key_id = listed.stdout.split("\t")[0]
+            subprocess.run([*cli, "revoke", key_id], env=service.env, check=True, capture_output=True)
+            assert httpx.get(f"{url}/campaigns", headers=headers).status_code == 401
+    finally:
+        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
