@@ -82,7 +82,9 @@ def through_service(spec: dict, workers: int, args) -> float:
             env["CEF_SHARD_MOTIONS"] = str(max(1, -(-args.motions // args.shards)))
         if args.split_cores:
             env["CEF_NUMBA_THREADS"] = str(max(1, (os.cpu_count() or 1) // workers))
-        with LocalService(env, workers=workers, log_dir=Path(tmp) / "logs") as service, CefClient(service.url) as client:
+        key_dir = env["CEF_DATA_DIR"]  # the embedded default's local key lives there
+        with LocalService(env, workers=workers, log_dir=Path(tmp) / "logs") as service, \
+                CefClient(service.url, data_dir=key_dir) as client:
             t0 = time.perf_counter()
             status = client.wait(client.submit(spec)["id"], interval=0.1)
             elapsed = time.perf_counter() - t0
