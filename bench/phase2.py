@@ -57,6 +57,17 @@ def peak_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
+def load_phase1(path: Path) -> Phase1Result:
+    """``Phase1Result.from_bytes`` without its transient copies (file bytes + astype):
+    A1's ~10⁸ rows would otherwise triple the peak memory."""
+    with np.load(path, allow_pickle=False) as a:
+        return Phase1Result(
+            accelerator=str(a["accelerator"]), word_bits=int(a["word_bits"]), fault_sites=int(a["fault_sites"]),
+            motions=tuple(int(m) for m in a["motions"]), site=a["site"].astype(np.int64, copy=False),
+            cef=a["cef"].astype(np.int32, copy=False), cs_volume=a["cs_volume"].astype(np.int32, copy=False),
+        )
+
+
 def cached(path: Path, build, load, save):
     if path.exists():
         return load(path)
@@ -65,32 +76,38 @@ def cached(path: Path, build, load, save):
     return obj
 
 
-def spearman_cef_p(phase1, model) -> float:
-    """Spearman ρ of CEF and per-bit P(SDC-C) over all fault sites, ties averaged.
+def spearman_cef_p(phase1, counts, chunk: int = 1 << 23) -> float:
+    """Spearman ρ of CEF and per-bit exhaustive P(SDC-C) over all fault sites, ties
+    averaged.
 
-    Sites without a Phase-1 row have CEF 0 and (exhaustively) P = 0; they enter as one
-    point of weight ``fault_sites − rows``.
+    ``P = sdc / E`` ranks as the integer ``sdc``, and CEF is a small integer too, so ρ
+    comes from their joint histogram (built in chunks: A1 has ~10⁸ rows) without
+    sorting. Sites without a Phase-1 row have CEF 0 and P = 0; they enter as one point
+    of weight ``fault_sites − rows``.
     """
     rows = np.asarray(phase1.site)
-    p_rows = np.zeros(rows.size)
-    pos = np.searchsorted(rows, model.site)
-    p_rows[pos] = model.p
-    rest = phase1.fault_sites - rows.size
-    x = np.concatenate([np.asarray(phase1.cef, dtype=np.float64), [0.0]])
-    y = np.concatenate([p_rows, [0.0]])
-    w = np.concatenate([np.ones(rows.size), [float(rest)]])
-    rx, ry = weighted_ranks(x, w), weighted_ranks(y, w)
-    mx, my = np.average(rx, weights=w), np.average(ry, weights=w)
-    cov = np.sum(w * (rx - mx) * (ry - my))
-    return float(cov / np.sqrt(np.sum(w * (rx - mx) ** 2) * np.sum(w * (ry - my) ** 2)))
-
-
-def weighted_ranks(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Average rank of each value when it stands for ``weights`` tied copies."""
-    uniq, inv = np.unique(values, return_inverse=True)
-    per = np.bincount(inv, weights=weights)
-    start = np.concatenate([[0.0], np.cumsum(per)[:-1]])
-    return (start + (per + 1) / 2)[inv]
+    cef = np.asarray(phase1.cef)
+    sdc = np.zeros(rows.size, dtype=np.int64)
+    sdc[np.searchsorted(rows, counts.site)] = counts.sdc
+    cef_values = np.flatnonzero(np.bincount(cef, minlength=1) > 0)
+    if cef_values[0] != 0:
+        cef_values = np.concatenate([[0], cef_values])
+    lut = np.zeros(int(cef_values[-1]) + 1, dtype=np.int64)
+    lut[cef_values] = np.arange(cef_values.size)
+    ny = int(sdc.max(initial=0)) + 1
+    joint = np.zeros(cef_values.size * ny)
+    for a in range(0, rows.size, chunk):
+        key = lut[cef[a:a + chunk]] * ny + sdc[a:a + chunk]
+        joint += np.bincount(key, minlength=joint.size)
+    joint[0] += float(phase1.fault_sites - rows.size)
+    joint = joint.reshape(cef_values.size, ny)
+    ranks = lambda per: np.concatenate([[0.0], np.cumsum(per)[:-1]]) + (per + 1) / 2
+    px, py = joint.sum(axis=1), joint.sum(axis=0)
+    rx, ry = ranks(px), ranks(py)  # absent values have zero weight: their rank is unused
+    n = joint.sum()
+    dx, dy = rx - (px @ rx) / n, ry - (py @ ry) / n
+    cov = dx @ joint @ dy
+    return float(cov / np.sqrt((px @ dx**2) * (py @ dy**2)))
 
 
 def geomean_ratio(cef_curve: dict, other_curve: dict) -> float | None:
@@ -142,7 +159,7 @@ def main() -> None:
         t = time.perf_counter()
         phase1 = cached(
             args.cache / f"phase1-{name}-{args.poses}-{args.motions}-{args.grid}.bin",
-            lambda: run_phase1(image, ms), lambda p: Phase1Result.from_bytes(p.read_bytes()),
+            lambda: run_phase1(image, ms), load_phase1,
             lambda o, p: p.write_bytes(o.to_bytes()),
         )
         access = access_counts(image, ms)
@@ -183,7 +200,7 @@ def main() -> None:
             exact = estimate(ex_plan, phase1, ex_counts, bits_cdm=bits_cdm, fit_raw=20.49, reuse_n=reuse_n)
             p_exact = exact["p_sdc"]["estimate"]
             model = bit_probabilities(ex_plan, phase1, ex_counts, group_estimates(ex_plan, phase1, ex_counts))
-            rho = spearman_cef_p(phase1, model)
+            rho = spearman_cef_p(phase1, ex_counts)
             line = [f"  {label} ({env.density_percent:.2f} %): exhaustive P={p_exact:.4g} FIT={exact['fit']['estimate']:.4g} "
                     f"SIL {exact['sil']} [{timing['exhaustive']:.1f} s]; Spearman(CEF, P)={rho:.3f}"]
             for mode in ("cef-aware", "uniform"):

@@ -217,13 +217,16 @@ def plan_phase2(
         cef, uncertain, confidence=confidence, error_margin=error_margin, M=M, expected_p=p, m_policy=m_policy
     )
     chosen = []
-    # rows grouped by CEF once (stable: each group's members stay ascending)
-    by_cef = np.argsort(row_cef, kind="stable")
-    sorted_cef = row_cef[by_cef].astype(np.int64)
-    g_lo, g_hi = np.searchsorted(sorted_cef, cef), np.searchsorted(sorted_cef, cef + 1)
-    for value, size, g0, g1 in zip(cef.tolist(), target.tolist(), g_lo.tolist(), g_hi.tolist()):
+    # Members of each group, ascending. Many groups (A3: ~600): group the rows by CEF
+    # once (stable sort); few (A1: 6 groups, 10⁸ rows): one mask per group is cheaper.
+    by_cef = None
+    if cef.size > 32:
+        by_cef = np.argsort(row_cef, kind="stable")
+        sorted_cef = row_cef[by_cef].astype(np.int64)
+        g_lo, g_hi = np.searchsorted(sorted_cef, cef), np.searchsorted(sorted_cef, cef + 1)
+    for h, (value, size) in enumerate(zip(cef.tolist(), target.tolist())):
         rng = stream_rng(seed, "phase2", mode, label, f"cef={value}")
-        members = row_site[by_cef[g0:g1]]
+        members = row_site[by_cef[g_lo[h]:g_hi[h]]] if by_cef is not None else row_site[row_cef == value]
         chosen.append(np.sort(rng.choice(members, size=size, replace=False)))
     sites = np.sort(np.concatenate(chosen)) if chosen else empty
     return Phase2Plan(**common, group_target=target, sites=sites, pair_env=empty)
