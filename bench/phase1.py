@@ -29,7 +29,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-ACCELERATORS = ("A1", "A2", "A3", "A3_scaled", "A4")
+from cefsim.accelerators import ACCELERATORS
+from cefsim.synthetic import synthetic_motion_set
+
 PAPER = {  # SPEC §9 reference CEF distributions
     "A1": "20% of bits CEF 0",
     "A2": "20% of bits CEF > 6",
@@ -37,38 +39,6 @@ PAPER = {  # SPEC §9 reference CEF distributions
     "A3_scaled": "15% of bits CEF > 10",
     "A4": "> 99% of bits CEF 0",
 }
-
-
-def synthetic_motion_set(n_motions: int, grid: int, seed: int) -> SimpleNamespace:
-    """Chains of 1–3 capsules (radius 1–2.2 voxels, length 15–40 % of the grid) per
-    motion, ~150 voxels median at G = 32 — a stand-in for a robot arm's swept spaces."""
-    rng = np.random.default_rng(seed)
-    centre = np.arange(grid) + 0.5
-    swept = []
-    for _ in range(n_motions):
-        start = rng.uniform(0.25, 0.75, 3) * grid
-        covered = np.zeros((grid, grid, grid), dtype=bool)  # [z, y, x]
-        for _ in range(rng.integers(1, 4)):
-            d = rng.normal(size=3)
-            end = np.clip(start + d / np.linalg.norm(d) * rng.uniform(0.15, 0.4) * grid, 0, grid)
-            radius = rng.uniform(1.0, 2.2) * grid / 32
-            lo = np.maximum(np.floor(np.minimum(start, end) - radius - 1).astype(int), 0)
-            hi = np.minimum(np.ceil(np.maximum(start, end) + radius + 1).astype(int), grid)
-            z, y, x = np.meshgrid(*(centre[lo[i] : hi[i]] for i in (2, 1, 0)), indexing="ij")
-            p = np.stack([x, y, z], axis=-1)
-            seg = end - start
-            t = np.clip(((p - start) @ seg) / max(seg @ seg, 1e-12), 0, 1)
-            near = np.linalg.norm(p - (start + t[..., None] * seg), axis=-1) <= radius
-            covered[lo[2] : hi[2], lo[1] : hi[1], lo[0] : hi[0]] |= near
-            start = end
-        swept.append(np.flatnonzero(covered.ravel()).astype(np.int32))
-    return SimpleNamespace(
-        grid=grid,
-        reach_m=0.9,
-        n_motions=n_motions,
-        swept_indptr=np.concatenate([[0], np.cumsum([s.size for s in swept])]).astype(np.int64),
-        swept_voxels=np.concatenate(swept),
-    )
 
 
 def load_motion_set(path: str):

@@ -7,7 +7,7 @@ import pytest
 
 from cefsim.accelerators import ACCELERATORS, Image, encode_image, get_accelerator
 from cefsim.errors import ParameterError
-from tests.cefsim.test_accel_synthetic import synthetic_motion_set
+from cefsim.synthetic import synthetic_motion_set
 
 
 def one_motion(voxels, grid=8):

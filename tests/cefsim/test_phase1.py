@@ -17,7 +17,7 @@ from cefsim.phase1 import (
     run_phase1,
     write_bits_parquet,
 )
-from tests.cefsim.test_accel_synthetic import synthetic_motion_set
+from cefsim.synthetic import synthetic_motion_set
 
 
 def one_motion(voxels, grid=8):
