@@ -87,9 +87,15 @@ def spearman_cef_p(phase1, counts, chunk: int = 1 << 23) -> float:
     """
     rows = np.asarray(phase1.site)
     cef = np.asarray(phase1.cef)
-    sdc = np.zeros(rows.size, dtype=np.int64)
-    sdc[np.searchsorted(rows, counts.site)] = counts.sdc
-    cef_values = np.flatnonzero(np.bincount(cef, minlength=1) > 0)
+    if counts.site.size == rows.size and np.array_equal(counts.site, rows):
+        sdc = counts.sdc  # exhaustive: one count per Phase-1 row
+    else:
+        sdc = np.zeros(rows.size, dtype=np.int64)
+        sdc[np.searchsorted(rows, counts.site)] = counts.sdc
+    present = np.zeros(int(cef.max(initial=0)) + 1, dtype=bool)
+    for a in range(0, cef.size, chunk):
+        present[np.unique(cef[a:a + chunk])] = True
+    cef_values = np.flatnonzero(present)
     if cef_values[0] != 0:
         cef_values = np.concatenate([[0], cef_values])
     lut = np.zeros(int(cef_values[-1]) + 1, dtype=np.int64)

@@ -43,6 +43,8 @@ OCTREE_ACCELERATORS = ("A3", "A3_scaled")
 OCTREE_BLOCKS = 256
 # Motion blocks of the A1 exhaustive kernel (each scans every environment).
 VOXEL_BLOCKS = 8
+# Rows per step of the per-group sums.
+GROUP_CHUNK = 1 << 22
 
 
 def _to_npz(obj) -> bytes:
@@ -141,6 +143,20 @@ def site_motion(indptr: np.ndarray, word_bits: int, sites: np.ndarray) -> np.nda
     return np.searchsorted(indptr, np.asarray(sites, dtype=np.int64) // word_bits, side="right") - 1
 
 
+def _cef_groups(phase1) -> tuple[np.ndarray, np.ndarray]:
+    """``phase1.cef_groups()`` (int64) by counting instead of sorting the ~10⁸ rows of A1."""
+    cef = np.asarray(phase1.cef)
+    if cef.size == 0 or cef.min() < 0:
+        return tuple(np.asarray(a, dtype=np.int64) for a in phase1.cef_groups())
+    counts = np.zeros(int(cef.max()) + 1, dtype=np.int64)
+    for a in range(0, cef.size, GROUP_CHUNK):  # bincount casts to int64: bound the copy
+        counts += np.bincount(cef[a : a + GROUP_CHUNK], minlength=counts.size)
+    values = np.flatnonzero(counts[1:]) + 1
+    n = counts[values].astype(np.int64)
+    zero = int(phase1.fault_sites) - int(n.sum())
+    return np.concatenate([[0], values]).astype(np.int64), np.concatenate([[zero], n]).astype(np.int64)
+
+
 def plan_phase2(
     mode: str,
     phase1,
@@ -188,7 +204,7 @@ def plan_phase2(
         "the image Phase 1 ran on",
     )
     p = 0.5 if expected_p is None else float(expected_p)
-    cef, bits = (np.asarray(a, dtype=np.int64) for a in phase1.cef_groups())
+    cef, bits = _cef_groups(phase1)
     empty = np.zeros(0, dtype=np.int64)
     common = dict(
         mode=mode, label=str(label), fault_sites=int(phase1.fault_sites),
@@ -305,17 +321,7 @@ def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, 
     env_indptr = np.asarray(envs.obstacle_indptr, dtype=np.int64)
     env_voxels = np.asarray(envs.obstacle_voxels, dtype=np.int32)
     n_voxels = int(motion_set.grid) ** 3
-    motion = site_motion(image.indptr, plan.word_bits, sites)
-    if plan.mode == "uniform":
-        pair_env = np.asarray(plan.pair_env[lo:hi], dtype=np.int64)
-        uniq, row = np.unique(sites, return_inverse=True)
-        effects = _effect_csr(fault_effects(image, motion_set, uniq))
-        verdict = pair_sdc(motion, row.astype(np.int64), pair_env, swept_indptr, swept_voxels, *effects, env_indptr, env_voxels)
-        return Phase2Counts(
-            site=uniq, n_eval=np.bincount(row, minlength=uniq.size).astype(np.int64),
-            sdc=np.bincount(row, weights=verdict, minlength=uniq.size).astype(np.int64),
-        )
-    if image.accelerator in OCTREE_ACCELERATORS:
+    if plan.mode != "uniform" and image.accelerator in OCTREE_ACCELERATORS:
         # straight from the octree words: no C_b / A_b lists (A_b of upper nodes is huge)
         from ..accelerators import get_accelerator
 
@@ -333,6 +339,16 @@ def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, 
             start, stop, env_indptr, env_voxels, n_voxels, VOXEL_BLOCKS,
         )
         return Phase2Counts(site=sites, n_eval=_every_env(sites.size, plan.n_environments), sdc=sdc)
+    motion = site_motion(image.indptr, plan.word_bits, sites)
+    if plan.mode == "uniform":
+        pair_env = np.asarray(plan.pair_env[lo:hi], dtype=np.int64)
+        uniq, row = np.unique(sites, return_inverse=True)
+        effects = _effect_csr(fault_effects(image, motion_set, uniq))
+        verdict = pair_sdc(motion, row.astype(np.int64), pair_env, swept_indptr, swept_voxels, *effects, env_indptr, env_voxels)
+        return Phase2Counts(
+            site=uniq, n_eval=np.bincount(row, minlength=uniq.size).astype(np.int64),
+            sdc=np.bincount(row, weights=verdict, minlength=uniq.size).astype(np.int64),
+        )
     sdc = np.zeros(sites.size, dtype=np.int64)
     n_blocks = max(1, min(os.cpu_count() or 1, plan.n_environments))
     density = env_voxels.size / max(plan.n_environments, 1) / n_voxels
@@ -356,7 +372,7 @@ def site_cef(phase1, sites: np.ndarray) -> np.ndarray:
     if row_site.size == 0:
         return np.zeros(sites.size, dtype=np.int64)
     pos = np.minimum(np.searchsorted(row_site, sites), row_site.size - 1)
-    return np.where(row_site[pos] == sites, np.asarray(phase1.cef, dtype=np.int64)[pos], 0)
+    return np.where(row_site[pos] == sites, np.asarray(phase1.cef)[pos].astype(np.int64), 0)
 
 
 @dataclass(frozen=True)
@@ -378,11 +394,16 @@ class GroupEstimates:
 
 def group_estimates(plan: Phase2Plan, phase1, counts: Phase2Counts) -> GroupEstimates:
     """Per-group SDC-C probability and interval (rules in :mod:`cefsim.analysis.stats`)."""
-    g = np.searchsorted(plan.group_cef, site_cef(phase1, counts.site))
     H = plan.group_cef.size
-    sampled = np.bincount(g, weights=counts.n_eval if plan.mode == "uniform" else None, minlength=H).astype(np.int64)
-    runs = np.bincount(g, weights=counts.n_eval, minlength=H)
-    sdc = np.bincount(g, weights=counts.sdc, minlength=H).astype(np.int64)
+    sampled, runs, sdc = np.zeros(H, dtype=np.int64), np.zeros(H), np.zeros(H, dtype=np.int64)
+    # in chunks: A1 exhaustive has ~10⁸ rows, whose temporaries would cost GiBs
+    for a in range(0, counts.site.size, GROUP_CHUNK):
+        part = slice(a, a + GROUP_CHUNK)
+        g = np.searchsorted(plan.group_cef, site_cef(phase1, counts.site[part]))
+        n_eval = counts.n_eval[part]
+        sampled += np.bincount(g, weights=n_eval if plan.mode == "uniform" else None, minlength=H).astype(np.int64)
+        runs += np.bincount(g, weights=n_eval, minlength=H)
+        sdc += np.bincount(g, weights=counts.sdc[part], minlength=H).astype(np.int64)
     E = plan.n_environments
     if plan.mode == "exhaustive":
         p = sdc / (plan.group_bits * float(E))
