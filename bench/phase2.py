@@ -221,6 +221,7 @@ def main() -> None:
                             + (f" (paper: {PAPER['speedup_geomean']:,}× geo-mean at 2.5 %)" if mode == "cef-aware" else ""))
                 if mode == "cef-aware":
                     speedups.append(d["speedup"])
+            del results, ex_counts, counts  # A1: ~10⁸ exhaustive counts; the curves need only ``model``
             ideal = make_ordering("ideal", phase1=phase1, image=image, seed=seed, ideal=model)
             curves = {h: fit_reduction_curve(protection_profile(model, o, scale), o)
                       for h, o in {**orderings, "ideal": ideal}.items()}
