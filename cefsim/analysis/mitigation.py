@@ -278,13 +278,20 @@ class ProtectionProfile:
 
 def protection_profile(model: BitProbabilities, ordering: Ordering, scale: float) -> ProtectionProfile:
     """Precompute :class:`ProtectionProfile` of ``model`` under ``ordering``."""
+    # At paper scale (A1: 10^8 rows) every temporary is ~0.8 GB: sort once, then build
+    # the prefix and suffix sums in place, in the same order of summation.
     pos = ordering.position(model.site)
     order = np.argsort(pos, kind="stable")
-    extra = (model.p - model.base)[order]
-    cum = np.concatenate([[0.0], np.cumsum(extra)])
-    tail = np.concatenate([np.cumsum(extra[::-1])[::-1], [0.0]])
+    pos = pos[order]
+    extra = model.p[order]
+    del order
+    extra -= model.base
+    cum = np.zeros(extra.size + 1)
+    np.cumsum(extra, out=cum[1:])
+    tail = np.zeros(extra.size + 1)
+    np.cumsum(extra[::-1], out=tail[-2::-1])
     n_bits = ordering.n_words * ordering.word_bits
-    return ProtectionProfile(scale, model.base, n_bits, pos[order], cum, tail, scale * model.total())
+    return ProtectionProfile(scale, model.base, n_bits, pos, cum, tail, scale * model.total())
 
 
 def fit_reduction_curve(profile: ProtectionProfile, ordering: Ordering, points: int = CURVE_POINTS) -> dict:
