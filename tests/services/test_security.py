@@ -285,7 +285,7 @@ def test_corrupted_artifact_is_a_500_without_internals(client, unit_env):
     with session_scope() as db_session:
         db_session.execute(update(Artifact).where(Artifact.key == key).values(data=b"not an npz /work/x.py"))
     artifacts._cache.clear()
-    placement._ordering_inputs.cache_clear()
+    placement._inputs.cache_clear()
     response = client.get(f"/v1/campaigns/{campaign['id']}/placement", params={"budget": 0.1})
     assert response.status_code == 500
     assert response.json()["detail"][0]["field"] == "server"
