@@ -80,20 +80,27 @@ def bit_probabilities(plan, phase1, counts, groups) -> BitProbabilities:
     if np.isnan(p_group).any():
         overall = float(counts.sdc.sum()) / max(int(counts.n_eval.sum()), 1)
         p_group = np.where(np.isnan(p_group), overall, p_group)
+    # Phase-1 rows reach 10^8 (A1): index them in place rather than copy them.
     row_site = np.asarray(phase1.site, dtype=np.int64)
-    row_cef = np.asarray(phase1.cef, dtype=np.int64)
+    row_cef = np.asarray(phase1.cef)
     row_p = p_group[np.searchsorted(groups.cef, row_cef)]
     base = 0.0
     if plan.mode == "cef-aware":
         # bits without a Phase-1 row are exactly 0; the zero group's estimate belongs to
         # its bits with C_b ≠ ∅ (see phase2.zero_group_estimate)
-        n_c = int(np.count_nonzero(row_cef == 0))
+        zero = row_cef == 0
+        n_c = int(np.count_nonzero(zero))
         if n_c:
-            row_p = np.where(row_cef == 0, p_group[0] * groups.bits[0] / n_c, row_p)
+            row_p[zero] = p_group[0] * groups.bits[0] / n_c
+        del zero
         own = counts.sdc / np.maximum(counts.n_eval, 1).astype(np.float64)
-        site = np.union1d(row_site, counts.site)
-        p = np.full(site.size, base)
-        p[np.searchsorted(site, row_site)] = row_p
+        measured_without_row = np.setdiff1d(counts.site, row_site, assume_unique=True)
+        if measured_without_row.size:  # measured sites without a Phase-1 row (kept general)
+            site = np.union1d(row_site, counts.site)
+            p = np.full(site.size, base)
+            p[np.searchsorted(site, row_site)] = row_p
+        else:  # the usual case: every sampled site is a Phase-1 row
+            site, p = row_site, row_p
         p[np.searchsorted(site, counts.site)] = own
     else:
         zero = np.searchsorted(groups.cef, 0)
