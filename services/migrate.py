@@ -47,19 +47,19 @@ def _exclusive(url: str, connection):
         yield
 
 
-def upgrade(url: str | None = None, revision: str = "head") -> None:
+def _migrate(step, url: str | None, revision: str) -> None:
+    """Run an Alembic ``step`` (upgrade or downgrade) to ``revision`` under the migration lock."""
     url = url or get_settings().database_url
     cfg = alembic_config(url)
     with engine_for(url).connect() as connection, _exclusive(url, connection):
         cfg.attributes["connection"] = connection
-        command.upgrade(cfg, revision)
+        step(cfg, revision)
         connection.commit()
+
+
+def upgrade(url: str | None = None, revision: str = "head") -> None:
+    _migrate(command.upgrade, url, revision)
 
 
 def downgrade(url: str | None = None, revision: str = "base") -> None:
-    url = url or get_settings().database_url
-    cfg = alembic_config(url)
-    with engine_for(url).connect() as connection, _exclusive(url, connection):
-        cfg.attributes["connection"] = connection
-        command.downgrade(cfg, revision)
-        connection.commit()
+    _migrate(command.downgrade, url, revision)
