@@ -23,22 +23,35 @@ from .accelerators import Image, access_counts, encode_image, get_accelerator
 from .analysis import (
     Phase2Counts,
     Phase2Plan,
-    build_report,
+    assemble_report,
+    density_figure,
     density_placement,
+    density_section,
     plan_phase2,
     render_html,
     run_phase2_shard,
 )
 from .environments import EnvironmentSet, generate_environments, parse_density, reachable_density_range
 from .errors import require
-from .motion_set import MotionSet, generate_motion_set
+from .motion_set import (
+    MotionSet,
+    Roadmap,
+    SweptPart,
+    assemble_motion_set,
+    generate_motion_set,
+    generate_roadmap,
+    sweep_ranges,
+    sweep_roadmap,
+)
 from .phase1 import Phase1Result, run_phase1
 from .spec import CampaignSpec
 from .store import ArtifactStore, environments_key, motion_set_key
 
 __all__ = [
     "CampaignResults", "EnvironmentSet", "Image", "MotionSet", "Phase1Result", "Phase2Counts", "Phase2Plan",
-    "access_counts", "bundle_files", "check_spec", "environments_key", "finish_report", "get_accelerator",
+    "Roadmap", "SweptPart", "assemble_motion_set", "prepare_roadmap", "sweep_ranges", "sweep_shard",
+    "access_counts", "assemble_report", "bundle_files", "check_spec", "density_figure", "density_report",
+    "environments_key", "finish_report", "get_accelerator",
     "merge_phase1", "merge_phase2", "motion_set_key", "motion_shards", "phase1_shard", "phase2_shard", "placement",
     "plan_density", "prepare_environments", "prepare_image", "prepare_motion_set", "report_json_bytes",
     "run_campaign", "write_bundle",
@@ -69,6 +82,19 @@ def prepare_motion_set(spec: CampaignSpec, store: ArtifactStore | None = None, p
         return build()
     key = motion_set_key(spec.robot, ms.poses, ms.motions, ms.grid, ms.seed)
     return store.get_or_create(key, build, MotionSet)
+
+
+def prepare_roadmap(spec: CampaignSpec) -> Roadmap:
+    """Poses and edges of the spec's motion set; :func:`sweep_shard` over
+    :func:`sweep_ranges` and :func:`assemble_motion_set` give what
+    :func:`prepare_motion_set` builds in one go, byte for byte."""
+    ms = spec.motion_set
+    return generate_roadmap(spec.robot, ms.poses, ms.motions, ms.grid, ms.seed)
+
+
+def sweep_shard(roadmap: Roadmap, start: int, stop: int) -> SweptPart:
+    """Swept spaces of motions ``[start, stop)``, a range from :func:`sweep_ranges`."""
+    return sweep_roadmap(roadmap, start, stop)
 
 
 def prepare_environments(
@@ -149,19 +175,31 @@ class CampaignResults:
     counts: Mapping[str, Phase2Counts]
 
 
+def density_report(
+    spec: CampaignSpec,
+    image: Image,
+    phase1: Phase1Result,
+    plan: Phase2Plan,
+    counts: Phase2Counts,
+    envs: EnvironmentSet,
+    access: np.ndarray,
+) -> dict:
+    """One density's section of report.json; ``access`` from :func:`access_counts`.
+    Densities are independent: the service builds them in parallel, then
+    :func:`assemble_report` joins them in the spec's order."""
+    return density_section(spec, image, phase1, plan, counts, envs.density_percent, access)
+
+
 def finish_report(results: CampaignResults) -> dict:
     """report.json content (SPEC §11). No times, paths or hostnames: same spec, same bytes."""
     access = access_counts(results.image, results.motion_set)
-    return build_report(
-        results.spec,
-        results.motion_set,
-        dict(results.environments),
-        results.image,
-        results.phase1,
-        dict(results.plans),
-        dict(results.counts),
-        access,
-    )
+    sections = {
+        label: density_report(
+            results.spec, results.image, results.phase1, results.plans[label], results.counts[label], envs, access
+        )
+        for label, envs in results.environments.items()
+    }
+    return assemble_report(results.spec, results.motion_set, results.image, results.phase1, sections)
 
 
 def placement(
@@ -186,15 +224,18 @@ def report_json_bytes(report: dict) -> bytes:
     return (json.dumps(report, sort_keys=True, indent=2, allow_nan=False) + "\n").encode()
 
 
-def bundle_files(results: CampaignResults, report: dict) -> dict[str, bytes]:
-    """The SPEC §11 bundle as ``{file name: bytes}``; the CLI writes it, the API serves it."""
+def bundle_files(
+    results: CampaignResults, report: dict, density_figures: Mapping[str, str] | None = None
+) -> dict[str, bytes]:
+    """The SPEC §11 bundle as ``{file name: bytes}``; the CLI writes it, the API serves it.
+    ``density_figures``: :func:`density_figure` of some densities, already drawn."""
     acc = results.spec.accelerator
     files = {
         "motion_set.npz": results.motion_set.to_bytes(),
         f"image-{acc}.npz": results.image.to_bytes(),
         f"bits-{acc}.parquet": _bits_parquet(results),
         "report.json": report_json_bytes(report),
-        "report.html": render_html(report).encode(),
+        "report.html": render_html(report, density_figures).encode(),
     }
     for label, envs in results.environments.items():
         files[f"environments-{label}.npz"] = envs.to_bytes()

@@ -29,7 +29,9 @@ Progress = Callable[[int, int], None] | None
 # other streams drawn from the same user seed).
 POSE_STREAM = 0x9E05
 POSE_BATCH = 1024
-# Largest dense mask block voxelized at once, in voxels (32 MiB of bool).
+# Motions voxelized at once (one dense bool mask each); fewer on grids where that would
+# exceed MASK_BLOCK voxels (32 MiB). Speed hardly depends on it (64 to 1024 within 10 %).
+SWEEP_BLOCK = 64
 MASK_BLOCK = 1 << 25
 
 
@@ -215,21 +217,126 @@ def _sweep_block(robot: Robot, q0: np.ndarray, q1: np.ndarray, grid: Grid) -> tu
     return np.bincount(rows, minlength=len(steps)), cols.astype(np.int32)
 
 
+def sweep_block(grid: int) -> int:
+    """Motions voxelized per dense mask block at grid ``G``. Blocks start at multiples of
+    it, so any block-aligned split of the motions computes exactly the same blocks."""
+    check_grid(grid)
+    return max(1, min(SWEEP_BLOCK, MASK_BLOCK // grid**3))
+
+
 def swept_spaces(
     robot: Robot, poses: np.ndarray, edges: np.ndarray, grid: Grid, progress: Progress = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Conservative swept space of every edge as CSR ``(indptr int64 (M+1,), voxels int32)``."""
-    block = max(1, min(1024, MASK_BLOCK // grid.n_voxels))
-    counts, voxels = [], []
-    for start in range(0, len(edges), block):
-        e = edges[start : start + block]
+    counts, voxels = _sweep_range(robot, poses, edges, grid, 0, len(edges), progress)
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), voxels
+
+
+def _sweep_range(
+    robot: Robot, poses: np.ndarray, edges: np.ndarray, grid: Grid, start: int, stop: int, progress: Progress = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Swept spaces of edges ``[start, stop)``: per-motion voxel counts int64 and the
+    voxels int32, block by block (``start`` a multiple of :func:`sweep_block`)."""
+    block = sweep_block(grid.size)
+    require(start % block == 0 and 0 <= start <= stop <= len(edges), "start",
+            f"[{start}, {stop}) is not a block-aligned range of {len(edges)} motions", f"multiples of {block}")
+    counts, voxels = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)]
+    for lo in range(start, stop, block):
+        e = edges[lo : min(stop, lo + block)]
         c, v = _sweep_block(robot, poses[e[:, 0]], poses[e[:, 1]], grid)
         counts.append(c)
         voxels.append(v)
         if progress:
-            progress(start + len(e), len(edges))
-    indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))]).astype(np.int64)
-    return indptr, np.concatenate(voxels).astype(np.int32)
+            progress(lo + len(e) - start, stop - start)
+    return np.concatenate(counts).astype(np.int64), np.concatenate(voxels).astype(np.int32)
+
+
+@dataclass(frozen=True, eq=False)
+class Roadmap:
+    """A motion set before its swept spaces: the poses and edges (cheap), from which the
+    swept spaces are computed by motion range (the costly part, sharded by the service).
+
+    Attributes as :class:`MotionSet` (``poses`` float64 (P, dof) rad, ``edges`` int32 (M, 2)).
+    """
+
+    robot: str
+    grid: int
+    reach_m: float
+    poses: np.ndarray
+    edges: np.ndarray
+
+    @property
+    def n_motions(self) -> int:
+        return int(self.edges.shape[0])
+
+    def to_bytes(self) -> bytes:
+        buffer = io.BytesIO()
+        np.savez(buffer, poses=self.poses.astype(np.float64), edges=self.edges.astype(np.int32),
+                 grid=np.int64(self.grid), reach_m=np.float64(self.reach_m), robot=np.str_(self.robot))
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Roadmap:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            return cls(robot=str(z["robot"]), grid=int(z["grid"]), reach_m=float(z["reach_m"]),
+                       poses=z["poses"], edges=z["edges"])
+
+
+@dataclass(frozen=True, eq=False)
+class SweptPart:
+    """Swept spaces of motions ``[start, stop)`` of a roadmap: ``counts`` int64
+    (stop − start,) voxels per motion, ``voxels`` int32 ascending within each motion."""
+
+    start: int
+    stop: int
+    counts: np.ndarray
+    voxels: np.ndarray
+
+    def to_bytes(self) -> bytes:
+        buffer = io.BytesIO()
+        np.savez(buffer, range=np.array([self.start, self.stop], np.int64), counts=self.counts, voxels=self.voxels)
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> SweptPart:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            start, stop = (int(x) for x in z["range"])
+            return cls(start, stop, z["counts"], z["voxels"])
+
+
+def generate_roadmap(robot: str, n_poses: int, n_motions: int, grid: int, seed: int, progress: Progress = None) -> Roadmap:
+    """Poses and edges of the motion set :func:`generate_motion_set` makes from the same arguments."""
+    model = check_parameters(robot, n_poses, n_motions, grid, seed)
+    poses = sample_poses(model, n_poses, seed, progress)
+    return Roadmap(robot, grid, model.reach_m, poses, select_edges(poses, n_motions))
+
+
+def sweep_ranges(n_motions: int, grid: int, n_shards: int) -> list[tuple[int, int]]:
+    """Split ``range(n_motions)`` into at most ``n_shards`` near-equal block-aligned ranges."""
+    block = sweep_block(grid)
+    n_blocks = -(-n_motions // block)
+    n_shards = max(1, min(int(n_shards), n_blocks))
+    bounds = [min(n_motions, block * (i * n_blocks // n_shards)) for i in range(n_shards + 1)]
+    return [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
+def sweep_roadmap(roadmap: Roadmap, start: int, stop: int, progress: Progress = None) -> SweptPart:
+    """Swept spaces of motions ``[start, stop)`` (``start`` block-aligned, see :func:`sweep_ranges`)."""
+    counts, voxels = _sweep_range(
+        load_robot(roadmap.robot), roadmap.poses, roadmap.edges, Grid(roadmap.grid, roadmap.reach_m), start, stop, progress
+    )
+    return SweptPart(start, stop, counts, voxels)
+
+
+def assemble_motion_set(roadmap: Roadmap, parts: list[SweptPart]) -> MotionSet:
+    """The motion set from its roadmap and swept parts covering every motion, in order."""
+    require([(p.start, p.stop) for p in parts] == list(zip([0] + [p.stop for p in parts[:-1]], [p.stop for p in parts]))
+            and parts and parts[-1].stop == roadmap.n_motions, "parts",
+            "swept parts do not cover the motions in order", f"consecutive ranges from 0 to {roadmap.n_motions}")
+    counts = np.concatenate([p.counts for p in parts])
+    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    voxels = np.concatenate([p.voxels for p in parts]).astype(np.int32)
+    return MotionSet(roadmap.robot, roadmap.grid, roadmap.reach_m, roadmap.poses, roadmap.edges, indptr, voxels)
 
 
 def generate_motion_set(
@@ -239,12 +346,8 @@ def generate_motion_set(
 
     ``progress(done, total)`` counts poses then motions (``total = n_poses + n_motions``).
     """
-    model = check_parameters(robot, n_poses, n_motions, grid, seed)
     total = n_poses + n_motions
     report_poses = (lambda done, _: progress(done, total)) if progress else None
     report_motions = (lambda done, _: progress(n_poses + done, total)) if progress else None
-    poses = sample_poses(model, n_poses, seed, report_poses)
-    edges = select_edges(poses, n_motions)
-    cube = Grid(grid, model.reach_m)
-    indptr, voxels = swept_spaces(model, poses, edges, cube, report_motions)
-    return MotionSet(robot, grid, model.reach_m, poses, edges, indptr, voxels)
+    roadmap = generate_roadmap(robot, n_poses, n_motions, grid, seed, report_poses)
+    return assemble_motion_set(roadmap, [sweep_roadmap(roadmap, 0, roadmap.n_motions, report_motions)])

@@ -132,6 +132,11 @@ class Accelerator(ABC):
         bool, shape (n,) — ``True`` where the obstacle voxel collides with the motion.
         """
 
+    def count_reads(self, words: np.ndarray, grid: int, obstacles: np.ndarray, reads: np.ndarray) -> None:
+        """Add one query's reads of every word to ``reads`` (int64, shape (n_words,)):
+        what ``collision_vector`` counts, without needing its answer."""
+        self.collision_vector(words, grid, obstacles, reads)
+
     # --- fast engine (see cefsim.phase1) -------------------------------------------
 
     @abstractmethod
@@ -332,7 +337,7 @@ def access_counts(image: Image, motion_set, progress: Progress = None) -> np.nda
     sip = motion_set.swept_indptr
     for m in range(image.n_motions):
         lo, hi = image.indptr[m], image.indptr[m + 1]
-        acc.collision_vector(image.words[lo:hi], image.grid, motion_set.swept_voxels[sip[m] : sip[m + 1]], reads[lo:hi])
+        acc.count_reads(image.words[lo:hi], image.grid, motion_set.swept_voxels[sip[m] : sip[m + 1]], reads[lo:hi])
         if progress is not None and ((m + 1) % MOTIONS_PER_STEP == 0 or m + 1 == image.n_motions):
             progress(m + 1, image.n_motions)
     return reads

@@ -67,6 +67,9 @@ class BoxRegisters(Accelerator):
             covered[z1 : z2 + 1, y1 : y2 + 1, x1 : x2 + 1] = True  # empty slice when min > max
         return np.flatnonzero(covered.ravel()).astype(np.int32)
 
+    def count_reads(self, words, grid, obstacles, reads):
+        reads += 1  # a parallel compare reads every register once per query
+
     def collision_vector(self, words, grid, obstacles, reads=None):
         if reads is not None:
             reads += 1

@@ -44,6 +44,9 @@ class VoxelRegisters(Accelerator):
     def decode(self, words, grid):
         return np.unique(np.asarray(words, dtype=np.uint64)).astype(np.int32)
 
+    def count_reads(self, words, grid, obstacles, reads):
+        reads += 1  # a parallel compare reads every register once per query
+
     def collision_vector(self, words, grid, obstacles, reads=None):
         if reads is not None:
             reads += 1

@@ -23,12 +23,12 @@ from .phase2 import (
     plan_phase2,
     run_phase2_shard,
 )
-from .report import build_report, density_placement, render_html
+from .report import assemble_report, build_report, density_figure, density_placement, density_section, render_html
 from .sampling import group_sample_sizes, leveugle_n
 
 __all__ = [
     "SIL_BOUNDS", "BitProbabilities", "MitigationPlan", "Ordering", "Phase2Counts", "Phase2Plan",
-    "bit_probabilities", "build_report", "density_placement", "estimate", "fit_per_probability", "fit_rate",
+    "assemble_report", "bit_probabilities", "build_report", "density_figure", "density_placement", "density_section", "estimate", "fit_per_probability", "fit_rate",
     "fit_reduction_curve", "group_estimates", "group_sample_sizes", "leveugle_n", "make_ordering",
     "mitigation_plan", "mitigation_plans", "placement_map", "plan_phase2", "protection_profile", "render_html",
     "run_phase2_shard", "sil_level", "structure_fit",

@@ -10,6 +10,7 @@ from __future__ import annotations
 import html
 import io
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -116,8 +117,58 @@ def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget,
     return placement_map(model, ordering, image, fit_scale(spec, image, phase1)[3], budget)
 
 
+def density_section(spec, image, phase1, plan, counts, density_percent: float, access, orderings=None) -> dict:
+    """One density's entry of ``report.json["densities"]`` (JSON types): estimates, CEF
+    groups, FIT and SIL, and the mitigation curves and plans. Densities are independent,
+    so the service computes them in parallel; ``orderings`` (the non-ideal heuristics'
+    orders, shared by all densities) are built here when not given."""
+    from ..accelerators import get_accelerator
+
+    bits_cdm, reuse_n, fit_raw, scale = fit_scale(spec, image, phase1)
+    if orderings is None:
+        orderings = density_independent_orderings(spec, image, phase1, access)
+    entry = estimate(plan, phase1, counts, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n)
+    model = bit_probabilities(plan, phase1, counts, group_estimates(plan, phase1, counts))
+    ideal = heuristic_ordering("ideal", spec=spec, image=image, phase1=phase1, model=model)
+    entry["density_percent"] = float(density_percent)
+    entry["mitigation"] = mitigation_section(
+        model, {**orderings, "ideal": ideal}, image=image, scale=scale,
+        accelerator=image.accelerator, storage_share=tuple(get_accelerator(image.accelerator).storage_share),
+    )
+    entry["mitigation"]["ideal_source"] = "exhaustive" if plan.mode == "exhaustive" else "estimated per-bit P(SDC-C)"
+    return plain(entry)
+
+
+def density_independent_orderings(spec, image, phase1, access) -> dict:
+    """Protection orders of every applicable heuristic but ``ideal`` (which needs a density's model)."""
+    return {
+        name: heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access)
+        for name in applicable_heuristics(image.accelerator)
+        if name != "ideal"
+    }
+
+
+def assemble_report(spec, motion_set, image, phase1, densities: dict) -> dict:
+    """report.json content (SPEC §11) around per-density sections from :func:`density_section`
+    (``densities`` keyed by label, in the spec's order)."""
+    bits_cdm, reuse_n, fit_raw, _ = fit_scale(spec, image, phase1)
+    return plain({
+        "spec": spec.canonical(),
+        "accelerator": image.accelerator,
+        "bits_cdm": bits_cdm,
+        "fault_sites": int(phase1.fault_sites),
+        "word_bits": int(image.word_bits),
+        "structures": int(image.indptr[-1]),
+        "motions": int(motion_set.n_motions),
+        "reuse_n": reuse_n,
+        "fit_raw": fit_raw,
+        "cef_distribution": cef_distribution(phase1),
+        "densities": densities,
+    })
+
+
 def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, access) -> dict:
-    """report.json content (SPEC §11).
+    """report.json content (SPEC §11), all densities in one call.
 
     Parameters
     ----------
@@ -132,42 +183,12 @@ def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, 
     access : int64 (n_words,)
         Reads per word per collision query (``access_counts``).
     """
-    from ..accelerators import get_accelerator
-
-    acc = get_accelerator(image.accelerator)
-    bits_cdm, reuse_n, fit_raw, scale = fit_scale(spec, image, phase1)
-    fault_sites = int(phase1.fault_sites)
-    orderings = {
-        name: heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access)
-        for name in applicable_heuristics(image.accelerator)
-        if name != "ideal"
+    orderings = density_independent_orderings(spec, image, phase1, access)
+    densities = {
+        label: density_section(spec, image, phase1, plans[label], counts[label], envs.density_percent, access, orderings)
+        for label, envs in envs_by_label.items()
     }
-    densities = {}
-    for label, envs in envs_by_label.items():
-        plan, cnt = plans[label], counts[label]
-        entry = estimate(plan, phase1, cnt, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n)
-        model = bit_probabilities(plan, phase1, cnt, group_estimates(plan, phase1, cnt))
-        ideal = heuristic_ordering("ideal", spec=spec, image=image, phase1=phase1, model=model)
-        entry["density_percent"] = float(envs.density_percent)
-        entry["mitigation"] = mitigation_section(
-            model, {**orderings, "ideal": ideal}, image=image, scale=scale,
-            accelerator=image.accelerator, storage_share=tuple(acc.storage_share),
-        )
-        entry["mitigation"]["ideal_source"] = "exhaustive" if plan.mode == "exhaustive" else "estimated per-bit P(SDC-C)"
-        densities[label] = entry
-    return plain({
-        "spec": spec.canonical(),
-        "accelerator": image.accelerator,
-        "bits_cdm": bits_cdm,
-        "fault_sites": fault_sites,
-        "word_bits": int(image.word_bits),
-        "structures": int(image.indptr[-1]),
-        "motions": int(motion_set.n_motions),
-        "reuse_n": reuse_n,
-        "fit_raw": fit_raw,
-        "cef_distribution": cef_distribution(phase1),
-        "densities": densities,
-    })
+    return assemble_report(spec, motion_set, image, phase1, densities)
 
 
 def _svg(fig) -> str:
@@ -177,13 +198,54 @@ def _svg(fig) -> str:
     return text[text.index("<svg"):]
 
 
-def _figures(report: dict) -> list[tuple[str, str]]:
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     plt.rcParams["svg.hashsalt"] = "cefsim-report"
+    return plt
+
+
+def density_figure(label: str, entry: dict) -> str:
+    """SVG of one density's selective-mitigation plots (FIT reduction curves; area vs
+    FIT of the SIL plans) from its report section; a pure function of ``entry``."""
+    plt = _pyplot()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.4))
+    for name, c in entry["mitigation"]["curves"].items():
+        y = [r if r is not None else np.nan for r in c["reduction"]]
+        ax.plot(c["fraction"], y, label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("protected fraction of bits")
+    ax.set_ylabel("FIT reduction (×)")
+    ax.set_title(f"{label}: FIT reduction vs protected fraction")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    plans = entry["mitigation"]["plans"]
+    bx.plot([p["area_overhead_percent"] for p in plans], [max(p["fit_after"], 1e-12) for p in plans], "o-", label="CEF-aware plan")
+    for p in plans:
+        bx.annotate(f"SIL {p['sil_target']}", (p["area_overhead_percent"], max(p["fit_after"], 1e-12)), fontsize=7)
+    full = plans[0]["protect_all"]
+    bx.plot([full["area_overhead_percent"]], [max(full["fit_after"], 1e-12)], "s", label=f"all {full['technique']}")
+    for level, bound in SIL_BOUNDS.items():
+        bx.axhline(bound, ls="--", lw=0.7, color="grey")
+        bx.text(0, bound, f" SIL {level}", fontsize=7, va="bottom")
+    bx.axhline(plans[0]["fit_before"], lw=0.7, color="red", label="unprotected")
+    bx.set_yscale("log")
+    bx.set_xlabel("area overhead (% of CDM)")
+    bx.set_ylabel("FIT")
+    bx.set_title(f"{label}: area overhead vs FIT")
+    bx.legend(fontsize=7)
+    bx.grid(alpha=0.3)
+    try:
+        return _svg(fig)
+    finally:
+        plt.close(fig)
+
+
+def _figures(report: dict, density_figures) -> list[tuple[str, str]]:
+    plt = _pyplot()
     out = []
     dist = report["cef_distribution"]
     fig, ax = plt.subplots(figsize=(5, 3.2))
@@ -212,34 +274,8 @@ def _figures(report: dict) -> list[tuple[str, str]]:
     plt.close(fig)
 
     for label, d in report["densities"].items():
-        fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.4))
-        for name, c in d["mitigation"]["curves"].items():
-            y = [r if r is not None else np.nan for r in c["reduction"]]
-            ax.plot(c["fraction"], y, label=name)
-        ax.set_yscale("log")
-        ax.set_xlabel("protected fraction of bits")
-        ax.set_ylabel("FIT reduction (×)")
-        ax.set_title(f"{label}: FIT reduction vs protected fraction")
-        ax.legend(fontsize=7)
-        ax.grid(alpha=0.3)
-        plans = d["mitigation"]["plans"]
-        bx.plot([p["area_overhead_percent"] for p in plans], [max(p["fit_after"], 1e-12) for p in plans], "o-", label="CEF-aware plan")
-        for p in plans:
-            bx.annotate(f"SIL {p['sil_target']}", (p["area_overhead_percent"], max(p["fit_after"], 1e-12)), fontsize=7)
-        full = plans[0]["protect_all"]
-        bx.plot([full["area_overhead_percent"]], [max(full["fit_after"], 1e-12)], "s", label=f"all {full['technique']}")
-        for level, bound in SIL_BOUNDS.items():
-            bx.axhline(bound, ls="--", lw=0.7, color="grey")
-            bx.text(0, bound, f" SIL {level}", fontsize=7, va="bottom")
-        bx.axhline(plans[0]["fit_before"], lw=0.7, color="red", label="unprotected")
-        bx.set_yscale("log")
-        bx.set_xlabel("area overhead (% of CDM)")
-        bx.set_ylabel("FIT")
-        bx.set_title(f"{label}: area overhead vs FIT")
-        bx.legend(fontsize=7)
-        bx.grid(alpha=0.3)
-        out.append((f"Selective mitigation, {label}", _svg(fig)))
-        plt.close(fig)
+        svg = density_figures[label] if label in density_figures else density_figure(label, d)
+        out.append((f"Selective mitigation, {label}", svg))
     return out
 
 
@@ -251,8 +287,11 @@ def _fmt(x, digits=4) -> str:
     return f"{x:,}" if isinstance(x, int) else html.escape(str(x))
 
 
-def render_html(report: dict) -> str:
-    """A self-contained HTML page (inline SVG plots, no external resources)."""
+def render_html(report: dict, density_figures: Mapping[str, str] | None = None) -> str:
+    """A self-contained HTML page (inline SVG plots, no external resources).
+
+    ``density_figures`` maps a density label to its :func:`density_figure`, already
+    rendered (the service draws them in parallel); missing ones are drawn here."""
     spec = report["spec"]
     head = [
         f"<h1>CEF campaign: {html.escape(str(spec.get('robot')))} / {html.escape(report['accelerator'])}, {html.escape(str(spec.get('mode')))}</h1>",
@@ -294,7 +333,7 @@ def render_html(report: dict) -> str:
         "<h2>Mitigation plans (cheapest technique assignment per SIL target)</h2>",
         "<table>" + "".join(plan_rows) + "</table>",
     ]
-    for title, svg in _figures(report):
+    for title, svg in _figures(report, density_figures or {}):
         body.append(f"<h2>{html.escape(title)}</h2><figure>{svg}</figure>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse;font-size:13px}"
              "td,th{border:1px solid #ccc;padding:3px 6px;text-align:right}figure{margin:0}")

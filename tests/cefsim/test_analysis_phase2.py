@@ -20,6 +20,7 @@ from cefsim.analysis import (
     plan_phase2,
     protection_profile,
     fit_reduction_curve,
+    density_figure,
     render_html,
     run_phase2_shard,
 )
@@ -218,3 +219,12 @@ def test_html_is_self_contained(report):
     assert page.count("<svg") == 3 and "SIL" in page and "area overhead" in page
     assert not any(ref in page for ref in ("src=", "<link", "<script", "url(http", "href=\"http"))
     assert page == render_html(report[0])
+
+
+def test_density_figures_drawn_apart_are_the_same_page(report):
+    """The service draws each density's figure in its own task, from the section read back
+    from JSON; the page must be the one drawn in one go."""
+    rep = report[0]
+    section = json.loads(json.dumps(rep["densities"]["4"]))
+    assert render_html(rep, {"4": density_figure("4", section)}) == render_html(rep)
+    assert render_html(rep, {"4": "<svg>elsewhere</svg>"}).count("elsewhere") == 1

@@ -8,7 +8,8 @@ import pytest
 
 from cefsim.errors import ParameterError
 from cefsim.grid import Grid
-from cefsim.motion_set import MotionSet, generate_motion_set
+from cefsim import motion_set as ms_module
+from cefsim.motion_set import MotionSet, SweptPart, assemble_motion_set, generate_motion_set, generate_roadmap, sweep_ranges, sweep_roadmap
 from cefsim.robots import ROBOTS, load_robot
 from cefsim.robots import bullet
 from cefsim.voxelize import segment_cube_distance2
@@ -54,6 +55,25 @@ def test_swept_spaces_are_sorted_sets_in_the_grid(motion_set):
     for m in range(motion_set.n_motions):
         s = motion_set.swept(m)
         assert len(s) > 0 and np.all(np.diff(s) > 0) and s[0] >= 0 and s[-1] < GRID**3
+
+
+def test_swept_in_parts_is_the_same_motion_set(motion_set, monkeypatch):
+    """The service sweeps block-aligned motion ranges on several workers, and the block
+    size may change: every split gives the same bytes."""
+    whole = motion_set.to_bytes()
+    roadmap = generate_roadmap(motion_set.robot, 48, 96, GRID, 7)
+    assert np.array_equal(roadmap.edges, motion_set.edges) and np.array_equal(roadmap.poses, motion_set.poses)
+    for block, n_shards in ((64, 2), (7, 5), (1, 96)):
+        monkeypatch.setattr(ms_module, "SWEEP_BLOCK", block)
+        ranges = sweep_ranges(96, GRID, n_shards)
+        assert len(ranges) == min(n_shards, -(-96 // block)) and all(a % block == 0 for a, _ in ranges)
+        parts = [SweptPart.from_bytes(sweep_roadmap(roadmap, a, b).to_bytes()) for a, b in ranges]
+        assert assemble_motion_set(roadmap, parts).to_bytes() == whole
+    monkeypatch.setattr(ms_module, "SWEEP_BLOCK", 8)
+    with pytest.raises(ParameterError, match="block-aligned"):
+        sweep_roadmap(roadmap, 3, 10)
+    with pytest.raises(ParameterError, match="cover"):
+        assemble_motion_set(roadmap, parts[:1] + parts[2:])
 
 
 @pytest.fixture(scope="module", params=ROBOTS)

@@ -7,7 +7,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from cefsim.accelerators import ACCELERATORS, access_counts, encode_image
+from cefsim.accelerators import ACCELERATORS, access_counts, encode_image, get_accelerator
 from cefsim.phase1 import (
     Phase1Result,
     cef_fractions,
@@ -202,6 +202,21 @@ def test_bits_parquet_rows_order_and_nullable_sdc():
     plain = io.BytesIO()
     write_bits_parquet(plain, phase1, image)
     assert pq.read_table(io.BytesIO(plain.getvalue())).num_rows == phase1.site.size
+
+
+@pytest.mark.parametrize("name", ["A1", "A2", "A3", "A3_scaled", "A4"])
+def test_count_reads_is_what_collision_vector_counts(name):
+    ms = synthetic_motion_set(6, 16, seed=4)
+    image = encode_image(name, ms)
+    acc = get_accelerator(name)
+    rng = np.random.default_rng(5)
+    for m in range(image.n_motions):
+        words = image.words[image.indptr[m] : image.indptr[m + 1]]
+        obstacles = rng.choice(16**3, size=int(rng.integers(1, 300)), replace=False)
+        counted, measured = np.zeros(words.size, np.int64), np.zeros(words.size, np.int64)
+        acc.count_reads(words, 16, obstacles, counted)
+        acc.collision_vector(words, 16, obstacles, measured)
+        assert np.array_equal(counted, measured) and measured.any()
 
 
 def test_access_counts():
