@@ -14,6 +14,11 @@ def motion_set_key(spec: CampaignSpec) -> str:
     return cc.motion_set_key(spec.robot, ms.poses, ms.motions, ms.grid, ms.seed)
 
 
+def roadmap_key(motion_set_key: str) -> str:
+    """Poses and edges of a motion set, stored while its swept spaces are computed."""
+    return f"roadmap/{motion_set_key}"
+
+
 def image_key(accelerator: str, motion_set_key: str) -> str:
     return f"image/{accelerator}/{motion_set_key}"
 

@@ -62,8 +62,11 @@ class Campaign(Base):
 
 
 class Shard(Base):
-    """One motion range of Phase 1 (scope ``phase1/<phase1 key>``) or of one density's
-    Phase 2 (scope ``phase2/<campaign>/<density>``); ``result`` is the part's ``to_bytes()``."""
+    """One unit of campaign work, by ``kind``: a motion range of Phase 1 (scope
+    ``phase1/<phase1 key>``) or of one density's Phase 2 (``phase2/<campaign>/<density>``),
+    with the part's ``to_bytes()`` as ``result``; or one density's Phase 2 plan
+    (``plan/<campaign>``, no result) or report section (``report/<campaign>``, its JSON
+    section and SVG figure as ``result``), indexed by the density's position."""
 
     __tablename__ = "shards"
     __table_args__ = (UniqueConstraint("scope", "index"),)

@@ -29,8 +29,10 @@ class Phase1Progress(ShardProgress):
 
 
 class Progress(BaseModel):
+    prepare: ShardProgress = Field(description="motion-set sweep shards (shared by campaigns with the same motion set)")
     phase1: Phase1Progress
     phase2: ShardProgress
+    report: ShardProgress = Field(description="density report sections done, one per density")
     fraction: float = Field(ge=0.0, le=1.0, description="whole campaign, 0..1")
 
 

@@ -28,12 +28,27 @@ MEDIA_TYPES = {
 }
 
 
+def sweep_scope(motion_set_key: str) -> str:
+    """Rows of a motion set's swept-space shards (shared by campaigns, like Phase 1)."""
+    return f"sweep/{motion_set_key}"
+
+
 def phase1_scope(phase1_key: str) -> str:
     return f"phase1/{phase1_key}"
 
 
 def phase2_scope(campaign_id: str, density: str) -> str:
     return f"phase2/{campaign_id}/{density}"
+
+
+def plan_scope(campaign_id: str) -> str:
+    """Rows of the per-density Phase 2 plans (index = the density's position in the spec)."""
+    return f"plan/{campaign_id}"
+
+
+def report_scope(campaign_id: str) -> str:
+    """Rows of the per-density report sections (index as in ``plan_scope``)."""
+    return f"report/{campaign_id}"
 
 
 def create(*, db_session: Session, spec: CampaignSpec, owner_id: int | None = None) -> Campaign:
@@ -134,18 +149,28 @@ def progress(*, db_session: Session, campaign: Campaign) -> dict:
         p1_done, p1_total = shard_counts(db_session=db_session, scope_filter=Shard.scope == phase1_scope(campaign.phase1_key))
     else:
         p1_done = p1_total = 0
-    p2_done, p2_total = shard_counts(
-        db_session=db_session, scope_filter=(Shard.campaign_id == campaign.id) & (Shard.kind == "phase2")
-    )
+    if campaign.motion_set_key:
+        sweep_done, sweep_total = shard_counts(db_session=db_session, scope_filter=Shard.scope == sweep_scope(campaign.motion_set_key))
+    else:
+        sweep_done = sweep_total = 0
+    of_kind = lambda kind: shard_counts(db_session=db_session, scope_filter=(Shard.campaign_id == campaign.id) & (Shard.kind == kind))
+    p2_done, p2_total = of_kind("phase2")
+    report_done, _ = of_kind("report")
+    report_total = len(campaign.spec.get("environments", {}).get("densities", []))
     phase = Phase(campaign.phase)
     fraction = sum(_WEIGHTS.get(p, 0.0) for p in _ORDER[: _ORDER.index(phase)])
-    if phase is Phase.phase1 and p1_total:
+    if phase is Phase.prepare and sweep_total:
+        fraction += _WEIGHTS[Phase.prepare] * sweep_done / sweep_total
+    elif phase is Phase.phase1 and p1_total:
         fraction += _WEIGHTS[Phase.phase1] * p1_done / p1_total
     elif phase is Phase.phase2 and p2_total:
-        fraction += _WEIGHTS[Phase.phase2] * p2_done / p2_total
+        # A density's report section follows its shards within the Phase 2 share.
+        fraction += _WEIGHTS[Phase.phase2] * (p2_done + report_done) / (p2_total + report_total)
     return {
+        "prepare": {"done": sweep_done, "total": sweep_total},
         "phase1": {"done": p1_done, "total": p1_total, "reused": campaign.phase1_reused},
         "phase2": {"done": p2_done, "total": p2_total},
+        "report": {"done": report_done, "total": report_total},
         "fraction": round(min(1.0, fraction), 4),
     }
 

@@ -10,6 +10,7 @@ by content so a second write is a no-op.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
 
@@ -22,7 +23,7 @@ from cefsim import campaign as cc
 from cefsim.spec import CampaignSpec, parse_spec
 
 from ..artifacts import service as artifacts
-from ..artifacts.keys import counts_key, image_key, motion_set_key, phase1_key, plan_key
+from ..artifacts.keys import counts_key, image_key, motion_set_key, phase1_key, plan_key, roadmap_key
 from ..campaigns import service as campaigns
 from ..campaigns.models import ACTIVE, Campaign, CampaignFile, Phase, Shard, ShardStatus, Status
 from ..config import get_settings
@@ -35,9 +36,13 @@ STORE = artifacts.DatabaseArtifactStore()
 class Next:
     """Messages a step asks to send."""
 
+    prepare: list[str] = field(default_factory=list)  # campaigns: start (again, once a motion set landed)
+    sweep_shards: list[int] = field(default_factory=list)
     phase1_shards: list[int] = field(default_factory=list)
-    plan: list[str] = field(default_factory=list)
+    plan: list[str] = field(default_factory=list)  # campaigns: Phase 2 fan-out
+    density_plans: list[int] = field(default_factory=list)
     phase2_shards: list[int] = field(default_factory=list)
+    density_reports: list[int] = field(default_factory=list)
     finalize: list[str] = field(default_factory=list)
 
 
@@ -54,18 +59,21 @@ def _inputs(spec: CampaignSpec):
     return _load(ms_key, cc.MotionSet), _load(image_key(spec.accelerator, ms_key), cc.Image)
 
 
-def _ensure_shards(scope: str, kind: str, campaign_id: str, n_motions: int, density: str | None = None) -> None:
-    """Create the shard rows of one scope unless they exist."""
-    ranges = cc.motion_shards(n_motions, get_settings().shard_count(n_motions))
+def _ensure_rows(scope: str, rows: list[Shard]) -> None:
+    """Insert ``rows`` in one transaction unless rows of ``scope`` exist."""
     try:
         with session_scope() as db_session:
             if db_session.scalar(select(Shard.id).where(Shard.scope == scope).limit(1)) is None:
-                db_session.add_all(
-                    Shard(scope=scope, index=i, kind=kind, campaign_id=campaign_id, density=density, start=a, stop=b)
-                    for i, (a, b) in enumerate(ranges)
-                )
+                db_session.add_all(rows)
     except IntegrityError:
         pass  # a concurrent step created them
+
+
+def _motion_rows(scope: str, kind: str, campaign_id: str, n_motions: int, density: str | None = None) -> list[Shard]:
+    """Shard rows over motion ranges."""
+    ranges = cc.motion_shards(n_motions, get_settings().shard_count(n_motions))
+    return [Shard(scope=scope, index=i, kind=kind, campaign_id=campaign_id, density=density, start=a, stop=b)
+            for i, (a, b) in enumerate(ranges)]
 
 
 def _pending(scope_filter) -> list[int]:
@@ -78,7 +86,9 @@ def _pending(scope_filter) -> list[int]:
 
 
 def start(campaign_id: str) -> Next:
-    """Motion set and image (reused by content key), then Phase 1 shards or a reused Phase 1."""
+    """Motion set (swept by motion range on the workers unless stored) and image, then
+    Phase 1 shards or a reused Phase 1. Sent again to every waiting campaign when a motion
+    set lands; the move to Phase 1 is one conditional UPDATE, so a campaign moves once."""
     with session_scope() as db_session:
         db_session.execute(
             update(Campaign)
@@ -86,23 +96,29 @@ def start(campaign_id: str) -> Next:
             .values(status=Status.running.value, phase=Phase.prepare.value, started_at=utcnow())
         )
         campaign = campaigns.get(db_session=db_session, campaign_id=campaign_id)
-        if campaign is None or campaign.status != Status.running.value:
+        if campaign is None or campaign.status != Status.running.value or campaign.phase != Phase.prepare.value:
             return Next()
         spec = parse_spec(campaign.spec)
-    motion_set = cc.prepare_motion_set(spec, STORE)
-    ms_key = motion_set_key(spec)
+        ms_key = motion_set_key(spec)
+        # Committed before we look for the motion set: whoever stores it later sees us waiting.
+        campaign.motion_set_key = ms_key
+    motion_set = artifacts.load(ms_key, cc.MotionSet)
+    if motion_set is None:
+        return _sweep(campaign_id, spec, ms_key)
     image = STORE.get_or_create(image_key(spec.accelerator, ms_key), lambda: cc.prepare_image(spec, motion_set), cc.Image)
     p1_key = phase1_key(spec.accelerator, ms_key)
     with session_scope() as db_session:
-        db_session.execute(
+        moved = db_session.execute(
             update(Campaign)
-            .where(Campaign.id == campaign_id, Campaign.phase == Phase.prepare.value)
-            .values(motion_set_key=ms_key, phase1_key=p1_key, phase=Phase.phase1.value)
-        )
+            .where(Campaign.id == campaign_id, Campaign.phase == Phase.prepare.value, Campaign.status == Status.running.value)
+            .values(phase1_key=p1_key, phase=Phase.phase1.value)
+        ).rowcount == 1
+    if not moved:
+        return Next()  # a duplicate start moved it on (or it was cancelled)
     # Phase is committed before we look for the result: whoever merges Phase 1 later
     # then sees this campaign waiting (see ``_phase1_landed``).
     scope = campaigns.phase1_scope(p1_key)
-    _ensure_shards(scope, "phase1", campaign_id, motion_set.n_motions)
+    _ensure_rows(scope, _motion_rows(scope, "phase1", campaign_id, motion_set.n_motions))
     with session_scope() as db_session:
         creator = db_session.scalar(select(Shard.campaign_id).where(Shard.scope == scope).limit(1))
         db_session.execute(update(Campaign).where(Campaign.id == campaign_id).values(phase1_reused=creator != campaign_id))
@@ -110,6 +126,58 @@ def start(campaign_id: str) -> Next:
     if have_result:
         return _phase1_landed(p1_key)
     return Next(phase1_shards=_pending(Shard.scope == scope))
+
+
+def _sweep(campaign_id: str, spec: CampaignSpec, ms_key: str) -> Next:
+    """The motion set is not stored yet: its roadmap (poses and edges), then sweep shards
+    over block-aligned motion ranges, shared by every campaign with the same motion set."""
+    roadmap = STORE.get_or_create(roadmap_key(ms_key), lambda: cc.prepare_roadmap(spec), cc.Roadmap)
+    scope = campaigns.sweep_scope(ms_key)
+    ranges = cc.sweep_ranges(roadmap.n_motions, roadmap.grid, get_settings().shard_count(roadmap.n_motions))
+    _ensure_rows(scope, [Shard(scope=scope, index=i, kind="sweep", campaign_id=campaign_id, start=a, stop=b)
+                         for i, (a, b) in enumerate(ranges)])
+    pending = _pending(Shard.scope == scope)
+    return Next(sweep_shards=pending) if pending else _motion_set_landed(ms_key)
+
+
+def _waiting_for(ms_key: str) -> list[str]:
+    """Active campaigns waiting for the motion set ``ms_key``."""
+    with session_scope() as db_session:
+        return list(db_session.scalars(select(Campaign.id).where(
+            Campaign.motion_set_key == ms_key, Campaign.status.in_(ACTIVE), Campaign.phase == Phase.prepare.value)))
+
+
+def sweep_shard(shard_id: int, redelivered: bool = False) -> Next:
+    with session_scope() as db_session:
+        shard = db_session.get(Shard, shard_id)
+        if shard is None:
+            return Next()
+        ms_key = campaigns.get(db_session=db_session, campaign_id=shard.campaign_id).motion_set_key
+    if not _waiting_for(ms_key):
+        return Next()  # every campaign waiting for this motion set was cancelled or failed
+    claimed = _claim(shard_id)
+    if claimed is None:
+        # Redelivered: the first delivery may have died before starting the waiting campaigns.
+        return _motion_set_landed(ms_key) if redelivered and not _pending(Shard.scope == campaigns.sweep_scope(ms_key)) else Next()
+    _delay()
+    part = cc.sweep_shard(_load(roadmap_key(ms_key), cc.Roadmap), claimed.start, claimed.stop)
+    if not _write_shard(shard_id, part.to_bytes()):
+        return Next()
+    if _pending(Shard.scope == campaigns.sweep_scope(ms_key)):
+        return Next()
+    return _motion_set_landed(ms_key)
+
+
+def _motion_set_landed(ms_key: str) -> Next:
+    """All sweep shards are done: store the motion set once, start the waiting campaigns again."""
+    with session_scope() as db_session:
+        have_result = artifacts.exists(db_session=db_session, key=ms_key)
+        blobs = [] if have_result else list(db_session.scalars(
+            select(Shard.result).where(Shard.scope == campaigns.sweep_scope(ms_key)).order_by(Shard.index)))
+    if not have_result:
+        parts = [cc.SweptPart.from_bytes(b) for b in blobs]
+        artifacts.save(ms_key, cc.assemble_motion_set(_load(roadmap_key(ms_key), cc.Roadmap), parts))
+    return Next(prepare=_waiting_for(ms_key))
 
 
 def resume(campaign_id: str) -> Next:
@@ -142,11 +210,14 @@ def claim_stalled(stall_seconds: float) -> list[str]:
     claimed = []
     with session_scope() as db_session:
         active = db_session.execute(
-            select(Campaign.id, Campaign.phase1_key).where(Campaign.status.in_(ACTIVE), Campaign.updated_at < cutoff)
+            select(Campaign.id, Campaign.motion_set_key, Campaign.phase1_key)
+            .where(Campaign.status.in_(ACTIVE), Campaign.updated_at < cutoff)
         ).all()
-    for campaign_id, p1_key in active:
+    for campaign_id, ms_key, p1_key in active:
         with session_scope() as db_session:
             scopes = Shard.campaign_id == campaign_id
+            if ms_key:
+                scopes = scopes | (Shard.scope == campaigns.sweep_scope(ms_key))
             if p1_key:
                 scopes = scopes | (Shard.scope == campaigns.phase1_scope(p1_key))
             last = db_session.scalar(select(func.max(Shard.updated_at)).where(scopes))
@@ -171,7 +242,7 @@ def running_campaigns() -> list[str]:
         return list(db_session.scalars(select(Campaign.id).where(Campaign.status == Status.running.value)))
 
 
-def _write_shard(shard_id: int, result: bytes) -> bool:
+def _write_shard(shard_id: int, result: bytes | None) -> bool:
     with session_scope() as db_session:
         written = db_session.execute(
             update(Shard)
@@ -258,13 +329,20 @@ def _redelivered_phase1(p1_key: str) -> Next:
     return nxt
 
 
-def _phase2_of(campaign_id: str):
-    return (Shard.campaign_id == campaign_id) & (Shard.kind == "phase2")
+# --- Phase 2 and the report: per density, plan → shards → report section; then one join.
+# Densities are independent, so several workers carry them at once. Rows of kind "plan"
+# and "phase2" are created together by ``plan``; a density's "report" row is inserted by
+# whoever first sees its Phase 2 shards done (the unique (scope, index) lets one win).
+
+
+def _rows_of(campaign_id: str, kind: str, density: str | None = None):
+    condition = (Shard.campaign_id == campaign_id) & (Shard.kind == kind)
+    return condition if density is None else condition & (Shard.density == density)
 
 
 def _has_phase2_shards(campaign_id: str) -> bool:
     with session_scope() as db_session:
-        return db_session.scalar(select(Shard.id).where(_phase2_of(campaign_id)).limit(1)) is not None
+        return db_session.scalar(select(Shard.id).where(_rows_of(campaign_id, "phase2")).limit(1)) is not None
 
 
 def _running(campaign_id: str, phase: Phase) -> CampaignSpec | None:
@@ -275,35 +353,74 @@ def _running(campaign_id: str, phase: Phase) -> CampaignSpec | None:
         return parse_spec(campaign.spec)
 
 
+def _row(row_id: int) -> tuple[str, str] | None:
+    """(campaign id, density) of a per-density row."""
+    with session_scope() as db_session:
+        row = db_session.get(Shard, row_id)
+        return None if row is None else (row.campaign_id, row.density)
+
+
 def plan(campaign_id: str) -> Next:
-    """Environments and a Phase 2 plan per density, then the Phase 2 shards."""
+    """Phase 2 fan-out: a plan row per density and every Phase 2 shard row, created in one
+    transaction (so progress totals do not grow), then whatever is ready to run: the
+    plans at first; after a lost message (``resume``), the steps the campaign waits for."""
     spec = _running(campaign_id, Phase.phase2)
     if spec is None:
         return Next()
+    motion_set = _load(motion_set_key(spec), cc.MotionSet)
+    labels = spec.density_labels()
+    scope = campaigns.plan_scope(campaign_id)
+    rows = [Shard(scope=scope, index=i, kind="plan", campaign_id=campaign_id, density=label, start=0,
+                  stop=motion_set.n_motions) for i, label in enumerate(labels)]
+    for label in labels:
+        rows += _motion_rows(campaigns.phase2_scope(campaign_id, label), "phase2", campaign_id, motion_set.n_motions, label)
+    _ensure_rows(scope, rows)
+    nxt = Next()
+    for label in labels:
+        with session_scope() as db_session:
+            plan_done = db_session.scalar(
+                select(Shard.status).where(_rows_of(campaign_id, "plan", label))) == ShardStatus.done.value
+        if not plan_done:
+            nxt.density_plans += _pending(_rows_of(campaign_id, "plan", label))
+        else:
+            density = _density_landed(campaign_id, label, resend=True)
+            nxt.phase2_shards += _pending(_rows_of(campaign_id, "phase2", label))
+            nxt.density_reports += density.density_reports
+    if not (nxt.density_plans or nxt.phase2_shards or nxt.density_reports):
+        return _reports_landed(campaign_id, len(labels))
+    return nxt
+
+
+def plan_density(row_id: int, redelivered: bool = False) -> Next:
+    """Environments and the Phase 2 plan of one density, then that density's shards."""
+    if (row := _row(row_id)) is None:
+        return Next()
+    campaign_id, density = row
+    spec = _running(campaign_id, Phase.phase2)
+    claimed = _claim(row_id) if spec is not None else None
+    if claimed is None:
+        # A redelivered message of a done plan: its first delivery may have died before sending the shards.
+        return Next(phase2_shards=_pending(_rows_of(campaign_id, "phase2", density))) if redelivered and spec else Next()
+    _delay()
     motion_set, image = _inputs(spec)
     phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
-    densities = spec.density_labels()
-    for density in densities:
-        envs = cc.prepare_environments(spec, density, STORE)
-        STORE.get_or_create(
-            plan_key(spec, density), lambda: cc.plan_density(spec, density, phase1, image, envs), cc.Phase2Plan
-        )
-    # Shard rows only once every density is planned, so progress totals do not grow.
-    for density in densities:
-        _ensure_shards(campaigns.phase2_scope(campaign_id, density), "phase2", campaign_id, motion_set.n_motions, density)
-    return Next(phase2_shards=_pending(_phase2_of(campaign_id)))
+    envs = cc.prepare_environments(spec, density, STORE)
+    STORE.get_or_create(
+        plan_key(spec, density), lambda: cc.plan_density(spec, density, phase1, image, envs), cc.Phase2Plan
+    )
+    if not _write_shard(row_id, None):
+        return Next()  # a concurrent duplicate wrote it and carries on
+    return Next(phase2_shards=_pending(_rows_of(campaign_id, "phase2", density)))
 
 
 def phase2_shard(shard_id: int, redelivered: bool = False) -> Next:
-    with session_scope() as db_session:
-        shard = db_session.get(Shard, shard_id)
-        if shard is None:
-            return Next()
-        campaign_id, density = shard.campaign_id, shard.density
+    if (row := _row(shard_id)) is None:
+        return Next()
+    campaign_id, density = row
     spec = _running(campaign_id, Phase.phase2)
     claimed = _claim(shard_id) if spec is not None else None
     if claimed is None:
-        return _redelivered_phase2(campaign_id) if redelivered else Next()
+        return _density_landed(campaign_id, density, resend=True) if redelivered and spec else Next()
     _delay()
     motion_set, image = _inputs(spec)
     envs = cc.prepare_environments(spec, density, STORE)
@@ -311,47 +428,96 @@ def phase2_shard(shard_id: int, redelivered: bool = False) -> Next:
     part = cc.phase2_shard(density_plan, image, motion_set, envs, claimed.start, claimed.stop)
     if not _write_shard(shard_id, part.to_bytes()):
         return Next()
-    return _phase2_landed(campaign_id)
+    return _density_landed(campaign_id, density, resend=False)
 
 
-def _phase2_landed(campaign_id: str) -> Next:
-    if _pending(_phase2_of(campaign_id)):
+def _density_landed(campaign_id: str, density: str, *, resend: bool) -> Next:
+    """A density's Phase 2 shards are all done: its report row, sent once by the step that
+    inserted it (or again, if not done, when ``resend``: after a redelivery or a lost message)."""
+    if _pending(_rows_of(campaign_id, "phase2", density)):
+        return Next()
+    scope = campaigns.report_scope(campaign_id)
+    with session_scope() as db_session:
+        index = db_session.scalar(select(Shard.index).where(_rows_of(campaign_id, "plan", density)))
+    created = False
+    try:
+        with session_scope() as db_session:
+            db_session.add(Shard(scope=scope, index=index, kind="report", campaign_id=campaign_id, density=density,
+                                 start=0, stop=0))
+        created = True
+    except IntegrityError:
+        pass  # inserted by a concurrent or an earlier step
+    with session_scope() as db_session:
+        row_id, status = db_session.execute(
+            select(Shard.id, Shard.status).where(Shard.scope == scope, Shard.index == index)).one()
+    return Next(density_reports=[row_id] if created or (resend and status != ShardStatus.done.value) else [])
+
+
+def report_density(row_id: int, redelivered: bool = False) -> Next:
+    """Merge one density's Phase 2 shards, store the counts, build its report section and
+    draw its figure; the last density to land sends ``finalize``."""
+    if (row := _row(row_id)) is None:
+        return Next()
+    campaign_id, density = row
+    spec = _running(campaign_id, Phase.phase2)
+    claimed = _claim(row_id) if spec is not None else None
+    if claimed is None:
+        return _redelivered_report(campaign_id) if redelivered else Next()
+    _delay()
+    motion_set, image = _inputs(spec)
+    phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
+    envs = cc.prepare_environments(spec, density, STORE)
+    density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
+    with session_scope() as db_session:
+        blobs = db_session.scalars(
+            select(Shard.result).where(Shard.scope == campaigns.phase2_scope(campaign_id, density)).order_by(Shard.index)
+        ).all()
+    counts = cc.merge_phase2([cc.Phase2Counts.from_bytes(b) for b in blobs])
+    artifacts.save(counts_key(spec, density), counts)
+    section = cc.density_report(spec, image, phase1, density_plan, counts, envs, cc.access_counts(image, motion_set))
+    part = {"section": section, "figure": cc.density_figure(density, section)}
+    if not _write_shard(row_id, json.dumps(part, allow_nan=False).encode()):
+        return Next()
+    return _reports_landed(campaign_id, len(spec.density_labels()))
+
+
+def _reports_landed(campaign_id: str, n_densities: int) -> Next:
+    """Every density's report section is done: move to the report phase, once."""
+    with session_scope() as db_session:
+        done, _ = campaigns.shard_counts(db_session=db_session, scope_filter=_rows_of(campaign_id, "report"))
+    if done < n_densities:
         return Next()
     with session_scope() as db_session:
         won = campaigns.advance(db_session=db_session, campaign_id=campaign_id, frm=Phase.phase2, to=Phase.report)
     return Next(finalize=[campaign_id] if won else [])
 
 
-def _redelivered_phase2(campaign_id: str) -> Next:
+def _redelivered_report(campaign_id: str) -> Next:
     """As ``_redelivered_phase1``: send finalize again if the first delivery died after advancing."""
-    nxt = _phase2_landed(campaign_id)
-    if not nxt.finalize and _running(campaign_id, Phase.report) is not None:
-        nxt.finalize.append(campaign_id)
-    return nxt
+    if (spec := _running(campaign_id, Phase.phase2)) is not None:
+        return _reports_landed(campaign_id, len(spec.density_labels()))
+    return Next(finalize=[campaign_id]) if _running(campaign_id, Phase.report) is not None else Next()
 
 
 def finalize(campaign_id: str) -> Next:
-    """Merge Phase 2, build report.json and the bundle, store them and finish, once."""
+    """Join the density sections into report.json, build the bundle, store it and finish, once."""
     spec = _running(campaign_id, Phase.report)
     if spec is None:
         return Next()
     motion_set, image = _inputs(spec)
     phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
-    environments, plans, counts = {}, {}, {}
-    for density in spec.density_labels():
-        environments[density] = cc.prepare_environments(spec, density, STORE)
-        plans[density] = _load(plan_key(spec, density), cc.Phase2Plan)
-        with session_scope() as db_session:
-            blobs = db_session.scalars(
-                select(Shard.result)
-                .where(Shard.scope == campaigns.phase2_scope(campaign_id, density))
-                .order_by(Shard.index)
-            ).all()
-        counts[density] = cc.merge_phase2([cc.Phase2Counts.from_bytes(b) for b in blobs])
-        artifacts.save(counts_key(spec, density), counts[density])
-    results = cc.CampaignResults(spec, motion_set, image, phase1, environments, plans, counts)
-    report = cc.finish_report(results)
-    files = cc.bundle_files(results, report)
+    with session_scope() as db_session:
+        parts = {density: json.loads(result) for density, result in db_session.execute(
+            select(Shard.density, Shard.result).where(_rows_of(campaign_id, "report")))}
+    labels = spec.density_labels()
+    results = cc.CampaignResults(
+        spec, motion_set, image, phase1,
+        environments={label: cc.prepare_environments(spec, label, STORE) for label in labels},
+        plans={label: _load(plan_key(spec, label), cc.Phase2Plan) for label in labels},
+        counts={label: _load(counts_key(spec, label), cc.Phase2Counts) for label in labels},
+    )
+    report = cc.assemble_report(spec, motion_set, image, phase1, {label: parts[label]["section"] for label in labels})
+    files = cc.bundle_files(results, report, {label: parts[label]["figure"] for label in labels})
     with session_scope() as db_session:
         # Row lock (a no-op on SQLite, whose writers are serialized anyway): a second
         # finalize waits here, then sees the campaign finished and writes nothing.
@@ -374,15 +540,17 @@ def fail_campaign(campaign_id: str, message: str) -> None:
 
 def fail_shard(shard_id: int, message: str) -> None:
     """A shard raised: mark it failed and fail the campaigns that depend on it. A later
-    campaign with the same Phase 1 key re-sends failed Phase 1 shards."""
+    campaign with the same motion set or Phase 1 key re-sends failed shared shards."""
     with session_scope() as db_session:
         shard = db_session.get(Shard, shard_id)
         if shard is None:
             return
         shard.status = ShardStatus.failed.value
-        if shard.kind == "phase1":
-            p1_key = db_session.get(Campaign, shard.campaign_id).phase1_key
-            ids = [c.id for c in db_session.scalars(select(Campaign).where(Campaign.phase1_key == p1_key))]
+        creator = db_session.get(Campaign, shard.campaign_id)
+        if shard.kind == "sweep":
+            ids = list(db_session.scalars(select(Campaign.id).where(Campaign.motion_set_key == creator.motion_set_key)))
+        elif shard.kind == "phase1":
+            ids = list(db_session.scalars(select(Campaign.id).where(Campaign.phase1_key == creator.phase1_key)))
         else:
             ids = [shard.campaign_id]
         campaigns.fail(db_session=db_session, campaign_ids=ids, message=message)

@@ -40,8 +40,9 @@ def user_message(exc: BaseException, step: str = "") -> str:
     return f"internal error{where} ({type(exc).__name__}{': ' + text if text else ''}); the worker log has details"
 
 
-_STEP = {"cef.start": "prepare", "cef.phase1_shard": "a phase 1 shard", "cef.plan": "phase 2 planning",
-         "cef.phase2_shard": "a phase 2 shard", "cef.finalize": "the report", "cef.resume": "resume"}
+_STEP = {"cef.start": "prepare", "cef.sweep_shard": "a motion-set shard", "cef.phase1_shard": "a phase 1 shard", "cef.plan": "phase 2 planning",
+         "cef.plan_density": "phase 2 planning", "cef.phase2_shard": "a phase 2 shard",
+         "cef.report_density": "the report", "cef.finalize": "the report", "cef.resume": "resume"}
 
 
 def _run(task, step: Callable[..., pipeline.Next], arg, on_error: Callable[[object, str], None], **kw) -> None:
@@ -68,12 +69,20 @@ def _redelivered(task) -> bool:
 
 
 def _send(nxt: pipeline.Next) -> None:
+    for campaign_id in nxt.prepare:
+        start.delay(campaign_id)
+    for shard_id in nxt.sweep_shards:
+        sweep_shard.delay(shard_id)
     for shard_id in nxt.phase1_shards:
         phase1_shard.delay(shard_id)
     for campaign_id in nxt.plan:
         plan.delay(campaign_id)
+    for row_id in nxt.density_plans:
+        plan_density.delay(row_id)
     for shard_id in nxt.phase2_shards:
         phase2_shard.delay(shard_id)
+    for row_id in nxt.density_reports:
+        report_density.delay(row_id)
     for campaign_id in nxt.finalize:
         finalize.delay(campaign_id)
 
@@ -81,6 +90,11 @@ def _send(nxt: pipeline.Next) -> None:
 @celery_app.task(name=START, bind=True)
 def start(self, campaign_id: str) -> None:
     _run(self, pipeline.start, campaign_id, pipeline.fail_campaign)
+
+
+@celery_app.task(name="cef.sweep_shard", bind=True)
+def sweep_shard(self, shard_id: int) -> None:
+    _run(self, pipeline.sweep_shard, shard_id, pipeline.fail_shard, redelivered=_redelivered(self))
 
 
 @celery_app.task(name="cef.phase1_shard", bind=True)
@@ -91,6 +105,11 @@ def phase1_shard(self, shard_id: int) -> None:
 @celery_app.task(name="cef.plan", bind=True)
 def plan(self, campaign_id: str) -> None:
     _run(self, pipeline.plan, campaign_id, pipeline.fail_campaign)
+
+
+@celery_app.task(name="cef.plan_density", bind=True)
+def plan_density(self, row_id: int) -> None:
+    _run(self, pipeline.plan_density, row_id, pipeline.fail_shard, redelivered=_redelivered(self))
 
 
 @celery_app.task(name="cef.phase2_shard", bind=True)
@@ -138,6 +157,11 @@ def start_sweeper(interval: float, stall_seconds: float) -> threading.Thread:
     thread.stop = stop  # type: ignore[attr-defined]
     thread.start()
     return thread
+
+
+@celery_app.task(name="cef.report_density", bind=True)
+def report_density(self, row_id: int) -> None:
+    _run(self, pipeline.report_density, row_id, pipeline.fail_shard, redelivered=_redelivered(self))
 
 
 @celery_app.task(name="cef.finalize", bind=True)

@@ -85,13 +85,19 @@ def finished(client) -> dict:
 
 
 @pytest.fixture(scope="session")
-def in_process_report() -> bytes:
-    """report.json of TINY_SPEC computed in process, the reference for the service."""
-    from cefsim.campaign import report_json_bytes, run_campaign
+def in_process_bundle() -> dict[str, bytes]:
+    """The SPEC §11 bundle of TINY_SPEC computed in process, the reference for the service."""
+    from cefsim.campaign import bundle_files, run_campaign
     from cefsim.spec import parse_spec
 
-    report, _ = run_campaign(parse_spec(TINY_SPEC))
-    return report_json_bytes(report)
+    report, results = run_campaign(parse_spec(TINY_SPEC))
+    return bundle_files(results, report)
+
+
+@pytest.fixture(scope="session")
+def in_process_report(in_process_bundle) -> bytes:
+    """report.json of TINY_SPEC computed in process."""
+    return in_process_bundle["report.json"]
 
 
 @pytest.fixture(scope="session")

@@ -34,8 +34,10 @@ def test_submit_answers_202_with_location(client, finished):
     assert finished["created_at"].endswith(("+00:00", "Z"))
     assert finished["progress"]["fraction"] == 1.0
     p = finished["progress"]
+    assert p["prepare"] == {"done": 2, "total": 2}  # the motion set swept in blocks of 64 motions
     assert p["phase1"]["total"] == 3 and p["phase1"]["done"] == 3
     assert p["phase2"]["total"] == 6 and p["phase2"]["done"] == 6  # 3 shards × 2 densities
+    assert p["report"] == {"done": 2, "total": 2}  # a report section per density
     assert {"report.json", "report.html", "motion_set.npz", "image-A2.npz", "bits-A2.parquet",
             "environments-D1.npz", "environments-D2.npz"} == set(finished["files"])
 
@@ -121,10 +123,23 @@ def test_cancelled_campaign_shards_exit_without_work(client):
     from services.database import session_scope
     from services.worker import pipeline
 
-    # A motion set of its own, so Phase 1 is not already stored by another test.
+    # Motion sets of their own, so nothing is already stored by another test.
+    cancelled_early = _queued_campaign(spec_with("motion_set.seed", 8))
+    nxt = pipeline.start(cancelled_early)
+    assert len(nxt.sweep_shards) == 2 and not nxt.phase1_shards  # 96 motions in blocks of 64
+    client.post(f"/v1/campaigns/{cancelled_early}/cancel")
+    assert pipeline.sweep_shard(nxt.sweep_shards[0]) == pipeline.Next()
+    with session_scope() as db_session:
+        assert db_session.get(Shard, nxt.sweep_shards[0]).status == "queued"
+
     campaign_id = _queued_campaign(spec_with("motion_set.seed", 7))
     nxt = pipeline.start(campaign_id)
+    assert len(nxt.sweep_shards) == 2
+    assert pipeline.sweep_shard(nxt.sweep_shards[0]) == pipeline.Next()  # the other is still to do
+    assert pipeline.sweep_shard(nxt.sweep_shards[1]) == pipeline.Next(prepare=[campaign_id])
+    nxt = pipeline.start(campaign_id)
     assert len(nxt.phase1_shards) == 3
+    assert pipeline.start(campaign_id) == pipeline.Next()  # a duplicate start does not move it twice
     client.post(f"/v1/campaigns/{campaign_id}/cancel")
     assert pipeline.phase1_shard(nxt.phase1_shards[0]) == pipeline.Next()
     with session_scope() as db_session:

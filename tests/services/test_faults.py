@@ -1,7 +1,8 @@
 """Faults done for real to real processes, each on a small campaign with many shards
-(8 motions per shard: 12 shards in Phase 1, 24 in Phase 2), on PostgreSQL and a Redis
-of our own: SIGKILL of the worker in Phase 1 and in Phase 2, the broker restarted
-empty, the API restarted, the database cut off for a few seconds.
+(8 motions per shard: 2 sweep shards of the motion set, 12 shards in Phase 1, 24 in
+Phase 2), on PostgreSQL and a Redis of our own: SIGKILL of the worker while sweeping the
+motion set, in Phase 1, in Phase 2 and in a density's report section, the broker
+restarted empty, the API restarted, the database cut off for a few seconds.
 
 Every campaign must succeed with a report.json byte-identical to an undisturbed
 in-process run of the same spec, with one done row per shard (unique (scope, index))
@@ -28,6 +29,7 @@ from .conftest import TINY_SPEC
 pytestmark = pytest.mark.integration
 
 SHARDS = 12  # 96 motions / 8
+SWEEPS = 2  # motion-set sweep shards are whole blocks of 64 motions
 
 
 # --- our own broker and a cuttable database link --------------------------------------
@@ -192,9 +194,9 @@ class Db:
             assert time.monotonic() < deadline, "timed out"
             time.sleep(0.02)
 
-    def in_flight(self, campaign_id: str, kind: str) -> bool:
-        """The campaign is in that phase with some shards done and one running."""
-        if self.campaign(campaign_id)[1] != kind:
+    def in_flight(self, campaign_id: str, kind: str, phase: str | None = None) -> bool:
+        """The campaign is in ``phase`` (default: ``kind``) with some rows of ``kind`` done and one running."""
+        if self.campaign(campaign_id)[1] != (phase or kind):
             return False
         states = [s for _, _, s, _ in self.shards(campaign_id, kind)]
         return "done" in states and "running" in states
@@ -204,32 +206,37 @@ def check_outcome(client: CefClient, db: Db, campaign_id: str, spec: dict, tmp_p
     status = client.wait(campaign_id, timeout=180)
     assert status["status"] == "succeeded", status
     assert client.download(campaign_id, "report.json", tmp_path / "out").read_bytes() == reference(spec)
-    p1, p2 = db.shards(campaign_id, "phase1"), db.shards(campaign_id, "phase2")
-    for shards, n in ((p1, SHARDS), (p2, 2 * SHARDS)):
-        assert len(shards) == n and len({(scope, i) for scope, i, _, _ in shards}) == n  # each shard once
-        assert all(s == "done" for _, _, s, _ in shards)
+    counts = {"sweep": SWEEPS, "phase1": SHARDS, "plan": 2, "phase2": 2 * SHARDS, "report": 2}
+    rows = {kind: db.shards(campaign_id, kind) for kind in counts}
+    for kind, n in counts.items():
+        assert len(rows[kind]) == n and len({(scope, i) for scope, i, _, _ in rows[kind]}) == n  # each row once
+        assert all(s == "done" for _, _, s, _ in rows[kind])
+    assert status["progress"]["prepare"] == {"done": SWEEPS, "total": SWEEPS}
     assert status["progress"]["phase1"] == {"done": SHARDS, "total": SHARDS, "reused": False}
     assert status["progress"]["phase2"] == {"done": 2 * SHARDS, "total": 2 * SHARDS}
-    return {"phase1": [a for *_, a in p1], "phase2": [a for *_, a in p2]}
+    assert status["progress"]["report"] == {"done": 2, "total": 2}
+    return {kind: [a for *_, a in r] for kind, r in rows.items()}
 
 
 # --- the faults -------------------------------------------------------------------------
 
-@pytest.mark.parametrize("phase", ["phase1", "phase2"])
-def test_worker_sigkill(phase, pg_url, redis, tmp_path):
-    """kill -9 of the worker's process group while a shard of ``phase`` is running."""
-    spec = spec_for(31 if phase == "phase1" else 32)
+@pytest.mark.parametrize("kind, phase, seed", [("sweep", "prepare", 38), ("phase1", "phase1", 31),
+                                               ("phase2", "phase2", 32), ("report", "phase2", 37)])
+def test_worker_sigkill(kind, phase, seed, pg_url, redis, tmp_path):
+    """kill -9 of the worker's process group while a row of ``kind`` is running (a motion
+    range of the motion set's sweep, of Phase 1 or 2, or a density's report section)."""
+    spec = spec_for(seed)
     db = Db(pg_url)
     with LocalService(env_for(pg_url, redis.url, tmp_path), log_dir=tmp_path / "logs") as service, \
             CefClient(service.url) as client:
         campaign_id = client.submit(spec)["id"]
-        db.wait_for(lambda: db.in_flight(campaign_id, phase))
+        db.wait_for(lambda: db.in_flight(campaign_id, kind, phase))
         LocalService.stop_process(service.workers[0], signal.SIGKILL)
         assert db.campaign(campaign_id) == ("running", phase)
         time.sleep(2.5)  # past the visibility timeout: the new worker restores the message at start
         service.start_worker()
         attempts = check_outcome(client, db, campaign_id, spec, tmp_path)
-    assert max(attempts[phase]) >= 2  # the shard that was running when the worker died ran again
+    assert max(attempts[kind]) >= 2  # the row that was running when the worker died ran again
 
 
 def test_broker_restarted_empty(pg_url, redis, tmp_path):

@@ -36,14 +36,16 @@ def _other_environments(spec: dict) -> dict:
     return spec
 
 
-def test_redis_postgres_real_worker(pg_url, queue_name, tmp_path, in_process_report):
+def test_redis_postgres_real_worker(pg_url, queue_name, tmp_path, in_process_bundle):
     env = {"CEF_DATABASE_URL": pg_url, "CEF_BROKER_URL": REDIS, "CEF_QUEUE": queue_name,
            "CEF_SHARD_MOTIONS": SHARD_MOTIONS, "CEF_DATA_DIR": str(tmp_path)}
     with LocalService(env, workers=1, log_dir=tmp_path / "logs") as service, CefClient(service.url) as client:
         first = client.submit(TINY_SPEC)
         status = client.wait(first["id"], timeout=240)
         assert status["status"] == "succeeded", status
-        assert client.download(first["id"], "report.json", tmp_path / "out").read_bytes() == in_process_report
+        for name, data in in_process_bundle.items():  # report.html too: its figures drawn per density
+            assert client.download(first["id"], name, tmp_path / "out").read_bytes() == data, name
+        assert status["progress"]["report"] == {"done": 2, "total": 2}
 
         # Same motion set and accelerator, other environments: Phase 1 is reused.
         second = client.wait(client.submit(_other_environments(TINY_SPEC))["id"], timeout=240)
@@ -53,7 +55,7 @@ def test_redis_postgres_real_worker(pg_url, queue_name, tmp_path, in_process_rep
         assert len(_shards(pg_url, second["id"], "phase2")) == 3
 
 
-def test_embedded_default_no_redis(tmp_path, in_process_report, capsys, monkeypatch):
+def test_embedded_default_no_redis(tmp_path, in_process_bundle, capsys, monkeypatch):
     """Also: the first start issues a local key into the data dir, which cef reads."""
     monkeypatch.setenv("CEF_DATA_DIR", str(tmp_path))
     monkeypatch.delenv("CEF_API_KEY", raising=False)
@@ -70,8 +72,8 @@ def test_embedded_default_no_redis(tmp_path, in_process_report, capsys, monkeypa
         campaign_id = capsys.readouterr().out.split()[0]
         assert cef_cli(["--url", service.url, "download", campaign_id, "--all", "--out", str(tmp_path / "out")]) == 0
         assert len(capsys.readouterr().out.splitlines()) == 7
-        assert (tmp_path / "out" / "report.json").read_bytes() == in_process_report
-        assert (tmp_path / "out" / "bits-A2.parquet").stat().st_size > 0
+        for name, data in in_process_bundle.items():
+            assert (tmp_path / "out" / name).read_bytes() == data, name
         assert cef_cli(["--url", service.url, "placement", campaign_id, "--budget", "0.1", "--csv"]) == 0
         assert capsys.readouterr().out.startswith("motion,address,bits,fit\n")
         assert cef_cli(["--url", service.url, "status", "nope"]) == 2
