@@ -39,6 +39,39 @@ def test_postgresql_upgrade_and_downgrade(pg_url):
     _roundtrip(pg_url)
 
 
+def _compression(engine) -> dict[str, str]:
+    from sqlalchemy import text
+
+    with engine.connect() as conn:
+        return dict(conn.execute(text(
+            "SELECT attrelid::regclass::text || '.' || attname, attcompression FROM pg_attribute "
+            "WHERE attrelid::regclass::text IN ('artifacts', 'shards', 'files') AND atttypid = 'bytea'::regtype")).all())
+
+
+@pytest.mark.integration
+def test_0003_postgresql_blobs_compress_with_lz4(tmp_path):
+    """Head stores large binaries lz4-compressed (pglz is 7x slower on insert); 0002 is the default."""
+    import secrets
+
+    import psycopg
+
+    name = f"cef_mig_{secrets.token_hex(4)}"
+    admin = "postgresql://postgres@127.0.0.1:5432/postgres"
+    with psycopg.connect(admin, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    url = f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}"
+    engine = create_engine(url)
+    try:
+        migrate.upgrade(url)
+        assert _compression(engine) == {"artifacts.data": "l", "shards.result": "l", "files.data": "l"}
+        migrate.downgrade(url, "0002")
+        assert set(_compression(engine).values()) == {""}
+    finally:
+        engine.dispose()
+        with psycopg.connect(admin, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
 def test_0002_keeps_rows_across_upgrade_and_downgrade(tmp_path):
     """0001 → head adds campaigns.checksum (null for old rows) without losing data; back
     to 0001 drops it (SQLite batch mode: the table is copied)."""
