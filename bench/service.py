@@ -12,12 +12,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import secrets
 import subprocess
 import sys
 import tempfile
 import time
 from contextlib import contextmanager
+from datetime import datetime
 from pathlib import Path
 
 import psycopg
@@ -76,6 +78,18 @@ def fresh_backend(embedded: bool, tmp: Path):
             conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
+TASK_DONE = re.compile(rb"Task cef\.(\w+)\[[^\]]+\] succeeded in ([0-9.]+)s")
+
+
+def step_seconds(log_dir: Path) -> str:
+    """Seconds spent in each step, summed over the workers' logs (with task counts)."""
+    total: dict[str, list[float]] = {}
+    for log in sorted(log_dir.glob("worker-*.log")):
+        for name, seconds in TASK_DONE.findall(log.read_bytes()):
+            total.setdefault(name.decode(), []).append(float(seconds))
+    return ", ".join(f"{name} {sum(s):.1f} s/{len(s)}" for name, s in total.items())
+
+
 def through_service(spec: dict, workers: int, args) -> float:
     with tempfile.TemporaryDirectory(prefix="cef-bench-") as tmp, fresh_backend(args.embedded, Path(tmp)) as env:
         if args.shards:
@@ -86,11 +100,16 @@ def through_service(spec: dict, workers: int, args) -> float:
         with LocalService(env, workers=workers, log_dir=Path(tmp) / "logs") as service, \
                 CefClient(service.url, data_dir=key_dir) as client:
             t0 = time.perf_counter()
-            status = client.wait(client.submit(spec)["id"], interval=0.1)
-            elapsed = time.perf_counter() - t0
+            # The client's default poll interval: faster polling is API and database load
+            # that competes with the workers for the same two cores.
+            status = client.wait(client.submit(spec)["id"], interval=0.5)
+            seen = time.perf_counter() - t0
             if status["status"] != "succeeded":
                 raise SystemExit(f"campaign {status['status']}: {status['error']}")
-            return elapsed
+        elapsed = (datetime.fromisoformat(status["finished_at"]) - datetime.fromisoformat(status["created_at"])).total_seconds()
+        print(f"  submitted → finished {elapsed:.1f} s (service clock; the client saw it {seen:.1f} s after submitting)")
+        print(f"  steps (seconds/tasks): {step_seconds(Path(tmp) / 'logs')}")
+        return elapsed
 
 
 def main() -> None:

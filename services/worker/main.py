@@ -41,6 +41,9 @@ def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=args.loglevel.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if settings.numba_threads:
         os.environ["NUMBA_NUM_THREADS"] = str(settings.numba_threads)  # before the tasks import numba
+    # Idle OpenMP threads sleep instead of spinning: workers share cores with each other
+    # and the database (two workers on two cores: 1.12x → 1.34x faster than one, bench/service.py).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     migrate.upgrade(settings.database_url)
     if args.resume if args.resume is not None else settings.broker_url.startswith("sqla+"):
         from .tasks import resume_running
