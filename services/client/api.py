@@ -37,6 +37,11 @@ def default_key(data_dir: str | Path | None = None) -> str | None:
         return None
 
 
+# The progress counts a watcher shows in each phase.
+_COUNTED_IN = {"queued": "prepare", "prepare": "prepare", "phase1": "phase1", "phase2": "phase2",
+               "report": "report", "done": "report"}
+
+
 class CefClient:
     """``url`` defaults to $CEF_URL or http://127.0.0.1:8000, ``key`` to ``default_key()``
     ($CEF_API_KEY, then the key file in $CEF_DATA_DIR)."""
@@ -107,7 +112,7 @@ class CefClient:
 
             def show(status: dict) -> None:
                 p = status["progress"]
-                shards = p["phase2"] if status["phase"] in ("phase2", "report", "done") else p["phase1"]
+                shards = p[_COUNTED_IN.get(status["phase"], "phase1")]
                 bar.set_description(f"{status['status']} {status['phase']} {shards['done']}/{shards['total']}")
                 bar.n = round(100 * p["fraction"], 1)
                 bar.refresh()
