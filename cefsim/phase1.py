@@ -334,11 +334,18 @@ def write_bits_parquet(path, phase1: Phase1Result, image: Image, sdc_columns: di
         name: (np.asarray(m.site, dtype=np.int64), np.asarray(m.sdc, dtype=np.int64))
         for name, m in (sdc_columns or {}).items()
     }
-    rows = np.unique(np.concatenate([phase1.site] + [s[c > 0] for s, c in measured.values()]))
-    has, at = _lookup(phase1.site, rows)
+    # Rows: Phase 1's sites (ascending, unique; up to 10^8) plus the few measured sites
+    # with SDC-C but no Phase-1 row, merged in place of a unique() over everything.
+    extra = np.unique(np.concatenate([np.zeros(0, np.int64)] + [s[c > 0] for s, c in measured.values()]))
+    extra = extra[~_lookup(phase1.site, extra)[0]]
+    rows = np.insert(phase1.site, np.searchsorted(phase1.site, extra), extra) if extra.size else phase1.site
     cef = np.zeros(rows.size, dtype=np.int32)
     cs = np.zeros(rows.size, dtype=np.int32)
-    cef[has], cs[has] = phase1.cef[at], phase1.cs_volume[at]
+    if extra.size:
+        has, at = _lookup(phase1.site, rows)
+        cef[has], cs[has] = phase1.cef[at], phase1.cs_volume[at]
+    else:
+        cef[:], cs[:] = phase1.cef, phase1.cs_volume
     motion, address, bit = image.locate(rows)
     columns = {
         "motion": pa.array(motion.astype(np.int32)),
@@ -348,11 +355,13 @@ def write_bits_parquet(path, phase1: Phase1Result, image: Image, sdc_columns: di
         "cs_volume": pa.array(cs),
     }
     for name, (s, c) in measured.items():
-        order = np.argsort(s)
-        found, at = _lookup(s[order], rows)
+        # Look the (few) measured sites up among the rows, not every row among them.
+        in_rows, at = _lookup(rows, s)
         counts = np.zeros(rows.size, dtype=np.int64)
-        counts[found] = c[order][at]
-        columns[name] = pa.array(counts, mask=~found)
+        counts[at] = c[in_rows]
+        unmeasured = np.ones(rows.size, dtype=bool)
+        unmeasured[at] = False
+        columns[name] = pa.array(counts, mask=unmeasured)
     pq.write_table(pa.table(columns), path)
 
 
