@@ -23,6 +23,11 @@ def image_key(accelerator: str, motion_set_key: str) -> str:
     return f"image/{accelerator}/{motion_set_key}"
 
 
+def access_key(accelerator: str, motion_set_key: str) -> str:
+    """Reads per word of the image in one query per motion (``cefsim.campaign.access_counts``)."""
+    return f"access/{accelerator}/{motion_set_key}"
+
+
 def phase1_key(accelerator: str, motion_set_key: str) -> str:
     return f"phase1/{accelerator}/{motion_set_key}"
 

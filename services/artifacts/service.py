@@ -3,11 +3,14 @@
 
 from __future__ import annotations
 
+import io
 from collections import OrderedDict
 from collections.abc import Callable
+from dataclasses import dataclass
 from threading import Lock
 from typing import TypeVar
 
+import numpy as np
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -17,6 +20,22 @@ from ..database import session_scope
 from .models import Artifact
 
 T = TypeVar("T")
+
+
+@dataclass(frozen=True, eq=False)
+class Array:
+    """A bare numpy array stored as an artifact (``.npy`` bytes, no pickle)."""
+
+    values: np.ndarray
+
+    def to_bytes(self) -> bytes:
+        buffer = io.BytesIO()
+        np.save(buffer, self.values, allow_pickle=False)
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "Array":
+        return cls(np.load(io.BytesIO(data), allow_pickle=False))
 
 _cache: OrderedDict[str, object] = OrderedDict()
 _cache_lock = Lock()

@@ -23,7 +23,7 @@ from cefsim import campaign as cc
 from cefsim.spec import CampaignSpec, parse_spec
 
 from ..artifacts import service as artifacts
-from ..artifacts.keys import counts_key, image_key, motion_set_key, phase1_key, plan_key, roadmap_key
+from ..artifacts.keys import access_key, counts_key, image_key, motion_set_key, phase1_key, plan_key, roadmap_key
 from ..campaigns import service as campaigns
 from ..campaigns.models import ACTIVE, Campaign, CampaignFile, Phase, Shard, ShardStatus, Status
 from ..config import get_settings
@@ -474,7 +474,11 @@ def report_density(row_id: int, redelivered: bool = False) -> Next:
         ).all()
     counts = cc.merge_phase2([cc.Phase2Counts.from_bytes(b) for b in blobs])
     artifacts.save(counts_key(spec, density), counts)
-    section = cc.density_report(spec, image, phase1, density_plan, counts, envs, cc.access_counts(image, motion_set))
+    access = STORE.get_or_create(
+        access_key(spec.accelerator, motion_set_key(spec)), lambda: artifacts.Array(cc.access_counts(image, motion_set)),
+        artifacts.Array,
+    ).values  # once per image, not per density (A3: 0.8 s at 2,048 motions)
+    section = cc.density_report(spec, image, phase1, density_plan, counts, envs, access)
     part = {"section": section, "figure": cc.density_figure(density, section)}
     if not _write_shard(row_id, json.dumps(part, allow_nan=False).encode()):
         return Next()
