@@ -210,6 +210,17 @@ def _pyplot():
     return plt
 
 
+def _label_axes(ax, xlabel: str, ylabel: str, title: str, *, log_y: bool = False, legend: bool = True) -> None:
+    if log_y:
+        ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    if legend:
+        ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+
+
 def density_figure(label: str, entry: dict) -> str:
     """SVG of one density's selective-mitigation plots (FIT reduction curves; area vs
     FIT of the SIL plans) from its report section; a pure function of ``entry``."""
@@ -219,12 +230,8 @@ def density_figure(label: str, entry: dict) -> str:
     for name, c in entry["mitigation"]["curves"].items():
         y = [r if r is not None else np.nan for r in c["reduction"]]
         ax.plot(c["fraction"], y, label=name)
-    ax.set_yscale("log")
-    ax.set_xlabel("protected fraction of bits")
-    ax.set_ylabel("FIT reduction (×)")
-    ax.set_title(f"{label}: FIT reduction vs protected fraction")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
+    _label_axes(ax, "protected fraction of bits", "FIT reduction (×)", f"{label}: FIT reduction vs protected fraction",
+                log_y=True)
     plans = entry["mitigation"]["plans"]
     bx.plot([p["area_overhead_percent"] for p in plans], [max(p["fit_after"], 1e-12) for p in plans], "o-", label="CEF-aware plan")
     for p in plans:
@@ -235,12 +242,7 @@ def density_figure(label: str, entry: dict) -> str:
         bx.axhline(bound, ls="--", lw=0.7, color="grey")
         bx.text(0, bound, f" SIL {level}", fontsize=7, va="bottom")
     bx.axhline(plans[0]["fit_before"], lw=0.7, color="red", label="unprotected")
-    bx.set_yscale("log")
-    bx.set_xlabel("area overhead (% of CDM)")
-    bx.set_ylabel("FIT")
-    bx.set_title(f"{label}: area overhead vs FIT")
-    bx.legend(fontsize=7)
-    bx.grid(alpha=0.3)
+    _label_axes(bx, "area overhead (% of CDM)", "FIT", f"{label}: area overhead vs FIT", log_y=True)
     try:
         return _svg(fig)
     finally:
@@ -255,10 +257,8 @@ def _figures(report: dict, density_figures) -> list[tuple[str, str]]:
     fig.subplots_adjust(left=0.15, right=0.97, bottom=0.14, top=0.92)
     total = max(sum(dist["bits"]), 1)
     ax.step(dist["cef"], np.cumsum(dist["bits"]) / total, where="post")
-    ax.set_xlabel("CEF")
-    ax.set_ylabel("fraction of bits with CEF ≤ x")
-    ax.set_title(f"{report['accelerator']}: CEF distribution (CDF of bits)")
-    ax.grid(alpha=0.3)
+    _label_axes(ax, "CEF", "fraction of bits with CEF ≤ x", f"{report['accelerator']}: CEF distribution (CDF of bits)",
+                legend=False)
     out.append(("CEF distribution", _svg(fig)))
     plt.close(fig)
 
@@ -270,11 +270,7 @@ def _figures(report: dict, density_figures) -> list[tuple[str, str]]:
         y = np.array([g["p_sdc"] for g in rows])
         err = np.array([[g["p_sdc"] - g["ci_low"], g["ci_high"] - g["p_sdc"]] for g in rows]).T.reshape(2, -1)
         ax.errorbar(x, y, yerr=err, fmt="o-", ms=3, capsize=2, label=f"{label} ({d['density_percent']:.2f} %)")
-    ax.set_xlabel("CEF")
-    ax.set_ylabel("P(SDC-C)")
-    ax.set_title(f"SDC-C probability vs CEF ({report['spec'].get('confidence', 0.95):.0%} CI bars)")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
+    _label_axes(ax, "CEF", "P(SDC-C)", f"SDC-C probability vs CEF ({report['spec'].get('confidence', 0.95):.0%} CI bars)")
     out.append(("SDC-C probability vs CEF", _svg(fig)))
     plt.close(fig)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from datetime import datetime, timedelta, timezone
@@ -161,23 +162,29 @@ def sweep_shard(shard_id: int, redelivered: bool = False) -> Next:
         return _motion_set_landed(ms_key) if redelivered and not _pending(Shard.scope == campaigns.sweep_scope(ms_key)) else Next()
     _delay()
     part = cc.sweep_shard(_load(roadmap_key(ms_key), cc.Roadmap), claimed.start, claimed.stop)
-    if not _write_shard(shard_id, part.to_bytes()):
-        return Next()
-    if _pending(Shard.scope == campaigns.sweep_scope(ms_key)):
-        return Next()
-    return _motion_set_landed(ms_key)
+    return _motion_set_landed(ms_key) if _wrote_last(shard_id, campaigns.sweep_scope(ms_key), part) else Next()
 
 
 def _motion_set_landed(ms_key: str) -> Next:
     """All sweep shards are done: store the motion set once, start the waiting campaigns again."""
-    with session_scope() as db_session:
-        have_result = artifacts.exists(db_session=db_session, key=ms_key)
-        blobs = [] if have_result else list(db_session.scalars(
-            select(Shard.result).where(Shard.scope == campaigns.sweep_scope(ms_key)).order_by(Shard.index)))
-    if not have_result:
-        parts = [cc.SweptPart.from_bytes(b) for b in blobs]
-        artifacts.save(ms_key, cc.assemble_motion_set(_load(roadmap_key(ms_key), cc.Roadmap), parts))
+    _merge_scope(ms_key, campaigns.sweep_scope(ms_key), lambda blobs: cc.assemble_motion_set(
+        _load(roadmap_key(ms_key), cc.Roadmap), [cc.SweptPart.from_bytes(b) for b in blobs]))
     return Next(prepare=_waiting_for(ms_key))
+
+
+def _wrote_last(shard_id: int, scope: str, part) -> bool:
+    """Write a shared shard's part; True if this call wrote it and none of ``scope`` is pending
+    (False: a concurrent duplicate wrote it and carries on, or others are still to do)."""
+    return _write_shard(shard_id, part.to_bytes()) and not _pending(Shard.scope == scope)
+
+
+def _merge_scope(key: str, scope: str, merge: Callable[[list[bytes]], object]) -> None:
+    """Store artifact ``key`` merged from the results of ``scope``'s shards (in order), once."""
+    with session_scope() as db_session:
+        if artifacts.exists(db_session=db_session, key=key):
+            return
+        blobs = list(db_session.scalars(select(Shard.result).where(Shard.scope == scope).order_by(Shard.index)))
+    artifacts.save(key, merge(blobs))
 
 
 def resume(campaign_id: str) -> Next:
@@ -292,22 +299,13 @@ def phase1_shard(shard_id: int, redelivered: bool = False) -> Next:
     _delay()
     motion_set, image = _inputs(spec)
     part = cc.phase1_shard(image, motion_set, claimed.start, claimed.stop)
-    if not _write_shard(shard_id, part.to_bytes()):
-        return Next()  # a concurrent duplicate wrote it and carries on
-    if _pending(Shard.scope == campaigns.phase1_scope(p1_key)):
-        return Next()
-    return _phase1_landed(p1_key)
+    return _phase1_landed(p1_key) if _wrote_last(shard_id, campaigns.phase1_scope(p1_key), part) else Next()
 
 
 def _phase1_landed(p1_key: str) -> Next:
     """All Phase 1 shards are done: store the merged result once, move waiting campaigns on."""
-    with session_scope() as db_session:
-        have_result = artifacts.exists(db_session=db_session, key=p1_key)
-        blobs = [] if have_result else list(
-            db_session.scalars(select(Shard.result).where(Shard.scope == campaigns.phase1_scope(p1_key)).order_by(Shard.index))
-        )
-    if not have_result:
-        artifacts.save(p1_key, cc.merge_phase1([cc.Phase1Result.from_bytes(b) for b in blobs]))
+    _merge_scope(p1_key, campaigns.phase1_scope(p1_key),
+                 lambda blobs: cc.merge_phase1([cc.Phase1Result.from_bytes(b) for b in blobs]))
     won = []
     for campaign in _campaigns_on(p1_key, Phase.phase1):
         with session_scope() as db_session:
