@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -104,17 +105,34 @@ class CefClient:
                 raise TimeoutError(f"campaign {campaign_id} still {status['status']} after {timeout} s")
             time.sleep(interval)
 
-    def watch(self, campaign_id: str, *, interval: float = 0.5, timeout: float | None = None) -> dict:
-        """``wait`` with a tqdm progress bar (0..100 % of the whole campaign, phase in the label)."""
+    def watch(self, campaign_id: str, *, interval: float = 0.5, timeout: float | None = None, stream=None) -> dict:
+        """``wait`` with a tqdm progress bar on ``stream`` (default stderr): 0..100 % of the
+        whole campaign, phase and row counts in the label. When ``stream`` is not a
+        terminal (a log, CI), one line per phase instead of a bar redrawn in place."""
         from tqdm import tqdm
 
-        with tqdm(total=100, unit="%", bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f}% [{elapsed}]") as bar:
+        stream = stream or sys.stderr
+
+        def label(status: dict) -> str:
+            p = status["progress"]
+            rows = p[_COUNTED_IN.get(status["phase"], "phase1")]
+            return f"{status['status']} {status['phase']} {rows['done']}/{rows['total']}"
+
+        if not stream.isatty():
+            seen: list[tuple[str, str]] = []
+
+            def log(status: dict) -> None:
+                if not seen or seen[-1] != (status["status"], status["phase"]):
+                    seen.append((status["status"], status["phase"]))
+                    print(f"{label(status)}  {100 * status['progress']['fraction']:.0f}%", file=stream, flush=True)
+
+            return self.wait(campaign_id, interval=interval, timeout=timeout, on_status=log)
+
+        with tqdm(total=100, unit="%", file=stream, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f}% [{elapsed}]") as bar:
 
             def show(status: dict) -> None:
-                p = status["progress"]
-                shards = p[_COUNTED_IN.get(status["phase"], "phase1")]
-                bar.set_description(f"{status['status']} {status['phase']} {shards['done']}/{shards['total']}")
-                bar.n = round(100 * p["fraction"], 1)
+                bar.set_description(label(status))
+                bar.n = round(100 * status["progress"]["fraction"], 1)
                 bar.refresh()
 
             return self.wait(campaign_id, interval=interval, timeout=timeout, on_status=show)

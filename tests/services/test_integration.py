@@ -69,7 +69,13 @@ def test_embedded_default_no_redis(tmp_path, in_process_bundle, capsys, monkeypa
         spec_file = tmp_path / "spec.json"
         spec_file.write_text(json.dumps(TINY_SPEC))
         assert cef_cli(["--url", service.url, "submit", str(spec_file), "--watch"]) == 0
-        campaign_id = capsys.readouterr().out.split()[0]
+        captured = capsys.readouterr()
+        campaign_id = captured.out.split()[0]
+        # Not a terminal: a line per phase, in order, instead of a bar redrawn with \r.
+        phases = [line.split()[1] for line in captured.err.splitlines()]
+        order = ["queued", "prepare", "phase1", "phase2", "report", "done"]
+        assert phases[-1] == "done" and "\r" not in captured.err
+        assert phases == sorted(set(phases), key=order.index), captured.err
         assert cef_cli(["--url", service.url, "download", campaign_id, "--all", "--out", str(tmp_path / "out")]) == 0
         assert len(capsys.readouterr().out.splitlines()) == 7
         for name, data in in_process_bundle.items():
