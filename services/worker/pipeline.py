@@ -375,15 +375,11 @@ def plan(campaign_id: str) -> Next:
     _ensure_rows(scope, rows)
     nxt = Next()
     for label in labels:
-        with session_scope() as db_session:
-            plan_done = db_session.scalar(
-                select(Shard.status).where(_rows_of(campaign_id, "plan", label))) == ShardStatus.done.value
-        if not plan_done:
-            nxt.density_plans += _pending(_rows_of(campaign_id, "plan", label))
+        if plans := _pending(_rows_of(campaign_id, "plan", label)):
+            nxt.density_plans += plans
         else:
-            density = _density_landed(campaign_id, label, resend=True)
             nxt.phase2_shards += _pending(_rows_of(campaign_id, "phase2", label))
-            nxt.density_reports += density.density_reports
+            nxt.density_reports += _density_landed(campaign_id, label, resend=True).density_reports
     if not (nxt.density_plans or nxt.phase2_shards or nxt.density_reports):
         return _reports_landed(campaign_id, len(labels))
     return nxt
