@@ -60,12 +60,14 @@ def _inputs(spec: CampaignSpec):
     return _load(ms_key, cc.MotionSet), _load(image_key(spec.accelerator, ms_key), cc.Image)
 
 
-def _ensure_rows(scope: str, rows: list[Shard]) -> None:
-    """Insert ``rows`` in one transaction unless rows of ``scope`` exist."""
+def _ensure_rows(rows: list[Shard]) -> None:
+    """Insert, in one transaction, the rows of every scope among ``rows`` that has none yet
+    (a campaign in flight across an upgrade may have some scopes and not others)."""
+    scopes = {row.scope for row in rows}
     try:
         with session_scope() as db_session:
-            if db_session.scalar(select(Shard.id).where(Shard.scope == scope).limit(1)) is None:
-                db_session.add_all(rows)
+            have = set(db_session.scalars(select(Shard.scope).where(Shard.scope.in_(scopes)).distinct()))
+            db_session.add_all(row for row in rows if row.scope not in have)
     except IntegrityError:
         pass  # a concurrent step created them
 
@@ -119,7 +121,7 @@ def start(campaign_id: str) -> Next:
     # Phase is committed before we look for the result: whoever merges Phase 1 later
     # then sees this campaign waiting (see ``_phase1_landed``).
     scope = campaigns.phase1_scope(p1_key)
-    _ensure_rows(scope, _motion_rows(scope, "phase1", campaign_id, motion_set.n_motions))
+    _ensure_rows(_motion_rows(scope, "phase1", campaign_id, motion_set.n_motions))
     with session_scope() as db_session:
         creator = db_session.scalar(select(Shard.campaign_id).where(Shard.scope == scope).limit(1))
         db_session.execute(update(Campaign).where(Campaign.id == campaign_id).values(phase1_reused=creator != campaign_id))
@@ -135,8 +137,8 @@ def _sweep(campaign_id: str, spec: CampaignSpec, ms_key: str) -> Next:
     roadmap = STORE.get_or_create(roadmap_key(ms_key), lambda: cc.prepare_roadmap(spec), cc.Roadmap)
     scope = campaigns.sweep_scope(ms_key)
     ranges = cc.sweep_ranges(roadmap.n_motions, roadmap.grid, get_settings().shard_count(roadmap.n_motions))
-    _ensure_rows(scope, [Shard(scope=scope, index=i, kind="sweep", campaign_id=campaign_id, start=a, stop=b)
-                         for i, (a, b) in enumerate(ranges)])
+    _ensure_rows([Shard(scope=scope, index=i, kind="sweep", campaign_id=campaign_id, start=a, stop=b)
+                  for i, (a, b) in enumerate(ranges)])
     pending = _pending(Shard.scope == scope)
     return Next(sweep_shards=pending) if pending else _motion_set_landed(ms_key)
 
@@ -372,7 +374,7 @@ def plan(campaign_id: str) -> Next:
                   stop=motion_set.n_motions) for i, label in enumerate(labels)]
     for label in labels:
         rows += _motion_rows(campaigns.phase2_scope(campaign_id, label), "phase2", campaign_id, motion_set.n_motions, label)
-    _ensure_rows(scope, rows)
+    _ensure_rows(rows)
     nxt = Next()
     for label in labels:
         if plans := _pending(_rows_of(campaign_id, "plan", label)):
@@ -458,6 +460,14 @@ def report_density(row_id: int, redelivered: bool = False) -> Next:
     if claimed is None:
         return _redelivered_report(campaign_id) if redelivered else Next()
     _delay()
+    part = _report_part(spec, campaign_id, density)
+    if not _write_shard(row_id, json.dumps(part, allow_nan=False).encode()):
+        return Next()
+    return _reports_landed(campaign_id, len(spec.density_labels()))
+
+
+def _report_part(spec: CampaignSpec, campaign_id: str, density: str) -> dict:
+    """``{"section", "figure"}`` of one density, its merged Phase 2 counts stored."""
     motion_set, image = _inputs(spec)
     phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
     envs = cc.prepare_environments(spec, density, STORE)
@@ -473,10 +483,7 @@ def report_density(row_id: int, redelivered: bool = False) -> Next:
         artifacts.Array,
     ).values  # once per image, not per density (A3: 0.8 s at 2,048 motions)
     section = cc.density_report(spec, image, phase1, density_plan, counts, envs, access)
-    part = {"section": section, "figure": cc.density_figure(density, section)}
-    if not _write_shard(row_id, json.dumps(part, allow_nan=False).encode()):
-        return Next()
-    return _reports_landed(campaign_id, len(spec.density_labels()))
+    return {"section": section, "figure": cc.density_figure(density, section)}
 
 
 def _reports_landed(campaign_id: str, n_densities: int) -> Next:
@@ -506,8 +513,10 @@ def finalize(campaign_id: str) -> Next:
     phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
     with session_scope() as db_session:
         parts = {density: json.loads(result) for density, result in db_session.execute(
-            select(Shard.density, Shard.result).where(_rows_of(campaign_id, "report")))}
+            select(Shard.density, Shard.result).where(_rows_of(campaign_id, "report"), Shard.result.is_not(None)))}
     labels = spec.density_labels()
+    for label in set(labels) - set(parts):  # in the report phase since before report sections existed
+        parts[label] = _report_part(spec, campaign_id, label)
     results = cc.CampaignResults(
         spec, motion_set, image, phase1,
         environments={label: cc.prepare_environments(spec, label, STORE) for label in labels},

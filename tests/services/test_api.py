@@ -263,3 +263,52 @@ def test_catalog_health_and_openapi(client):
         assert path in paths
     body = paths["/v1/campaigns"]["post"]["requestBody"]["content"]["application/json"]["schema"]
     assert "CampaignSpec" in json.dumps(body)
+
+
+def _drive(first: tuple[str, object], until=lambda step: False) -> list[tuple[str, object]]:
+    """Run pipeline steps in process, first in first out, as workers would; stop before a
+    step for which ``until(step)`` holds and return what is left."""
+    from services.worker import pipeline
+
+    steps = {"prepare": pipeline.start, "sweep_shards": pipeline.sweep_shard, "phase1_shards": pipeline.phase1_shard,
+             "plan": pipeline.plan, "density_plans": pipeline.plan_density, "phase2_shards": pipeline.phase2_shard,
+             "density_reports": pipeline.report_density, "finalize": pipeline.finalize}
+    queue = [first]
+    while queue and not until(queue[0]):
+        kind, arg = queue.pop(0)
+        nxt = steps[kind](arg)
+        queue += [(field, value) for field in steps for value in getattr(nxt, field)]
+    return queue
+
+
+def test_campaigns_in_flight_across_the_upgrade_finish(client, in_process_bundle):
+    """A campaign that was in Phase 2 (no plan rows) or in the report phase (no report
+    sections) when workers were upgraded to per-density rows still finishes, with the
+    same report."""
+    from sqlalchemy import delete
+
+    from services.artifacts.models import Artifact
+    from services.campaigns.models import Shard
+    from services.database import session_scope
+    from services.worker import pipeline
+
+    in_phase2 = _queued_campaign(TINY_SPEC)
+    left = _drive(("prepare", in_phase2), until=lambda step: step[0] == "density_plans")
+    assert left and all(kind == "density_plans" for kind, _ in left)
+    with session_scope() as db_session:  # as the old pipeline left it: Phase 2 rows only
+        db_session.execute(delete(Shard).where(Shard.campaign_id == in_phase2, Shard.kind == "plan"))
+    assert _drive(("plan", in_phase2)) == []  # what resume() sends in Phase 2
+
+    in_report = _queued_campaign(TINY_SPEC)
+    assert _drive(("prepare", in_report), until=lambda step: step[0] == "finalize") == [("finalize", in_report)]
+    with session_scope() as db_session:
+        db_session.execute(delete(Shard).where(Shard.campaign_id == in_report, Shard.kind == "report"))
+        db_session.execute(delete(Artifact).where(Artifact.key.like("counts/%")))
+    pipeline.artifacts._cache.clear()
+    assert pipeline.finalize(in_report) == pipeline.Next()
+
+    for campaign_id in (in_phase2, in_report):
+        status = client.get(f"/v1/campaigns/{campaign_id}").json()
+        assert status["status"] == "succeeded", status
+        response = client.get(f"/v1/campaigns/{campaign_id}/files/report.json")
+        assert response.content == in_process_bundle["report.json"]
