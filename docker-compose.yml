@@ -58,6 +58,8 @@ services:
 
   worker:
     image: cef-campaigns
+    # Workers scaled on one host share its cores: add CEF_NUMBA_THREADS = cores / workers
+    # to their environment (two workers on two cores: 8.0 s → 6.1 s on bench/service.py).
     environment: *cef-env
     command: ["cef-worker"]
     # Celery's warm shutdown finishes the running shard; unfinished ones are redelivered.

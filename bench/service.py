@@ -94,6 +94,8 @@ def through_service(spec: dict, workers: int, args) -> float:
     with tempfile.TemporaryDirectory(prefix="cef-bench-") as tmp, fresh_backend(args.embedded, Path(tmp)) as env:
         if args.shards:
             env["CEF_SHARD_MOTIONS"] = str(max(1, -(-args.motions // args.shards)))
+        if args.concurrency > 1:
+            env["CEF_WORKER_CONCURRENCY"] = str(args.concurrency)
         if args.split_cores:
             env["CEF_NUMBA_THREADS"] = str(max(1, (os.cpu_count() or 1) // workers))
         key_dir = env["CEF_DATA_DIR"]  # the embedded default's local key lives there
@@ -121,6 +123,8 @@ def main() -> None:
     parser.add_argument("--shards", type=int, help="shards per phase and density (default: the service's, CEF_SHARD_MOTIONS)")
     parser.add_argument("--split-cores", action="store_true",
                         help="give each worker cores/workers numba threads (CEF_NUMBA_THREADS)")
+    parser.add_argument("--concurrency", type=int, default=1,
+                        help="pool processes per cef-worker in both service runs (CEF_WORKER_CONCURRENCY)")
     parser.add_argument("--embedded", action="store_true", help="SQLite database and broker instead of PostgreSQL + Redis")
     args = parser.parse_args()
     spec = spec_of(args)

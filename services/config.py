@@ -27,7 +27,7 @@ class Settings(BaseSettings):
     worker_concurrency: int = Field(1, ge=1, description="processes per cef-worker (scale out with more workers)")
     # cefsim's numba kernels use every core by default; with several workers on one host,
     # cores / workers avoids oversubscription.
-    numba_threads: int | None = Field(None, ge=1, description="NUMBA_NUM_THREADS for worker processes")
+    numba_threads: int | None = Field(None, ge=1, description="NUMBA_NUM_THREADS for worker processes (default: all cores, split between the pool processes of --concurrency N)")
     # Redis redelivers an unacknowledged message after this many seconds when the
     # whole worker host disappears (a crashed pool child is requeued at once).
     visibility_timeout: int = Field(3600, ge=1)

@@ -28,6 +28,14 @@ def _fork_safe_database() -> None:
         get_engine().dispose(close=False)
 
 
+def numba_threads(configured: int | None, concurrency: int, cores: int) -> int | None:
+    """Numba threads per pool process: ``CEF_NUMBA_THREADS`` if set, else the cores split
+    among ``--concurrency`` processes; None (numba's default, every core) for one process."""
+    if configured is not None:
+        return configured
+    return max(1, cores // concurrency) if concurrency > 1 else None
+
+
 def main(argv: list[str] | None = None) -> None:
     settings = get_settings()
     parser = argparse.ArgumentParser(prog="cef-worker", description=__doc__)
@@ -39,8 +47,9 @@ def main(argv: list[str] | None = None) -> None:
                              "broker, which loses the message of a worker that died; Redis redelivers it)")
     args, celery_args = parser.parse_known_args(argv)
     logging.basicConfig(level=args.loglevel.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    if settings.numba_threads:
-        os.environ["NUMBA_NUM_THREADS"] = str(settings.numba_threads)  # before the tasks import numba
+    threads = numba_threads(settings.numba_threads, args.concurrency, os.cpu_count() or 1)
+    if threads:  # before the tasks import numba
+        os.environ["NUMBA_NUM_THREADS"] = str(threads)
     # Idle OpenMP threads sleep instead of spinning: workers share cores with each other
     # and the database (two workers on two cores: 1.12x → 1.34x faster than one, bench/service.py).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
