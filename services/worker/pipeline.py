@@ -353,11 +353,28 @@ def _running(campaign_id: str, phase: Phase) -> CampaignSpec | None:
         return parse_spec(campaign.spec)
 
 
-def _row(row_id: int) -> tuple[str, str] | None:
-    """(campaign id, density) of a per-density row."""
+@dataclass
+class _DensityRow:
+    """A per-density row (plan, Phase 2 shard, report section) being worked on."""
+
+    campaign_id: str
+    density: str
+    spec: CampaignSpec | None  # None: the campaign is no longer running in Phase 2
+    claimed: Shard | None  # None: nothing to do here (done already, or no spec)
+
+
+def _open(row_id: int) -> _DensityRow | None:
+    """Claim a per-density row of a campaign running in Phase 2; None if it is unknown."""
     with session_scope() as db_session:
         row = db_session.get(Shard, row_id)
-        return None if row is None else (row.campaign_id, row.density)
+        if row is None:
+            return None
+        campaign_id, density = row.campaign_id, row.density
+    spec = _running(campaign_id, Phase.phase2)
+    claimed = _claim(row_id) if spec is not None else None
+    if claimed is not None:
+        _delay()
+    return _DensityRow(campaign_id, density, spec, claimed)
 
 
 def plan(campaign_id: str) -> Next:
@@ -389,15 +406,12 @@ def plan(campaign_id: str) -> Next:
 
 def plan_density(row_id: int, redelivered: bool = False) -> Next:
     """Environments and the Phase 2 plan of one density, then that density's shards."""
-    if (row := _row(row_id)) is None:
+    if (row := _open(row_id)) is None:
         return Next()
-    campaign_id, density = row
-    spec = _running(campaign_id, Phase.phase2)
-    claimed = _claim(row_id) if spec is not None else None
-    if claimed is None:
+    campaign_id, density, spec = row.campaign_id, row.density, row.spec
+    if row.claimed is None:
         # A redelivered message of a done plan: its first delivery may have died before sending the shards.
         return Next(phase2_shards=_pending(_rows_of(campaign_id, "phase2", density))) if redelivered and spec else Next()
-    _delay()
     motion_set, image = _inputs(spec)
     phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
     envs = cc.prepare_environments(spec, density, STORE)
@@ -410,14 +424,11 @@ def plan_density(row_id: int, redelivered: bool = False) -> Next:
 
 
 def phase2_shard(shard_id: int, redelivered: bool = False) -> Next:
-    if (row := _row(shard_id)) is None:
+    if (row := _open(shard_id)) is None:
         return Next()
-    campaign_id, density = row
-    spec = _running(campaign_id, Phase.phase2)
-    claimed = _claim(shard_id) if spec is not None else None
+    campaign_id, density, spec, claimed = row.campaign_id, row.density, row.spec, row.claimed
     if claimed is None:
         return _density_landed(campaign_id, density, resend=True) if redelivered and spec else Next()
-    _delay()
     motion_set, image = _inputs(spec)
     envs = cc.prepare_environments(spec, density, STORE)
     density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
@@ -452,15 +463,12 @@ def _density_landed(campaign_id: str, density: str, *, resend: bool) -> Next:
 def report_density(row_id: int, redelivered: bool = False) -> Next:
     """Merge one density's Phase 2 shards, store the counts, build its report section and
     draw its figure; the last density to land sends ``finalize``."""
-    if (row := _row(row_id)) is None:
+    if (row := _open(row_id)) is None:
         return Next()
-    campaign_id, density = row
-    spec = _running(campaign_id, Phase.phase2)
-    claimed = _claim(row_id) if spec is not None else None
-    if claimed is None:
+    campaign_id, spec = row.campaign_id, row.spec
+    if row.claimed is None:
         return _redelivered_report(campaign_id) if redelivered else Next()
-    _delay()
-    part = _report_part(spec, campaign_id, density)
+    part = _report_part(spec, campaign_id, row.density)
     if not _write_shard(row_id, json.dumps(part, allow_nan=False).encode()):
         return Next()
     return _reports_landed(campaign_id, len(spec.density_labels()))
