@@ -24,6 +24,7 @@ from .analysis import (
     Phase2Counts,
     Phase2Plan,
     assemble_report,
+    build_report,
     density_figure,
     density_placement,
     density_section,
@@ -193,13 +194,10 @@ def density_report(
 def finish_report(results: CampaignResults) -> dict:
     """report.json content (SPEC §11). No times, paths or hostnames: same spec, same bytes."""
     access = access_counts(results.image, results.motion_set)
-    sections = {
-        label: density_report(
-            results.spec, results.image, results.phase1, results.plans[label], results.counts[label], envs, access
-        )
-        for label, envs in results.environments.items()
-    }
-    return assemble_report(results.spec, results.motion_set, results.image, results.phase1, sections)
+    return build_report(
+        results.spec, results.motion_set, dict(results.environments), results.image, results.phase1,
+        dict(results.plans), dict(results.counts), access,
+    )
 
 
 def placement(
