@@ -93,9 +93,9 @@ def prepare_roadmap(spec: CampaignSpec) -> Roadmap:
     return generate_roadmap(spec.robot, ms.poses, ms.motions, ms.grid, ms.seed)
 
 
-def sweep_shard(roadmap: Roadmap, start: int, stop: int) -> SweptPart:
+def sweep_shard(roadmap: Roadmap, start: int, stop: int, progress: Progress = None) -> SweptPart:
     """Swept spaces of motions ``[start, stop)``, a range from :func:`sweep_ranges`."""
-    return sweep_roadmap(roadmap, start, stop)
+    return sweep_roadmap(roadmap, start, stop, progress)
 
 
 def prepare_environments(
@@ -125,9 +125,9 @@ def motion_shards(n_motions: int, n_shards: int) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
-def phase1_shard(image: Image, motion_set: MotionSet, start: int, stop: int) -> Phase1Result:
+def phase1_shard(image: Image, motion_set: MotionSet, start: int, stop: int, progress: Progress = None) -> Phase1Result:
     """Phase 1 (CEF of every stored bit) for motions ``[start, stop)``."""
-    return run_phase1(image, motion_set, start, stop)
+    return run_phase1(image, motion_set, start, stop, progress)
 
 
 def merge_phase1(parts: Sequence[Phase1Result]) -> Phase1Result:

@@ -106,21 +106,31 @@ def cmd_environments(args) -> int:
 
 
 def cmd_phase1(args) -> int:
+    """Phase 1 motion range by motion range: the bits file is written and the CEF groups
+    summed part by part, so memory follows one part, not the whole image (PUMA 761 × A1:
+    6·10⁸ fault sites, ~10 GB of rows)."""
     from .accelerators import encode_image
     from .motion_set import MotionSet
-    from .phase1 import phase1_summary, run_phase1, write_bits_parquet
+    from .phase1 import PHASE1_BATCH, BitsParquetWriter, Phase1Summary, phase1_summary, run_phase1
 
     bars = _Bars(args.quiet)
     ms = MotionSet.load(args.motion_set)
     image = encode_image(args.accelerator, ms, progress=bars.stage("image"))
-    result = run_phase1(image, ms, progress=bars.stage("phase 1"))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     image.save(out / f"image-{args.accelerator}.npz")
-    write_bits_parquet(out / f"bits-{args.accelerator}.parquet", result, image, None)
-    summary = phase1_summary(result)
-    (out / f"phase1-{args.accelerator}.json").write_text(json.dumps(summary, sort_keys=True, indent=2) + "\n")
-    print(f"{args.accelerator}: {result.fault_sites:,} fault sites, {len(result.site):,} with CEF or CS > 0 → {out}")
+    writer = BitsParquetWriter(out / f"bits-{args.accelerator}.parquet", image)
+    summary, step = None, bars.stage("phase 1")
+    for start in range(0, ms.n_motions, PHASE1_BATCH):
+        part = run_phase1(image, ms, start, min(ms.n_motions, start + PHASE1_BATCH))
+        writer.write(part)
+        summary = Phase1Summary.of(part) if summary is None else summary + Phase1Summary.of(part)
+        del part
+        step(min(ms.n_motions, start + PHASE1_BATCH), ms.n_motions)
+    writer.close()
+    doc = phase1_summary(summary)
+    (out / f"phase1-{args.accelerator}.json").write_text(json.dumps(doc, sort_keys=True, indent=2) + "\n")
+    print(f"{args.accelerator}: {doc['fault_sites']:,} fault sites, {doc['rows']:,} with CEF or CS > 0 → {out}")
     return 0
 
 

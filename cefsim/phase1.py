@@ -33,6 +33,8 @@ __all__ = [
     "fault_effects",
     "golden_fault_effect",
     "phase1_summary",
+    "Phase1Summary",
+    "BitsParquetWriter",
     "run_phase1",
     "swept_space",
     "write_bits_parquet",
@@ -286,83 +288,184 @@ def run_phase1(image: Image, motion_set, start: int = 0, stop: int | None = None
 def cef_fractions(phase1: Phase1Result, above: tuple[int, ...] = (6, 10)) -> dict[str, float]:
     """Fraction of all fault sites with CEF 0 (``"cef_0"``) and with CEF above each
     threshold (``"cef_gt_<t>"``)."""
-    total = phase1.fault_sites
-    out = {"cef_0": 1.0 - np.count_nonzero(phase1.cef) / total if total else 0.0}
-    for t in above:
-        out[f"cef_gt_{t}"] = np.count_nonzero(phase1.cef > t) / total if total else 0.0
-    return out
+    return Phase1Summary.of(phase1).fractions(above)
 
 
-def phase1_summary(phase1: Phase1Result) -> dict:
+@dataclass(frozen=True)
+class Phase1Summary:
+    """What the CEF groups need of Phase 1, mergeable over shards of any size.
+
+    Attributes
+    ----------
+    accelerator : str
+    word_bits, fault_sites, rows : int
+        Fault sites covered, and those with a row (CEF or CS volume > 0).
+    cef_rows : int64 (C,)
+        Rows with CEF ``c`` at index ``c`` (index 0: rows with CEF 0 but CS volume > 0).
+    """
+
+    accelerator: str
+    word_bits: int
+    fault_sites: int
+    rows: int
+    cef_rows: np.ndarray
+
+    @classmethod
+    def of(cls, part: Phase1Result) -> "Phase1Summary":
+        cef = np.asarray(part.cef)
+        hist = np.bincount(cef, minlength=1).astype(np.int64) if cef.size else np.zeros(1, np.int64)
+        return cls(part.accelerator, int(part.word_bits), int(part.fault_sites), int(cef.size), hist)
+
+    def __add__(self, other: "Phase1Summary") -> "Phase1Summary":
+        n = max(self.cef_rows.size, other.cef_rows.size)
+        hist = np.zeros(n, np.int64)
+        hist[: self.cef_rows.size] += self.cef_rows
+        hist[: other.cef_rows.size] += other.cef_rows
+        return Phase1Summary(self.accelerator, self.word_bits, self.fault_sites + other.fault_sites,
+                             self.rows + other.rows, hist)
+
+    def cef_groups(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(values, bits)`` int64 of every CEF group, the zero group first (as
+        :meth:`Phase1Result.cef_groups`)."""
+        values = np.flatnonzero(self.cef_rows[1:]) + 1
+        bits = self.cef_rows[values]
+        zero = self.fault_sites - int(bits.sum())
+        return np.concatenate([[0], values]).astype(np.int64), np.concatenate([[zero], bits]).astype(np.int64)
+
+    def fractions(self, above: tuple[int, ...] = (6, 10)) -> dict[str, float]:
+        total = self.fault_sites
+        nonzero = int(self.cef_rows[1:].sum())
+        out = {"cef_0": 1.0 - nonzero / total if total else 0.0}
+        for t in above:
+            out[f"cef_gt_{t}"] = int(self.cef_rows[t + 1 :].sum()) / total if total else 0.0
+        return out
+
+
+def phase1_summary(phase1: Phase1Result | Phase1Summary) -> dict:
     """JSON-ready summary (``phase1-<acc>.json``): fault sites, CEF groups, fractions."""
-    values, counts = phase1.cef_groups()
+    summary = phase1 if isinstance(phase1, Phase1Summary) else Phase1Summary.of(phase1)
+    values, counts = summary.cef_groups()
     return {
-        "accelerator": phase1.accelerator,
-        "word_bits": phase1.word_bits,
-        "fault_sites": int(phase1.fault_sites),
-        "rows": int(phase1.site.size),
+        "accelerator": summary.accelerator,
+        "word_bits": summary.word_bits,
+        "fault_sites": int(summary.fault_sites),
+        "rows": int(summary.rows),
         "cef_groups": [{"cef": int(v), "bits": int(c)} for v, c in zip(values, counts)],
-        "fractions": cef_fractions(phase1),
+        "fractions": summary.fractions(),
     }
 
 
-def write_bits_parquet(path, phase1: Phase1Result, image: Image, sdc_columns: dict | None = None) -> None:
-    """Write SPEC §11 ``bits-<acc>.parquet`` to a path or binary file object.
+# Rows per parquet row group: pyarrow's default, so that a file written part by part has
+# the same bytes as one written from a single table.
+BITS_ROW_GROUP = 1024 * 1024
 
-    Parameters
-    ----------
-    phase1 : the full (merged) Phase 1 result of ``image``.
-    sdc_columns : ``{"sdc_<density>": measurements}``, optional
-        Phase 2 measurements per column, each with ``site`` (global ids, int64) and
-        ``sdc`` (environments giving SDC-C per site), e.g. ``Phase2Counts``. A row whose
-        site was not measured is null in that column. Measured sites with a non-zero
-        count get a row even without CEF.
+
+class BitsParquetWriter:
+    """Writes SPEC §11 ``bits-<acc>.parquet`` from Phase 1 parts given in motion order
+    (bounded memory: one part and one row group at a time).
 
     Rows are ordered by (motion, address, bit); columns ``motion``, ``address``, ``bit``,
-    ``cef``, ``cs_volume`` (int32) and the ``sdc_*`` columns (int64, nullable).
+    ``cef``, ``cs_volume`` (int32) and one nullable int64 ``sdc_<density>`` column per
+    name in ``sdc_names``. The bytes do not depend on how the motions were split.
     """
-    import pyarrow as pa
-    import pyarrow.parquet as pq
 
+    def __init__(self, path, image: Image, sdc_names: list[str] | tuple[str, ...] = ()):
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        self._pa = pa
+        self.image, self.sdc_names = image, tuple(sdc_names)
+        fields = [(name, pa.int32()) for name in ("motion", "address", "bit", "cef", "cs_volume")]
+        self.schema = pa.schema(fields + [(name, pa.int64()) for name in self.sdc_names])
+        self._writer = pq.ParquetWriter(path, self.schema)
+        self._pending: list = []
+        self._pending_rows = 0
+        self._next_motion = 0
+        self._written = 0
+
+    def write(self, part: Phase1Result, sdc_parts: dict | None = None) -> None:
+        """Add the rows of one Phase 1 part (motions ``part.motions``, continuing the
+        previous part) with the Phase 2 measurements of those motions: ``{"sdc_<density>":
+        obj with site (int64) and sdc}`` (sites outside the part are ignored)."""
+        pa = self._pa
+        lo, hi = part.motions
+        require(lo == self._next_motion and part.accelerator == self.image.accelerator, "phase1",
+                f"part {part.motions} does not continue at motion {self._next_motion}", "parts in motion order")
+        self._next_motion = hi
+        first, last = int(self.image.indptr[lo]) * self.image.word_bits, int(self.image.indptr[hi]) * self.image.word_bits
+        measured = {}
+        for name in self.sdc_names:
+            m = (sdc_parts or {}).get(name)
+            site = np.zeros(0, np.int64) if m is None else np.asarray(m.site, dtype=np.int64)
+            sdc = np.zeros(0, np.int64) if m is None else np.asarray(m.sdc, dtype=np.int64)
+            a, b = np.searchsorted(site, [first, last])
+            measured[name] = (site[a:b], sdc[a:b])
+        site = np.asarray(part.site, dtype=np.int64)
+        # Rows: Phase 1's sites (ascending, unique; up to 10^8) plus the few measured sites
+        # with SDC-C but no Phase-1 row, merged in place of a unique() over everything.
+        extra = np.unique(np.concatenate([np.zeros(0, np.int64)] + [s[c > 0] for s, c in measured.values()]))
+        extra = extra[~_lookup(site, extra)[0]]
+        rows = np.insert(site, np.searchsorted(site, extra), extra) if extra.size else site
+        cef = np.zeros(rows.size, dtype=np.int32)
+        cs = np.zeros(rows.size, dtype=np.int32)
+        if extra.size:
+            has, at = _lookup(site, rows)
+            cef[has], cs[has] = part.cef[at], part.cs_volume[at]
+        else:
+            cef[:], cs[:] = part.cef, part.cs_volume
+        motion, address, bit = self.image.locate(rows)
+        columns = [pa.array(motion.astype(np.int32)), pa.array(address.astype(np.int32)),
+                   pa.array(bit.astype(np.int32)), pa.array(cef), pa.array(cs)]
+        for name in self.sdc_names:
+            s, c = measured[name]
+            # Look the (few) measured sites up among the rows, not every row among them.
+            in_rows, at = _lookup(rows, s)
+            counts = np.zeros(rows.size, dtype=np.int64)
+            counts[at] = c[in_rows]
+            unmeasured = np.ones(rows.size, dtype=bool)
+            unmeasured[at] = False
+            columns.append(pa.array(counts, mask=unmeasured))
+        self._pending.append(pa.Table.from_arrays(columns, schema=self.schema))
+        self._pending_rows += rows.size
+        self._flush(final=False)
+
+    def _flush(self, final: bool) -> None:
+        if not self._pending_rows or (not final and self._pending_rows < BITS_ROW_GROUP):
+            return
+        table = self._pa.concat_tables(self._pending).combine_chunks()
+        n = table.num_rows if final else table.num_rows // BITS_ROW_GROUP * BITS_ROW_GROUP
+        self._writer.write_table(table.slice(0, n), row_group_size=BITS_ROW_GROUP)
+        self._written += n
+        rest = table.slice(n)
+        self._pending, self._pending_rows = ([rest], rest.num_rows) if rest.num_rows else ([], 0)
+
+    def close(self) -> None:
+        require(self._next_motion == self.image.indptr.size - 1, "phase1",
+                f"parts end at motion {self._next_motion}", f"parts covering all {self.image.indptr.size - 1} motions")
+        self._flush(final=True)
+        if not self._written:  # as pyarrow writes an empty table: one empty row group
+            self._writer.write_table(self.schema.empty_table())
+        self._writer.close()
+
+
+def write_bits_parquet(path, phase1: Phase1Result, image: Image, sdc_columns: dict | None = None) -> None:
+    """Write SPEC §11 ``bits-<acc>.parquet`` to a path or binary file object from the
+    whole (merged) Phase 1 result of ``image``; see :class:`BitsParquetWriter`.
+
+    ``sdc_columns``: ``{"sdc_<density>": measurements}``, each with ``site`` (global ids,
+    int64) and ``sdc`` (environments giving SDC-C per site), e.g. ``Phase2Counts``. A row
+    whose site was not measured is null in that column; measured sites with a non-zero
+    count get a row even without CEF.
+    """
     require(
         (phase1.accelerator, phase1.fault_sites) == (image.accelerator, image.fault_sites),
         "phase1",
         "the Phase 1 result does not cover this image",
         "the merged Phase 1 result of the same image",
     )
-    measured = {
-        name: (np.asarray(m.site, dtype=np.int64), np.asarray(m.sdc, dtype=np.int64))
-        for name, m in (sdc_columns or {}).items()
-    }
-    # Rows: Phase 1's sites (ascending, unique; up to 10^8) plus the few measured sites
-    # with SDC-C but no Phase-1 row, merged in place of a unique() over everything.
-    extra = np.unique(np.concatenate([np.zeros(0, np.int64)] + [s[c > 0] for s, c in measured.values()]))
-    extra = extra[~_lookup(phase1.site, extra)[0]]
-    rows = np.insert(phase1.site, np.searchsorted(phase1.site, extra), extra) if extra.size else phase1.site
-    cef = np.zeros(rows.size, dtype=np.int32)
-    cs = np.zeros(rows.size, dtype=np.int32)
-    if extra.size:
-        has, at = _lookup(phase1.site, rows)
-        cef[has], cs[has] = phase1.cef[at], phase1.cs_volume[at]
-    else:
-        cef[:], cs[:] = phase1.cef, phase1.cs_volume
-    motion, address, bit = image.locate(rows)
-    columns = {
-        "motion": pa.array(motion.astype(np.int32)),
-        "address": pa.array(address.astype(np.int32)),
-        "bit": pa.array(bit.astype(np.int32)),
-        "cef": pa.array(cef),
-        "cs_volume": pa.array(cs),
-    }
-    for name, (s, c) in measured.items():
-        # Look the (few) measured sites up among the rows, not every row among them.
-        in_rows, at = _lookup(rows, s)
-        counts = np.zeros(rows.size, dtype=np.int64)
-        counts[at] = c[in_rows]
-        unmeasured = np.ones(rows.size, dtype=bool)
-        unmeasured[at] = False
-        columns[name] = pa.array(counts, mask=unmeasured)
-    pq.write_table(pa.table(columns), path)
+    writer = BitsParquetWriter(path, image, list(sdc_columns or {}))
+    writer.write(phase1, sdc_columns)
+    writer.close()
 
 
 def _lookup(keys: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

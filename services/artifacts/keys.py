@@ -1,10 +1,12 @@
 """Content keys of the artifacts a campaign uses. Equal keys, equal bytes: the motion set
 key comes from cefsim (it includes the geometry version); the rest derive from it or from
-the spec digest, of which the Phase 2 plan and counts are pure functions."""
+the spec digest, of which the Phase 2 plan and counts are pure functions, and each
+carries the version of the step that makes it (``cefsim.versions``)."""
 
 from __future__ import annotations
 
 from cefsim.spec import CampaignSpec
+from cefsim.versions import versioned
 
 
 def motion_set_key(spec: CampaignSpec) -> str:
@@ -20,22 +22,22 @@ def roadmap_key(motion_set_key: str) -> str:
 
 
 def image_key(accelerator: str, motion_set_key: str) -> str:
-    return f"image/{accelerator}/{motion_set_key}"
+    return versioned("image", f"{accelerator}/{motion_set_key}")
 
 
 def access_key(accelerator: str, motion_set_key: str) -> str:
     """Reads per word of the image in one query per motion (``cefsim.campaign.access_counts``)."""
-    return f"access/{accelerator}/{motion_set_key}"
+    return versioned("access", f"{versioned('image', accelerator)}/{motion_set_key}")
 
 
 def phase1_key(accelerator: str, motion_set_key: str) -> str:
-    return f"phase1/{accelerator}/{motion_set_key}"
+    return versioned("phase1", f"{versioned('image', accelerator)}/{motion_set_key}")
 
 
 def plan_key(spec: CampaignSpec, density: str) -> str:
-    return f"plan/{spec.digest()}/{density}"
+    return versioned("plan", f"{phase1_key(spec.accelerator, motion_set_key(spec))}/{spec.digest()}/{density}")
 
 
 def counts_key(spec: CampaignSpec, density: str) -> str:
     """Merged Phase 2 counts of one density (stored by finalize, read by /placement)."""
-    return f"counts/{spec.digest()}/{density}"
+    return versioned("counts", f"{plan_key(spec, density)}")

@@ -55,6 +55,9 @@ class Campaign(Base):
     phase1_reused: Mapped[bool] = mapped_column(default=False)
     # SHA-256 over the bundle files' SHA-256s (``service.results_checksum``), once succeeded.
     checksum: Mapped[str | None] = mapped_column(String(64))
+    # Starts of the current phase's campaign-level step (prepare, report); reset when
+    # the phase moves on. CEF_MAX_ATTEMPTS of them fail the campaign.
+    attempts: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     created_at: Mapped[datetime] = mapped_column(default=utcnow, index=True)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
     started_at: Mapped[datetime | None]
@@ -83,6 +86,11 @@ class Shard(Base):
     status: Mapped[str] = mapped_column(String(8), default=ShardStatus.queued.value)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     result: Mapped[bytes | None] = mapped_column(LargeBinary)
+    # Refreshed every CEF_HEARTBEAT_SECONDS while a worker runs the row: a fresh one
+    # means the row is live (not redone by a duplicate message nor by stall recovery).
+    heartbeat_at: Mapped[datetime | None]
+    worker: Mapped[str | None] = mapped_column(String(200))  # host:pid of the last claim
+    error: Mapped[str | None] = mapped_column(Text)  # why the last attempt failed
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
 
 

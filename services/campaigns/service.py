@@ -123,7 +123,7 @@ def advance(*, db_session: Session, campaign_id: str, frm: Phase, to: Phase) -> 
     result = db_session.execute(
         update(Campaign)
         .where(Campaign.id == campaign_id, Campaign.phase == frm.value, Campaign.status == Status.running.value)
-        .values(phase=to.value)
+        .values(phase=to.value, attempts=0)
     )
     db_session.commit()
     return result.rowcount == 1

@@ -39,6 +39,10 @@ def create_celery(settings: Settings) -> Celery:
         task_acks_late=True,
         task_reject_on_worker_lost=True,
         worker_prefetch_multiplier=1,
+        # A step past its time limit raises SoftTimeLimitExceeded (an attempt that counts);
+        # one that does not return to Python soon after is killed (its worker is lost).
+        task_soft_time_limit=settings.step_time_limit,
+        task_time_limit=settings.step_time_limit + 60,
         task_ignore_result=True,
         result_backend=None,
         task_default_queue=settings.queue,

@@ -29,6 +29,7 @@ from ..campaigns import service as campaigns
 from ..campaigns.models import ACTIVE, Campaign, CampaignFile, Phase, Shard, ShardStatus, Status
 from ..config import get_settings
 from ..database import session_scope, utcnow
+from . import lease
 
 STORE = artifacts.DatabaseArtifactStore()
 
@@ -72,6 +73,13 @@ def _ensure_rows(rows: list[Shard]) -> None:
         pass  # a concurrent step created them
 
 
+def _retry_failed(scope: str) -> None:
+    """A new campaign asks again for shared rows that failed an earlier one: fresh attempts."""
+    with session_scope() as db_session:
+        db_session.execute(update(Shard).where(Shard.scope == scope, Shard.status == ShardStatus.failed.value)
+                           .values(status=ShardStatus.queued.value, attempts=0, heartbeat_at=None))
+
+
 def _motion_rows(scope: str, kind: str, campaign_id: str, n_motions: int, density: str | None = None) -> list[Shard]:
     """Shard rows over motion ranges."""
     ranges = cc.motion_shards(n_motions, get_settings().shard_count(n_motions))
@@ -108,7 +116,11 @@ def start(campaign_id: str) -> Next:
     motion_set = artifacts.load(ms_key, cc.MotionSet)
     if motion_set is None:
         return _sweep(campaign_id, spec, ms_key)
-    image = STORE.get_or_create(image_key(spec.accelerator, ms_key), lambda: cc.prepare_image(spec, motion_set), cc.Image)
+    i_key = image_key(spec.accelerator, ms_key)
+    if artifacts.load(i_key, cc.Image) is None:
+        _campaign_attempt(campaign_id, "encoding the accelerator image")
+        STORE.get_or_create(i_key, lambda: cc.prepare_image(spec, motion_set), cc.Image)
+        lease.drop()
     p1_key = phase1_key(spec.accelerator, ms_key)
     with session_scope() as db_session:
         moved = db_session.execute(
@@ -122,6 +134,7 @@ def start(campaign_id: str) -> Next:
     # then sees this campaign waiting (see ``_phase1_landed``).
     scope = campaigns.phase1_scope(p1_key)
     _ensure_rows(_motion_rows(scope, "phase1", campaign_id, motion_set.n_motions))
+    _retry_failed(scope)
     with session_scope() as db_session:
         creator = db_session.scalar(select(Shard.campaign_id).where(Shard.scope == scope).limit(1))
         db_session.execute(update(Campaign).where(Campaign.id == campaign_id).values(phase1_reused=creator != campaign_id))
@@ -139,6 +152,7 @@ def _sweep(campaign_id: str, spec: CampaignSpec, ms_key: str) -> Next:
     ranges = cc.sweep_ranges(roadmap.n_motions, roadmap.grid, get_settings().shard_count(roadmap.n_motions))
     _ensure_rows([Shard(scope=scope, index=i, kind="sweep", campaign_id=campaign_id, start=a, stop=b)
                   for i, (a, b) in enumerate(ranges)])
+    _retry_failed(scope)
     pending = _pending(Shard.scope == scope)
     return Next(sweep_shards=pending) if pending else _motion_set_landed(ms_key)
 
@@ -163,7 +177,7 @@ def sweep_shard(shard_id: int, redelivered: bool = False) -> Next:
         # Redelivered: the first delivery may have died before starting the waiting campaigns.
         return _motion_set_landed(ms_key) if redelivered and not _pending(Shard.scope == campaigns.sweep_scope(ms_key)) else Next()
     _delay()
-    part = cc.sweep_shard(_load(roadmap_key(ms_key), cc.Roadmap), claimed.start, claimed.stop)
+    part = cc.sweep_shard(_load(roadmap_key(ms_key), cc.Roadmap), claimed.start, claimed.stop, progress=lease.check_cancelled)
     return _motion_set_landed(ms_key) if _wrote_last(shard_id, campaigns.sweep_scope(ms_key), part) else Next()
 
 
@@ -252,11 +266,14 @@ def running_campaigns() -> list[str]:
 
 
 def _write_shard(shard_id: int, result: bytes | None) -> bool:
+    """Store a claimed row's result and mark it done (ends its lease); False if a
+    concurrent duplicate did first."""
+    lease.drop()
     with session_scope() as db_session:
         written = db_session.execute(
             update(Shard)
             .where(Shard.id == shard_id, Shard.status != ShardStatus.done.value)
-            .values(status=ShardStatus.done.value, result=result)
+            .values(status=ShardStatus.done.value, result=result, heartbeat_at=None, error=None)
         )
         return written.rowcount == 1
 
@@ -267,14 +284,56 @@ def _delay() -> None:
 
 
 def _claim(shard_id: int) -> Shard | None:
-    """Mark a shard running (for progress and attempts); None if it is already done."""
+    """Take a row for this worker (see ``lease``): None if it is already done; raises
+    ``StepBusy`` while another live worker runs it and ``StepFailed`` once it was tried
+    ``CEF_MAX_ATTEMPTS`` times. Holds the row's lease (heartbeat) until ``_write_shard``."""
+    settings = get_settings()
     with session_scope() as db_session:
-        shard = db_session.get(Shard, shard_id)
+        shard = db_session.scalars(select(Shard).where(Shard.id == shard_id).with_for_update()).one_or_none()
         if shard is None or shard.status == ShardStatus.done.value:
             return None
+        if shard.status == ShardStatus.running.value and lease.heartbeat_fresh(shard.heartbeat_at):
+            raise lease.StepBusy(shard_id, shard.worker)
+        if shard.attempts >= settings.max_attempts:
+            reason = f"; last error: {shard.error}" if shard.error else " (its worker was killed, e.g. for memory)"
+            raise lease.StepFailed(f"{lease.describe(shard)} failed {shard.attempts} times{reason}")
         shard.status = ShardStatus.running.value
         shard.attempts += 1
-        return shard
+        shard.heartbeat_at, shard.worker = utcnow(), lease.worker_id()
+        db_session.flush()
+        db_session.expunge(shard)
+    lease.hold(lease.Lease(lambda: _wanted(shard), shard_id=shard_id))
+    return shard
+
+
+def _campaign_attempt(campaign_id: str, step: str) -> None:
+    """Count a start of a campaign-level step's heavy work and hold a campaign lease
+    (heartbeat on the campaign row) until the step ends; ``StepFailed`` once it was
+    started ``CEF_MAX_ATTEMPTS`` times in this phase (``advance`` resets the count)."""
+    with session_scope() as db_session:
+        campaign = db_session.scalars(select(Campaign).where(Campaign.id == campaign_id).with_for_update()).one()
+        if campaign.attempts >= get_settings().max_attempts:
+            raise lease.StepFailed(f"{step} failed {campaign.attempts} times (its worker raised or was killed, e.g. for memory)")
+        campaign.attempts += 1
+
+    def wanted() -> bool:
+        with session_scope() as db_session:
+            return db_session.scalar(select(Campaign.status).where(Campaign.id == campaign_id)) in ACTIVE
+
+    lease.hold(lease.Lease(wanted, campaign_id=campaign_id))
+
+
+def _wanted(shard: Shard) -> bool:
+    """Some active campaign still waits for the row."""
+    with session_scope() as db_session:
+        creator = db_session.get(Campaign, shard.campaign_id)
+        if creator is None:
+            return False
+        if shard.kind == "sweep":
+            return bool(_waiting_for(creator.motion_set_key))
+        if shard.kind == "phase1":
+            return bool(_campaigns_on(creator.phase1_key))
+        return creator.status in ACTIVE
 
 
 def _campaigns_on(p1_key: str, phase: Phase | None = None) -> list[Campaign]:
@@ -300,7 +359,7 @@ def phase1_shard(shard_id: int, redelivered: bool = False) -> Next:
         return _redelivered_phase1(p1_key) if redelivered else Next()
     _delay()
     motion_set, image = _inputs(spec)
-    part = cc.phase1_shard(image, motion_set, claimed.start, claimed.stop)
+    part = cc.phase1_shard(image, motion_set, claimed.start, claimed.stop, progress=lease.check_cancelled)
     return _phase1_landed(p1_key) if _wrote_last(shard_id, campaigns.phase1_scope(p1_key), part) else Next()
 
 
@@ -517,6 +576,7 @@ def finalize(campaign_id: str) -> Next:
     spec = _running(campaign_id, Phase.report)
     if spec is None:
         return Next()
+    _campaign_attempt(campaign_id, "the report")
     motion_set, image = _inputs(spec)
     phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
     with session_scope() as db_session:
@@ -533,6 +593,7 @@ def finalize(campaign_id: str) -> Next:
     )
     report = cc.assemble_report(spec, motion_set, image, phase1, {label: parts[label]["section"] for label in labels})
     files = cc.bundle_files(results, report, {label: parts[label]["figure"] for label in labels})
+    lease.drop()  # before the row lock below, which the heartbeat's UPDATE would wait on
     with session_scope() as db_session:
         # Row lock (a no-op on SQLite, whose writers are serialized anyway): a second
         # finalize waits here, then sees the campaign finished and writes nothing.

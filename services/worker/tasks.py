@@ -10,12 +10,14 @@ import re
 import threading
 from collections.abc import Callable
 
+from celery.exceptions import SoftTimeLimitExceeded
 from kombu.exceptions import OperationalError as BrokerError
 from sqlalchemy.exc import OperationalError as DatabaseError
 
 from cefsim.errors import CefsimError
 
-from . import pipeline
+from ..config import get_settings
+from . import lease, pipeline
 from .app import START, celery_app
 
 log = logging.getLogger(__name__)
@@ -31,11 +33,13 @@ _PATH = re.compile(r"(?:[A-Za-z]:)?(?:[\\/][\w.\-+~@]+){2,}[\\/]?|[\w\-]+\.py\b|
 
 def user_message(exc: BaseException, step: str = "") -> str:
     """What a client sees for a failed campaign: why, never a traceback, path or SQL."""
-    if isinstance(exc, CefsimError):
+    if isinstance(exc, (CefsimError, lease.StepFailed)):
         return _PATH.sub("<path>", str(exc))
     where = f" in {step}" if step else ""
     if isinstance(exc, TRANSIENT):
         return f"the database or broker stayed unreachable{where} after {MAX_RETRIES} retries"
+    if isinstance(exc, SoftTimeLimitExceeded):
+        return f"{step or 'a step'} ran longer than its time limit of {get_settings().step_time_limit:g} s (CEF_STEP_TIME_LIMIT)"
     text = _PATH.sub("<path>", str(exc).splitlines()[0] if str(exc) else "")[:300]
     return f"internal error{where} ({type(exc).__name__}{': ' + text if text else ''}); the worker log has details"
 
@@ -46,18 +50,40 @@ _STEP = {"cef.start": "prepare", "cef.sweep_shard": "a motion-set shard", "cef.p
 
 
 def _run(task, step: Callable[..., pipeline.Next], arg, on_error: Callable[[object, str], None], **kw) -> None:
+    name = _STEP.get(task.name, "")
     try:
         nxt = step(arg, **kw)
+    except lease.StepBusy as exc:
+        # Another live worker runs it: look again once its heartbeat could have gone stale.
+        log.info("%s(%s) deferred: %s", task.name, arg, exc)
+        task.apply_async(args=(arg,), kwargs=kw, countdown=3 * get_settings().heartbeat_seconds)
+        return
+    except lease.StepCancelled:
+        lease.release(None, counted=False)
+        log.info("%s(%s) stopped: its campaigns were cancelled", task.name, arg)
+        return
     except TRANSIENT as exc:
+        lease.release(user_message(exc, name), counted=False)
         if task.request.retries < MAX_RETRIES:
             raise task.retry(exc=exc, countdown=min(30, 2**task.request.retries))
         log.exception("%s(%s) gave up after %d retries", task.name, arg, MAX_RETRIES)
-        on_error(arg, user_message(exc, _STEP.get(task.name, "")))
+        on_error(arg, user_message(exc, name))
+        return
+    except (CefsimError, lease.StepFailed) as exc:  # deterministic: another attempt would fail alike
+        lease.drop()
+        log.warning("%s(%s) failed: %s", task.name, arg, exc)
+        on_error(arg, user_message(exc, name))
         return
     except Exception as exc:
         log.exception("%s(%s) failed", task.name, arg)
-        on_error(arg, user_message(exc, _STEP.get(task.name, "")))
+        if lease.release(user_message(exc, name), counted=True):
+            # A claimed step: try again; its claim fails the campaign once CEF_MAX_ATTEMPTS are used.
+            task.apply_async(args=(arg,), kwargs=kw)
+        else:
+            on_error(arg, user_message(exc, name))
         return
+    finally:
+        lease.drop()
     _send(nxt)
 
 
@@ -93,13 +119,13 @@ def start(self, campaign_id: str) -> None:
 
 
 @celery_app.task(name="cef.sweep_shard", bind=True)
-def sweep_shard(self, shard_id: int) -> None:
-    _run(self, pipeline.sweep_shard, shard_id, pipeline.fail_shard, redelivered=_redelivered(self))
+def sweep_shard(self, shard_id: int, redelivered: bool = False) -> None:
+    _run(self, pipeline.sweep_shard, shard_id, pipeline.fail_shard, redelivered=redelivered or _redelivered(self))
 
 
 @celery_app.task(name="cef.phase1_shard", bind=True)
-def phase1_shard(self, shard_id: int) -> None:
-    _run(self, pipeline.phase1_shard, shard_id, pipeline.fail_shard, redelivered=_redelivered(self))
+def phase1_shard(self, shard_id: int, redelivered: bool = False) -> None:
+    _run(self, pipeline.phase1_shard, shard_id, pipeline.fail_shard, redelivered=redelivered or _redelivered(self))
 
 
 @celery_app.task(name="cef.plan", bind=True)
@@ -108,13 +134,13 @@ def plan(self, campaign_id: str) -> None:
 
 
 @celery_app.task(name="cef.plan_density", bind=True)
-def plan_density(self, row_id: int) -> None:
-    _run(self, pipeline.plan_density, row_id, pipeline.fail_shard, redelivered=_redelivered(self))
+def plan_density(self, row_id: int, redelivered: bool = False) -> None:
+    _run(self, pipeline.plan_density, row_id, pipeline.fail_shard, redelivered=redelivered or _redelivered(self))
 
 
 @celery_app.task(name="cef.phase2_shard", bind=True)
-def phase2_shard(self, shard_id: int) -> None:
-    _run(self, pipeline.phase2_shard, shard_id, pipeline.fail_shard, redelivered=_redelivered(self))
+def phase2_shard(self, shard_id: int, redelivered: bool = False) -> None:
+    _run(self, pipeline.phase2_shard, shard_id, pipeline.fail_shard, redelivered=redelivered or _redelivered(self))
 
 
 @celery_app.task(name="cef.resume", bind=True)
@@ -160,8 +186,8 @@ def start_sweeper(interval: float, stall_seconds: float) -> threading.Thread:
 
 
 @celery_app.task(name="cef.report_density", bind=True)
-def report_density(self, row_id: int) -> None:
-    _run(self, pipeline.report_density, row_id, pipeline.fail_shard, redelivered=_redelivered(self))
+def report_density(self, row_id: int, redelivered: bool = False) -> None:
+    _run(self, pipeline.report_density, row_id, pipeline.fail_shard, redelivered=redelivered or _redelivered(self))
 
 
 @celery_app.task(name="cef.finalize", bind=True)

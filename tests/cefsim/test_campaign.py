@@ -147,3 +147,29 @@ def test_placement_refuses_unknown_heuristic_naming_the_allowed(small_run):
         placement(r.spec, r.image, r.motion_set, r.phase1, r.plans["D1"], r.counts["D1"], "alphabetical", 0.1)
     assert err.value.field == "heuristic"
     assert "cef" in err.value.allowed and "box_volume" in err.value.allowed
+
+
+@pytest.mark.parametrize("accelerator", ["A1", "A3"])
+def test_cli_phase1_by_parts_equals_the_whole_result(tmp_path, monkeypatch, accelerator):
+    """``cefsim phase1`` runs motion range by motion range (bounded memory); its files are
+    the bytes the whole, merged result gives, however the motions are split."""
+    import io
+
+    from cefsim import phase1 as p1
+    from cefsim.accelerators import encode_image
+    from cefsim.motion_set import MotionSet
+
+    ms_file = tmp_path / "ms.npz"
+    assert cefsim_main(["-q", "motion-set", "--robot", "jaco2", "--poses", "48", "--motions", "70",
+                        "--grid", "16", "--seed", "3", "--out", str(ms_file)]) == 0
+    monkeypatch.setattr(p1, "PHASE1_BATCH", 16)  # 5 parts
+    monkeypatch.setattr(p1, "BITS_ROW_GROUP", 500)  # row groups across part boundaries
+    out = tmp_path / "p1"
+    assert cefsim_main(["-q", "phase1", "--motion-set", str(ms_file), "--accelerator", accelerator, "--out", str(out)]) == 0
+    ms = MotionSet.load(ms_file)
+    image = encode_image(accelerator, ms)
+    whole = p1.run_phase1(image, ms)
+    assert json.loads((out / f"phase1-{accelerator}.json").read_text()) == json.loads(json.dumps(p1.phase1_summary(whole)))
+    expected = io.BytesIO()
+    p1.write_bits_parquet(expected, whole, image)
+    assert (out / f"bits-{accelerator}.parquet").read_bytes() == expected.getvalue()

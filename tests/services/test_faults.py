@@ -168,7 +168,8 @@ def reference(spec: dict) -> bytes:
 def env_for(db_url: str, broker_url: str, tmp_path, **extra) -> dict:
     return {"CEF_DATABASE_URL": db_url, "CEF_BROKER_URL": broker_url, "CEF_QUEUE": "cef-faults",
             "CEF_SHARD_MOTIONS": "8", "CEF_VISIBILITY_TIMEOUT": "2", "CEF_STALL_SECONDS": "3",
-            "CEF_SWEEP_INTERVAL": "1", "CEF_SHARD_DELAY": "0.2", "CEF_DATA_DIR": str(tmp_path), **extra}
+            "CEF_SWEEP_INTERVAL": "1", "CEF_SHARD_DELAY": "0.2", "CEF_HEARTBEAT_SECONDS": "0.5",
+            "CEF_DATA_DIR": str(tmp_path), **extra}
 
 
 class Db:

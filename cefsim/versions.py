@@ -1,0 +1,23 @@
+"""Versions of the code that makes each kind of artifact (SPEC §13).
+
+Every content key includes the version of the step that made the artifact, so a
+changed encoder or engine never reuses a stale result: bump a kind's number whenever
+the bytes it produces for the same inputs can change. Geometry (motion sets,
+environments) has its own ``cefsim.store.GEOMETRY_VERSION`` inside its keys.
+This module imports nothing, so the API can build keys without the simulator.
+"""
+
+from __future__ import annotations
+
+STEP_VERSIONS: dict[str, int] = {
+    "image": 1,  # accelerator encoders (cefsim.accelerators)
+    "access": 1,  # reads per word (cefsim.accelerators.access_counts)
+    "phase1": 1,  # the Phase 1 engine (cefsim.phase1)
+    "plan": 1,  # Phase 2 sampling (cefsim.analysis.phase2.plan_phase2)
+    "counts": 1,  # Phase 2 kernels (cefsim.analysis.kernels)
+}
+
+
+def versioned(kind: str, key: str) -> str:
+    """``key`` under the current version of ``kind``: ``"<kind>.v<N>/<key>"``."""
+    return f"{kind}.v{STEP_VERSIONS[kind]}/{key}"

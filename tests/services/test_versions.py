@@ -1,0 +1,57 @@
+"""Artifacts are keyed by the version of the code that made them (SPEC §13): a changed
+step version recomputes instead of reusing; an unchanged one reuses."""
+
+from __future__ import annotations
+
+import copy
+
+from cefsim import versions
+
+from .conftest import TINY_SPEC
+
+
+def _spec(motion_seed: int, env_seed: int) -> dict:
+    spec = copy.deepcopy(TINY_SPEC)
+    spec["motion_set"]["seed"] = motion_seed
+    spec["environments"]["seed"] = env_seed
+    return spec
+
+
+def _submit(client, spec: dict) -> dict:
+    response = client.post("/v1/campaigns", json=spec)
+    assert response.status_code == 202, response.text
+    status = client.get(response.headers["Location"]).json()
+    assert status["status"] == "succeeded", status
+    return status
+
+
+def test_changed_phase1_version_recomputes(client, monkeypatch):
+    first = _submit(client, _spec(71, 1))
+    assert first["progress"]["phase1"]["reused"] is False
+    same = _submit(client, _spec(71, 2))  # same motion set and accelerator: Phase 1 reused
+    assert same["progress"]["phase1"]["reused"] is True
+    monkeypatch.setitem(versions.STEP_VERSIONS, "phase1", versions.STEP_VERSIONS["phase1"] + 1)
+    bumped = _submit(client, _spec(71, 3))
+    assert bumped["progress"]["phase1"]["reused"] is False  # a new engine version runs Phase 1 again
+    assert bumped["progress"]["phase1"]["done"] == bumped["progress"]["phase1"]["total"] > 0
+
+
+def test_keys_carry_every_step_version(monkeypatch):
+    from cefsim.spec import parse_spec
+    from services.artifacts import keys
+
+    spec = parse_spec(TINY_SPEC)
+    ms = keys.motion_set_key(spec)
+    before = {name: fn() for name, fn in {
+        "image": lambda: keys.image_key("A2", ms), "phase1": lambda: keys.phase1_key("A2", ms),
+        "access": lambda: keys.access_key("A2", ms), "plan": lambda: keys.plan_key(spec, "D1"),
+        "counts": lambda: keys.counts_key(spec, "D1")}.items()}
+    depends = {"image": {"image", "phase1", "access", "plan", "counts"}, "phase1": {"phase1", "plan", "counts"},
+               "access": {"access"}, "plan": {"plan", "counts"}, "counts": {"counts"}}
+    for kind, changed in depends.items():
+        with monkeypatch.context() as m:
+            m.setitem(versions.STEP_VERSIONS, kind, versions.STEP_VERSIONS[kind] + 1)
+            after = {"image": keys.image_key("A2", ms), "phase1": keys.phase1_key("A2", ms),
+                     "access": keys.access_key("A2", ms), "plan": keys.plan_key(spec, "D1"),
+                     "counts": keys.counts_key(spec, "D1")}
+        assert {name for name in after if after[name] != before[name]} == changed, kind
