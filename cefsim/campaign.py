@@ -32,8 +32,8 @@ from .analysis import (
     render_html,
     run_phase2_shard,
 )
-from .environments import EnvironmentSet, generate_environments, parse_density, reachable_density_range
-from .errors import require
+from .environments import EnvironmentSet, generate_environments
+from .reachability import check_spec
 from .motion_set import (
     MotionSet,
     Roadmap,
@@ -59,20 +59,6 @@ __all__ = [
 ]
 
 Progress = Callable[[int, int], None] | None
-
-
-def check_spec(spec: CampaignSpec) -> None:
-    """Refuse, before any work starts, what a later step would refuse: a density that the
-    robot's obstacles cannot reach on this grid."""
-    low, high = reachable_density_range(spec.robot, spec.motion_set.grid)
-    for value in spec.environments.densities:
-        label, target = parse_density(value)
-        require(
-            low <= target <= high,
-            "environments.densities",
-            f"{label} ({target:g} %) cannot be reached by {spec.robot} obstacles at grid {spec.motion_set.grid}",
-            f"{low:.3g} to {high:.3g} percent",
-        )
 
 
 def prepare_motion_set(spec: CampaignSpec, store: ArtifactStore | None = None, progress: Progress = None) -> MotionSet:

@@ -25,13 +25,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ParameterError, require
+from .spec import DENSITY_PRESETS
 from .grid import Grid, check_grid
 from .robots import Robot, load_robot
 from .voxelize import mark_box, mark_capsule, union_of_cuboids
 
 Progress = Callable[[int, int], None] | None
 
-DENSITY_PRESETS: dict[str, float] = {"D1": 1.0, "D2": 2.0, "D3": 3.0, "D4": 4.0}
 PAPER_SIDES_M = (0.05, 0.20)  # for the Jaco2
 SIDE_REFERENCE_ROBOT = "jaco2"
 COUNT_SPREAD = (0.4, 1.6)  # the paper's 3..12 obstacles relative to their mean 7.5

@@ -20,7 +20,10 @@ from .grid import GRID_ALLOWED, MAX_GRID, MIN_GRID
 ROBOT_NAMES = ("jaco2", "puma761", "al5d")
 ACCELERATOR_NAMES = ("A1", "A2", "A3", "A3_scaled", "A4")
 DENSITY_PRESET_NAMES = ("D1", "D2", "D3", "D4")
+DENSITY_PRESETS = {"D1": 1.0, "D2": 2.0, "D3": 3.0, "D4": 4.0}  # percent of the grid (SPEC §3)
 MODES = ("cef-aware", "uniform", "exhaustive")
+# Selective-mitigation rankings (SPEC §8); box_volume applies to A2 only.
+HEURISTICS = ("cef", "cs_volume", "bit_position", "access_frequency", "box_volume", "uniform", "ideal")
 M_POLICIES = ("per-group", "highest-cef")
 
 # Service-wide ceilings (paper scale fits with room to spare; beyond them a campaign

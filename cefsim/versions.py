@@ -15,6 +15,7 @@ STEP_VERSIONS: dict[str, int] = {
     "phase1": 1,  # the Phase 1 engine (cefsim.phase1)
     "plan": 1,  # Phase 2 sampling (cefsim.analysis.phase2.plan_phase2)
     "counts": 1,  # Phase 2 kernels (cefsim.analysis.kernels)
+    "placement": 1,  # placement maps (cefsim.analysis.mitigation.placement_map)
 }
 
 

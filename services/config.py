@@ -40,6 +40,7 @@ class Settings(BaseSettings):
     # sweep re-sends the next step of a running campaign with no progress for this long.
     stall_seconds: float = Field(300.0, gt=0, description="a running campaign idle this long is resumed")
     sweep_interval: float = Field(10.0, gt=0, description="seconds between a worker's stalled-campaign sweeps")
+    placement_wait: float = Field(60.0, ge=0, description="seconds GET /placement waits for a worker to compute a new map")
     # Poison steps (SPEC §13): a step that fails or is killed this often fails its campaign.
     max_attempts: int = Field(3, ge=1, le=100, description="attempts of one step before its campaign fails")
     step_time_limit: float = Field(7200.0, gt=0, description="seconds one step may run before it is stopped")

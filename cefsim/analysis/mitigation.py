@@ -29,10 +29,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import require
+from ..spec import HEURISTICS
 from .fit import MBIT, SIL_BOUNDS
 from .sampling import stream_rng
 
-HEURISTICS = ("cef", "cs_volume", "bit_position", "access_frequency", "box_volume", "uniform", "ideal")
 LATCH_ACCELERATORS = ("A1", "A2")
 # SEC-DED check bits per word (SPEC §8); corrects every single-bit error.
 ECC_CHECK_BITS = {"A3": 7, "A3_scaled": 7, "A4": 8}

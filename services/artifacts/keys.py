@@ -34,10 +34,18 @@ def phase1_key(accelerator: str, motion_set_key: str) -> str:
     return versioned("phase1", f"{versioned('image', accelerator)}/{motion_set_key}")
 
 
-def plan_key(spec: CampaignSpec, density: str) -> str:
-    return versioned("plan", f"{phase1_key(spec.accelerator, motion_set_key(spec))}/{spec.digest()}/{density}")
+def plan_key(spec: CampaignSpec, density: str, ms_key: str | None = None) -> str:
+    """``ms_key``: the spec's motion-set key if known (the API has it on the campaign row
+    and does not import the simulator to compute it)."""
+    return versioned("plan", f"{phase1_key(spec.accelerator, ms_key or motion_set_key(spec))}/{spec.digest()}/{density}")
 
 
-def counts_key(spec: CampaignSpec, density: str) -> str:
-    """Merged Phase 2 counts of one density (stored by finalize, read by /placement)."""
-    return versioned("counts", f"{plan_key(spec, density)}")
+def counts_key(spec: CampaignSpec, density: str, ms_key: str | None = None) -> str:
+    """Merged Phase 2 counts of one density (stored by the report step, read by placement)."""
+    return versioned("counts", f"{plan_key(spec, density, ms_key)}")
+
+
+def placement_key(spec: CampaignSpec, density: str, heuristic: str, budget: float | int, ms_key: str | None = None) -> str:
+    """A placement map (JSON), computed by a worker on the first request for it."""
+    kind = "bits" if isinstance(budget, int) else "fraction"
+    return versioned("placement", f"{counts_key(spec, density, ms_key)}/{heuristic}/{kind}={budget!r}")

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import io
+import json
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,6 +38,20 @@ class Array:
     def from_bytes(cls, data: bytes) -> "Array":
         return cls(np.load(io.BytesIO(data), allow_pickle=False))
 
+@dataclass(frozen=True, eq=False)
+class Json:
+    """A JSON document stored as an artifact."""
+
+    value: dict
+
+    def to_bytes(self) -> bytes:
+        return json.dumps(self.value, allow_nan=False, separators=(",", ":")).encode()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "Json":
+        return cls(json.loads(data))
+
+
 _cache: OrderedDict[str, object] = OrderedDict()
 _cache_lock = Lock()
 
@@ -54,10 +69,11 @@ def exists(*, db_session: Session, key: str) -> bool:
     return db_session.scalar(select(Artifact.key).where(Artifact.key == key)) is not None
 
 
-def load(key: str, kind: type[T]) -> T | None:
-    """The artifact under ``key`` decoded with ``kind.from_bytes``, or None."""
+def load(key: str, kind: type[T], *, cache: bool = True) -> T | None:
+    """The artifact under ``key`` decoded with ``kind.from_bytes``, or None; ``cache=False``
+    neither reads nor fills the process's cache (documents served once, e.g. by the API)."""
     with _cache_lock:
-        if key in _cache:
+        if cache and key in _cache:
             _cache.move_to_end(key)
             return _cache[key]  # type: ignore[return-value]
     with session_scope() as db_session:
@@ -65,7 +81,8 @@ def load(key: str, kind: type[T]) -> T | None:
     if data is None:
         return None
     obj = kind.from_bytes(data)
-    _remember(key, obj)
+    if cache:
+        _remember(key, obj)
     return obj
 
 

@@ -1,42 +1,89 @@
-"""Placement maps (SPEC §8) of a finished campaign, from its stored artifacts.
+"""Placement maps (SPEC §8), computed by a worker, never by the API.
 
-The computation is ``cefsim.campaign.placement``, the same path the report's curves take
-(same FIT scale, same seeded orderings); this module only loads what it needs.
+The API asks for one with :func:`request` (a ``cef.placement`` message) and serves the
+JSON a worker stores under its content key (:func:`stored`): the per-bit models behind
+a map need gigabytes at paper scale, which belong in a worker's memory budget, not in
+the API's. A map is computed once per (counts, heuristic, budget) and kept.
 """
 
 from __future__ import annotations
 
-from functools import lru_cache
+import time
 
-from cefsim import campaign as cc
+from cefsim.errors import ParameterError
 from cefsim.spec import CampaignSpec
 
 from ..artifacts import service as artifacts
-from ..artifacts.keys import counts_key, image_key, motion_set_key, phase1_key, plan_key
+from ..artifacts.keys import placement_key
 
 
-def _need(key: str, kind):
-    obj = artifacts.load(key, kind)
-    if obj is None:
-        raise LookupError(f"artifact {key} is missing")
-    return obj
+class PlacementFailed(Exception):
+    """The worker could not compute the map; ``detail``: status, field, message, allowed."""
+
+    def __init__(self, detail: dict):
+        super().__init__(detail.get("message", "placement failed"))
+        self.detail = detail
 
 
-@lru_cache(maxsize=8)
-def _inputs(spec_json: str, density: str):
-    """The decoded artifacts of one density, kept across requests (they are immutable)."""
-    spec = CampaignSpec.model_validate_json(spec_json)
-    ms_key = motion_set_key(spec)
-    return (
+def key_of(spec: CampaignSpec, ms_key: str, density: str, heuristic: str, budget: float | int) -> str:
+    return placement_key(spec, density, heuristic, budget, ms_key)
+
+
+def stored(key: str) -> dict | None:
+    """The stored map under ``key``, or None; raises :class:`PlacementFailed` for a stored failure."""
+    blob = artifacts.load(key, artifacts.Json, cache=False)
+    if blob is None:
+        return None
+    if "error" in blob.value:
+        raise PlacementFailed(blob.value["error"])
+    return blob.value
+
+
+def fetch(campaign_id: str, key: str, density: str, heuristic: str, budget: float | int, *, wait: float) -> dict | None:
+    """The map under ``key``: stored, or asked of a worker (``cef.placement``) and waited
+    for up to ``wait`` seconds; None if it is not ready by then."""
+    if (found := stored(key)) is not None:
+        return found
+    from ..worker.app import celery_app  # the Celery app only, not the tasks (no simulator)
+
+    celery_app.signature("cef.placement", args=(campaign_id, density, heuristic, budget)).apply_async()
+    deadline = time.monotonic() + wait
+    while (found := stored(key)) is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return found
+
+
+def compute(spec: CampaignSpec, ms_key: str, density: str, heuristic: str, budget: float | int) -> dict:
+    """The map itself (worker side): the same path as the report's curves."""
+    from cefsim import campaign as cc
+
+    from ..artifacts.keys import counts_key, image_key, phase1_key, plan_key
+
+    def need(key: str, kind):
+        obj = artifacts.load(key, kind)
+        if obj is None:
+            raise LookupError(f"artifact {key} is missing")
+        return obj
+
+    inputs = (
         spec,
-        _need(image_key(spec.accelerator, ms_key), cc.Image),
-        _need(ms_key, cc.MotionSet),
-        _need(phase1_key(spec.accelerator, ms_key), cc.Phase1Result),
-        _need(plan_key(spec, density), cc.Phase2Plan),
-        _need(counts_key(spec, density), cc.Phase2Counts),
+        need(image_key(spec.accelerator, ms_key), cc.Image),
+        need(ms_key, cc.MotionSet),
+        need(phase1_key(spec.accelerator, ms_key), cc.Phase1Result),
+        need(plan_key(spec, density, ms_key), cc.Phase2Plan),
+        need(counts_key(spec, density, ms_key), cc.Phase2Counts),
     )
+    return {"density": density, **cc.placement(*inputs, heuristic, budget)}
 
 
-def placement(spec: CampaignSpec, density: str, heuristic: str, budget: float | int) -> dict:
-    """Placement map for one density and heuristic; ``budget`` a fraction (float) or bits (int)."""
-    return {"density": density, **cc.placement(*_inputs(spec.model_dump_json(), density), heuristic, budget)}
+def store(key: str, result: dict | None = None, error: ParameterError | Exception | None = None) -> None:
+    """Keep a computed map (or why it could not be computed) under ``key``."""
+    if error is None:
+        artifacts.save(key, artifacts.Json(result))
+        return
+    if isinstance(error, ParameterError):
+        detail = {"status": 422, "field": error.field, "message": error.message, "allowed": error.allowed}
+    else:  # stored data the worker could not use: a server failure, said without internals
+        detail = {"status": 500, "field": "server", "allowed": None,
+                  "message": f"the placement map could not be computed ({type(error).__name__}); the worker log has details"}
+    artifacts.save(key, artifacts.Json({"error": detail}))

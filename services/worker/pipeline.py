@@ -21,6 +21,7 @@ from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 
 from cefsim import campaign as cc
+from cefsim.errors import CefsimError
 from cefsim.spec import CampaignSpec, parse_spec
 
 from ..artifacts import service as artifacts
@@ -630,3 +631,24 @@ def fail_shard(shard_id: int, message: str) -> None:
         else:
             ids = [shard.campaign_id]
         campaigns.fail(db_session=db_session, campaign_ids=ids, message=message)
+
+
+def placement(campaign_id: str, density: str, heuristic: str, budget: float | int) -> Next:
+    """Compute and store a placement map the API was asked for (once per content key)."""
+    from ..campaigns import placement as maps
+
+    with session_scope() as db_session:
+        campaign = campaigns.get(db_session=db_session, campaign_id=campaign_id)
+        if campaign is None or campaign.status != Status.succeeded.value:
+            return Next()
+        spec, ms_key = parse_spec(campaign.spec), campaign.motion_set_key
+    key = maps.key_of(spec, ms_key, density, heuristic, budget)
+    if artifacts.load(key, artifacts.Json) is not None:
+        return Next()  # a duplicate request, already served
+    try:
+        maps.store(key, maps.compute(spec, ms_key, density, heuristic, budget))
+    except Exception as exc:  # the API answers with why; the worker log has the trace
+        maps.store(key, error=exc)
+        if not isinstance(exc, CefsimError):
+            raise
+    return Next()

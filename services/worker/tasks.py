@@ -193,3 +193,11 @@ def report_density(self, row_id: int, redelivered: bool = False) -> None:
 @celery_app.task(name="cef.finalize", bind=True)
 def finalize(self, campaign_id: str) -> None:
     _run(self, pipeline.finalize, campaign_id, pipeline.fail_campaign)
+
+
+@celery_app.task(name="cef.placement", bind=True)
+def placement(self, campaign_id: str, density: str, heuristic: str, budget: float | int) -> None:
+    try:
+        pipeline.placement(campaign_id, density, heuristic, budget)
+    except Exception:
+        log.exception("placement of %s (%s, %s, %r) failed", campaign_id, density, heuristic, budget)

@@ -274,7 +274,6 @@ def test_corrupted_artifact_is_a_500_without_internals(client, unit_env):
     from services.artifacts.keys import motion_set_key, phase1_key
     from services.artifacts.models import Artifact
     from services.artifacts import service as artifacts
-    from services.campaigns import placement
     from services.database import session_scope
     from cefsim.spec import parse_spec
 
@@ -285,7 +284,6 @@ def test_corrupted_artifact_is_a_500_without_internals(client, unit_env):
     with session_scope() as db_session:
         db_session.execute(update(Artifact).where(Artifact.key == key).values(data=b"not an npz /work/x.py"))
     artifacts._cache.clear()
-    placement._inputs.cache_clear()
     response = client.get(f"/v1/campaigns/{campaign['id']}/placement", params={"budget": 0.1})
     assert response.status_code == 500
     assert response.json()["detail"][0]["field"] == "server"

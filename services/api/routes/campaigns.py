@@ -9,7 +9,7 @@ from kombu.exceptions import OperationalError as BrokerError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from cefsim.campaign import check_spec
+from cefsim.reachability import check_spec
 from cefsim.spec import CampaignSpec
 
 from ...auth.models import ApiKey

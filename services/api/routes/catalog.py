@@ -5,7 +5,6 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from cefsim import spec as s
-from cefsim.analysis.mitigation import HEURISTICS
 from cefsim.grid import GRID_ALLOWED, MAX_GRID, MIN_GRID
 
 router = APIRouter(tags=["catalog"])
@@ -23,7 +22,7 @@ def catalog() -> dict:
         },
         "modes": list(s.MODES),
         "m_policies": list(s.M_POLICIES),
-        "heuristics": list(HEURISTICS),  # box_volume applies to A2 only
+        "heuristics": list(s.HEURISTICS),  # box_volume applies to A2 only
         "limits": {
             "poses": {"min": 2, "max": s.MAX_POSES},
             "motions": {"min": 1, "max": s.MAX_MOTIONS, "also": "at most poses·(poses−1)/2"},

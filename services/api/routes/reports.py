@@ -17,6 +17,7 @@ from cefsim.spec import CampaignSpec
 from ...campaigns import placement as placement_service
 from ...campaigns import service as campaigns
 from ...campaigns.models import Campaign
+from ...config import get_settings
 from ..deps import CampaignDep, FinishedCampaignDep, SessionDep
 from ..errors import ApiError
 from ..responses import CAMPAIGN_ERRORS as ERRORS
@@ -132,8 +133,19 @@ def placement(
         raise ApiError(422, "heuristic", f"{heuristic!r} is not available for {campaign.spec['accelerator']}", ", ".join(heuristics))
     if budget > 1 and not budget.is_integer():
         raise ApiError(422, "budget", f"{budget} is neither a fraction nor a whole number of bits", "0..1, or bits as an integer")
+    if budget > 1 and budget > report["fault_sites"]:
+        raise ApiError(422, "budget", f"{int(budget)} bits", f"0..{report['fault_sites']} bits")
     spec = CampaignSpec.model_validate(campaign.spec)
-    result = placement_service.placement(spec, label, heuristic, int(budget) if budget > 1 else float(budget))
+    amount = int(budget) if budget > 1 else float(budget)
+    key = placement_service.key_of(spec, campaign.motion_set_key, label, heuristic, amount)
+    try:
+        result = placement_service.fetch(campaign.id, key, label, heuristic, amount, wait=get_settings().placement_wait)
+    except placement_service.PlacementFailed as failed:
+        detail = failed.detail
+        raise ApiError(detail["status"], detail["field"], detail["message"], detail["allowed"]) from None
+    if result is None:
+        raise ApiError(503, "placement", "a worker is still computing this placement map; ask again shortly",
+                       "retry after the Retry-After seconds", headers={"Retry-After": "5"})
     if format == "csv" or (format is None and accept is not None and "text/csv" in accept):
         return Response(_csv(result), media_type="text/csv", headers={
             "Content-Disposition": f'attachment; filename="placement-{label}-{heuristic}.csv"',
