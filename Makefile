@@ -1,12 +1,13 @@
 # Two entry points that work on a fresh machine (see README):
 #   make demo  — set up, start the embedded service (SQLite, no Redis), run a demo campaign
-#   make test  — set up and run the whole test suite (needs the machine's PostgreSQL and Redis)
+#   make test  — set up and run the whole test suite (needs the machine's PostgreSQL and Redis;
+#                installs the OS's chromium + chromium-driver for the dashboard's browser test)
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test bench services clean
+.PHONY: setup demo test bench services browser clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -22,7 +23,10 @@ demo: $(STAMP)
 services:
 	bash scripts/ensure-services.sh
 
-test: $(STAMP) services
+browser:
+	bash scripts/ensure-browser.sh
+
+test: $(STAMP) services browser
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 bench: $(STAMP)

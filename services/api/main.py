@@ -13,7 +13,7 @@ from .. import migrate
 from ..config import get_settings
 from . import errors
 from .limits import BodyLimit
-from .routes import campaigns, catalog, health, reports
+from .routes import campaigns, catalog, dashboard, health, reports
 
 API_PREFIX = "/v1"
 log = logging.getLogger("cef.api")
@@ -32,6 +32,7 @@ def create_app() -> FastAPI:
     for module in (campaigns, reports, catalog, health):
         v1.include_router(module.router)
     app.include_router(v1)
+    app.include_router(dashboard.router)  # GET / and /dashboard/*: the web page, no key, not in the OpenAPI
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=get_settings().max_body_bytes)
     return app

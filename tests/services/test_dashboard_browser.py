@@ -1,0 +1,232 @@
+"""The dashboard in a real browser: headless Debian Chromium driven by Selenium through
+the OS's chromedriver (no driver or browser download), against real ``cef-api`` and
+``cef-worker`` processes on the embedded default (SQLite database and broker).
+
+Enter the key, see a bad spec refused field by field, submit a campaign and cancel
+another, watch the first finish in the list, open its page (summary table, figures,
+plans), download a placement CSV and a bundle file and compare them with the API's.
+
+``scripts/ensure-browser.sh`` (run by ``make test``) installs chromium and
+chromium-driver; without them the test is skipped, except under CI (``CI=true``), where
+it fails. ``CEF_SCREENSHOT=1`` saves ``docs/dashboard.png`` (the list) and
+``docs/dashboard-campaign.png`` (a campaign's page)."""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from services.launcher import ROOT, LocalService
+
+from .conftest import SHARD_MOTIONS, TINY_SPEC
+
+pytestmark = pytest.mark.integration
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMEDRIVER = Path("/usr/bin/chromedriver")
+UNDER_CI = os.environ.get("CI") == "true"
+_missing = [str(p) for p in (CHROMIUM, CHROMEDRIVER) if not p.exists()]
+if _missing and not UNDER_CI:
+    pytest.skip(f"no {' and '.join(_missing)} (scripts/ensure-browser.sh installs chromium and chromium-driver); "
+                "under CI this test runs", allow_module_level=True)
+try:
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from selenium.common.exceptions import NoSuchElementException, StaleElementReferenceException
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support import expected_conditions as EC
+    from selenium.webdriver.support.ui import Select, WebDriverWait
+except ImportError:
+    if UNDER_CI:
+        raise
+    pytest.skip("selenium is not installed (pip install -e '.[test]')", allow_module_level=True)
+
+LAUNCH_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                "--disable-dev-shm-usage", "--window-size=1440,1000"]
+CAMPAIGN_TIMEOUT = 120
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    data = tmp_path_factory.mktemp("dashboard")
+    env = {"CEF_DATA_DIR": str(data), "CEF_DATABASE_URL": "", "CEF_BROKER_URL": "",
+           "CEF_SHARD_MOTIONS": SHARD_MOTIONS, "CEF_BROKER_POLL_INTERVAL": "0.1"}
+    with LocalService(env, workers=1, log_dir=data / "logs") as svc:
+        svc.key = (data / "api-key").read_text().strip()
+        yield svc
+
+
+@pytest.fixture(scope="module")
+def downloads(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("downloads")
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory, downloads):
+    assert not _missing, f"{', '.join(_missing)} missing: run scripts/ensure-browser.sh (make test does)"
+    mp = pytest.MonkeyPatch()
+    # The driver path is given, so Selenium Manager is skipped; if it ever ran, this makes it fail loudly.
+    mp.setenv("SE_MANAGER_PATH", "/nonexistent/selenium-manager")
+    options = webdriver.ChromeOptions()
+    options.binary_location = str(CHROMIUM)
+    for flag in [*LAUNCH_FLAGS, f"--user-data-dir={tmp_path_factory.mktemp('chromium-profile')}"]:
+        options.add_argument(flag)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    options.add_experimental_option("prefs", {"download.default_directory": str(downloads),
+                                              "download.prompt_for_download": False})
+    driver = webdriver.Chrome(service=Service(executable_path=str(CHROMEDRIVER)), options=options)
+    driver.execute_cdp_cmd("Browser.setDownloadBehavior", {"behavior": "allow", "downloadPath": str(downloads)})
+    try:
+        yield driver
+    finally:
+        driver.quit()
+        mp.undo()
+
+
+def _downloaded(folder: Path, name: str, timeout: float = 20) -> bytes:
+    path = folder / name
+    deadline = time.monotonic() + timeout
+    while not path.exists() or any(folder.glob("*.crdownload")):
+        assert time.monotonic() < deadline, f"{name} not downloaded; have {sorted(p.name for p in folder.iterdir())}"
+        time.sleep(0.1)
+    return path.read_bytes()
+
+
+def _row(driver, campaign_id: str):
+    return driver.find_element(By.CSS_SELECTOR, f'#campaigns tr[data-id="{campaign_id}"]')
+
+
+def _status(driver, campaign_id: str) -> str | None:
+    """The status a campaign's row shows, read in one step (the list is redrawn as it polls)."""
+    return driver.execute_script("const row = document.querySelector(`#campaigns tr[data-id='${arguments[0]}']`);"
+                                 "return row && row.dataset.status;", campaign_id)
+
+
+def _submit(driver, wait, spec) -> None:
+    text = driver.find_element(By.ID, "spec")
+    text.clear()
+    # As the page's own default is laid out: a top-level field a line.
+    text.send_keys("{\n" + ",\n".join(f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in spec.items()) + "\n}")
+    driver.find_element(By.ID, "submit").click()
+
+
+def _screenshot(driver, name: str) -> None:
+    height = driver.execute_script("return document.documentElement.scrollHeight")
+    driver.set_window_size(1440, min(max(height, 800), 2400))
+    driver.execute_script("window.scrollTo(0, 0)")
+    time.sleep(0.3)  # re-layout at the new size
+    driver.save_screenshot(str(ROOT / "docs" / name))
+    driver.set_window_size(1440, 1000)
+
+
+def test_dashboard_in_chromium(service, browser, downloads):
+    wait = WebDriverWait(browser, 15, ignored_exceptions=(NoSuchElementException, StaleElementReferenceException))
+    api = httpx.Client(base_url=service.url, headers={"Authorization": f"Bearer {service.key}"}, timeout=30)
+
+    browser.get(service.url + "/")
+    # No key yet: the page loads, its first data call is refused and it asks for one.
+    wait.until(EC.visibility_of_element_located((By.ID, "banner")))
+    assert "API key" in browser.find_element(By.ID, "banner").text
+    assert browser.find_element(By.ID, "key-state").text == "no key"
+
+    browser.find_element(By.ID, "api-key").send_keys(service.key)
+    browser.find_element(By.ID, "save-key").click()
+    assert browser.find_element(By.ID, "key-state").text == f"key …{service.key[-4:]}"
+    wait.until(EC.text_to_be_present_in_element((By.ID, "campaigns-count"), "No campaigns yet"))
+    assert browser.execute_script("return localStorage.getItem('cef-api-key')") == service.key
+    assert not browser.find_element(By.ID, "banner").is_displayed()
+
+    # A bad spec: the API's 422 shown field by field, nothing queued.
+    bad = copy.deepcopy(TINY_SPEC)
+    bad["motion_set"]["grid"] = 17
+    _submit(browser, wait, bad)
+    error = wait.until(EC.visibility_of_element_located((By.CSS_SELECTOR, "#submit-result .error-row")))
+    assert "HTTP 422" in browser.find_element(By.CSS_SELECTOR, "#submit-result .errors p").text
+    assert error.find_element(By.CSS_SELECTOR, ".error-field").text == "motion_set.grid"
+    assert "power of two" in error.find_element(By.CSS_SELECTOR, ".error-allowed").text
+    assert api.get("/v1/campaigns").json()["total"] == 0
+
+    _submit(browser, wait, TINY_SPEC)
+    first = wait.until(EC.visibility_of_element_located((By.ID, "submitted-link"))).get_attribute("href").rsplit("/", 1)[1]
+    wait.until(lambda d: _status(d, first))
+
+    # A second one (queued behind the first on the one worker) is cancelled from the list.
+    other = copy.deepcopy(TINY_SPEC)
+    other["seed"] = 4
+    _submit(browser, wait, other)
+    wait.until(lambda d: d.find_element(By.ID, "submitted-link").get_attribute("href").rsplit("/", 1)[1] != first)
+    second = browser.find_element(By.ID, "submitted-link").get_attribute("href").rsplit("/", 1)[1]
+    wait.until(lambda d: _row(d, second).find_element(By.CSS_SELECTOR, "button.cancel").click() or True)
+    wait.until(lambda d: _status(d, second) == "cancelled")
+    assert api.get(f"/v1/campaigns/{second}").json()["status"] == "cancelled"
+
+    # The list follows the first campaign to the end by itself (no reload).
+    seen = set()
+    deadline = time.monotonic() + CAMPAIGN_TIMEOUT
+    while (status := _status(browser, first)) != "succeeded":
+        seen.add(status)
+        assert status in ("queued", "running"), api.get(f"/v1/campaigns/{first}").json()
+        assert time.monotonic() < deadline, f"campaign still {status} after {CAMPAIGN_TIMEOUT} s"
+        time.sleep(0.2)
+    assert seen & {"queued", "running"}, "the list never showed the campaign in flight"
+    wait.until(lambda d: _row(d, first).find_element(By.CSS_SELECTOR, ".bar-caption").text == "done")
+    if os.environ.get("CEF_SCREENSHOT") == "1":
+        _screenshot(browser, "dashboard.png")
+
+    # Its page: summary per density from /sdc, /fit, /sil; the report's figures.
+    wait.until(lambda d: _row(d, first).find_element(By.CSS_SELECTOR, "a.id-link").click() or True)
+    rows = WebDriverWait(browser, 30).until(lambda d: d.find_elements(By.CSS_SELECTOR, "#summary-table tbody tr"))
+    sil, sdc = api.get(f"/v1/campaigns/{first}/sil").json(), api.get(f"/v1/campaigns/{first}/sdc").json()
+    assert [r.get_attribute("data-density") for r in rows] == list(sil["densities"]) == TINY_SPEC["environments"]["densities"]
+    for r in rows:
+        label = r.get_attribute("data-density")
+        cells = r.find_elements(By.TAG_NAME, "td")
+        assert cells[2].text == f"SIL {sil['densities'][label]}"
+        assert cells[3].text == f"{sdc['densities'][label]['fi_runs']:,}"
+        assert "[" in cells[0].text and "[" in cells[1].text  # estimate [ci_low, ci_high]
+    report_html = api.get(f"/v1/campaigns/{first}/report.html").text
+    figures = WebDriverWait(browser, 30).until(lambda d: d.find_elements(By.CSS_SELECTOR, "#figures .figure img"))
+    assert len(figures) == report_html.count("<figure>") >= 3
+    wait.until(lambda d: all(d.execute_script("return arguments[0].complete && arguments[0].naturalWidth", img) for img in figures))
+    captions = [f.text for f in browser.find_elements(By.CSS_SELECTOR, "#figures figcaption")]
+    assert "CEF distribution" in captions and "Selective mitigation, D2" in captions
+    assert browser.find_elements(By.CSS_SELECTOR, "#plans tbody tr")
+
+    # Placement: heuristic + budget → the API's CSV, saved by the browser.
+    Select(wait.until(EC.element_to_be_clickable((By.ID, "placement-density")))).select_by_value("D2")
+    Select(browser.find_element(By.ID, "placement-heuristic")).select_by_value("cef")
+    budget = browser.find_element(By.ID, "placement-budget")
+    budget.clear()
+    budget.send_keys("0.2")
+    browser.find_element(By.ID, "placement-download").click()
+    csv = _downloaded(downloads, "placement-D2-cef.csv")
+    expected = api.get(f"/v1/campaigns/{first}/placement", params={"budget": 0.2, "heuristic": "cef", "density": "D2", "format": "csv"})
+    assert csv == expected.content
+    lines = csv.decode().splitlines()
+    assert lines[0] == "motion,address,bits,fit" and len(lines) > 1
+    assert sum(int(line.split(",")[2]) for line in lines[1:]) == int(expected.headers["X-Protected-Bits"])
+    summary = wait.until(EC.visibility_of_element_located((By.ID, "placement-summary"))).text
+    assert f"{len(lines) - 1:,} structures" in summary and f"{int(expected.headers['X-Protected-Bits']):,} protected bits" in summary
+
+    # The bundle: every file listed, one downloaded byte for byte.
+    listed = [li.get_attribute("data-name") for li in browser.find_elements(By.CSS_SELECTOR, "#file-list li")]
+    assert listed == api.get(f"/v1/campaigns/{first}").json()["files"]
+    browser.find_element(By.CSS_SELECTOR, '#file-list li[data-name="report.json"] button').click()
+    assert _downloaded(downloads, "report.json") == api.get(f"/v1/campaigns/{first}/files/report.json").content
+    if os.environ.get("CEF_SCREENSHOT") == "1":
+        _screenshot(browser, "dashboard-campaign.png")
+
+    # Forgetting the key: the next data call is refused again and the page asks for it.
+    browser.find_element(By.ID, "forget-key").click()
+    wait.until(EC.visibility_of_element_located((By.ID, "banner")))
+    assert browser.execute_script("return localStorage.getItem('cef-api-key')") is None
+    # No script error on the way (refused calls, 4xx, are expected and logged by Chromium too).
+    errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "status of 4" not in e["message"]]
+    assert not errors, errors
