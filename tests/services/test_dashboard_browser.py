@@ -230,3 +230,52 @@ def test_dashboard_in_chromium(service, browser, downloads):
     # No script error on the way (refused calls, 4xx, are expected and logged by Chromium too).
     errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "status of 4" not in e["message"]]
     assert not errors, errors
+
+
+def test_study_in_chromium(service, browser, downloads):
+    """A study (SPEC §14) of the campaign above and a uniform one: listed with its progress
+    once the studies API answers, followed to the end, its comparison table and figures."""
+    api = httpx.Client(base_url=service.url, headers={"Authorization": f"Bearer {service.key}"}, timeout=30)
+    if api.get("/v1/studies").status_code == 404:
+        pytest.skip("this build has no studies API (GET /v1/studies answers 404): the page hides its section")
+    wait = WebDriverWait(browser, 15, ignored_exceptions=(NoSuchElementException, StaleElementReferenceException))
+    base = copy.deepcopy(TINY_SPEC)
+    base.pop("mode")
+    submitted = api.post("/v1/studies", json={"name": "modes", "base": base, "axes": {"mode": ["cef-aware", "uniform"]}})
+    assert submitted.status_code == 202, submitted.text
+    study = submitted.json()["id"]
+
+    browser.get(service.url + "/#/")
+    browser.execute_script("localStorage.setItem('cef-api-key', arguments[0]); location.reload()", service.key)
+    row = f'#studies tr[data-id="{study}"]'
+    wait.until(lambda d: d.find_element(By.CSS_SELECTOR, row))
+    deadline = time.monotonic() + CAMPAIGN_TIMEOUT
+    read = "const row = document.querySelector(arguments[0]); return row && row.dataset.status;"
+    while (status := browser.execute_script(read, row)) != "succeeded":
+        assert status in ("queued", "running"), api.get(f"/v1/studies/{study}").json()
+        assert time.monotonic() < deadline, f"study still {status} after {CAMPAIGN_TIMEOUT} s"
+        time.sleep(0.2)
+    if os.environ.get("CEF_SCREENSHOT") == "1":
+        wait.until(lambda d: all(_status(d, c["campaign_id"]) == "succeeded"
+                                 for c in api.get(f"/v1/studies/{study}").json()["campaigns"]))
+        _screenshot(browser, "dashboard.png")
+
+    wait.until(lambda d: d.find_element(By.CSS_SELECTOR, f"{row} a.id-link").click() or True)
+    report = api.get(f"/v1/studies/{study}/report.json").json()
+    rows = WebDriverWait(browser, 30).until(lambda d: d.find_elements(By.CSS_SELECTOR, "#comparison-table tbody tr"))
+    assert [(r.get_attribute("data-campaign"), r.get_attribute("data-density")) for r in rows] == [
+        (t["campaign"], t["density"]) for t in report["table"]]
+    for r, t in zip(rows, report["table"]):
+        assert r.find_elements(By.TAG_NAME, "td")[1].text == t["axes"]["mode"]
+    members = browser.find_elements(By.CSS_SELECTOR, "#study-campaigns tbody tr")
+    assert [m.get_attribute("data-id") for m in members] == [c["campaign_id"] for c in api.get(f"/v1/studies/{study}").json()["campaigns"]]
+    report_html = api.get(f"/v1/studies/{study}/report.html").text
+    figures = WebDriverWait(browser, 30).until(lambda d: d.find_elements(By.CSS_SELECTOR, "#study-figures .figure img"))
+    assert len(figures) == report_html.count("<svg") > 0
+    wait.until(lambda d: all(d.execute_script("return arguments[0].complete && arguments[0].naturalWidth", img) for img in figures))
+    browser.find_element(By.CSS_SELECTOR, '#study-files li[data-name="table.csv"] button').click()
+    assert _downloaded(downloads, "table.csv") == api.get(f"/v1/studies/{study}/table.csv").content
+    if os.environ.get("CEF_SCREENSHOT") == "1":
+        _screenshot(browser, "dashboard-study.png")
+    errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "status of 4" not in e["message"]]
+    assert not errors, errors

@@ -201,9 +201,14 @@ function studyFraction(s) {
 }
 
 function studyCount(s) {
-  if (Array.isArray(s.campaigns)) return s.campaigns.length;
-  if (typeof s.campaigns === "number") return s.campaigns;
-  return s.progress && s.progress.total != null ? s.progress.total : null;
+  if (s.progress && typeof s.progress.campaigns === "number") return s.progress.campaigns;
+  return Array.isArray(s.campaigns) ? s.campaigns.length : null;
+}
+
+/** "3 succeeded · 1 running" from a study's progress counts. */
+function studyCounts(s) {
+  const p = s.progress || {};
+  return ["succeeded", "running", "queued", "failed", "cancelled"].filter((k) => p[k]).map((k) => `${p[k]} ${k}`).join(" · ");
 }
 
 async function refreshStudies(card) {
@@ -223,7 +228,7 @@ async function refreshStudies(card) {
       h("td", {}, h("strong", {}, s.name || (s.study && s.study.name) || "–")),
       h("td", {}, num(studyCount(s))),
       h("td", { class: "status" }, badge(s.status)),
-      h("td", { class: "progress-cell" }, bar(studyFraction(s), null, s.status)),
+      h("td", { class: "progress-cell" }, bar(studyFraction(s), studyCounts(s) || null, s.status)),
       h("td", { title: s.created_at }, timeAgo(s.created_at))))))
     : h("p", { class: "muted" }, "No studies yet (cef study submit STUDY.json)."));
   return studies.some((s) => ACTIVE.has(s.status)) ? FAST_POLL_MS : SLOW_POLL_MS;
@@ -326,7 +331,7 @@ async function renderReport(body, c) {
   const figures = section("Figures", { id: "figures" }, h("p", { class: "muted" }, "Loading…"));
   const placement = section("Placement (protected memory)", { id: "placement" });
   const plans = section("Mitigation plans", { id: "plans" });
-  const files = section("Bundle files", { id: "files" }, fileList(base, c.files));
+  const files = section("Bundle files", { id: "files" }, fileList((name) => `${base}/files/${encodeURIComponent(name)}`, c.files));
   const spec = section("Spec", { id: "spec-card" },
     h("details", {}, h("summary", {}, "the full spec, defaults filled in"), h("pre", {}, JSON.stringify(c.spec, null, 2))));
   replace(body, h("div", { class: "layout" },
@@ -413,14 +418,14 @@ function placementForm(base, mitigation) {
   return form;
 }
 
-function fileList(base, names) {
+function fileList(urlOf, names) {
   if (!names || !names.length) return h("p", { class: "muted" }, "No files.");
   return h("ul", { class: "files", id: "file-list" }, names.map((name) => {
     const button = h("button", { type: "button", class: "quiet small" }, "download");
     button.addEventListener("click", async () => {
       button.disabled = true;
       try {
-        await download(`${base}/files/${encodeURIComponent(name)}`, name);
+        await download(urlOf(name), name);
       } catch (err) {
         showBanner(`Download refused: ${err.message}`);
       } finally {
@@ -434,20 +439,9 @@ function fileList(base, names) {
 // ---- #/studies/ID ----
 
 function studyCampaigns(s) {
-  const list = Array.isArray(s.campaigns) ? s.campaigns : [];
-  return list.map((c) => {
-    const id = c.id || c.campaign_id;
-    const axes = c.axes || c.values || Object.fromEntries(Object.entries(c).filter(([k]) => !["id", "campaign_id", "status", "progress"].includes(k)));
-    return { id, axes, status: c.status };
-  });
-}
-
-function objectTable(rows, attrs = {}) {
-  const columns = [];
-  for (const row of rows) for (const key of Object.keys(row)) if (!columns.includes(key)) columns.push(key);
-  return h("table", { class: "report", ...attrs },
-    h("thead", {}, h("tr", {}, columns.map((c) => h("th", {}, c.replaceAll("_", " "))))),
-    h("tbody", {}, rows.map((row) => h("tr", {}, columns.map((c) => h("td", {}, cell(row[c])))))));
+  return (Array.isArray(s.campaigns) ? s.campaigns : []).map((c) => ({
+    id: c.campaign_id || c.id, axes: c.axis_values || c.axes || {}, status: c.status, reused: c.reused,
+  }));
 }
 
 function studyView(id) {
@@ -464,42 +458,92 @@ function studyView(id) {
       replace(header, errorTable(err.detail, err.status));
       return err.status === 404 ? null : SLOW_POLL_MS;
     }
-    const members = studyCampaigns(s);
-    replace(header,
-      h("div", { class: "title-row" },
-        h("h1", {}, `Study ${s.name || (s.study && s.study.name) || String(s.id).slice(0, 8)}`),
-        badge(s.status),
-        ACTIVE.has(s.status) ? cancelButton(`${base}/cancel`, () => route()) : null),
-      bar(studyFraction(s), null, s.status),
-      members.length ? h("details", { open: members.length <= 12 },
-        h("summary", {}, `${members.length} campaigns`),
-        h("table", { class: "report" },
-          h("thead", {}, h("tr", {}, h("th", {}, "campaign"), Object.keys(members[0].axes).map((a) => h("th", {}, a)), h("th", {}, "status"))),
-          h("tbody", {}, members.map((m) => h("tr", {},
-            h("td", {}, h("a", { href: `#/campaigns/${m.id}`, class: "id-link" }, String(m.id).slice(0, 8))),
-            Object.keys(members[0].axes).map((a) => h("td", {}, cell(m.axes[a]))),
-            h("td", {}, m.status ? badge(m.status) : "–")))))) : null);
+    renderStudyHeader(header, base, s);
     if (s.status === "succeeded" && !reportShown) {
       reportShown = true;
-      renderStudyReport(body, base);
+      renderStudyReport(body, base, s);
     }
     return ACTIVE.has(s.status) ? FAST_POLL_MS : null;
   });
 }
 
-function renderStudyReport(body, base) {
+function renderStudyHeader(card, base, s) {
+  const members = studyCampaigns(s);
+  const axes = (s.spec && s.spec.axes) || {};
+  const axisNames = members.length ? Object.keys(members[0].axes) : Object.keys(axes);
+  replace(card,
+    h("div", { class: "title-row" },
+      h("h1", {}, `Study ${s.name || String(s.id).slice(0, 8)}`),
+      badge(s.status),
+      ACTIVE.has(s.status) ? cancelButton(`${base}/cancel`, () => route()) : null),
+    h("dl", { class: "meta" },
+      h("dt", {}, "id"), h("dd", {}, h("code", {}, s.id)),
+      h("dt", {}, "submitted"), h("dd", { title: s.created_at }, new Date(s.created_at).toLocaleString()),
+      h("dt", {}, "axes"), h("dd", {}, Object.entries(axes).map(([k, v]) => `${k} (${Array.isArray(v) ? v.length : 1})`).join(" × ") || "–"),
+      h("dt", {}, "took"), h("dd", {}, s.finished_at ? duration(s.created_at, s.finished_at) : "–")),
+    bar(studyFraction(s), studyCounts(s) || null, s.status),
+    s.error ? h("div", { class: "errors", role: "alert" }, h("p", {}, s.error)) : null,
+    members.length ? h("table", { class: "list", id: "study-campaigns" },
+      h("thead", {}, h("tr", {}, h("th", {}, "campaign"), axisNames.map((a) => h("th", {}, a)), h("th", {}, "status"))),
+      h("tbody", {}, members.map((m) => h("tr", { dataset: { id: m.id, status: m.status } },
+        h("td", {}, h("a", { href: `#/campaigns/${m.id}`, class: "id-link" }, String(m.id).slice(0, 8)),
+          m.reused ? h("span", { class: "muted small" }, " reused") : null),
+        axisNames.map((a) => h("td", {}, cell(m.axes[a]))),
+        h("td", {}, m.status ? badge(m.status) : "–"))))) : null);
+}
+
+const COMPARISON = [
+  ["density", (r) => r.density],
+  ["P(SDC-C) [CI]", (r) => interval(r.p_sdc)],
+  ["FIT [CI]", (r) => interval(r.fit)],
+  ["SIL", (r) => h("span", { class: `sil sil-${r.sil}` }, `SIL ${r.sil}`)],
+  ["FI runs", (r) => num(r.fi_runs)],
+  ["Phase 1 runs", (r) => num(r.fi_runs_phase1)],
+  ["speedup", (r) => (r.speedup == null ? "–" : `${num(r.speedup, 3)}×`)],
+  ["error vs exhaustive", (r) => {
+    const e = r.error_vs_exhaustive;
+    return e && e.rel_error != null ? `${num(100 * e.rel_error, 3)} %` : "–";
+  }],
+];
+
+function comparisonTable(rows) {
+  const axes = [];
+  for (const r of rows) for (const a of Object.keys(r.axes || {})) if (!axes.includes(a)) axes.push(a);
+  return h("table", { class: "report", id: "comparison-table" },
+    h("thead", {}, h("tr", {}, h("th", {}, "campaign"), axes.map((a) => h("th", { class: "left" }, a)),
+      COMPARISON.map(([title]) => h("th", {}, title)))),
+    h("tbody", {}, rows.map((r) => h("tr", { dataset: { campaign: r.campaign, density: r.density } },
+      h("td", { class: "left" }, r.campaign ? h("a", { href: `#/campaigns/${r.campaign}`, class: "id-link" }, String(r.campaign).slice(0, 8)) : "–"),
+      axes.map((a) => h("td", { class: "left" }, cell((r.axes || {})[a]))),
+      COMPARISON.map(([, value]) => h("td", {}, value(r)))))));
+}
+
+function paperTable(rows) {
+  return h("table", { class: "report", id: "paper-table" },
+    h("thead", {}, h("tr", {}, h("th", {}, "claim"), h("th", {}, "paper"), h("th", {}, "measured"),
+      h("th", { class: "left" }, "how measured"), h("th", { class: "left" }, "reading"))),
+    h("tbody", {}, rows.map((r) => h("tr", {},
+      h("td", { class: "left" }, r.claim), h("td", {}, cell(r.paper)), h("td", {}, cell(r.measured)),
+      h("td", { class: "left small" }, r.how || ""), h("td", { class: "left small" }, r.reading || "")))));
+}
+
+function renderStudyReport(body, base, s) {
   const table = section("Comparison", { id: "comparison" }, h("p", { class: "muted" }, "Loading…"));
-  const paper = section("Against the paper", { id: "paper", hidden: true });
+  const paper = section("The paper's figures beside ours", { id: "paper", hidden: true });
   const figures = section("Figures", { id: "study-figures" }, h("p", { class: "muted" }, "Loading…"));
-  replace(body, table, paper, figures);
+  const files = section("Report files", { id: "study-files" }, fileList((name) => `${base}/${name}`, s.files));
+  replace(body, h("div", { class: "layout" },
+    h("div", { class: "col-main" }, table, figures, paper),
+    h("aside", { class: "col-side" }, files)));
   const fail = (card) => (err) => replace(card, card.firstChild, err instanceof ApiError ? errorTable(err.detail, err.status) : String(err));
   getJSON(`${base}/report.json`).then((report) => {
-    const csv = h("button", { type: "button", class: "quiet small", onclick: () => download(`${base}/table.csv`, "table.csv") }, "download table.csv");
-    replace(table, table.firstChild, h("div", { class: "buttons" }, csv),
-      h("div", { class: "table-wrap" }, objectTable(report.table || [], { id: "comparison-table" })));
+    const rows = report.table || [];
+    replace(table, table.firstChild,
+      h("p", { class: "muted small" }, `${num(rows.length)} rows: one per campaign × density; intervals as in each campaign's report`),
+      h("div", { class: "table-wrap" }, comparisonTable(rows)));
     if (Array.isArray(report.paper) && report.paper.length) {
       paper.hidden = false;
-      replace(paper, paper.firstChild, h("div", { class: "table-wrap" }, objectTable(report.paper)));
+      replace(paper, paper.firstChild, h("div", { class: "table-wrap" }, paperTable(report.paper)));
     }
   }).catch(fail(table));
   call(`${base}/report.html`).then((r) => r.text())

@@ -116,11 +116,17 @@ function textOf(fragment) {
 export function figuresOf(html) {
   const out = [];
   for (const match of html.matchAll(/<svg[\s>][\s\S]*?<\/svg>/g)) {
-    const headings = [...html.slice(0, match.index).matchAll(/<h([1-4])[^>]*>([\s\S]*?)<\/h\1>/g)];
-    const title = headings.length ? textOf(headings[headings.length - 1][2]) : "";
+    const before = html.slice(0, match.index);
+    const headings = [...before.matchAll(/<h([1-4])[^>]*>([\s\S]*?)<\/h\1>/g)];
+    const last = headings[headings.length - 1];
+    const title = last ? textOf(last[2]) : "";
+    // A sentence between the heading and the figure says what it shows (study reports have one).
+    const between = last ? before.slice(last.index + last[0].length) : "";
+    const sentence = /^\s*<p>([\s\S]*?)<\/p>/.exec(between);
+    const note = sentence ? textOf(sentence[1]) : "";
     const size = /<svg[^>]*\swidth="([\d.]+)[a-z]*"[^>]*\sheight="([\d.]+)/.exec(match[0]);
     const wide = size ? Number(size[1]) / Number(size[2]) > 2 : false; // side-by-side plots: a whole row
-    out.push({ title, wide, src: `data:image/svg+xml;charset=utf-8,${encodeURIComponent(match[0])}` });
+    out.push({ title, note, wide, src: `data:image/svg+xml;charset=utf-8,${encodeURIComponent(match[0])}` });
   }
   return out;
 }
@@ -129,5 +135,5 @@ export function figureGrid(figures) {
   return h("div", { class: "figures" }, figures.map((f) =>
     h("figure", { class: f.wide ? "figure wide" : "figure" },
       h("img", { src: f.src, alt: f.title || "report figure", loading: "lazy" }),
-      f.title ? h("figcaption", {}, f.title) : null)));
+      f.title ? h("figcaption", {}, h("strong", {}, f.title), f.note ? h("span", { class: "note" }, f.note) : null) : null)));
 }
