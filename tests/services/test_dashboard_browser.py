@@ -233,20 +233,25 @@ def test_dashboard_in_chromium(service, browser, downloads):
 
 
 def test_study_in_chromium(service, browser, downloads):
-    """A study (SPEC §14) of the campaign above and a uniform one: listed with its progress
-    once the studies API answers, followed to the end, its comparison table and figures."""
+    """A study (SPEC §14) of the campaign above and a uniform one, submitted with the form:
+    listed with its progress, followed to the end, its comparison table and figures."""
     api = httpx.Client(base_url=service.url, headers={"Authorization": f"Bearer {service.key}"}, timeout=30)
     if api.get("/v1/studies").status_code == 404:
         pytest.skip("this build has no studies API (GET /v1/studies answers 404): the page hides its section")
     wait = WebDriverWait(browser, 15, ignored_exceptions=(NoSuchElementException, StaleElementReferenceException))
-    base = copy.deepcopy(TINY_SPEC)
-    base.pop("mode")
-    submitted = api.post("/v1/studies", json={"name": "modes", "base": base, "axes": {"mode": ["cef-aware", "uniform"]}})
-    assert submitted.status_code == 202, submitted.text
-    study = submitted.json()["id"]
-
     browser.get(service.url + "/#/")
     browser.execute_script("localStorage.setItem('cef-api-key', arguments[0]); location.reload()", service.key)
+    # The form offers studies once the API has them; its example is the study we want.
+    wait.until(EC.visibility_of_element_located((By.CSS_SELECTOR, '#kind-switch button[data-kind="study"]'))).click()
+    wait.until(EC.text_to_be_present_in_element((By.ID, "submit"), "Submit study"))
+    base = copy.deepcopy(TINY_SPEC)
+    base.pop("mode")
+    example = json.loads(browser.find_element(By.ID, "spec").get_attribute("value"))
+    assert example == {"name": "modes", "base": base, "axes": {"mode": ["cef-aware", "uniform"]}}
+    browser.find_element(By.ID, "submit").click()
+    link = wait.until(EC.visibility_of_element_located((By.ID, "submitted-link"))).get_attribute("href")
+    assert "#/studies/" in link
+    study = link.rsplit("/", 1)[1]
     row = f'#studies tr[data-id="{study}"]'
     wait.until(lambda d: d.find_element(By.CSS_SELECTOR, row))
     deadline = time.monotonic() + CAMPAIGN_TIMEOUT
@@ -263,8 +268,11 @@ def test_study_in_chromium(service, browser, downloads):
     wait.until(lambda d: d.find_element(By.CSS_SELECTOR, f"{row} a.id-link").click() or True)
     report = api.get(f"/v1/studies/{study}/report.json").json()
     rows = WebDriverWait(browser, 30).until(lambda d: d.find_elements(By.CSS_SELECTOR, "#comparison-table tbody tr"))
+    # The table names campaigns by content id; the page links each row to the service's campaign.
+    by_axes = {json.dumps(c["axis_values"], sort_keys=True): c["campaign_id"]
+               for c in api.get(f"/v1/studies/{study}").json()["campaigns"]}
     assert [(r.get_attribute("data-campaign"), r.get_attribute("data-density")) for r in rows] == [
-        (t["campaign"], t["density"]) for t in report["table"]]
+        (by_axes[json.dumps(t["axes"], sort_keys=True)], t["density"]) for t in report["table"]]
     for r, t in zip(rows, report["table"]):
         assert r.find_elements(By.TAG_NAME, "td")[1].text == t["axes"]["mode"]
     members = browser.find_elements(By.CSS_SELECTOR, "#study-campaigns tbody tr")

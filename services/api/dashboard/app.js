@@ -21,12 +21,16 @@ const DEFAULT_SPEC = {
   mode: "cef-aware",
 };
 
-/** A spec as people write it: one top-level field a line, nested values inline. */
-function specText(spec) {
-  const inline = (v) => (Array.isArray(v) ? `[${v.map(inline).join(", ")}]`
-    : v && typeof v === "object" ? `{${Object.entries(v).map(([k, x]) => `${JSON.stringify(k)}: ${inline(x)}`).join(", ")}}`
-      : JSON.stringify(v));
-  return `{\n${Object.entries(spec).map(([k, v]) => `  ${JSON.stringify(k)}: ${inline(v)}`).join(",\n")}\n}`;
+const inline = (v) => (Array.isArray(v) ? `[${v.map(inline).join(", ")}]`
+  : v && typeof v === "object" ? `{${Object.entries(v).map(([k, x]) => `${JSON.stringify(k)}: ${inline(x)}`).join(", ")}}`
+    : JSON.stringify(v));
+
+/** A spec as people write it: a field a line, short objects and lists inline. */
+function specText(value, indent = "") {
+  if (!value || typeof value !== "object" || Array.isArray(value)) return inline(value);
+  if (indent && inline(value).length <= 64) return inline(value);
+  const inner = `${indent}  `;
+  return `{\n${Object.entries(value).map(([k, v]) => `${inner}${JSON.stringify(k)}: ${specText(v, inner)}`).join(",\n")}\n${indent}}`;
 }
 
 // ---- navigation and polling ----
@@ -119,7 +123,7 @@ function listView() {
     h("aside", { class: "col-side" }, submitForm())));
   let offset = 0;
   const refresh = () => refreshCampaigns(campaigns, offset, (next) => { offset = next; refresh(); });
-  refreshList = refresh;
+  refreshList = () => { refresh(); refreshStudies(studies); };
   every(refresh);
   every(() => refreshStudies(studies));
 }
@@ -221,6 +225,8 @@ async function refreshStudies(card) {
   }
   const studies = itemsOf(answer);
   card.hidden = false;
+  const kinds = document.getElementById("kind-switch");
+  if (kinds) kinds.hidden = false;
   replace(card.querySelector(".table-wrap"), studies.length ? h("table", { class: "list", id: "studies-table" },
     h("thead", {}, h("tr", {}, ["study", "name", "campaigns", "status", "progress", "submitted"].map((t) => h("th", {}, t)))),
     h("tbody", {}, studies.map((s) => h("tr", { dataset: { id: s.id, status: s.status } },
@@ -234,31 +240,64 @@ async function refreshStudies(card) {
   return studies.some((s) => ACTIVE.has(s.status)) ? FAST_POLL_MS : SLOW_POLL_MS;
 }
 
+// What the form submits: a campaign always, a study once the API has studies.
+const KINDS = {
+  campaign: {
+    path: "/v1/campaigns", view: "campaigns", title: "New campaign", button: "Submit campaign",
+    help: "A campaign spec (SPEC §10) as JSON; fields left out take their defaults.",
+    example: () => DEFAULT_SPEC,
+  },
+  study: {
+    path: "/v1/studies", view: "studies", title: "New study", button: "Submit study",
+    help: "A study (SPEC §14): a base spec and axes (dotted spec fields → values); one campaign per combination.",
+    example: () => {
+      const { mode, ...base } = DEFAULT_SPEC;
+      return { name: "modes", base, axes: { mode: [mode, "uniform"] } };
+    },
+  },
+};
+
 function submitForm() {
-  const text = h("textarea", { id: "spec", rows: 16, spellcheck: "false", "aria-label": "campaign spec (JSON)" });
-  text.value = specText(DEFAULT_SPEC);
+  let kind = KINDS.campaign;
+  const title = h("h2", {}, kind.title);
+  const help = h("p", { class: "muted small" }, kind.help);
+  const text = h("textarea", { id: "spec", rows: 16, spellcheck: "false", "aria-label": "spec (JSON)" });
+  text.value = specText(kind.example());
   const result = h("div", { id: "submit-result" });
-  const submit = h("button", { type: "submit", id: "submit" }, "Submit campaign");
-  const form = h("form", { id: "submit-form" },
-    h("p", { class: "muted small" }, "A campaign spec (SPEC §10) as JSON; fields left out take their defaults."),
-    text,
+  const submit = h("button", { type: "submit", id: "submit" }, kind.button);
+  const allFields = h("button", { type: "button", class: "quiet", onclick: () => fillDefaults(text, result) }, "All fields");
+  const choose = (name) => {
+    kind = KINDS[name];
+    for (const b of switcher.querySelectorAll("button")) b.classList.toggle("active", b.dataset.kind === name);
+    title.textContent = kind.title;
+    help.textContent = kind.help;
+    submit.textContent = kind.button;
+    allFields.hidden = name !== "campaign";
+    text.value = specText(kind.example());
+    replace(result);
+  };
+  const switcher = h("div", { class: "switch", id: "kind-switch", hidden: true },
+    Object.keys(KINDS).map((name) => h("button", { type: "button", class: name === "campaign" ? "active" : "", dataset: { kind: name },
+      onclick: () => choose(name) }, name)));
+  const form = h("form", { id: "submit-form" }, help, text,
     h("div", { class: "buttons" }, submit,
-      h("button", { type: "button", class: "quiet", onclick: () => { text.value = specText(DEFAULT_SPEC); } }, "Small default"),
-      h("button", { type: "button", class: "quiet", onclick: () => fillDefaults(text, result) }, "All fields")),
+      h("button", { type: "button", class: "quiet", onclick: () => { text.value = specText(kind.example()); } }, "Example"),
+      allFields),
     result);
   form.addEventListener("submit", async (event) => {
     event.preventDefault();
     try {
       JSON.parse(text.value);
     } catch (err) {
-      replace(result, errorTable([{ field: "body", message: `is not valid JSON (${err.message})`, allowed: "a JSON object (SPEC §10)" }]));
+      replace(result, errorTable([{ field: "body", message: `is not valid JSON (${err.message})`, allowed: "a JSON object" }]));
       return;
     }
     submit.disabled = true;
     replace(result, h("p", { class: "muted" }, "Submitting…"));
     try {
-      const campaign = await postJSON("/v1/campaigns", text.value);
-      replace(result, h("p", { class: "ok" }, "Queued ", h("a", { href: `#/campaigns/${campaign.id}`, id: "submitted-link" }, campaign.id.slice(0, 8)), "."));
+      const made = await postJSON(kind.path, text.value);
+      replace(result, h("p", { class: "ok" }, "Queued ",
+        h("a", { href: `#/${kind.view}/${made.id}`, id: "submitted-link" }, made.id.slice(0, 8)), "."));
       refreshList();
     } catch (err) {
       replace(result, err instanceof ApiError ? errorTable(err.detail, err.status) : String(err));
@@ -266,7 +305,7 @@ function submitForm() {
       submit.disabled = false;
     }
   });
-  return section("New campaign", { id: "new-campaign" }, form);
+  return h("section", { class: "card", id: "new-campaign" }, h("div", { class: "card-head" }, title, switcher), form);
 }
 
 async function fillDefaults(text, result) {
@@ -482,6 +521,8 @@ function renderStudyHeader(card, base, s) {
       h("dt", {}, "axes"), h("dd", {}, Object.entries(axes).map(([k, v]) => `${k} (${Array.isArray(v) ? v.length : 1})`).join(" × ") || "–"),
       h("dt", {}, "took"), h("dd", {}, s.finished_at ? duration(s.created_at, s.finished_at) : "–")),
     bar(studyFraction(s), studyCounts(s) || null, s.status),
+    s.files && s.files.length ? h("div", { class: "inline-files", id: "study-files" }, h("span", { class: "muted small" }, "report files"),
+      fileList((name) => `${base}/${name}`, s.files)) : null,
     s.error ? h("div", { class: "errors", role: "alert" }, h("p", {}, s.error)) : null,
     members.length ? h("table", { class: "list", id: "study-campaigns" },
       h("thead", {}, h("tr", {}, h("th", {}, "campaign"), axisNames.map((a) => h("th", {}, a)), h("th", {}, "status"))),
@@ -506,16 +547,25 @@ const COMPARISON = [
   }],
 ];
 
-function comparisonTable(rows) {
+const axesKey = (values) => JSON.stringify(Object.entries(values || {}).sort(([a], [b]) => (a < b ? -1 : 1)));
+
+/** The comparison, a row per campaign × density. Rows name campaigns by content id (the
+ * same report.json in process and here); the link goes to the service campaign with the
+ * row's axis values. */
+function comparisonTable(rows, members) {
+  const campaignOf = new Map(members.map((m) => [axesKey(m.axes), m.id]));
   const axes = [];
   for (const r of rows) for (const a of Object.keys(r.axes || {})) if (!axes.includes(a)) axes.push(a);
   return h("table", { class: "report", id: "comparison-table" },
     h("thead", {}, h("tr", {}, h("th", {}, "campaign"), axes.map((a) => h("th", { class: "left" }, a)),
       COMPARISON.map(([title]) => h("th", {}, title)))),
-    h("tbody", {}, rows.map((r) => h("tr", { dataset: { campaign: r.campaign, density: r.density } },
-      h("td", { class: "left" }, r.campaign ? h("a", { href: `#/campaigns/${r.campaign}`, class: "id-link" }, String(r.campaign).slice(0, 8)) : "–"),
+    h("tbody", {}, rows.map((r) => {
+      const id = campaignOf.get(axesKey(r.axes));
+      return h("tr", { dataset: { campaign: id || "", density: r.density } },
+      h("td", { class: "left" }, id ? h("a", { href: `#/campaigns/${id}`, class: "id-link" }, id.slice(0, 8)) : "–"),
       axes.map((a) => h("td", { class: "left" }, cell((r.axes || {})[a]))),
-      COMPARISON.map(([, value]) => h("td", {}, value(r)))))));
+      COMPARISON.map(([, value]) => h("td", {}, value(r))));
+    })));
 }
 
 function paperTable(rows) {
@@ -531,16 +581,13 @@ function renderStudyReport(body, base, s) {
   const table = section("Comparison", { id: "comparison" }, h("p", { class: "muted" }, "Loading…"));
   const paper = section("The paper's figures beside ours", { id: "paper", hidden: true });
   const figures = section("Figures", { id: "study-figures" }, h("p", { class: "muted" }, "Loading…"));
-  const files = section("Report files", { id: "study-files" }, fileList((name) => `${base}/${name}`, s.files));
-  replace(body, h("div", { class: "layout" },
-    h("div", { class: "col-main" }, table, figures, paper),
-    h("aside", { class: "col-side" }, files)));
+  replace(body, h("div", { class: "stack" }, table, figures, paper));
   const fail = (card) => (err) => replace(card, card.firstChild, err instanceof ApiError ? errorTable(err.detail, err.status) : String(err));
   getJSON(`${base}/report.json`).then((report) => {
     const rows = report.table || [];
     replace(table, table.firstChild,
       h("p", { class: "muted small" }, `${num(rows.length)} rows: one per campaign × density; intervals as in each campaign's report`),
-      h("div", { class: "table-wrap" }, comparisonTable(rows)));
+      h("div", { class: "table-wrap" }, comparisonTable(rows, studyCampaigns(s))));
     if (Array.isArray(report.paper) && report.paper.length) {
       paper.hidden = false;
       replace(paper, paper.firstChild, h("div", { class: "table-wrap" }, paperTable(report.paper)));
