@@ -13,6 +13,7 @@ it fails. ``CEF_SCREENSHOT=1`` saves ``docs/dashboard.png`` (the list) and
 
 from __future__ import annotations
 
+import base64
 import copy
 import json
 import os
@@ -118,12 +119,18 @@ def _submit(driver, wait, spec) -> None:
 
 
 def _screenshot(driver, name: str) -> None:
-    height = driver.execute_script("return document.documentElement.scrollHeight")
-    driver.set_window_size(1440, min(max(height, 800), 2400))
+    """The whole page at 1440 px wide (at least 800 high) into docs/NAME."""
+    def size(height: int) -> None:
+        driver.execute_cdp_cmd("Emulation.setDeviceMetricsOverride",
+                               {"width": 1440, "height": height, "deviceScaleFactor": 1, "mobile": False})
+
+    size(800)
+    size(min(driver.execute_script("return document.documentElement.scrollHeight"), 4000))
     driver.execute_script("window.scrollTo(0, 0)")
     time.sleep(0.3)  # re-layout at the new size
-    driver.save_screenshot(str(ROOT / "docs" / name))
-    driver.set_window_size(1440, 1000)
+    png = driver.execute_cdp_cmd("Page.captureScreenshot", {"format": "png"})["data"]
+    (ROOT / "docs" / name).write_bytes(base64.b64decode(png))
+    driver.execute_cdp_cmd("Emulation.clearDeviceMetricsOverride", {})
 
 
 def test_dashboard_in_chromium(service, browser, downloads):
@@ -178,6 +185,7 @@ def test_dashboard_in_chromium(service, browser, downloads):
     assert seen & {"queued", "running"}, "the list never showed the campaign in flight"
     wait.until(lambda d: _row(d, first).find_element(By.CSS_SELECTOR, ".bar-caption").text == "done")
     if os.environ.get("CEF_SCREENSHOT") == "1":
+        browser.find_element(By.ID, "example").click()
         _screenshot(browser, "dashboard.png")
 
     # Its page: summary per density from /sdc, /fit, /sil; the report's figures.

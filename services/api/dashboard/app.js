@@ -25,12 +25,17 @@ const inline = (v) => (Array.isArray(v) ? `[${v.map(inline).join(", ")}]`
   : v && typeof v === "object" ? `{${Object.entries(v).map(([k, x]) => `${JSON.stringify(k)}: ${inline(x)}`).join(", ")}}`
     : JSON.stringify(v));
 
-/** A spec as people write it: a field a line, short objects and lists inline. */
+const LINE = 52; // characters that fit the form's textarea without wrapping
+
+/** A spec as people write it: a field a line, objects inline where they fit. */
 function specText(value, indent = "") {
-  if (!value || typeof value !== "object" || Array.isArray(value)) return inline(value);
-  if (indent && inline(value).length <= 64) return inline(value);
   const inner = `${indent}  `;
-  return `{\n${Object.entries(value).map(([k, v]) => `${inner}${JSON.stringify(k)}: ${specText(v, inner)}`).join(",\n")}\n${indent}}`;
+  const lines = Object.entries(value).map(([k, v]) => {
+    const line = `${inner}${JSON.stringify(k)}: ${inline(v)}`;
+    const nested = v && typeof v === "object" && !Array.isArray(v);
+    return !nested || line.length <= LINE ? line : `${inner}${JSON.stringify(k)}: ${specText(v, inner)}`;
+  });
+  return `{\n${lines.join(",\n")}\n${indent}}`;
 }
 
 // ---- navigation and polling ----
@@ -261,7 +266,7 @@ function submitForm() {
   let kind = KINDS.campaign;
   const title = h("h2", {}, kind.title);
   const help = h("p", { class: "muted small" }, kind.help);
-  const text = h("textarea", { id: "spec", rows: 16, spellcheck: "false", "aria-label": "spec (JSON)" });
+  const text = h("textarea", { id: "spec", rows: 20, spellcheck: "false", "aria-label": "spec (JSON)" });
   text.value = specText(kind.example());
   const result = h("div", { id: "submit-result" });
   const submit = h("button", { type: "submit", id: "submit" }, kind.button);
@@ -281,7 +286,7 @@ function submitForm() {
       onclick: () => choose(name) }, name)));
   const form = h("form", { id: "submit-form" }, help, text,
     h("div", { class: "buttons" }, submit,
-      h("button", { type: "button", class: "quiet", onclick: () => { text.value = specText(kind.example()); } }, "Example"),
+      h("button", { type: "button", class: "quiet", id: "example", onclick: () => { text.value = specText(kind.example()); } }, "Example"),
       allFields),
     result);
   form.addEventListener("submit", async (event) => {
