@@ -149,6 +149,7 @@ def test_dashboard_in_chromium(service, browser, downloads):
     wait.until(EC.text_to_be_present_in_element((By.ID, "campaigns-count"), "No campaigns yet"))
     assert browser.execute_script("return localStorage.getItem('cef-api-key')") == service.key
     assert not browser.find_element(By.ID, "banner").is_displayed()
+    browser.execute_script("window.notReloaded = true")  # gone if anything reloads the page
 
     # A bad spec: the API's 422 shown field by field, nothing queued.
     bad = copy.deepcopy(TINY_SPEC)
@@ -162,7 +163,7 @@ def test_dashboard_in_chromium(service, browser, downloads):
 
     _submit(browser, wait, TINY_SPEC)
     first = wait.until(EC.visibility_of_element_located((By.ID, "submitted-link"))).get_attribute("href").rsplit("/", 1)[1]
-    wait.until(lambda d: _status(d, first))
+    seen = {wait.until(lambda d: _status(d, first))}  # the list shows it at once, in flight
 
     # A second one (queued behind the first on the one worker) is cancelled from the list.
     other = copy.deepcopy(TINY_SPEC)
@@ -175,7 +176,6 @@ def test_dashboard_in_chromium(service, browser, downloads):
     assert api.get(f"/v1/campaigns/{second}").json()["status"] == "cancelled"
 
     # The list follows the first campaign to the end by itself (no reload).
-    seen = set()
     deadline = time.monotonic() + CAMPAIGN_TIMEOUT
     while (status := _status(browser, first)) != "succeeded":
         seen.add(status)
@@ -183,6 +183,7 @@ def test_dashboard_in_chromium(service, browser, downloads):
         assert time.monotonic() < deadline, f"campaign still {status} after {CAMPAIGN_TIMEOUT} s"
         time.sleep(0.2)
     assert seen & {"queued", "running"}, "the list never showed the campaign in flight"
+    assert browser.execute_script("return window.notReloaded") is True
     wait.until(lambda d: _row(d, first).find_element(By.CSS_SELECTOR, ".bar-caption").text == "done")
     if os.environ.get("CEF_SCREENSHOT") == "1":
         browser.find_element(By.ID, "example").click()
