@@ -128,7 +128,7 @@ function listView() {
     h("aside", { class: "col-side" }, submitForm())));
   let offset = 0;
   const refresh = () => refreshCampaigns(campaigns, offset, (next) => { offset = next; refresh(); });
-  refreshList = () => { refresh(); refreshStudies(studies); };
+  refreshList = () => { refresh().catch(() => {}); refreshStudies(studies); }; // failures show in the card
   every(refresh);
   every(() => refreshStudies(studies));
 }
@@ -139,6 +139,7 @@ async function refreshCampaigns(card, offset, goTo) {
     page = await getJSON(`/v1/campaigns?limit=${PAGE}&offset=${offset}`);
   } catch (err) {
     replace(card.querySelector("#campaigns-count"), err.message);
+    delete card.dataset.page; // redraw on the next answer
     throw err;
   }
   const shown = page.items.length;
