@@ -115,7 +115,7 @@ def prepare_environments(
 
 def prepare_image(spec: CampaignSpec, motion_set: MotionSet, progress: Progress = None) -> Image:
     """The accelerator's memory image of the motion set (SPEC §4)."""
-    return encode_image(spec.accelerator, motion_set, progress=progress)
+    return encode_image(spec.accelerator, motion_set, progress, spec.accelerator_options.address_bits)
 
 
 def motion_shards(n_motions: int, n_shards: int) -> list[tuple[int, int]]:

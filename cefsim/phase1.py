@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .accelerators import EffectBuffers, Image, access_counts, get_accelerator, motion_slice
+from .accelerators import EffectBuffers, Image, access_counts, accelerator_of, motion_slice
 from .accelerators.base import Progress
 from .errors import require
 from .grid import exposed_faces, to_mask
@@ -63,7 +63,7 @@ def swept_space(motion_set, motion: int) -> np.ndarray:
 
 def golden_fault_effect(image: Image, motion_set, motion: int, address: int, bit: int) -> FaultEffect:
     """Algorithm 1 for one bit: fault injection into the CDM model."""
-    acc, grid = get_accelerator(image.accelerator), image.grid
+    acc, grid = accelerator_of(image), image.grid
     swept = swept_space(motion_set, motion)
     words = image.motion_words(motion).copy()
     words[address] ^= np.uint64(1) << np.uint64(bit)
@@ -151,7 +151,7 @@ def fault_effects(image: Image, motion_set, sites: np.ndarray) -> FaultEffects:
     if sites.size == 0:
         none = np.zeros(0, dtype=np.int32)
         return FaultEffects(sites, none, none, np.zeros(1, np.int64), none, np.zeros(1, np.int64), none)
-    acc = get_accelerator(image.accelerator)
+    acc = accelerator_of(image)
     motions = image.locate(sites[[0, -1]])[0]
     part = motion_slice(image, motion_set, int(motions[0]), int(motions[1]) + 1)
     context = acc.fault_context(part)
@@ -255,7 +255,7 @@ def run_phase1(image: Image, motion_set, start: int = 0, stop: int | None = None
     _check_pair(image, motion_set)
     stop = image.n_motions if stop is None else stop
     require(0 <= start <= stop <= image.n_motions, "stop", f"motion range [{start}, {stop})", f"0 ≤ start ≤ stop ≤ {image.n_motions}")
-    acc = get_accelerator(image.accelerator)
+    acc = accelerator_of(image)
     sites, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]
     for lo in range(start, stop, PHASE1_BATCH):
         hi = min(stop, lo + PHASE1_BATCH)

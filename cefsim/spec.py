@@ -12,7 +12,7 @@ import hashlib
 import json
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from .errors import ParameterError
 from .grid import GRID_ALLOWED, MAX_GRID, MIN_GRID
@@ -34,15 +34,23 @@ MAX_SEED = 2**32 - 1
 MIN_DENSITY_PERCENT = 0.05
 MAX_DENSITY_PERCENT = 30.0
 
+# SPEC §4: A3's address width ``a`` (``2^a`` entries of ``16 + a`` bits per motion).
+ADDRESS_BITS_ACCELERATORS = ("A3", "A3_scaled")
+MIN_ADDRESS_BITS = 8
+MAX_ADDRESS_BITS = 16
+DEFAULT_ADDRESS_BITS = 8
+ADDRESS_BITS_ALLOWED = f"an integer from {MIN_ADDRESS_BITS} to {MAX_ADDRESS_BITS}"
+
 Seed = Annotated[int, Field(ge=0, le=MAX_SEED, description=f"integer from 0 to {MAX_SEED}")]
 
 
 class _Refusal(ValueError):
     """A validator's refusal that carries the allowed range for :class:`ParameterError`."""
 
-    def __init__(self, message: str, allowed: str):
+    def __init__(self, message: str, allowed: str, field: str | None = None):
         super().__init__(message)
         self.allowed = allowed
+        self.field = field  # for refusals of a whole model, whose error has no location
 
 
 class _Strict(BaseModel):
@@ -105,6 +113,18 @@ class EnvironmentsSpec(_Strict):
         return values
 
 
+class AcceleratorOptions(_Strict):
+    """Options of the accelerator's design (SPEC §4)."""
+
+    address_bits: int = Field(
+        DEFAULT_ADDRESS_BITS,
+        ge=MIN_ADDRESS_BITS,
+        le=MAX_ADDRESS_BITS,
+        strict=True,
+        description=f"A3 / A3_scaled address width a: 2^a entries of 16 + a bits; {ADDRESS_BITS_ALLOWED}",
+    )
+
+
 class CampaignSpec(_Strict):
     """A whole campaign (SPEC §10). Defaults are the paper's."""
 
@@ -124,11 +144,38 @@ class CampaignSpec(_Strict):
     )
     fit_raw: float = Field(20.49, gt=0.0, le=1e6, description="raw FIT per Mb")
     reuse_n: int | None = Field(None, ge=1, le=10**9, description="executions per reload; null = accelerator default")
+    accelerator_options: AcceleratorOptions = Field(
+        default_factory=AcceleratorOptions, description="design options of the accelerator (SPEC §4)"
+    )
     seed: Seed = 3
 
+    @model_validator(mode="after")
+    def _options_apply(self) -> "CampaignSpec":
+        a = self.accelerator_options.address_bits
+        if a != DEFAULT_ADDRESS_BITS and self.accelerator not in ADDRESS_BITS_ACCELERATORS:
+            raise _Refusal(
+                f"{self.accelerator} has no address width to set (got {a})",
+                f"{DEFAULT_ADDRESS_BITS} (the default) for {self.accelerator}; "
+                f"{ADDRESS_BITS_ALLOWED} for {' and '.join(ADDRESS_BITS_ACCELERATORS)}",
+                field="accelerator_options.address_bits",
+            )
+        return self
+
     def canonical(self) -> dict[str, Any]:
-        """The spec with defaults filled in, as plain JSON types (report.json ``spec``)."""
-        return json.loads(self.model_dump_json())
+        """The spec with defaults filled in, as plain JSON types (report.json ``spec``).
+
+        ``accelerator_options`` appears only when it differs from the default, so every
+        spec written before the option existed keeps its canonical form, digest and
+        report bytes."""
+        exclude = {"accelerator_options"} if self.accelerator_options == AcceleratorOptions() else None
+        return json.loads(self.model_dump_json(exclude=exclude))
+
+    def accelerator_variant(self) -> str:
+        """The accelerator with its design options, as artifact keys use it: ``"A3"`` at
+        the default address width, ``"A3-a12"`` at ``address_bits = 12``. Images and
+        Phase 1 results of different widths never share a key."""
+        a = self.accelerator_options.address_bits
+        return self.accelerator if a == DEFAULT_ADDRESS_BITS else f"{self.accelerator}-a{a}"
 
     def density_labels(self) -> list[str]:
         return [density_label(v) for v in self.environments.densities]
@@ -156,7 +203,9 @@ def parse_spec(data: Any) -> CampaignSpec:
     except ValidationError as exc:
         first = exc.errors()[0]
         message = first["msg"].removeprefix("Value error, ")
-        raise ParameterError(_field_path(first["loc"]) or "spec", message, _allowed(first)) from None
+        refusal = (first.get("ctx") or {}).get("error")
+        field = getattr(refusal, "field", None) or _field_path(first["loc"]) or "spec"
+        raise ParameterError(field, message, _allowed(first)) from None
 
 
 def _allowed(error: dict) -> str | None:

@@ -286,20 +286,19 @@ class Image:
 MOTIONS_PER_STEP = 4096  # motions per progress step
 
 
-def _model(name: str) -> Accelerator:
-    from . import get_accelerator  # the registry imports this module
-
-    return get_accelerator(name)
-
-
-def encode_image(accelerator: str, motion_set, progress: Progress = None) -> Image:
+def encode_image(
+    accelerator: str, motion_set, progress: Progress = None, address_bits: int | None = None
+) -> Image:
     """Encode every motion of ``motion_set`` for ``accelerator`` (SPEC §4).
 
     ``motion_set`` needs ``grid``, ``swept_indptr`` (int64, M + 1) and ``swept_voxels``
-    (int32, ascending per motion). Raises ``ParameterError`` for a motion the
-    accelerator cannot store (A3 octree overflow).
+    (int32, ascending per motion). ``address_bits`` is A3's ``a`` (SPEC §4, default 8).
+    Raises ``ParameterError`` for a motion the accelerator cannot store (A3: more
+    octree nodes than ``2^a`` entries).
     """
-    acc = _model(accelerator)
+    from . import get_accelerator  # the registry imports this module
+
+    acc = get_accelerator(accelerator, address_bits)
     grid = int(motion_set.grid)
     check_grid(grid)
     indptr = np.asarray(motion_set.swept_indptr, dtype=np.int64)
@@ -332,7 +331,9 @@ def access_counts(image: Image, motion_set, progress: Progress = None) -> np.nda
     A3 counts one entry read per tree level visited per obstacle voxel; A4 reads each
     word holding at least one obstacle voxel once.
     """
-    acc = _model(image.accelerator)
+    from . import accelerator_of  # the registry imports this module
+
+    acc = accelerator_of(image)
     reads = np.zeros(image.words.size, dtype=np.int64)
     sip = motion_set.swept_indptr
     for m in range(image.n_motions):

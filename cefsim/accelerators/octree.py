@@ -1,7 +1,8 @@
 """A3 and A3_scaled — octree in SRAM (SPEC §4, paper §3.1, Lian et al. 2018).
 
-Each motion owns ``2^a`` entries of ``16 + a`` bits (``a = 8``): octant ``o`` of the
-node has its partial flag at bit ``2o`` and its full flag at bit ``2o+1``;
+Each motion owns ``2^a`` entries of ``16 + a`` bits (the address width ``a`` is
+``accelerator_options.address_bits``, 8 to 16, default 8 → 24-bit words): octant ``o``
+of the node has its partial flag at bit ``2o`` and its full flag at bit ``2o+1``;
 ``[16, 16+a)`` is ``next_addr``. Octant ``o`` of a cube at ``(X, Y, Z)`` with half size
 ``h`` sits at ``(X + (o&1)h, Y + ((o>>1)&1)h, Z + ((o>>2)&1)h)``, which is Morton
 order: a node's cube is one contiguous range of Morton codes.
@@ -18,8 +19,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..errors import ParameterError
+from ..errors import ParameterError, require
 from ..grid import check_grid
+from ..spec import ADDRESS_BITS_ALLOWED, DEFAULT_ADDRESS_BITS, MAX_ADDRESS_BITS, MIN_ADDRESS_BITS
 from .base import (
     CHUNKS,
     Accelerator,
@@ -31,15 +33,30 @@ from .base import (
     sites_by_motion,
 )
 
-ADDRESS_BITS = 8
 A3_CDCS = 128  # collision-detection circuits of A3, SPEC §4
+STATUS_BITS = 16  # two flags per octant; next_addr starts here
 
 
 class Octree(Accelerator):
+    """A3 with address width ``address_bits`` (``a``): ``2^a`` entries of ``16 + a`` bits."""
+
     name = "A3"
     reuse_n = 1
     storage_share = (0.4, 0.3)
-    address_bits = ADDRESS_BITS
+
+    def __init__(self, address_bits: int = DEFAULT_ADDRESS_BITS):
+        require(
+            isinstance(address_bits, (int, np.integer)) and MIN_ADDRESS_BITS <= address_bits <= MAX_ADDRESS_BITS,
+            "accelerator_options.address_bits",
+            f"{address_bits!r} is not a valid address width for {self.name}",
+            ADDRESS_BITS_ALLOWED,
+        )
+        self.address_bits = int(address_bits)
+
+    @classmethod
+    def address_bits_of(cls, word_bits: int) -> int:
+        """The address width ``a`` of an image whose words have ``word_bits = 16 + a`` bits."""
+        return int(word_bits) - STATUS_BITS
 
     @property
     def entries(self) -> int:
@@ -47,10 +64,10 @@ class Octree(Accelerator):
         return 1 << self.address_bits
 
     def word_bits(self, grid: int) -> int:
-        return 16 + self.address_bits
+        return STATUS_BITS + self.address_bits
 
     def fields(self, grid: int) -> list[tuple[str, int, int]]:
-        return [("status", 0, 16), ("next_addr", 16, 16 + self.address_bits)]
+        return [("status", 0, STATUS_BITS), ("next_addr", STATUS_BITS, STATUS_BITS + self.address_bits)]
 
     def bits_cdm(self, image) -> int:
         return A3_CDCS * self.entries * self.word_bits(image.grid)
@@ -62,15 +79,32 @@ class Octree(Accelerator):
         over = np.flatnonzero(nodes > self.entries)
         if over.size:
             m, n = int(over[0]), int(nodes[over[0]])
+            need = int(n - 1).bit_length()
+            hint = (
+                f"set accelerator_options.address_bits to {need} or more"
+                if need <= MAX_ADDRESS_BITS
+                else f"more than the widest {MAX_ADDRESS_BITS}-bit address"
+            )
             raise ParameterError(
-                "motion_set",
+                "accelerator_options.address_bits",
                 f"motion {first_motion + m} needs {n} octree nodes, more than the {self.entries} entries of "
-                f"{self.name}; storing it needs an address width of {int(n - 1).bit_length()} bits",
-                f"at most {self.entries} octree nodes per motion (address width {self.address_bits} bits)",
+                f"{self.name} at address_bits {self.address_bits}; storing it needs an address width of "
+                f"{need} bits ({hint})",
+                f"at most {self.entries} octree nodes per motion at address_bits {self.address_bits}; "
+                f"address_bits {ADDRESS_BITS_ALLOWED}",
             )
         return words.ravel(), np.arange(indptr.size, dtype=np.int64) * self.entries
 
+    def _check_words(self, n_words: int) -> None:
+        require(
+            n_words == self.entries,
+            "words",
+            f"{n_words} entries given to {self.name} at address_bits {self.address_bits}",
+            f"{self.entries} entries per motion (the model of the image's own address width)",
+        )
+
     def decode(self, words, grid):
+        self._check_words(len(words))
         words = [int(w) for w in words]
         mask = self.entries - 1
         space = np.zeros((grid, grid, grid), dtype=bool)  # indexed [z, y, x]
@@ -84,12 +118,13 @@ class Octree(Accelerator):
                 if status & 2 or (status == 1 and h == 1):
                     space[oz : oz + h, oy : oy + h, ox : ox + h] = True
                 elif status == 1:
-                    stack.append(((w >> 16) + r & mask, ox, oy, oz, h))
+                    stack.append(((w >> STATUS_BITS) + r & mask, ox, oy, oz, h))
                 r += status == 1
         return np.flatnonzero(space.ravel()).astype(np.int32)
 
     def collision_vector(self, words, grid, obstacles, reads=None):
-        words = np.asarray(words, dtype=np.int64)  # entries are 16 + a < 63 bits
+        self._check_words(len(words))
+        words = np.asarray(words, dtype=np.int64)  # entries are 16 + a ≤ 32 bits
         v = np.asarray(obstacles, dtype=np.int64)
         point = np.stack([v % grid, v // grid % grid, v // (grid * grid)])
         hit = np.zeros(v.size, dtype=bool)
@@ -111,13 +146,19 @@ class Octree(Accelerator):
                 break
             r = sum((j < o) & ((w >> 2 * j & 3) == 1) for j in range(7))
             todo, origin = todo[partial], (origin + upper * h)[:, partial]
-            address = (w >> 16) + r & self.entries - 1
+            address = (w >> STATUS_BITS) + r & self.entries - 1
             address = address[partial]
             h //= 2
         return hit
 
     def fault_context(self, part: MotionSlice) -> tuple:
         k = check_grid(part.grid)
+        require(
+            part.word_bits == self.word_bits(part.grid),
+            "image",
+            f"words of {part.word_bits} bits given to {self.name} at address_bits {self.address_bits}",
+            f"{self.word_bits(part.grid)}-bit words (the model of the image's own address width)",
+        )
         codes, positions = _morton_order(part.voxels, part.voxel_indptr, k)
         by_code = part.voxels[positions]
         exposed = exposed_directions(part.voxels, part.voxel_indptr, k)[positions]

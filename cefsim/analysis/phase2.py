@@ -323,13 +323,13 @@ def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, 
     n_voxels = int(motion_set.grid) ** 3
     if plan.mode != "uniform" and image.accelerator in OCTREE_ACCELERATORS:
         # straight from the octree words: no C_b / A_b lists (A_b of upper nodes is huge)
-        from ..accelerators import get_accelerator
+        from ..accelerators import accelerator_of
 
         k = int(motion_set.grid).bit_length() - 1
         cube_bits, level_off = cube_env_bitsets(env_indptr, env_voxels, k)
         sdc = count_sdc_octree(
             sites, np.asarray(image.words, dtype=np.uint64), np.asarray(image.indptr, dtype=np.int64), plan.word_bits,
-            k, get_accelerator(image.accelerator).address_bits, cube_bits, level_off, OCTREE_BLOCKS,
+            k, accelerator_of(image).address_bits, cube_bits, level_off, OCTREE_BLOCKS,
         )
         return Phase2Counts(site=sites, n_eval=_every_env(sites.size, plan.n_environments), sdc=sdc)
     if image.accelerator == "A1" and plan.mode == "exhaustive":

@@ -88,9 +88,9 @@ def mitigation_section(model, orderings, *, image, scale, accelerator, storage_s
 
 def fit_scale(spec, image, phase1) -> tuple[int, int, float, float]:
     """``(bits_cdm, reuse_n, fit_raw, FIT per unit of mean P(SDC-C))`` of a campaign (Eq. 2)."""
-    from ..accelerators import get_accelerator
+    from ..accelerators import accelerator_of
 
-    acc = get_accelerator(image.accelerator)
+    acc = accelerator_of(image)
     bits_cdm = int(acc.bits_cdm(image))
     reuse_n = int(spec.reuse_n if spec.reuse_n is not None else acc.reuse_n)
     fit_raw = float(spec.fit_raw)
@@ -100,11 +100,11 @@ def fit_scale(spec, image, phase1) -> tuple[int, int, float, float]:
 def heuristic_ordering(name: str, *, spec, image, phase1, access=None, model=None):
     """The seeded protection order of heuristic ``name`` (``model`` for ``ideal``,
     ``access`` for ``access_frequency``)."""
-    from ..accelerators import get_accelerator
+    from ..accelerators import accelerator_of
 
     if name == "ideal":
         return make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, ideal=model)
-    fields = get_accelerator(image.accelerator).fields(image.grid)
+    fields = accelerator_of(image).fields(image.grid)
     return make_ordering(name, phase1=phase1, image=image, seed=spec.seed, fields=fields, access=access)
 
 
@@ -122,7 +122,7 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
     groups, FIT and SIL, and the mitigation curves and plans. Densities are independent,
     so the service computes them in parallel; ``orderings`` (the non-ideal heuristics'
     orders, shared by all densities) are built here when not given."""
-    from ..accelerators import get_accelerator
+    from ..accelerators import accelerator_of
 
     bits_cdm, reuse_n, fit_raw, scale = fit_scale(spec, image, phase1)
     if orderings is None:
@@ -133,7 +133,7 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
     entry["density_percent"] = float(density_percent)
     entry["mitigation"] = mitigation_section(
         model, {**orderings, "ideal": ideal}, image=image, scale=scale,
-        accelerator=image.accelerator, storage_share=tuple(get_accelerator(image.accelerator).storage_share),
+        accelerator=image.accelerator, storage_share=tuple(accelerator_of(image).storage_share),
     )
     entry["mitigation"]["ideal_source"] = "exhaustive" if plan.mode == "exhaustive" else "estimated per-bit P(SDC-C)"
     return plain(entry)

@@ -19,17 +19,27 @@ def roadmap_key(motion_set_key: str) -> str:
     return f"roadmap/{motion_set_key}"
 
 
-def image_key(accelerator: str, motion_set_key: str) -> str:
-    return f"image/{accelerator}/{motion_set_key}"
+def image_key(spec: CampaignSpec, motion_set_key: str) -> str:
+    """The accelerator's image of the motion set; A3 at a non-default address width has
+    its own key (``spec.accelerator_variant()``, e.g. ``image/A3-a9/…``)."""
+    return f"image/{_variant(spec)}/{motion_set_key}"
 
 
-def access_key(accelerator: str, motion_set_key: str) -> str:
+def access_key(spec: CampaignSpec, motion_set_key: str) -> str:
     """Reads per word of the image in one query per motion (``cefsim.campaign.access_counts``)."""
-    return f"access/{accelerator}/{motion_set_key}"
+    return f"access/{_variant(spec)}/{motion_set_key}"
 
 
-def phase1_key(accelerator: str, motion_set_key: str) -> str:
-    return f"phase1/{accelerator}/{motion_set_key}"
+def phase1_key(spec: CampaignSpec, motion_set_key: str) -> str:
+    return f"phase1/{_variant(spec)}/{motion_set_key}"
+
+
+def _variant(spec: CampaignSpec) -> str:
+    # A spec, not its accelerator name: the name alone would let A3 images of different
+    # address widths share a key.
+    if not isinstance(spec, CampaignSpec):
+        raise TypeError(f"artifact keys take the CampaignSpec, not {type(spec).__name__}")
+    return spec.accelerator_variant()
 
 
 def plan_key(spec: CampaignSpec, density: str) -> str:

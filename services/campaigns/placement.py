@@ -29,9 +29,9 @@ def _inputs(spec_json: str, density: str):
     ms_key = motion_set_key(spec)
     return (
         spec,
-        _need(image_key(spec.accelerator, ms_key), cc.Image),
+        _need(image_key(spec, ms_key), cc.Image),
         _need(ms_key, cc.MotionSet),
-        _need(phase1_key(spec.accelerator, ms_key), cc.Phase1Result),
+        _need(phase1_key(spec, ms_key), cc.Phase1Result),
         _need(plan_key(spec, density), cc.Phase2Plan),
         _need(counts_key(spec, density), cc.Phase2Counts),
     )

@@ -57,7 +57,7 @@ def _load(key: str, kind):
 def _inputs(spec: CampaignSpec):
     """Motion set and image of a spec (built by ``start``)."""
     ms_key = motion_set_key(spec)
-    return _load(ms_key, cc.MotionSet), _load(image_key(spec.accelerator, ms_key), cc.Image)
+    return _load(ms_key, cc.MotionSet), _load(image_key(spec, ms_key), cc.Image)
 
 
 def _ensure_rows(rows: list[Shard]) -> None:
@@ -108,8 +108,8 @@ def start(campaign_id: str) -> Next:
     motion_set = artifacts.load(ms_key, cc.MotionSet)
     if motion_set is None:
         return _sweep(campaign_id, spec, ms_key)
-    image = STORE.get_or_create(image_key(spec.accelerator, ms_key), lambda: cc.prepare_image(spec, motion_set), cc.Image)
-    p1_key = phase1_key(spec.accelerator, ms_key)
+    image = STORE.get_or_create(image_key(spec, ms_key), lambda: cc.prepare_image(spec, motion_set), cc.Image)
+    p1_key = phase1_key(spec, ms_key)
     with session_scope() as db_session:
         moved = db_session.execute(
             update(Campaign)
@@ -413,7 +413,7 @@ def plan_density(row_id: int, redelivered: bool = False) -> Next:
         # A redelivered message of a done plan: its first delivery may have died before sending the shards.
         return Next(phase2_shards=_pending(_rows_of(campaign_id, "phase2", density))) if redelivered and spec else Next()
     motion_set, image = _inputs(spec)
-    phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
+    phase1 = _load(phase1_key(spec, motion_set_key(spec)), cc.Phase1Result)
     envs = cc.prepare_environments(spec, density, STORE)
     STORE.get_or_create(
         plan_key(spec, density), lambda: cc.plan_density(spec, density, phase1, image, envs), cc.Phase2Plan
@@ -477,7 +477,7 @@ def report_density(row_id: int, redelivered: bool = False) -> Next:
 def _report_part(spec: CampaignSpec, campaign_id: str, density: str) -> dict:
     """``{"section", "figure"}`` of one density, its merged Phase 2 counts stored."""
     motion_set, image = _inputs(spec)
-    phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
+    phase1 = _load(phase1_key(spec, motion_set_key(spec)), cc.Phase1Result)
     envs = cc.prepare_environments(spec, density, STORE)
     density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
     with session_scope() as db_session:
@@ -487,7 +487,7 @@ def _report_part(spec: CampaignSpec, campaign_id: str, density: str) -> dict:
     counts = cc.merge_phase2([cc.Phase2Counts.from_bytes(b) for b in blobs])
     artifacts.save(counts_key(spec, density), counts)
     access = STORE.get_or_create(
-        access_key(spec.accelerator, motion_set_key(spec)), lambda: artifacts.Array(cc.access_counts(image, motion_set)),
+        access_key(spec, motion_set_key(spec)), lambda: artifacts.Array(cc.access_counts(image, motion_set)),
         artifacts.Array,
     ).values  # once per image, not per density (A3: 0.8 s at 2,048 motions)
     section = cc.density_report(spec, image, phase1, density_plan, counts, envs, access)
@@ -518,7 +518,7 @@ def finalize(campaign_id: str) -> Next:
     if spec is None:
         return Next()
     motion_set, image = _inputs(spec)
-    phase1 = _load(phase1_key(spec.accelerator, motion_set_key(spec)), cc.Phase1Result)
+    phase1 = _load(phase1_key(spec, motion_set_key(spec)), cc.Phase1Result)
     with session_scope() as db_session:
         parts = {density: json.loads(result) for density, result in db_session.execute(
             select(Shard.density, Shard.result).where(_rows_of(campaign_id, "report"), Shard.result.is_not(None)))}

@@ -281,7 +281,7 @@ def test_corrupted_artifact_is_a_500_without_internals(client, unit_env):
     spec = spec_with("motion_set.seed", 23)
     campaign = client.get(client.post("/v1/campaigns", json=spec).headers["Location"]).json()
     assert campaign["status"] == "succeeded"
-    key = phase1_key("A2", motion_set_key(parse_spec(spec)))
+    key = phase1_key(parse_spec(spec), motion_set_key(parse_spec(spec)))
     with session_scope() as db_session:
         db_session.execute(update(Artifact).where(Artifact.key == key).values(data=b"not an npz /work/x.py"))
     artifacts._cache.clear()
