@@ -185,3 +185,95 @@ def test_site_ids_locate_round_trip():
     motion, address, bit = image.locate(sites)
     assert np.array_equal(image.site_ids(motion, address, bit), sites)
     assert (bit < image.word_bits).all() and (address < np.diff(image.indptr)[motion]).all()
+
+
+# --- A3 address width (SPEC §4 accelerator_options.address_bits) ------------------------
+
+
+def lattice_motion_set():
+    """Motion 0 is one voxel; motion 1 a lattice needing 1097 octree nodes (11 bits)."""
+    grid = 32
+    lattice = [x + grid * y + grid * grid * z for z in range(0, 32, 4) for y in range(0, 32, 4) for x in range(0, 32, 4)]
+    return SimpleNamespace(
+        grid=grid, reach_m=0.9, n_motions=2,
+        swept_indptr=np.array([0, 1, 1 + len(lattice)]), swept_voxels=np.array([0] + lattice, dtype=np.int32),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["A3", "A3_scaled"])
+@pytest.mark.parametrize("a", [8, 9, 12, 16])
+def test_a3_word_width_entries_and_bits_cdm_follow_the_address_width(name, a):
+    ms = synthetic_motion_set(6, 16, seed=3)
+    acc = get_accelerator(name, a)
+    image = encode_image(name, ms, address_bits=a)
+    assert acc.address_bits == a and acc.entries == 2**a
+    assert image.word_bits == acc.word_bits(16) == 16 + a
+    assert np.array_equal(np.diff(image.indptr), np.full(6, 2**a))
+    assert image.fault_sites == 6 * 2**a * (16 + a)
+    assert acc.bits_cdm(image) == (128 * 2**a * (16 + a) if name == "A3" else image.fault_sites)
+    assert acc.fields(16) == [("status", 0, 16), ("next_addr", 16, 16 + a)]
+    everywhere = np.arange(16**3)
+    for m in range(ms.n_motions):
+        words = image.motion_words(m)
+        assert np.array_equal(acc.decode(words, 16), swept(ms, m))
+        assert np.array_equal(np.flatnonzero(acc.collision_vector(words, 16, everywhere)), swept(ms, m))
+    # The image records its width: models taken from it decode it at the right width.
+    from cefsim.accelerators import accelerator_of
+
+    again = Image.from_bytes(image.to_bytes())
+    assert accelerator_of(again) is acc
+    # Faulty pointers wrap modulo 2^a: flips anywhere in next_addr, decode == hardware.
+    rng = np.random.default_rng(a)
+    for m in range(ms.n_motions):
+        words = image.motion_words(m).copy()
+        for _ in range(3):
+            words[rng.integers(4)] ^= np.uint64(1) << np.uint64(rng.integers(16, 16 + a))
+        assert np.array_equal(acc.decode(words, 16), np.flatnonzero(acc.collision_vector(words, 16, everywhere)))
+
+
+def test_a3_at_the_default_width_is_todays_image_and_wider_ones_pad_it():
+    """a = 8 gives the same bytes whether asked for or not; a wider address keeps every
+    entry (the layout does not depend on a while it fits) and adds unused zero entries."""
+    ms = synthetic_motion_set(12, 32, seed=4)
+    default = encode_image("A3", ms)
+    assert default.to_bytes() == encode_image("A3", ms, address_bits=8).to_bytes()
+    assert default.word_bits == 24 and get_accelerator("A3") is get_accelerator("A3", 8)
+    wide = encode_image("A3", ms, address_bits=10)
+    as_rows = wide.words.reshape(12, 1024)
+    assert np.array_equal(as_rows[:, :256], default.words.reshape(12, 256)) and not as_rows[:, 256:].any()
+
+
+def test_a3_refusal_names_the_motion_and_the_width_it_needs_and_a_wide_enough_address_stores_it():
+    ms = lattice_motion_set()
+    for a in (8, 10):
+        with pytest.raises(ParameterError, match=rf"motion 1 needs 1097 octree nodes.*address_bits {a}.*address width of 11 bits") as err:
+            encode_image("A3_scaled", ms, address_bits=a)
+        assert err.value.field == "accelerator_options.address_bits"
+        assert "set accelerator_options.address_bits to 11" in err.value.message
+    image = encode_image("A3_scaled", ms, address_bits=11)
+    acc = get_accelerator("A3_scaled", 11)
+    assert np.array_equal(acc.decode(image.motion_words(1), 32), swept(ms, 1))
+
+
+def test_address_width_is_refused_out_of_range_and_for_other_accelerators():
+    for a in (7, 17, 8.5, "9"):
+        with pytest.raises(ParameterError) as err:
+            get_accelerator("A3", a)
+        assert err.value.field == "accelerator_options.address_bits" and "8 to 16" in err.value.allowed
+    for name in ("A1", "A2", "A4"):
+        assert get_accelerator(name, 8) is get_accelerator(name)
+        with pytest.raises(ParameterError, match="has no address width") as err:
+            encode_image(name, synthetic_motion_set(2, 16, seed=0), address_bits=9)
+        assert err.value.field == "accelerator_options.address_bits"
+
+
+def test_a3_model_refuses_words_of_another_width():
+    """A model applied to an image of another address width would read pointers wrongly."""
+    ms = synthetic_motion_set(3, 16, seed=1)
+    image = encode_image("A3", ms, address_bits=9)
+    with pytest.raises(ParameterError, match="512 entries given to A3 at address_bits 8"):
+        get_accelerator("A3").decode(image.motion_words(0), 16)
+    from cefsim.accelerators import motion_slice
+
+    with pytest.raises(ParameterError, match="words of 25 bits given to A3 at address_bits 8"):
+        get_accelerator("A3").fault_context(motion_slice(image, ms, 0, 3))

@@ -58,3 +58,48 @@ def test_spec_is_immutable():
     spec = CampaignSpec()
     with pytest.raises(Exception):
         spec.robot = "al5d"
+
+
+# --- accelerator_options (SPEC §4, §10) ---------------------------------------------------
+
+
+def test_accelerator_options_address_bits():
+    from cefsim.spec import CampaignSpec
+
+    wide = parse_spec({"accelerator": "A3", "accelerator_options": {"address_bits": 12}})
+    assert wide.accelerator_options.address_bits == 12
+    assert wide.canonical()["accelerator_options"] == {"address_bits": 12}
+    assert parse_spec(wide.canonical()) == wide
+    assert wide.accelerator_variant() == "A3-a12"
+    # The default (given or not, any accelerator) keeps today's canonical form and digest.
+    for accelerator in ("A2", "A3", "A3_scaled"):
+        plain = parse_spec({"accelerator": accelerator})
+        given = parse_spec({"accelerator": accelerator, "accelerator_options": {"address_bits": 8}})
+        assert "accelerator_options" not in given.canonical() and given.digest() == plain.digest()
+        assert given.accelerator_variant() == accelerator
+    assert wide.digest() != parse_spec({"accelerator": "A3"}).digest()
+    assert CampaignSpec().accelerator_options.address_bits == 8
+
+
+@pytest.mark.parametrize(
+    "options, accelerator, allowed",
+    [
+        ({"address_bits": 7}, "A3", ">= 8"),
+        ({"address_bits": 17}, "A3_scaled", "<= 16"),
+        ({"address_bits": 9}, "A2", "8 (the default) for A2"),
+        ({"address_bits": 12}, "A4", "8 (the default) for A4"),
+        ({"address_bits": "9"}, "A3", None),
+        ({"address_bits": True}, "A3", None),
+    ],
+)
+def test_accelerator_options_refusals_name_the_field(options, accelerator, allowed):
+    with pytest.raises(ParameterError) as err:
+        parse_spec({"accelerator": accelerator, "accelerator_options": options})
+    assert err.value.field == "accelerator_options.address_bits"
+    assert allowed is None or allowed in err.value.allowed
+
+
+def test_accelerator_options_unknown_keys_are_refused():
+    with pytest.raises(ParameterError) as err:
+        parse_spec({"accelerator": "A3", "accelerator_options": {"address_bits": 9, "levels": 3}})
+    assert err.value.field == "accelerator_options.levels"
