@@ -112,7 +112,7 @@ def cmd_phase1(args) -> int:
 
     bars = _Bars(args.quiet)
     ms = MotionSet.load(args.motion_set)
-    image = encode_image(args.accelerator, ms, progress=bars.stage("image"))
+    image = encode_image(args.accelerator, ms, progress=bars.stage("image"), address_bits=args.address_bits)
     result = run_phase1(image, ms, progress=bars.stage("phase 1"))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -158,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     p1 = sub.add_parser("phase1", help="Phase 1: CEF of every stored bit")
     p1.add_argument("--motion-set", required=True)
     p1.add_argument("--accelerator", required=True)
+    p1.add_argument("--address-bits", type=int, default=None,
+                    help="A3 / A3_scaled address width a, 8 to 16 (accelerator_options.address_bits; default 8)")
     p1.add_argument("--out", required=True)
     p1.set_defaults(func=cmd_phase1)
     return parser
