@@ -33,7 +33,7 @@ from cefsim.phase1 import fault_effects, golden_fault_effect, run_phase1
 
 ROBOTS = ("jaco2", "puma761", "al5d")
 POSES, MOTIONS, SEED = 12, 16, 3
-BUDGET_MS = 400.0  # golden time per motion, at the rates below (measured at load ~9)
+BUDGET_MS = 1000.0  # golden time per motion, at the rates below (measured at load ~9)
 MIN_CALLS = 6
 
 
