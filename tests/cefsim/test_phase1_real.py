@@ -146,3 +146,25 @@ def test_a3_at_g64_needs_a_wider_address_and_works_with_it(tmp_path, capsys):
     assert f"set accelerator_options.address_bits to {need}" in capsys.readouterr().err
     assert cefsim_main([*run, "--address-bits", str(wide)]) == 0
     assert Image.load(tmp_path / "image-A3.npz").word_bits == 16 + wide
+
+
+def test_campaign_at_a_wider_address_reports_its_own_sizes():
+    """A whole in-process campaign with A3 at a = 9: the report's spec, fault sites and
+    |bits_CDM| follow a, and the bits export addresses all 2^a entries."""
+    import io
+
+    import pyarrow.parquet as pq
+
+    from cefsim.campaign import bundle_files, run_campaign
+    from cefsim.spec import parse_spec
+
+    spec = parse_spec({"robot": "al5d", "accelerator": "A3", "accelerator_options": {"address_bits": 9},
+                       "motion_set": {"poses": 24, "motions": 24, "grid": 16, "seed": 4},
+                       "environments": {"densities": ["D2"], "count": 12, "seed": 2}})
+    report, results = run_campaign(spec)
+    assert report["spec"]["accelerator_options"] == {"address_bits": 9}
+    assert report["fault_sites"] == 24 * 512 * 25 and report["bits_cdm"] == 128 * 512 * 25
+    assert results.image.word_bits == 25
+    bits = pq.read_table(io.BytesIO(bundle_files(results, report)["bits-A3.parquet"]))
+    assert max(bits["bit"].to_pylist()) < 25 and max(bits["address"].to_pylist()) < 512
+    assert 24 in bits["bit"].to_pylist()  # the ninth address bit is a fault site with an effect
