@@ -32,6 +32,8 @@ def catalog() -> dict:
             "densities": {"max": s.MAX_DENSITIES},
             "M": {"min": 1, "max": s.MAX_M},
             "seed": {"min": 0, "max": s.MAX_SEED},
+            "address_bits": {"min": s.MIN_ADDRESS_BITS, "max": s.MAX_ADDRESS_BITS, "default": s.DEFAULT_ADDRESS_BITS,
+                             "accelerators": list(s.ADDRESS_BITS_ACCELERATORS)},  # accelerator_options, SPEC §4
         },
         "defaults": s.CampaignSpec().canonical(),
     }
