@@ -33,3 +33,23 @@ def test_api_refuses_bad_widths_and_the_catalog_lists_the_range(client):
         assert response.status_code == 422, response.text
         detail = response.json()["detail"][0]
         assert detail["field"] == "accelerator_options.address_bits" and allowed in detail["allowed"]
+
+
+def test_two_widths_on_one_motion_set_share_no_phase1_and_match_in_process(client, tmp_path):
+    """A3 at a = 8 then at a = 9 on the same motion set (eager workers): the second
+    computes its own image and Phase 1 instead of reusing the first's, and its
+    report.json is the in-process one, byte for byte."""
+    from cefsim.campaign import report_json_bytes, run_campaign
+
+    base = {"robot": "jaco2", "accelerator": "A3", "motion_set": {"poses": 40, "motions": 48, "grid": 16, "seed": 61},
+            "environments": {"densities": ["D2"], "count": 10, "seed": 2}}
+    wide = {**base, "accelerator_options": {"address_bits": 9}}
+    first = client.get(client.post("/v1/campaigns", json=base).headers["Location"]).json()
+    second = client.get(client.post("/v1/campaigns", json=wide).headers["Location"]).json()
+    assert first["status"] == second["status"] == "succeeded", (first, second)
+    assert second["progress"]["phase1"]["reused"] is False
+    report = client.get(f"/v1/campaigns/{second['id']}/files/report.json").content
+    expected, _ = run_campaign(parse_spec(wide))
+    assert report == report_json_bytes(expected)
+    again = client.get(client.post("/v1/campaigns", json={**wide, "seed": 4}).headers["Location"]).json()
+    assert again["progress"]["phase1"]["reused"] is True  # the same width does reuse it
