@@ -227,3 +227,23 @@ def test_access_counts():
     reads = access_counts(image, ms)
     assert np.array_equal(reads[image.indptr[:-1]], sizes)  # every traversal reads the root
     assert (reads.reshape(6, 256)[:, 1:] <= sizes[:, None]).all()
+
+
+@pytest.mark.parametrize("a", [9, 12])
+@pytest.mark.parametrize("name", ["A3", "A3_scaled"])
+def test_fast_equals_golden_at_a_wider_address(name, a):
+    """Every bit of every entry the traversal reaches (next_addr's upper bits included:
+    pointers now wrap modulo 2^a), plus 300 bits of unused entries."""
+    from cefsim.accelerators import accelerator_of, motion_slice
+
+    ms = synthetic_motion_set(2, 16, seed=7)
+    image = encode_image(name, ms, address_bits=a)
+    assert image.word_bits == 16 + a
+    phase1 = run_phase1(image, ms)
+    acc = accelerator_of(image)
+    part = motion_slice(image, ms, 0, 2)
+    reached = acc.candidate_sites(part, acc.fault_context(part))
+    unused = np.setdiff1d(np.arange(image.fault_sites), reached)
+    rng = np.random.default_rng(np.random.SeedSequence([a, 16]))
+    assert np.any(image.locate(phase1.site)[2] >= 24)  # flips of the wide address bits have effects
+    assert_fast_equals_golden(image, ms, np.concatenate([reached, rng.choice(unused, 300, replace=False)]), phase1)
