@@ -21,23 +21,33 @@ def roadmap_key(motion_set_key: str) -> str:
     return f"roadmap/{motion_set_key}"
 
 
-def image_key(accelerator: str, motion_set_key: str) -> str:
-    return versioned("image", f"{accelerator}/{motion_set_key}")
+def image_key(spec: CampaignSpec, motion_set_key: str) -> str:
+    """The accelerator's image of the motion set; A3 at a non-default address width has
+    its own key (``spec.accelerator_variant()``, e.g. ``image.v1/A3-a9/…``)."""
+    return versioned("image", f"{_variant(spec)}/{motion_set_key}")
 
 
-def access_key(accelerator: str, motion_set_key: str) -> str:
+def access_key(spec: CampaignSpec, motion_set_key: str) -> str:
     """Reads per word of the image in one query per motion (``cefsim.campaign.access_counts``)."""
-    return versioned("access", f"{versioned('image', accelerator)}/{motion_set_key}")
+    return versioned("access", f"{versioned('image', _variant(spec))}/{motion_set_key}")
 
 
-def phase1_key(accelerator: str, motion_set_key: str) -> str:
-    return versioned("phase1", f"{versioned('image', accelerator)}/{motion_set_key}")
+def phase1_key(spec: CampaignSpec, motion_set_key: str) -> str:
+    return versioned("phase1", f"{versioned('image', _variant(spec))}/{motion_set_key}")
+
+
+def _variant(spec: CampaignSpec) -> str:
+    # A spec, not its accelerator name: the name alone would let A3 images of different
+    # address widths share a key.
+    if not isinstance(spec, CampaignSpec):
+        raise TypeError(f"artifact keys take the CampaignSpec, not {type(spec).__name__}")
+    return spec.accelerator_variant()
 
 
 def plan_key(spec: CampaignSpec, density: str, ms_key: str | None = None) -> str:
     """``ms_key``: the spec's motion-set key if known (the API has it on the campaign row
     and does not import the simulator to compute it)."""
-    return versioned("plan", f"{phase1_key(spec.accelerator, ms_key or motion_set_key(spec))}/{spec.digest()}/{density}")
+    return versioned("plan", f"{phase1_key(spec, ms_key or motion_set_key(spec))}/{spec.digest()}/{density}")
 
 
 def counts_key(spec: CampaignSpec, density: str, ms_key: str | None = None) -> str:

@@ -67,9 +67,9 @@ def compute(spec: CampaignSpec, ms_key: str, density: str, heuristic: str, budge
 
     inputs = (
         spec,
-        need(image_key(spec.accelerator, ms_key), cc.Image),
+        need(image_key(spec, ms_key), cc.Image),
         need(ms_key, cc.MotionSet),
-        need(phase1_key(spec.accelerator, ms_key), cc.Phase1Result),
+        need(phase1_key(spec, ms_key), cc.Phase1Result),
         need(plan_key(spec, density, ms_key), cc.Phase2Plan),
         need(counts_key(spec, density, ms_key), cc.Phase2Counts),
     )

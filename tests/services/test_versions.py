@@ -43,15 +43,15 @@ def test_keys_carry_every_step_version(monkeypatch):
     spec = parse_spec(TINY_SPEC)
     ms = keys.motion_set_key(spec)
     before = {name: fn() for name, fn in {
-        "image": lambda: keys.image_key("A2", ms), "phase1": lambda: keys.phase1_key("A2", ms),
-        "access": lambda: keys.access_key("A2", ms), "plan": lambda: keys.plan_key(spec, "D1"),
+        "image": lambda: keys.image_key(spec, ms), "phase1": lambda: keys.phase1_key(spec, ms),
+        "access": lambda: keys.access_key(spec, ms), "plan": lambda: keys.plan_key(spec, "D1"),
         "counts": lambda: keys.counts_key(spec, "D1")}.items()}
     depends = {"image": {"image", "phase1", "access", "plan", "counts"}, "phase1": {"phase1", "plan", "counts"},
                "access": {"access"}, "plan": {"plan", "counts"}, "counts": {"counts"}}
     for kind, changed in depends.items():
         with monkeypatch.context() as m:
             m.setitem(versions.STEP_VERSIONS, kind, versions.STEP_VERSIONS[kind] + 1)
-            after = {"image": keys.image_key("A2", ms), "phase1": keys.phase1_key("A2", ms),
-                     "access": keys.access_key("A2", ms), "plan": keys.plan_key(spec, "D1"),
+            after = {"image": keys.image_key(spec, ms), "phase1": keys.phase1_key(spec, ms),
+                     "access": keys.access_key(spec, ms), "plan": keys.plan_key(spec, "D1"),
                      "counts": keys.counts_key(spec, "D1")}
         assert {name for name in after if after[name] != before[name]} == changed, kind
