@@ -17,8 +17,8 @@ def test_keys_carry_the_address_width():
     for key in (image_key, access_key, phase1_key):
         assert key(default, ms_key) == key(given, ms_key)
         assert key(default, ms_key) != key(wide, ms_key)
-    assert image_key(default, ms_key) == f"image/A3/{ms_key}"  # as before the option existed
-    assert phase1_key(wide, ms_key) == f"phase1/A3-a12/{ms_key}"
+    assert image_key(default, ms_key) == f"image.v1/A3/{ms_key}"  # as before the option existed
+    assert phase1_key(wide, ms_key) == f"phase1.v1/image.v1/A3-a12/{ms_key}"
     assert phase1_key(parse_spec({**base, "accelerator": "A3_scaled"}), ms_key) != phase1_key(default, ms_key)
     with pytest.raises(TypeError):
         phase1_key("A3", ms_key)  # the name alone cannot tell the widths apart
