@@ -21,7 +21,7 @@ from .errors import require
 from .grid import Grid, check_grid
 from .robots import Robot, load_robot
 from .robots.bullet import self_colliding
-from .voxelize import swept_masks
+from .voxelize import swept_convex_masks, swept_masks
 
 Progress = Callable[[int, int], None] | None
 
@@ -213,6 +213,10 @@ def _sweep_block(robot: Robot, q0: np.ndarray, q1: np.ndarray, grid: Grid) -> tu
         grid.reach_m,
         masks,
     )
+    c = robot.convexes
+    if len(c):
+        swept_convex_masks(sample_ptr, np.ascontiguousarray(robot.convex_poses(frames)), c.vertex_ptr, c.vertices,
+                           c.plane_ptr, c.normals, c.offsets, inflate, grid.size, grid.voxel_m, grid.reach_m, masks)
     rows, cols = np.nonzero(masks)
     return np.bincount(rows, minlength=len(steps)), cols.astype(np.int32)
 

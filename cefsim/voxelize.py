@@ -1,11 +1,14 @@
-"""Conservative voxelization of capsules, oriented boxes and axis-aligned cuboids (numba).
+"""Conservative voxelization of capsules, oriented boxes, convex solids and axis-aligned cuboids (numba).
 
 Conventions are those of :mod:`cefsim.grid`: the grid spans ``[-reach, reach]³`` in
 ``G³`` voxels of side ``h = 2·reach/G``; voxel ``(x, y, z)`` has index ``x + G·y + G²·z``.
 
 Conservative means: a voxel (a closed cube) is marked whenever the shape touches it.
 Capsules are tested exactly (segment-to-cube distance against the radius); oriented
-boxes with the separating-axis test. Cheap sphere bounds around the voxel centre decide
+boxes with the separating-axis test. Convex solids (meshes, cylinders; see
+:mod:`cefsim.robots.convex`) with a proven bound: a voxel is kept unless a grid axis or
+one of the solid's supporting planes separates it (the separating-axis test without
+the edge-edge axes; dropping candidate axes only keeps more voxels). Cheap sphere bounds around the voxel centre decide
 most voxels before the exact test runs.
 """
 
@@ -200,6 +203,81 @@ def swept_masks(sample_ptr, segments, radius, box_poses, box_half, inflate, size
                 )
             for b in range(box_half.shape[0]):
                 mark_box(mask, box_poses[s, b], box_half[b] + inflate[m], size, voxel_m, reach_m)
+
+
+@njit(cache=True)
+def mark_convex(mask, pose, vertices, normals, offsets, inflate, size, voxel_m, reach_m):
+    """Mark in ``mask`` ``(G³,)`` every voxel within ``inflate`` m of the convex solid with hull
+    ``vertices`` ``(V, 3)`` and half-spaces ``normals · x <= offsets`` (``(F, 3)``, ``(F,)``)
+    in the frame ``pose`` ``(4, 4)``.
+
+    A voxel is skipped only when separated from the solid grown by ``inflate``: by a grid
+    axis (outside the world bounding box) or by a plane (every corner beyond
+    ``offset + inflate``, valid because the planes' normals are unit and the solid lies in
+    each half-space). Skipping the edge-edge axes of an exact separating-axis test leaves
+    some voxels near edges marked; none that the solid touches is ever skipped.
+    """
+    rot = pose[:3, :3]
+    t = pose[:3, 3]
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for v in range(vertices.shape[0]):
+        for i in range(3):
+            w = rot[i, 0] * vertices[v, 0] + rot[i, 1] * vertices[v, 1] + rot[i, 2] * vertices[v, 2] + t[i]
+            lo[i] = min(lo[i], w)
+            hi[i] = max(hi[i], w)
+    i0, i1 = _index_range(lo - inflate, hi + inflate, size, voxel_m, reach_m)
+    n_planes = normals.shape[0]
+    world = np.empty((n_planes, 3))
+    limit = np.empty(n_planes)
+    half = 0.5 * voxel_m
+    for f in range(n_planes):
+        spread = 0.0
+        shift = 0.0
+        for i in range(3):
+            w = rot[i, 0] * normals[f, 0] + rot[i, 1] * normals[f, 1] + rot[i, 2] * normals[f, 2]
+            world[f, i] = w
+            spread += abs(w)
+            shift += w * t[i]
+        # The voxel's nearest corner is at n·c − h/2·|n|₁; it is separated beyond this.
+        limit[f] = offsets[f] + shift + inflate + half * spread + 1e-12
+    for z in range(i0[2], i1[2] + 1):
+        cz = (z + 0.5) * voxel_m - reach_m
+        for y in range(i0[1], i1[1] + 1):
+            cy = (y + 0.5) * voxel_m - reach_m
+            row = size * (y + size * z)
+            for x in range(i0[0], i1[0] + 1):
+                if mask[row + x]:
+                    continue
+                cx = (x + 0.5) * voxel_m - reach_m
+                hit = True
+                for f in range(n_planes):
+                    if world[f, 0] * cx + world[f, 1] * cy + world[f, 2] * cz > limit[f]:
+                        hit = False
+                        break
+                if hit:
+                    mask[row + x] = True
+
+
+@njit(parallel=True, cache=True)
+def swept_convex_masks(sample_ptr, poses, vertex_ptr, vertices, plane_ptr, normals, offsets, inflate, size, voxel_m,
+                       reach_m, masks):
+    """Add to ``masks[m]`` the voxels the convex solids touch at the samples of motion ``m``.
+
+    ``poses`` float64 ``(S, K, 4, 4)``: each solid's link frame per sample; solid ``k`` has
+    vertices ``vertices[vertex_ptr[k]:vertex_ptr[k+1]]`` and planes
+    ``plane_ptr[k]:plane_ptr[k+1]`` of ``normals``/``offsets`` (link frame). Other
+    arguments as :func:`swept_masks`.
+    """
+    for m in prange(len(sample_ptr) - 1):
+        mask = masks[m]
+        for s in range(sample_ptr[m], sample_ptr[m + 1]):
+            for k in range(vertex_ptr.shape[0] - 1):
+                mark_convex(
+                    mask, poses[s, k], vertices[vertex_ptr[k] : vertex_ptr[k + 1]],
+                    normals[plane_ptr[k] : plane_ptr[k + 1]], offsets[plane_ptr[k] : plane_ptr[k + 1]],
+                    inflate[m], size, voxel_m, reach_m,
+                )
 
 
 @njit(cache=True)

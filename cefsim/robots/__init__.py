@@ -1,23 +1,104 @@
-"""Built-in robots: URDFs in ``data/``, the :class:`Robot` model and batch forward kinematics.
+"""Robots: the built-ins and any URDF on a serial chain (SPEC §2, §16).
 
-``load_robot(name)`` parses the package URDF once per process. Self-collision and the
-reference link poses come from pybullet (:mod:`cefsim.robots.bullet`).
+``load_robot(name)`` returns the :class:`Robot` for
+
+- a paper robot (``jaco2``, ``puma761``, ``al5d``: URDFs in ``data/``);
+- ``kuka_iiwa`` or ``panda``: the URDFs and meshes the installed pybullet package ships
+  (``pybullet_data``), read in place;
+- a ``urdf-…`` id (:mod:`cefsim.robots.urdf`) registered in this process by
+  :func:`register_robot_file`, or found in the robot folder ``$CEFSIM_ROBOT_DIR/<id>/``
+  (``source.urdf`` or ``source.zip``, and ``end_link`` holding the end link's name if
+  one was chosen), which the service's workers fill from the database.
+
+Uploaded sources are unpacked (checked files only) under the robot folder
+(default ``~/.cache/cefsim/robots``) for pybullet, which checks self-collision.
 """
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
+from pathlib import Path
 
-from ..errors import require
-from .model import DATA_DIR, Boxes, Capsules, Robot, parse_urdf
+from ..errors import ParameterError, require
+from .model import DATA_DIR, Boxes, Capsules, Convexes, Robot
+from .urdf import ROBOT_ID, Source, build_robot, read_source, robot_id, unpack
 
-ROBOTS: tuple[str, ...] = ("jaco2", "puma761", "al5d")
+PAPER_ROBOTS: tuple[str, ...] = ("jaco2", "puma761", "al5d")
+# name → (path inside pybullet_data, end link); the panda's chain ends at its hand,
+# the fingers ride along closed.
+PYBULLET_ROBOTS: dict[str, tuple[str, str | None]] = {
+    "kuka_iiwa": ("kuka_iiwa/model.urdf", None),
+    "panda": ("franka_panda/panda.urdf", "panda_hand"),
+}
+ROBOTS: tuple[str, ...] = PAPER_ROBOTS + tuple(PYBULLET_ROBOTS)
+ROBOT_DIR_ENV = "CEFSIM_ROBOT_DIR"
+ROBOT_ALLOWED = " | ".join(ROBOTS) + " | urdf-<12 hex> (a URDF handed in with --robot FILE or uploaded)"
 
-__all__ = ["ROBOTS", "Boxes", "Capsules", "Robot", "load_robot"]
+__all__ = ["ROBOTS", "ROBOT_ALLOWED", "Boxes", "Capsules", "Convexes", "Robot", "load_robot", "register_robot_file",
+           "robot_dir", "is_robot_id"]
+
+_registered: dict[str, Robot] = {}
+
+
+def robot_dir() -> Path:
+    """Folder of materialized and unpacked robot sources (``$CEFSIM_ROBOT_DIR``)."""
+    return Path(os.environ.get(ROBOT_DIR_ENV) or Path.home() / ".cache" / "cefsim" / "robots")
+
+
+def is_robot_id(name: str) -> bool:
+    return isinstance(name, str) and ROBOT_ID.fullmatch(name) is not None
+
+
+def robot_from_source(source: Source) -> Robot:
+    """Check ``source`` fully, unpack it for pybullet and return its robot (named by its id)."""
+    rid = robot_id(source)
+    build_robot(rid, source, Path("unused"))  # every check before anything is written
+    return build_robot(rid, source, unpack(source, robot_dir() / rid / "unpacked"))
+
+
+def register_robot_file(path: str | os.PathLike, end_link: str | None = None) -> Robot:
+    """Read a ``.urdf`` (meshes beside it) or ``.zip``, check it and make its id loadable
+    by :func:`load_robot` in this process. Raises ``ParameterError`` on bad input."""
+    robot = robot_from_source(read_source(path, end_link))
+    _registered.setdefault(robot.name, robot)
+    return _registered[robot.name]
+
+
+def _from_robot_dir(name: str) -> Robot | None:
+    folder = robot_dir() / name
+    for candidate in ("source.zip", "source.urdf"):
+        if (folder / candidate).is_file():
+            end = folder / "end_link"
+            end_link = end.read_text().strip() if end.is_file() else None
+            robot = robot_from_source(read_source(folder / candidate, end_link))
+            require(robot.name == name, "robot", f"{folder} holds robot {robot.name}, not {name}", "matching content")
+            return robot
+    return None
 
 
 @lru_cache(maxsize=None)
+def _builtin(name: str) -> Robot:
+    if name in PAPER_ROBOTS:
+        path = DATA_DIR / f"{name}.urdf"
+        return build_robot(name, Source(path.read_bytes(), "", {}, None), path)
+    import pybullet_data
+
+    relative, end_link = PYBULLET_ROBOTS[name]
+    path = Path(pybullet_data.getDataPath()) / relative
+    return build_robot(name, read_source(path, end_link), path)
+
+
 def load_robot(name: str) -> Robot:
-    """The built-in robot ``name`` (one of :data:`ROBOTS`)."""
-    require(name in ROBOTS, "robot", f"unknown robot {name!r}", " | ".join(ROBOTS))
-    return parse_urdf(name, DATA_DIR / f"{name}.urdf")
+    """The robot ``name``: a built-in (:data:`ROBOTS`) or a known ``urdf-…`` id."""
+    if name in ROBOTS:
+        return _builtin(name)
+    require(is_robot_id(name), "robot", f"unknown robot {name!r}", ROBOT_ALLOWED)
+    robot = _registered.get(name)
+    if robot is None:
+        robot = _from_robot_dir(name)
+        if robot is None:
+            raise ParameterError("robot", f"unknown robot id {name!r}: hand in its file (--robot FILE) or upload it",
+                                 ROBOT_ALLOWED)
+        _registered[name] = robot
+    return robot

@@ -39,22 +39,26 @@ def body(robot: Robot) -> int:
 
 
 @lru_cache(maxsize=None)
-def _indices(urdf_path: str, link_names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """pybullet joint index of each actuated joint and pybullet link index of each link."""
+def _indices(urdf_path: str, link_names: tuple[str, ...], joint_names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """pybullet joint index of each actuated joint and pybullet link index of each link
+    (actuated joints by URDF name when known, else every non-fixed joint in order)."""
     uid, cid = _body(urdf_path), _client["id"]
-    joints, links = [], {link_names[0]: -1}
+    joints, by_name, links = [], {}, {link_names[0]: -1}
     for j in range(pybullet.getNumJoints(uid, physicsClientId=cid)):
         info = pybullet.getJointInfo(uid, j, physicsClientId=cid)
         links[info[12].decode()] = j
+        by_name[info[1].decode()] = j
         if info[2] != pybullet.JOINT_FIXED:
             joints.append(j)
+    if joint_names:
+        joints = [by_name[name] for name in joint_names]
     return np.array(joints), np.array([links[name] for name in link_names])
 
 
 def indices(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     """``(joint_ids (dof,), link_ids (L,))`` of the robot in pybullet (base link ``-1``)."""
     body(robot)
-    return _indices(str(robot.urdf_path), robot.link_names)
+    return _indices(str(robot.urdf_path), robot.link_names, robot.joint_names)
 
 
 def set_configuration(robot: Robot, q: np.ndarray) -> None:
@@ -71,14 +75,16 @@ def _pairs(robot: Robot) -> np.ndarray:
         (a, b)
         for i, a in enumerate(links)
         for b in links[i + 1 :]
-        if robot.parent[b] != a and robot.parent[a] != b
+        if robot.parent[b] != a and robot.parent[a] != b and not robot.rigidly_joined(a, b)
     ]
     return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 
 
 def collision_pairs(robot: Robot) -> np.ndarray:
     """Link pairs checked for self-collision, shape ``(P, 2)``: every two links with
-    geometry that are not joined by a joint (joined links touch at the joint by design)."""
+    geometry that are not joined by a joint (joined links touch at the joint by design)
+    and not rigidly joined (no actuated joint between them: their contact never changes,
+    e.g. a hand and its fingers held at zero)."""
     return _pairs(robot)
 
 

@@ -1,21 +1,25 @@
 """Robot kinematic and collision model read from the package URDFs, with batch FK in NumPy.
 
-A robot is a serial chain of links. Link 0 is the base; link ``i > 0`` hangs from its
-parent by one URDF joint (revolute, continuous or fixed). Collision geometry is made of
-two primitives only, which the voxelizer handles exactly:
+A robot is a tree of links (SPEC §16). Link 0 is the base; link ``i > 0`` hangs from its
+parent by one URDF joint (revolute, continuous, prismatic or fixed). The joints on the
+chain from the base to the end link are actuated (the pose columns); every other joint
+(fingers, side branches) stays at zero, so its links ride along with their parent.
+Collision geometry comes in three kinds, each voxelized conservatively:
 
 - capsules: a segment ``p0..p1`` in the link frame and a radius (a sphere is a capsule
   of zero length; URDF capsules lie along the local z of their ``<origin>``, ``length``
   being the cylinder part, as pybullet reads them);
-- boxes: a pose in the link frame and half extents.
+- boxes: a pose in the link frame and half extents;
+- convex solids (meshes and cylinders, :mod:`cefsim.robots.convex`): hull vertices and
+  supporting half-spaces in the link frame. pybullet collides a mesh as its convex hull,
+  which contains the mesh; a cylinder is bounded by a circumscribed prism.
 
 All lengths are metres, angles radians.
 """
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +55,7 @@ def _numbers(text: str) -> np.ndarray:
     return np.array([float(v) for v in text.split()], dtype=np.float64)
 
 
-def _origin(element: ET.Element | None) -> np.ndarray:
+def _origin(element) -> np.ndarray:
     """The transform of a URDF ``<origin>`` element (identity when absent)."""
     if element is None:
         return np.eye(4)
@@ -89,19 +93,51 @@ class Boxes:
     half: np.ndarray
 
 
+@dataclass(frozen=True)
+class Convexes:
+    """Convex solids in their link frames, packed flat (CSR) for the numba voxelizer.
+
+    Solid ``k`` belongs to link ``link[k]``; its hull vertices are
+    ``vertices[vertex_ptr[k]:vertex_ptr[k+1]]`` ``(·, 3)`` m and it lies inside every
+    half-space ``normals[f] · x <= offsets[f]`` for ``f`` in ``plane_ptr[k]:plane_ptr[k+1]``
+    (unit normals; each offset is the maximum of ``normal · vertex`` over the hull vertices,
+    so every plane supports the hull).
+    """
+
+    link: np.ndarray
+    vertex_ptr: np.ndarray
+    vertices: np.ndarray
+    plane_ptr: np.ndarray
+    normals: np.ndarray
+    offsets: np.ndarray
+
+    @classmethod
+    def empty(cls) -> Convexes:
+        return cls(np.zeros(0, np.int64), np.zeros(1, np.int64), np.zeros((0, 3)), np.zeros(1, np.int64),
+                   np.zeros((0, 3)), np.zeros(0))
+
+    def __len__(self) -> int:
+        return int(self.link.shape[0])
+
+
+REVOLUTE, PRISMATIC = 0, 1
+
+
 @dataclass(frozen=True, eq=False)
 class Robot:
-    """A serial robot arm.
+    """A robot arm: a tree of links whose chain from the base to the end link is actuated.
 
     Attributes
     ----------
     name : str
+        Built-in name or ``urdf-…`` id.
     dof : int
-        Number of actuated joints.
+        Number of actuated joints (those on the chain to the end link).
     joint_limits : float array, shape (dof, 2)
-        ``[lower, upper]`` per joint, rad; continuous joints are limited to ``±π``.
+        ``[lower, upper]`` per joint, rad (revolute) or m (prismatic); continuous joints
+        are limited to ``±π``.
     link_names : tuple of str, length L
-        Link 0 is the base.
+        Link 0 is the base; parents come before their children.
     parent : int array, shape (L,)
         Parent link of each link, ``-1`` for the base.
     joint_origin : float array, shape (L, 4, 4)
@@ -109,10 +145,15 @@ class Robot:
     joint_axis : float array, shape (L, 3)
         Unit joint axis in the joint frame.
     joint_index : int array, shape (L,)
-        Index into the configuration vector, ``-1`` for the base and fixed joints.
-    capsules, boxes : Capsules, Boxes
+        Index into the configuration vector, ``-1`` for the base, fixed joints and joints
+        off the chain (held at zero).
+    capsules, boxes, convexes : Capsules, Boxes, Convexes
         Collision geometry.
     urdf_path : Path
+    joint_kind : int array, shape (L,)
+        :data:`REVOLUTE` or :data:`PRISMATIC` for actuated links (ignored elsewhere).
+    joint_names : tuple of str, length dof
+        URDF names of the actuated joints, in configuration order.
     """
 
     name: str
@@ -126,11 +167,17 @@ class Robot:
     capsules: Capsules
     boxes: Boxes
     urdf_path: Path
+    convexes: Convexes = field(default_factory=Convexes.empty)
+    joint_kind: np.ndarray | None = None
+    joint_names: tuple[str, ...] = ()
 
     @property
     def n_links(self) -> int:
         """``L``, links including the base and frame-only links."""
         return len(self.link_names)
+
+    def _prismatic(self, link: int) -> bool:
+        return self.joint_kind is not None and self.joint_kind[link] == PRISMATIC
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         """Link frames in the base frame.
@@ -138,7 +185,7 @@ class Robot:
         Parameters
         ----------
         q : float array, shape (n, dof)
-            Joint angles, rad.
+            Joint values, rad (revolute) or m (prismatic).
 
         Returns
         -------
@@ -151,7 +198,14 @@ class Robot:
         for link in range(1, self.n_links):
             t = frames[:, self.parent[link]] @ self.joint_origin[link]
             j = self.joint_index[link]
-            frames[:, link] = t if j < 0 else t @ axis_rotations(self.joint_axis[link], q[:, j])
+            if j < 0:
+                frames[:, link] = t
+            elif self._prismatic(link):
+                shift = np.tile(np.eye(4), (q.shape[0], 1, 1))
+                shift[:, :3, 3] = q[:, j, None] * self.joint_axis[link]
+                frames[:, link] = t @ shift
+            else:
+                frames[:, link] = t @ axis_rotations(self.joint_axis[link], q[:, j])
         return frames
 
     def capsule_segments(self, frames: np.ndarray) -> np.ndarray:
@@ -164,6 +218,10 @@ class Robot:
         """Box poses in the base frame, shape ``(n, B, 4, 4)``, from ``fk`` frames."""
         return frames[:, self.boxes.link] @ self.boxes.pose
 
+    def convex_poses(self, frames: np.ndarray) -> np.ndarray:
+        """Poses of the convex solids' link frames, shape ``(n, K, 4, 4)``, from ``fk`` frames."""
+        return frames[:, self.convexes.link]
+
     def link_extent(self) -> np.ndarray:
         """Largest distance of each link's geometry from its own frame origin, shape ``(L,)`` m
         (0 for links without geometry)."""
@@ -172,26 +230,42 @@ class Robot:
         np.maximum.at(extent, self.capsules.link, cap + self.capsules.radius)
         box = np.linalg.norm(self.boxes.pose[:, :3, 3], axis=1) + np.linalg.norm(self.boxes.half, axis=1)
         np.maximum.at(extent, self.boxes.link, box)
+        c = self.convexes
+        if len(c):
+            norms = np.linalg.norm(c.vertices, axis=1)
+            far = np.maximum.reduceat(norms, c.vertex_ptr[:-1]) if len(norms) else np.zeros(len(c))
+            np.maximum.at(extent, c.link, far)
         return extent
 
+    def _offsets(self) -> np.ndarray:
+        """Largest distance of each link's frame origin from its parent's, shape ``(L,)`` m
+        (a prismatic joint adds its largest travel)."""
+        offset = np.linalg.norm(self.joint_origin[:, :3, 3], axis=1)
+        for link in range(1, self.n_links):
+            if self.joint_index[link] >= 0 and self._prismatic(link):
+                offset[link] += np.abs(self.joint_limits[self.joint_index[link]]).max()
+        return offset
+
     def distal_radius(self) -> np.ndarray:
-        """Upper bound on the distance of any geometry point moved by joint ``j`` from that
-        joint's origin, shape ``(dof,)`` m.
+        """Upper bound on how far a unit change of joint ``j`` moves any geometry point,
+        shape ``(dof,)`` (m per rad; 1 m per m for a prismatic joint).
 
         Turning joint ``j`` by ``Δ`` rad moves no point of the robot by more than
-        ``Δ · distal_radius()[j]``; summing over joints bounds the motion of every point
-        along a straight C-space segment (triangle inequality along the chain).
+        ``Δ · distal_radius()[j]`` (the distance from the joint origin to the farthest
+        point it carries); sliding a prismatic joint by ``Δ`` m moves its points by ``Δ``.
+        Summing over joints bounds the motion of every point along a straight C-space
+        segment (triangle inequality along the chain).
         """
         radius = np.zeros(self.dof)
         extent = self.link_extent()
-        offset = np.linalg.norm(self.joint_origin[:, :3, 3], axis=1)
+        offset = self._offsets()
         for link in range(1, self.n_links):
             # Walk up from `link`, accumulating the chain length to each ancestor joint.
             reach, node = extent[link], link
             while node > 0:
                 j = self.joint_index[node]
                 if j >= 0:
-                    radius[j] = max(radius[j], reach)
+                    radius[j] = max(radius[j], 1.0 if self._prismatic(node) else reach)
                 reach += offset[node]
                 node = self.parent[node]
         return radius
@@ -205,7 +279,7 @@ class Robot:
         straight arms it is attained when the arm is stretched out.
         """
         extent = self.link_extent()
-        offset = np.linalg.norm(self.joint_origin[:, :3, 3], axis=1)
+        offset = self._offsets()
         chain = np.zeros(self.n_links)
         for link in range(1, self.n_links):
             chain[link] = chain[self.parent[link]] + offset[link]
@@ -213,75 +287,18 @@ class Robot:
 
     def geometry_links(self) -> np.ndarray:
         """Indices of links that carry collision geometry, ascending."""
-        return np.unique(np.concatenate([self.capsules.link, self.boxes.link]))
+        return np.unique(np.concatenate([self.capsules.link, self.boxes.link, self.convexes.link]))
 
+    def rigidly_joined(self, a: int, b: int) -> bool:
+        """Whether no actuated joint lies on the tree path between links ``a`` and ``b``
+        (their relative pose never changes)."""
+        def up(link: int) -> list[int]:
+            path = [link]
+            while path[-1] > 0:
+                path.append(int(self.parent[path[-1]]))
+            return path
 
-def _shapes(links: list[ET.Element]) -> tuple[Capsules, Boxes]:
-    """Collision primitives of the URDF ``<link>`` elements, in link order."""
-    cap_link, p0, p1, radius, box_link, box_pose, half = [], [], [], [], [], [], []
-    for index, link in enumerate(links):
-        for collision in link.findall("collision"):
-            pose = _origin(collision.find("origin"))
-            geometry = collision.find("geometry")[0]
-            if geometry.tag in ("capsule", "sphere"):
-                length = _numbers(geometry.get("length", "0"))[0]
-                axis = pose[:3, 2] * (length / 2.0)
-                cap_link.append(index)
-                p0.append(pose[:3, 3] - axis)
-                p1.append(pose[:3, 3] + axis)
-                radius.append(_numbers(geometry.get("radius"))[0])
-            elif geometry.tag == "box":
-                box_link.append(index)
-                box_pose.append(pose)
-                half.append(_numbers(geometry.get("size")) / 2.0)
-            else:
-                raise ValueError(f"unsupported collision geometry <{geometry.tag}> in {link.get('name')}")
-    capsules = Capsules(
-        np.array(cap_link, dtype=np.int64), np.array(p0).reshape(-1, 3), np.array(p1).reshape(-1, 3), np.array(radius)
-    )
-    boxes = Boxes(np.array(box_link, dtype=np.int64), np.array(box_pose).reshape(-1, 4, 4), np.array(half).reshape(-1, 3))
-    return capsules, boxes
-
-
-def parse_urdf(name: str, path: Path) -> Robot:
-    """Read a serial-chain URDF whose joints are listed parent-first."""
-    root = ET.parse(path).getroot()
-    joints = root.findall("joint")
-    child_names = {j.find("child").get("link") for j in joints}
-    base = next(link.get("name") for link in root.findall("link") if link.get("name") not in child_names)
-    names = [base] + [j.find("child").get("link") for j in joints]
-    by_name = {link.get("name"): link for link in root.findall("link")}
-    n = len(names)
-    parent = np.full(n, -1, dtype=np.int64)
-    origin = np.tile(np.eye(4), (n, 1, 1))
-    axis = np.zeros((n, 3))
-    joint_index = np.full(n, -1, dtype=np.int64)
-    limits = []
-    for i, joint in enumerate(joints, start=1):
-        parent[i] = names.index(joint.find("parent").get("link"))
-        origin[i] = _origin(joint.find("origin"))
-        kind = joint.get("type")
-        if kind == "fixed":
-            continue
-        a = _numbers(joint.find("axis").get("xyz"))
-        axis[i] = a / np.linalg.norm(a)
-        joint_index[i] = len(limits)
-        if kind == "continuous":
-            limits.append((-np.pi, np.pi))
-        else:
-            limit = joint.find("limit")
-            limits.append((_numbers(limit.get("lower"))[0], _numbers(limit.get("upper"))[0]))
-    capsules, boxes = _shapes([by_name[nm] for nm in names])
-    return Robot(
-        name=name,
-        dof=len(limits),
-        joint_limits=np.array(limits),
-        link_names=tuple(names),
-        parent=parent,
-        joint_origin=origin,
-        joint_axis=axis,
-        joint_index=joint_index,
-        capsules=capsules,
-        boxes=boxes,
-        urdf_path=path,
-    )
+        pa, pb = up(a), up(b)
+        common = next(x for x in pa if x in pb)
+        moving = [x for x in pa[: pa.index(common)] + pb[: pb.index(common)] if self.joint_index[x] >= 0]
+        return not moving
