@@ -30,7 +30,26 @@ def inside_robot(robot, configs: np.ndarray, points: np.ndarray) -> np.ndarray:
     hit = np.any(dist2 <= robot.capsules.radius**2, axis=(1, 2))
     boxes = robot.box_poses(frames)  # (K, B, 4, 4)
     local = np.einsum("kbji,nkbj->nkbi", boxes[..., :3, :3], points[:, None, None, :] - boxes[None, ..., :3, 3])
-    return hit | np.any(np.all(np.abs(local) <= robot.boxes.half, axis=-1), axis=(1, 2))
+    hit |= np.any(np.all(np.abs(local) <= robot.boxes.half, axis=-1), axis=(1, 2))
+    for k, (normals, offsets) in enumerate(exact_hulls(robot)):  # meshes, cylinders: the full hull
+        pose = robot.convex_poses(frames)[:, k]  # (K, 4, 4)
+        local = np.einsum("kji,nkj->nki", pose[:, :3, :3], points[:, None, :] - pose[None, :, :3, 3])
+        hit |= np.any(np.all(local @ normals.T <= offsets, axis=-1), axis=1)
+    return hit
+
+
+_HULLS: dict[str, list] = {}
+
+
+def exact_hulls(robot) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Every facet plane of each convex solid's hull (the voxelizer keeps at most MAX_PLANES)."""
+    from cefsim.robots.convex import hull_planes
+
+    if robot.name not in _HULLS:
+        c = robot.convexes
+        _HULLS[robot.name] = [hull_planes(c.vertices[c.vertex_ptr[k]:c.vertex_ptr[k + 1]], 10**6)[1:]
+                              for k in range(len(c))]
+    return _HULLS[robot.name]
 
 
 def volume_ratio(ms, robot, rng) -> float:
@@ -59,26 +78,31 @@ def run(name: str) -> dict:
     from cefsim.motion_set import generate_motion_set
     from cefsim.robots import load_robot
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     ms = generate_motion_set(name, POSES, MOTIONS, GRID, SEED)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB → GiB
     counts = np.diff(ms.swept_indptr)
     ratio = volume_ratio(ms, load_robot(name), np.random.default_rng(0))
-    return dict(robot=name, wall=wall, peak=peak, mean=counts.mean(), max=counts.max(), reach=ms.reach_m, ratio=ratio)
+    return dict(robot=name, wall=wall, cpu=cpu, peak=peak, mean=counts.mean(), max=counts.max(), reach=ms.reach_m, ratio=ratio)
 
 
 def main() -> None:
+    import os
+    import sys
+
     from cefsim.robots import ROBOTS
 
+    names = sys.argv[1:] or ROBOTS
+    print(f"load average {os.getloadavg()} (2 cores shared with other jobs)")
     print(f"motion sets: {POSES} poses, {MOTIONS} motions, G={GRID}, seed {SEED}")
-    print(f"{'robot':8} {'reach m':>8} {'wall s':>7} {'peak GiB':>9} {'mean vox':>9} {'max vox':>8} {'vox/true vol':>13}")
+    print(f"{'robot':10} {'reach m':>8} {'wall s':>7} {'cpu s':>7} {'peak GiB':>9} {'mean vox':>9} {'max vox':>8} {'vox/true vol':>13}")
     context = multiprocessing.get_context("spawn")
-    for name in ROBOTS:
+    for name in names:
         with context.Pool(1) as pool:
             r = pool.apply(run, (name,))
         print(
-            f"{r['robot']:8} {r['reach']:8.3f} {r['wall']:7.1f} {r['peak']:9.2f} "
+            f"{r['robot']:10} {r['reach']:8.3f} {r['wall']:7.1f} {r['cpu']:7.1f} {r['peak']:9.2f} "
             f"{r['mean']:9.1f} {r['max']:8d} {r['ratio']:13.2f}"
         )
 

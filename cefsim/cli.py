@@ -4,6 +4,9 @@
     cefsim motion-set --robot R --poses P --motions M --grid G --seed S --out FILE
     cefsim environments --robot R --grid G --density D --count N --seed S --out FILE
     cefsim phase1 --motion-set FILE --accelerator A --out DIR
+    cefsim robot check FILE.urdf|FILE.zip
+
+``--robot`` takes a built-in name, or a URDF/.zip file (SPEC §16).
 
 Bad input exits with status 2 and one line naming the field and the allowed range.
 """
@@ -46,6 +49,27 @@ class _Bars:
         return lambda done, total: self(name, done, total)
 
 
+def _robot(value: str, end_link: str | None = None) -> str:
+    """A ``--robot`` value as a robot name: a built-in or id as given, a file registered."""
+    if value.lower().endswith((".urdf", ".zip")) or Path(value).is_file():
+        from .robots import register_robot_file
+
+        return register_robot_file(value, end_link).name
+    return value
+
+
+def cmd_robot_check(args) -> int:
+    from .robots import register_robot_file, robot_summary
+
+    summary = robot_summary(register_robot_file(args.file, args.end_link))
+    print(f"id      {summary['id']}")
+    print(f"dof     {summary['dof']}")
+    print(f"joints  {' '.join(summary['joints'])}")
+    print(f"links   {' '.join(summary['links'])}")
+    print(f"reach   {summary['reach_m']:.3f} m")
+    return 0
+
+
 def _store(args):
     from .store import ArtifactStore
 
@@ -63,6 +87,12 @@ def cmd_run(args) -> int:
         data = json.loads(Path(args.spec).read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise CefsimError(f"spec: cannot read {args.spec}: {exc}") from None
+    if args.robot:
+        robot = _robot(args.robot, args.end_link)
+        if isinstance(data, dict) and data.get("robot") in (None, robot):
+            data = {**data, "robot": robot}
+        elif isinstance(data, dict):
+            raise CefsimError(f"robot: the spec names {data.get('robot')!r} but --robot {args.robot} is {robot}")
     spec = parse_spec(data)
     report, _ = run_campaign(spec, args.out, store=_store(args), n_shards=args.shards, progress=_Bars(args.quiet))
     _print_summary(report, args.out)
@@ -85,7 +115,7 @@ def cmd_motion_set(args) -> int:
     from .motion_set import generate_motion_set
 
     bars = _Bars(args.quiet)
-    ms = generate_motion_set(args.robot, args.poses, args.motions, args.grid, args.seed, progress=bars.stage("motion set"))
+    ms = generate_motion_set(_robot(args.robot, args.end_link), args.poses, args.motions, args.grid, args.seed, progress=bars.stage("motion set"))
     ms.save(args.out)
     sizes = ms.swept_indptr[1:] - ms.swept_indptr[:-1]
     print(f"{ms.n_motions} motions, {len(ms.poses)} poses, G={ms.grid}, reach {ms.reach_m:.3f} m, "
@@ -98,7 +128,7 @@ def cmd_environments(args) -> int:
 
     bars = _Bars(args.quiet)
     density = args.density if args.density.upper().startswith("D") else float(args.density)
-    envs = generate_environments(args.robot, args.grid, density, args.count, args.seed, progress=bars.stage("environments"))
+    envs = generate_environments(_robot(args.robot, args.end_link), args.grid, density, args.count, args.seed, progress=bars.stage("environments"))
     envs.save(args.out)
     print(f"{envs.n_environments} environments, target {envs.target_percent:g} %, "
           f"achieved {envs.density_percent:.3f} % → {args.out}")
@@ -135,10 +165,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--shards", type=int, default=1, help="motion shards per phase (results do not change)")
     run.add_argument("--cache", help=f"artifact cache folder (default ${CACHE_ENV} or ~/.cache/cefsim)")
     run.add_argument("--no-cache", action="store_true", help="build every artifact afresh")
+    run.add_argument("--robot", help="URDF or .zip of the spec's urdf-… robot (SPEC §16)")
+    run.add_argument("--end-link", help="end link of the --robot file's chain (default: the deepest link)")
     run.set_defaults(func=cmd_run)
 
     ms = sub.add_parser("motion-set", help="build a motion set (motion_set.npz)")
-    ms.add_argument("--robot", required=True)
+    ms.add_argument("--robot", required=True, help="built-in name, or a .urdf/.zip file")
+    ms.add_argument("--end-link", help="end link of a URDF's chain (default: the deepest link)")
     ms.add_argument("--poses", type=int, required=True)
     ms.add_argument("--motions", type=int, required=True)
     ms.add_argument("--grid", type=int, default=32)
@@ -147,7 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     ms.set_defaults(func=cmd_motion_set)
 
     env = sub.add_parser("environments", help="build obstacle environments (environments-<density>.npz)")
-    env.add_argument("--robot", required=True)
+    env.add_argument("--robot", required=True, help="built-in name, or a .urdf/.zip file")
+    env.add_argument("--end-link", help="end link of a URDF's chain (default: the deepest link)")
     env.add_argument("--grid", type=int, default=32)
     env.add_argument("--density", required=True, help="D1..D4 or a percent")
     env.add_argument("--count", type=int, required=True)
@@ -160,6 +194,13 @@ def build_parser() -> argparse.ArgumentParser:
     p1.add_argument("--accelerator", required=True)
     p1.add_argument("--out", required=True)
     p1.set_defaults(func=cmd_phase1)
+
+    robot = sub.add_parser("robot", help="robots from URDF (SPEC §16)")
+    robot_sub = robot.add_subparsers(dest="robot_command", required=True)
+    check = robot_sub.add_parser("check", help="check a .urdf or .zip and print id, DOF, joints, links, reach")
+    check.add_argument("file")
+    check.add_argument("--end-link", help="end link of the chain (default: the deepest link)")
+    check.set_defaults(func=cmd_robot_check)
     return parser
 
 

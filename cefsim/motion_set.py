@@ -29,6 +29,8 @@ Progress = Callable[[int, int], None] | None
 # other streams drawn from the same user seed).
 POSE_STREAM = 0x9E05
 POSE_BATCH = 1024
+# Candidates drawn without finding one free pose before the robot is refused.
+MAX_BLIND_DRAWS = 8 * POSE_BATCH
 # Motions voxelized at once (one dense bool mask each); fewer on grids where that would
 # exceed MASK_BLOCK voxels (32 MiB). Speed hardly depends on it (64 to 1024 within 10 %).
 SWEEP_BLOCK = 64
@@ -53,6 +55,9 @@ class MotionSet:
     swept_indptr : int64, shape (M + 1,)
     swept_voxels : int32
         Linear voxel indices, ascending within each motion.
+    joints : tuple of str, length dof
+        URDF names of the joints whose values the pose columns hold (SPEC §16); empty
+        when read from an archive written before the key existed.
     """
 
     robot: str
@@ -62,6 +67,7 @@ class MotionSet:
     edges: np.ndarray
     swept_indptr: np.ndarray
     swept_voxels: np.ndarray
+    joints: tuple[str, ...] = ()
 
     @property
     def n_motions(self) -> int:
@@ -83,6 +89,7 @@ class MotionSet:
             grid=np.int64(self.grid),
             reach_m=np.float64(self.reach_m),
             robot=np.str_(self.robot),
+            joints=np.array(self.joints, dtype=np.str_),
         )
         return buffer.getvalue()
 
@@ -97,6 +104,7 @@ class MotionSet:
                 edges=z["edges"],
                 swept_indptr=z["swept_indptr"],
                 swept_voxels=z["swept_voxels"],
+                joints=_joints(z),
             )
 
     def save(self, path) -> None:
@@ -108,6 +116,10 @@ class MotionSet:
     def load(cls, path) -> MotionSet:
         with open(path, "rb") as f:
             return cls.from_bytes(f.read())
+
+
+def _joints(archive) -> tuple[str, ...]:
+    return tuple(str(name) for name in archive["joints"]) if "joints" in archive.files else ()
 
 
 def _is_int(value) -> bool:
@@ -139,10 +151,14 @@ def sample_poses(robot: Robot, n_poses: int, seed: int, progress: Progress = Non
     rng = np.random.default_rng(np.random.SeedSequence([seed, POSE_STREAM]))
     low, high = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
     kept: list[np.ndarray] = []
-    count = 0
+    count = drawn = 0
     while count < n_poses:
         batch = low + (high - low) * rng.random((POSE_BATCH, robot.dof))
         free = batch[~self_colliding(robot, batch)][: n_poses - count]
+        drawn += POSE_BATCH
+        require(count + len(free) > 0 or drawn < MAX_BLIND_DRAWS, "robot",
+                f"{robot.name} self-collides in all {drawn} configurations drawn within its joint limits",
+                "a robot with collision-free configurations")
         kept.append(free)
         count += len(free)
         if progress:
@@ -268,6 +284,7 @@ class Roadmap:
     reach_m: float
     poses: np.ndarray
     edges: np.ndarray
+    joints: tuple[str, ...] = ()
 
     @property
     def n_motions(self) -> int:
@@ -276,14 +293,15 @@ class Roadmap:
     def to_bytes(self) -> bytes:
         buffer = io.BytesIO()
         np.savez(buffer, poses=self.poses.astype(np.float64), edges=self.edges.astype(np.int32),
-                 grid=np.int64(self.grid), reach_m=np.float64(self.reach_m), robot=np.str_(self.robot))
+                 grid=np.int64(self.grid), reach_m=np.float64(self.reach_m), robot=np.str_(self.robot),
+                 joints=np.array(self.joints, dtype=np.str_))
         return buffer.getvalue()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> Roadmap:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
             return cls(robot=str(z["robot"]), grid=int(z["grid"]), reach_m=float(z["reach_m"]),
-                       poses=z["poses"], edges=z["edges"])
+                       poses=z["poses"], edges=z["edges"], joints=_joints(z))
 
 
 @dataclass(frozen=True, eq=False)
@@ -312,7 +330,7 @@ def generate_roadmap(robot: str, n_poses: int, n_motions: int, grid: int, seed: 
     """Poses and edges of the motion set :func:`generate_motion_set` makes from the same arguments."""
     model = check_parameters(robot, n_poses, n_motions, grid, seed)
     poses = sample_poses(model, n_poses, seed, progress)
-    return Roadmap(robot, grid, model.reach_m, poses, select_edges(poses, n_motions))
+    return Roadmap(robot, grid, model.reach_m, poses, select_edges(poses, n_motions), model.joint_names)
 
 
 def sweep_ranges(n_motions: int, grid: int, n_shards: int) -> list[tuple[int, int]]:
@@ -340,7 +358,8 @@ def assemble_motion_set(roadmap: Roadmap, parts: list[SweptPart]) -> MotionSet:
     counts = np.concatenate([p.counts for p in parts])
     indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     voxels = np.concatenate([p.voxels for p in parts]).astype(np.int32)
-    return MotionSet(roadmap.robot, roadmap.grid, roadmap.reach_m, roadmap.poses, roadmap.edges, indptr, voxels)
+    return MotionSet(roadmap.robot, roadmap.grid, roadmap.reach_m, roadmap.poses, roadmap.edges, indptr, voxels,
+                     roadmap.joints)
 
 
 def generate_motion_set(

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
@@ -17,7 +18,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 from .errors import ParameterError
 from .grid import GRID_ALLOWED, MAX_GRID, MIN_GRID
 
-ROBOT_NAMES = ("jaco2", "puma761", "al5d")
+ROBOT_NAMES = ("jaco2", "puma761", "al5d", "kuka_iiwa", "panda")
+# A robot read from a URDF (SPEC §16): urdf- + 12 hex digits of its content's SHA-256.
+ROBOT_ID_PATTERN = r"urdf-[0-9a-f]{12}"
+ROBOT_ALLOWED = " | ".join(ROBOT_NAMES) + " | urdf-<12 hex digits> (an uploaded robot)"
 ACCELERATOR_NAMES = ("A1", "A2", "A3", "A3_scaled", "A4")
 DENSITY_PRESET_NAMES = ("D1", "D2", "D3", "D4")
 MODES = ("cef-aware", "uniform", "exhaustive")
@@ -108,7 +112,7 @@ class EnvironmentsSpec(_Strict):
 class CampaignSpec(_Strict):
     """A whole campaign (SPEC §10). Defaults are the paper's."""
 
-    robot: Literal["jaco2", "puma761", "al5d"] = "jaco2"
+    robot: str = Field("jaco2", max_length=64, description=ROBOT_ALLOWED)
     accelerator: Literal["A1", "A2", "A3", "A3_scaled", "A4"] = "A2"
     motion_set: MotionSetSpec = Field(default_factory=MotionSetSpec)
     environments: EnvironmentsSpec = Field(default_factory=EnvironmentsSpec)
@@ -125,6 +129,13 @@ class CampaignSpec(_Strict):
     fit_raw: float = Field(20.49, gt=0.0, le=1e6, description="raw FIT per Mb")
     reuse_n: int | None = Field(None, ge=1, le=10**9, description="executions per reload; null = accelerator default")
     seed: Seed = 3
+
+    @field_validator("robot")
+    @classmethod
+    def _known_robot(cls, value: str) -> str:
+        if value not in ROBOT_NAMES and re.fullmatch(ROBOT_ID_PATTERN, value) is None:
+            raise _Refusal(f"unknown robot {value!r}", ROBOT_ALLOWED)
+        return value
 
     def canonical(self) -> dict[str, Any]:
         """The spec with defaults filled in, as plain JSON types (report.json ``spec``)."""

@@ -19,6 +19,7 @@ from typing import TypeVar
 
 from .environments import EnvironmentSet, parse_density
 from .motion_set import MotionSet
+from .robots import robot_content_key
 
 GEOMETRY_VERSION = 2
 
@@ -35,7 +36,8 @@ def artifact_key(kind: str, **parameters) -> str:
 
 def motion_set_key(robot: str, n_poses: int, n_motions: int, grid: int, seed: int) -> str:
     return artifact_key(
-        "motion_set", robot=robot, n_poses=int(n_poses), n_motions=int(n_motions), grid=int(grid), seed=int(seed)
+        "motion_set", robot=robot, n_poses=int(n_poses), n_motions=int(n_motions), grid=int(grid), seed=int(seed),
+        **robot_content_key(robot),
     )
 
 
@@ -44,7 +46,8 @@ def environments_key(robot: str, grid: int, density: str | float, count: int, se
     labels match, since the label is stored in the artifact."""
     label, target = parse_density(density)
     return artifact_key(
-        "environments", robot=robot, grid=int(grid), label=label, target=target, count=int(count), seed=int(seed)
+        "environments", robot=robot, grid=int(grid), label=label, target=target, count=int(count), seed=int(seed),
+        **robot_content_key(robot),
     )
 
 

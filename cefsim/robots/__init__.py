@@ -17,6 +17,7 @@ Uploaded sources are unpacked (checked files only) under the robot folder
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 
@@ -36,9 +37,18 @@ ROBOT_DIR_ENV = "CEFSIM_ROBOT_DIR"
 ROBOT_ALLOWED = " | ".join(ROBOTS) + " | urdf-<12 hex> (a URDF handed in with --robot FILE or uploaded)"
 
 __all__ = ["ROBOTS", "ROBOT_ALLOWED", "Boxes", "Capsules", "Convexes", "Robot", "load_robot", "register_robot_file",
-           "robot_dir", "is_robot_id"]
+           "robot_dir", "is_robot_id", "robot_content_key", "add_robot_resolver", "robot_summary"]
 
 _registered: dict[str, Robot] = {}
+_resolvers: list[Callable[[str], None]] = []
+
+
+def add_robot_resolver(resolver: Callable[[str], None]) -> None:
+    """Call ``resolver(robot_id)`` for an id found neither registered nor in the robot
+    folder; it may write ``source.zip``/``source.urdf`` into ``robot_dir() / robot_id``
+    (the service fetches uploads from its database this way, keeping cefsim free of it)."""
+    if resolver not in _resolvers:
+        _resolvers.append(resolver)
 
 
 def robot_dir() -> Path:
@@ -89,6 +99,13 @@ def _builtin(name: str) -> Robot:
     return build_robot(name, read_source(path, end_link), path)
 
 
+def robot_content_key(name: str) -> dict[str, str]:
+    """What artifact keys add for robot ``name``: nothing for the paper robots (their keys
+    predate this and their URDFs ship with cefsim), else the full SHA-256 of the robot's
+    content, so two different robots never share a cached artifact."""
+    return {} if name in PAPER_ROBOTS else {"robot_sha256": load_robot(name).content_sha256}
+
+
 def load_robot(name: str) -> Robot:
     """The robot ``name``: a built-in (:data:`ROBOTS`) or a known ``urdf-…`` id."""
     if name in ROBOTS:
@@ -97,8 +114,24 @@ def load_robot(name: str) -> Robot:
     robot = _registered.get(name)
     if robot is None:
         robot = _from_robot_dir(name)
+        for resolver in _resolvers if robot is None else ():
+            resolver(name)
+            robot = _from_robot_dir(name)
+            if robot is not None:
+                break
         if robot is None:
             raise ParameterError("robot", f"unknown robot id {name!r}: hand in its file (--robot FILE) or upload it",
                                  ROBOT_ALLOWED)
         _registered[name] = robot
     return robot
+
+
+def robot_summary(robot: Robot) -> dict:
+    """The SPEC §16 summary: id, DOF, joints (actuated, in pose-column order), links, reach."""
+    return {
+        "id": robot.name,
+        "dof": robot.dof,
+        "joints": list(robot.joint_names),
+        "links": list(robot.link_names),
+        "reach_m": round(float(robot.reach_m), 6),
+    }

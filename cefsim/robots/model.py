@@ -154,6 +154,8 @@ class Robot:
         :data:`REVOLUTE` or :data:`PRISMATIC` for actuated links (ignored elsewhere).
     joint_names : tuple of str, length dof
         URDF names of the actuated joints, in configuration order.
+    content_sha256 : str
+        Hex SHA-256 of the source's canonical content (:func:`cefsim.robots.urdf.canonical_content`).
     """
 
     name: str
@@ -170,6 +172,7 @@ class Robot:
     convexes: Convexes = field(default_factory=Convexes.empty)
     joint_kind: np.ndarray | None = None
     joint_names: tuple[str, ...] = ()
+    content_sha256: str = ""
 
     @property
     def n_links(self) -> int:

@@ -403,6 +403,7 @@ def build_robot(name: str, source: Source, urdf_path: Path) -> Robot:
         convexes=convexes,
         joint_kind=joint_kind,
         joint_names=tuple(names),
+        content_sha256=hashlib.sha256(canonical_content(source)).hexdigest(),
     )
 
 
