@@ -61,7 +61,9 @@ def test_link_frame_is_the_urdf_frame_in_double_precision(tmp_path):
 
 
 def test_dof_and_published_facts():
-    assert [load_robot(n).dof for n in ROBOTS] == [7, 6, 4]
+    assert [load_robot(n).dof for n in ROBOTS] == [7, 6, 4, 7, 7]
+    assert load_robot("panda").joint_names == tuple(f"panda_joint{i}" for i in range(1, 8))
+    assert load_robot("kuka_iiwa").joint_names == tuple(f"lbr_iiwa_joint_{i}" for i in range(1, 8))
     # The reach is computed from the model and is at least the published figure.
     assert load_robot("jaco2").reach_m >= 0.9 and load_robot("puma761").reach_m >= 1.5
     assert 0.27 < load_robot("al5d").reach_m < 0.6
@@ -71,22 +73,38 @@ def test_dof_and_published_facts():
 def test_geometry_stays_inside_the_cube(name):
     robot = load_robot(name)
     frames = robot.fk(uniform_configs(robot, 2000, 1))
+    assert convex_far(robot, frames) <= robot.reach_m + 1e-9
     segments = robot.capsule_segments(frames)
     far = np.linalg.norm(segments, axis=-1).max(axis=-1) + robot.capsules.radius
+    far = far if far.size else np.zeros(1)
     corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T  # (8, 3)
     poses = robot.box_poses(frames)
     local = corners[None, :, :] * robot.boxes.half[:, None, :]  # (B, 8, 3)
     world = np.einsum("nbij,bkj->nbki", poses[..., :3, :3], local) + poses[:, :, None, :3, 3]
     assert far.max() <= robot.reach_m + 1e-9
-    assert np.linalg.norm(world, axis=-1).max() <= robot.reach_m + 1e-9
+    assert np.linalg.norm(world, axis=-1).max(initial=0) <= robot.reach_m + 1e-9
+
+
+def convex_far(robot, frames):
+    """Farthest hull vertex of the convex solids from the base origin over ``frames``, m."""
+    c, poses = robot.convexes, robot.convex_poses(frames)
+    far = 0.0
+    for k in range(len(c)):
+        v = c.vertices[c.vertex_ptr[k] : c.vertex_ptr[k + 1]]
+        world = v[None] @ np.swapaxes(poses[:, k, :3, :3], 1, 2) + poses[:, k, None, :3, 3]
+        far = max(far, np.linalg.norm(world, axis=-1).max())
+    return far
 
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_stretched_arm_reaches_close_to_the_bound(name):
     robot = load_robot(name)
-    frames = robot.fk(uniform_configs(robot, 20000, 2))
+    frames = robot.fk(uniform_configs(robot, 20000 if len(robot.capsules.link) else 3000, 2))
     far = np.linalg.norm(robot.capsule_segments(frames), axis=-1).max(axis=-1) + robot.capsules.radius
-    assert far.max() > 0.85 * robot.reach_m
+    far = max(far.max(initial=0), convex_far(robot, frames))
+    # The bound is the chain's length plus each link's extent; mesh links are not
+    # straight tubes along the chain, so theirs is looser than the paper robots'.
+    assert far > (0.85 if name in ("jaco2", "puma761", "al5d") else 0.6) * robot.reach_m
 
 
 def test_self_collision_is_detected():
