@@ -10,8 +10,16 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 
 class BodyLimit:
-    def __init__(self, app: ASGIApp, max_bytes: int):
+    def __init__(self, app: ASGIApp, max_bytes: int, overrides: dict[str, int] | None = None):
         self.app, self.max_bytes = app, max_bytes
+        self.overrides = overrides or {}  # exact path → its own limit (robot uploads)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        limit = self.overrides.get(scope.get("path", "")) if scope["type"] == "http" else None
+        if limit is not None:
+            await BodyLimit(self.app, limit)(scope, receive, send)
+            return
+        await self._limit(scope, receive, send)
 
     async def _refuse(self, send: Send) -> None:
         body = json.dumps({"detail": [{
@@ -24,7 +32,7 @@ class BodyLimit:
                                 (b"connection", b"close")]})
         await send({"type": "http.response.body", "body": body})
 
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+    async def _limit(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return

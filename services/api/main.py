@@ -13,7 +13,7 @@ from .. import migrate
 from ..config import get_settings
 from . import errors
 from .limits import BodyLimit
-from .routes import campaigns, catalog, health, reports
+from .routes import campaigns, catalog, health, reports, robots
 
 API_PREFIX = "/v1"
 log = logging.getLogger("cef.api")
@@ -29,11 +29,15 @@ def create_app() -> FastAPI:
         docs_url="/docs",
     )
     v1 = APIRouter(prefix=API_PREFIX)
-    for module in (campaigns, reports, catalog, health):
+    for module in (campaigns, reports, catalog, health, robots):
         v1.include_router(module.router)
     app.include_router(v1)
     errors.install(app)
-    app.add_middleware(BodyLimit, max_bytes=get_settings().max_body_bytes)
+    app.add_middleware(BodyLimit, max_bytes=get_settings().max_body_bytes,
+                       overrides={f"{API_PREFIX}/robots": robots.MAX_REQUEST_BYTES})
+    from ..robots.service import install as install_robots
+
+    install_robots()
     return app
 
 

@@ -15,10 +15,12 @@ from sqlalchemy.exc import OperationalError as DatabaseError
 
 from cefsim.errors import CefsimError
 
+from ..robots.service import install as install_robots
 from . import pipeline
 from .app import START, celery_app
 
 log = logging.getLogger(__name__)
+install_robots()  # urdf-… robots are fetched from the database into the robot folder
 
 # Worth retrying: the database or broker was briefly unreachable or locked.
 TRANSIENT = (DatabaseError, BrokerError)

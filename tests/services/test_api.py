@@ -54,7 +54,7 @@ def test_report_matches_in_process_run(client, finished, in_process_report):
         (spec_with("motion_set.grid", 33), "motion_set.grid", "power of two from 8 to 128"),
         (spec_with("bogus", 1), "bogus", "fields of SPEC §10 only"),
         (spec_with("motion_set.extra", 1), "motion_set.extra", "fields of SPEC §10 only"),
-        (spec_with("robot", "r2d2"), "robot", "'jaco2', 'puma761' or 'al5d'"),
+        (spec_with("robot", "r2d2"), "robot", "jaco2 | puma761 | al5d | kuka_iiwa | panda"),
         (spec_with("motion_set.motions", 2017), "motion_set.motions", "exceeds the 2016 pose pairs of 64 poses 1 to 2016"),
         (spec_with("environments.densities", [0.06]), "environments.densities", "cannot be reached by jaco2"),
         (spec_with("confidence", 1.5), "confidence", "< 1.0"),

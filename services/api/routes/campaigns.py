@@ -21,6 +21,7 @@ from ..deps import CallerDep, CampaignDep, SessionDep, SettingsDep, owner_filter
 from ..errors import ApiError
 from ..responses import CAMPAIGN_ERRORS as ERRORS
 from ..responses import errors
+from .robots import require_usable
 
 router = APIRouter(prefix="/campaigns", tags=["campaigns"])
 
@@ -51,6 +52,7 @@ def submit(spec: CampaignSpec, db_session: SessionDep, caller: CallerDep, settin
     """Queue a campaign (SPEC §10 spec; unknown fields, out-of-range values and densities
     the robot's obstacles cannot reach are refused). At most CEF_MAX_ACTIVE_CAMPAIGNS
     queued + running campaigns per key."""
+    require_usable(db_session=db_session, robot=spec.robot, caller=caller)
     check_spec(spec)
     owner_id = None if caller is None else caller.id
     if caller is not None:

@@ -1,0 +1,99 @@
+"""Robot uploads: check with cefsim, store per owner, list, fetch, materialize for workers.
+
+Every function takes the session as ``db_session=``; none commits (the caller does).
+``owner_id=ANY`` means no owner filter (workers, or the API while auth is off).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from ..campaigns.service import ANY, _Any
+from ..config import get_settings
+from .models import UploadedRobot
+
+BUILTIN_ALLOWED = "a built-in robot or an id from GET /v1/robots"
+
+
+def robot_dir() -> Path:
+    """Where cefsim finds materialized uploads: ``$CEFSIM_ROBOT_DIR``, by default
+    ``<data_dir>/robots`` (set for this process by :func:`install`)."""
+    return Path(os.environ.get("CEFSIM_ROBOT_DIR") or get_settings().data_dir.resolve() / "robots")
+
+
+def install() -> None:
+    """Point cefsim at the robot folder and let it fetch unknown ids from the database."""
+    import cefsim.robots as robots
+
+    os.environ.setdefault("CEFSIM_ROBOT_DIR", str(robot_dir()))
+    robots.add_robot_resolver(_resolve)
+
+
+def _resolve(robot_id: str) -> None:
+    from ..database import session_scope
+
+    with session_scope() as db_session:
+        materialize(db_session=db_session, robot_id=robot_id)
+
+
+def _owned(query, owner_id):
+    if owner_id is ANY:
+        return query
+    return query.where(UploadedRobot.owner_id.is_(None) if owner_id is None else UploadedRobot.owner_id == owner_id)
+
+
+def check(*, filename: str, data: bytes, end_link: str | None) -> dict:
+    """The SPEC §16 summary of an upload; raises ``ParameterError`` on any bad input
+    (before anything is stored)."""
+    from cefsim.robots import robot_from_source, robot_summary
+    from cefsim.robots.urdf import source_from_upload
+
+    os.environ.setdefault("CEFSIM_ROBOT_DIR", str(robot_dir()))
+    return robot_summary(robot_from_source(source_from_upload(filename, data, end_link)))
+
+
+def create(*, db_session: Session, filename: str, data: bytes, end_link: str | None,
+           owner_id: int | None) -> UploadedRobot:
+    """Check and store an upload for ``owner_id``; the same content again returns the row."""
+    summary = check(filename=filename, data=data, end_link=end_link)
+    row = get(db_session=db_session, robot_id=summary["id"], owner_id=owner_id)
+    if row is None:
+        row = UploadedRobot(robot_id=summary["id"], owner_id=owner_id, filename=filename[:255], end_link=end_link,
+                            size=len(data), data=data, summary=summary)
+        db_session.add(row)
+        db_session.flush()
+    return row
+
+
+def get(*, db_session: Session, robot_id: str, owner_id: int | None | _Any = ANY) -> UploadedRobot | None:
+    return db_session.scalar(_owned(select(UploadedRobot).where(UploadedRobot.robot_id == robot_id), owner_id)
+                             .order_by(UploadedRobot.pk).limit(1))
+
+
+def list_robots(*, db_session: Session, owner_id: int | None | _Any = ANY) -> Sequence[UploadedRobot]:
+    return db_session.scalars(_owned(select(UploadedRobot), owner_id).order_by(UploadedRobot.created_at,
+                                                                                UploadedRobot.pk)).all()
+
+
+def materialize(*, db_session: Session, robot_id: str) -> bool:
+    """Write the stored upload of ``robot_id`` into ``<robot dir>/<id>/`` (``source.zip`` or
+    ``source.urdf``, and ``end_link``) for cefsim; False when no such robot is stored."""
+    row = get(db_session=db_session, robot_id=robot_id)
+    if row is None:
+        return False
+    folder = robot_dir() / robot_id
+    folder.mkdir(parents=True, exist_ok=True)
+    if row.end_link:
+        (folder / "end_link").write_text(row.end_link)
+    name = "source.zip" if row.data[:4] == b"PK\x03\x04" else "source.urdf"
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".source.")
+    with os.fdopen(fd, "wb") as f:
+        f.write(row.data)
+    os.replace(tmp, folder / name)
+    return True
