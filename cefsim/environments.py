@@ -27,7 +27,7 @@ import numpy as np
 from .errors import ParameterError, require
 from .grid import Grid, check_grid
 from .robots import Robot, load_robot
-from .voxelize import mark_box, mark_capsule, union_of_cuboids
+from .voxelize import mark_box, mark_capsule, mark_convex, union_of_cuboids
 
 Progress = Callable[[int, int], None] | None
 
@@ -151,6 +151,13 @@ def base_keepout(robot: Robot, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
         mark_capsule(mask, p0, p1, r, grid.size, grid.voxel_m, grid.reach_m)
     for b in np.flatnonzero(robot.boxes.link == 0):
         mark_box(mask, robot.boxes.pose[b], robot.boxes.half[b], grid.size, grid.voxel_m, grid.reach_m)
+    c = robot.convexes
+    for k in np.flatnonzero(c.link == 0):
+        planes = slice(c.plane_ptr[k], c.plane_ptr[k + 1])
+        mark_convex(mask, np.eye(4), c.vertices[c.vertex_ptr[k] : c.vertex_ptr[k + 1]], c.normals[planes],
+                    c.offsets[planes], 0.0, grid.size, grid.voxel_m, grid.reach_m)
+    if not mask.any():  # a base link without geometry: keep the voxel at the base origin free
+        mask[grid.index(grid.voxel_of_points(np.zeros((1, 3))))] = True
     coords = grid.coords(np.flatnonzero(mask))
     return coords.min(axis=0), coords.max(axis=0)
 

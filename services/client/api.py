@@ -82,6 +82,17 @@ class CefClient:
     def submit(self, spec: dict[str, Any]) -> dict:
         return self._request("POST", "/campaigns", json=spec).json()
 
+    def upload_robot(self, path: str | Path, end_link: str | None = None) -> dict:
+        """POST /robots: a .urdf, or a .zip with the URDF and its meshes (SPEC §16)."""
+        path = Path(path)
+        data = {"end_link": end_link} if end_link else {}
+        with open(path, "rb") as fh:
+            return self._request("POST", "/robots", files={"file": (path.name, fh)}, data=data).json()
+
+    def robots(self) -> dict:
+        """GET /robots: the built-ins and this key's uploads."""
+        return self._request("GET", "/robots").json()
+
     def list(self, limit: int = 50, offset: int = 0) -> dict:
         return self._request("GET", "/campaigns", params={"limit": limit, "offset": offset}).json()
 

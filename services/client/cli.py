@@ -48,6 +48,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--heuristic", default="cef")
     p.add_argument("--density")
     p.add_argument("--csv", action="store_true")
+    p = sub.add_parser("robot", help="upload or list robots (SPEC §16)")
+    robot_sub = p.add_subparsers(dest="robot_command", required=True)
+    upload = robot_sub.add_parser("upload", help="upload a .urdf or a .zip with its meshes; prints the id")
+    upload.add_argument("file")
+    upload.add_argument("--end-link", help="end link of the chain (default: the deepest link)")
+    robot_sub.add_parser("list", help="built-in robots and this key's uploads")
     p = sub.add_parser("download", help="download bundle files")
     p.add_argument("id")
     p.add_argument("name", nargs="?")
@@ -87,6 +93,14 @@ def run(args: argparse.Namespace, client: CefClient) -> int:
     elif args.command == "placement":
         result = client.placement(args.id, args.budget, args.heuristic, density=args.density, csv=args.csv)
         sys.stdout.write(result) if args.csv else _print(result)
+    elif args.command == "robot" and args.robot_command == "upload":
+        robot = client.upload_robot(args.file, args.end_link)
+        print(robot["id"])
+        print(f"dof {robot['dof']}  joints {' '.join(robot['joints'])}  reach {robot['reach_m']:.3f} m", file=sys.stderr)
+    elif args.command == "robot":
+        for robot in client.robots()["items"]:
+            kind = "built-in" if robot["builtin"] else robot.get("filename", "")
+            print(f"{robot['id']}\t{robot['dof']} DOF\treach {robot['reach_m']:.3f} m\t{kind}")
     elif args.command == "download":
         if args.all == bool(args.name):
             raise SystemExit("cef download: give a file NAME or --all")

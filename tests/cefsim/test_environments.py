@@ -51,7 +51,7 @@ def test_base_keepout_covers_the_base_link():
 
 
 def test_obstacle_sides_scale_with_reach():
-    jaco, puma, al5d = (obstacle_sides_m(load_robot(r)) for r in ROBOTS)
+    jaco, puma, al5d = (obstacle_sides_m(load_robot(r)) for r in ("jaco2", "puma761", "al5d"))
     assert jaco == pytest.approx((0.05, 0.20))
     assert puma[1] / jaco[1] == pytest.approx(load_robot("puma761").reach_m / load_robot("jaco2").reach_m)
     assert al5d[1] < jaco[1] < puma[1]

@@ -100,3 +100,40 @@ def test_bad_uploads_are_422_and_nothing_is_stored(client, what, data, name, fie
     detail = response.json()["detail"][0]
     assert detail["field"] == field and detail["message"]
     assert stored_robot_count() == before
+
+
+@pytest.mark.integration
+def test_upload_round_trip_through_real_processes(tmp_path):
+    """cef robot upload → id → campaign on real cef-api and cef-worker processes (embedded
+    SQLite) → the same report.json as `cefsim run --robot FILE.zip`."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from services.client import CefClient
+    from services.client.cli import main as cef_cli
+    from services.launcher import LocalService
+
+    from .conftest import SHARD_MOTIONS
+
+    archive = tmp_path / "arm.zip"
+    archive.write_bytes(arm_zip())
+    spec = copy.deepcopy(TINY_SPEC)
+    spec["environments"]["densities"] = ["D1"]
+    env = {"CEF_SHARD_MOTIONS": SHARD_MOTIONS, "CEF_DATA_DIR": str(tmp_path / "data")}
+    with LocalService(env, workers=1, log_dir=tmp_path / "logs") as service, CefClient(service.url, data_dir=tmp_path / "data") as client:
+        robot = client.upload_robot(archive)
+        assert [r["id"] for r in client.robots()["items"]][-1] == robot["id"]
+        spec["robot"] = robot["id"]
+        status = client.wait(client.submit(spec)["id"], timeout=600)
+        assert status["status"] == "succeeded", status
+        served = client.download(status["id"], "report.json", tmp_path / "served").read_bytes()
+        key = client._http.headers["Authorization"].split()[1]
+        assert cef_cli(["--url", service.url, "--key", key, "robot", "list"]) == 0
+    (tmp_path / "spec.json").write_text(json.dumps(spec))
+    run = subprocess.run([sys.executable, "-m", "cefsim.cli", "-q", "run", str(tmp_path / "spec.json"), "--robot", str(archive),
+                          "--out", str(tmp_path / "local"), "--no-cache"],
+                         capture_output=True, text=True, env={**os.environ, "CEFSIM_ROBOT_DIR": str(tmp_path / "cli-robots")})
+    assert run.returncode == 0, run.stderr
+    assert (tmp_path / "local" / "report.json").read_bytes() == served
