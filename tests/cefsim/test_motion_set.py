@@ -23,15 +23,34 @@ def motion_set(request):
 
 
 def independent_self_collision(robot, q):
-    """Any penetration between links that no joint connects, straight from pybullet."""
+    """Any penetration between links that no joint connects and that move relative to each
+    other (links whose relative pose pybullet reports equal in two configurations, such
+    as a hand and fingers held at zero, touch by design), straight from pybullet."""
     uid, cid = bullet.body(robot), bullet.client()
     parent = {j: pybullet.getJointInfo(uid, j)[16] for j in range(pybullet.getNumJoints(uid))}
     links = [-1] + list(parent)
-    pairs = [(a, b) for a in links for b in links if a < b and parent.get(b) != a]
+    pairs = [(a, b) for a in links for b in links if a < b and parent.get(b) != a and moves(robot, a, b)]
     bullet.set_configuration(robot, q)
     return any(
         p[8] < 0 for a, b in pairs for p in pybullet.getClosestPoints(uid, uid, 0.0, a, b, physicsClientId=cid)
     )
+
+
+def moves(robot, a, b):
+    uid, cid = bullet.body(robot), bullet.client()
+
+    def relative(q):
+        bullet.set_configuration(robot, q)
+        poses = []
+        for link in (a, b):
+            if link < 0:
+                poses.append(np.eye(4))
+            else:
+                poses.append(bullet.link_frames([pybullet.getLinkState(uid, link, computeForwardKinematics=True, physicsClientId=cid)])[0])
+        return np.linalg.inv(poses[0]) @ poses[1]
+
+    low, high = robot.joint_limits.T
+    return not np.allclose(relative(low + 0.3 * (high - low)), relative(low + 0.7 * (high - low)), atol=1e-9)
 
 
 def test_poses_are_within_limits_and_free(motion_set):
@@ -175,8 +194,9 @@ def test_save_load_round_trip_with_spec_keys(tmp_path, motion_set):
     motion_set.save(path)
     with np.load(path, allow_pickle=False) as z:
         assert sorted(z.files) == sorted(
-            ["poses", "edges", "swept_indptr", "swept_voxels", "grid", "reach_m", "robot"]
+            ["poses", "edges", "swept_indptr", "swept_voxels", "grid", "reach_m", "robot", "joints"]
         )
+        assert z["joints"].tolist() == list(load_robot(motion_set.robot).joint_names)  # SPEC §16
         assert [z[k].dtype for k in ("poses", "edges", "swept_indptr", "swept_voxels")] == [
             np.float64,
             np.int32,

@@ -32,11 +32,11 @@ def _uploaded(row) -> dict:
 
 
 @router.post("", status_code=201, responses=errors(401, 413, 422, 500))
-async def upload(db_session: SessionDep, caller: CallerDep, file: Annotated[UploadFile, File(description="a .urdf, or a .zip with the URDF and its meshes")],
+def upload(db_session: SessionDep, caller: CallerDep, file: Annotated[UploadFile, File(description="a .urdf, or a .zip with the URDF and its meshes")],
                  end_link: Annotated[str | None, Form(max_length=255)] = None) -> dict:
     """Check and store a robot; 201 with id, dof, joints, links, reach_m. Any problem is a
     422 naming it, and nothing is stored."""
-    data = await file.read(MAX_UPLOAD_BYTES + 1)
+    data = file.file.read(MAX_UPLOAD_BYTES + 1)  # a sync route: the check runs in the thread pool
     if len(data) > MAX_UPLOAD_BYTES:
         raise ApiError(422, "file", f"upload larger than {MAX_UPLOAD_BYTES} bytes", "at most 20 MiB compressed")
     owner_id = None if caller is None else caller.id
