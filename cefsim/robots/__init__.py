@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -63,8 +64,8 @@ def is_robot_id(name: str) -> bool:
 def robot_from_source(source: Source) -> Robot:
     """Check ``source`` fully, unpack it for pybullet and return its robot (named by its id)."""
     rid = robot_id(source)
-    build_robot(rid, source, Path("unused"))  # every check before anything is written
-    return build_robot(rid, source, unpack(source, robot_dir() / rid / "unpacked"))
+    robot = build_robot(rid, source, Path())  # every check before anything is written
+    return replace(robot, urdf_path=unpack(source, robot_dir() / rid / "unpacked"))
 
 
 def register_robot_file(path: str | os.PathLike, end_link: str | None = None) -> Robot:
