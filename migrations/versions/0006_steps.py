@@ -1,7 +1,7 @@
 """Step bookkeeping: attempts of campaign-level steps, heartbeats, worker and last error of rows.
 
 Revision ID: 0006_steps
-Revises: 0003
+Revises: 0004_robots
 """
 
 from alembic import op
@@ -9,7 +9,7 @@ import sqlalchemy as sa
 
 
 revision = '0006_steps'
-down_revision = '0003'
+down_revision = '0004_robots'
 branch_labels = None
 depends_on = None
 

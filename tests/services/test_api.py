@@ -252,7 +252,7 @@ def test_catalog_health_and_openapi(client):
     from cefsim.analysis.mitigation import HEURISTICS
 
     catalog = client.get("/v1/catalog").json()
-    assert catalog["robots"] == ["jaco2", "puma761", "al5d"]
+    assert catalog["robots"] == ["jaco2", "puma761", "al5d", "kuka_iiwa", "panda"]
     assert tuple(catalog["heuristics"]) == HEURISTICS
     assert catalog["limits"]["grid"]["max"] == 128
     assert client.get("/v1/healthz").json() == {"status": "ok", "database": "ok", "broker": "ok"}
