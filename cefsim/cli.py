@@ -4,6 +4,7 @@
     cefsim motion-set --robot R --poses P --motions M --grid G --seed S --out FILE
     cefsim environments --robot R --grid G --density D --count N --seed S --out FILE
     cefsim phase1 --motion-set FILE --accelerator A --out DIR
+    cefsim study STUDY.json --out DIR
 
 Bad input exits with status 2 and one line naming the field and the allowed range.
 """
@@ -66,6 +67,19 @@ def cmd_run(args) -> int:
     spec = parse_spec(data)
     report, _ = run_campaign(spec, args.out, store=_store(args), n_shards=args.shards, progress=_Bars(args.quiet))
     _print_summary(report, args.out)
+    return 0
+
+
+def cmd_study(args) -> int:
+    from .study import expand_study, run_study
+
+    try:
+        data = json.loads(Path(args.study).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CefsimError(f"study: cannot read {args.study}: {exc}") from None
+    study = expand_study(data)
+    run_study(study, args.out, store=_store(args), n_shards=args.shards, progress=_Bars(args.quiet))
+    print(f"{len(study.campaigns)} campaigns ({len(study.unique)} distinct); study report written to {args.out}")
     return 0
 
 
@@ -136,6 +150,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--cache", help=f"artifact cache folder (default ${CACHE_ENV} or ~/.cache/cefsim)")
     run.add_argument("--no-cache", action="store_true", help="build every artifact afresh")
     run.set_defaults(func=cmd_run)
+
+    st = sub.add_parser("study", help="run a study (SPEC §14) and write report.json, report.html, table.csv")
+    st.add_argument("study", help="study spec JSON (SPEC §14)")
+    st.add_argument("--out", required=True, help="study folder")
+    st.add_argument("--shards", type=int, default=1, help="motion shards per phase (results do not change)")
+    st.add_argument("--cache", help=f"artifact cache folder (default ${CACHE_ENV} or ~/.cache/cefsim)")
+    st.add_argument("--no-cache", action="store_true", help="build every artifact afresh")
+    st.set_defaults(func=cmd_study)
 
     ms = sub.add_parser("motion-set", help="build a motion set (motion_set.npz)")
     ms.add_argument("--robot", required=True)

@@ -1,0 +1,387 @@
+"""Studies (SPEC §14): a set of campaigns made from one base spec and axes.
+
+A study spec names a ``base`` (a partial campaign spec) and ``axes`` (dotted spec paths
+→ lists of values), or ``"preset": "paper"`` for the paper's evaluation. The study is
+the Cartesian product of the axes applied to the base, in a fixed order (the axes in
+the order given, the last one varying fastest), each campaign a full
+:class:`~cefsim.spec.CampaignSpec` identified by its content (``spec.digest()``).
+Campaigns equal by content appear once in :attr:`Study.unique`.
+
+This module knows nothing of HTTP or SQL: ``cefsim study`` runs the campaigns in
+process (:func:`run_study`), the service creates ordinary campaign rows from
+:func:`expand_study` and builds the same report from their stored report.json.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .errors import ParameterError, require
+from .spec import CampaignSpec, parse_spec
+
+MAX_STUDY_CAMPAIGNS = 256
+MAX_AXIS_VALUES = 256
+PRESETS = ("paper",)
+
+# The paper's evaluation (§5): 3 robots × 5 accelerators × 3 modes at paper scale.
+PAPER_BASE: dict[str, Any] = {
+    "motion_set": {"poses": 16_384, "motions": 32_768, "grid": 32, "seed": 1},
+    "environments": {"densities": ["D1", "D2", "D3", "D4"], "count": 10_000, "seed": 2},
+}
+PAPER_AXES: dict[str, list[Any]] = {
+    "robot": ["jaco2", "puma761", "al5d"],
+    "accelerator": ["A1", "A2", "A3", "A3_scaled", "A4"],
+    "mode": ["exhaustive", "cef-aware", "uniform"],
+}
+
+# Spec fields that only say how Phase 2 samples: campaigns differing only in these
+# measure the same inputs, so an exhaustive one among them is the others' reference.
+SAMPLING_FIELDS = ("mode", "confidence", "error_margin", "M", "m_policy", "expected_p", "margin", "seed")
+
+
+class StudySpec(BaseModel):
+    """A study as submitted (SPEC §14)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field("study", min_length=1, max_length=200, description="a name for people")
+    preset: Literal["paper"] | None = Field(None, description="'paper': the paper's axes, D1–D4, 10,000 environments")
+    base: dict[str, Any] = Field(default_factory=dict, description="a partial campaign spec (SPEC §10)")
+    axes: dict[str, list[Any]] = Field(default_factory=dict, description="dotted spec path → values")
+
+    def canonical(self) -> dict[str, Any]:
+        return json.loads(self.model_dump_json())
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.canonical(), sort_keys=True).encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class StudyCampaign:
+    """One point of the study's product: its axis values and its full spec."""
+
+    axis_values: dict[str, Any]
+    spec: CampaignSpec
+
+    @property
+    def campaign_id(self) -> str:
+        """Content id: the spec's digest (equal specs, equal ids, in process and in the service)."""
+        return self.spec.digest()
+
+
+@dataclass(frozen=True)
+class Study:
+    spec: StudySpec
+    axes: dict[str, list[Any]]  # effective axes (preset merged)
+    base: dict[str, Any]  # effective base (preset merged)
+    campaigns: list[StudyCampaign] = field(default_factory=list)
+
+    @property
+    def unique(self) -> list[StudyCampaign]:
+        """Campaigns by content, first occurrence order: each runs once."""
+        seen: dict[str, StudyCampaign] = {}
+        for c in self.campaigns:
+            seen.setdefault(c.campaign_id, c)
+        return list(seen.values())
+
+
+def _model_of(annotation) -> type[BaseModel] | None:
+    """The pydantic model a field holds (``X``, ``X | None``, ``Annotated[X, ...]``), if any."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        found = _model_of(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def allowed_axis_paths(model: type[BaseModel] = CampaignSpec, prefix: str = "") -> list[str]:
+    """Every dotted path of the campaign spec an axis may name: each field, and each
+    field of a nested object (``motion_set``, ``motion_set.grid``, ``fault_model``, ...)."""
+    paths = []
+    for name, info in model.model_fields.items():
+        path = f"{prefix}{name}"
+        paths.append(path)
+        nested = _model_of(info.annotation)
+        if nested is not None:
+            paths.extend(allowed_axis_paths(nested, f"{path}."))
+    return paths
+
+
+def _deep_merge(base: dict, over: Mapping) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _set_path(spec: dict, path: str, value: Any) -> None:
+    *parents, leaf = path.split(".")
+    node = spec
+    for part in parents:
+        child = node.get(part)
+        if not isinstance(child, dict):
+            child = node[part] = {}
+        node = child
+    node[leaf] = copy.deepcopy(value)
+
+
+def _value_words(value: Any) -> str:
+    return json.dumps(value, sort_keys=True)
+
+
+def parse_study(data: Any) -> StudySpec:
+    """Validate a study dict (shape only), raising :class:`ParameterError` naming the field."""
+    try:
+        return StudySpec.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "study"
+        allowed = "name, preset, base, axes (SPEC §14)" if first["type"] == "extra_forbidden" else None
+        if first["type"] == "literal_error":
+            allowed = ", ".join(PRESETS)
+        raise ParameterError(where, first["msg"], allowed) from None
+
+
+def expand_study(data: Any) -> Study:
+    """The study's campaigns, each validated by :func:`cefsim.spec.parse_spec`.
+
+    Refuses (``ParameterError``): an unknown axis path (naming the allowed ones), an
+    empty or overlong axis, more than :data:`MAX_STUDY_CAMPAIGNS` campaigns, and any
+    campaign spec that ``parse_spec`` refuses — the field then reads
+    ``axes.<path>=<value>: <spec field>`` or ``base.<spec field>``.
+    """
+    study = data if isinstance(data, StudySpec) else parse_study(data)
+    base, axes = {}, {}
+    if study.preset == "paper":
+        base, axes = copy.deepcopy(PAPER_BASE), copy.deepcopy(PAPER_AXES)
+    base = _deep_merge(base, study.base)
+    axes.update(copy.deepcopy(study.axes))
+
+    allowed = allowed_axis_paths()
+    for path, values in axes.items():
+        require(path in allowed, f"axes.{path}", f"{path!r} is not a campaign spec field", ", ".join(allowed))
+        require(isinstance(values, list) and 0 < len(values) <= MAX_AXIS_VALUES, f"axes.{path}",
+                f"needs a list of 1 to {MAX_AXIS_VALUES} values", f"1 to {MAX_AXIS_VALUES} values")
+    for a, b in itertools.permutations(axes, 2):
+        require(not b.startswith(a + "."), f"axes.{b}", f"{b!r} lies inside axis {a!r}", "axes on disjoint fields")
+    total = 1
+    for values in axes.values():
+        total *= len(values)
+    require(total <= MAX_STUDY_CAMPAIGNS, "axes", f"the product of the axes has {total} campaigns",
+            f"at most {MAX_STUDY_CAMPAIGNS}")
+    require(isinstance(base, dict), "base", "must be an object (a partial campaign spec)", "SPEC §10 fields")
+
+    paths = list(axes)
+    campaigns = []
+    for combo in itertools.product(*(axes[p] for p in paths)):
+        spec_dict = copy.deepcopy(base)
+        for path, value in zip(paths, combo):
+            _set_path(spec_dict, path, value)
+        try:
+            spec = parse_spec(spec_dict)
+        except ParameterError as err:
+            raise ParameterError(_blame(err.field, paths, combo), err.message, err.allowed) from None
+        campaigns.append(StudyCampaign(dict(zip(paths, combo)), spec))
+    return Study(study, axes, base, campaigns)
+
+
+def _blame(spec_field: str, paths: list[str], combo: tuple) -> str:
+    """Name the axis value (or the base) that a spec refusal comes from."""
+    for path, value in zip(paths, combo):
+        if spec_field == path or spec_field.startswith(path + ".") or path.startswith(spec_field + "."):
+            return f"axes.{path}={_value_words(value)}: {spec_field}"
+    where = ", ".join(f"{p}={_value_words(v)}" for p, v in zip(paths, combo))
+    return f"base.{spec_field}" + (f" (at {where})" if where else "")
+
+
+def same_inputs_key(spec: CampaignSpec) -> str:
+    """Digest of the spec without its sampling fields: campaigns with equal keys measure
+    the same motion set, accelerator, environments and FIT scale."""
+    canonical = {k: v for k, v in spec.canonical().items() if k not in SAMPLING_FIELDS}
+    return hashlib.sha256(json.dumps(canonical, sort_keys=True).encode()).hexdigest()
+
+
+def design_axes(study: Study) -> list[str]:
+    """The study's axes that change the design, not how it is measured."""
+    return [p for p in study.axes if p.split(".")[0] not in SAMPLING_FIELDS]
+
+
+# ---------------------------------------------------------------------------------------
+# Cost and admission (SPEC §13), through the cost model of ``cefsim.cost`` when present
+
+
+@dataclass(frozen=True)
+class CampaignCost:
+    """What :func:`estimate_campaign` predicts; the fields of ``cefsim.cost.CostEstimate``."""
+
+    fault_sites: int
+    phase1_rows: int
+    fi_runs: int
+    cpu_seconds: float
+    peak_bytes: int
+    stored_bytes: int
+    dominant: str
+    model: str  # "cefsim.cost" or "crude fallback"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+# Crude fallback, used until ``cefsim.cost`` exists: mean swept fraction of the grid per
+# motion and seconds per fault site / per (bit, environment) pair, order of magnitude
+# only (jaco2 at G=32 on this 2-core machine).
+_CRUDE_SWEPT_FRACTION = 0.02
+_CRUDE_SECONDS_PER_SITE = 2e-7
+_CRUDE_SECONDS_PER_RUN = 5e-9
+_CRUDE_ROW_FRACTION = 0.2  # fault sites with CEF or CS_volume > 0 (A4: far fewer)
+
+
+def _crude_estimate(spec: CampaignSpec) -> CampaignCost:
+    grid, motions = spec.motion_set.grid, spec.motion_set.motions
+    k = grid.bit_length() - 1
+    voxels = max(1.0, _CRUDE_SWEPT_FRACTION * grid**3)
+    address_bits = getattr(getattr(spec, "accelerator_options", None), "address_bits", 8) or 8
+    per_motion = {
+        "A1": voxels * 3 * k,
+        "A2": voxels / 8 * 6 * k,
+        "A3": 2**address_bits * (16 + address_bits),
+        "A3_scaled": 2**address_bits * (16 + address_bits),
+        "A4": float(grid**3),
+    }[spec.accelerator]
+    fault_sites = int(motions * per_motion)
+    row_fraction = 0.01 if spec.accelerator == "A4" else _CRUDE_ROW_FRACTION
+    rows = int(fault_sites * row_fraction)
+    envs = spec.environments.count * len(spec.environments.densities)
+    sampled = rows if spec.mode == "exhaustive" else min(rows, 20_000)
+    fi_runs = int((fault_sites if spec.mode == "exhaustive" else sampled) * envs)
+    cpu = fault_sites * _CRUDE_SECONDS_PER_SITE + sampled * envs * _CRUDE_SECONDS_PER_RUN
+    peak = int(200e6 + rows * 24 + fault_sites * 1.0)
+    stored = int(rows * 16 + motions * voxels * 4)
+    return CampaignCost(fault_sites, rows, fi_runs, float(cpu), peak, stored, "cpu_seconds", "crude fallback")
+
+
+def estimate_campaign(spec: CampaignSpec) -> CampaignCost:
+    """The campaign's predicted cost: ``cefsim.cost.estimate`` when that module exists
+    (issue 13's model), else a crude order-of-magnitude fallback (``model`` says which)."""
+    try:
+        from . import cost  # type: ignore[attr-defined]
+    except ImportError:
+        return _crude_estimate(spec)
+    est = cost.estimate(spec)
+    return CampaignCost(int(est.fault_sites), int(est.phase1_rows), int(est.fi_runs), float(est.cpu_seconds),
+                        int(est.peak_bytes), int(est.stored_bytes), str(est.dominant), "cefsim.cost")
+
+
+@dataclass(frozen=True)
+class StudyBudgets:
+    """Per-campaign budgets (SPEC §13): ``CEF_MAX_CPU_SECONDS``, ``CEF_MAX_STORED_BYTES``,
+    ``CEF_MEMORY_BUDGET``."""
+
+    cpu_seconds: float
+    stored_bytes: int
+    memory_bytes: int
+
+
+def estimate_study(study: Study) -> dict[str, Any]:
+    """Per unique campaign estimate and the study's totals (JSON types)."""
+    rows = []
+    for c in study.unique:
+        rows.append({"campaign": c.campaign_id, "axis_values": c.axis_values, **estimate_campaign(c.spec).as_dict()})
+    total = {k: sum(r[k] for r in rows) for k in ("fault_sites", "phase1_rows", "fi_runs", "cpu_seconds", "stored_bytes")}
+    total["peak_bytes"] = max((r["peak_bytes"] for r in rows), default=0)
+    return {"campaigns": rows, "total": total}
+
+
+def admit_study(study: Study, budgets: StudyBudgets) -> dict[str, Any]:
+    """The study's estimate if every campaign is within the budgets; else
+    ``ParameterError`` naming the first campaign over budget (by its axis values) and the
+    dominant factor, its estimate and the budget. The whole study is admitted or refused."""
+    estimate = estimate_study(study)
+    try:
+        from . import cost  # type: ignore[attr-defined]
+    except ImportError:
+        cost = None
+    for c, row in zip(study.unique, estimate["campaigns"]):
+        where = ", ".join(f"{p}={_value_words(v)}" for p, v in c.axis_values.items()) or "the base spec"
+        if cost is not None:
+            try:
+                cost.admit(cost.estimate(c.spec), cost.Budgets(budgets.cpu_seconds, budgets.stored_bytes, budgets.memory_bytes))
+            except ParameterError as err:
+                raise ParameterError(err.field, f"campaign at {where}: {err.message}", err.allowed) from None
+            continue
+        over = [(name, row[name], limit) for name, limit in (
+            ("cpu_seconds", budgets.cpu_seconds), ("stored_bytes", budgets.stored_bytes),
+            ("peak_bytes", budgets.memory_bytes)) if row[name] > limit]
+        if over:
+            name, value, limit = max(over, key=lambda o: o[1] / o[2])
+            raise ParameterError(name, f"campaign at {where}: estimated {name} {value:.4g} over the budget "
+                                       f"{limit:.4g} ({row['model']})", f"at most {limit:.4g}")
+    return estimate
+
+
+# ---------------------------------------------------------------------------------------
+# In process
+
+
+Progress = Callable[[str, int, int], None] | None
+
+
+def run_study(
+    study: Study,
+    out_dir: str | Path | None = None,
+    *,
+    store=None,
+    n_shards: int = 1,
+    progress: Progress = None,
+    on_campaign: Callable[[StudyCampaign, dict], None] | None = None,
+) -> dict[str, bytes]:
+    """Run every campaign of the study once (by content) and return the study bundle
+    ``{report.json, report.html, table.csv}``; written to ``out_dir`` if given, with each
+    campaign's report.json under ``campaigns/<id>/``.
+
+    ``store``: an :class:`~cefsim.store.ArtifactStore` shared by the campaigns (motion
+    sets and environments are built once). ``on_campaign(campaign, report)`` is called
+    after each campaign (the bench times them).
+    """
+    from .analysis.study_report import study_bundle
+    from .campaign import check_spec, report_json_bytes, run_campaign
+
+    unique = study.unique
+    for c in unique:
+        check_spec(c.spec)
+    reports: dict[str, dict] = {}
+    for i, c in enumerate(unique):
+        say = None
+        if progress is not None:
+            label = f"[{i + 1}/{len(unique)}] " + " ".join(f"{v}" for v in c.axis_values.values())
+            say = lambda stage, done, total, label=label: progress(f"{label} {stage}", done, total)
+        report, _ = run_campaign(c.spec, None, store=store, n_shards=n_shards, progress=say)
+        reports[c.campaign_id] = report
+        if out_dir is not None:
+            target = Path(out_dir) / "campaigns" / c.campaign_id
+            target.mkdir(parents=True, exist_ok=True)
+            (target / "report.json").write_bytes(report_json_bytes(report))
+        if on_campaign is not None:
+            on_campaign(c, report)
+    files = study_bundle(study, reports)
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, data in files.items():
+            (out / name).write_bytes(data)
+    return files
