@@ -4,5 +4,6 @@ from .artifacts.models import Artifact
 from .auth.models import ApiKey
 from .campaigns.models import Campaign, CampaignFile, Shard
 from .database import Base
+from .studies.models import Study, StudyCampaign
 
-__all__ = ["ApiKey", "Artifact", "Base", "Campaign", "CampaignFile", "Shard"]
+__all__ = ["ApiKey", "Artifact", "Base", "Campaign", "CampaignFile", "Shard", "Study", "StudyCampaign"]

@@ -13,7 +13,7 @@ from .. import migrate
 from ..config import get_settings
 from . import errors
 from .limits import BodyLimit
-from .routes import campaigns, catalog, health, reports
+from .routes import campaigns, catalog, health, reports, studies
 
 API_PREFIX = "/v1"
 log = logging.getLogger("cef.api")
@@ -29,7 +29,7 @@ def create_app() -> FastAPI:
         docs_url="/docs",
     )
     v1 = APIRouter(prefix=API_PREFIX)
-    for module in (campaigns, reports, catalog, health):
+    for module in (campaigns, reports, studies, catalog, health):
         v1.include_router(module.router)
     app.include_router(v1)
     errors.install(app)

@@ -172,3 +172,67 @@ class CefClient:
 
     def download_all(self, campaign_id: str, out_dir: str | Path = ".") -> list[Path]:
         return [self.download(campaign_id, name, out_dir) for name in self.files(campaign_id)]
+
+    # Studies (SPEC §14) ----------------------------------------------------------------
+
+    def study_submit(self, study: dict[str, Any]) -> dict:
+        return self._request("POST", "/studies", json=study).json()
+
+    def study_list(self, limit: int = 50, offset: int = 0) -> dict:
+        return self._request("GET", "/studies", params={"limit": limit, "offset": offset}).json()
+
+    def study_status(self, study_id: str) -> dict:
+        return self._request("GET", f"/studies/{study_id}").json()
+
+    def study_cancel(self, study_id: str) -> dict:
+        return self._request("POST", f"/studies/{study_id}/cancel").json()
+
+    def study_wait(self, study_id: str, *, interval: float = 1.0, timeout: float | None = None,
+                   on_status: Callable[[dict], None] | None = None) -> dict:
+        """Poll until the study succeeded, failed or was cancelled; return its last status."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            status = self.study_status(study_id)
+            if on_status:
+                on_status(status)
+            if status["status"] in FINAL:
+                return status
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError(f"study {study_id} still {status['status']} after {timeout} s")
+            time.sleep(interval)
+
+    def study_watch(self, study_id: str, *, interval: float = 1.0, timeout: float | None = None, stream=None) -> dict:
+        """``study_wait`` with a tqdm bar over all campaigns (a line per change of the
+        campaign counts when ``stream`` is not a terminal)."""
+        from tqdm import tqdm
+
+        stream = stream or sys.stderr
+
+        def label(status: dict) -> str:
+            p = status["progress"]
+            return (f"{status['status']} {p['succeeded']}/{p['campaigns']} campaigns done"
+                    + (f", {p['running']} running" if p["running"] else "")
+                    + (f", {p['failed'] + p['cancelled']} failed or cancelled" if p["failed"] + p["cancelled"] else ""))
+
+        if not stream.isatty():
+            seen: list[str] = []
+
+            def log(status: dict) -> None:
+                if not seen or seen[-1] != label(status):
+                    seen.append(label(status))
+                    print(f"{label(status)}  {100 * status['progress']['fraction']:.0f}%", file=stream, flush=True)
+
+            return self.study_wait(study_id, interval=interval, timeout=timeout, on_status=log)
+
+        with tqdm(total=100, unit="%", file=stream, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f}% [{elapsed}]") as bar:
+
+            def show(status: dict) -> None:
+                bar.set_description(label(status))
+                bar.n = round(100 * status["progress"]["fraction"], 1)
+                bar.refresh()
+
+            return self.study_wait(study_id, interval=interval, timeout=timeout, on_status=show)
+
+    def study_report(self, study_id: str, name: str = "report.json") -> bytes:
+        """One study report file (``report.json``, ``report.html``, ``table.csv``) as bytes."""
+        return self._request("GET", f"/studies/{study_id}/{name}").content

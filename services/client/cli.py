@@ -53,10 +53,82 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", nargs="?")
     p.add_argument("--all", action="store_true")
     p.add_argument("--out", default=".")
+    _add_study_commands(sub)
     return parser
 
 
+def _add_study_commands(sub) -> None:
+    study = sub.add_parser("study", help="studies (SPEC §14): submit, status, watch, cancel, list, report")
+    ssub = study.add_subparsers(dest="study_command", required=True)
+    p = ssub.add_parser("submit", help="submit a study spec (JSON file, - for stdin)")
+    p.add_argument("spec")
+    p.add_argument("--watch", action="store_true", help="then show progress until it finishes")
+    for name, text in (("status", "show a study and its campaigns"), ("watch", "progress until it finishes"),
+                       ("cancel", "cancel a study and its campaigns")):
+        ssub.add_parser(name, help=text).add_argument("id")
+    p = ssub.add_parser("list", help="list studies, newest first")
+    p.add_argument("--limit", type=int, default=50)
+    p.add_argument("--offset", type=int, default=0)
+    p = ssub.add_parser("report", help="download report.json, report.html and table.csv (or print one)")
+    p.add_argument("id")
+    p.add_argument("--out", help="folder for the three files (default: print report.json)")
+    p.add_argument("--file", choices=["report.json", "report.html", "table.csv"], default="report.json",
+                   help="the file to print when --out is not given")
+
+
+def _study_summary(status: dict) -> str:
+    p = status["progress"]
+    lines = [f"{status['id']}  {status['status']:<9}  {status['name']}  {p['succeeded']}/{p['campaigns']} campaigns "
+             f"succeeded  {100 * p['fraction']:.0f}%"]
+    for c in status.get("campaigns", []):
+        values = " ".join(f"{k}={v}" for k, v in c["axis_values"].items())
+        lines.append(f"  {c['campaign_id']}  {c['status']:<9} {c['phase']:<7} {values}{'  (reused)' if c['reused'] else ''}")
+    if status.get("error"):
+        lines.append(f"  error: {status['error']}")
+    return "\n".join(lines)
+
+
+def run_study(args: argparse.Namespace, client: CefClient) -> int:
+    from pathlib import Path
+
+    command = args.study_command
+    if command == "submit":
+        with (sys.stdin if args.spec == "-" else open(args.spec)) as fh:
+            spec = json.load(fh)
+        status = client.study_submit(spec)
+        print(status["id"])
+        if not args.watch:
+            return 0
+        command, args.id = "watch", status["id"]
+    if command == "watch":
+        status = client.study_watch(args.id)
+        print(_study_summary(status))
+        return 0 if status["status"] == "succeeded" else 1
+    if command == "status":
+        print(_study_summary(client.study_status(args.id)))
+    elif command == "cancel":
+        print(_study_summary(client.study_cancel(args.id)))
+    elif command == "list":
+        page = client.study_list(args.limit, args.offset)
+        for status in page["items"]:
+            print(_study_summary(status))
+        print(f"({len(page['items'])} of {page['total']})")
+    elif command == "report":
+        if args.out is None:
+            sys.stdout.buffer.write(client.study_report(args.id, args.file))
+            sys.stdout.flush()
+            return 0
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        for name in ("report.json", "report.html", "table.csv"):
+            (out / name).write_bytes(client.study_report(args.id, name))
+            print(out / name)
+    return 0
+
+
 def run(args: argparse.Namespace, client: CefClient) -> int:
+    if args.command == "study":
+        return run_study(args, client)
     if args.command == "submit":
         with (sys.stdin if args.spec == "-" else open(args.spec)) as fh:
             spec = json.load(fh)

@@ -1,0 +1,1 @@
+"""Studies (SPEC §14): sets of ordinary campaigns made from one base spec and axes."""

@@ -1,0 +1,193 @@
+"""Studies (SPEC §14): expansion of axes over dotted spec paths, refusals, the in-process
+runner and the study report built from campaign reports."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import pytest
+
+from cefsim.analysis.study_report import cef_over, study_bundle, study_report
+from cefsim.errors import ParameterError
+from cefsim.spec import parse_spec
+from cefsim.store import ArtifactStore
+from cefsim.study import (
+    MAX_STUDY_CAMPAIGNS,
+    StudyBudgets,
+    admit_study,
+    allowed_axis_paths,
+    expand_study,
+    run_study,
+)
+
+TINY_BASE = {
+    "robot": "jaco2",
+    "motion_set": {"poses": 64, "motions": 96, "grid": 16, "seed": 1},
+    "environments": {"densities": ["D1", "D2"], "count": 20, "seed": 2},
+}
+SMALL_STUDY = {"name": "small", "base": TINY_BASE,
+               "axes": {"accelerator": ["A2", "A3_scaled"], "mode": ["exhaustive", "cef-aware"]}}
+
+
+def test_product_order_and_content_ids():
+    study = expand_study(SMALL_STUDY)
+    assert [c.axis_values for c in study.campaigns] == [
+        {"accelerator": "A2", "mode": "exhaustive"}, {"accelerator": "A2", "mode": "cef-aware"},
+        {"accelerator": "A3_scaled", "mode": "exhaustive"}, {"accelerator": "A3_scaled", "mode": "cef-aware"}]
+    first = study.campaigns[1]
+    assert first.spec == parse_spec({**TINY_BASE, "accelerator": "A2", "mode": "cef-aware"})
+    assert first.campaign_id == first.spec.digest()
+    assert len({c.campaign_id for c in study.campaigns}) == 4
+
+
+def test_campaign_repeated_by_content_is_one():
+    # robot "jaco2" is the base's own value: both points are the same campaign.
+    study = expand_study({"base": TINY_BASE, "axes": {"robot": ["jaco2", "jaco2"], "mode": ["uniform"]}})
+    assert len(study.campaigns) == 2 and len(study.unique) == 1
+
+
+def test_nested_paths_and_object_values():
+    study = expand_study({"base": TINY_BASE, "axes": {"motion_set.grid": [16, 32],
+                                                     "environments": [{"densities": ["D3"], "count": 5}]}})
+    assert [c.spec.motion_set.grid for c in study.campaigns] == [16, 32]
+    assert all(c.spec.environments.densities == ["D3"] and c.spec.environments.count == 5 for c in study.campaigns)
+    assert study.campaigns[0].spec.motion_set.poses == 64  # the base's other fields stay
+
+
+def test_paper_preset():
+    study = expand_study({"name": "paper", "preset": "paper"})
+    assert len(study.campaigns) == 45
+    spec = study.campaigns[0].spec
+    assert spec.environments.densities == ["D1", "D2", "D3", "D4"] and spec.environments.count == 10_000
+    assert (spec.motion_set.poses, spec.motion_set.motions) == (16_384, 32_768)
+    assert {c.spec.robot for c in study.campaigns} == {"jaco2", "puma761", "al5d"}
+    assert {c.spec.mode for c in study.campaigns} == {"exhaustive", "cef-aware", "uniform"}
+    # A base scales the preset down, an axis narrows it.
+    quick = expand_study({"preset": "paper", "base": {"environments": {"count": 1000}}, "axes": {"robot": ["al5d"]}})
+    assert len(quick.campaigns) == 15
+    assert quick.campaigns[0].spec.environments.count == 1000
+    assert quick.campaigns[0].spec.environments.densities == ["D1", "D2", "D3", "D4"]
+
+
+def test_bad_axis_path_names_it_and_the_allowed_ones():
+    with pytest.raises(ParameterError) as err:
+        expand_study({"base": TINY_BASE, "axes": {"motion_set.gird": [16, 32]}})
+    assert err.value.field == "axes.motion_set.gird"
+    allowed = err.value.allowed.split(", ")
+    assert allowed == allowed_axis_paths()
+    assert {"robot", "motion_set", "motion_set.grid", "environments.count", "fit_raw", "reuse_n"} <= set(allowed)
+
+
+def test_bad_value_names_the_axis_and_value():
+    with pytest.raises(ParameterError) as err:
+        expand_study({"base": TINY_BASE, "axes": {"motion_set.grid": [16, 24]}})
+    assert err.value.field == "axes.motion_set.grid=24: motion_set.grid"
+    assert "power of two" in err.value.message
+    with pytest.raises(ParameterError) as err:
+        expand_study({"base": {**TINY_BASE, "fit_raw": -1}, "axes": {"mode": ["uniform"]}})
+    assert err.value.field.startswith("base.fit_raw")
+
+
+def test_refusals_of_shape_and_size():
+    with pytest.raises(ParameterError) as err:
+        expand_study({"base": TINY_BASE, "axes": {"seed": list(range(17)), "fit_raw": [float(x) for x in range(1, 18)]}})
+    assert err.value.field == "axes" and str(MAX_STUDY_CAMPAIGNS) in err.value.allowed
+    with pytest.raises(ParameterError) as err:
+        expand_study({"base": TINY_BASE, "axes": {"mode": []}})
+    assert err.value.field == "axes.mode"
+    with pytest.raises(ParameterError) as err:
+        expand_study({"base": TINY_BASE, "preset": "thesis"})
+    assert err.value.field == "preset"
+    with pytest.raises(ParameterError) as err:
+        expand_study({"base": TINY_BASE, "axis": {}})
+    assert err.value.field == "axis"
+    with pytest.raises(ParameterError) as err:
+        expand_study({"base": TINY_BASE, "axes": {"motion_set": [{"grid": 16}], "motion_set.grid": [32]}})
+    assert err.value.field == "axes.motion_set.grid"
+
+
+def test_admission_names_the_dominant_factor():
+    study = expand_study({"base": TINY_BASE, "axes": {"accelerator": ["A2", "A4"]}})
+    estimate = admit_study(study, StudyBudgets(cpu_seconds=1e9, stored_bytes=10**15, memory_bytes=10**15))
+    assert [r["campaign"] for r in estimate["campaigns"]] == [c.campaign_id for c in study.unique]
+    assert estimate["total"]["cpu_seconds"] == pytest.approx(sum(r["cpu_seconds"] for r in estimate["campaigns"]))
+    a4 = estimate["campaigns"][1]
+    with pytest.raises(ParameterError) as err:
+        admit_study(study, StudyBudgets(cpu_seconds=a4["cpu_seconds"] / 2, stored_bytes=10**15, memory_bytes=10**15))
+    assert err.value.field == "cpu_seconds" and "accelerator=\"A4\"" in err.value.message
+
+
+def _curve(fit_left):
+    fractions = [i / (len(fit_left) - 1) for i in range(len(fit_left))]
+    return {"fraction": fractions, "fit_left": fit_left, "protected_bits": [0] * len(fit_left), "reduction": []}
+
+
+def test_cef_over_interpolates_and_skips_zeros():
+    cef = _curve([8.0, 4.0, 0.0])  # FIT left 8 at f=0, 4 at 0.5, 0 at 1
+    other = _curve([8.0, 6.0, 2.0])
+    result = cef_over({"cef": cef, "uniform": other}, "uniform")
+    # f = 0.1: other 8 - 0.4 = 7.6, cef 8 - 0.8 = 7.2
+    assert result["at"]["0.1"] == pytest.approx(7.6 / 7.2)
+    assert result["at"]["0.5"] == pytest.approx(6.0 / 4.0)
+    assert result["f_zero_cef"] == 1.0 and result["f_zero_other"] is None
+    assert result["points"] == 99  # cef reaches 0 only at f = 1, outside the grid
+
+
+@pytest.fixture(scope="module")
+def small_bundle(tmp_path_factory):
+    root = tmp_path_factory.mktemp("study")
+    files = run_study(expand_study(SMALL_STUDY), root / "out", store=ArtifactStore(root / "cache"))
+    return root, files
+
+
+def test_run_study_writes_the_bundle(small_bundle):
+    root, files = small_bundle
+    for name in ("report.json", "report.html", "table.csv"):
+        assert (root / "out" / name).read_bytes() == files[name]
+    report = json.loads(files["report.json"])
+    study = expand_study(SMALL_STUDY)
+    assert report["study"] == study.spec.canonical()
+    assert [i["campaign"] for i in report["campaigns"]["items"]] == [c.campaign_id for c in study.campaigns]
+    assert len(report["table"]) == 4 * 2
+    rows = list(csv.DictReader(io.StringIO(files["table.csv"].decode())))
+    assert len(rows) == 8 and rows[0]["accelerator"] == "A2" and rows[0]["density"] == "D1"
+    html = files["report.html"].decode()
+    assert html.count("<svg") == 6 and "no campaign" not in html
+
+
+def test_error_vs_exhaustive_and_runs_come_from_the_campaign_reports(small_bundle):
+    root, files = small_bundle
+    report = json.loads(files["report.json"])
+    study = expand_study(SMALL_STUDY)
+    campaign_reports = {c.campaign_id: json.loads((root / "out" / "campaigns" / c.campaign_id / "report.json").read_text())
+                        for c in study.unique}
+    for row in report["table"]:
+        own = campaign_reports[row["campaign"]]["densities"][row["density"]]
+        assert row["p_sdc"] == own["p_sdc"] and row["fi_runs"] == own["fi_runs"]
+        if row["mode"] == "exhaustive":
+            assert row["error_vs_exhaustive"] is None and row["speedup"] == 1.0
+            continue
+        exact_id = row["error_vs_exhaustive"]["exhaustive_campaign"]
+        exact = campaign_reports[exact_id]["densities"][row["density"]]["p_sdc"]["estimate"]
+        assert campaign_reports[exact_id]["spec"]["accelerator"] == row["accelerator"]
+        assert row["error_vs_exhaustive"]["rel_error"] == pytest.approx(abs(own["p_sdc"]["estimate"] - exact) / exact)
+        fault_sites = campaign_reports[row["campaign"]]["fault_sites"]
+        assert row["fi_runs_phase1"] == fault_sites
+        assert row["speedup"] == pytest.approx(fault_sites * 20 / (fault_sites + own["fi_runs"]))
+    # The study report is a pure function of the campaign reports: same bytes again.
+    assert study_bundle(study, campaign_reports)["report.json"] == files["report.json"]
+    assert study_report(study, campaign_reports) == report
+
+
+def test_paper_rows_name_paper_figure_measured_and_how(small_bundle):
+    _, files = small_bundle
+    paper = {r["id"]: r for r in json.loads(files["report.json"])["paper"]}
+    for key in ("speedup_cef_aware", "cef_over_uniform_pooled", "cef_over_bit_position_pooled",
+                "cef_over_access_frequency_pooled", "cef_share_A2_fraction_cef_gt_6", "cef_over_box_volume_A2",
+                "ideal_A2", "fit_A3", "M_A2", "cpu_hours_exhaustive"):
+        assert {"claim", "paper", "measured", "how", "reading"} <= set(paper[key]), key
+    assert paper["speedup_cef_aware"]["paper"] == 23_000.0 and paper["speedup_cef_aware"]["measured"] > 1
+    assert paper["cef_over_box_volume_A2"]["paper"] == 2.10
+    assert paper["fit_A3"]["measured"] is None and paper["fit_A3"]["reading"].startswith("Not measured")
