@@ -113,10 +113,11 @@ def page(*, db_session: Session, limit: int, offset: int, owner_id=campaigns.ANY
 
 def members(*, db_session: Session, study: Study) -> list[tuple[StudyCampaign, Campaign]]:
     """The study's points in study order, each with its campaign."""
-    return list(db_session.execute(
+    rows = db_session.execute(
         select(StudyCampaign, Campaign).join(Campaign, Campaign.id == StudyCampaign.campaign_id)
         .where(StudyCampaign.study_id == study.id).order_by(StudyCampaign.position)
-    ).tuples())
+    ).all()
+    return [(link, campaign) for link, campaign in rows]
 
 
 def status_of(study: Study, rows: Sequence[tuple[StudyCampaign, Campaign]]) -> tuple[str, str | None]:
@@ -137,6 +138,15 @@ def status_of(study: Study, rows: Sequence[tuple[StudyCampaign, Campaign]]) -> t
     if statuses & {Status.running.value, Status.succeeded.value}:
         return Status.running.value, None
     return Status.queued.value, None
+
+
+def finished_at(study: Study, rows: Sequence[tuple[StudyCampaign, Campaign]], status: str):
+    """When the study ended: its cancellation, else the last of its campaigns to finish."""
+    if study.cancelled:
+        return study.finished_at
+    if status in (Status.succeeded.value, Status.failed.value):
+        return max((c.finished_at for _, c in rows if c.finished_at is not None), default=None)
+    return None
 
 
 def _words(values: dict) -> str:
@@ -194,6 +204,5 @@ def report_file(*, db_session: Session, study: Study, name: str) -> bytes:
     files = study_bundle(plan, reports)
     for file_name, data in files.items():
         setattr(study, _COLUMN[file_name], data)
-    study.finished_at = study.finished_at or utcnow()
     db_session.flush()
     return files[name]

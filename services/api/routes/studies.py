@@ -53,7 +53,7 @@ def to_read(study: Study, db_session: Session) -> StudyRead:
         campaigns=[StudyCampaignRead(position=link.position, axis_values=link.axis_values, campaign_id=c.id,
                                      status=c.status, phase=c.phase, reused=link.reused) for link, c in rows],
         files=list(studies.REPORT_FILES) if status == Status.succeeded.value else [],
-        created_at=study.created_at, finished_at=study.finished_at,
+        created_at=study.created_at, finished_at=studies.finished_at(study, rows, status),
     )
 
 

@@ -1,0 +1,112 @@
+"""Studies through the API in process (eager Celery on SQLite): refusals before anything
+is stored, reuse of a finished campaign by content (no new shard rows), per-key
+visibility, and the study report equal to the one built in process."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+from sqlalchemy import func, select
+
+from cefsim.analysis.study_report import study_bundle
+from cefsim.study import allowed_axis_paths, expand_study
+
+from .conftest import TINY_SPEC
+
+
+def _counts() -> dict[str, int]:
+    from services.campaigns.models import Campaign, Shard
+    from services.database import session_scope
+    from services.studies.models import Study, StudyCampaign
+
+    with session_scope() as db_session:
+        return {model.__tablename__: db_session.scalar(select(func.count()).select_from(model))
+                for model in (Study, StudyCampaign, Campaign, Shard)}
+
+
+def _repeat_study() -> dict:
+    base = copy.deepcopy(TINY_SPEC)
+    mode = base.pop("mode")
+    return {"name": "repeat", "base": base, "axes": {"mode": [mode]}}
+
+
+def test_bad_axis_path_refused_naming_it_and_the_allowed_ones(client):
+    before = _counts()
+    response = client.post("/v1/studies", json={"base": TINY_SPEC, "axes": {"motion_set.gird": [16, 32]}})
+    assert response.status_code == 422, response.text
+    detail = response.json()["detail"][0]
+    assert detail["field"] == "axes.motion_set.gird"
+    assert detail["allowed"].split(", ") == allowed_axis_paths()
+    assert _counts() == before
+
+
+def test_over_budget_refused_before_anything_is_stored(client):
+    before = _counts()
+    huge = {"name": "huge", "base": {"motion_set": {"poses": 65_536, "motions": 131_072, "grid": 32},
+                                     "environments": {"densities": ["D1", "D2", "D3", "D4"], "count": 100_000}},
+            "axes": {"accelerator": ["A2", "A4"], "mode": ["exhaustive"]}}
+    response = client.post("/v1/studies", json=huge)
+    assert response.status_code == 422, response.text
+    detail = response.json()["detail"][0]
+    assert detail["field"] in ("cpu_seconds", "stored_bytes", "peak_bytes", "memory_bytes")
+    assert "campaign at accelerator=" in detail["message"] and "budget" in detail["message"]
+    assert _counts() == before
+
+
+def test_unreachable_density_refused_naming_the_campaign(client):
+    before = _counts()
+    study = {"base": {**TINY_SPEC, "environments": {"densities": [0.06], "count": 5}}, "axes": {"robot": ["al5d"]}}
+    response = client.post("/v1/studies", json=study)
+    assert response.status_code == 422, response.text
+    detail = response.json()["detail"][0]
+    assert detail["field"] == "environments.densities" and "robot=al5d" in detail["message"]
+    assert _counts() == before
+
+
+def test_study_repeating_a_finished_campaign_reuses_it(client, finished, in_process_report):
+    before = _counts()
+    response = client.post("/v1/studies", json=_repeat_study())
+    assert response.status_code == 202, response.text
+    assert response.headers["Location"] == f"/v1/studies/{response.json()['id']}"
+    status = client.get(response.headers["Location"]).json()
+    assert status["status"] == "succeeded", status
+    assert [(c["campaign_id"], c["reused"], c["axis_values"]) for c in status["campaigns"]] == [
+        (finished["id"], True, {"mode": "cef-aware"})]
+    after = _counts()
+    assert after["shards"] == before["shards"] and after["campaigns"] == before["campaigns"]  # no new work
+    assert after["studies"] == before["studies"] + 1
+    assert status["progress"]["fraction"] == 1.0 and status["files"] == ["report.json", "report.html", "table.csv"]
+
+    # The report: built from the stored report.json, the same bytes as in process.
+    plan = expand_study(_repeat_study())
+    expected = study_bundle(plan, {plan.campaigns[0].campaign_id: json.loads(in_process_report)})
+    for name in ("report.json", "table.csv", "report.html"):
+        got = client.get(f"{response.headers['Location']}/{name}")
+        assert got.status_code == 200, got.text
+        assert got.content == expected[name], name
+    assert client.get(f"{response.headers['Location']}/table.csv").headers["content-type"].startswith("text/csv")
+
+    listed = client.get("/v1/studies").json()
+    assert status["id"] in [s["id"] for s in listed["items"]]
+    assert client.post(f"{response.headers['Location']}/cancel").status_code == 409  # already succeeded
+
+
+def test_other_keys_never_see_or_share(client, unit_env, finished):
+    other = {"Authorization": f"Bearer {unit_env['other_key']}"}
+    mine = client.post("/v1/studies", json=_repeat_study()).json()
+    assert client.get(f"/v1/studies/{mine['id']}", headers=other).status_code == 404
+    assert client.get(f"/v1/studies/{mine['id']}/report.json", headers=other).status_code == 404
+    assert client.post(f"/v1/studies/{mine['id']}/cancel", headers=other).status_code == 404
+    assert mine["id"] not in [s["id"] for s in client.get("/v1/studies", headers=other).json()["items"]]
+    before = _counts()
+    theirs = client.post("/v1/studies", json=_repeat_study(), headers=other).json()
+    # Same spec, other key: a campaign of its own, run afresh.
+    assert theirs["campaigns"][0]["reused"] is False and theirs["campaigns"][0]["campaign_id"] != finished["id"]
+    assert _counts()["campaigns"] == before["campaigns"] + 1
+
+
+def test_unknown_study_and_bad_body(client):
+    assert client.get("/v1/studies/nope").status_code == 404
+    response = client.post("/v1/studies", json={"name": "x", "axes": {"mode": ["uniform"]}, "extra": 1})
+    assert response.status_code == 422 and response.json()["detail"][0]["field"] == "extra"
