@@ -101,6 +101,13 @@ def _axis_words(value: Any) -> str:
     return value if isinstance(value, str) else json.dumps(value, sort_keys=True)
 
 
+def density_labels(report: dict) -> list[str]:
+    """A campaign report's density labels in its spec's order."""
+    from ..spec import density_label
+
+    return [density_label(v) for v in report["spec"]["environments"]["densities"]]
+
+
 def _references(study, reports: Mapping[str, dict]) -> dict[str, str]:
     """same-inputs key → id of the exhaustive campaign on those inputs (first in study order)."""
     from ..study import same_inputs_key
@@ -121,7 +128,8 @@ def study_table(study, reports: Mapping[str, dict]) -> list[dict]:
     for c in study.campaigns:
         report = reports[c.campaign_id]
         ref = refs.get(same_inputs_key(c.spec))
-        for label, d in report["densities"].items():
+        for label in density_labels(report):
+            d = report["densities"][label]
             row = {
                 "axes": {p: v for p, v in c.axis_values.items()},
                 "campaign": c.campaign_id,
@@ -203,7 +211,7 @@ def heuristics_section(study, reports: Mapping[str, dict]) -> dict:
         report = reports[campaign_id]
         if report["spec"]["mode"] == "uniform":
             continue  # a uniform campaign's per-bit model is too thin to rank heuristics on
-        for label, d in report["densities"].items():
+        for label, d in ((x, report["densities"][x]) for x in density_labels(report)):
             curves = d["mitigation"]["curves"]
             points.append({
                 "campaign": campaign_id, "robot": report["spec"]["robot"], "accelerator": report["accelerator"],
@@ -256,7 +264,7 @@ def pareto_section(study, reports: Mapping[str, dict]) -> dict:
     for campaign_id in _design_points(study, reports).values():
         report = reports[campaign_id]
         values = {p: by_id[campaign_id].axis_values[p] for p in axes}
-        for label, d in report["densities"].items():
+        for label, d in ((x, report["densities"][x]) for x in density_labels(report)):
             base = {"campaign": campaign_id, "axes": values, "accelerator": report["accelerator"],
                     "robot": report["spec"]["robot"], "density": label}
             storage.append({**base, "bits_cdm": report["bits_cdm"], "fit": d["fit"]["ci_high"]})
@@ -436,8 +444,9 @@ def paper_section(study, reports: Mapping[str, dict], table: list[dict], heurist
 
 
 def study_report(study, reports: Mapping[str, dict]) -> dict:
-    """report.json of a study (SPEC §14) from its campaigns' report.json (by content id).
-    No times, paths or hosts: the same study gives the same bytes everywhere."""
+    """report.json of a study (SPEC §14) from its campaigns' report.json (by content id,
+    as :func:`canonical_reports` gives them). No times, paths or hosts: the same study
+    gives the same bytes everywhere."""
     table = study_table(study, reports)
     heuristics = heuristics_section(study, reports)
     return plain({
@@ -459,8 +468,18 @@ def report_bytes(report: dict) -> bytes:
     return (json.dumps(report, sort_keys=True, indent=2, allow_nan=False) + "\n").encode()
 
 
+def canonical_reports(reports: Mapping[str, dict]) -> dict[str, dict]:
+    """Campaign reports as read back from their report.json bytes (keys sorted), so
+    everything iterated over them (heuristics, densities) runs in one order whether they
+    come from memory (in process) or from the stored files (service)."""
+    from ..campaign import report_json_bytes
+
+    return {k: json.loads(report_json_bytes(v)) for k, v in reports.items()}
+
+
 def study_bundle(study, reports: Mapping[str, dict]) -> dict[str, bytes]:
     """``{report.json, report.html, table.csv}`` of a study."""
+    reports = canonical_reports(reports)
     report = study_report(study, reports)
     return {
         "report.json": report_bytes(report),
@@ -528,7 +547,7 @@ def _figures(report: dict, reports: Mapping[str, dict]) -> list[tuple[str, str, 
             ax = axes[i][j]
             r = _preferred(report, reports, robot, acc)
             if r is not None:
-                for label, d in r["densities"].items():
+                for label, d in ((x, r["densities"][x]) for x in density_labels(r)):
                     g = [x for x in d["cef_groups"] if x["p_sdc"] is not None and x["cef"] > 0]
                     ax.plot([x["cef"] for x in g], [max(x["p_sdc"], 1e-9) for x in g], "o-", ms=2, label=label)
                 ax.set_xscale("symlog")

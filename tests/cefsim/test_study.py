@@ -176,8 +176,9 @@ def test_error_vs_exhaustive_and_runs_come_from_the_campaign_reports(small_bundl
         fault_sites = campaign_reports[row["campaign"]]["fault_sites"]
         assert row["fi_runs_phase1"] == fault_sites
         assert row["speedup"] == pytest.approx(fault_sites * 20 / (fault_sites + own["fi_runs"]))
-    # The study report is a pure function of the campaign reports: same bytes again.
-    assert study_bundle(study, campaign_reports)["report.json"] == files["report.json"]
+    # The study report is a pure function of the campaign reports: the same bytes from the
+    # stored files (keys sorted, as the service reads them) as from memory (run_study).
+    assert study_bundle(study, campaign_reports) == files
     assert study_report(study, campaign_reports) == report
 
 
