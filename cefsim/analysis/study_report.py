@@ -410,12 +410,15 @@ def paper_section(study, reports: Mapping[str, dict], table: list[dict], heurist
                                    "Same selection, our motion set and environments."))
     for acc, paper in (("A1", 1.60), ("A2", 1.66), ("A3_scaled", 0.79), ("A4", 0.83)):
         ideal = per_acc.get(acc, {}).get("ideal", {}).get("geomean")
+        # The paper words 0.79/0.83 as "cef: lower FIT than ideal", the inverse of 1.60/1.66.
+        inverse = acc in ("A3_scaled", "A4")
         rows.append(_paper_row(
             f"ideal_{acc}", f"{acc}: CEF-aware vs ideal selection", paper, None if ideal is None else 1.0 / ideal,
             "FIT left by cef / FIT left by ideal, geometric mean over the f grid (ideal ranks by exact P(SDC-C) "
             "when the study has the exhaustive campaign, else by estimated per-bit P(SDC-C))",
             "Ideal is optimal on the model it ranks by, so this ratio is at least 1 (cef leaves more FIT); the paper's "
-            "1.60/1.66 read the same way, its 0.79/0.83 ('lower FIT than ideal') as the inverse, 1.27/1.20."))
+            "1.60/1.66 read the same way, its 0.79/0.83 ('lower FIT than ideal') as the inverse, 1.27/1.20, "
+            "which is what ours is set beside.", compare=1.0 / paper if inverse else paper))
     a3 = _rows_of(table, accelerator="A3")
     a3_pref = [r for r in a3 if r["mode"] == "exhaustive"] or [r for r in a3 if r["mode"] == "cef-aware"] or a3
     rows.append(_paper_row(
@@ -548,8 +551,9 @@ def _figures(report: dict, reports: Mapping[str, dict]) -> list[tuple[str, str, 
             r = _preferred(report, reports, robot, acc)
             if r is not None:
                 for label, d in ((x, r["densities"][x]) for x in density_labels(r)):
-                    g = [x for x in d["cef_groups"] if x["p_sdc"] is not None and x["cef"] > 0]
-                    ax.plot([x["cef"] for x in g], [max(x["p_sdc"], 1e-9) for x in g], "o-", ms=2, label=label)
+                    # Groups with no SDC-C seen have no place on a log axis.
+                    g = [x for x in d["cef_groups"] if x["p_sdc"] and x["cef"] > 0]
+                    ax.plot([x["cef"] for x in g], [x["p_sdc"] for x in g], "o-", ms=2, lw=0.8, label=label)
                 ax.set_xscale("symlog")
             _label_axes(ax, "CEF", "P(SDC-C)", f"{robot}:{acc} ({r['spec']['mode'] if r else '–'})", log_y=True,
                         legend=(i == 0 and j == 0))
@@ -569,6 +573,7 @@ def _figures(report: dict, reports: Mapping[str, dict]) -> list[tuple[str, str, 
                 ax.scatter(*zip(*pts), color=color, marker=markers[acc], s=18, label=f"{mode} {acc}")
     ax.axhline(2.5, ls="--", color="grey", lw=0.8)
     ax.set_xscale("log")
+    ax.set_yscale("symlog", linthresh=1.0)
     _label_axes(ax, "speedup over exhaustive (runs incl. Phase 1)", "relative error of P(SDC-C) vs exhaustive (%)",
                 "Error vs speedup", legend=bool(ax.collections))
     out.append(("FI speedup vs error", "Each point is one campaign × density measured against the exhaustive "
