@@ -3,13 +3,15 @@
 
     .venv/bin/python bench/study.py --preset paper            # paper scale (16,384 poses,
                                                               # 32,768 motions, 10,000 environments)
-    .venv/bin/python bench/study.py --preset paper --quick    # 1,024 poses, 2,048 motions, 1,000 environments
+    .venv/bin/python bench/study.py --preset paper --quick    # 512 poses, 768 motions, 1,000 environments
 
 Prints per campaign: wall and CPU seconds, peak RSS of this process so far, the cost
 model's predicted CPU seconds beside the measured; then totals, the paper's reported time
 for the same work (~300,000 CPU hours, mostly exhaustive FI) and the study's ``paper``
 table. The machine is shared: ``os.getloadavg()`` is printed beside the timings.
-Paper scale does not fit 4 GiB today (PUMA × A1 needs the bounded-memory issue).
+Paper scale does not fit 4 GiB today (PUMA × A1 needs the bounded-memory issue); nor
+does 1,024 poses / 2,048 motions: PUMA × A1 exhaustive peaked at 6.9 GiB there (measured
+2026-12-14), so ``--quick`` is 768 motions (peak 3.0 GiB).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from pathlib import Path
 # robot, as we read it), Phase 1 1–2 h and Phase 2 < 2 h per accelerator: about
 # 3 × 84,000 h exhaustive + CEF-aware and uniform ≈ 250,000–300,000 CPU hours.
 PAPER_CPU_HOURS = 300_000
-QUICK = {"poses": 1024, "motions": 2048, "environments": 1000}
+QUICK = {"poses": 512, "motions": 768, "environments": 1000}
 
 
 def peak_rss_mib() -> float:
