@@ -95,27 +95,27 @@ class Study:
         return list(seen.values())
 
 
-def _model_of(annotation) -> type[BaseModel] | None:
-    """The pydantic model a field holds (``X``, ``X | None``, ``Annotated[X, ...]``), if any."""
+def _models_of(annotation) -> list[type[BaseModel]]:
+    """The pydantic models a field holds (``X``, ``X | None``, ``Annotated[X, ...]``, the
+    variants of a union such as a fault model's kinds)."""
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return annotation
+        return [annotation]
+    found: list[type[BaseModel]] = []
     for arg in typing.get_args(annotation):
-        found = _model_of(arg)
-        if found is not None:
-            return found
-    return None
+        found.extend(m for m in _models_of(arg) if m not in found)
+    return found
 
 
 def allowed_axis_paths(model: type[BaseModel] = CampaignSpec, prefix: str = "") -> list[str]:
     """Every dotted path of the campaign spec an axis may name: each field, and each
-    field of a nested object (``motion_set``, ``motion_set.grid``, ``fault_model``, ...)."""
-    paths = []
+    field of a nested object (``motion_set``, ``motion_set.grid``, ``fault_model``, ...;
+    for a union of objects, the fields of every variant)."""
+    paths: list[str] = []
     for name, info in model.model_fields.items():
         path = f"{prefix}{name}"
         paths.append(path)
-        nested = _model_of(info.annotation)
-        if nested is not None:
-            paths.extend(allowed_axis_paths(nested, f"{path}."))
+        for nested in _models_of(info.annotation):
+            paths.extend(p for p in allowed_axis_paths(nested, f"{path}.") if p not in paths)
     return paths
 
 

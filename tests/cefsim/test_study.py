@@ -192,3 +192,38 @@ def test_paper_rows_name_paper_figure_measured_and_how(small_bundle):
     assert paper["speedup_cef_aware"]["paper"] == 23_000.0 and paper["speedup_cef_aware"]["measured"] > 1
     assert paper["cef_over_box_volume_A2"]["paper"] == 2.10
     assert paper["fit_A3"]["measured"] is None and paper["fit_A3"]["reading"].startswith("Not measured")
+
+
+def test_allowed_paths_cover_every_variant_of_an_object_union():
+    from typing import Annotated, Literal, Union
+
+    from pydantic import BaseModel, Field
+
+    class Single(BaseModel):
+        kind: Literal["single"] = "single"
+
+    class Mcu(BaseModel):
+        kind: Literal["mcu"] = "mcu"
+        interleave: int = 1
+
+    class Spec(BaseModel):
+        fault_model: Annotated[Union[Single, Mcu], Field(discriminator="kind")] = Single()
+        fit_raw: float | None = None
+
+    assert allowed_axis_paths(Spec) == ["fault_model", "fault_model.kind", "fault_model.interleave", "fit_raw"]
+
+
+def test_cefsim_study_command(small_bundle, tmp_path, capsys):
+    from cefsim.cli import main
+
+    root, files = small_bundle
+    spec_file = tmp_path / "study.json"
+    spec_file.write_text(json.dumps(SMALL_STUDY))
+    assert main(["-q", "study", str(spec_file), "--out", str(tmp_path / "out"), "--cache", str(root / "cache")]) == 0
+    assert "4 campaigns (4 distinct)" in capsys.readouterr().out
+    for name, data in files.items():
+        assert (tmp_path / "out" / name).read_bytes() == data, name
+    spec_file.write_text(json.dumps({"base": TINY_BASE, "axes": {"motion_set.gird": [16]}}))
+    assert main(["-q", "study", str(spec_file), "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "axes.motion_set.gird" in err and "motion_set.grid" in err
