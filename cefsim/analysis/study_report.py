@@ -628,10 +628,11 @@ def _figures(report: dict, reports: Mapping[str, dict]) -> list[tuple[str, str, 
         p = [r for r in pareto["plans"] if r["accelerator"] == acc]
         bx.scatter([r["area_overhead_percent"] for r in p], [max(r["fit"], 1e-6) for r in p], s=14, label=acc,
                    marker=markers[acc])
+    first = labels[0] if labels else None  # fronts are per density; one is drawn
     for axis, rows, x in ((ax, pareto["storage"], "bits_cdm"), (bx, pareto["plans"], "area_overhead_percent")):
-        front = sorted((r[x], max(r["fit"], 1e-6)) for r in rows if r["pareto"])
+        front = sorted((r[x], max(r["fit"], 1e-6)) for r in rows if r["pareto"] and r["density"] == first)
         if front:
-            axis.plot(*zip(*front), "k:", lw=0.8, label="Pareto front")
+            axis.plot(*zip(*front), "k:", lw=0.8, label=f"Pareto front, {first}")
     ax.set_xscale("log")
     _label_axes(ax, "bits_CDM", "FIT (upper end)", "FIT vs stored bits", log_y=True)
     _label_axes(bx, "area overhead (% of CDM)", "FIT after the SIL plan", "FIT vs area overhead", log_y=True)
