@@ -110,3 +110,12 @@ def test_unknown_study_and_bad_body(client):
     assert client.get("/v1/studies/nope").status_code == 404
     response = client.post("/v1/studies", json={"name": "x", "axes": {"mode": ["uniform"]}, "extra": 1})
     assert response.status_code == 422 and response.json()["detail"][0]["field"] == "extra"
+
+
+def test_studies_need_a_key(client):
+    for method, path in (("GET", "/v1/studies"), ("POST", "/v1/studies"), ("GET", "/v1/studies/x"),
+                         ("POST", "/v1/studies/x/cancel"), ("GET", "/v1/studies/x/table.csv")):
+        response = client.request(method, path, headers={"Authorization": ""},
+                                  json=_repeat_study() if method == "POST" else None)
+        assert response.status_code == 401, (path, response.text)
+        assert response.json()["detail"][0]["field"] == "authorization"
