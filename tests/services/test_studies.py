@@ -119,3 +119,28 @@ def test_studies_need_a_key(client):
                                   json=_repeat_study() if method == "POST" else None)
         assert response.status_code == 401, (path, response.text)
         assert response.json()["detail"][0]["field"] == "authorization"
+
+
+def test_cancel_spares_a_campaign_another_active_study_uses(unit_env):
+    """Service level, nothing queued: study A and B share one campaign; cancelling A
+    cancels A's own campaign and leaves the shared one to B."""
+    from services.campaigns.models import Campaign
+    from services.database import session_scope
+    from services.studies import service as studies
+
+    base = {k: v for k, v in copy.deepcopy(TINY_SPEC).items() if k != "mode"}
+    base["seed"] = 901
+    plan_a = expand_study({"name": "a", "base": base, "axes": {"mode": ["uniform", "cef-aware"]}})
+    plan_b = expand_study({"name": "b", "base": base, "axes": {"mode": ["cef-aware"]}})
+    with session_scope() as db_session:
+        a, new_a = studies.create(db_session=db_session, plan=plan_a, estimate={}, owner_id=unit_env["key_id"])
+        b, new_b = studies.create(db_session=db_session, plan=plan_b, estimate={}, owner_id=unit_env["key_id"])
+        assert len(new_a) == 2 and new_b == []  # B links A's queued cef-aware campaign
+        shared = new_a[1]
+        assert [c.id for _, c in studies.members(db_session=db_session, study=b)] == [shared]
+        assert studies.cancel(db_session=db_session, study=a) == [new_a[0]]
+        status = {cid: db_session.get(Campaign, cid).status for cid in new_a}
+        assert status == {new_a[0]: "cancelled", shared: "queued"}
+        assert studies.status_of(a, studies.members(db_session=db_session, study=a))[0] == "cancelled"
+        assert studies.cancel(db_session=db_session, study=b) == [shared]
+        assert db_session.get(Campaign, shared).status == "cancelled"
