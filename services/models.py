@@ -5,5 +5,6 @@ from .auth.models import ApiKey
 from .campaigns.models import Campaign, CampaignFile, Shard
 from .database import Base
 from .robots.models import UploadedRobot
+from .studies.models import Study, StudyCampaign
 
-__all__ = ["ApiKey", "Artifact", "Base", "Campaign", "CampaignFile", "Shard", "UploadedRobot"]
+__all__ = ["ApiKey", "Artifact", "Base", "Campaign", "CampaignFile", "Shard", "Study", "StudyCampaign", "UploadedRobot"]
