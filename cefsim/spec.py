@@ -54,7 +54,8 @@ class MotionSetSpec(_Strict):
 
     poses: int = Field(16_384, ge=2, le=MAX_POSES, description="poses sampled in C-space")
     motions: int = Field(32_768, ge=1, le=MAX_MOTIONS, description="edges between nearby poses")
-    grid: int = Field(32, ge=MIN_GRID, le=MAX_GRID, description=f"voxels per axis, {GRID_ALLOWED}")
+    grid: int = Field(32, ge=MIN_GRID, le=MAX_GRID, description=f"voxels per axis, {GRID_ALLOWED}",
+                      json_schema_extra={"enum": [2**k for k in range(MIN_GRID.bit_length() - 1, MAX_GRID.bit_length())]})
     seed: Seed = 1
 
     @field_validator("grid")

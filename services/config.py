@@ -6,8 +6,12 @@ SQLite-backed kombu transport for the broker, so the embedded service needs no R
 
 from __future__ import annotations
 
+import logging
+import os
+import stat
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -36,6 +40,13 @@ class Settings(BaseSettings):
     # Limits (docs/security.md).
     max_body_bytes: int = Field(64 * 1024, ge=1024, description="largest request body; larger → 413")
     max_active_campaigns: int = Field(4, ge=1, description="queued + running campaigns per API key; more → 429")
+    # Bundle files plus shard results of a key's campaigns (docs/security.md); a
+    # paper-scale campaign stores about 0.1-1 GB, so the default holds tens of them.
+    max_stored_bytes_per_key: int = Field(20 * 2**30, ge=0, description="stored bytes per API key; over it new campaigns → 403 (0: no quota)")
+    # Operations (docs/operations.md).
+    log_format: Literal["text", "json"] = Field("text", description="json: one JSON object per log line")
+    worker_metrics_port: int | None = Field(None, ge=1, le=65535, description="cef-worker serves /metrics here (--metrics-port)")
+    metrics_host: str = Field("127.0.0.1", description="address cef-worker's metrics server binds (--metrics-host)")
     # Recovery of lost messages (broker restarted empty, a send that failed): a worker
     # sweep re-sends the next step of a running campaign with no progress for this long.
     stall_seconds: float = Field(300.0, gt=0, description="a running campaign idle this long is resumed")
@@ -67,9 +78,45 @@ class Settings(BaseSettings):
         return max(1, min(self.max_shards, -(-n_motions // self.shard_motions)))
 
 
+def sqlite_path(url: str) -> Path | None:
+    """The file of a ``sqlite:///`` (or ``sqla+sqlite:///``) URL; None for others and memory."""
+    url = url.removeprefix("sqla+")
+    if not url.startswith("sqlite:///"):
+        return None
+    path = url.removeprefix("sqlite:///").split("?", 1)[0]
+    return Path(path) if path and path != ":memory:" else None
+
+
+def private_dir(path: Path) -> None:
+    """Make ``path`` (the service's own directory) mode 0700 whatever the umask; an
+    existing one not owned by this user is left alone with a warning."""
+    path.mkdir(parents=True, exist_ok=True)
+    info = path.stat()
+    if stat.S_IMODE(info.st_mode) != 0o700:
+        if info.st_uid == os.getuid():
+            os.chmod(path, 0o700)
+        else:
+            logging.getLogger("cef.config").warning("%s is not ours and group or others may enter it", path)
+
+
+def private_file(path: Path) -> None:
+    """Create ``path`` empty with mode 0600 (or make an existing file of ours 0600):
+    SQLite then gives its -wal and -shm files the same mode."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o600)
+    try:
+        if stat.S_IMODE(os.fstat(fd).st_mode) != 0o600:
+            os.fchmod(fd, 0o600)
+    finally:
+        os.close(fd)
+
+
 @lru_cache
 def get_settings() -> Settings:
     settings = Settings()
     if settings.embedded:
-        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        private_dir(settings.data_dir.resolve())
+        for url in (settings.database_url, settings.broker_url):
+            if (path := sqlite_path(url)) is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                private_file(path)
     return settings

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import os
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -40,7 +41,8 @@ def _exclusive(url: str, connection):
             connection.execute(text("SELECT pg_advisory_unlock(:k)"), {"k": _MIGRATE_LOCK_ID})
             connection.commit()
     elif connection.dialect.name == "sqlite" and connection.engine.url.database not in (None, "", ":memory:"):
-        with open(f"{connection.engine.url.database}.migrate-lock", "w") as lock:
+        lock_path = f"{connection.engine.url.database}.migrate-lock"
+        with os.fdopen(os.open(lock_path, os.O_WRONLY | os.O_CREAT, 0o600), "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             yield
     else:
@@ -63,3 +65,19 @@ def upgrade(url: str | None = None, revision: str = "head") -> None:
 
 def downgrade(url: str | None = None, revision: str = "base") -> None:
     _migrate(command.downgrade, url, revision)
+
+
+def issue_first_key(path: Path, name: str = "admin") -> bool:
+    """When no API key was ever issued, issue one named ``name`` into ``path`` (mode 0600)
+    and return True; otherwise leave everything as it is and return False. The one-shot
+    ``cef-api migrate --first-key PATH`` of docker-compose.yml, so a networked API never
+    starts open."""
+    from .auth import service as keys
+    from .database import session_scope
+
+    with session_scope() as db_session:
+        if keys.any_keys(db_session=db_session):
+            return False
+        _, secret = keys.create(db_session=db_session, name=name)
+        keys.write_key_file(path, secret)  # before the commit: a key nobody can read is never stored
+    return True

@@ -76,7 +76,13 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        return _body(exc.status_code, "path" if exc.status_code in (404, 405) else "request", str(exc.detail), None)
+        if exc.status_code == 400:
+            # FastAPI's "error parsing the body" (a body that is not even text): the same
+            # 422 as any other unreadable body, which every operation declares.
+            return _body(422, "body", "could not be parsed", "a JSON object (SPEC §10)")
+        # 405 keeps the router's Allow header (RFC 9110 §15.5.6).
+        return _body(exc.status_code, "path" if exc.status_code in (404, 405) else "request", str(exc.detail), None,
+                     dict(exc.headers) if exc.headers else None)
 
     @app.exception_handler(Exception)
     async def unexpected(request: Request, exc: Exception) -> JSONResponse:

@@ -4,12 +4,14 @@
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import sys
+from pathlib import Path
 
 from fastapi import APIRouter, FastAPI
 
-from .. import migrate
+from .. import migrate, observability
 from ..config import get_settings
 from . import errors
 from .limits import BodyLimit
@@ -32,8 +34,16 @@ def create_app() -> FastAPI:
     for module in (campaigns, reports, catalog, health):
         v1.include_router(module.router)
     app.include_router(v1)
+
+    @app.get("/metrics", include_in_schema=False)
+    def metrics():
+        """Prometheus text format (docs/operations.md lists the metrics); open like /v1/healthz."""
+        return observability.api_metrics_response()
+
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=get_settings().max_body_bytes)
+    # Outermost: counts 413s too; labels are the OpenAPI path templates.
+    app.add_middleware(observability.HttpMetrics, templates=lambda: list(app.openapi()["paths"]))
     return app
 
 
@@ -80,11 +90,39 @@ def local_key() -> None:
         log.warning("keys exist but %s holds no active key; issue one with 'cef-api keys create --name NAME'", path)
 
 
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a name other than localhost may resolve to anything
+
+
+def open_to_network(host: str) -> str | None:
+    """Why serving on ``host`` is refused: a non-loopback address while no API key was
+    ever issued would let anyone on the network list, cancel and download everything."""
+    from ..auth import service as keys
+    from ..database import session_scope
+
+    if is_loopback(host):
+        return None
+    with session_scope() as db_session:
+        if keys.any_keys(db_session=db_session):
+            return None
+    return (f"cef-api: refusing to listen on {host} with no API key: anyone on the network could use the service.\n"
+            "  Issue one first:   cef-api keys create --name NAME\n"
+            "  or let migrate do it once:   cef-api migrate --first-key PATH   (writes it to PATH, mode 0600)\n"
+            "  or listen on 127.0.0.1 only.")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cef-api", description="CEF campaign HTTP API")
     sub = parser.add_subparsers(dest="command")
     serve = sub.add_parser("serve", help="(default) migrate, then serve")
-    sub.add_parser("migrate", help="only migrate the database to head")
+    migrate_parser = sub.add_parser("migrate", help="only migrate the database to head")
+    migrate_parser.add_argument("--first-key", type=Path, metavar="PATH",
+                                help="if no API key was ever issued, issue one into PATH (mode 0600)")
     keys_parser = sub.add_parser("keys", help="API keys")
     keys_sub = keys_parser.add_subparsers(dest="keys_command", required=True)
     keys_sub.add_parser("create", help="issue a key (printed once)").add_argument("--name", required=True)
@@ -95,16 +133,29 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--port", type=int, default=default(8000))
         p.add_argument("--log-level", default=default("info"))
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    migrate.upgrade(get_settings().database_url)
+    settings = get_settings()
+    observability.configure_logging(args.log_level, settings.log_format)
+    migrate.upgrade(settings.database_url)
     if args.command == "migrate":
+        if args.first_key is not None:
+            if migrate.issue_first_key(args.first_key):
+                print(f"cef-api: issued the first API key (name admin) into {args.first_key} (mode 0600); "
+                      f"clients send it as Authorization: Bearer <key>", file=sys.stderr)
+            else:
+                print(f"cef-api: API keys exist; nothing issued (cef-api keys list)", file=sys.stderr)
         return 0
     if args.command == "keys":
         return _keys(args)
     local_key()
+    refusal = open_to_network(args.host)
+    if refusal:
+        print(refusal, file=sys.stderr)
+        return 2
     import uvicorn
 
-    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
+    # Our logging (text or JSON) for uvicorn too; HttpMetrics logs every request, so
+    # uvicorn's own access log would only repeat it.
+    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, log_config=None, access_log=False)
     return 0
 
 

@@ -6,6 +6,7 @@ from ..campaigns.schemas import ErrorBody
 
 _WHY = {
     401: "missing, unknown or revoked API key (once keys exist)",
+    403: "the key's campaigns store CEF_MAX_STORED_BYTES_PER_KEY or more; delete finished ones",
     404: "unknown campaign (or another owner's), file or path",
     409: "the campaign is not in a state that allows this",
     413: "request body over CEF_MAX_BODY_BYTES",

@@ -8,7 +8,8 @@ import hashlib
 import uuid
 from collections.abc import Sequence
 
-from sqlalchemy import case, func, select, update
+from sqlalchemy import case, func, select, text, update
+from sqlalchemy import delete as delete_rows
 from sqlalchemy.orm import Session
 
 from cefsim.spec import CampaignSpec
@@ -190,3 +191,79 @@ def get_file(*, db_session: Session, campaign_id: str, name: str) -> CampaignFil
 def media_type(name: str) -> str:
     suffix = name[name.rfind(".") :] if "." in name else ""
     return MEDIA_TYPES.get(suffix, "application/octet-stream")
+
+
+# ---------------------------------------------------------------- admission, storage, deletion
+
+_SUBMIT_LOCK = 0x0CEF_0002  # PostgreSQL advisory lock class of the per-owner submit lock
+
+
+def lock_submissions(*, db_session: Session, owner_id: int | None) -> None:
+    """Serialize one owner's submissions until the transaction ends, so concurrent POSTs
+    cannot all count the same active campaigns: a transaction-scoped advisory lock on
+    PostgreSQL; on SQLite ``BEGIN IMMEDIATE``, which takes the database's write lock
+    before the count (pysqlite would otherwise count outside any transaction)."""
+    connection = db_session.connection()
+    if connection.dialect.name == "postgresql":
+        connection.execute(text("SELECT pg_advisory_xact_lock(:k, :owner)"), {"k": _SUBMIT_LOCK, "owner": owner_id or 0})
+    elif connection.dialect.name == "sqlite":
+        raw = connection.connection.driver_connection
+        if not raw.in_transaction:
+            raw.execute("BEGIN IMMEDIATE")  # waits (busy timeout) while another writer holds it
+
+
+def stored_bytes(*, db_session: Session, owner_id: int | None | _Any) -> int:
+    """What an owner's campaigns store: bundle files plus shard results (Phase 1 shards
+    count for the campaign that created them). Content-keyed artifacts are shared by
+    campaigns and not charged to anyone."""
+    owned = _owned(select(Campaign.id), owner_id)
+    files = db_session.scalar(select(func.coalesce(func.sum(CampaignFile.size), 0)).where(CampaignFile.campaign_id.in_(owned)))
+    shards = db_session.scalar(select(func.coalesce(func.sum(func.length(Shard.result)), 0)).where(Shard.campaign_id.in_(owned)))
+    return int(files or 0) + int(shards or 0)
+
+
+def artifact_keys(spec: CampaignSpec) -> set[str]:
+    """Every content-keyed artifact a campaign of ``spec`` reads or writes."""
+    from cefsim import campaign as cc
+
+    from ..artifacts import keys
+
+    ms = keys.motion_set_key(spec)
+    env = spec.environments
+    found = {ms, keys.roadmap_key(ms), keys.image_key(spec.accelerator, ms), keys.access_key(spec.accelerator, ms),
+             keys.phase1_key(spec.accelerator, ms)}
+    for density in env.densities:
+        found |= {keys.plan_key(spec, density), keys.counts_key(spec, density),
+                  cc.environments_key(spec.robot, spec.motion_set.grid, density, env.count, env.seed)}
+    return found
+
+
+def delete(*, db_session: Session, campaign: Campaign) -> dict:
+    """Remove a finished, failed or cancelled campaign and what only it uses: its files,
+    shards and the artifacts no other campaign's spec names. Rows of shared scopes
+    (a motion set's sweep, a Phase 1) it created pass to another campaign using them.
+    Returns what was removed: ``{"files", "shards", "artifacts"}`` counts."""
+    from cefsim.spec import parse_spec
+
+    from ..artifacts.models import Artifact
+
+    others = db_session.scalars(select(Campaign).where(Campaign.id != campaign.id)).all()
+    used_elsewhere: set[str] = set()
+    for other in others:
+        used_elsewhere |= artifact_keys(parse_spec(other.spec))
+    mine = artifact_keys(parse_spec(campaign.spec)) - used_elsewhere
+    for scope_of, key in ((sweep_scope, campaign.motion_set_key), (phase1_scope, campaign.phase1_key)):
+        if not key:
+            continue
+        heir = next((o.id for o in sorted(others, key=lambda o: o.created_at)
+                     if (o.motion_set_key if scope_of is sweep_scope else o.phase1_key) == key), None)
+        if heir is not None:
+            db_session.execute(update(Shard).where(Shard.campaign_id == campaign.id, Shard.scope == scope_of(key))
+                               .values(campaign_id=heir))
+    removed = {
+        "files": db_session.execute(delete_rows(CampaignFile).where(CampaignFile.campaign_id == campaign.id)).rowcount,
+        "shards": db_session.execute(delete_rows(Shard).where(Shard.campaign_id == campaign.id)).rowcount,
+        "artifacts": db_session.execute(delete_rows(Artifact).where(Artifact.key.in_(sorted(mine)))).rowcount if mine else 0,
+    }
+    db_session.execute(delete_rows(Campaign).where(Campaign.id == campaign.id))
+    return removed

@@ -91,6 +91,10 @@ class CefClient:
     def cancel(self, campaign_id: str) -> dict:
         return self._request("POST", f"/campaigns/{campaign_id}/cancel").json()
 
+    def delete(self, campaign_id: str) -> None:
+        """Delete a finished, failed or cancelled campaign and the results only it uses."""
+        self._request("DELETE", f"/campaigns/{campaign_id}")
+
     def wait(self, campaign_id: str, *, interval: float = 0.5, timeout: float | None = None,
              on_status: Callable[[dict], None] | None = None) -> dict:
         """Poll until the campaign succeeded, failed or was cancelled; return its last status."""
@@ -116,7 +120,9 @@ class CefClient:
         def label(status: dict) -> str:
             p = status["progress"]
             rows = p[_COUNTED_IN.get(status["phase"], "phase1")]
-            return f"{status['status']} {status['phase']} {rows['done']}/{rows['total']}"
+            # No counts before there is anything to count (queued; a motion set already swept).
+            counts = f" {rows['done']}/{rows['total']}" if rows["total"] else ""
+            return f"{status['status']} {status['phase']}{counts}"
 
         if not stream.isatty():
             seen: list[tuple[str, str]] = []

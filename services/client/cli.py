@@ -36,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit", type=int, default=50)
     p.add_argument("--offset", type=int, default=0)
     for name, text in (("status", "show a campaign"), ("watch", "progress bar until it finishes"),
-                       ("cancel", "cancel a queued or running campaign")):
+                       ("cancel", "cancel a queued or running campaign"),
+                       ("delete", "delete a finished, failed or cancelled campaign and the results only it uses")):
         sub.add_parser(name, help=text).add_argument("id")
     p = sub.add_parser("report", help="print report.json, a slice of it, or report.html")
     p.add_argument("id")
@@ -79,6 +80,9 @@ def run(args: argparse.Namespace, client: CefClient) -> int:
         return 0 if status["status"] == "succeeded" else 1
     elif args.command == "cancel":
         print(_summary(client.cancel(args.id)))
+    elif args.command == "delete":
+        client.delete(args.id)
+        print(f"deleted {args.id}")
     elif args.command == "report":
         if args.html:
             sys.stdout.write(client.report(args.id, "report.html"))

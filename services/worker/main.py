@@ -1,4 +1,4 @@
-"""``cef-worker [--concurrency N] [--resume | --no-resume] [celery worker options...]``:
+"""``cef-worker [--concurrency N] [--metrics-port P] [--resume | --no-resume] [celery worker options...]``:
 migrate the database, then consume campaign steps."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import argparse
 import logging
 import os
 
-from .. import migrate
+from .. import migrate, observability
 from ..config import get_settings
 from .app import celery_app
 
@@ -45,8 +45,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--resume", action=argparse.BooleanOptionalAction, default=None,
                         help="re-send the steps running campaigns wait for (default: on for the SQLite "
                              "broker, which loses the message of a worker that died; Redis redelivers it)")
+    parser.add_argument("--metrics-port", type=int, default=settings.worker_metrics_port,
+                        help="serve Prometheus metrics of this worker and its pool processes on this port "
+                             "(default CEF_WORKER_METRICS_PORT; off)")
+    parser.add_argument("--metrics-host", default=settings.metrics_host,
+                        help="address of the metrics server (default CEF_METRICS_HOST, 127.0.0.1)")
     args, celery_args = parser.parse_known_args(argv)
-    logging.basicConfig(level=args.loglevel.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if args.metrics_port:  # first: pool children must inherit multiprocess mode
+        observability.serve_worker_metrics(args.metrics_port, args.metrics_host)
+    observability.configure_logging(args.loglevel, settings.log_format)
+    if settings.log_format == "json":
+        from celery.signals import setup_logging
+
+        # Connected, this signal stops Celery from installing its own text handlers.
+        setup_logging.connect(lambda **_kw: observability.configure_logging(args.loglevel, "json"), weak=False)
     threads = numba_threads(settings.numba_threads, args.concurrency, os.cpu_count() or 1)
     if threads:  # before the tasks import numba
         os.environ["NUMBA_NUM_THREADS"] = str(threads)

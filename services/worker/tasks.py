@@ -15,6 +15,7 @@ from sqlalchemy.exc import OperationalError as DatabaseError
 
 from cefsim.errors import CefsimError
 
+from .. import observability
 from . import pipeline
 from .app import START, celery_app
 
@@ -47,7 +48,7 @@ _STEP = {"cef.start": "prepare", "cef.sweep_shard": "a motion-set shard", "cef.p
 
 def _run(task, step: Callable[..., pipeline.Next], arg, on_error: Callable[[object, str], None], **kw) -> None:
     try:
-        nxt = step(arg, **kw)
+        nxt = observability.run_step(task, step, arg, **kw)  # metrics and log context of every step
     except TRANSIENT as exc:
         if task.request.retries < MAX_RETRIES:
             raise task.retry(exc=exc, countdown=min(30, 2**task.request.retries))

@@ -6,19 +6,18 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 from kombu.exceptions import OperationalError as BrokerError
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from cefsim.campaign import check_spec
 from cefsim.spec import CampaignSpec
 
-from ...auth.models import ApiKey
 from ...campaigns import service as campaigns
-from ...campaigns.models import Campaign, Status
+from ...campaigns.models import ACTIVE, Campaign, Status
 from ...campaigns.schemas import CampaignPage, CampaignRead
 from ...worker.app import enqueue_start
 from ..deps import CallerDep, CampaignDep, SessionDep, SettingsDep, owner_filter
 from ..errors import ApiError
+from ..limits import admit_campaign
 from ..responses import CAMPAIGN_ERRORS as ERRORS
 from ..responses import errors
 
@@ -45,24 +44,20 @@ def to_read(campaign: Campaign, db_session: Session) -> CampaignRead:
     )
 
 
-@router.post("", status_code=202, response_model=CampaignRead, responses={**ERRORS, **errors(429, 503)})
+@router.post("", status_code=202, response_model=CampaignRead, responses={**ERRORS, **errors(403, 429, 503)})
 def submit(spec: CampaignSpec, db_session: SessionDep, caller: CallerDep, settings: SettingsDep,
            response: Response) -> CampaignRead:
     """Queue a campaign (SPEC §10 spec; unknown fields, out-of-range values and densities
     the robot's obstacles cannot reach are refused). At most CEF_MAX_ACTIVE_CAMPAIGNS
-    queued + running campaigns per key."""
+    queued + running campaigns per key (429), and none while the key's campaigns store
+    CEF_MAX_STORED_BYTES_PER_KEY or more (403)."""
     check_spec(spec)
     owner_id = None if caller is None else caller.id
-    if caller is not None:
-        # Serialize this key's submissions (row lock on PostgreSQL; SQLite writers are
-        # serialized anyway) so two concurrent POSTs cannot both pass the limit.
-        db_session.scalar(select(ApiKey.id).where(ApiKey.id == caller.id).with_for_update())
-    active = campaigns.count_active(db_session=db_session, owner_id=owner_id)
-    if active >= settings.max_active_campaigns:
+    try:
+        admit_campaign(db_session=db_session, owner_id=owner_id, settings=settings)
+    except ApiError:
         db_session.rollback()
-        raise ApiError(429, "campaigns", f"{active} campaigns of this key are queued or running",
-                       f"at most {settings.max_active_campaigns} (CEF_MAX_ACTIVE_CAMPAIGNS); wait or cancel one",
-                       headers={"Retry-After": "30"})
+        raise
     campaign = campaigns.create(db_session=db_session, spec=spec, owner_id=owner_id)
     db_session.commit()
     try:
@@ -104,3 +99,16 @@ def cancel(campaign: CampaignDep, db_session: SessionDep) -> CampaignRead:
     db_session.commit()
     db_session.refresh(campaign)
     return to_read(campaign, db_session)
+
+
+@router.delete("/{campaign_id}", status_code=204, response_class=Response, responses=ERRORS)
+def delete(campaign: CampaignDep, db_session: SessionDep) -> Response:
+    """Delete a succeeded, failed or cancelled campaign with its files, its shards and the
+    stored results no other campaign uses (a motion set or Phase 1 that other campaigns
+    share stays). 409 for a queued or running campaign: cancel it first."""
+    if campaign.status in ACTIVE:
+        raise ApiError(409, "campaign_id", f"campaign is {campaign.status}", "succeeded, failed or cancelled "
+                                                                             "campaigns (cancel it first)")
+    campaigns.delete(db_session=db_session, campaign=campaign)
+    db_session.commit()
+    return Response(status_code=204)
