@@ -13,6 +13,8 @@ from pathlib import Path
 
 import httpx
 
+from .config import private_dir
+
 BIN = Path(sys.executable).parent
 # The checkout this module comes from: child processes import the same code even when
 # the environment's editable install points at another checkout.
@@ -42,17 +44,18 @@ class LocalService:
         self.workers: list[subprocess.Popen] = []
 
     def _spawn(self, name: str, *args: str) -> subprocess.Popen:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.log_dir / f"{name}.log", "ab")
+        private_dir(self.log_dir)  # logs name campaigns and keys' files
+        log = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (the child keeps it)
         # Own process group: stopping it also stops a worker's pool children.
         return subprocess.Popen([sys.executable, str(BIN / args[0]), *args[1:]], env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                 start_new_session=True)
 
-    def start_worker(self, timeout: float = 120.0) -> subprocess.Popen:
-        """Start one more cef-worker and wait until it consumes (its log says "ready.")."""
+    def start_worker(self, timeout: float = 120.0, *args: str) -> subprocess.Popen:
+        """Start one more cef-worker (with ``args``, e.g. ``--metrics-port P``) and wait
+        until it consumes (its log says "ready.")."""
         log = self.log_dir / f"worker-{len(self.workers)}.log"
         offset = log.stat().st_size if log.exists() else 0
-        worker = self._spawn(log.stem, "cef-worker")
+        worker = self._spawn(log.stem, "cef-worker", *args)
         self.workers.append(worker)
         deadline = time.monotonic() + timeout
         while b" ready." not in log.read_bytes()[offset:]:
