@@ -33,13 +33,15 @@ class LocalService:
     ``env`` holds the ``CEF_*`` settings for every process; logs go to ``log_dir``.
     """
 
-    def __init__(self, env: dict[str, str], *, workers: int = 1, log_dir: str | Path, port: int | None = None):
+    def __init__(self, env: dict[str, str], *, workers: int = 1, log_dir: str | Path, port: int | None = None,
+                 api_log_level: str = "warning"):
         self.env = {**os.environ, **env}
         self.env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), self.env.get("PYTHONPATH", "")) if p)
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log_dir = Path(log_dir)
         self.n_workers = workers
+        self.api_log_level = api_log_level
         self.api: subprocess.Popen | None = None
         self.workers: list[subprocess.Popen] = []
 
@@ -68,7 +70,7 @@ class LocalService:
 
     def start_api(self, timeout: float = 60.0) -> subprocess.Popen:
         """Start cef-api on ``self.port`` (again, after a restart) and wait until it is healthy."""
-        self.api = self._spawn("api", "cef-api", "--port", str(self.port), "--log-level", "warning")
+        self.api = self._spawn("api", "cef-api", "--port", str(self.port), "--log-level", self.api_log_level)
         self.wait_healthy(timeout)
         return self.api
 

@@ -96,16 +96,58 @@ def configure_logging(level: str | int = "INFO", fmt: str | None = None) -> None
     handler = logging.StreamHandler(sys.stderr)
     handler.addFilter(ContextFilter())
     handler.setFormatter(JsonFormatter() if fmt == "json" else logging.Formatter(TEXT_FORMAT))
+    if fmt == "json":
+        logging.captureWarnings(True)  # warnings become records, not raw stderr text
     root = logging.getLogger()
     for old in list(root.handlers):
         root.removeHandler(old)
     root.addHandler(handler)
+    # billiard (Celery's pool) logs to "multiprocessing" without propagating: same handler.
+    pool_logger = logging.getLogger("multiprocessing")
+    pool_logger.handlers = [handler]
     root.setLevel(level.upper() if isinstance(level, str) else level)
     # Loggers others configured (uvicorn, celery) hand their records to this handler.
     for name in ("uvicorn", "uvicorn.error", "uvicorn.access", "celery", "celery.task", "celery.worker"):
         logger = logging.getLogger(name)
         logger.handlers.clear()
         logger.propagate = True
+
+
+def import_pybullet_quietly() -> None:
+    """pybullet writes its build time straight to file descriptor 2 when first imported,
+    a line that is not JSON in a JSON log: import it here with descriptor 2 on /dev/null.
+    Call before anything imports cefsim; later imports are silent (already loaded)."""
+    if "pybullet" in sys.modules:
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        try:
+            import pybullet  # noqa: F401
+        except ImportError:
+            pass
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
+def divert_native_stdout() -> None:
+    """Point file descriptor 1 at /dev/null while ``sys.stdout`` keeps writing to the real
+    standard output through a duplicate. Celery writes its shutdown banners straight to
+    descriptor 1 (``safe_say``), lines that are not JSON; the worker logs its shutdown
+    itself instead (``services.worker.main``)."""
+    if getattr(divert_native_stdout, "done", False):
+        return
+    sys.stdout.flush()
+    real = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.close(devnull)
+    sys.stdout = os.fdopen(real, "w", buffering=1, encoding=sys.stdout.encoding, errors="backslashreplace")
+    divert_native_stdout.done = True  # type: ignore[attr-defined]
 
 
 # ---------------------------------------------------------------- worker metrics

@@ -13,9 +13,12 @@ from fastapi import APIRouter, FastAPI
 
 from .. import migrate, observability
 from ..config import get_settings
-from . import errors
-from .limits import BodyLimit
-from .routes import campaigns, catalog, health, reports
+
+observability.import_pybullet_quietly()  # before the routes import cefsim
+
+from . import errors  # noqa: E402
+from .limits import BodyLimit  # noqa: E402
+from .routes import campaigns, catalog, health, reports  # noqa: E402
 
 API_PREFIX = "/v1"
 log = logging.getLogger("cef.api")

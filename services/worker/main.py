@@ -54,8 +54,16 @@ def main(argv: list[str] | None = None) -> None:
     if args.metrics_port:  # first: pool children must inherit multiprocess mode
         observability.serve_worker_metrics(args.metrics_port, args.metrics_host)
     observability.configure_logging(args.loglevel, settings.log_format)
+    observability.import_pybullet_quietly()  # before the tasks import cefsim
     if settings.log_format == "json":
-        from celery.signals import setup_logging
+        from celery.signals import setup_logging, worker_shutting_down
+
+        observability.divert_native_stdout()
+
+        @worker_shutting_down.connect(weak=False)
+        def _shutting_down(sig=None, how=None, **_kw) -> None:
+            log.warning("worker: %s shutdown (signal %s)", how, sig)
+
 
         # Connected, this signal stops Celery from installing its own text handlers.
         setup_logging.connect(lambda **_kw: observability.configure_logging(args.loglevel, "json"), weak=False)
@@ -80,6 +88,7 @@ def main(argv: list[str] | None = None) -> None:
         start_sweeper(settings.sweep_interval, settings.stall_seconds)
 
     celery_app.worker_main([
+        *(["--quiet"] if settings.log_format == "json" else []),  # no banner: every line is JSON
         "worker",
         f"--loglevel={args.loglevel}",
         f"--concurrency={args.concurrency}",
