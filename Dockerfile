@@ -15,7 +15,9 @@ RUN pip install '.[service]'
 COPY alembic.ini ./
 COPY migrations ./migrations
 
-RUN useradd --create-home cef && mkdir -p /data && chown cef /data
+# /data (embedded default) and /keys (the first API key, docker-compose.yml) are the
+# service's own: mode 0700 (named volumes copy owner and mode from here).
+RUN useradd --create-home cef && install -d -m 0700 -o cef -g cef /data /keys
 USER cef
 ENV CEF_DATA_DIR=/data
 EXPOSE 8000

@@ -1,11 +1,15 @@
 # Scale-out deployment: PostgreSQL for state, Redis as the broker, one API, N workers:
 #   docker compose up -d --scale worker=4
-# `migrate` runs `alembic upgrade head` once; api and worker start after it succeeded
-# (both also upgrade on start, under a lock, so running them alone is safe too).
+# `migrate` runs `alembic upgrade head` once and, when no API key exists yet, issues the
+# first one into the `cefkeys` volume (read it: docker compose run --rm migrate cat /keys/api-key);
+# api and worker start after it succeeded (both also upgrade on start, under a lock).
+# cef-api on 0.0.0.0 refuses to start while no key exists (docs/security.md).
+# Prometheus (http://127.0.0.1:9090) scrapes the API and every worker (deploy/prometheus.yml).
 x-cef-env: &cef-env
   CEF_DATABASE_URL: postgresql+psycopg://cef:cef@postgres:5432/cef
   CEF_BROKER_URL: redis://redis:6379/0
   CEF_WORKER_CONCURRENCY: "1"
+  CEF_LOG_FORMAT: json
   # With several workers per host, CEF_NUMBA_THREADS = cores / workers avoids oversubscription.
   # CEF_NUMBA_THREADS: "2"
 
@@ -37,7 +41,9 @@ services:
     build: .
     image: cef-campaigns
     environment: *cef-env
-    command: ["cef-api", "migrate"]
+    command: ["cef-api", "migrate", "--first-key", "/keys/api-key"]
+    volumes:
+      - cefkeys:/keys
     depends_on:
       postgres: {condition: service_healthy}
     restart: "no"
@@ -61,13 +67,28 @@ services:
     # Workers scaled on one host share its cores: add CEF_NUMBA_THREADS = cores / workers
     # to their environment (two workers on two cores: 8.0 s → 6.1 s on bench/service.py).
     environment: *cef-env
-    command: ["cef-worker"]
+    # Metrics of the worker and its pool processes, scraped by prometheus on the compose network only.
+    command: ["cef-worker", "--metrics-port", "9100", "--metrics-host", "0.0.0.0"]
+    expose:
+      - "9100"
     # Celery's warm shutdown finishes the running shard; unfinished ones are redelivered.
     stop_grace_period: 5m
     depends_on:
       migrate: {condition: service_completed_successfully}
       redis: {condition: service_healthy}
 
+  prometheus:
+    image: prom/prometheus:v2.53.0
+    volumes:
+      - ./deploy/prometheus.yml:/etc/prometheus/prometheus.yml:ro
+      - promdata:/prometheus
+    ports:
+      - "127.0.0.1:9090:9090"
+    depends_on:
+      api: {condition: service_healthy}
+
 volumes:
   pgdata:
   redisdata:
+  cefkeys:
+  promdata:
