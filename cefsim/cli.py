@@ -14,6 +14,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from .errors import CefsimError
@@ -22,24 +23,40 @@ CACHE_ENV = "CEFSIM_CACHE_DIR"
 
 
 class _Bars:
-    """One tqdm bar per stage, on stderr; silent when stderr is not a terminal and quiet."""
+    """Progress of each stage on stderr: a tqdm bar per stage on a terminal; otherwise (a
+    log file, CI) one line per stage when it finishes, ``<stage>: <total> done in <s> s``,
+    so a log gets 3 + 2 x densities lines whatever the campaign's size. Nothing if quiet."""
 
-    def __init__(self, quiet: bool):
+    def __init__(self, quiet: bool, stream=None):
         self.quiet = quiet
+        self.stream = stream or sys.stderr
+        self.live = self.stream.isatty()
         self.bars = {}
+        self.finished: set[str] = set()
+        self.since = time.monotonic()  # a stage starts where the one before it ended
 
     def __call__(self, stage: str, done: int, total: int) -> None:
-        if self.quiet:
+        if self.quiet or stage in self.finished:
+            return
+        if not self.live:
+            if done >= total:
+                self.finished.add(stage)
+                now = time.monotonic()
+                print(f"{stage}: {total:,} done in {now - self.since:.1f} s", file=self.stream, flush=True)
+                self.since = now
             return
         from tqdm import tqdm
 
         bar = self.bars.get(stage)
         if bar is None:
-            bar = self.bars[stage] = tqdm(total=total, desc=stage, unit="", leave=True, file=sys.stderr)
+            # unit_scale: rates of millions of sites per second read "185M/s".
+            bar = self.bars[stage] = tqdm(total=total, desc=stage, unit="", unit_scale=True, leave=True,
+                                          file=self.stream, dynamic_ncols=True)
         bar.total = total
         bar.n = done
         bar.refresh()
         if done >= total:
+            self.finished.add(stage)
             bar.close()
 
     def stage(self, name: str):

@@ -1,10 +1,15 @@
-"""Property-based requests from the OpenAPI schema, authenticated with a key: no 5xx,
-every status code declared, every response matching its declared schema.
+"""Property-based requests from the OpenAPI schema, authenticated with a key, every
+schemathesis check on (no 5xx, declared status codes, headers and content types,
+response schemas, schema-valid data accepted, schema-invalid data rejected, ...):
 
-Bounded: ~25 examples per operation, the whole run well under a minute. POST /campaigns
-is included with eager Celery off, so an accepted spec is only queued (in the embedded
-broker, no worker) instead of run inside the request; the key's active-campaign limit
-then answers 429, which is declared too.
+- per operation, positive and negative cases (~20 of each);
+- the stateful phase: sequences linked through the schema (a POSTed campaign's id
+  into GET, cancel, DELETE, reports);
+- undeclared methods answer 405 with an ``Allow`` header.
+
+The whole run stays well under a minute. POST /campaigns runs with eager Celery off,
+so an accepted spec is only queued (in the embedded broker, no worker) instead of run
+inside the request; the key's active-campaign limit then answers 429, declared too.
 """
 
 from __future__ import annotations
@@ -13,66 +18,146 @@ import time
 
 import schemathesis
 from hypothesis import HealthCheck, given, settings
-from schemathesis.checks import (
-    content_type_conformance,
-    not_a_server_error,
-    response_schema_conformance,
-    status_code_conformance,
-)
+from schemathesis import GenerationMode
 
-CHECKS = [not_a_server_error, status_code_conformance, response_schema_conformance, content_type_conformance]
+from services.api.main import API_PREFIX
+
+SETTINGS = dict(deadline=None, suppress_health_check=list(HealthCheck), database=None)
 
 
-def test_schema_conformance_and_no_server_errors(client, finished, unit_env):
-    from services.api.main import app
+def _fuzz_key(name: str) -> str:
     from services.auth import service as keys
     from services.database import session_scope
-    from services.worker.app import celery_app
 
     with session_scope() as db_session:
-        fuzz_key = keys.create(db_session=db_session, name="fuzz")[1]
-    owner_headers = {"Authorization": f"Bearer {unit_env['key']}"}
-    schema = schemathesis.openapi.from_asgi("/v1/openapi.json", app)
-    operations = [result.ok() for result in schema.get_all_operations()]
-    assert len(operations) >= 13
-    began = time.monotonic()
-    seen: dict[int, int] = {}
-    celery_app.conf.task_always_eager = False
-    try:
-        for operation in operations:
-            submit = operation.method.upper() == "POST" and operation.path == "/v1/campaigns"
+        return keys.create(db_session=db_session, name=name)[1]
 
-            @given(case=operation.as_strategy())
-            @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), database=None)
-            def conforms(case):
-                if "campaign_id" in (case.path_parameters or {}):
-                    case.path_parameters["campaign_id"] = finished["id"]  # also exercise a real campaign
-                headers = {"Authorization": f"Bearer {fuzz_key}"} if submit else owner_headers
-                response = case.call(headers=headers)
-                seen[response.status_code] = seen.get(response.status_code, 0) + 1
-                case.validate_response(response, checks=CHECKS)
 
-            conforms()
-    finally:
+class _NotEager:
+    """Eager Celery off while fuzzing: accepted campaigns are queued, not run."""
+
+    def __enter__(self):
+        from services.worker.app import celery_app
+
+        celery_app.conf.task_always_eager = False
+
+    def __exit__(self, *exc):
+        from services.worker.app import celery_app
+
         celery_app.conf.task_always_eager = True
+
+
+def test_every_check_positive_and_negative(client, finished, unit_env):
+    from services.api.main import app
+
+    fuzz_key = _fuzz_key("fuzz")
+    owner_headers = {"Authorization": f"Bearer {unit_env['key']}"}
+    schema = schemathesis.openapi.from_asgi(f"{API_PREFIX}/openapi.json", app)
+    operations = [result.ok() for result in schema.get_all_operations()]
+    assert len(operations) >= 14
+    began = time.monotonic()
+    seen: dict[tuple[str, int], int] = {}
+    with _NotEager():
+        for operation in operations:
+            # Submissions use a key of their own (its active limit fills up); everything
+            # else the owner of the finished campaign, so reports and files answer 200.
+            writes = operation.method.upper() in ("POST", "DELETE")
+            for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
+
+                @given(case=operation.as_strategy(generation_mode=mode))
+                @settings(max_examples=20, **SETTINGS)
+                def conforms(case):
+                    if "campaign_id" in (case.path_parameters or {}) and not writes and mode is GenerationMode.POSITIVE:
+                        case.path_parameters["campaign_id"] = finished["id"]  # also exercise a real campaign
+                    headers = {"Authorization": f"Bearer {fuzz_key}"} if writes else owner_headers
+                    response = case.call(headers=headers)
+                    seen[(mode.value, response.status_code)] = seen.get((mode.value, response.status_code), 0) + 1
+                    case.validate_response(response, headers=headers)  # every check
+
+                conforms()
     assert time.monotonic() - began < 60
     print(seen)
-    assert {200, 202, 404, 422, 429} <= set(seen), seen
+    statuses = {code for _, code in seen}
+    assert {200, 202, 404, 422, 429} <= statuses, seen
+    assert seen.get(("negative", 422), 0) > 0, seen
+
+
+def test_stateful_links(client, unit_env):
+    """Sequences through the links schemathesis infers (POST's id into the campaign's
+    operations), every check after each call."""
+    from services.api.main import app
+
+    headers = {"Authorization": f"Bearer {_fuzz_key('fuzz-stateful')}"}
+    schema = schemathesis.openapi.from_asgi(f"{API_PREFIX}/openapi.json", app)
+    linked = schema.operations_with_incoming_links()
+    assert any("{campaign_id}" in label for label in linked), linked
+    calls: list[tuple[str, int]] = []
+
+    class Machine(schema.as_state_machine()):
+        def get_call_kwargs(self, case):
+            return {"headers": headers}
+
+        def after_call(self, response, case):
+            calls.append((f"{case.method} {case.path}", response.status_code))
+
+    began = time.monotonic()
+    with _NotEager():
+        Machine.run(settings=settings(max_examples=25, stateful_step_count=6, **SETTINGS))
+    assert time.monotonic() - began < 60
+    # Linked steps reached a campaign POSTed earlier in the same sequence.
+    assert any(call.startswith("POST") and code == 202 for call, code in calls), calls
+    assert any("{campaign_id}" in call and code in (200, 204, 409) for call, code in calls), calls
+
+
+def test_undeclared_methods_answer_405_with_allow(client):
+    from services.api.main import app
+
+    schema = app.openapi()
+    for path, item in schema["paths"].items():
+        declared = {m.upper() for m in item}
+        concrete = path.replace("{campaign_id}", "0" * 32).replace("{name}", "report.json")
+        for method in {"PUT", "PATCH", "DELETE", "POST"} - declared:
+            response = client.request(method, concrete)
+            assert response.status_code == 405, (method, path, response.text)
+            allowed = {m.strip() for m in response.headers["allow"].split(",")}
+            assert allowed == declared | ({"HEAD"} if "GET" in declared and "HEAD" in allowed else set()), (path, allowed)
+            assert response.json()["detail"][0]["field"] == "path"
+
+
+def test_unparseable_body_is_a_declared_422(client):
+    response = client.post("/v1/campaigns", content=b"\xff\xfe{not json", headers={"content-type": "application/json"})
+    assert response.status_code == 422
+    assert response.json() == {"detail": [{"field": "body", "message": "could not be parsed",
+                                           "allowed": "a JSON object (SPEC §10)"}]}
+
+
+def test_grid_schema_is_the_powers_of_two(client):
+    """The schema says exactly what the API accepts (83 was schema-valid and refused)."""
+    from services.api.main import app
+
+    grid = app.openapi()["components"]["schemas"]["MotionSetSpec"]["properties"]["grid"]
+    assert grid["enum"] == [8, 16, 32, 64, 128]
 
 
 def test_unauthenticated_responses_conform(client, finished):
     """Without a key every campaign operation answers a declared 401."""
     from services.api.main import app
 
-    schema = schemathesis.openapi.from_asgi("/v1/openapi.json", app).include(path_regex="campaigns")
+    schema = schemathesis.openapi.from_asgi(f"{API_PREFIX}/openapi.json", app).include(path_regex="campaigns")
     for result in schema.get_all_operations():
         operation = result.ok()
 
         @given(case=operation.as_strategy())
-        @settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+        @settings(max_examples=3, **SETTINGS)
         def refused(case):
             response = case.call(headers={})
-            case.validate_response(response, checks=CHECKS)
+            case.validate_response(response, headers={}, excluded_checks=[_ignored_auth()])
             assert response.status_code in (401, 413, 422), response.text
 
         refused()
+
+
+def _ignored_auth():
+    from schemathesis.checks import CHECKS
+
+    return CHECKS.get_one("ignored_auth")
