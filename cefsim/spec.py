@@ -86,6 +86,11 @@ class EnvironmentsSpec(_Strict):
         min_length=1,
         max_length=MAX_DENSITIES,
         description=DENSITY_ALLOWED,
+        # The JSON schema says what the validator below accepts (distinct labels: 5 and 5.0 are one).
+        json_schema_extra={"uniqueItems": True, "items": {"anyOf": [
+            {"type": "string", "enum": list(DENSITY_PRESET_NAMES)},
+            {"type": "number", "minimum": MIN_DENSITY_PERCENT, "maximum": MAX_DENSITY_PERCENT},
+        ]}},
     )
     count: int = Field(10_000, ge=1, le=MAX_ENVIRONMENTS, description="environments per density")
     seed: Seed = 2

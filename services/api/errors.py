@@ -61,6 +61,19 @@ def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
     return JSONResponse({"detail": detail}, status_code=422)
 
 
+def _allowed_methods(request: Request) -> str:
+    """The methods the OpenAPI declares for the request's path (GET implies HEAD)."""
+    from starlette.routing import compile_path
+
+    methods: set[str] = set()
+    for template, item in request.app.openapi()["paths"].items():
+        if compile_path(template)[0].match(request.url.path):
+            methods |= {m.upper() for m in item if m in ("get", "put", "post", "delete", "patch", "head", "options")}
+    if "GET" in methods:
+        methods.add("HEAD")
+    return ", ".join(sorted(methods))
+
+
 def install(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def validation(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -80,9 +93,12 @@ def install(app: FastAPI) -> None:
             # FastAPI's "error parsing the body" (a body that is not even text): the same
             # 422 as any other unreadable body, which every operation declares.
             return _body(422, "body", "could not be parsed", "a JSON object (SPEC §10)")
-        # 405 keeps the router's Allow header (RFC 9110 §15.5.6).
+        headers = dict(exc.headers) if exc.headers else None
+        if exc.status_code == 405:
+            # RFC 9110 §15.5.6: every method of the path (the router names only the route it tried).
+            headers = {**(headers or {}), "Allow": _allowed_methods(request) or (headers or {}).get("Allow", "")}
         return _body(exc.status_code, "path" if exc.status_code in (404, 405) else "request", str(exc.detail), None,
-                     dict(exc.headers) if exc.headers else None)
+                     headers)
 
     @app.exception_handler(Exception)
     async def unexpected(request: Request, exc: Exception) -> JSONResponse:

@@ -43,11 +43,35 @@ def create_app() -> FastAPI:
         """Prometheus text format (docs/operations.md lists the metrics); open like /v1/healthz."""
         return observability.api_metrics_response()
 
+    _link_campaign_operations(app)
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=get_settings().max_body_bytes)
     # Outermost: counts 413s too; labels are the OpenAPI path templates.
     app.add_middleware(observability.HttpMetrics, templates=lambda: list(app.openapi()["paths"]))
     return app
+
+
+def _link_campaign_operations(app: FastAPI) -> None:
+    """OpenAPI links from a submitted campaign's ``id`` to the operations on it, so
+    clients and stateful testers (schemathesis) can follow them."""
+    generate = app.openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = generate()
+        one = f"{API_PREFIX}/campaigns/{{campaign_id}}"
+        targets = {"status": (one, "get"), "cancel": (f"{one}/cancel", "post"), "delete": (one, "delete"),
+                   "files": (f"{one}/files", "get"), "fit": (f"{one}/fit", "get")}
+        links = {
+            name: {"operationRef": "#/paths/" + path.replace("~", "~0").replace("/", "~1") + f"/{method}",
+                   "parameters": {"campaign_id": "$response.body#/id"}}
+            for name, (path, method) in targets.items() if method in schema["paths"].get(path, {})
+        }
+        schema["paths"][f"{API_PREFIX}/campaigns"]["post"]["responses"]["202"]["links"] = links
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 app = create_app()

@@ -18,11 +18,45 @@ import time
 
 import schemathesis
 from hypothesis import HealthCheck, given, settings
+from hypothesis.errors import Unsatisfiable
 from schemathesis import GenerationMode
 
 from services.api.main import API_PREFIX
 
 SETTINGS = dict(deadline=None, suppress_health_check=list(HealthCheck), database=None)
+
+# The refusals JSON Schema cannot state, each depending on another field or on the
+# campaign (field, words of the message): a density the robot's obstacles cannot reach on
+# the spec's grid, more motions than the poses have pairs, a heuristic or density the
+# campaign does not have, more bits than the campaign has. A schema-valid request refused
+# with 422 for any other reason fails the run.
+CROSS_FIELD_REFUSALS = (
+    ("environments.densities", "cannot be reached by"),
+    ("motion_set.motions", "pose pairs of"),
+    ("heuristic", "is not available for"),
+    ("density", "is not a density of this campaign"),
+    ("budget", " bits"),
+)
+
+
+def _cross_field(response) -> bool:
+    if response.status_code != 422:
+        return False
+    detail = response.json().get("detail") or [{}]
+    return any(detail[0].get("field") == field and words in (detail[0].get("message") or "")
+               for field, words in CROSS_FIELD_REFUSALS)
+
+
+def validate(case, response, headers) -> None:
+    """Every schemathesis check; a positive case refused by a cross-field rule passes."""
+    from schemathesis.core.failures import FailureGroup
+    from schemathesis.openapi.checks import RejectedPositiveData
+
+    try:
+        case.validate_response(response, headers=headers)
+    except FailureGroup as group:
+        if not (_cross_field(response) and all(isinstance(e, RejectedPositiveData) for e in group.exceptions)):
+            raise
 
 
 def _fuzz_key(name: str) -> str:
@@ -53,6 +87,9 @@ def test_every_check_positive_and_negative(client, finished, unit_env):
     fuzz_key = _fuzz_key("fuzz")
     owner_headers = {"Authorization": f"Bearer {unit_env['key']}"}
     schema = schemathesis.openapi.from_asgi(f"{API_PREFIX}/openapi.json", app)
+    # Unknown query parameters are ignored, as by most HTTP APIs (documented in
+    # docs/DECISIONS.md); negative cases violate what the schema declares.
+    schema.config.generation.update(allow_extra_parameters=False)
     operations = [result.ok() for result in schema.get_all_operations()]
     assert len(operations) >= 14
     began = time.monotonic()
@@ -72,9 +109,13 @@ def test_every_check_positive_and_negative(client, finished, unit_env):
                     headers = {"Authorization": f"Bearer {fuzz_key}"} if writes else owner_headers
                     response = case.call(headers=headers)
                     seen[(mode.value, response.status_code)] = seen.get((mode.value, response.status_code), 0) + 1
-                    case.validate_response(response, headers=headers)  # every check
+                    validate(case, response, headers)
 
-                conforms()
+                try:
+                    conforms()
+                except Unsatisfiable:
+                    # Nothing of this operation can violate the schema (no parameters, no body).
+                    assert mode is GenerationMode.NEGATIVE and not operation.path_parameters and not operation.body, operation
     assert time.monotonic() - began < 60
     print(seen)
     statuses = {code for _, code in seen}
@@ -96,6 +137,9 @@ def test_stateful_links(client, unit_env):
     class Machine(schema.as_state_machine()):
         def get_call_kwargs(self, case):
             return {"headers": headers}
+
+        def validate_response(self, response, case, **kwargs):
+            validate(case, response, headers)
 
         def after_call(self, response, case):
             calls.append((f"{case.method} {case.path}", response.status_code))
@@ -120,7 +164,7 @@ def test_undeclared_methods_answer_405_with_allow(client):
             response = client.request(method, concrete)
             assert response.status_code == 405, (method, path, response.text)
             allowed = {m.strip() for m in response.headers["allow"].split(",")}
-            assert allowed == declared | ({"HEAD"} if "GET" in declared and "HEAD" in allowed else set()), (path, allowed)
+            assert allowed == declared | ({"HEAD"} if "GET" in declared else set()), (path, allowed)
             assert response.json()["detail"][0]["field"] == "path"
 
 

@@ -12,6 +12,7 @@ from fastapi import APIRouter, Header, Query
 from fastapi.responses import HTMLResponse, Response, StreamingResponse
 from sqlalchemy.orm import Session
 
+from cefsim.analysis.mitigation import HEURISTICS
 from cefsim.spec import CampaignSpec
 
 from ...campaigns import placement as placement_service
@@ -115,8 +116,12 @@ def download(campaign: FinishedCampaignDep, name: str, db_session: SessionDep) -
 def placement(
     campaign: FinishedCampaignDep,
     db_session: SessionDep,
-    budget: Annotated[float, Query(ge=0, description="fraction of bits if ≤ 1, else a whole number of bits")],
-    heuristic: Annotated[str, Query(description="one of the report's heuristics, see GET /v1/catalog")] = "cef",
+    budget: Annotated[float, Query(ge=0, description="fraction of bits if ≤ 1, else a whole number of bits",
+                                   json_schema_extra={"anyOf": [{"type": "number", "maximum": 1},
+                                                                {"type": "integer"}]})],
+    heuristic: Annotated[str, Query(description="one of the report's heuristics (those of the campaign's "
+                                                "accelerator), see GET /v1/catalog",
+                                    json_schema_extra={"enum": list(HEURISTICS)})] = "cef",
     density: Annotated[str | None, Query(description="density label; default the spec's first")] = None,
     format: Annotated[Literal["json", "csv"] | None, Query(description="default from Accept")] = None,
     accept: Annotated[str | None, Header()] = None,
