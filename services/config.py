@@ -40,8 +40,9 @@ class Settings(BaseSettings):
     # Limits (docs/security.md).
     max_body_bytes: int = Field(64 * 1024, ge=1024, description="largest request body; larger → 413")
     max_active_campaigns: int = Field(4, ge=1, description="queued + running campaigns per API key; more → 429")
-    # Bundle files plus shard results of a key's campaigns (docs/security.md); a
-    # paper-scale campaign stores about 0.1-1 GB, so the default holds tens of them.
+    # Bundle files plus shard results of a key's campaigns (docs/operations.md); a
+    # paper-scale bundle is 75 MB with one density (~155 MB with four) plus its shard
+    # results, so the default holds some tens of paper-scale campaigns.
     max_stored_bytes_per_key: int = Field(20 * 2**30, ge=0, description="stored bytes per API key; over it new campaigns → 403 (0: no quota)")
     # Operations (docs/operations.md).
     log_format: Literal["text", "json"] = Field("text", description="json: one JSON object per log line")

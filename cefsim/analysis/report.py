@@ -259,7 +259,7 @@ def _figures(report: dict, density_figures) -> list[tuple[str, str]]:
     ax.step(dist["cef"], np.cumsum(dist["bits"]) / total, where="post")
     _label_axes(ax, "CEF", "fraction of bits with CEF ≤ x", f"{report['accelerator']}: CEF distribution (CDF of bits)",
                 legend=False)
-    out.append(("CEF distribution", _svg(fig)))
+    out.append(("CEF distribution of the bits (CDF)", _svg(fig)))  # the h2 "CEF distribution" is the statistics
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(5, 3.4))
@@ -283,6 +283,8 @@ def _figures(report: dict, density_figures) -> list[tuple[str, str]]:
 def _fmt(x, digits=4) -> str:
     if x is None:
         return "–"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
     if isinstance(x, float):
         return f"{x:.{digits}g}"
     return f"{x:,}" if isinstance(x, int) else html.escape(str(x))
@@ -317,7 +319,7 @@ def render_html(report: dict, density_figures: Mapping[str, str] | None = None) 
         for p in d["mitigation"]["plans"]:
             full = p["protect_all"]
             plan_rows.append(
-                f"<tr><td>{html.escape(label)}</td><td>{p['sil_target']}</td><td>{_fmt(p['fit_after'])}</td><td>{p['feasible']}</td>"
+                f"<tr><td>{html.escape(label)}</td><td>{p['sil_target']}</td><td>{_fmt(p['fit_after'])}</td><td>{_fmt(p['feasible'])}</td>"
                 f"<td>{_fmt(p['area_overhead_percent'])}</td><td>{_fmt(p['power_overhead_percent'])}</td>"
                 f"<td>{html.escape(', '.join(f'{k}: {v:,}' for k, v in p['structures'].items()))}</td>"
                 f"<td>{full['technique']}: {_fmt(full['area_overhead_percent'])} / {_fmt(full['power_overhead_percent'])}</td></tr>"

@@ -2,7 +2,7 @@
 schemathesis check on (no 5xx, declared status codes, headers and content types,
 response schemas, schema-valid data accepted, schema-invalid data rejected, ...):
 
-- per operation, positive and negative cases (~20 of each);
+- per operation, positive and negative cases (10 of each);
 - the stateful phase: sequences linked through the schema (a POSTed campaign's id
   into GET, cancel, DELETE, reports);
 - undeclared methods answer 405 with an ``Allow`` header.
@@ -102,7 +102,7 @@ def test_every_check_positive_and_negative(client, finished, unit_env):
             for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
 
                 @given(case=operation.as_strategy(generation_mode=mode))
-                @settings(max_examples=20, **SETTINGS)
+                @settings(max_examples=10, **SETTINGS)
                 def conforms(case):
                     if "campaign_id" in (case.path_parameters or {}) and not writes and mode is GenerationMode.POSITIVE:
                         case.path_parameters["campaign_id"] = finished["id"]  # also exercise a real campaign

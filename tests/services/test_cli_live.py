@@ -78,6 +78,8 @@ def test_every_cef_command_live(tmp_path, capsys, monkeypatch):
         assert cef([*url, "report", campaign_id, "--html"]) == 0
         html = capsys.readouterr().out
         assert html.lstrip().lower().startswith("<!doctype html") and "</html>" in html
+        assert html.count("CEF distribution</h2>") == 1  # the statistics; the figure has its own title
+        assert ">True<" not in html and ">False<" not in html and "<td>yes</td>" in html
 
         # placement: JSON and CSV for one budget.
         assert cef([*url, "placement", campaign_id, "--budget", "0.1"]) == 0
