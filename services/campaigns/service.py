@@ -222,19 +222,33 @@ def stored_bytes(*, db_session: Session, owner_id: int | None | _Any) -> int:
     return int(files or 0) + int(shards or 0)
 
 
-def artifact_keys(spec: CampaignSpec) -> set[str]:
-    """Every content-keyed artifact a campaign of ``spec`` reads or writes."""
-    from cefsim import campaign as cc
+class _Digest:
+    """What ``artifacts.keys.plan_key`` and ``counts_key`` read of a spec: its digest."""
+
+    def __init__(self, digest: str):
+        self._digest = digest
+
+    def digest(self) -> str:
+        return self._digest
+
+
+def artifact_keys(spec: dict, digest: str) -> set[str]:
+    """Every content-keyed artifact a campaign reads or writes, from its stored canonical
+    spec and digest (not re-validated: specs stored under older rules still count)."""
+    from cefsim.spec import density_label
+    from cefsim.store import environments_key, motion_set_key
 
     from ..artifacts import keys
 
-    ms = keys.motion_set_key(spec)
-    env = spec.environments
-    found = {ms, keys.roadmap_key(ms), keys.image_key(spec.accelerator, ms), keys.access_key(spec.accelerator, ms),
-             keys.phase1_key(spec.accelerator, ms)}
-    for density in env.densities:
-        found |= {keys.plan_key(spec, density), keys.counts_key(spec, density),
-                  cc.environments_key(spec.robot, spec.motion_set.grid, density, env.count, env.seed)}
+    ms_spec, env = spec["motion_set"], spec["environments"]
+    ms = motion_set_key(spec["robot"], ms_spec["poses"], ms_spec["motions"], ms_spec["grid"], ms_spec["seed"])
+    accelerator = spec["accelerator"]
+    found = {ms, keys.roadmap_key(ms), keys.image_key(accelerator, ms), keys.access_key(accelerator, ms),
+             keys.phase1_key(accelerator, ms)}
+    for value in env["densities"]:
+        label = density_label(value)
+        found |= {keys.plan_key(_Digest(digest), label), keys.counts_key(_Digest(digest), label),
+                  environments_key(spec["robot"], ms_spec["grid"], value, env["count"], env["seed"])}
     return found
 
 
@@ -243,15 +257,13 @@ def delete(*, db_session: Session, campaign: Campaign) -> dict:
     shards and the artifacts no other campaign's spec names. Rows of shared scopes
     (a motion set's sweep, a Phase 1) it created pass to another campaign using them.
     Returns what was removed: ``{"files", "shards", "artifacts"}`` counts."""
-    from cefsim.spec import parse_spec
-
     from ..artifacts.models import Artifact
 
     others = db_session.scalars(select(Campaign).where(Campaign.id != campaign.id)).all()
     used_elsewhere: set[str] = set()
     for other in others:
-        used_elsewhere |= artifact_keys(parse_spec(other.spec))
-    mine = artifact_keys(parse_spec(campaign.spec)) - used_elsewhere
+        used_elsewhere |= artifact_keys(other.spec, other.spec_digest)
+    mine = artifact_keys(campaign.spec, campaign.spec_digest) - used_elsewhere
     for scope_of, key in ((sweep_scope, campaign.motion_set_key), (phase1_scope, campaign.phase1_key)):
         if not key:
             continue

@@ -130,6 +130,7 @@ def test_stateful_links(client, unit_env):
 
     headers = {"Authorization": f"Bearer {_fuzz_key('fuzz-stateful')}"}
     schema = schemathesis.openapi.from_asgi(f"{API_PREFIX}/openapi.json", app)
+    schema.config.generation.update(allow_extra_parameters=False)  # ignored, as above
     linked = schema.operations_with_incoming_links()
     assert any("{campaign_id}" in label for label in linked), linked
     calls: list[tuple[str, int]] = []
