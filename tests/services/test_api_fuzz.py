@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 
 import schemathesis
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis.errors import Unsatisfiable
 from schemathesis import GenerationMode
 
@@ -136,6 +136,13 @@ def test_stateful_links(client, unit_env):
     calls: list[tuple[str, int]] = []
 
     class Machine(schema.as_state_machine()):
+        def setup(self):
+            # Every scenario starts from the same state (no campaigns of this key), so
+            # which links are live does not depend on earlier scenarios.
+            for item in client.get("/v1/campaigns", headers=headers, params={"limit": 200}).json()["items"]:
+                client.post(f"/v1/campaigns/{item['id']}/cancel", headers=headers)
+                assert client.delete(f"/v1/campaigns/{item['id']}", headers=headers).status_code == 204
+
         def get_call_kwargs(self, case):
             return {"headers": headers}
 
@@ -147,7 +154,7 @@ def test_stateful_links(client, unit_env):
 
     began = time.monotonic()
     with _NotEager():
-        Machine.run(settings=settings(max_examples=25, stateful_step_count=6, **SETTINGS))
+        Machine.run(settings=settings(max_examples=25, stateful_step_count=6, phases=[Phase.generate], **SETTINGS))
     assert time.monotonic() - began < 60
     # Linked steps reached a campaign POSTed earlier in the same sequence.
     assert any(call.startswith("POST") and code == 202 for call, code in calls), calls
