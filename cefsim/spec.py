@@ -69,7 +69,8 @@ class MotionSetSpec(_Strict):
 
     poses: int = Field(16_384, ge=2, le=MAX_POSES, description="poses sampled in C-space")
     motions: int = Field(32_768, ge=1, le=MAX_MOTIONS, description="edges between nearby poses")
-    grid: int = Field(32, ge=MIN_GRID, le=MAX_GRID, description=f"voxels per axis, {GRID_ALLOWED}")
+    grid: int = Field(32, ge=MIN_GRID, le=MAX_GRID, description=f"voxels per axis, {GRID_ALLOWED}",
+                      json_schema_extra={"enum": [2**k for k in range(MIN_GRID.bit_length() - 1, MAX_GRID.bit_length())]})
     seed: Seed = 1
 
     @field_validator("grid")
@@ -100,6 +101,11 @@ class EnvironmentsSpec(_Strict):
         min_length=1,
         max_length=MAX_DENSITIES,
         description=DENSITY_ALLOWED,
+        # The JSON schema says what the validator below accepts (distinct labels: 5 and 5.0 are one).
+        json_schema_extra={"uniqueItems": True, "items": {"anyOf": [
+            {"type": "string", "enum": list(DENSITY_PRESET_NAMES)},
+            {"type": "number", "minimum": MIN_DENSITY_PERCENT, "maximum": MAX_DENSITY_PERCENT},
+        ]}},
     )
     count: int = Field(10_000, ge=1, le=MAX_ENVIRONMENTS, description="environments per density")
     seed: Seed = 2

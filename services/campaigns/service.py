@@ -8,7 +8,8 @@ import hashlib
 import uuid
 from collections.abc import Sequence
 
-from sqlalchemy import case, func, select, update
+from sqlalchemy import case, func, select, text, update
+from sqlalchemy import delete as delete_rows
 from sqlalchemy.orm import Session
 
 from cefsim.spec import CampaignSpec
@@ -190,3 +191,85 @@ def get_file(*, db_session: Session, campaign_id: str, name: str) -> CampaignFil
 def media_type(name: str) -> str:
     suffix = name[name.rfind(".") :] if "." in name else ""
     return MEDIA_TYPES.get(suffix, "application/octet-stream")
+
+
+# ---------------------------------------------------------------- admission, storage, deletion
+
+_SUBMIT_LOCK = 0x0CEF_0002  # PostgreSQL advisory lock class of the per-owner submit lock
+
+
+def lock_submissions(*, db_session: Session, owner_id: int | None) -> None:
+    """Serialize one owner's submissions until the transaction ends, so concurrent POSTs
+    cannot all count the same active campaigns: a transaction-scoped advisory lock on
+    PostgreSQL; on SQLite ``BEGIN IMMEDIATE``, which takes the database's write lock
+    before the count (pysqlite would otherwise count outside any transaction)."""
+    connection = db_session.connection()
+    if connection.dialect.name == "postgresql":
+        connection.execute(text("SELECT pg_advisory_xact_lock(:k, :owner)"), {"k": _SUBMIT_LOCK, "owner": owner_id or 0})
+    elif connection.dialect.name == "sqlite":
+        raw = connection.connection.driver_connection
+        if not raw.in_transaction:
+            raw.execute("BEGIN IMMEDIATE")  # waits (busy timeout) while another writer holds it
+
+
+def stored_bytes(*, db_session: Session, owner_id: int | None | _Any) -> int:
+    """What an owner's campaigns store: bundle files plus shard results (Phase 1 shards
+    count for the campaign that created them). Content-keyed artifacts are shared by
+    campaigns and not charged to anyone."""
+    owned = _owned(select(Campaign.id), owner_id)
+    files = db_session.scalar(select(func.coalesce(func.sum(CampaignFile.size), 0)).where(CampaignFile.campaign_id.in_(owned)))
+    shards = db_session.scalar(select(func.coalesce(func.sum(func.length(Shard.result)), 0)).where(Shard.campaign_id.in_(owned)))
+    return int(files or 0) + int(shards or 0)
+
+
+def artifact_keys(spec: dict, digest: str) -> set[str]:
+    """Every content-keyed artifact a campaign reads or writes, from its stored canonical
+    spec (placement maps are found by their counts key, see :func:`delete`)."""
+    from cefsim.spec import density_label
+    from cefsim.store import environments_key, motion_set_key
+
+    from ..artifacts import keys
+
+    parsed = CampaignSpec.model_validate(spec)
+    assert parsed.digest() == digest, "a stored spec no longer has its digest"
+    ms_spec, env = spec["motion_set"], spec["environments"]
+    ms = motion_set_key(spec["robot"], ms_spec["poses"], ms_spec["motions"], ms_spec["grid"], ms_spec["seed"])
+    found = {ms, keys.roadmap_key(ms), keys.image_key(parsed, ms), keys.access_key(parsed, ms),
+             keys.phase1_key(parsed, ms)}
+    for value in env["densities"]:
+        label = density_label(value)
+        found |= {keys.plan_key(parsed, label, ms), keys.counts_key(parsed, label, ms),
+                  environments_key(spec["robot"], ms_spec["grid"], value, env["count"], env["seed"])}
+    return found
+
+
+def delete(*, db_session: Session, campaign: Campaign) -> dict:
+    """Remove a finished, failed or cancelled campaign and what only it uses: its files,
+    shards and the artifacts no other campaign's spec names. Rows of shared scopes
+    (a motion set's sweep, a Phase 1) it created pass to another campaign using them.
+    Returns what was removed: ``{"files", "shards", "artifacts"}`` counts."""
+    from ..artifacts.models import Artifact
+
+    others = db_session.scalars(select(Campaign).where(Campaign.id != campaign.id)).all()
+    used_elsewhere: set[str] = set()
+    for other in others:
+        used_elsewhere |= artifact_keys(other.spec, other.spec_digest)
+    mine = artifact_keys(campaign.spec, campaign.spec_digest) - used_elsewhere
+    for scope_of, key in ((sweep_scope, campaign.motion_set_key), (phase1_scope, campaign.phase1_key)):
+        if not key:
+            continue
+        heir = next((o.id for o in sorted(others, key=lambda o: o.created_at)
+                     if (o.motion_set_key if scope_of is sweep_scope else o.phase1_key) == key), None)
+        if heir is not None:
+            db_session.execute(update(Shard).where(Shard.campaign_id == campaign.id, Shard.scope == scope_of(key))
+                               .values(campaign_id=heir))
+    removed = {
+        "files": db_session.execute(delete_rows(CampaignFile).where(CampaignFile.campaign_id == campaign.id)).rowcount,
+        "shards": db_session.execute(delete_rows(Shard).where(Shard.campaign_id == campaign.id)).rowcount,
+        "artifacts": db_session.execute(delete_rows(Artifact).where(Artifact.key.in_(sorted(mine)))).rowcount if mine else 0,
+    }
+    for counts in (key for key in mine if key.startswith("counts.")):  # the placement maps made from them
+        removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
+            Artifact.key.startswith("placement.", autoescape=True), Artifact.key.contains(f"/{counts}/", autoescape=True))).rowcount
+    db_session.execute(delete_rows(Campaign).where(Campaign.id == campaign.id))
+    return removed

@@ -16,6 +16,7 @@ from sqlalchemy.exc import OperationalError as DatabaseError
 
 from cefsim.errors import CefsimError
 
+from .. import observability
 from ..config import get_settings
 from ..robots.service import install as install_robots
 from . import lease, pipeline
@@ -54,7 +55,7 @@ _STEP = {"cef.start": "prepare", "cef.sweep_shard": "a motion-set shard", "cef.p
 def _run(task, step: Callable[..., pipeline.Next], arg, on_error: Callable[[object, str], None], **kw) -> None:
     name = _STEP.get(task.name, "")
     try:
-        nxt = step(arg, **kw)
+        nxt = observability.run_step(task, step, arg, **kw)  # metrics and log context of every step
     except lease.StepBusy as exc:
         # Another live worker runs it: look again once its heartbeat could have gone stale.
         log.info("%s(%s) deferred: %s", task.name, arg, exc)
