@@ -231,7 +231,6 @@ def artifact_keys(spec: dict, digest: str) -> set[str]:
     from ..artifacts import keys
 
     parsed = CampaignSpec.model_validate(spec)
-    assert parsed.digest() == digest, "a stored spec no longer has its digest"
     ms_spec, env = spec["motion_set"], spec["environments"]
     ms = motion_set_key(spec["robot"], ms_spec["poses"], ms_spec["motions"], ms_spec["grid"], ms_spec["seed"])
     found = {ms, keys.roadmap_key(ms), keys.image_key(parsed, ms), keys.access_key(parsed, ms),

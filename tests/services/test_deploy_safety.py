@@ -183,7 +183,7 @@ def test_delete_removes_only_what_no_other_campaign_uses(client, finished, unit_
     assert second["progress"]["phase1"]["reused"] is True
     parsed = parse_spec(first_spec)
     ms = keys.motion_set_key(parsed)
-    shared = {ms, keys.roadmap_key(ms), keys.image_key("A2", ms), keys.phase1_key("A2", ms)}
+    shared = {ms, keys.roadmap_key(ms), keys.image_key(parsed, ms), keys.phase1_key(parsed, ms)}
     first_only = {keys.plan_key(parsed, d) for d in ("D1", "D2")} | {keys.counts_key(parsed, d) for d in ("D1", "D2")}
     tiny_envs = (campaigns.artifact_keys(parse_spec(TINY_SPEC).canonical(), "tiny")
                  & campaigns.artifact_keys(parsed.canonical(), parsed.digest()))
@@ -199,7 +199,7 @@ def test_delete_removes_only_what_no_other_campaign_uses(client, finished, unit_
     assert client.delete(f"/v1/campaigns/{first['id']}").status_code == 404
     left = _artifact_keys()
     assert shared | tiny_envs <= left and not first_only & left
-    assert _shard_owners(campaigns.phase1_scope(keys.phase1_key("A2", ms))) == {second["id"]}
+    assert _shard_owners(campaigns.phase1_scope(keys.phase1_key(parsed, ms))) == {second["id"]}
     assert _shard_owners(campaigns.sweep_scope(ms)) == {second["id"]}
     # The survivor still serves its results; the owner's stored bytes went down.
     assert client.get(f"/v1/campaigns/{second['id']}/files/report.json").status_code == 200
@@ -209,7 +209,7 @@ def test_delete_removes_only_what_no_other_campaign_uses(client, finished, unit_
     assert client.delete(f"/v1/campaigns/{second['id']}").status_code == 204
     left = _artifact_keys()
     assert not shared & left and tiny_envs <= left
-    assert _shard_owners(campaigns.phase1_scope(keys.phase1_key("A2", ms))) == set()
+    assert _shard_owners(campaigns.phase1_scope(keys.phase1_key(parsed, ms))) == set()
     assert client.get(f"/v1/campaigns/{finished['id']}/files/report.json").status_code == 200
 
 
