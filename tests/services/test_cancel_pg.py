@@ -19,7 +19,9 @@ import secrets
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 
+import psycopg
 import pytest
 from sqlalchemy import create_engine, text
 
@@ -27,7 +29,7 @@ from services.client import CefClient
 from services.client.api import CefError
 from services.launcher import BIN, LocalService
 
-from .conftest import REDIS, TINY_SPEC
+from .conftest import PG_ADMIN, REDIS, TINY_SPEC
 
 pytestmark = pytest.mark.integration
 
@@ -80,8 +82,22 @@ class Rows:
 
 
 @pytest.fixture(scope="module")
-def service(pg_url, tmp_path_factory):
+def own_pg_url() -> Iterator[str]:
+    """A fresh PostgreSQL database of this module's own: once keys exist a deployment is
+    closed to keyless clients, which the session's other integration tests are."""
+    name = f"cef_test_keys_{secrets.token_hex(4)}"
+    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    url = PG_ADMIN.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://", 1) + f"/{name}"
+    yield url
+    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+        conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@pytest.fixture(scope="module")
+def service(own_pg_url, tmp_path_factory):
     """One cef-api and one cef-worker for the module, with two keys."""
+    pg_url = own_pg_url
     tmp_path = tmp_path_factory.mktemp("cancel-pg")
     env = {"CEF_DATABASE_URL": pg_url, "CEF_BROKER_URL": REDIS, "CEF_QUEUE": f"cef-test-{secrets.token_hex(4)}",
            "CEF_SHARD_MOTIONS": "8", "CEF_SHARD_DELAY": str(SHARD_DELAY), "CEF_DATA_DIR": str(tmp_path)}
