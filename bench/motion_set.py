@@ -31,24 +31,34 @@ def inside_robot(robot, configs: np.ndarray, points: np.ndarray) -> np.ndarray:
     boxes = robot.box_poses(frames)  # (K, B, 4, 4)
     local = np.einsum("kbji,nkbj->nkbi", boxes[..., :3, :3], points[:, None, None, :] - boxes[None, ..., :3, 3])
     hit |= np.any(np.all(np.abs(local) <= robot.boxes.half, axis=-1), axis=(1, 2))
-    for k, (normals, offsets) in enumerate(exact_hulls(robot)):  # meshes, cylinders: the full hull
-        pose = robot.convex_poses(frames)[:, k]  # (K, 4, 4)
-        local = np.einsum("kji,nkj->nki", pose[:, :3, :3], points[:, None, :] - pose[None, :, :3, 3])
-        hit |= np.any(np.all(local @ normals.T <= offsets, axis=-1), axis=1)
+    poses = robot.convex_poses(frames)  # (K, S, 4, 4)
+    for k, (normals, offsets, centre, radius) in enumerate(exact_hulls(robot)):  # meshes, cylinders
+        pose = poses[:, k]
+        # Only points inside the hull's bounding ball at some configuration need the planes.
+        ball = pose[:, :3, :3] @ centre + pose[:, :3, 3]  # (K, 3)
+        n, c = np.nonzero(np.linalg.norm(points[:, None, :] - ball[None], axis=-1) <= radius)
+        n, c = n[~hit[n]], c[~hit[n]]
+        local = np.einsum("mji,mj->mi", pose[c, :3, :3], points[n] - pose[c, :3, 3])
+        hit[n[np.all(local @ normals.T <= offsets, axis=-1)]] = True
     return hit
 
 
 _HULLS: dict[str, list] = {}
 
 
-def exact_hulls(robot) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Every facet plane of each convex solid's hull (the voxelizer keeps at most MAX_PLANES)."""
+def exact_hulls(robot) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
+    """Every facet plane of each convex solid's hull (the voxelizer keeps at most MAX_PLANES),
+    and a ball around the hull: ``(normals, offsets, centre, radius)``."""
     from cefsim.robots.convex import hull_planes
 
     if robot.name not in _HULLS:
         c = robot.convexes
-        _HULLS[robot.name] = [hull_planes(c.vertices[c.vertex_ptr[k]:c.vertex_ptr[k + 1]], 10**6)[1:]
-                              for k in range(len(c))]
+        hulls = []
+        for k in range(len(c)):
+            vertices, normals, offsets = hull_planes(c.vertices[c.vertex_ptr[k]:c.vertex_ptr[k + 1]], 10**6)
+            centre = vertices.mean(axis=0)
+            hulls.append((normals, offsets, centre, np.linalg.norm(vertices - centre, axis=1).max()))
+        _HULLS[robot.name] = hulls
     return _HULLS[robot.name]
 
 
