@@ -22,6 +22,7 @@ ACCELERATOR_NAMES = ("A1", "A2", "A3", "A3_scaled", "A4")
 DENSITY_PRESET_NAMES = ("D1", "D2", "D3", "D4")
 MODES = ("cef-aware", "uniform", "exhaustive")
 M_POLICIES = ("per-group", "highest-cef")
+MARGINS = ("relative", "absolute")
 
 # Service-wide ceilings (paper scale fits with room to spare; beyond them a campaign
 # would not fit one machine's memory).
@@ -30,6 +31,8 @@ MAX_MOTIONS = 131_072
 MAX_ENVIRONMENTS = 100_000
 MAX_DENSITIES = 8
 MAX_M = 10_000_000
+MAX_ROUNDS = 100  # sequential Phase-2 rounds (SPEC §6), round 0 included
+MAX_FI_RUNS = 10**13  # Phase-2 FI runs cap; paper-scale exhaustive is ~10^13
 MAX_SEED = 2**32 - 1
 MIN_DENSITY_PERCENT = 0.05
 MAX_DENSITY_PERCENT = 30.0
@@ -118,6 +121,15 @@ class CampaignSpec(_Strict):
     M: int | None = Field(None, ge=1, le=MAX_M, description="bits sampled per CEF group; null = Leveugle")
     m_policy: Literal["per-group", "highest-cef"] = Field(
         "per-group", description="per-group Leveugle M, or the paper's single M from the highest-CEF group"
+    )
+    margin: Literal["relative", "absolute"] = Field(
+        "relative", description="error_margin relative to the estimate (the paper's 2.5 %) or absolute"
+    )
+    max_rounds: int = Field(
+        10, ge=1, le=MAX_ROUNDS, description="sequential Phase-2 rounds at most, the pilot included; 1 = single shot"
+    )
+    max_fi_runs: int | None = Field(
+        None, ge=1, le=MAX_FI_RUNS, description="Phase-2 FI runs at most before the margin is met; null = no cap"
     )
     expected_p: float | None = Field(
         None, gt=0.0, lt=1.0, description="pilot estimate of the SDC-C proportion; null = 0.5"

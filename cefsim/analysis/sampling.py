@@ -118,3 +118,40 @@ def sample_without_replacement(rng: np.random.Generator, population: int, size: 
         draw = draw[~np.isin(draw, chosen)]
         chosen = np.concatenate([chosen, draw[:need]])
     return np.sort(chosen)
+
+
+def positions_excluding(
+    rng: np.random.Generator, population: int, size: int, taken: np.ndarray
+) -> np.ndarray:
+    """``size`` distinct positions of ``[0, population)`` not in ``taken`` (int64, ascending).
+
+    Deterministic for a given ``rng`` and ``taken``; never materializes the population
+    unless it is at most four times the positions involved (``taken`` plus the draw), when
+    the free positions are enumerated and sampled.
+
+    Parameters
+    ----------
+    population : int
+        Size of the range (bits of a CEF group, up to ~10⁹; or (bit, environment) pairs).
+    size : int
+        Positions to draw, ``0 ≤ size ≤ population − |taken|``.
+    taken : int64 array
+        Positions drawn before (distinct, any order).
+    """
+    taken = np.unique(np.asarray(taken, dtype=np.int64))
+    free = population - taken.size
+    require(0 <= size <= free, "positions", f"cannot draw {size} of {free} free positions", f"0..{free}")
+    if size == 0:
+        return np.zeros(0, dtype=np.int64)
+    if population <= 4 * (taken.size + size):
+        rest = np.setdiff1d(np.arange(population, dtype=np.int64), taken, assume_unique=True)
+        return np.sort(rng.choice(rest, size=size, replace=False)).astype(np.int64)
+    chosen = np.zeros(0, dtype=np.int64)
+    while chosen.size < size:
+        need = size - chosen.size
+        draw = rng.integers(0, population, size=need + 16, dtype=np.int64)
+        _, first = np.unique(draw, return_index=True)  # first occurrences, in draw order
+        draw = draw[np.sort(first)]
+        draw = draw[~np.isin(draw, chosen) & ~np.isin(draw, taken)]
+        chosen = np.concatenate([chosen, draw[:need]])
+    return np.sort(chosen)

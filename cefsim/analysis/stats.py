@@ -110,3 +110,82 @@ def clopper_pearson(k: np.ndarray, n: np.ndarray, confidence: float) -> tuple[np
         low = np.where(k > 0, stats.beta.ppf(alpha / 2, k, n - k + 1), 0.0)
         high = np.where(k < n, stats.beta.ppf(1 - alpha / 2, k + 1, n - k), 1.0)
     return np.nan_to_num(low), np.where(k > 0, np.nan_to_num(high, nan=1.0), 1.0 - alpha ** (1.0 / n))
+
+
+MARGINS = ("relative", "absolute")
+
+DESIGN_INTERVAL_METHOD = (
+    "per group: Wilson score interval on the design-effective size p(1-p)/var, var the "
+    "sample variance of the per-bit SDC-C fractions over the bits sampled times the "
+    "finite-population factor (1-n/N)/n, the size kept between the bits' and the "
+    "(bit, environment) pairs' effective sizes; exact one-sided Clopper-Pearson upper bound "
+    "on the bits when no SDC-C was seen; overall: MOVER combination with weights N_h/N"
+)
+
+
+def design_effective_size(
+    p_hat: np.ndarray, mean_sq: np.ndarray, n: np.ndarray, N: np.ndarray, environments: np.ndarray
+) -> np.ndarray:
+    """Effective number of Bernoulli trials behind a group mean of per-bit fractions.
+
+    A bit measured against ``E`` environments gives a fraction ``x_i ∈ [0, 1]``; the
+    group estimate ``p̂ = mean(x_i)`` over ``n`` of ``N`` bits has variance
+    ``(1 − n/N) s²/n`` with ``s²`` the sample variance of the ``x_i``. The size that gives
+    a binomial proportion the same variance is ``p̂(1−p̂)/var`` (Kish's design effect;
+    Korn & Graubard 1998). It is kept between the bits' effective size
+    ``n(N−1)/(N−n)`` (every ``x_i`` 0 or 1, the worst case) and ``E`` times that (every
+    pair independent); a group with one bit or no SDC-C seen gets the bits' size.
+
+    Parameters
+    ----------
+    p_hat : float (H,)  mean per-bit fraction
+    mean_sq : float (H,)  mean of the squared per-bit fractions ``x_i²``
+    n, N : int (H,)  bits sampled and bits in the group
+    environments : int (H,) or scalar  environments per bit ``E``
+
+    Returns
+    -------
+    float (H,) — ``inf`` for a fully enumerated group.
+    """
+    p = np.asarray(p_hat, dtype=np.float64)
+    n_f = np.asarray(n, dtype=np.float64)
+    bits = effective_size(np.maximum(n, 1), N)
+    pairs = bits * np.asarray(environments, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s2 = np.where(n_f >= 2, n_f / np.maximum(n_f - 1.0, 1.0) * np.maximum(np.asarray(mean_sq) - p * p, 0.0), np.nan)
+        var_per_n = s2 / bits  # (1 − n/N) s²/n = s² (N−n)/(n N) ≈ s²/n_eff
+        size = np.where(var_per_n > 0, p * (1.0 - p) / var_per_n, pairs)
+    size = np.clip(np.nan_to_num(size, nan=0.0, posinf=np.inf), bits, pairs)
+    return np.where((p <= 0.0) | (n_f < 2), bits, size)
+
+
+def interval_margin(estimate: float, low: float, high: float, margin: str, error_margin: float) -> dict:
+    """Whether an interval meets the error margin (SPEC §6), and by how much.
+
+    The half-width is the larger of ``estimate − low`` and ``high − estimate`` (both ends
+    within the margin). ``relative``: target ``error_margin × estimate``; ``absolute``:
+    target ``error_margin``.
+
+    Returns
+    -------
+    dict ``{margin, error_margin, half_width, target, met, ratio}``; ``ratio`` is
+    half-width / target (``met`` iff ≤ 1; ``None`` when the target is 0 and the
+    half-width is not — a relative margin around an estimate of 0 is never met by a
+    non-zero width).
+    """
+    require_margin(margin)
+    half = max(float(estimate) - float(low), float(high) - float(estimate), 0.0)
+    target = float(error_margin) * float(estimate) if margin == "relative" else float(error_margin)
+    if target > 0:
+        ratio = half / target
+    else:
+        ratio = 0.0 if half == 0.0 else None
+    met = ratio is not None and ratio <= 1.0
+    return {"margin": margin, "error_margin": float(error_margin), "half_width": half, "target": target,
+            "met": bool(met), "ratio": ratio}
+
+
+def require_margin(margin: str) -> None:
+    from ..errors import require
+
+    require(margin in MARGINS, "margin", f"{margin!r} is unknown", " | ".join(MARGINS))
