@@ -25,6 +25,26 @@ from .phase2 import (
 )
 from .report import assemble_report, build_report, density_figure, density_placement, density_section, render_html
 from .sampling import group_sample_sizes, leveugle_n
+from .compare import compare_curves, per_accelerator, pool
+from .sequential import (
+    CefGroups,
+    CefRounds,
+    GroupTally,
+    RoundConfig,
+    UniformRounds,
+    fi_run_counts,
+    margin_report,
+    measured_error,
+    next_round,
+    next_uniform_round,
+    paper_m,
+    record,
+    round_positions,
+    run_rounds,
+    run_uniform_rounds,
+    uniform_margin_report,
+    uniform_pairs,
+)
 
 __all__ = [
     "SIL_BOUNDS", "BitProbabilities", "MitigationPlan", "Ordering", "Phase2Counts", "Phase2Plan",
@@ -32,4 +52,8 @@ __all__ = [
     "fit_reduction_curve", "group_estimates", "group_sample_sizes", "leveugle_n", "make_ordering",
     "mitigation_plan", "mitigation_plans", "placement_map", "plan_phase2", "protection_profile", "render_html",
     "run_phase2_shard", "sil_level", "structure_fit",
+    # issue 11
+    "CefGroups", "CefRounds", "GroupTally", "RoundConfig", "UniformRounds", "compare_curves", "fi_run_counts",
+    "margin_report", "measured_error", "next_round", "next_uniform_round", "paper_m", "per_accelerator", "pool",
+    "record", "round_positions", "run_rounds", "run_uniform_rounds", "uniform_margin_report", "uniform_pairs",
 ]

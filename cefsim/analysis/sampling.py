@@ -138,20 +138,39 @@ def positions_excluding(
     taken : int64 array
         Positions drawn before (distinct, any order).
     """
-    taken = np.unique(np.asarray(taken, dtype=np.int64))
+    taken = _sorted_unique(np.asarray(taken, dtype=np.int64))
+    require(taken.size == 0 or (taken[0] >= 0 and taken[-1] < population), "positions",
+            "earlier positions lie outside the population", f"0..{population - 1}")
     free = population - taken.size
     require(0 <= size <= free, "positions", f"cannot draw {size} of {free} free positions", f"0..{free}")
     if size == 0:
         return np.zeros(0, dtype=np.int64)
     if population <= 4 * (taken.size + size):
-        rest = np.setdiff1d(np.arange(population, dtype=np.int64), taken, assume_unique=True)
+        free_mask = np.ones(population, dtype=bool)
+        free_mask[taken] = False
+        rest = np.flatnonzero(free_mask).astype(np.int64)
         return np.sort(rng.choice(rest, size=size, replace=False)).astype(np.int64)
     chosen = np.zeros(0, dtype=np.int64)
     while chosen.size < size:
         need = size - chosen.size
         draw = rng.integers(0, population, size=need + 16, dtype=np.int64)
-        _, first = np.unique(draw, return_index=True)  # first occurrences, in draw order
-        draw = draw[np.sort(first)]
-        draw = draw[~np.isin(draw, chosen) & ~np.isin(draw, taken)]
+        order = np.argsort(draw, kind="stable")
+        first = np.ones(draw.size, dtype=bool)
+        first[order[1:]] = draw[order[1:]] != draw[order[:-1]]  # first occurrences, in draw order
+        draw = draw[first]
+        draw = draw[~_contains(np.sort(chosen), draw) & ~_contains(taken, draw)]
         chosen = np.concatenate([chosen, draw[:need]])
     return np.sort(chosen)
+
+
+def _sorted_unique(a: np.ndarray) -> np.ndarray:
+    a = np.sort(a)
+    return a[np.concatenate([[True], a[1:] != a[:-1]])] if a.size else a
+
+
+def _contains(sorted_values: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Membership of ``x`` in an ascending array (bool, shape of ``x``)."""
+    if sorted_values.size == 0:
+        return np.zeros(x.shape, dtype=bool)
+    pos = np.minimum(np.searchsorted(sorted_values, x), sorted_values.size - 1)
+    return sorted_values[pos] == x

@@ -451,11 +451,19 @@ def first_uniform_round(fault_sites: int, n_environments: int, config: RoundConf
     return min(population, math.ceil(leveugle_n(population, config.confidence, config.error_margin, p)))
 
 
-def uniform_pairs(state: UniformRounds, size: int) -> np.ndarray:
+def uniform_pairs(state: UniformRounds, size: int, taken: np.ndarray | None = None) -> np.ndarray:
     """Pair ids (int64, ascending) of the next round of ``size`` pairs. Round 0 is the
     single-shot plan's ``sample_without_replacement(stream_rng(seed, "phase2", "uniform",
-    label), P, n)``; round ``r`` draws new pairs on ``..., label, "round=<r>"``."""
+    label), P, n)``; round ``r`` draws new pairs on ``..., label, "round=<r>"``.
+
+    ``taken``: the pairs of the earlier rounds, when the caller kept them (otherwise they
+    are drawn again from the seed, which gives the same ones).
+    """
     c = state.config
+    if taken is not None and state.rounds:
+        r = state.rounds
+        rng = stream_rng(c.seed, "phase2", "uniform", c.label, f"round={r}")
+        return positions_excluding(rng, state.population, int(size), taken)
     taken = np.zeros(0, dtype=np.int64)
     for r, n in enumerate(list(state.sizes) + [int(size)]):
         names = ("phase2", "uniform", c.label) + ((f"round={r}",) if r else ())
@@ -517,8 +525,11 @@ def run_uniform_rounds(
     """Run uniform rounds to the end; ``measure(pair_ids)`` returns ``(n_eval, sdc)``."""
     state = UniformRounds(int(fault_sites), int(n_environments), replace(config, mode="uniform"))
     size = next_uniform_round(state)
+    drawn = []
     while size is not None:
-        n_eval, sdc = measure(uniform_pairs(state, size))
+        ids = uniform_pairs(state, size, np.concatenate(drawn) if drawn else None)
+        drawn.append(ids)
+        n_eval, sdc = measure(ids)
         require(int(n_eval) == size, "measured", "pair count does not match the round", f"{size}")
         state = replace(state, sizes=state.sizes + (int(size),), n_eval=state.n_eval + int(n_eval),
                         sdc=state.sdc + int(sdc))

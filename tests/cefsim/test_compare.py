@@ -1,0 +1,78 @@
+""""CEF over X" on hand curves, and the paper's own pooling arithmetic (SPEC §8)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cefsim.analysis.compare import (
+    FIXED_FRACTIONS,
+    MEAN_GRID,
+    PAPER_PER_ACCELERATOR,
+    compare_curves,
+    fit_left_at,
+    geometric_mean,
+    per_accelerator,
+    pool,
+    ratio_at,
+    zero_fraction,
+)
+
+
+def test_paper_pooling_reproduces_its_figures():
+    pooled = pool(PAPER_PER_ACCELERATOR)
+    # by hand: (52.35·2.46·18.89·9.41)^(1/4), (52.35·1.76)^(1/2), (1.90·9.41)^(1/2)
+    assert pooled["uniform"]["value"] == pytest.approx((52.35 * 2.46 * 18.89 * 9.41) ** 0.25)
+    assert round(pooled["uniform"]["value"], 2) == 12.30
+    assert round(pooled["bit_position"]["value"], 2) == 9.60
+    assert round(pooled["access_frequency"]["value"], 2) == 4.23
+    assert pooled["uniform"]["accelerators"] == ["A1", "A2", "A3_scaled", "A4"]
+    assert pooled["access_frequency"]["missing"] == []
+
+
+def test_pool_skips_missing_accelerators_and_says_so():
+    pooled = pool({"uniform": {"A1": 4.0, "A2": 9.0}})
+    assert pooled["uniform"]["value"] == pytest.approx(6.0)
+    assert pooled["uniform"]["missing"] == ["A3_scaled", "A4"]
+    assert pooled["bit_position"]["value"] is None
+
+
+def test_per_accelerator_is_the_geometric_mean_of_its_curves_then_pooled():
+    rows = [("A1", "uniform", 2.0), ("A1", "uniform", 8.0), ("A2", "uniform", 16.0), ("A2", "uniform", None)]
+    per = per_accelerator(rows)
+    assert per["uniform"] == {"A1": pytest.approx(4.0), "A2": pytest.approx(16.0)}
+    assert pool(per)["uniform"]["value"] == pytest.approx(8.0)  # not the mean over the three rows (6.35)
+    assert geometric_mean([2.0, 8.0, 16.0]) == pytest.approx(6.3496, abs=1e-4)
+
+
+CEF = {"fraction": [0.0, 0.1, 0.2, 0.3, 1.0], "fit_left": [100.0, 50.0, 0.0, 0.0, 0.0]}
+OTHER = {"fraction": [0.0, 0.1, 0.2, 0.3, 1.0], "fit_left": [100.0, 80.0, 40.0, 0.0, 0.0]}
+
+
+def test_ratio_on_hand_curves():
+    # f = 0.1: 80/50; f = 0.05: linear → cef 75, other 90; f = 0.15: 25 vs 60
+    assert ratio_at(CEF, OTHER, [0.1, 0.05, 0.15]).tolist() == pytest.approx([1.6, 1.2, 2.4])
+    assert fit_left_at(OTHER, [0.25]).tolist() == [20.0]
+    r = ratio_at(CEF, OTHER, [0.25, 0.5])
+    assert np.isinf(r[0]) and np.isnan(r[1])  # only cef at 0; both at 0
+    assert zero_fraction(CEF) == 0.2 and zero_fraction(OTHER) == 0.3
+    assert zero_fraction({"fraction": [0, 1], "fit_left": [1.0, 0.5]}) is None
+
+
+def test_compare_curves_counts_finite_points_and_fixed_fractions():
+    out = compare_curves(CEF, OTHER)
+    # finite ratios at f = 0.01 … 0.19: 19 of the 99 grid points
+    assert out["points"] == 19 and out["grid_points"] == len(MEAN_GRID) == 99
+    f = np.arange(1, 20) / 100
+    cef = 100 - 500 * f
+    other = np.where(f <= 0.1, 100 - 200 * f, 80 - 400 * (f - 0.1))
+    assert out["mean"] == pytest.approx(math.exp(np.mean(np.log(other / cef))))
+    assert set(out["at"]) == {f"{x:g}" for x in FIXED_FRACTIONS}
+    assert out["at"]["0.1"] == pytest.approx(1.6) and out["at"]["0.2"] is None and out["at"]["0.5"] is None
+    assert out["zero_at"] == {"cef": 0.2, "other": 0.3}
+
+
+def test_ratio_uses_each_curves_own_total():
+    # a curve from another model with twice the FIT: reductions, not FIT left, are compared
+    doubled = {"fraction": OTHER["fraction"], "fit_left": [2 * x for x in OTHER["fit_left"]]}
+    assert ratio_at(CEF, doubled, [0.1]).tolist() == pytest.approx([1.6])
