@@ -7,9 +7,11 @@ environment's obstacle voxels as input, and each word counts the reads the CDM m
 makes of it, following the model's documented read behaviour:
 
 * A1, A2 (parallel compare): every register once per query → ``E`` reads per word.
-* A4 (flattened octree, processing in memory): a word once per query when it holds at
-  least one obstacle voxel → per word, the environments with an obstacle voxel in
-  ``[64w, 64w + 64)``; the same for every motion (the paper's "every word read alike").
+* A4 (flattened octree): every word once per query → ``E`` reads per word. This follows
+  the paper (§6.2: "the access-frequency for all the bits of a flattened octree is the
+  same"), not the read counter of :class:`.flat.FlatOctree` (a word read only when it
+  holds an obstacle voxel): with that counter the reads depend on the address alone and
+  rank words by how often obstacles fall into them, which is not the paper's design.
 * A3, A3_scaled: each obstacle voxel descends from the root reading one entry per level;
   it enters the node of a partial octant whenever it lies in the octant's cube, so an
   entry in use is read once per obstacle voxel (of every environment) inside its cube,
@@ -27,22 +29,15 @@ import numpy as np
 from ..grid import check_grid
 from .base import Image
 
-PARALLEL_COMPARE = ("A1", "A2")
+# every word read once per query: parallel-compare registers (A1, A2), the flattened
+# octree as the paper describes it (A4)
+EVERY_WORD_PER_QUERY = ("A1", "A2", "A4")
 OCTREES = ("A3", "A3_scaled")
 
 
 def obstacle_multiplicity(env_indptr: np.ndarray, env_voxels: np.ndarray, grid: int) -> np.ndarray:
     """Environments containing each voxel (int64, shape ``(G³,)``)."""
     return np.bincount(np.asarray(env_voxels, dtype=np.int64), minlength=int(grid) ** 3).astype(np.int64)
-
-
-def flat_word_queries(env_indptr: np.ndarray, env_voxels: np.ndarray, grid: int) -> np.ndarray:
-    """Per A4 word address (int64, ``(G³/64,)``): environments with an obstacle voxel in it."""
-    ip = np.asarray(env_indptr, dtype=np.int64)
-    env = np.repeat(np.arange(ip.size - 1, dtype=np.int64), np.diff(ip))
-    words_per_env = int(grid) ** 3 // 64
-    pairs = np.unique(env * words_per_env + (np.asarray(env_voxels, dtype=np.int64) >> 6))
-    return np.bincount(pairs % words_per_env, minlength=words_per_env).astype(np.int64)
 
 
 def _address_mask(image: Image, address_bits: int | None) -> int:
@@ -103,12 +98,8 @@ def environment_access_counts(
     n_env = ip.size - 1
     check_grid(image.grid)
     grid = int(image.grid)
-    if image.accelerator in PARALLEL_COMPARE:
+    if image.accelerator in EVERY_WORD_PER_QUERY:
         return np.full(w1 - w0, n_env, dtype=np.int64)
-    if image.accelerator == "A4":
-        per_address = flat_word_queries(ip, voxels, grid)
-        address = np.arange(w0, w1, dtype=np.int64) - np.repeat(image.indptr[start:stop], np.diff(image.indptr[start : stop + 1]))
-        return per_address[address]
     if image.accelerator in OCTREES:
         return _cube_sums(obstacle_multiplicity(ip, voxels, grid), node_cubes(image, start, stop, address_bits), grid)
     raise ValueError(f"no access model for {image.accelerator}")

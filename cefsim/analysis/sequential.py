@@ -80,7 +80,7 @@ class RoundConfig:
     max_rounds : int
         Rounds at most, round 0 included (1 = the single-shot plan).
     max_fi_runs : int, optional
-        Phase-2 FI runs at most; a round is trimmed to stay within it.
+        Phase-2 FI runs at most; every round (the pilot too) is trimmed to stay within it.
     growth : float
         A later round adds at most ``growth`` × the bits (pairs) sampled so far.
     """
@@ -337,7 +337,7 @@ def next_round(state: CefRounds) -> np.ndarray | None:
     """
     g, c, t = state.groups, state.config, state.tally
     if state.rounds == 0:
-        return first_round(g, c)
+        return _within_budget(state, first_round(g, c))
     report = margin_report(state)
     remaining = g.population - t.sampled
     if report["met"] or state.rounds >= c.max_rounds or not np.any(remaining > 0):
@@ -501,7 +501,8 @@ def next_uniform_round(state: UniformRounds) -> int | None:
     """
     c = state.config
     if state.rounds == 0:
-        return first_uniform_round(state.fault_sites, state.n_environments, c)
+        first = first_uniform_round(state.fault_sites, state.n_environments, c)
+        return min(first, int(c.max_fi_runs)) if c.max_fi_runs is not None else first
     report = uniform_margin_report(state)
     current = int(state.n_eval)
     if report["met"] or state.rounds >= c.max_rounds or current >= state.population:

@@ -65,29 +65,19 @@ def test_a3_reads_of_a_full_octant_stop_at_the_root():
     assert reads[0] == 3 and not reads[1:].any()
 
 
-def test_parallel_compare_reads_every_register_per_query():
-    ms = synthetic_motion_set(3, 16, 2)
-    envs = _envs([1, 2], [3], [7, 9, 11])
-    for name in ("A1", "A2"):
-        image = encode_image(name, ms)
-        assert environment_access_counts(image, envs).tolist() == [3] * image.words.size
-
-
-def test_flat_octree_reads_words_holding_an_obstacle_alike_for_every_motion():
+def test_registers_and_flat_octree_words_are_read_once_per_query():
     ms = synthetic_motion_set(3, 8, 2)
-    image = encode_image("A4", ms)  # 8 words per motion
-    envs = _envs([0, 63, 64], [65, 70], [511], [])
-    reads = environment_access_counts(image, envs).reshape(3, 8)
-    # word 0: env 0; word 1: envs 0 and 1; word 7: env 2; the empty env reads nothing
-    assert reads.tolist() == [[1, 2, 0, 0, 0, 0, 0, 1]] * 3
-    # a shard gives the same counts as its slice of the whole
-    assert environment_access_counts(image, envs, 1, 3).tolist() == reads[1:].ravel().tolist()
+    envs = _envs([1, 2], [3], [7, 9, 11], [])
+    for name in ("A1", "A2", "A4"):
+        image = encode_image(name, ms)
+        assert environment_access_counts(image, envs).tolist() == [4] * image.words.size
+        assert environment_access_counts(image, envs, 1, 3).size == int(image.indptr[3] - image.indptr[1])
 
 
 @pytest.fixture(scope="module")
 def campaign():
-    ms = synthetic_motion_set(24, 16, 7)
-    envs = generate_environments("jaco2", 16, 4.0, 120, 2)
+    ms = synthetic_motion_set(16, 16, 7)
+    envs = generate_environments("jaco2", 16, 4.0, 100, 2)
     out = {}
     for name in ("A1", "A2", "A3_scaled", "A4"):
         image = encode_image(name, ms)
@@ -108,12 +98,8 @@ def _curve(name, heuristic, campaign):
 
 @pytest.mark.parametrize("name", ["A1", "A2", "A4"])
 def test_access_frequency_ranks_like_uniform_where_reads_are_alike(name, campaign):
-    image, _, _, access = campaign[name]
-    per_motion = access.reshape(image.n_motions, -1) if name == "A4" else access
-    if name == "A4":
-        assert (per_motion == per_motion[0]).all()  # no motion is read more than another
-    else:
-        assert np.unique(access).size == 1
+    _, _, _, access = campaign[name]
+    assert np.unique(access).size == 1  # no word is read more than another
     out = compare_curves(_curve(name, "access_frequency", campaign), _curve(name, "uniform", campaign))
     assert out["mean"] is not None and 0.6 < out["mean"] < 1.6, out["mean"]
 

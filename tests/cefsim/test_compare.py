@@ -76,3 +76,67 @@ def test_ratio_uses_each_curves_own_total():
     # a curve from another model with twice the FIT: reductions, not FIT left, are compared
     doubled = {"fraction": OTHER["fraction"], "fit_left": [2 * x for x in OTHER["fit_left"]]}
     assert ratio_at(CEF, doubled, [0.1]).tolist() == pytest.approx([1.6])
+
+
+# --- each heuristic's order against its definition (SPEC §8), on a hand case ----------
+
+from types import SimpleNamespace  # noqa: E402
+
+from cefsim.analysis.mitigation import make_ordering  # noqa: E402
+from cefsim.analysis.sampling import stream_rng  # noqa: E402
+
+WB = 3  # bits per word: field x = bits [0, 2), field y = bit 2
+PHASE1 = SimpleNamespace(
+    # word 0: one bit of CEF 1; word 1: one of CEF 5; word 2: two of CEF 2; word 3: none
+    site=np.array([0, 3, 6, 7]), cef=np.array([1, 5, 2, 2]), cs_volume=np.array([10, 1, 1, 0]),
+)
+IMAGE = SimpleNamespace(indptr=np.array([0, 4]), word_bits=WB, words=np.zeros(4, np.uint64), accelerator="A1", grid=8)
+
+
+def _word_order(ordering):
+    """Words in protection order, from the positions of their most significant bit."""
+    first = ordering.position(np.arange(4) * WB + WB - 1)
+    return np.argsort(first).tolist()
+
+
+def _ties(seed, n=4):
+    return stream_rng(seed, "mitigation", "ties").permutation(n)
+
+
+def test_cef_orders_by_summed_cef_of_the_structure():
+    order = make_ordering("cef", phase1=PHASE1, image=IMAGE, seed=3)
+    assert _word_order(order) == [1, 2, 0, 3]  # sums 1, 5, 4, 0
+    # a structure protects all its bits: the first 3 bits of the order are word 1's
+    assert sorted(order.position(np.arange(3, 6)).tolist()) == [0, 1, 2]
+
+
+def test_cs_volume_orders_by_critical_volume_ties_by_the_seeded_permutation():
+    for seed in (3, 4, 5):
+        order = _word_order(make_ordering("cs_volume", phase1=PHASE1, image=IMAGE, seed=seed))
+        perm = _ties(seed).tolist()
+        tie = sorted([1, 2], key=perm.index)  # sums 10, 1, 1, 0
+        assert order == [0, *tie, 3]
+
+
+def test_access_frequency_orders_by_reads():
+    access = np.array([3, 9, 9, 1])
+    order = _word_order(make_ordering("access_frequency", phase1=PHASE1, image=IMAGE, seed=3, access=access))
+    perm = _ties(3).tolist()
+    assert order == [*sorted([1, 2], key=perm.index), 0, 3]
+
+
+def test_bit_position_protects_every_fields_msb_first():
+    fields = [("x", 0, 2), ("y", 2, 3)]
+    order = make_ordering("bit_position", phase1=PHASE1, image=IMAGE, seed=3, fields=fields)
+    sites = np.arange(4 * WB)
+    pos = order.position(sites)
+    assert sorted(pos.tolist()) == list(range(12))
+    first_eight = set(sites[pos < 8] % WB)
+    assert first_eight == {1, 2}  # MSB of x (bit 1) and of y (bit 2) in every word
+    assert set(sites[pos >= 8] % WB) == {0}
+
+
+def test_uniform_is_the_seeded_permutation():
+    order = make_ordering("uniform", phase1=PHASE1, image=IMAGE, seed=9)
+    perm = stream_rng(9, "mitigation", "uniform").permutation(4).tolist()
+    assert _word_order(order) == perm

@@ -191,3 +191,55 @@ def test_relative_margin_uniform_meets_margin_and_covers(golden, name):
         assert state.n_eval < g.fault_sites * ENVIRONMENTS
     assert met == 20
     assert covered >= 18, covered
+
+
+@pytest.mark.parametrize("name", ["A1", "A4"])
+def test_round0_reproduces_the_single_shot_plan(golden, name):
+    from cefsim.analysis import plan_phase2
+
+    g = golden[name]
+    phase1 = run_phase1(g.image, g.motion_set)
+    seed = np.random.SeedSequence(11)
+    plan = plan_phase2("cef-aware", phase1, g.image, ENVIRONMENTS, seed=seed, label="D4", error_margin=0.1)
+    cfg = RoundConfig(seed=seed, label="D4", error_margin=0.1, margin="absolute")
+    state = CefRounds(g.groups, cfg)
+    sizes = next_round(state)
+    assert sizes.tolist() == plan.group_target.tolist()
+    positions = round_positions(state, sizes)
+    sites = np.sort(np.concatenate([g.members[h][p] for h, p in enumerate(positions)]))
+    assert np.array_equal(sites, plan.sites)
+    uplan = plan_phase2("uniform", phase1, g.image, ENVIRONMENTS, seed=seed, label="D4", error_margin=0.1)
+    ustate = UniformRounds(g.fault_sites, ENVIRONMENTS, RoundConfig(seed=seed, label="D4", error_margin=0.1, mode="uniform"))
+    from cefsim.analysis.sequential import next_uniform_round
+
+    ids = uniform_pairs(ustate, next_uniform_round(ustate))
+    assert np.array_equal(ids, uplan.sites * ENVIRONMENTS + uplan.pair_env)
+
+
+def test_rounds_are_deterministic_and_independent_of_how_measurement_is_split(golden):
+    g = golden["A2"]
+    cfg = RoundConfig(seed=4, error_margin=0.2)
+
+    def by_halves(positions):  # two "shards" measuring halves of every group, tallies added
+        first = [p[: p.size // 2] for p in positions]
+        second = [p[p.size // 2:] for p in positions]
+        a, b = g.measure(first), g.measure(second)
+        return a + b
+
+    one = run_rounds(g.groups, g.measure, cfg)
+    two = run_rounds(g.groups, by_halves, cfg)
+    assert [s.tolist() for s in one.sizes] == [s.tolist() for s in two.sizes]
+    assert margin_report(one) == margin_report(two)
+
+
+def test_caps_stop_the_rounds_and_the_report_says_by_how_much(golden):
+    g = golden["A4"]
+    state = run_rounds(g.groups, g.measure, RoundConfig(seed=1, error_margin=0.01, max_rounds=2))
+    r = margin_report(state)
+    assert state.rounds == 2 and not r["met"] and r["ratio"] > 1.0
+    capped = run_rounds(g.groups, g.measure, RoundConfig(seed=1, error_margin=0.01, max_fi_runs=40 * ENVIRONMENTS))
+    assert capped.fi_runs <= 40 * ENVIRONMENTS
+    runs = fi_run_counts("cef-aware", g.fault_sites, ENVIRONMENTS, capped.fi_runs)
+    assert runs["speedup"] == g.fault_sites * ENVIRONMENTS / (g.fault_sites + capped.fi_runs)
+    err = measured_error(margin_report(capped)["p_sdc"]["estimate"], g.exact)
+    assert err["rel_error"] is not None
