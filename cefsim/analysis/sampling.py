@@ -112,10 +112,8 @@ def sample_without_replacement(rng: np.random.Generator, population: int, size: 
     chosen = np.zeros(0, dtype=np.int64)
     while chosen.size < size:
         need = size - chosen.size
-        draw = rng.integers(0, population, size=need + 16, dtype=np.int64)
-        _, first = np.unique(draw, return_index=True)  # first occurrences, in draw order
-        draw = draw[np.sort(first)]
-        draw = draw[~np.isin(draw, chosen)]
+        draw = _first_occurrences(rng.integers(0, population, size=need + 16, dtype=np.int64))
+        draw = draw[~_contains(np.sort(chosen), draw)]
         chosen = np.concatenate([chosen, draw[:need]])
     return np.sort(chosen)
 
@@ -153,14 +151,18 @@ def positions_excluding(
     chosen = np.zeros(0, dtype=np.int64)
     while chosen.size < size:
         need = size - chosen.size
-        draw = rng.integers(0, population, size=need + 16, dtype=np.int64)
-        order = np.argsort(draw, kind="stable")
-        first = np.ones(draw.size, dtype=bool)
-        first[order[1:]] = draw[order[1:]] != draw[order[:-1]]  # first occurrences, in draw order
-        draw = draw[first]
+        draw = _first_occurrences(rng.integers(0, population, size=need + 16, dtype=np.int64))
         draw = draw[~_contains(np.sort(chosen), draw) & ~_contains(taken, draw)]
         chosen = np.concatenate([chosen, draw[:need]])
     return np.sort(chosen)
+
+
+def _first_occurrences(draw: np.ndarray) -> np.ndarray:
+    """``draw`` without repeats, each value at its first occurrence, in draw order."""
+    order = np.argsort(draw, kind="stable")
+    first = np.ones(draw.size, dtype=bool)
+    first[order[1:]] = draw[order[1:]] != draw[order[:-1]]
+    return draw[first]
 
 
 def _sorted_unique(a: np.ndarray) -> np.ndarray:

@@ -130,8 +130,8 @@ def test_interval_margin_relative_and_absolute():
     assert not r["met"] and r["half_width"] == pytest.approx(0.0012) and r["ratio"] == pytest.approx(1.2)
     assert interval_margin(0.01, 0.0095, 0.0108, "relative", 0.1)["met"]
     assert interval_margin(0.01, 0.0, 0.03, "absolute", 0.025)["met"]
-    assert interval_margin(0.0, 0.0, 0.001, "relative", 0.1) | {"met": False} == interval_margin(
-        0.0, 0.0, 0.001, "relative", 0.1)  # an estimate of 0 never meets a relative margin
+    zero = interval_margin(0.0, 0.0, 0.001, "relative", 0.1)  # an estimate of 0 never meets a relative margin
+    assert not zero["met"] and zero["ratio"] is None
     assert interval_margin(0.0, 0.0, 0.0, "relative", 0.1)["met"]
     with pytest.raises(ParameterError, match="margin"):
         interval_margin(0.1, 0.0, 0.2, "percent", 0.1)

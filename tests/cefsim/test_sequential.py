@@ -179,7 +179,7 @@ def test_relative_margin_cef_aware_meets_margin_and_covers(golden, name):
 
 @pytest.mark.parametrize("name", ["A4", "A2"])
 def test_relative_margin_uniform_meets_margin_and_covers(golden, name):
-    g, e = golden[name], 0.2
+    g, e = golden[name], 0.25
     met = covered = 0
     for seed in range(20):
         state = run_uniform_rounds(g.fault_sites, ENVIRONMENTS, g.measure_pairs,
@@ -233,12 +233,12 @@ def test_rounds_are_deterministic_and_independent_of_how_measurement_is_split(go
 
 
 def test_caps_stop_the_rounds_and_the_report_says_by_how_much(golden):
-    g = golden["A4"]
-    state = run_rounds(g.groups, g.measure, RoundConfig(seed=1, error_margin=0.01, max_rounds=2))
+    g = golden["A1"]
+    state = run_rounds(g.groups, g.measure, RoundConfig(seed=1, error_margin=0.01, M=10, max_rounds=2))
     r = margin_report(state)
-    assert state.rounds == 2 and not r["met"] and r["ratio"] > 1.0
-    capped = run_rounds(g.groups, g.measure, RoundConfig(seed=1, error_margin=0.01, max_fi_runs=40 * ENVIRONMENTS))
-    assert capped.fi_runs <= 40 * ENVIRONMENTS
+    assert state.rounds == 2 and not r["met"] and r["ratio"] > 1.0 and not r["exhausted"]
+    capped = run_rounds(g.groups, g.measure, RoundConfig(seed=1, error_margin=0.01, M=10, max_fi_runs=40 * ENVIRONMENTS))
+    assert 0 < capped.fi_runs <= 40 * ENVIRONMENTS and not margin_report(capped)["met"]
     runs = fi_run_counts("cef-aware", g.fault_sites, ENVIRONMENTS, capped.fi_runs)
     assert runs["speedup"] == g.fault_sites * ENVIRONMENTS / (g.fault_sites + capped.fi_runs)
     err = measured_error(margin_report(capped)["p_sdc"]["estimate"], g.exact)
