@@ -330,7 +330,8 @@ def next_round(state: CefRounds) -> np.ndarray | None:
     ``per-group``: Neyman allocation (``m_h ∝ W_h σ_h``, clipped to ``[m_h, N_h]``) of
     the smallest total whose predicted half-width ``√(Σ W_h² σ_h² (1/m'_h − 1/N_h))``
     is at most ``AIM`` × the margin's target, ``σ_h`` from the group's current
-    half-width ``d_h² = σ_h² (1/m_h − 1/N_h)``; the total grows by ``MIN_STEP`` to
+    half-width ``d_h² = σ_h² (1/m_h − 1/N_h)`` (a group with no SDC-C yet: its bound
+    shrinks as ``d_h m_h / m'_h``); the total grows by ``MIN_STEP`` to
     ``growth`` × the bits so far. ``highest-cef``: with the relative margin one
     round up to ``min(N_h, ⌈paper_m / E⌉)`` bits per group, then stop; with the absolute
     margin round 0 only (the single-shot plan).
@@ -364,10 +365,16 @@ def next_round(state: CefRounds) -> np.ndarray | None:
     w2s2 = g.weights**2 * sigma2
     target = AIM * (c.error_margin * report["p_sdc"]["estimate"] if c.margin == "relative" else c.error_margin)
 
+    # a group with no SDC-C yet has the bound 1 − α^(1/n) ≈ 3/n: it shrinks as 1/m, not 1/√m
+    none_seen = open_ & (t.sdc == 0)
+    w2d2 = g.weights**2 * d2
+
     def half_width2(total: float) -> tuple[float, np.ndarray]:
         alloc = _neyman(np.sqrt(w2s2), m, N, total)
         with np.errstate(divide="ignore", invalid="ignore"):
-            h2 = np.where(open_, w2s2 * (1.0 / np.maximum(alloc, 1.0) - 1.0 / np.maximum(N, 1.0)), 0.0)
+            grown = np.maximum(alloc, 1.0)
+            h2 = np.where(none_seen, w2d2 * (np.maximum(m, 1.0) / grown) ** 2,
+                          np.where(open_, w2s2 * (1.0 / grown - 1.0 / np.maximum(N, 1.0)), 0.0))
         return float(h2.sum()), alloc
 
     current = float(m.sum())
