@@ -35,7 +35,7 @@ from cefsim.environments import generate_environments
 from cefsim.phase1 import run_phase1
 from cefsim.synthetic import synthetic_motion_set
 
-MAX_FI_RUNS = 30_000_000  # per mode and accelerator (uniform on a rare SDC-C needs ~10^9)
+MAX_FI_RUNS = 10_000_000  # uniform only (on a rare SDC-C it needs ~10^9 pairs); cef-aware uncapped
 
 
 def main() -> None:
@@ -78,7 +78,7 @@ def main() -> None:
 
         for mode in ("cef-aware", "uniform"):
             t0, c0 = time.perf_counter(), time.process_time()
-            cfg = RoundConfig(seed=3, error_margin=e, max_rounds=20, mode=mode, max_fi_runs=MAX_FI_RUNS)
+            cfg = RoundConfig(seed=3, error_margin=e, max_rounds=20, mode=mode, max_fi_runs=MAX_FI_RUNS if mode == "uniform" else None)
             if mode == "cef-aware":
                 state = run_rounds(groups, measure, cfg)
                 report = margin_report(state)
