@@ -113,7 +113,6 @@ from cefsim.analysis.sequential import (  # noqa: E402
     RoundConfig,
     UniformRounds,
     fi_run_counts,
-    first_round,
     group_positions,
     measured_error,
     next_round,

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from cefsim.accelerators import encode_image, get_accelerator
-from cefsim.analysis.sampling import group_sample_sizes, stream_rng
 from cefsim.analysis.sequential import (
     CefGroups,
     CefRounds,
@@ -23,11 +22,9 @@ from cefsim.analysis.sequential import (
     cef_interval,
     fi_run_counts,
     first_round,
-    group_positions,
     margin_report,
     measured_error,
     next_round,
-    paper_m,
     record,
     round_positions,
     run_rounds,
@@ -36,9 +33,7 @@ from cefsim.analysis.sequential import (
     uniform_pairs,
 )
 from cefsim.environments import generate_environments
-from cefsim.errors import ParameterError
 from cefsim.phase1 import run_phase1
-from cefsim.spec import parse_spec
 from cefsim.synthetic import synthetic_motion_set
 
 ENVIRONMENTS = 300
