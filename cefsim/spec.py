@@ -155,15 +155,6 @@ class CampaignSpec(_Strict):
     m_policy: Literal["per-group", "highest-cef"] = Field(
         "per-group", description="per-group Leveugle M, or the paper's single M from the highest-CEF group"
     )
-    margin: Literal["relative", "absolute"] = Field(
-        "relative", description="error_margin relative to the estimate (the paper's 2.5 %) or absolute"
-    )
-    max_rounds: int = Field(
-        10, ge=1, le=MAX_ROUNDS, description="sequential Phase-2 rounds at most, the pilot included; 1 = single shot"
-    )
-    max_fi_runs: int | None = Field(
-        None, ge=1, le=MAX_FI_RUNS, description="Phase-2 FI runs at most before the margin is met; null = no cap"
-    )
     expected_p: float | None = Field(
         None, gt=0.0, lt=1.0, description="pilot estimate of the SDC-C proportion; null = 0.5"
     )

@@ -243,16 +243,7 @@ def test_fi_run_accounting():
     assert measured_error(0.001, 0.0)["rel_error"] is None
 
 
-def test_spec_margin_and_caps():
-    from cefsim.spec import parse_spec
-
-    spec = parse_spec({})
-    assert (spec.margin, spec.max_rounds, spec.max_fi_runs) == ("relative", 10, None)
-    assert parse_spec({"margin": "absolute", "max_rounds": 1, "max_fi_runs": 10**6}).margin == "absolute"
-    for data, field, words in (({"margin": "percent"}, "margin", "absolute"), ({"max_rounds": 0}, "max_rounds", ">= 1"),
-                               ({"max_rounds": 101}, "max_rounds", "<= 100"), ({"max_fi_runs": 0}, "max_fi_runs", ">= 1")):
-        with pytest.raises(ParameterError) as err:
-            parse_spec(data)
-        assert err.value.field == field and words in str(err.value)
+def test_round_config_refuses_no_rounds():
+    # The spec fields margin / max_rounds / max_fi_runs arrive with the pipeline wiring.
     with pytest.raises(ParameterError, match="max_rounds"):
         RoundConfig(seed=1, max_rounds=0)
