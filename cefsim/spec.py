@@ -12,7 +12,7 @@ import hashlib
 import json
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from .errors import ParameterError
 from .grid import GRID_ALLOWED, MAX_GRID, MIN_GRID
@@ -105,6 +105,64 @@ class EnvironmentsSpec(_Strict):
         return values
 
 
+FAULT_KINDS = ("single", "mcu")
+MCU_DEFAULT_SIZES = {"1": 0.9, "2": 0.08, "3": 0.02}  # SPEC §15's example shares
+SHARE_TOLERANCE = 1e-6  # |Σ shares − 1| allowed (decimal shares such as 0.9 + 0.08 + 0.02)
+MAX_EVENT_SIZE = 8
+MAX_INTERLEAVE = 16
+
+
+class FaultModelSpec(_Strict):
+    """SPEC §15: single bit flips, or multi-cell upsets with size shares and interleave."""
+
+    kind: Literal["single", "mcu"] = "single"
+    sizes: dict[str, float] | None = Field(None, description="event size (1-8) -> share of events, summing to 1")
+    interleave: int = Field(1, description="addresses per physical row, a power of two from 1 to 16")
+
+    @field_validator("sizes")
+    @classmethod
+    def _shares(cls, sizes: dict | None) -> dict | None:
+        if sizes is None:
+            return None
+        allowed = f"sizes 1 to {MAX_EVENT_SIZE} with shares >= 0 summing to 1 (within {SHARE_TOLERANCE:g})"
+        if not sizes:
+            raise _Refusal("no event sizes given", allowed)
+        out = {}
+        for key, share in sizes.items():
+            if not (key.isdigit() and 1 <= int(key) <= MAX_EVENT_SIZE):
+                raise _Refusal(f"event size {key!r} is outside 1-{MAX_EVENT_SIZE}", allowed)
+            if not (0.0 <= share <= 1.0):
+                raise _Refusal(f"share {share} of size {key} is outside [0, 1]", allowed)
+            out[str(int(key))] = float(share)
+        if len(out) != len(sizes):
+            raise _Refusal("an event size is given twice", allowed)
+        total = sum(out.values())
+        if abs(total - 1.0) > SHARE_TOLERANCE:
+            raise _Refusal(f"shares sum to {total:g}, not 1", allowed)
+        return dict(sorted(out.items(), key=lambda kv: int(kv[0])))
+
+    @field_validator("interleave")
+    @classmethod
+    def _power_of_two_interleave(cls, value: int) -> int:
+        if not (1 <= value <= MAX_INTERLEAVE) or value & (value - 1):
+            raise _Refusal(f"{value} is not a power of two up to {MAX_INTERLEAVE}", "1, 2, 4, 8 or 16")
+        return value
+
+    @model_validator(mode="after")
+    def _sizes_need_mcu(self) -> "FaultModelSpec":
+        if self.kind == "single" and (self.sizes is not None or self.interleave != 1):
+            raise _Refusal("sizes and interleave need kind 'mcu'", "kind 'mcu', or 'single' without sizes and interleave")
+        if self.kind == "mcu" and self.sizes is None:
+            object.__setattr__(self, "sizes", dict(MCU_DEFAULT_SIZES))
+        return self
+
+    def shares(self) -> dict[int, float]:
+        """``{size: share}`` of the sizes with a non-zero share (``{1: 1.0}`` for single)."""
+        if self.kind == "single":
+            return {1: 1.0}
+        return {int(k): v for k, v in self.sizes.items() if v > 0}
+
+
 class CampaignSpec(_Strict):
     """A whole campaign (SPEC §10). Defaults are the paper's."""
 
@@ -124,11 +182,18 @@ class CampaignSpec(_Strict):
     )
     fit_raw: float = Field(20.49, gt=0.0, le=1e6, description="raw FIT per Mb")
     reuse_n: int | None = Field(None, ge=1, le=10**9, description="executions per reload; null = accelerator default")
+    fault_model: FaultModelSpec = Field(default_factory=FaultModelSpec)
     seed: Seed = 3
 
     def canonical(self) -> dict[str, Any]:
-        """The spec with defaults filled in, as plain JSON types (report.json ``spec``)."""
-        return json.loads(self.model_dump_json())
+        """The spec with defaults filled in, as plain JSON types (report.json ``spec``).
+
+        The default single-bit ``fault_model`` is left out, so specs (and their digests,
+        reports and stored results) from before fault models keep their bytes."""
+        data = json.loads(self.model_dump_json())
+        if self.fault_model.kind == "single":
+            del data["fault_model"]
+        return data
 
     def density_labels(self) -> list[str]:
         return [density_label(v) for v in self.environments.densities]

@@ -1,0 +1,375 @@
+"""Phase 1 on event sites (SPEC §15): golden path, fast engine and their results.
+
+- :func:`golden_event_effect` applies all flips of an event to a copy of the motion's
+  words, then runs the CDM model's collision detection with ``S_m`` as obstacles and
+  its decoder, exactly as :func:`cefsim.phase1.golden_fault_effect` does for one bit.
+- :func:`run_event_phase1` / :func:`event_effects` ask the kernels of
+  :mod:`cefsim.events.kernels` for the exact effect of every event; tests compare them
+  with the golden path event by event.
+- :func:`flip_effects` is the same engine on arbitrary flip sets (one per "event"),
+  used for what SEC-DED lets through (:mod:`cefsim.analysis.ecc`).
+
+Effects are returned as :class:`cefsim.phase1.FaultEffects` whose ``site`` holds event
+ids, so the Phase 2 kernels (``cefsim.analysis.kernels``) evaluate events unchanged.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..accelerators import EffectBuffers, Image, get_accelerator, motion_slice
+from ..accelerators.base import Progress, exposed_directions, output_arrays
+from ..accelerators.box import _cover_counts
+from ..errors import require
+from ..grid import check_grid, exposed_faces, to_mask
+from ..phase1 import FaultEffect, FaultEffects, _check_pair, _csr, _sorted_unique, swept_space
+from . import kernels
+from .layout import EventLayout, all_events, check_sizes, event_counts, event_flips, events_touching, valid_events
+
+EVENT_BATCH = 256  # motions per kernel call: an A2 batch holds ~10⁶–10⁷ events
+
+
+# --- golden path ---------------------------------------------------------------------
+
+
+def golden_flip_effect(image: Image, motion_set, motion: int, flips) -> FaultEffect:
+    """Algorithm 1 for a set of flips ``[(address within the motion, bit), …]`` of one
+    motion, all applied to the stored words together."""
+    acc, grid = get_accelerator(image.accelerator), image.grid
+    swept = swept_space(motion_set, motion)
+    words = image.motion_words(motion).copy()
+    for address, bit in flips:
+        words[address] ^= np.uint64(1) << np.uint64(bit)
+    detected = acc.collision_vector(words, grid, swept)  # obstacles = S_m
+    critical = swept[~detected]
+    added = np.setdiff1d(acc.decode(words, grid), swept).astype(np.int32)
+    cef = exposed_faces(critical, to_mask(swept, grid) | to_mask(added, grid), grid)
+    return FaultEffect(critical=critical, added=added, cef=cef, cs_volume=int(critical.size))
+
+
+def golden_event_effect(image: Image, motion_set, layout: EventLayout, event_id: int) -> FaultEffect:
+    """Algorithm 1 for one event site: every flip of the event at once."""
+    motion = int(layout.locate([event_id])[0][0])
+    return golden_flip_effect(image, motion_set, motion, layout.flips(int(event_id)))
+
+
+# --- fast engine ---------------------------------------------------------------------
+
+
+def _flip_kernel(image: Image, part, flip_ptr, flip_word, flip_mask, motion_ptr, with_added, out, context=None):
+    """Run the accelerator's event kernel on one motion slice; ``flip_word`` local."""
+    k = check_grid(part.grid)
+    arrays = output_arrays(out)
+    name = image.accelerator
+    if name == "A1":
+        return kernels.voxel_register_events(
+            part.words, part.word_indptr, part.voxels, part.voxel_indptr, k, flip_ptr, flip_word, flip_mask, motion_ptr, *arrays
+        )
+    if name == "A4":
+        return kernels.flat_octree_events(
+            part.word_indptr, part.voxels, part.voxel_indptr, k, flip_ptr, flip_word, flip_mask, motion_ptr, *arrays
+        )
+    if name == "A2":
+        if context is None:
+            context = (
+                exposed_directions(part.voxels, part.voxel_indptr, k),
+                _cover_counts(part.words, part.word_indptr, part.voxels, part.voxel_indptr, part.grid, k),
+            )
+        return kernels.box_register_events(
+            part.words, part.word_indptr, part.voxels, part.voxel_indptr, *context, part.grid, k,
+            flip_ptr, flip_word, flip_mask, motion_ptr, with_added, *arrays,
+        )  # fmt: skip
+    acc = get_accelerator(name)
+    if context is None:
+        context = acc.fault_context(part)
+    codes, by_code, exposed, cube = context
+    return kernels.octree_events(
+        part.words, part.word_indptr, part.voxels, part.voxel_indptr, codes, by_code, exposed, cube, part.grid, k,
+        acc.entries - 1, int(np.diff(part.voxel_indptr).max(initial=0)),
+        flip_ptr, flip_word, flip_mask, motion_ptr, with_added, *arrays,
+    )  # fmt: skip
+
+
+def _context(image: Image, part):
+    k = check_grid(part.grid)
+    if image.accelerator == "A2":
+        return (
+            exposed_directions(part.voxels, part.voxel_indptr, k),
+            _cover_counts(part.words, part.word_indptr, part.voxels, part.voxel_indptr, part.grid, k),
+        )
+    if image.accelerator in ("A3", "A3_scaled"):
+        return get_accelerator(image.accelerator).fault_context(part)
+    return None
+
+
+def _empty_effects(ids: np.ndarray) -> FaultEffects:
+    none = np.zeros(0, dtype=np.int32)
+    return FaultEffects(ids, none, none, np.zeros(1, np.int64), none, np.zeros(1, np.int64), none)
+
+
+def flip_effects(image: Image, motion_set, flip_ptr, flip_word, flip_mask, labels=None) -> FaultEffects:
+    """Exact ``C``, ``A``, CEF and CS volume of arbitrary flip sets (fast engine).
+
+    Parameters
+    ----------
+    flip_ptr : int64 (n + 1,)
+        Set ``e`` owns entries ``flip_ptr[e]:flip_ptr[e+1]``; sets must be in ascending
+        motion order and each within one motion (an empty set has no effect).
+    flip_word : int64
+        Global word address, ascending and distinct within a set.
+    flip_mask : uint64
+        Bits flipped in that word.
+    labels : int64 (n,), optional
+        Stored as ``FaultEffects.site`` (default ``arange(n)``).
+    """
+    _check_pair(image, motion_set)
+    flip_ptr = np.asarray(flip_ptr, dtype=np.int64)
+    flip_word = np.asarray(flip_word, dtype=np.int64)
+    flip_mask = np.asarray(flip_mask, dtype=np.uint64)
+    n = flip_ptr.size - 1
+    labels = np.arange(n, dtype=np.int64) if labels is None else np.asarray(labels, dtype=np.int64)
+    if n == 0 or flip_word.size == 0:
+        out = _empty_effects(labels)
+        return FaultEffects(labels, np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n + 1, np.int64), out.critical_voxels,
+                            np.zeros(n + 1, np.int64), out.added_voxels)  # fmt: skip
+    first_word = flip_word[flip_ptr[:-1][np.diff(flip_ptr) > 0]]
+    motion_of = np.searchsorted(image.indptr, first_word, side="right") - 1
+    require(bool(np.all(np.diff(motion_of) >= 0)), "flips", "flip sets are not in motion order", "ascending motions")
+    part = motion_slice(image, motion_set, int(motion_of[0]), int(motion_of[-1]) + 1)
+    # sets per local motion; empty sets take their neighbour's motion (they add nothing)
+    nonempty = np.diff(flip_ptr) > 0
+    set_motion = np.zeros(n, dtype=np.int64)
+    set_motion[nonempty] = motion_of - part.first
+    set_motion = np.maximum.accumulate(set_motion)
+    motion_ptr = np.searchsorted(set_motion, np.arange(part.n_motions + 1)).astype(np.int64)
+    local = flip_word - part.word_offset
+    context = _context(image, part)
+    cef, cs, n_added = _flip_kernel(image, part, flip_ptr, local, flip_mask, motion_ptr, True, None, context)
+    cip, aip = _csr(cs), _csr(n_added)
+    out = EffectBuffers(cip, np.empty(cip[-1], dtype=np.int32), aip, np.empty(aip[-1], dtype=np.int32))
+    _flip_kernel(image, part, flip_ptr, local, flip_mask, motion_ptr, True, out, context)
+    return FaultEffects(labels, cef, cs, cip, out.critical_voxels, aip, out.added_voxels)
+
+
+def event_effects(image: Image, motion_set, layout: EventLayout, ids: np.ndarray) -> FaultEffects:
+    """Exact effects of event sites (any order, repeats allowed; returned sorted and
+    unique in ``FaultEffects.site``). Ids that are no event site are refused."""
+    ids = _sorted_unique(np.asarray(ids, dtype=np.int64))
+    require(bool(np.all(valid_events(layout, ids))), "events", "an id is not an event site of this layout", "ids from the event enumeration")
+    if ids.size == 0:
+        return _empty_effects(ids)
+    return flip_effects(image, motion_set, *event_flips(layout, ids), labels=ids)
+
+
+def candidate_events(image: Image, motion_set, layout: EventLayout, sizes, start: int, stop: int) -> np.ndarray:
+    """Event ids of motions ``[start, stop)`` outside of which every event provably has
+    no effect: all events for A1/A2; events touching a swept voxel's bit for A4; events
+    touching an entry the fault-free traversal reads for A3 (the single-bit engine's
+    ``candidate_sites`` argument, applied to each cell)."""
+    if image.accelerator in ("A1", "A2"):
+        return all_events(layout, sizes, start, stop)
+    part = motion_slice(image, motion_set, start, stop)
+    if image.accelerator == "A4":
+        counts = np.diff(part.voxel_indptr)
+        word = np.repeat(image.indptr[start:stop], counts) + (part.voxels.astype(np.int64) >> 6)
+        return events_touching(layout, sizes, word, part.voxels.astype(np.int64) & 63)
+    cube = get_accelerator(image.accelerator).fault_context(part)[3]
+    used = np.flatnonzero(cube[:, 3] > 0) + part.word_offset
+    wb = image.word_bits
+    return events_touching(layout, sizes, np.repeat(used, wb), np.tile(np.arange(wb), used.size))
+
+
+@dataclass(frozen=True, eq=False)
+class EventPhase1Result:
+    """CEF and CS volume of every event site of motions ``[motions[0], motions[1])``.
+
+    Only events with ``cef > 0`` or ``cs_volume > 0`` have a row; ``events[i]`` counts
+    all event sites of ``sizes[i]`` in those motions (the ``N_k`` of ``P(SDC | k)``).
+
+    Attributes
+    ----------
+    accelerator : str
+    word_bits, interleave : int
+    sizes : int64 (S,), ascending
+    events : int64 (S,)
+    motions : (start, stop)
+    event : int64 (R,), ascending event ids (:mod:`cefsim.events.layout`)
+    cef, cs_volume : int32 (R,)
+    """
+
+    accelerator: str
+    word_bits: int
+    interleave: int
+    sizes: np.ndarray
+    events: np.ndarray
+    motions: tuple[int, int]
+    event: np.ndarray
+    cef: np.ndarray
+    cs_volume: np.ndarray
+
+    @property
+    def size(self) -> np.ndarray:
+        """Event size of every row (int64)."""
+        return self.event % 8 + 1
+
+    def cef_groups(self, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(values, counts)`` int64: events of ``size`` per CEF value, zero group first."""
+        i = int(np.searchsorted(self.sizes, size))
+        require(i < self.sizes.size and self.sizes[i] == size, "size", f"no events of size {size}", f"{self.sizes.tolist()}")
+        cef = self.cef[(self.size == size) & (self.cef > 0)]
+        values, counts = np.unique(cef, return_counts=True)
+        zero = int(self.events[i]) - int(counts.sum())
+        return np.concatenate([[0], values]).astype(np.int64), np.concatenate([[zero], counts]).astype(np.int64)
+
+    @classmethod
+    def merge(cls, parts: list["EventPhase1Result"]) -> "EventPhase1Result":
+        """Concatenate shard results given in motion order (contiguous ranges)."""
+        require(len(parts) > 0, "parts", "nothing to merge", "at least one event Phase 1 result")
+        for a, b in zip(parts, parts[1:]):
+            require(
+                a.motions[1] == b.motions[0]
+                and (a.accelerator, a.word_bits, a.interleave) == (b.accelerator, b.word_bits, b.interleave)
+                and np.array_equal(a.sizes, b.sizes),
+                "parts",
+                f"shard {b.motions} does not continue shard {a.motions} of the same accelerator and fault model",
+                "contiguous shards in motion order",
+            )
+        p = parts[0]
+        return cls(
+            accelerator=p.accelerator,
+            word_bits=p.word_bits,
+            interleave=p.interleave,
+            sizes=p.sizes,
+            events=np.sum([q.events for q in parts], axis=0).astype(np.int64),
+            motions=(p.motions[0], parts[-1].motions[1]),
+            event=np.concatenate([q.event for q in parts]),
+            cef=np.concatenate([q.cef for q in parts]),
+            cs_volume=np.concatenate([q.cs_volume for q in parts]),
+        )
+
+    def to_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        np.savez(
+            buf,
+            accelerator=np.array(self.accelerator),
+            word_bits=np.array(self.word_bits, dtype=np.int64),
+            interleave=np.array(self.interleave, dtype=np.int64),
+            sizes=self.sizes.astype(np.int64),
+            events=self.events.astype(np.int64),
+            motions=np.array(self.motions, dtype=np.int64),
+            event=self.event,
+            cef=self.cef,
+            cs_volume=self.cs_volume,
+        )
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "EventPhase1Result":
+        with np.load(io.BytesIO(data), allow_pickle=False) as a:
+            return cls(
+                accelerator=str(a["accelerator"]),
+                word_bits=int(a["word_bits"]),
+                interleave=int(a["interleave"]),
+                sizes=a["sizes"].astype(np.int64),
+                events=a["events"].astype(np.int64),
+                motions=tuple(int(m) for m in a["motions"]),
+                event=a["event"].astype(np.int64),
+                cef=a["cef"].astype(np.int32),
+                cs_volume=a["cs_volume"].astype(np.int32),
+            )
+
+
+def run_event_phase1(
+    image: Image, motion_set, layout: EventLayout, sizes, start: int = 0, stop: int | None = None, progress: Progress = None
+) -> EventPhase1Result:
+    """Fast Phase 1 over the event sites of ``sizes`` in motions ``[start, stop)``.
+
+    Identical to :func:`golden_event_effect` on every event; events provably without
+    effect (:func:`candidate_events`) are counted in ``events`` without computation.
+    """
+    _check_pair(image, motion_set)
+    sizes = check_sizes(sizes)
+    stop = image.n_motions if stop is None else stop
+    require(0 <= start <= stop <= image.n_motions, "stop", f"motion range [{start}, {stop})", f"0 ≤ start ≤ stop ≤ {image.n_motions}")
+    ids, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]
+    for lo in range(start, stop, EVENT_BATCH):
+        hi = min(stop, lo + EVENT_BATCH)
+        events = candidate_events(image, motion_set, layout, sizes, lo, hi)
+        if events.size:
+            part = motion_slice(image, motion_set, lo, hi)
+            flip_ptr, flip_word, flip_mask = event_flips(layout, events)
+            first_row = layout.row_indptr[lo:hi + 1]
+            motion_ptr = np.searchsorted(events, first_row * layout.columns * 8).astype(np.int64)
+            cef, cs, _ = _flip_kernel(image, part, flip_ptr, flip_word - part.word_offset, flip_mask, motion_ptr, False, None)
+            keep = (cef > 0) | (cs > 0)
+            ids.append(events[keep])
+            cefs.append(cef[keep])
+            volumes.append(cs[keep])
+        if progress is not None:
+            progress(hi - start, stop - start)
+    return EventPhase1Result(
+        accelerator=image.accelerator,
+        word_bits=image.word_bits,
+        interleave=layout.interleave,
+        sizes=sizes,
+        events=event_counts(layout, sizes, start, stop),
+        motions=(start, stop),
+        event=np.concatenate(ids),
+        cef=np.concatenate(cefs),
+        cs_volume=np.concatenate(volumes),
+    )
+
+
+# --- CEF of a bit as the average over the events touching it ------------------------
+
+
+def touching_counts(layout: EventLayout, size: int, word: np.ndarray, bit: np.ndarray) -> np.ndarray:
+    """Number of event sites of ``size`` that flip each given cell (global word, bit)."""
+    from .layout import cell_position
+
+    row, column, width = cell_position(layout, word, bit)
+    I, C = layout.interleave, layout.columns
+    n = np.zeros(np.shape(row), dtype=np.int64)
+    for t in range(size):  # start c = column − t
+        c = column - t
+        ok = (c >= 0) & (c + size <= C) & ((width >= I) | (c % I + size <= width))
+        n += ok
+    return n
+
+
+def bit_cef(phase1: EventPhase1Result, layout: EventLayout, shares: dict) -> tuple[np.ndarray, np.ndarray]:
+    """CEF of a bit as the share-weighted average over the events touching it (the
+    paper's "average of CEF for different multi-bit fault combinations")::
+
+        CEF(b) = Σ_k share_k · mean{CEF(e) : e of size k flips b}
+
+    With ``{1: 1.0}`` this is the single-bit CEF. Computed from one shard's rows (events
+    only touch their own motion's bits).
+
+    Returns ``(site, cef)``: global single-bit site ids (int64, ascending, as in
+    ``cefsim.phase1``) of every bit with a non-zero average, and the average (float64).
+    """
+    shares = {int(k): float(v) for k, v in shares.items()}
+    rows = phase1.cef > 0
+    event, cef = phase1.event[rows], phase1.cef[rows].astype(np.float64)
+    flip_ptr, flip_word, flip_mask = event_flips(layout, event)
+    per_word_event = np.repeat(np.arange(event.size), np.diff(flip_ptr))
+    bits = np.unpackbits(flip_mask.astype("<u8").view(np.uint8).reshape(-1, 8), axis=1, bitorder="little")
+    entry, bit = np.nonzero(bits)
+    word = flip_word[entry]
+    ev = per_word_event[entry]
+    size = event[ev] % 8 + 1
+    weight = np.array([shares.get(int(s), 0.0) for s in range(9)])[size]
+    n_touch = np.ones(word.size, dtype=np.int64)
+    for k in np.unique(size):
+        sel = size == k
+        n_touch[sel] = touching_counts(layout, int(k), word[sel], bit[sel])
+    site = word * layout.word_bits + bit
+    value = weight * cef[ev] / n_touch
+    uniq, inverse = np.unique(site, return_inverse=True)
+    total = np.bincount(inverse, weights=value, minlength=uniq.size)
+    keep = total > 0
+    return uniq[keep], total[keep]

@@ -1,0 +1,92 @@
+"""``events-<A>.parquet`` (SPEC §15): one row per event site with a non-zero ``cef`` or
+``cs_volume`` or a measured SDC-C, ordered by (motion, row, column, size).
+
+Written shard by shard as row groups (shards in motion order), like
+``cefsim.phase1.write_bits_parquet`` for bits: columns ``motion``, ``row``, ``column``,
+``size``, ``cef``, ``cs_volume`` (int32) and ``sdc_<density>`` (int64, null where the
+event was not measured).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .engine import EventPhase1Result
+from .layout import EventLayout
+
+
+def _lookup(keys: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    at = np.searchsorted(keys, queries)
+    found = at < keys.size
+    found[found] = keys[at[found]] == queries[found]
+    return found, at[found]
+
+
+class EventsParquetWriter:
+    """Stream ``events-<A>.parquet`` to a path or binary file object.
+
+    ``sdc_names`` fixes the ``sdc_<density>`` columns (the schema); call :meth:`write`
+    once per shard in motion order, then :meth:`close` (or use ``with``).
+    """
+
+    def __init__(self, path, sdc_names: list[str] = ()):
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        self._names = list(sdc_names)
+        fields = [(n, pa.int32()) for n in ("motion", "row", "column", "size", "cef", "cs_volume")]
+        self.schema = pa.schema(fields + [(n, pa.int64()) for n in self._names])
+        self._writer = pq.ParquetWriter(path, self.schema)
+        self._last = -1
+
+    def write(self, phase1: EventPhase1Result, layout: EventLayout, sdc_columns: dict | None = None) -> None:
+        """One shard: its Phase 1 rows plus measured events (``{"sdc_<d>": counts}``, each
+        with ``event`` int64 and ``sdc`` int64, e.g. ``EventSdcCounts``) of that shard."""
+        import pyarrow as pa
+
+        measured = {
+            name: (np.asarray(m.event, dtype=np.int64), np.asarray(m.sdc, dtype=np.int64))
+            for name, m in (sdc_columns or {}).items()
+        }
+        extra = np.unique(np.concatenate([np.zeros(0, np.int64)] + [e[c > 0] for e, c in measured.values()]))
+        extra = extra[~_lookup(phase1.event, extra)[0]]
+        rows = np.union1d(phase1.event, extra) if extra.size else phase1.event
+        if rows.size and rows[0] <= self._last:
+            raise ValueError("shards must be written in motion order")
+        has, at = _lookup(phase1.event, rows)
+        cef = np.zeros(rows.size, dtype=np.int32)
+        cs = np.zeros(rows.size, dtype=np.int32)
+        cef[has], cs[has] = phase1.cef[at], phase1.cs_volume[at]
+        motion, row, column, size = layout.locate(rows)
+        columns = {
+            "motion": pa.array(motion.astype(np.int32)), "row": pa.array(row.astype(np.int32)),
+            "column": pa.array(column.astype(np.int32)), "size": pa.array(size.astype(np.int32)),
+            "cef": pa.array(cef), "cs_volume": pa.array(cs),
+        }  # fmt: skip
+        for name in self._names:
+            counts = np.zeros(rows.size, dtype=np.int64)
+            unmeasured = np.ones(rows.size, dtype=bool)
+            if name in measured:
+                e, c = measured[name]
+                found, where = _lookup(rows, e)
+                counts[where] = c[found]
+                unmeasured[where] = False
+            columns[name] = pa.array(counts, mask=unmeasured)
+        self._writer.write_table(pa.table(columns, schema=self.schema))
+        if rows.size:
+            self._last = int(rows[-1])
+
+    def close(self) -> None:
+        self._writer.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def write_events_parquet(path, phase1: EventPhase1Result, layout: EventLayout, sdc_columns: dict | None = None) -> None:
+    """Whole-campaign convenience: one shard, one row group."""
+    with EventsParquetWriter(path, sorted(sdc_columns or {})) as writer:
+        writer.write(phase1, layout, sdc_columns)

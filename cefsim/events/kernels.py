@@ -1,0 +1,556 @@
+"""Numba kernels: exact effect of a set of flips in one motion's words, per accelerator.
+
+Every kernel takes a motion slice (as the single-bit kernels in
+``cefsim.accelerators``), the flips of each event as CSR ``ev_ptr`` (n_events + 1) over
+``flip_word`` (word index within the slice, ascending per event) and ``flip_mask``
+(uint64 bits flipped), and ``motion_ptr`` (CSR of the events by local motion). They
+return ``(cef int32, cs_volume int32, n_added int32)`` and, with ``fill``, write the
+critical and added voxels (ascending) into the CSR slots ``cip/cvox`` and ``aip/avox``.
+``n_added`` is only exact when ``with_added`` or ``fill`` (A2, A3; zero otherwise).
+
+The arguments follow SPEC §5 with ``S'`` the decoding of the faulty words:
+``C = S_m \\ S'``, ``A = S' \\ S_m``, CEF = faces of ``C`` whose neighbour is outside
+``S_m ∪ A`` (grid boundary exposed).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ..accelerators.base import CHUNKS, chunk_range, clear_voxels, index_voxels, neighbour
+from ..accelerators.box import _corners
+from ..accelerators.octree import _morton, _partials_before
+
+MAX_WORDS = 8  # an event of at most 8 cells touches at most 8 words
+
+
+@njit(cache=True, inline="always")
+def _insertion_sort(a, lo, hi):
+    for i in range(lo + 1, hi):
+        x = a[i]
+        j = i
+        while j > lo and a[j - 1] > x:
+            a[j] = a[j - 1]
+            j -= 1
+        a[j] = x
+
+
+@njit(cache=True, inline="always")
+def _in_list(a, n, x):
+    for i in range(n):
+        if a[i] == x:
+            return True
+    return False
+
+
+# --- A1: voxel registers -------------------------------------------------------------
+
+
+@njit(cache=True, parallel=True)
+def voxel_register_events(
+    words, word_indptr, voxels, voxel_indptr, k, ev_ptr, flip_word, flip_mask, motion_ptr, fill, cip, cvox, aip, avox
+):  # fmt: skip
+    """Register ``i`` holding ``v_i`` moves to ``v_i' = v_i ^ mask_i``; registers are
+    unique, so ``C = {v_i} \\ {v_j'}`` and ``A = {v_j'} \\ S_m``."""
+    n_ev = ev_ptr.size - 1
+    cef = np.zeros(n_ev, dtype=np.int32)
+    cs = np.zeros(n_ev, dtype=np.int32)
+    n_added = np.zeros(n_ev, dtype=np.int32)
+    n_motions = word_indptr.size - 1
+    for chunk in prange(CHUNKS):
+        where = np.full(1 << 3 * k, -1, dtype=np.int32)
+        old = np.empty(MAX_WORDS, dtype=np.int64)
+        new = np.empty(MAX_WORDS, dtype=np.int64)
+        crit = np.empty(MAX_WORDS, dtype=np.int64)
+        add = np.empty(MAX_WORDS, dtype=np.int64)
+        first, stop = chunk_range(n_motions, chunk)
+        for m in range(first, stop):
+            swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
+            index_voxels(where, swept)
+            for e in range(motion_ptr[m], motion_ptr[m + 1]):
+                nw = ev_ptr[e + 1] - ev_ptr[e]
+                for j in range(nw):
+                    old[j] = np.int64(words[flip_word[ev_ptr[e] + j]])
+                    new[j] = old[j] ^ np.int64(flip_mask[ev_ptr[e] + j])
+                nc = 0
+                for i in range(nw):
+                    if not _in_list(new, nw, old[i]):
+                        crit[nc] = old[i]
+                        nc += 1
+                na = 0
+                for j in range(nw):
+                    if where[new[j]] < 0 and not _in_list(add, na, new[j]):
+                        add[na] = new[j]
+                        na += 1
+                c = 0
+                for i in range(nc):
+                    for d in range(6):
+                        u = neighbour(crit[i], d, k)
+                        if u < 0 or (where[u] < 0 and not _in_list(add, na, u)):
+                            c += 1
+                cef[e], cs[e], n_added[e] = c, nc, na
+                if fill:
+                    _insertion_sort(crit, 0, nc)
+                    _insertion_sort(add, 0, na)
+                    for i in range(nc):
+                        cvox[cip[e] + i] = crit[i]
+                    for i in range(na):
+                        avox[aip[e] + i] = add[i]
+            clear_voxels(where, swept)
+    return cef, cs, n_added
+
+
+# --- A4: flattened octree -----------------------------------------------------------
+
+
+@njit(cache=True, parallel=True)
+def flat_octree_events(
+    word_indptr, voxels, voxel_indptr, k, ev_ptr, flip_word, flip_mask, motion_ptr, fill, cip, cvox, aip, avox
+):  # fmt: skip
+    """Each flipped bit toggles its own voxel: ``C`` the flipped swept voxels, ``A`` the
+    others; a face of ``C`` toward a voxel of ``A`` is covered."""
+    n_ev = ev_ptr.size - 1
+    cef = np.zeros(n_ev, dtype=np.int32)
+    cs = np.zeros(n_ev, dtype=np.int32)
+    n_added = np.zeros(n_ev, dtype=np.int32)
+    n_motions = word_indptr.size - 1
+    for chunk in prange(CHUNKS):
+        where = np.full(1 << 3 * k, -1, dtype=np.int32)
+        crit = np.empty(64, dtype=np.int64)
+        add = np.empty(64, dtype=np.int64)
+        first, stop = chunk_range(n_motions, chunk)
+        for m in range(first, stop):
+            swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
+            index_voxels(where, swept)
+            for e in range(motion_ptr[m], motion_ptr[m + 1]):
+                nc = 0
+                na = 0
+                for j in range(ev_ptr[e], ev_ptr[e + 1]):
+                    base = (flip_word[j] - word_indptr[m]) * 64
+                    mask = flip_mask[j]
+                    for b in range(64):
+                        if (mask >> np.uint64(b)) & np.uint64(1):
+                            v = base + b
+                            if where[v] >= 0:
+                                crit[nc] = v
+                                nc += 1
+                            else:
+                                add[na] = v
+                                na += 1
+                c = 0
+                for i in range(nc):
+                    for d in range(6):
+                        u = neighbour(crit[i], d, k)
+                        if u < 0 or (where[u] < 0 and not _in_list(add, na, u)):
+                            c += 1
+                cef[e], cs[e], n_added[e] = c, nc, na
+                if fill:
+                    _insertion_sort(crit, 0, nc)
+                    _insertion_sort(add, 0, na)
+                    for i in range(nc):
+                        cvox[cip[e] + i] = crit[i]
+                    for i in range(na):
+                        avox[aip[e] + i] = add[i]
+            clear_voxels(where, swept)
+    return cef, cs, n_added
+
+
+# --- A2: box registers --------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _box_has(b, x, y, z):
+    return b[0] <= x <= b[3] and b[1] <= y <= b[4] and b[2] <= z <= b[5]
+
+
+@njit(cache=True)
+def _box_difference(o, n, n_valid, out):
+    """Box ``o`` minus box ``n`` (ignored unless ``n_valid``) as at most 6 disjoint boxes
+    written to ``out`` (rows of x1, y1, z1, x2, y2, z2); returns how many."""
+    lo = np.empty(3, dtype=np.int64)
+    hi = np.empty(3, dtype=np.int64)
+    ilo = np.empty(3, dtype=np.int64)
+    ihi = np.empty(3, dtype=np.int64)
+    empty = not n_valid
+    for a in range(3):
+        lo[a], hi[a] = o[a], o[a + 3]
+        ilo[a], ihi[a] = max(o[a], n[a]), min(o[a + 3], n[a + 3])
+        if ilo[a] > ihi[a]:
+            empty = True
+    if empty:
+        out[0, :] = o
+        return 1
+    count = 0
+    for a in range(3):
+        if lo[a] < ilo[a]:
+            for b in range(3):
+                out[count, b], out[count, b + 3] = lo[b], hi[b]
+            out[count, a + 3] = ilo[a] - 1
+            count += 1
+        if hi[a] > ihi[a]:
+            for b in range(3):
+                out[count, b], out[count, b + 3] = lo[b], hi[b]
+            out[count, a] = ihi[a] + 1
+            count += 1
+        lo[a], hi[a] = ilo[a], ihi[a]
+    return count
+
+
+@njit(cache=True, parallel=True)
+def box_register_events(
+    words, word_indptr, voxels, voxel_indptr, exposed, cover, size, k, ev_ptr, flip_word, flip_mask, motion_ptr,
+    with_added, fill, cip, cvox, aip, avox,
+):  # fmt: skip
+    """Affected boxes lose ``old \\ new`` (all of ``old`` when ``new`` is empty) and gain
+    ``new \\ old``. A lost swept voxel is critical when no unaffected box covers it
+    (``cover`` minus the affected old boxes holding it is 0) and no new box does;
+    ``A = ∪ (new \\ old) \\ S_m``; a voxel outside ``S_m`` is in ``A`` iff a new box
+    holds it. Only the changed slabs are visited, each voxel once per event (stamps)."""
+    n_ev = ev_ptr.size - 1
+    cef = np.zeros(n_ev, dtype=np.int32)
+    cs = np.zeros(n_ev, dtype=np.int32)
+    n_added = np.zeros(n_ev, dtype=np.int32)
+    n_motions = word_indptr.size - 1
+    max_voxels = 0
+    for m in range(n_motions):
+        max_voxels = max(max_voxels, voxel_indptr[m + 1] - voxel_indptr[m])
+    for chunk in prange(CHUNKS):
+        where = np.full(size**3, -1, dtype=np.int32)
+        stamp = np.zeros(size**3, dtype=np.int64)
+        current = 0
+        old = np.empty((MAX_WORDS, 6), dtype=np.int64)
+        new = np.empty((MAX_WORDS, 6), dtype=np.int64)
+        valid = np.empty(MAX_WORDS, dtype=np.bool_)
+        parts = np.empty((6, 6), dtype=np.int64)
+        crit = np.empty(max(max_voxels, 1), dtype=np.int64)
+        first, stop = chunk_range(n_motions, chunk)
+        for m in range(first, stop):
+            off = voxel_indptr[m]
+            swept = voxels[off : voxel_indptr[m + 1]]
+            index_voxels(where, swept)
+            for e in range(motion_ptr[m], motion_ptr[m + 1]):
+                current += 1
+                nb = ev_ptr[e + 1] - ev_ptr[e]
+                for j in range(nb):
+                    w = np.int64(words[flip_word[ev_ptr[e] + j]])
+                    old[j, :] = np.array(_corners(w, k))
+                    new[j, :] = np.array(_corners(w ^ np.int64(flip_mask[ev_ptr[e] + j]), k))
+                    valid[j] = new[j, 0] <= new[j, 3] and new[j, 1] <= new[j, 4] and new[j, 2] <= new[j, 5]
+                nc = 0
+                c = 0
+                for j in range(nb):
+                    n_parts = _box_difference(old[j], new[j], valid[j], parts)
+                    for q in range(n_parts):
+                        for z in range(parts[q, 2], parts[q, 5] + 1):
+                            for y in range(parts[q, 1], parts[q, 4] + 1):
+                                for x in range(parts[q, 0], parts[q, 3] + 1):
+                                    v = x + size * (y + size * z)
+                                    if stamp[v] == current:
+                                        continue
+                                    stamp[v] = current
+                                    i = where[v]
+                                    left = cover[off + i]
+                                    for jj in range(nb):
+                                        if _box_has(old[jj], x, y, z):
+                                            left -= 1
+                                    if left > 0:
+                                        continue
+                                    kept = False
+                                    for jj in range(nb):
+                                        if valid[jj] and _box_has(new[jj], x, y, z):
+                                            kept = True
+                                    if kept:
+                                        continue
+                                    crit[nc] = v
+                                    nc += 1
+                                    ex = exposed[off + i]  # faces toward S_m are covered
+                                    for d in range(6):
+                                        if not (ex >> d) & 1:
+                                            continue
+                                        u = neighbour(v, d, k)
+                                        if u < 0:
+                                            c += 1
+                                            continue
+                                        ux, uy, uz = u & (size - 1), (u >> k) & (size - 1), u >> 2 * k
+                                        in_added = False
+                                        for jj in range(nb):
+                                            if valid[jj] and _box_has(new[jj], ux, uy, uz):
+                                                in_added = True
+                                        if not in_added:
+                                            c += 1
+                cef[e], cs[e] = c, nc
+                if fill:
+                    crit[:nc].sort()
+                    for i in range(nc):
+                        cvox[cip[e] + i] = crit[i]
+                if with_added or fill:
+                    na = 0
+                    for j in range(nb):
+                        if not valid[j]:
+                            continue
+                        n_parts = _box_difference(new[j], old[j], True, parts)
+                        for q in range(n_parts):
+                            for z in range(parts[q, 2], parts[q, 5] + 1):
+                                for y in range(parts[q, 1], parts[q, 4] + 1):
+                                    for x in range(parts[q, 0], parts[q, 3] + 1):
+                                        v = x + size * (y + size * z)
+                                        if where[v] >= 0 or stamp[v] == current:
+                                            continue
+                                        stamp[v] = current  # outside S_m: never a lost voxel
+                                        if fill:
+                                            avox[aip[e] + na] = v
+                                        na += 1
+                    n_added[e] = na
+                    if fill:
+                        avox[aip[e] : aip[e] + na].sort()
+            clear_voxels(where, swept)
+    return cef, cs, n_added
+
+
+# --- A3: octree ----------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _entry(entries, fa, fv, nf, address):
+    """Entry ``address`` of the motion with the faulty entries ``fa[:nf]`` → ``fv[:nf]``."""
+    for j in range(nf):
+        if fa[j] == address:
+            return fv[j]
+    return np.int64(entries[address])
+
+
+@njit(cache=True)
+def _detects(entries, fa, fv, nf, p, x, y, z, size, address_mask):
+    """Hardware traversal for voxel ``(x, y, z)`` (relative to the cube of node ``p``,
+    side ``size``) started at ``p``, every read seeing the faulty entries."""
+    address = p
+    h = size >> 1
+    ox = oy = oz = 0
+    while True:
+        w = _entry(entries, fa, fv, nf, address)
+        o = (1 if x - ox >= h else 0) | (2 if y - oy >= h else 0) | (4 if z - oz >= h else 0)
+        status = (w >> 2 * o) & 3
+        if status & 2:
+            return True
+        if status == 0:
+            return False
+        if h == 1:
+            return True
+        address = ((w >> 16) + _partials_before(w, o)) & address_mask
+        ox += (o & 1) * h
+        oy += ((o >> 1) & 1) * h
+        oz += ((o >> 2) & 1) * h
+        h >>= 1
+
+
+@njit(cache=True)
+def _undetected(entries, fa, fv, nf, p, address_mask, side, first, codes, lo, hi, stack, lost, n):
+    """As ``octree._undetected`` with several faulty entries: appends the positions (in
+    ``codes``) of the swept voxels ``codes[lo:hi]`` inside node ``p``'s cube that the
+    faulty tree misses to ``lost[n:]``; returns the new ``n``."""
+    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, first, side, lo, hi
+    top = 1
+    while top:
+        top -= 1
+        address, base, s, a, b = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
+        w = _entry(entries, fa, fv, nf, address)
+        h = s >> 1
+        shift = 0
+        while (1 << shift) < h * h * h:
+            shift += 1
+        cursor = a
+        while cursor < b:
+            o = (codes[cursor] - base) >> shift
+            end = cursor + 1
+            while end < b and (codes[end] - base) >> shift == o:
+                end += 1
+            status = (w >> 2 * o) & 3
+            if status == 0:
+                for i in range(cursor, end):
+                    lost[n] = i
+                    n += 1
+            elif status == 1 and h > 1:
+                stack[top, 0] = ((w >> 16) + _partials_before(w, o)) & address_mask
+                stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = base + (o << shift), h, cursor, end
+                top += 1
+            cursor = end
+    return n
+
+
+@njit(cache=True)
+def _added(entries, fa, fv, nf, p, cx, cy, cz, cs, in_swept, codes, size, k, address_mask, stack, avox, start, fill):
+    """As ``octree._added`` with several faulty entries: decoded voxels of the faulty
+    subtree of node ``p`` (cube ``(cx, cy, cz)``, side ``cs``) outside ``S_m``."""
+    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, cx, cy, cz, cs
+    top = 1
+    n = 0
+    while top:
+        top -= 1
+        address, x, y, z, s = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
+        w = _entry(entries, fa, fv, nf, address)
+        h = s >> 1
+        for o in range(8):
+            ox, oy, oz = x + (o & 1) * h, y + ((o >> 1) & 1) * h, z + ((o >> 2) & 1) * h
+            status = (w >> 2 * o) & 3
+            if status & 2 or (status == 1 and h == 1):
+                if not fill:
+                    first = _morton(ox, oy, oz, k)
+                    n += h * h * h - (np.searchsorted(codes, first + h * h * h) - np.searchsorted(codes, first))
+                    continue
+                for vz in range(oz, oz + h):
+                    for vy in range(oy, oy + h):
+                        for vx in range(ox, ox + h):
+                            v = vx + size * (vy + size * vz)
+                            if not in_swept[v]:
+                                avox[start + n] = v
+                                n += 1
+            elif status == 1:
+                stack[top, 0] = ((w >> 16) + _partials_before(w, o)) & address_mask
+                stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = ox, oy, oz, h
+                top += 1
+    return n
+
+
+@njit(cache=True, inline="always")
+def _cube_inside(cube, a, b):
+    """Whether the cube of entry ``a`` lies strictly inside the cube of entry ``b``."""
+    return (
+        cube[a, 3] < cube[b, 3]
+        and cube[b, 0] <= cube[a, 0] < cube[b, 0] + cube[b, 3]
+        and cube[b, 1] <= cube[a, 1] < cube[b, 1] + cube[b, 3]
+        and cube[b, 2] <= cube[a, 2] < cube[b, 2] + cube[b, 3]
+    )
+
+
+@njit(cache=True, parallel=True)
+def octree_events(
+    words, word_indptr, voxels, voxel_indptr, codes, by_code, exposed, cube, size, k, address_mask, max_voxels,
+    ev_ptr, flip_word, flip_mask, motion_ptr, with_added, fill, cip, cvox, aip, avox,
+):  # fmt: skip
+    """Faulty entries the fault-free traversal never reads change nothing by themselves;
+    a voxel's path first meets a faulty entry at the topmost *used* faulty node whose
+    cube holds it, so only the cubes of those top nodes ``p`` change. In a top node,
+    an octant changed when its state or child address changed or its fault-free
+    subtree holds another used faulty entry; its swept voxels are checked by descending
+    the faulty tree, every read seeing all faulty entries (the single-bit kernel's
+    argument, ``octree._site_effects``, with a set of faulty entries)."""
+    n_ev = ev_ptr.size - 1
+    cef = np.zeros(n_ev, dtype=np.int32)
+    cs = np.zeros(n_ev, dtype=np.int32)
+    n_added = np.zeros(n_ev, dtype=np.int32)
+    n_motions = word_indptr.size - 1
+    for chunk in prange(CHUNKS):
+        in_swept = np.zeros(size**3, dtype=np.bool_)
+        stack = np.empty((8 * k + 1, 5), dtype=np.int64)
+        lost = np.empty(max(max_voxels, 1), dtype=np.int64)
+        fa = np.empty(MAX_WORDS, dtype=np.int64)  # faulty entries (address within motion)
+        fv = np.empty(MAX_WORDS, dtype=np.int64)
+        fg = np.empty(MAX_WORDS, dtype=np.int64)  # their slice word index (cube rows)
+        tops = np.empty(MAX_WORDS, dtype=np.int64)
+        changed = np.zeros(MAX_WORDS, dtype=np.int64)
+        first_motion, stop_motion = chunk_range(n_motions, chunk)
+        for m in range(first_motion, stop_motion):
+            entries = words[word_indptr[m] : word_indptr[m + 1]]
+            v0, v1 = voxel_indptr[m], voxel_indptr[m + 1]
+            in_swept[voxels[v0:v1]] = True
+            motion_codes = codes[v0:v1]
+            for e in range(motion_ptr[m], motion_ptr[m + 1]):
+                nf = ev_ptr[e + 1] - ev_ptr[e]
+                for j in range(nf):
+                    fg[j] = flip_word[ev_ptr[e] + j]
+                    fa[j] = fg[j] - word_indptr[m]
+                    fv[j] = np.int64(entries[fa[j]]) ^ np.int64(flip_mask[ev_ptr[e] + j])
+                nt = 0
+                for j in range(nf):
+                    if cube[fg[j], 3] == 0:
+                        continue
+                    top = True
+                    for jj in range(nf):
+                        if jj != j and cube[fg[jj], 3] > 0 and _cube_inside(cube, fg[j], fg[jj]):
+                            top = False
+                    if top:
+                        tops[nt] = j
+                        nt += 1
+                if nt == 0:
+                    continue
+                for t in range(nt):
+                    j = tops[t]
+                    g = fg[j]
+                    w, f = np.int64(entries[fa[j]]), fv[j]
+                    half = cube[g, 3] >> 1
+                    ch = 0
+                    for o in range(8):
+                        so, sf = (w >> 2 * o) & 3, (f >> 2 * o) & 3
+                        if so != sf:
+                            ch |= 1 << o
+                        elif so == 1:
+                            if ((w >> 16) + _partials_before(w, o)) & address_mask != ((f >> 16) + _partials_before(f, o)) & address_mask:
+                                ch |= 1 << o
+                            else:
+                                ox = cube[g, 0] + (o & 1) * half
+                                oy = cube[g, 1] + ((o >> 1) & 1) * half
+                                oz = cube[g, 2] + ((o >> 2) & 1) * half
+                                for jj in range(nf):
+                                    q = fg[jj]
+                                    if jj != j and cube[q, 3] > 0 and cube[q, 3] <= half and (
+                                        ox <= cube[q, 0] < ox + half and oy <= cube[q, 1] < oy + half and oz <= cube[q, 2] < oz + half
+                                    ):
+                                        ch |= 1 << o
+                    changed[t] = ch
+                n = 0
+                for t in range(nt):
+                    g = fg[tops[t]]
+                    first = _morton(cube[g, 0], cube[g, 1], cube[g, 2], k)
+                    half = cube[g, 3] >> 1
+                    q3 = half * half * half
+                    for o in range(8):
+                        if not (changed[t] >> o) & 1:
+                            continue
+                        lo = np.searchsorted(motion_codes, first + o * q3)
+                        hi = np.searchsorted(motion_codes, first + (o + 1) * q3)
+                        n = _undetected(entries, fa, fv, nf, fa[tops[t]], address_mask, cube[g, 3], first, motion_codes, lo, hi, stack, lost, n)
+                c = 0
+                for i in range(n):
+                    v = by_code[v0 + lost[i]]
+                    if fill:
+                        cvox[cip[e] + i] = v
+                    ex = exposed[v0 + lost[i]]  # faces toward S_m are covered anyway
+                    for d in range(6):
+                        if not (ex >> d) & 1:
+                            continue
+                        u = neighbour(v, d, k)
+                        if u < 0:
+                            c += 1
+                            continue
+                        covered = False
+                        for t in range(nt):
+                            g = fg[tops[t]]
+                            side = cube[g, 3]
+                            half = side >> 1
+                            ux = (u & (size - 1)) - cube[g, 0]
+                            uy = ((u >> k) & (size - 1)) - cube[g, 1]
+                            uz = (u >> 2 * k) - cube[g, 2]
+                            if not (0 <= ux < side and 0 <= uy < side and 0 <= uz < side):
+                                continue
+                            uo = (1 if ux >= half else 0) | (2 if uy >= half else 0) | (4 if uz >= half else 0)
+                            covered = (changed[t] >> uo) & 1 and _detects(entries, fa, fv, nf, fa[tops[t]], ux, uy, uz, side, address_mask)
+                            break  # top cubes are disjoint
+                        if not covered:
+                            c += 1
+                cef[e], cs[e] = c, n
+                if fill:
+                    cvox[cip[e] : cip[e] + n].sort()
+                if with_added or fill:
+                    na = 0
+                    for t in range(nt):
+                        g = fg[tops[t]]
+                        na += _added(
+                            entries, fa, fv, nf, fa[tops[t]], cube[g, 0], cube[g, 1], cube[g, 2], cube[g, 3], in_swept,
+                            motion_codes, size, k, address_mask, stack, avox, aip[e] + na, fill,
+                        )  # fmt: skip
+                    n_added[e] = na
+                    if fill:
+                        avox[aip[e] : aip[e] + na].sort()
+            in_swept[voxels[v0:v1]] = False
+    return cef, cs, n_added
