@@ -74,10 +74,7 @@ def _flip_kernel(image: Image, part, flip_ptr, flip_word, flip_mask, motion_ptr,
         )
     if name == "A2":
         if context is None:
-            context = (
-                exposed_directions(part.voxels, part.voxel_indptr, k),
-                _cover_counts(part.words, part.word_indptr, part.voxels, part.voxel_indptr, part.grid, k),
-            )
+            context = _context(image, part)
         return kernels.box_register_events(
             part.words, part.word_indptr, part.voxels, part.voxel_indptr, *context, part.grid, k,
             flip_ptr, flip_word, flip_mask, motion_ptr, with_added, *arrays,
@@ -96,8 +93,10 @@ def _flip_kernel(image: Image, part, flip_ptr, flip_word, flip_mask, motion_ptr,
 def _context(image: Image, part):
     k = check_grid(part.grid)
     if image.accelerator == "A2":
+        exposed = exposed_directions(part.voxels, part.voxel_indptr, k)
         return (
-            exposed_directions(part.voxels, part.voxel_indptr, k),
+            exposed,
+            np.bitwise_count(exposed).astype(np.int8),
             _cover_counts(part.words, part.word_indptr, part.voxels, part.voxel_indptr, part.grid, k),
         )
     if image.accelerator in ("A3", "A3_scaled"):

@@ -19,7 +19,6 @@ import numpy as np
 from numba import njit, prange
 
 from ..accelerators.base import CHUNKS, chunk_range, clear_voxels, index_voxels, neighbour
-from ..accelerators.box import _corners
 from ..accelerators.octree import _morton, _partials_before
 
 MAX_WORDS = 8  # an event of at most 8 cells touches at most 8 words
@@ -128,9 +127,10 @@ def flat_octree_events(
                 na = 0
                 for j in range(ev_ptr[e], ev_ptr[e + 1]):
                     base = (flip_word[j] - word_indptr[m]) * 64
-                    mask = flip_mask[j]
-                    for b in range(64):
-                        if (mask >> np.uint64(b)) & np.uint64(1):
+                    mask = np.int64(flip_mask[j])  # bit 63 set makes it negative; & and >> still work
+                    b = 0
+                    while mask != 0:
+                        if mask & 1:
                             v = base + b
                             if where[v] >= 0:
                                 crit[nc] = v
@@ -138,6 +138,8 @@ def flat_octree_events(
                             else:
                                 add[na] = v
                                 na += 1
+                        mask = (mask >> 1) & np.int64(0x7FFFFFFFFFFFFFFF)
+                        b += 1
                 c = 0
                 for i in range(nc):
                     for d in range(6):
@@ -165,13 +167,11 @@ def _box_has(b, x, y, z):
 
 
 @njit(cache=True)
-def _box_difference(o, n, n_valid, out):
+def _box_difference(o, n, n_valid, out, scratch):
     """Box ``o`` minus box ``n`` (ignored unless ``n_valid``) as at most 6 disjoint boxes
-    written to ``out`` (rows of x1, y1, z1, x2, y2, z2); returns how many."""
-    lo = np.empty(3, dtype=np.int64)
-    hi = np.empty(3, dtype=np.int64)
-    ilo = np.empty(3, dtype=np.int64)
-    ihi = np.empty(3, dtype=np.int64)
+    written to ``out`` (rows of x1, y1, z1, x2, y2, z2); returns how many. ``scratch``:
+    int64 (4, 3) work space (no allocation per event)."""
+    lo, hi, ilo, ihi = scratch[0], scratch[1], scratch[2], scratch[3]
     empty = not n_valid
     for a in range(3):
         lo[a], hi[a] = o[a], o[a + 3]
@@ -179,7 +179,8 @@ def _box_difference(o, n, n_valid, out):
         if ilo[a] > ihi[a]:
             empty = True
     if empty:
-        out[0, :] = o
+        for b in range(6):
+            out[0, b] = o[b]
         return 1
     count = 0
     for a in range(3):
@@ -197,9 +198,16 @@ def _box_difference(o, n, n_valid, out):
     return count
 
 
+@njit(cache=True, inline="always")
+def _set_corners(row, w, k):
+    m = (np.int64(1) << k) - 1
+    for i in range(6):
+        row[i] = (w >> (i * k)) & m
+
+
 @njit(cache=True, parallel=True)
 def box_register_events(
-    words, word_indptr, voxels, voxel_indptr, exposed, cover, size, k, ev_ptr, flip_word, flip_mask, motion_ptr,
+    words, word_indptr, voxels, voxel_indptr, exposed, faces, cover, size, k, ev_ptr, flip_word, flip_mask, motion_ptr,
     with_added, fill, cip, cvox, aip, avox,
 ):  # fmt: skip
     """Affected boxes lose ``old \\ new`` (all of ``old`` when ``new`` is empty) and gain
@@ -223,6 +231,7 @@ def box_register_events(
         new = np.empty((MAX_WORDS, 6), dtype=np.int64)
         valid = np.empty(MAX_WORDS, dtype=np.bool_)
         parts = np.empty((6, 6), dtype=np.int64)
+        scratch = np.empty((4, 3), dtype=np.int64)
         crit = np.empty(max(max_voxels, 1), dtype=np.int64)
         first, stop = chunk_range(n_motions, chunk)
         for m in range(first, stop):
@@ -234,36 +243,50 @@ def box_register_events(
                 nb = ev_ptr[e + 1] - ev_ptr[e]
                 for j in range(nb):
                     w = np.int64(words[flip_word[ev_ptr[e] + j]])
-                    old[j, :] = np.array(_corners(w, k))
-                    new[j, :] = np.array(_corners(w ^ np.int64(flip_mask[ev_ptr[e] + j]), k))
+                    _set_corners(old[j], w, k)
+                    _set_corners(new[j], w ^ np.int64(flip_mask[ev_ptr[e] + j]), k)
                     valid[j] = new[j, 0] <= new[j, 3] and new[j, 1] <= new[j, 4] and new[j, 2] <= new[j, 5]
                 nc = 0
                 c = 0
+                no_added = True  # every new box empty or inside its old box
                 for j in range(nb):
-                    n_parts = _box_difference(old[j], new[j], valid[j], parts)
+                    if valid[j] and not (
+                        new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
+                        and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
+                    ):  # fmt: skip
+                        no_added = False
+                for j in range(nb):
+                    n_parts = _box_difference(old[j], new[j], valid[j], parts, scratch)
                     for q in range(n_parts):
                         for z in range(parts[q, 2], parts[q, 5] + 1):
                             for y in range(parts[q, 1], parts[q, 4] + 1):
                                 for x in range(parts[q, 0], parts[q, 3] + 1):
                                     v = x + size * (y + size * z)
-                                    if stamp[v] == current:
-                                        continue
-                                    stamp[v] = current
                                     i = where[v]
-                                    left = cover[off + i]
-                                    for jj in range(nb):
-                                        if _box_has(old[jj], x, y, z):
-                                            left -= 1
-                                    if left > 0:
-                                        continue
-                                    kept = False
-                                    for jj in range(nb):
-                                        if valid[jj] and _box_has(new[jj], x, y, z):
-                                            kept = True
-                                    if kept:
-                                        continue
+                                    if nb == 1:  # parts are disjoint, outside the new box
+                                        if cover[off + i] > 1:
+                                            continue
+                                    else:
+                                        if stamp[v] == current:
+                                            continue
+                                        stamp[v] = current
+                                        left = cover[off + i]
+                                        for jj in range(nb):
+                                            if _box_has(old[jj], x, y, z):
+                                                left -= 1
+                                        if left > 0:
+                                            continue
+                                        kept = False
+                                        for jj in range(nb):
+                                            if valid[jj] and _box_has(new[jj], x, y, z):
+                                                kept = True
+                                        if kept:
+                                            continue
                                     crit[nc] = v
                                     nc += 1
+                                    if no_added:  # A = ∅: the voxel's own exposed faces
+                                        c += faces[off + i]
+                                        continue
                                     ex = exposed[off + i]  # faces toward S_m are covered
                                     for d in range(6):
                                         if not (ex >> d) & 1:
@@ -289,7 +312,7 @@ def box_register_events(
                     for j in range(nb):
                         if not valid[j]:
                             continue
-                        n_parts = _box_difference(new[j], old[j], True, parts)
+                        n_parts = _box_difference(new[j], old[j], True, parts, scratch)
                         for q in range(n_parts):
                             for z in range(parts[q, 2], parts[q, 5] + 1):
                                 for y in range(parts[q, 1], parts[q, 4] + 1):
