@@ -1,5 +1,17 @@
 """Phase 2, confidence intervals, FIT/SIL, selective mitigation and reports (SPEC §6–§11)."""
 
+from .ecc import (
+    CORRECTED,
+    DUE,
+    PASSES,
+    due_fit,
+    ecc_event_counts,
+    ecc_event_sdc,
+    ecc_outcome,
+    ecc_residual,
+    run_ecc_phase1,
+    word_fit_scores,
+)
 from .fit import SIL_BOUNDS, fit_rate, sil_level
 from .mitigation import (
     BitProbabilities,
@@ -32,4 +44,6 @@ __all__ = [
     "fit_reduction_curve", "group_estimates", "group_sample_sizes", "leveugle_n", "make_ordering",
     "mitigation_plan", "mitigation_plans", "placement_map", "plan_phase2", "protection_profile", "render_html",
     "run_phase2_shard", "sil_level", "structure_fit",
+    "CORRECTED", "DUE", "PASSES", "due_fit", "ecc_event_counts", "ecc_event_sdc", "ecc_outcome", "ecc_residual",
+    "run_ecc_phase1", "word_fit_scores",
 ]
