@@ -205,6 +205,58 @@ def _set_corners(row, w, k):
         row[i] = (w >> (i * k)) & m
 
 
+@njit(cache=True)
+def _build_sums(sums, swept, off, cover, faces, size, k):
+    """3D summed-area tables over the bounding box of one motion's swept voxels:
+    ``sums[0]`` counts voxels covered by exactly one box, ``sums[1]`` sums their
+    exposed faces. Returns the box origin and extents ``(x0, y0, z0, nx, ny)``."""
+    x0 = y0 = z0 = size
+    x1 = y1 = z1 = -1
+    for v in swept:
+        x, y, z = v & (size - 1), (v >> k) & (size - 1), v >> 2 * k
+        x0, y0, z0 = min(x0, x), min(y0, y), min(z0, z)
+        x1, y1, z1 = max(x1, x), max(y1, y), max(z1, z)
+    nx, ny, nz = x1 - x0 + 2, y1 - y0 + 2, z1 - z0 + 2  # one zero layer in front
+    sums[:, : nx * ny * nz] = 0
+    for i in range(swept.size):
+        if cover[off + i] == 1:
+            v = swept[i]
+            x, y, z = (v & (size - 1)) - x0 + 1, ((v >> k) & (size - 1)) - y0 + 1, (v >> 2 * k) - z0 + 1
+            c = x + nx * (y + ny * z)
+            sums[0, c] += 1
+            sums[1, c] += faces[off + i]
+    for t in range(2):
+        for z in range(1, nz):
+            for y in range(1, ny):
+                for x in range(1, nx):
+                    c = x + nx * (y + ny * z)
+                    sums[t, c] += sums[t, c - 1]
+        for z in range(1, nz):
+            for y in range(1, ny):
+                for x in range(1, nx):
+                    c = x + nx * (y + ny * z)
+                    sums[t, c] += sums[t, c - nx]
+        for z in range(1, nz):
+            for y in range(1, ny):
+                for x in range(1, nx):
+                    c = x + nx * (y + ny * z)
+                    sums[t, c] += sums[t, c - nx * ny]
+    return x0, y0, z0, nx, ny
+
+
+@njit(cache=True, inline="always")
+def _box_sum(sums, t, b, x0, y0, z0, nx, ny):
+    """Sum of table ``t`` over box ``b`` (inside the bounding box)."""
+    xa, ya, za = b[0] - x0, b[1] - y0, b[2] - z0  # inclusive low, shifted by the zero layer
+    xb, yb, zb = b[3] - x0 + 1, b[4] - y0 + 1, b[5] - z0 + 1
+    s = nx * ny
+    return (
+        sums[t, xb + nx * yb + s * zb] - sums[t, xa + nx * yb + s * zb] - sums[t, xb + nx * ya + s * zb]
+        - sums[t, xb + nx * yb + s * za] + sums[t, xa + nx * ya + s * zb] + sums[t, xa + nx * yb + s * za]
+        + sums[t, xb + nx * ya + s * za] - sums[t, xa + nx * ya + s * za]
+    )  # fmt: skip
+
+
 @njit(cache=True, parallel=True)
 def box_register_events(
     words, word_indptr, voxels, voxel_indptr, exposed, faces, cover, size, k, ev_ptr, flip_word, flip_mask, motion_ptr,
@@ -233,11 +285,14 @@ def box_register_events(
         parts = np.empty((6, 6), dtype=np.int64)
         scratch = np.empty((4, 3), dtype=np.int64)
         crit = np.empty(max(max_voxels, 1), dtype=np.int64)
+        sums = np.empty((2, (size + 1) ** 3), dtype=np.int64)
         first, stop = chunk_range(n_motions, chunk)
         for m in range(first, stop):
             off = voxel_indptr[m]
             swept = voxels[off : voxel_indptr[m + 1]]
             index_voxels(where, swept)
+            if not fill and motion_ptr[m + 1] > motion_ptr[m] and swept.size:
+                x0, y0, z0, nx, ny = _build_sums(sums, swept, off, cover, faces, size, k)
             for e in range(motion_ptr[m], motion_ptr[m + 1]):
                 current += 1
                 nb = ev_ptr[e + 1] - ev_ptr[e]
@@ -255,6 +310,15 @@ def box_register_events(
                         and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
                     ):  # fmt: skip
                         no_added = False
+                if nb == 1 and no_added and not fill:
+                    # one box shrinks or vanishes: its lost parts hold the critical voxels
+                    # (covered by it alone), each voxel with its own faces: O(1) per part
+                    n_parts = _box_difference(old[0], new[0], valid[0], parts, scratch)
+                    for q in range(n_parts):
+                        nc += _box_sum(sums, 0, parts[q], x0, y0, z0, nx, ny)
+                        c += _box_sum(sums, 1, parts[q], x0, y0, z0, nx, ny)
+                    cef[e], cs[e] = c, nc
+                    continue
                 for j in range(nb):
                     n_parts = _box_difference(old[j], new[j], valid[j], parts, scratch)
                     for q in range(n_parts):
