@@ -121,7 +121,7 @@ def run_ecc_phase1(image, motion_set, layout, sizes, start: int = 0, stop: int |
     are the ``PASSES`` events whose residual has an effect, with the residual's CEF and
     CS volume (``events`` still counts all event sites, so ``p_sdc_by_size`` on it and
     on residual SDC-C counts gives ``P(SDC | k)`` under ECC)."""
-    from ..events.engine import EVENT_BATCH, EventPhase1Result, candidate_events, flip_effects
+    from ..events.engine import EVENT_BATCH, EventPhase1Result, candidate_events, flip_cef
     from ..events.layout import check_sizes, event_counts, event_flips
 
     sizes = check_sizes(sizes)
@@ -136,12 +136,12 @@ def run_ecc_phase1(image, motion_set, layout, sizes, start: int = 0, stop: int |
             continue
         starts, stops = res_ptr[passing], res_ptr[passing + 1]
         ptr = np.concatenate([[0], np.cumsum(stops - starts)]).astype(np.int64)
-        take = np.concatenate([np.arange(a, b) for a, b in zip(starts, stops)])
-        effects = flip_effects(image, motion_set, ptr, res_word[take], res_mask[take], labels=events[passing])
-        keep = (effects.cef > 0) | (effects.cs_volume > 0)
-        ids.append(effects.site[keep])
-        cefs.append(effects.cef[keep])
-        volumes.append(effects.cs_volume[keep])
+        take = np.repeat(starts - ptr[:-1], stops - starts) + np.arange(ptr[-1])  # entries of the chosen sets
+        cef, cs = flip_cef(image, motion_set, ptr, res_word[take], res_mask[take])
+        keep = (cef > 0) | (cs > 0)
+        ids.append(events[passing][keep])
+        cefs.append(cef[keep])
+        volumes.append(cs[keep])
     return EventPhase1Result(
         accelerator=image.accelerator, word_bits=image.word_bits, interleave=layout.interleave, sizes=sizes,
         events=event_counts(layout, sizes, start, stop), motions=(start, stop),

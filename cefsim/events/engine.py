@@ -109,6 +109,36 @@ def _empty_effects(ids: np.ndarray) -> FaultEffects:
     return FaultEffects(ids, none, none, np.zeros(1, np.int64), none, np.zeros(1, np.int64), none)
 
 
+def _flip_setup(image: Image, motion_set, flip_ptr, flip_word):
+    """The motion slice of ascending flip sets, their CSR by local motion and local words."""
+    first_word = flip_word[flip_ptr[:-1][np.diff(flip_ptr) > 0]]
+    motion_of = np.searchsorted(image.indptr, first_word, side="right") - 1
+    require(bool(np.all(np.diff(motion_of) >= 0)), "flips", "flip sets are not in motion order", "ascending motions")
+    part = motion_slice(image, motion_set, int(motion_of[0]), int(motion_of[-1]) + 1)
+    # sets per local motion; empty sets take their neighbour's motion (they add nothing)
+    n = flip_ptr.size - 1
+    nonempty = np.diff(flip_ptr) > 0
+    set_motion = np.zeros(n, dtype=np.int64)
+    set_motion[nonempty] = motion_of - part.first
+    set_motion = np.maximum.accumulate(set_motion)
+    motion_ptr = np.searchsorted(set_motion, np.arange(part.n_motions + 1)).astype(np.int64)
+    return part, motion_ptr, flip_word - part.word_offset
+
+
+def flip_cef(image: Image, motion_set, flip_ptr, flip_word, flip_mask) -> tuple[np.ndarray, np.ndarray]:
+    """``(cef, cs_volume)`` int32 of flip sets (as :func:`flip_effects`, without the
+    voxel lists: what Phase 1 needs)."""
+    _check_pair(image, motion_set)
+    flip_ptr = np.asarray(flip_ptr, dtype=np.int64)
+    flip_word = np.asarray(flip_word, dtype=np.int64)
+    n = flip_ptr.size - 1
+    if flip_word.size == 0:
+        return np.zeros(n, np.int32), np.zeros(n, np.int32)
+    part, motion_ptr, local = _flip_setup(image, motion_set, flip_ptr, flip_word)
+    cef, cs, _ = _flip_kernel(image, part, flip_ptr, local, np.asarray(flip_mask, dtype=np.uint64), motion_ptr, False, None)
+    return cef, cs
+
+
 def flip_effects(image: Image, motion_set, flip_ptr, flip_word, flip_mask, labels=None) -> FaultEffects:
     """Exact ``C``, ``A``, CEF and CS volume of arbitrary flip sets (fast engine).
 
@@ -134,17 +164,7 @@ def flip_effects(image: Image, motion_set, flip_ptr, flip_word, flip_mask, label
         out = _empty_effects(labels)
         return FaultEffects(labels, np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n + 1, np.int64), out.critical_voxels,
                             np.zeros(n + 1, np.int64), out.added_voxels)  # fmt: skip
-    first_word = flip_word[flip_ptr[:-1][np.diff(flip_ptr) > 0]]
-    motion_of = np.searchsorted(image.indptr, first_word, side="right") - 1
-    require(bool(np.all(np.diff(motion_of) >= 0)), "flips", "flip sets are not in motion order", "ascending motions")
-    part = motion_slice(image, motion_set, int(motion_of[0]), int(motion_of[-1]) + 1)
-    # sets per local motion; empty sets take their neighbour's motion (they add nothing)
-    nonempty = np.diff(flip_ptr) > 0
-    set_motion = np.zeros(n, dtype=np.int64)
-    set_motion[nonempty] = motion_of - part.first
-    set_motion = np.maximum.accumulate(set_motion)
-    motion_ptr = np.searchsorted(set_motion, np.arange(part.n_motions + 1)).astype(np.int64)
-    local = flip_word - part.word_offset
+    part, motion_ptr, local = _flip_setup(image, motion_set, flip_ptr, flip_word)
     context = _context(image, part)
     cef, cs, n_added = _flip_kernel(image, part, flip_ptr, local, flip_mask, motion_ptr, True, None, context)
     cip, aip = _csr(cs), _csr(n_added)

@@ -98,7 +98,7 @@ def flip_sdc_counts(image, motion_set, flip_ptr, flip_word, flip_mask, envs) -> 
         sel = nonempty[lo : lo + MAX_EVENTS_PER_CHUNK]
         starts, stops = flip_ptr[sel], flip_ptr[sel + 1]
         ptr = np.concatenate([[0], np.cumsum(stops - starts)]).astype(np.int64)
-        take = np.concatenate([np.arange(a, b) for a, b in zip(starts, stops)])
+        take = np.repeat(starts - ptr[:-1], stops - starts) + np.arange(ptr[-1])  # entries of the chosen sets
         effects = flip_effects(image, motion_set, ptr, words[take], np.asarray(flip_mask, dtype=np.uint64)[take])
         out[sel] = _sdc_of_effects(effects, motion[lo : lo + sel.size], motion_set, envs)
     return out
