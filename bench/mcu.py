@@ -31,8 +31,6 @@ import sys
 import threading
 import time
 
-import numpy as np
-
 SHARES = {1: 0.9, 2: 0.08, 3: 0.02}
 
 

@@ -119,18 +119,25 @@ def sample_event_rows(phase1: EventPhase1Result, per_size: int, seed: int, label
 def p_sdc_by_size(phase1: EventPhase1Result, counts: EventSdcCounts, confidence: float = 0.95) -> dict[int, dict]:
     """``P(SDC | k)`` per event size with its interval (SPEC §15, §6 conventions).
 
-    ``counts`` holds a uniform sample (or all) of the rows with ``cs_volume > 0``; the
+    ``counts`` holds a uniform sample (or all) of the rows with ``cs_volume > 0`` (other
+    measured events are ignored: they cannot give SDC-C); the
     per-event SDC-C fraction is averaged over them (Wilson interval with the event as
     sampling unit and the finite-population effective size, as per CEF group) and scaled
     by ``R_k / N_k``. Returns ``{k: {estimate, ci_low, ci_high, events, rows, measured}}``.
     """
     size = phase1.size
-    measured_size = counts.event % 8 + 1
+    rows_with_c = phase1.event[phase1.cs_volume > 0]
+    faults = np.isin(counts.event, rows_with_c)  # events outside them cannot give SDC-C
+    require(
+        bool(np.all(counts.sdc[~faults] == 0)), "counts", "an event without critical space has SDC-C", "counts of these events"
+    )
+    event, sdc = counts.event[faults], counts.sdc[faults]
+    measured_size = event % 8 + 1
     out = {}
     for i, k in enumerate(phase1.sizes.tolist()):
         rows = int(np.count_nonzero((size == k) & (phase1.cs_volume > 0)))
         n_k = int(phase1.events[i])
-        frac = counts.sdc[measured_size == k] / max(counts.n_environments, 1)
+        frac = sdc[measured_size == k] / max(counts.n_environments, 1)
         n = frac.size
         weight = rows / n_k if n_k else 0.0
         if n == 0:

@@ -313,7 +313,7 @@ def test_p_sdc_by_size_and_fit_follow_spec_15():
     phase1 = run_event_phase1(image, ms, layout, SIZES)
     everything = all_events(layout, SIZES)
     all_counts = event_sdc_counts(image, ms, layout, everything, envs)
-    p = p_sdc_by_size(phase1, event_sdc_counts(image, ms, layout, phase1.event[phase1.cs_volume > 0], envs))
+    p = p_sdc_by_size(phase1, all_counts)  # events without critical space are left out
     size = everything % 8 + 1
     for i, k in enumerate(SIZES):
         exact = all_counts.sdc[size == k].sum() / (envs.n_environments * phase1.events[i])
