@@ -238,6 +238,8 @@ def run_campaign(
 
     ``progress(stage, done, total)`` is called as the work advances.
     """
+    check_spec(spec)
+
     def say(stage: str) -> Callable[[int, int], None]:
         return (lambda done, total: progress(stage, done, total)) if progress else (lambda done, total: None)
 

@@ -141,6 +141,64 @@ class AcceleratorOptions(_Strict):
     )
 
 
+FAULT_KINDS = ("single", "mcu")
+MCU_DEFAULT_SIZES = {"1": 0.9, "2": 0.08, "3": 0.02}  # SPEC §15's example shares
+SHARE_TOLERANCE = 1e-6  # |Σ shares − 1| allowed (decimal shares such as 0.9 + 0.08 + 0.02)
+MAX_EVENT_SIZE = 8
+MAX_INTERLEAVE = 16
+
+
+class FaultModelSpec(_Strict):
+    """SPEC §15: single bit flips, or multi-cell upsets with size shares and interleave."""
+
+    kind: Literal["single", "mcu"] = "single"
+    sizes: dict[str, float] | None = Field(None, description="event size (1-8) -> share of events, summing to 1")
+    interleave: int = Field(1, description="addresses per physical row, a power of two from 1 to 16")
+
+    @field_validator("sizes")
+    @classmethod
+    def _shares(cls, sizes: dict | None) -> dict | None:
+        if sizes is None:
+            return None
+        allowed = f"sizes 1 to {MAX_EVENT_SIZE} with shares >= 0 summing to 1 (within {SHARE_TOLERANCE:g})"
+        if not sizes:
+            raise _Refusal("no event sizes given", allowed)
+        out = {}
+        for key, share in sizes.items():
+            if not (key.isdigit() and 1 <= int(key) <= MAX_EVENT_SIZE):
+                raise _Refusal(f"event size {key!r} is outside 1-{MAX_EVENT_SIZE}", allowed)
+            if not (0.0 <= share <= 1.0):
+                raise _Refusal(f"share {share} of size {key} is outside [0, 1]", allowed)
+            out[str(int(key))] = float(share)
+        if len(out) != len(sizes):
+            raise _Refusal("an event size is given twice", allowed)
+        total = sum(out.values())
+        if abs(total - 1.0) > SHARE_TOLERANCE:
+            raise _Refusal(f"shares sum to {total:g}, not 1", allowed)
+        return dict(sorted(out.items(), key=lambda kv: int(kv[0])))
+
+    @field_validator("interleave")
+    @classmethod
+    def _power_of_two_interleave(cls, value: int) -> int:
+        if not (1 <= value <= MAX_INTERLEAVE) or value & (value - 1):
+            raise _Refusal(f"{value} is not a power of two up to {MAX_INTERLEAVE}", "1, 2, 4, 8 or 16")
+        return value
+
+    @model_validator(mode="after")
+    def _sizes_need_mcu(self) -> "FaultModelSpec":
+        if self.kind == "single" and (self.sizes is not None or self.interleave != 1):
+            raise _Refusal("sizes and interleave need kind 'mcu'", "kind 'mcu', or 'single' without sizes and interleave")
+        if self.kind == "mcu" and self.sizes is None:
+            object.__setattr__(self, "sizes", dict(MCU_DEFAULT_SIZES))
+        return self
+
+    def shares(self) -> dict[int, float]:
+        """``{size: share}`` of the sizes with a non-zero share (``{1: 1.0}`` for single)."""
+        if self.kind == "single":
+            return {1: 1.0}
+        return {int(k): v for k, v in self.sizes.items() if v > 0}
+
+
 class CampaignSpec(_Strict):
     """A whole campaign (SPEC §10). Defaults are the paper's."""
 
@@ -163,6 +221,7 @@ class CampaignSpec(_Strict):
     accelerator_options: AcceleratorOptions = Field(
         default_factory=AcceleratorOptions, description="design options of the accelerator (SPEC §4)"
     )
+    fault_model: FaultModelSpec = Field(default_factory=FaultModelSpec)
     seed: Seed = 3
 
     @model_validator(mode="after")
@@ -187,11 +246,15 @@ class CampaignSpec(_Strict):
     def canonical(self) -> dict[str, Any]:
         """The spec with defaults filled in, as plain JSON types (report.json ``spec``).
 
-        ``accelerator_options`` appears only when it differs from the default, so every
-        spec written before the option existed keeps its canonical form, digest and
-        report bytes."""
-        exclude = {"accelerator_options"} if self.accelerator_options == AcceleratorOptions() else None
-        return json.loads(self.model_dump_json(exclude=exclude))
+        ``accelerator_options`` appears only when it differs from the default, and so does
+        ``fault_model`` (single bit flips), so every spec written before those options existed
+        keeps its canonical form, digest and report bytes."""
+        exclude = set()
+        if self.accelerator_options == AcceleratorOptions():
+            exclude.add("accelerator_options")
+        if self.fault_model.kind == "single":
+            exclude.add("fault_model")
+        return json.loads(self.model_dump_json(exclude=exclude or None))
 
     def accelerator_variant(self) -> str:
         """The accelerator with its design options, as artifact keys use it: ``"A3"`` at

@@ -1,5 +1,17 @@
 """Phase 2, confidence intervals, FIT/SIL, selective mitigation and reports (SPEC §6–§11)."""
 
+from .ecc import (
+    CORRECTED,
+    DUE,
+    PASSES,
+    due_fit,
+    ecc_event_counts,
+    ecc_event_sdc,
+    ecc_outcome,
+    ecc_residual,
+    run_ecc_phase1,
+    word_fit_scores,
+)
 from .fit import SIL_BOUNDS, fit_rate, sil_level
 from .mitigation import (
     BitProbabilities,
@@ -56,4 +68,7 @@ __all__ = [
     "CefGroups", "CefRounds", "GroupTally", "RoundConfig", "UniformRounds", "compare_curves", "fi_run_counts",
     "margin_report", "measured_error", "next_round", "next_uniform_round", "paper_m", "per_accelerator", "pool",
     "record", "round_positions", "run_rounds", "run_uniform_rounds", "uniform_margin_report", "uniform_pairs",
+    # issue 13
+    "CORRECTED", "DUE", "PASSES", "due_fit", "ecc_event_counts", "ecc_event_sdc", "ecc_outcome", "ecc_residual",
+    "run_ecc_phase1", "word_fit_scores",
 ]
