@@ -1,6 +1,7 @@
 """``cefsim`` — the simulator in process (SPEC §12).
 
     cefsim run SPEC.json --out DIR
+    cefsim estimate SPEC.json
     cefsim motion-set --robot R --poses P --motions M --grid G --seed S --out FILE
     cefsim environments --robot R --grid G --density D --count N --seed S --out FILE
     cefsim phase1 --motion-set FILE --accelerator A --out DIR
@@ -16,6 +17,7 @@ import os
 import sys
 from pathlib import Path
 
+from .cost import MAX_SHARDS, SHARD_MOTIONS
 from .errors import CefsimError
 
 CACHE_ENV = "CEFSIM_CACHE_DIR"
@@ -59,14 +61,27 @@ def cmd_run(args) -> int:
     from .campaign import run_campaign
     from .spec import parse_spec
 
-    try:
-        data = json.loads(Path(args.spec).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise CefsimError(f"spec: cannot read {args.spec}: {exc}") from None
-    spec = parse_spec(data)
+    spec = parse_spec(_read_spec(args.spec))
     report, _ = run_campaign(spec, args.out, store=_store(args), n_shards=args.shards, progress=_Bars(args.quiet))
     _print_summary(report, args.out)
     return 0
+
+
+def cmd_estimate(args) -> int:
+    from . import cost
+    from .spec import parse_spec
+
+    spec = parse_spec(_read_spec(args.spec))
+    est = cost.estimate(spec, layout=args.layout, shard_motions=args.shard_motions, max_shards=args.max_shards)
+    print(json.dumps(est.to_dict(), indent=2, sort_keys=True))
+    return 0
+
+
+def _read_spec(path: str) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CefsimError(f"spec: cannot read {path}: {exc}") from None
 
 
 def _print_summary(report: dict, out: str) -> None:
@@ -136,6 +151,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--cache", help=f"artifact cache folder (default ${CACHE_ENV} or ~/.cache/cefsim)")
     run.add_argument("--no-cache", action="store_true", help="build every artifact afresh")
     run.set_defaults(func=cmd_run)
+
+    est = sub.add_parser("estimate", help="predicted cost of a campaign (SPEC §13), JSON on stdout; runs nothing")
+    est.add_argument("spec", help="campaign spec JSON (SPEC §10)")
+    est.add_argument("--layout", choices=("sharded", "whole"), default="sharded",
+                     help="peak bytes of the biggest shard's process (default) or of the whole campaign in one process")
+    est.add_argument("--shard-motions", type=int, default=SHARD_MOTIONS, help="target motions per shard (CEF_SHARD_MOTIONS)")
+    est.add_argument("--max-shards", type=int, default=MAX_SHARDS, help="shards per phase at most (CEF_MAX_SHARDS)")
+    est.set_defaults(func=cmd_estimate)
 
     ms = sub.add_parser("motion-set", help="build a motion set (motion_set.npz)")
     ms.add_argument("--robot", required=True)

@@ -12,6 +12,8 @@ from pathlib import Path
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from cefsim.cost import DEFAULT_BUDGETS, Budgets
+
 
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CEF_", extra="ignore")
@@ -36,6 +38,12 @@ class Settings(BaseSettings):
     # Limits (docs/security.md).
     max_body_bytes: int = Field(64 * 1024, ge=1024, description="largest request body; larger → 413")
     max_active_campaigns: int = Field(4, ge=1, description="queued + running campaigns per API key; more → 429")
+    # Admission (SPEC §13): a campaign whose predicted cost (cefsim.cost) exceeds one of
+    # these is refused with 422 before anything is stored. Sized for one 2-core, 24 GiB
+    # host: every campaign of the paper's evaluation fits, the validation bounds do not.
+    max_cpu_seconds: float = Field(DEFAULT_BUDGETS.cpu_seconds, gt=0, description="predicted CPU seconds per campaign; more → 422")
+    max_stored_bytes: int = Field(DEFAULT_BUDGETS.stored_bytes, ge=1, description="predicted stored bytes per campaign; more → 422")
+    memory_budget: int = Field(DEFAULT_BUDGETS.memory_bytes, ge=2**28, description="bytes per process; a campaign predicted to need more → 422")
     # Recovery of lost messages (broker restarted empty, a send that failed): a worker
     # sweep re-sends the next step of a running campaign with no progress for this long.
     stall_seconds: float = Field(300.0, gt=0, description="a running campaign idle this long is resumed")
@@ -62,6 +70,11 @@ class Settings(BaseSettings):
     def key_file(self) -> Path:
         """Where the embedded default keeps its local API key (mode 0600)."""
         return self.data_dir.resolve() / "api-key"
+
+    def budgets(self) -> Budgets:
+        """Per-campaign admission budgets (SPEC §13)."""
+        return Budgets(cpu_seconds=self.max_cpu_seconds, stored_bytes=self.max_stored_bytes,
+                       memory_bytes=self.memory_budget)
 
     def shard_count(self, n_motions: int) -> int:
         return max(1, min(self.max_shards, -(-n_motions // self.shard_motions)))

@@ -5,10 +5,12 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
+from fastapi.responses import JSONResponse
 from kombu.exceptions import OperationalError as BrokerError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from cefsim import cost
 from cefsim.campaign import check_spec
 from cefsim.spec import CampaignSpec
 
@@ -45,13 +47,29 @@ def to_read(campaign: Campaign, db_session: Session) -> CampaignRead:
     )
 
 
-@router.post("", status_code=202, response_model=CampaignRead, responses={**ERRORS, **errors(429, 503)})
+DRY_RUN = {200: {"description": "dry_run=true: the cost estimate (SPEC §13) and the admission verdict; nothing stored"}}
+
+
+def admission(spec: CampaignSpec, settings) -> tuple[cost.CostEstimate, dict]:
+    """The spec's cost estimate (peak per process with the deployment's shards) and verdict."""
+    est = cost.estimate(spec, shard_motions=settings.shard_motions, max_shards=settings.max_shards)
+    return est, cost.verdict(est, settings.budgets())
+
+
+@router.post("", status_code=202, response_model=CampaignRead, responses={**ERRORS, **errors(429, 503), **DRY_RUN})
 def submit(spec: CampaignSpec, db_session: SessionDep, caller: CallerDep, settings: SettingsDep,
-           response: Response) -> CampaignRead:
+           response: Response,
+           dry_run: Annotated[bool, Query(description="estimate and admission verdict only, 200; nothing stored")] = False,
+           ) -> CampaignRead:
     """Queue a campaign (SPEC §10 spec; unknown fields, out-of-range values and densities
-    the robot's obstacles cannot reach are refused). At most CEF_MAX_ACTIVE_CAMPAIGNS
-    queued + running campaigns per key."""
+    the robot's obstacles cannot reach are refused, and so is a campaign whose predicted
+    cost exceeds CEF_MAX_CPU_SECONDS, CEF_MAX_STORED_BYTES or CEF_MEMORY_BUDGET, with 422
+    naming the factor). At most CEF_MAX_ACTIVE_CAMPAIGNS queued + running campaigns per key."""
     check_spec(spec)
+    est, verdict = admission(spec, settings)
+    if dry_run:
+        return JSONResponse({"estimate": est.to_dict(), **verdict}, status_code=200)
+    cost.admit(est, settings.budgets())
     owner_id = None if caller is None else caller.id
     if caller is not None:
         # Serialize this key's submissions (row lock on PostgreSQL; SQLite writers are

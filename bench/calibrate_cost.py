@@ -1,0 +1,451 @@
+"""Calibrate the cost model (SPEC §13): measure, fit, write ``cefsim/cost_model.json``.
+
+    PYTHONPATH=$PWD .venv/bin/python bench/calibrate_cost.py [--quick] [--raw FILE] [--fit-only FILE]
+
+Two parts, both in this process (numba kernels compiled once, cache on disk):
+
+1. Geometry: mean voxels per motion, A2 boxes and octree nodes per motion for jaco2,
+   puma761 and al5d at 256, 2,048 and 16,384 poses (motions = 2 × poses, the paper's
+   ratio) and G = 8 … 128, on an evenly strided subset of each roadmap's edges (the
+   roadmap, poses and edges, is cheap; sweeping the subset is exact for those motions).
+2. Campaigns: small and mid campaigns (three robots, several grids, A1–A4, the three
+   modes), step by step through ``cefsim.campaign``: CPU seconds (process time, all
+   threads), wall seconds and peak RSS of each step (a sampler thread reads
+   /proc/self/statm every 5 ms), and the bytes each artifact would store.
+
+The fit (``cefsim.cost.fit_model``) is linear least squares per step on the features of
+``cefsim.cost`` (voxels: per robot, in ``G³``/``G²``/``G`` with a motion-length term;
+CPU: per step and accelerator/mode; memory: bytes per row, voxel, word and obstacle
+voxel); then the model predicts every measured campaign from its spec alone and the
+table shows predicted / measured. The machine is shared: load averages are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import dataclasses
+import gc
+import json
+import math
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cefsim import cost  # noqa: E402
+
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * PAGE
+
+
+def release_memory() -> None:
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except OSError:
+        pass
+
+
+class Meter:
+    """Peak RSS of the process between ``start()`` and ``stop()`` (5 ms sampling)."""
+
+    def __init__(self):
+        self.peak = 0
+        self._on = False
+        threading.Thread(target=self._run, daemon=True).start()
+
+    def _run(self):
+        while True:
+            if self._on:
+                self.peak = max(self.peak, rss_bytes())
+            time.sleep(0.005)
+
+    def measure(self, fn):
+        """``(result, {cpu, wall, peak, start_rss})`` of ``fn()``."""
+        start = rss_bytes()
+        self.peak = start
+        self._on = True
+        c0, w0 = time.process_time(), time.perf_counter()
+        out = fn()
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        self._on = False
+        self.peak = max(self.peak, rss_bytes())
+        return out, {"cpu": cpu, "wall": wall, "peak": self.peak, "start_rss": start}
+
+
+# --- 1. geometry ---------------------------------------------------------------------
+
+
+def geometry_points(quick: bool) -> list[dict]:
+    from cefsim.accelerators import encode_image
+    from cefsim.accelerators.octree import _encode
+    from cefsim.motion_set import MotionSet, generate_roadmap, sweep_roadmap
+
+    poses_list = (256, 2048) if quick else (256, 2048, 16384)
+    grids = (8, 16, 32, 64) if quick else (8, 16, 32, 64, 128)
+    points = []
+    for robot in cost.CALIBRATED_ROBOTS:
+        for poses in poses_list:
+            motions = 2 * poses
+            roadmap = generate_roadmap(robot, poses, motions, 32, 1)
+            for grid in grids:
+                n = 96 if grid <= 64 else 16
+                pick = np.linspace(0, len(roadmap.edges) - 1, n).round().astype(int)
+                sub = dataclasses.replace(roadmap, edges=roadmap.edges[pick], grid=grid)
+                c0 = time.process_time()
+                part = sweep_roadmap(sub, 0, n)
+                sweep_cpu = time.process_time() - c0
+                indptr = np.concatenate([[0], np.cumsum(part.counts)]).astype(np.int64)
+                ms = MotionSet(robot, grid, sub.reach_m, sub.poses, sub.edges, indptr, part.voxels.astype(np.int32))
+                boxes = np.diff(encode_image("A2", ms).indptr)
+                _, nodes = _encode(ms.swept_voxels, indptr, grid.bit_length() - 1, 1)
+                point = {
+                    "robot": robot, "poses": poses, "motions": motions, "grid": grid, "sampled": n,
+                    "voxels": float(part.counts.mean()), "boxes": float(boxes.mean()),
+                    "nodes": float(nodes.mean()), "nodes_max": int(nodes.max()), "sweep_cpu_per_motion": sweep_cpu / n,
+                }
+                points.append(point)
+                print(f"  {robot:8} P={poses:6} G={grid:4}: voxels/motion {point['voxels']:9.1f}  boxes {point['boxes']:7.1f}  "
+                      f"nodes {point['nodes']:7.1f} (max {point['nodes_max']})", flush=True)
+    return points
+
+
+# --- 2. campaigns --------------------------------------------------------------------
+
+QUICK_CONFIGS = [
+    dict(robot="al5d", poses=128, motions=256, grid=16, envs=100, densities=["D2"]),
+    dict(robot="jaco2", poses=256, motions=512, grid=32, envs=100, densities=["D1", "D3"]),
+]
+FULL_CONFIGS = [
+    dict(robot="al5d", poses=256, motions=512, grid=16, envs=200, densities=["D2"]),
+    dict(robot="al5d", poses=512, motions=1024, grid=32, envs=200, densities=["D1", "D4"]),
+    dict(robot="jaco2", poses=256, motions=512, grid=16, envs=200, densities=["D3"]),
+    dict(robot="jaco2", poses=512, motions=1024, grid=32, envs=200, densities=["D2"]),
+    dict(robot="jaco2", poses=128, motions=256, grid=64, envs=100, densities=["D1"]),
+    dict(robot="puma761", poses=256, motions=512, grid=16, envs=200, densities=["D1"]),
+    dict(robot="puma761", poses=384, motions=768, grid=32, envs=200, densities=["D2", "D4"]),
+]
+
+
+WARM_UP = [dict(robot="al5d", poses=32, motions=48, grid=16, envs=8, densities=["D2"])]
+
+
+def campaign_points(configs: list[dict], meter: Meter) -> list[dict]:
+    from cefsim import campaign as C
+    from cefsim.spec import parse_spec
+
+    points = []
+    for cfg in configs:
+        base = {
+            "robot": cfg["robot"],
+            "motion_set": {"poses": cfg["poses"], "motions": cfg["motions"], "grid": cfg["grid"], "seed": 1},
+            "environments": {"densities": cfg["densities"], "count": cfg["envs"], "seed": 2},
+        }
+        release_memory()
+        spec0 = parse_spec({**base, "accelerator": "A1"})
+        motion_set, m_sweep = meter.measure(lambda: C.prepare_motion_set(spec0))
+        envs, m_envs = {}, {"cpu": 0.0, "wall": 0.0, "peak": 0, "start_rss": rss_bytes()}
+        for label in spec0.density_labels():
+            envs[label], m = meter.measure(lambda: C.prepare_environments(spec0, label))
+            m_envs = {"cpu": m_envs["cpu"] + m["cpu"], "wall": m_envs["wall"] + m["wall"],
+                      "peak": max(m_envs["peak"], m["peak"]), "start_rss": m_envs["start_rss"]}
+        swept = int(motion_set.swept_indptr[-1])
+        print(f"\n{cfg['robot']} P={cfg['poses']} M={cfg['motions']} G={cfg['grid']} E={cfg['envs']}×{len(envs)}: "
+              f"{swept:,} swept voxels; motion set {m_sweep['cpu']:.1f} cpu s, environments {m_envs['cpu']:.1f} cpu s; "
+              f"load {os.getloadavg()[0]:.2f}", flush=True)
+        shared = {
+            "motion_set_bytes": len(motion_set.to_bytes()),
+            "env_bytes": sum(len(e.to_bytes()) for e in envs.values()),
+            "obstacle_voxels": int(sum(e.obstacle_voxels.size for e in envs.values())),
+            "swept_voxels": swept,
+            "density_percent": [float(e.density_percent) for e in envs.values()],
+        }
+        points.append({"kind": "shared", **cfg, **shared, "steps": {"motion_set": m_sweep, "environments": m_envs}})
+        for acc in cost.ACCELERATORS:
+            release_memory()
+            spec_a = parse_spec({**base, "accelerator": acc})
+            try:
+                image, m_image = meter.measure(lambda: C.prepare_image(spec_a, motion_set))
+            except Exception as exc:  # A3 beyond its 2^a entries: refused, as a campaign would be
+                print(f"  {acc}: refused ({exc})", flush=True)
+                continue
+            phase1, m_p1 = meter.measure(lambda: C.merge_phase1([C.phase1_shard(image, motion_set, 0, motion_set.n_motions)]))
+            a_info = {
+                "fault_sites": int(phase1.fault_sites), "phase1_rows": int(phase1.site.size),
+                "image_bytes": len(image.to_bytes()), "phase1_bytes": len(phase1.to_bytes()),
+                "words": int(image.indptr[-1]),
+            }
+            print(f"  {acc:9}: {a_info['fault_sites']:>12,} sites {a_info['phase1_rows']:>11,} rows; image {m_image['cpu']:.2f} "
+                  f"phase 1 {m_p1['cpu']:.2f} cpu s", flush=True)
+            for mode in cost.MODES:
+                spec = parse_spec({**base, "accelerator": acc, "mode": mode})
+                plans, counts = {}, {}
+                m_plan = {"cpu": 0.0, "wall": 0.0, "peak": 0}
+                m_p2 = {"cpu": 0.0, "wall": 0.0, "peak": 0}
+                for label, e in envs.items():
+                    plans[label], m = meter.measure(lambda: C.plan_density(spec, label, phase1, image, e))
+                    m_plan = {k: (max if k == "peak" else sum)([m_plan[k], m[k]]) for k in m_plan}
+                    counts[label], m = meter.measure(
+                        lambda: C.merge_phase2([C.phase2_shard(plans[label], image, motion_set, e, 0, motion_set.n_motions)]))
+                    m_p2 = {k: (max if k == "peak" else sum)([m_p2[k], m[k]]) for k in m_p2}
+                results = C.CampaignResults(spec, motion_set, image, phase1, envs, plans, counts)
+                report, m_report = meter.measure(lambda: C.finish_report(results))
+                files, m_bundle = meter.measure(lambda: C.bundle_files(results, report))
+                fi_runs = int(sum(int(c.n_eval.sum()) for c in counts.values()))
+                stored = {
+                    "plan_bytes": sum(len(p.to_bytes()) for p in plans.values()),
+                    "counts_bytes": sum(len(c.to_bytes()) for c in counts.values()),
+                    "bundle_bytes": sum(len(b) for b in files.values()),
+                    "parquet_bytes": len(files[f"bits-{acc}.parquet"]),
+                }
+                steps = {"image": m_image, "phase1": m_p1, "plan": m_plan, "phase2": m_p2, "report": m_report, "bundle": m_bundle}
+                peak = max(s["peak"] for s in steps.values())
+                points.append({
+                    "kind": "campaign", **cfg, **shared, **a_info, **stored, "accelerator": acc, "mode": mode,
+                    "fi_runs": fi_runs, "plan_sites": int(sum(p.sites.size for p in plans.values())),
+                    "steps": steps, "peak": peak, "base_rss": m_sweep["start_rss"], "spec": spec.canonical(),
+                })
+                print(f"    {mode:10}: FI runs {fi_runs:>14,}  plan {m_plan['cpu']:6.2f}  phase 2 {m_p2['cpu']:7.2f}  "
+                      f"report {m_report['cpu']:5.2f}  bundle {m_bundle['cpu']:5.2f} cpu s  peak {peak / 2**20:7.0f} MiB", flush=True)
+                del results, report, files, plans, counts
+            del image, phase1
+    return points
+
+
+# --- 3. fit -------------------------------------------------------------------------
+
+CPU_FEATURES = {
+    "motion_set": ["const", "poses", "swept_voxels"],
+    "environments": ["const", "env_count", "obstacle_voxels"],
+    "image": ["const", "swept_voxels", "fault_sites"],
+    "phase1": ["const", "fault_sites", "swept_voxels", "rows"],
+    "plan": ["const", "rows", "plan_sites"],
+    "phase2": ["const", "fi_runs", "env_motions", "env_sweep"],
+    "report": ["const", "rows", "words", "plan_sites"],
+    "bundle": ["const", "rows", "words", "swept_voxels", "obstacle_voxels"],
+}
+ITEM_FEATURES = ["swept_voxels", "obstacle_voxels", "words", "rows", "plan_sites"]
+
+
+def nnls(rows: list[dict], names: list[str], target: list[float], floor: float) -> dict:
+    """Non-negative least squares in relative terms: minimise Σ ((Xβ − y) / (y + floor))²."""
+    from scipy.optimize import nnls as _nnls
+
+    X = np.array([[1.0 if n == "const" else r[n] for n in names] for r in rows], dtype=float)
+    y = np.asarray(target, dtype=float)
+    w = 1.0 / (y + floor)
+    scale = np.maximum(np.abs(X).max(axis=0), 1e-300)  # condition the columns
+    beta, _ = _nnls(X / scale * w[:, None], y * w, maxiter=10_000)
+    return {n: float(b / s) for n, b, s in zip(names, beta, scale)}
+
+
+def measured_sizes(point: dict) -> dict:
+    """The model's size features, from what a measured campaign actually had."""
+    d = len(point["densities"])
+    return {
+        "motions": point["motions"], "poses": point["poses"], "swept_voxels": point["swept_voxels"],
+        "words": point["words"], "fault_sites": point["fault_sites"], "rows": point["phase1_rows"],
+        "env_count": point["envs"] * d, "obstacle_voxels": point["obstacle_voxels"],
+        "env_motions": point["envs"] * d * point["motions"],
+        "env_sweep": point["obstacle_voxels"] * point["swept_voxels"] / point["grid"] ** 3,
+        "fi_runs": point["fi_runs"], "plan_sites": point["plan_sites"],
+    }
+
+
+def fit_voxels(geometry: list[dict]) -> dict:
+    from cefsim.robots import load_robot
+
+    robots = {}
+    for robot in sorted({g["robot"] for g in geometry}):
+        pts = [g for g in geometry if g["robot"] == robot]
+        dof = load_robot(robot).dof
+        feats = []
+        for g in pts:
+            x = (g["motions"] / g["poses"] ** 2) ** (1.0 / dof)
+            G = float(g["grid"])
+            feats.append({"a0": G**3, "a1": G**3 * x, "b0": G**2, "b1": G**2 * x, "c": G})
+        coef = nnls(feats, ["a0", "a1", "b0", "b1", "c"], [g["voxels"] for g in pts], 0.0)
+        coef["dof"] = dof
+        for name in ("boxes", "nodes"):
+            slope, icept = np.polyfit(np.log([g["voxels"] for g in pts]), np.log([g[name] for g in pts]), 1)
+            coef[f"{name}_exp"], coef[f"{name}_scale"] = float(slope), float(np.exp(icept))
+        robots[robot] = coef
+    return robots
+
+
+def fit_model(raw: dict) -> dict:
+    model = {"robots": fit_voxels(raw["geometry"])}
+    shared = [p for p in raw["campaigns"] if p["kind"] == "shared"]
+    camps = [p for p in raw["campaigns"] if p["kind"] == "campaign"]
+    for p in shared:
+        d = len(p["densities"])
+        p["sizes"] = {"poses": p["poses"], "swept_voxels": p["swept_voxels"], "env_count": p["envs"] * d,
+                      "obstacle_voxels": p["obstacle_voxels"]}
+    for p in camps:
+        p["sizes"] = measured_sizes(p)
+
+    # Phase-1 rows per site that can have an effect, and CEF groups (cef-aware plans)
+    share = {}
+    first = {}
+    for p in camps:
+        first.setdefault((p["robot"], p["poses"], p["grid"], p["accelerator"]), p)
+    for acc in cost.ACCELERATORS:
+        ratios = []
+        for p in (q for q in first.values() if q["accelerator"] == acc):
+            c = model["robots"][p["robot"]]
+            v = p["swept_voxels"] / p["motions"]
+            if acc in ("A3", "A3_scaled"):
+                basis = min(p["words"] / p["motions"], cost._power(c, "nodes", v)) * p["fault_sites"] / p["words"] * p["motions"]
+            elif acc == "A4":
+                basis = p["swept_voxels"]
+            else:
+                basis = p["fault_sites"]
+            ratios.append(p["phase1_rows"] / basis)
+        share[acc] = float(np.mean(ratios)) if ratios else 1.0
+    model["row_share"] = share
+
+    groups = {}
+    for acc in cost.ACCELERATORS:
+        pts = [p for p in camps if p["accelerator"] == acc and p["mode"] == "cef-aware"]
+        best = (math.inf, 1.0)
+        for H in np.unique(np.round(np.logspace(0, 4, 400))):
+            err = 0.0
+            for p in pts:
+                rows, d = p["phase1_rows"], len(p["densities"])
+                per = min(rows / H, math.ceil(cost._leveugle(rows / H, 0.95, 0.025)))
+                err += math.log(max(H * per * d, 1.0) / max(p["plan_sites"], 1.0)) ** 2
+            best = min(best, (err, float(H)))
+        groups[acc] = best[1]
+    model["cef_groups"] = groups
+
+    cpu = {"motion_set": {}}
+    for robot in sorted({p["robot"] for p in shared}):  # sweeping cost per voxel differs by robot (links, shapes)
+        pts = [p for p in shared if p["robot"] == robot]
+        cpu["motion_set"][robot] = nnls([p["sizes"] for p in pts], CPU_FEATURES["motion_set"],
+                                        [p["steps"]["motion_set"]["cpu"] for p in pts], 0.05)
+    cpu["environments"] = nnls([p["sizes"] for p in shared], CPU_FEATURES["environments"],
+                               [p["steps"]["environments"]["cpu"] for p in shared], 0.05)
+    for step in ("image", "phase1"):
+        cpu[step] = {}
+        for acc in cost.ACCELERATORS:
+            pts = [q for q in first.values() if q["accelerator"] == acc]
+            cpu[step][acc] = nnls([p["sizes"] for p in pts], CPU_FEATURES[step], [p["steps"][step]["cpu"] for p in pts], 0.05)
+    cpu["plan"] = {}
+    for mode in cost.MODES:
+        pts = [p for p in camps if p["mode"] == mode]
+        cpu["plan"][mode] = nnls([p["sizes"] for p in pts], CPU_FEATURES["plan"], [p["steps"]["plan"]["cpu"] for p in pts], 0.05)
+    cpu["phase2"] = {}
+    for acc in cost.ACCELERATORS:
+        for mode in cost.MODES:
+            pts = [p for p in camps if p["mode"] == mode and p["accelerator"] == acc]
+            cpu["phase2"][f"{acc}/{mode}"] = nnls(
+                [p["sizes"] for p in pts], CPU_FEATURES["phase2"], [p["steps"]["phase2"]["cpu"] for p in pts], 0.05)
+    cpu["report"] = {}
+    for mode in cost.MODES:  # per-bit models differ: exact (exhaustive) or per CEF group
+        pts = [p for p in camps if p["mode"] == mode]
+        cpu["report"][mode] = nnls([p["sizes"] for p in pts], CPU_FEATURES["report"], [p["steps"]["report"]["cpu"] for p in pts], 0.05)
+    cpu["bundle"] = nnls([p["sizes"] for p in camps], CPU_FEATURES["bundle"], [p["steps"]["bundle"]["cpu"] for p in camps], 0.05)
+    model["cpu"] = cpu
+
+    # Process base: RSS before the first campaign's motion set (imports, compiled kernels).
+    # Whole: the campaign's peak over all steps (the report and bundle steps gather every
+    # row today). Compute: the peak of the image, Phase 1, plan and Phase 2 steps — what a
+    # process working on one shard holds per item (SPEC §13 layout).
+    base = float(min(p["base_rss"] for p in camps))
+    whole = nnls([p["sizes"] for p in camps], ITEM_FEATURES, [max(p["peak"] - base, 0.0) for p in camps], 50e6)
+    compute_peak = [max(p["steps"][s]["peak"] for s in ("image", "phase1", "plan", "phase2")) for p in camps]
+    compute = nnls([p["sizes"] for p in camps], ITEM_FEATURES, [max(c - base, 0.0) for c in compute_peak], 50e6)
+    model["memory"] = {"base": base, "per_item": whole, "per_item_compute": compute}
+    stored_target = [
+        p["motion_set_bytes"] + p["env_bytes"] + p["image_bytes"] + p["phase1_bytes"] + p["plan_bytes"]
+        + p["counts_bytes"] + p["bundle_bytes"] for p in camps
+    ]
+    model["stored"] = nnls([p["sizes"] for p in camps], ITEM_FEATURES, stored_target, 1e5)
+    model["machine"] = {"cpu_count": raw["cpu_count"], "loadavg": raw["loadavg"],
+                        "calibration_seconds": round(raw["wall_seconds"]), "date": time.strftime("%Y-%m-%d")}
+    return model
+
+
+def validation(raw: dict, model: dict) -> tuple[str, dict]:
+    """Each measured campaign predicted from its spec alone (peak: whole layout, as measured)."""
+    from cefsim.spec import parse_spec
+
+    quantities = ("fault_sites", "phase1_rows", "fi_runs", "cpu_seconds", "peak_bytes", "stored_bytes")
+    logs = {q: [] for q in quantities}
+    lines = [f"{'campaign':44} " + " ".join(f"{q:>13}" for q in quantities) + "   (predicted / measured)"]
+    shared = {(p["robot"], p["poses"], p["grid"]): p for p in raw["campaigns"] if p["kind"] == "shared"}
+    for p in (q for q in raw["campaigns"] if q["kind"] == "campaign"):
+        est = cost.estimate(parse_spec(p["spec"]), layout="whole", model=model)
+        sh = shared[(p["robot"], p["poses"], p["grid"])]
+        measured = {
+            "fault_sites": p["fault_sites"], "phase1_rows": p["phase1_rows"], "fi_runs": p["fi_runs"],
+            "cpu_seconds": sum(s["cpu"] for s in p["steps"].values()) + sum(s["cpu"] for s in sh["steps"].values()),
+            "peak_bytes": p["peak"],
+            "stored_bytes": p["motion_set_bytes"] + p["env_bytes"] + p["image_bytes"] + p["phase1_bytes"]
+            + p["plan_bytes"] + p["counts_bytes"] + p["bundle_bytes"],
+        }
+        ratios = {q: getattr(est, q) / max(measured[q], 1e-9) for q in quantities}
+        for q, r in ratios.items():
+            logs[q].append(abs(math.log(max(r, 1e-12))))
+        name = f"{p['robot']} M={p['motions']} G={p['grid']} {p['accelerator']} {p['mode']}"
+        lines.append(f"{name:44} " + " ".join(f"{ratios[q]:13.2f}" for q in quantities)
+                     + f"   cpu {est.cpu_seconds:.1f}/{measured['cpu_seconds']:.1f} s")
+    geo = []
+    for g in raw["geometry"]:
+        r = cost.voxels_per_motion(g["robot"], g["grid"], g["poses"], g["motions"], model) / g["voxels"]
+        geo.append(abs(math.log(r)))
+        lines.append(f"voxels per motion {g['robot']:8} P={g['poses']:6} G={g['grid']:4}: predicted / measured {r:.2f}")
+    logs["voxels_per_motion"] = geo
+    error = {q: {"geomean": float(math.exp(np.mean(v))), "worst": float(math.exp(np.max(v)))} for q, v in logs.items() if v}
+    return "\n".join(lines), error
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="a few minutes: fewer sizes (model is then rough)")
+    parser.add_argument("--raw", default=str(ROOT / "bench" / "out" / "calibration_raw.json"), help="where measurements go")
+    parser.add_argument("--fit-only", help="fit from a raw file written earlier; measure nothing")
+    parser.add_argument("--out", default=str(cost.MODEL_PATH), help="model file to write")
+    args = parser.parse_args()
+    print(f"load average {os.getloadavg()} on {os.cpu_count()} cores (shared machine)", flush=True)
+    if args.fit_only:
+        raw = json.loads(Path(args.fit_only).read_text())
+    else:
+        t0 = time.perf_counter()
+        meter = Meter()
+        print("== geometry: voxels, boxes, octree nodes per motion", flush=True)
+        geometry = geometry_points(args.quick)
+        print(f"== campaigns (step by step, in process) after {time.perf_counter() - t0:.0f} s", flush=True)
+        print("(warm-up: compiles every kernel once, not recorded)", flush=True)
+        campaign_points(WARM_UP, meter)
+        campaigns = campaign_points(QUICK_CONFIGS if args.quick else FULL_CONFIGS, meter)
+        raw = {"geometry": geometry, "campaigns": campaigns, "wall_seconds": time.perf_counter() - t0,
+               "loadavg": os.getloadavg(), "cpu_count": os.cpu_count()}
+        Path(args.raw).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.raw).write_text(json.dumps(raw, indent=1))
+        print(f"measured in {raw['wall_seconds']:.0f} s → {args.raw}", flush=True)
+    model = fit_model(raw)
+    table, error = validation(raw, model)
+    model["error"] = error
+    Path(args.out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
+    print(table)
+    print("error (predicted / measured, from the spec alone): "
+          + "; ".join(f"{k} geo-mean {v['geomean']:.2f}× worst {v['worst']:.2f}×" for k, v in error.items()))
+    print(f"model → {args.out}")
+    print(f"load average {os.getloadavg()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

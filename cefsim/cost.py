@@ -1,0 +1,410 @@
+"""Cost model and admission (SPEC §13): what a campaign will cost, before anything runs.
+
+:func:`estimate` predicts from the spec alone the fault sites, Phase-1 rows, FI runs,
+CPU seconds (on the machine that measured the model), peak bytes per process and stored
+bytes of a campaign; :func:`admit` refuses one over a deployment's :class:`Budgets`.
+
+Pure and light: imports NumPy-free math and the coefficients in ``cost_model.json``
+(package data, written by ``bench/calibrate_cost.py``), so the API can call it without
+importing the simulator. How each quantity is modelled:
+
+- Voxels per motion ``v`` (per robot): ``G³·(a₀ + a₁·x) + G²·(b₀ + b₁·x) + c·G`` with
+  ``x = (motions / poses²)^(1/dof)`` ∝ the mean C-space length of the roadmap's edges
+  (the ``M`` shortest of ``P²/2`` pairs): the ``G³`` terms are the links' volume and
+  the volume they sweep, the ``G²`` terms the conservative voxelization's surface layer.
+  Fitted on 256 … 16,384 poses and G = 8 … 128. A robot without calibration takes the
+  largest coefficient of the calibrated robots (conservative; all are in grid units).
+- A2 boxes and octree nodes per motion: power laws in ``v`` per robot.
+- Fault sites (SPEC §4): A1 ``v·3k``, A2 ``boxes·6k``, A3/A3_scaled ``2^a·(16+a)``,
+  A4 ``G³`` bits per motion.
+- Phase-1 rows (sites with CEF or CS volume > 0): a measured share per accelerator of
+  the sites that can have an effect (A1 all, A2 all, A3 the used nodes' bits, A4 one per
+  swept voxel).
+- FI runs (Phase 2 evaluations, all densities): exhaustive ``rows·E``; cef-aware
+  ``Σ_h min(N_h, n(N_h))·E`` with ``H`` equal CEF groups (``H`` per accelerator fitted
+  to the measured plans); uniform Leveugle on ``sites·E`` pairs. A relative margin
+  (SPEC §6) samples in rounds up to a cap: modelled as :data:`RELATIVE_MARGIN_CAP` times
+  the absolute-margin sample, at most the population.
+- CPU seconds: per step, a non-negative linear model in sizes (poses, swept voxels,
+  obstacle voxels, fault sites, rows, FI runs, environment × motion and environment ×
+  swept-voxel products), coefficients per accelerator and mode where kernels differ.
+- Peak bytes per process: a fixed process base plus bytes per resident item (swept
+  voxels, obstacle voxels, words, rows, sampled sites). ``layout="sharded"`` (SPEC §13,
+  what admission uses): the biggest shard's items (:data:`SHARD_SKEW` × the mean shard)
+  plus one density's environments; ``layout="whole"``: the whole campaign in one
+  process, as ``cefsim run`` and the report step hold it today.
+- Stored bytes: motion set, environments, image, Phase-1 rows (16 B/row), plans,
+  counts and the bundle, bytes per item fitted to what the artifacts serialize to.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from .errors import ParameterError
+
+CALIBRATED_ROBOTS = ("jaco2", "puma761", "al5d")
+ACCELERATORS = ("A1", "A2", "A3", "A3_scaled", "A4")
+MODES = ("exhaustive", "cef-aware", "uniform")
+MODEL_PATH = Path(__file__).with_name("cost_model.json")
+
+DEFAULT_ADDRESS_BITS = 8
+# Sequential rounds of a relative margin stop at this many times the absolute-margin
+# Leveugle sample (never above the population): the cost model's upper bound.
+RELATIVE_MARGIN_CAP = 16
+# Motions are sorted by length, so the last shard sweeps more voxels than the mean one.
+SHARD_SKEW = 1.25  # measured at paper scale: last 1/64 of the motions 1.03-1.04× the mean voxels
+# Service defaults (services.config.Settings.shard_motions / max_shards).
+SHARD_MOTIONS = 512
+MAX_SHARDS = 64
+
+STEPS = ("motion_set", "environments", "image", "phase1", "plan", "phase2", "report", "bundle")
+_PRESET_PERCENT = {"D1": 1.0, "D2": 2.0, "D3": 3.0, "D4": 4.0}
+_GIB = 2**30
+
+
+@dataclass(frozen=True)
+class CostEstimate:
+    """Predicted cost of one campaign (SPEC §13). ``dominant`` names the factor that
+    dominates its CPU time (``"fi_runs"``, ``"fault_sites"``, ``"swept_voxels"``,
+    ``"environments"`` or ``"phase1_rows"``)."""
+
+    fault_sites: int
+    phase1_rows: int
+    fi_runs: int
+    cpu_seconds: float
+    peak_bytes: int
+    stored_bytes: int
+    dominant: str
+    # detail: how the figures arise (not needed to code against the estimate)
+    swept_voxels: int = 0
+    fi_runs_phase1: int = 0
+    peak_layout: str = "sharded"
+    peak_bytes_whole: int = 0
+    voxel_model: str = "calibrated"
+    cpu_by_step: tuple[tuple[str, float], ...] = field(default=())
+    stored_by_part: tuple[tuple[str, int], ...] = field(default=())
+    peak_by_part: tuple[tuple[str, int], ...] = field(default=())
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["cpu_by_step"] = {k: round(v, 3) for k, v in self.cpu_by_step}
+        out["stored_by_part"] = dict(self.stored_by_part)
+        out["peak_by_part"] = dict(self.peak_by_part)
+        out["cpu_seconds"] = round(self.cpu_seconds, 3)
+        out["model"] = {"calibrated_on": load_model().get("machine", {}), "error": load_model().get("error", {})}
+        return out
+
+
+@dataclass(frozen=True)
+class Budgets:
+    """A deployment's per-campaign limits: CPU seconds, stored bytes, and bytes per process."""
+
+    cpu_seconds: float
+    stored_bytes: int
+    memory_bytes: int
+
+
+# Defaults of the service's CEF_MAX_CPU_SECONDS, CEF_MAX_STORED_BYTES and
+# CEF_MEMORY_BUDGET (services.config), sized for one 2-core, 24 GiB host: every campaign
+# of the paper's evaluation (SPEC §14 preset) fits, the spec at the validation bounds
+# does not (docs/DECISIONS.md, issue 10: cost model).
+DEFAULT_BUDGETS = Budgets(cpu_seconds=172_800.0, stored_bytes=128 * _GIB, memory_bytes=4 * _GIB)
+
+
+# --- the model file ------------------------------------------------------------------
+
+
+@lru_cache(maxsize=None)
+def load_model(path: str | None = None) -> dict:
+    """Coefficients written by ``bench/calibrate_cost.py`` (cached per path)."""
+    return json.loads(Path(path or MODEL_PATH).read_text())
+
+
+# --- sizes from the spec --------------------------------------------------------------
+
+
+def address_bits(spec) -> int:
+    """``accelerator_options.address_bits`` of A3/A3_scaled (SPEC §4), default 8."""
+    options = getattr(spec, "accelerator_options", None)
+    if options is None:
+        return DEFAULT_ADDRESS_BITS
+    value = options.get("address_bits") if isinstance(options, dict) else getattr(options, "address_bits", None)
+    return DEFAULT_ADDRESS_BITS if value is None else int(value)
+
+
+def density_percents(spec) -> list[float]:
+    """Target occupancy in percent of each density of the spec."""
+    return [_PRESET_PERCENT[v] if isinstance(v, str) else float(v) for v in spec.environments.densities]
+
+
+def robot_coefficients(robot: str, model: dict | None = None) -> tuple[dict, str]:
+    """``(coefficients, "calibrated" | "fallback")`` of the voxel, box and node models."""
+    model = model or load_model()
+    robots = model["robots"]
+    if robot in robots:
+        return robots[robot], "calibrated"
+    keys = robots[next(iter(robots))].keys()
+    return {k: max(r[k] for r in robots.values()) for k in keys}, "fallback"
+
+
+def voxels_per_motion(robot: str, grid: int, poses: int, motions: int, model: dict | None = None) -> float:
+    """Mean swept voxels per motion ``v`` of a motion set (see the module docstring)."""
+    c, _ = robot_coefficients(robot, model)
+    x = (motions / float(poses) ** 2) ** (1.0 / c["dof"])
+    g = float(grid)
+    return max(1.0, g**3 * (c["a0"] + c["a1"] * x) + g**2 * (c["b0"] + c["b1"] * x) + c["c"] * g)
+
+
+def _power(c: dict, name: str, v: float) -> float:
+    return max(1.0, c[f"{name}_scale"] * v ** c[f"{name}_exp"])
+
+
+def sizes(spec, model: dict | None = None) -> dict[str, float]:
+    """Every size the CPU, memory and storage models use, from the spec alone."""
+    model = model or load_model()
+    ms, acc = spec.motion_set, spec.accelerator
+    grid, motions = int(ms.grid), int(ms.motions)
+    k = grid.bit_length() - 1
+    c, _ = robot_coefficients(spec.robot, model)
+    v = voxels_per_motion(spec.robot, grid, ms.poses, motions, model)
+    a = address_bits(spec)
+    if acc == "A1":
+        words, word_bits, effect_sites = v, 3 * k, v * 3 * k
+    elif acc == "A2":
+        words = _power(c, "boxes", v)
+        word_bits, effect_sites = 6 * k, words * 6 * k
+    elif acc in ("A3", "A3_scaled"):
+        words, word_bits = float(2**a), 16 + a
+        effect_sites = min(float(2**a), _power(c, "nodes", v)) * word_bits
+    else:
+        words, word_bits, effect_sites = grid**3 / 64.0, 64, v
+    E = int(spec.environments.count)
+    percents = density_percents(spec)
+    obstacle_per_env = [p / 100.0 * grid**3 for p in percents]
+    rows = min(words * word_bits, effect_sites * model["row_share"][acc]) * motions
+    return {
+        "motions": motions, "poses": int(ms.poses), "grid": grid, "voxels_per_motion": v,
+        "swept_voxels": v * motions, "words": words * motions, "word_bits": word_bits,
+        "fault_sites": words * word_bits * motions, "rows": rows,
+        "environments": E, "densities": len(percents), "env_count": E * len(percents),
+        "obstacle_voxels": E * sum(obstacle_per_env), "obstacle_voxels_max": E * max(obstacle_per_env),
+        # environment × motion pairs and environment-obstacle × swept-voxel hits (Phase 2 kernels)
+        "env_motions": E * len(percents) * motions,
+        "env_sweep": E * sum(obstacle_per_env) * v * motions / grid**3,
+    }
+
+
+def _leveugle(N: float, confidence: float, margin: float, p: float = 0.5) -> float:
+    """Leveugle et al. 2009 sample size (as ``cefsim.analysis.sampling.leveugle_n``)."""
+    if N <= 0:
+        return 0.0
+    t = _normal_quantile(confidence)
+    return N / (1.0 + margin**2 * (N - 1.0) / (t**2 * p * (1.0 - p)))
+
+
+def _normal_quantile(confidence: float) -> float:
+    """Two-sided normal quantile by bisection on ``erf`` (no SciPy in the API)."""
+    target, lo, hi = 1.0 - (1.0 - confidence) / 2.0, 0.0, 40.0
+    for _ in range(200):
+        mid = (lo + hi) / 2.0
+        lo, hi = (mid, hi) if 0.5 * (1.0 + math.erf(mid / math.sqrt(2.0))) < target else (lo, mid)
+    return (lo + hi) / 2.0
+
+
+def _sample(N: float, spec, cap: bool) -> float:
+    """Sample from a population ``N`` under the spec's margin; ``cap`` = relative rounds."""
+    p = 0.5 if spec.expected_p is None else float(spec.expected_p)
+    n = math.ceil(_leveugle(N, spec.confidence, spec.error_margin, p))
+    if cap:
+        n *= RELATIVE_MARGIN_CAP
+    return float(min(N, n))
+
+
+def phase2_runs(spec, s: dict, model: dict | None = None) -> float:
+    """Phase 2 (bit, environment) evaluations over all densities."""
+    model = model or load_model()
+    E, D, rows = s["environments"], s["densities"], s["rows"]
+    relative = getattr(spec, "margin", "absolute") == "relative"
+    if spec.mode == "exhaustive":
+        return rows * E * D
+    if spec.mode == "uniform":
+        return _sample(s["fault_sites"] * E, spec, relative) * D
+    H = max(1.0, min(float(model["cef_groups"][spec.accelerator]), rows))
+    if spec.M is not None:
+        per_group = min(rows / H, float(spec.M))
+    else:
+        per_group = _sample(rows / H, spec, relative)
+    return H * per_group * E * D
+
+
+# --- the estimate -------------------------------------------------------------------
+
+
+def _linear(coef: dict, s: dict) -> float:
+    return sum(value * (1.0 if name == "const" else s[name]) for name, value in coef.items())
+
+
+def _per_robot(table: dict, robot: str) -> dict:
+    """A robot's coefficients; an uncalibrated robot takes the largest of each."""
+    if robot in table:
+        return table[robot]
+    return {k: max(c.get(k, 0.0) for c in table.values()) for k in set().union(*table.values())}
+
+
+def _cpu_by_step(spec, s: dict, model: dict) -> dict[str, float]:
+    cpu = model["cpu"]
+    acc, mode = spec.accelerator, spec.mode
+    return {
+        "motion_set": _linear(_per_robot(cpu["motion_set"], spec.robot), s),
+        "environments": _linear(cpu["environments"], s),
+        "image": _linear(cpu["image"][acc], s),
+        "phase1": _linear(cpu["phase1"][acc], s),
+        "plan": _linear(cpu["plan"][mode], s),
+        "phase2": _linear(cpu["phase2"][f"{acc}/{mode}"], s),
+        "report": _linear(cpu["report"][mode], s),
+        "bundle": _linear(cpu["bundle"], s),
+    }
+
+
+_DRIVER = {  # which size drives each step's CPU time
+    "motion_set": "swept_voxels", "environments": "environments", "image": "fault_sites",
+    "phase1": "fault_sites", "plan": "phase1_rows", "phase2": "fi_runs",
+    "report": "phase1_rows", "bundle": "phase1_rows",
+}
+
+
+_PART_NAMES = {"rows": "phase1_rows", "plan_sites": "phase2_sites"}  # model item → the name users see
+
+
+def _parts(coef: dict, items: dict) -> tuple[tuple[str, int], ...]:
+    return tuple((_PART_NAMES.get(k, k), int(max(0.0, v * items[k]))) for k, v in coef.items())
+
+
+def _resident(s: dict, share: float, envs_share: float, plan_sites: float) -> dict[str, float]:
+    return {
+        "swept_voxels": s["swept_voxels"] * share, "obstacle_voxels": s["obstacle_voxels"] * envs_share,
+        "words": s["words"] * share, "rows": s["rows"] * share, "plan_sites": plan_sites * share,
+    }
+
+
+def shard_count(motions: int, shard_motions: int = SHARD_MOTIONS, max_shards: int = MAX_SHARDS) -> int:
+    """Shards per phase, as ``services.config.Settings.shard_count``."""
+    return max(1, min(max_shards, -(-motions // shard_motions)))
+
+
+def estimate(
+    spec,
+    *,
+    layout: str = "sharded",
+    shard_motions: int = SHARD_MOTIONS,
+    max_shards: int = MAX_SHARDS,
+    model: dict | None = None,
+) -> CostEstimate:
+    """Predict a campaign's cost from its :class:`~cefsim.spec.CampaignSpec` alone.
+
+    ``layout``: ``"sharded"`` (peak of the process running the biggest shard; SPEC §13)
+    or ``"whole"`` (the whole campaign in one process, as ``cefsim run`` is today).
+    """
+    if layout not in ("sharded", "whole"):
+        raise ParameterError("layout", f"{layout!r} is unknown", "sharded | whole")
+    model = model or load_model()
+    s = sizes(spec, model)
+    fi = phase2_runs(spec, s, model)
+    s["fi_runs"] = fi
+    plan_sites = fi / s["environments"] if spec.mode != "uniform" else fi
+    s["plan_sites"] = plan_sites
+    cpu = _cpu_by_step(spec, s, model)
+    steps = sorted(cpu, key=cpu.get)
+    dominant = _DRIVER[steps[-1]]
+
+    mem = model["memory"]
+    whole_parts = _parts(mem["per_item"], _resident(s, 1.0, 1.0, plan_sites))
+    n_shards = shard_count(s["motions"], shard_motions, max_shards)
+    share = min(1.0, SHARD_SKEW / n_shards)
+    one_density = s["obstacle_voxels_max"] / max(s["obstacle_voxels"], 1.0)
+    shard_parts = _parts(mem["per_item_compute"], _resident(s, share, one_density, plan_sites))
+    peak_parts = shard_parts if layout == "sharded" else whole_parts
+    peak = mem["base"] + sum(v for _, v in peak_parts)
+    stored_parts = _parts(model["stored"], s)
+    _, voxel_model = robot_coefficients(spec.robot, model)
+    return CostEstimate(
+        fault_sites=int(round(s["fault_sites"])),
+        phase1_rows=int(round(s["rows"])),
+        fi_runs=int(round(fi)),
+        cpu_seconds=float(sum(cpu.values())),
+        peak_bytes=int(peak),
+        stored_bytes=int(sum(v for _, v in stored_parts)),
+        dominant=dominant,
+        swept_voxels=int(round(s["swept_voxels"])),
+        fi_runs_phase1=int(round(s["fault_sites"])),
+        peak_layout=layout,
+        peak_bytes_whole=int(mem["base"] + sum(v for _, v in whole_parts)),
+        voxel_model=voxel_model,
+        cpu_by_step=tuple((k, float(v)) for k, v in cpu.items()),
+        stored_by_part=stored_parts,
+        peak_by_part=(("process_base", int(mem["base"])),) + peak_parts,
+    )
+
+
+# --- admission ----------------------------------------------------------------------
+
+
+def _human(value: float, unit: str) -> str:
+    if unit == "bytes":
+        return f"{value / _GIB:,.2f} GiB"
+    if value >= 3600:
+        return f"{value:,.0f} s ({value / 3600:,.1f} CPU hours)"
+    return f"{value:,.1f} s"
+
+
+_FACTORS = (  # (estimate field, budget field, unit, setting, what)
+    ("cpu_seconds", "cpu_seconds", "s", "CEF_MAX_CPU_SECONDS", "CPU time"),
+    ("stored_bytes", "stored_bytes", "bytes", "CEF_MAX_STORED_BYTES", "stored data"),
+    ("peak_bytes", "memory_bytes", "bytes", "CEF_MEMORY_BUDGET", "memory per process"),
+)
+
+
+def admit(est: CostEstimate, budgets: Budgets) -> None:
+    """Refuse a campaign over budget: :class:`ParameterError` naming the factor most over
+    its budget (``field``), its estimate and the budget (``message``, ``allowed``)."""
+    over = []
+    for name, budget_name, unit, setting, what in _FACTORS:
+        value, budget = float(getattr(est, name)), float(getattr(budgets, budget_name))
+        if value > budget:
+            over.append((value / budget, name, value, budget, unit, setting, what))
+    if not over:
+        return
+    _, name, value, budget, unit, setting, what = max(over)
+    raise ParameterError(
+        name,
+        f"predicted {what} {_human(value, unit)} exceeds the budget of {_human(budget, unit)}; {_driver(est, name)}",
+        f"{name} at most {_human(budget, unit)} ({setting}); fewer motions, poses, environments, "
+        f"densities, a smaller grid or a sampling mode",
+    )
+
+
+def _driver(est: CostEstimate, factor: str) -> str:
+    """"dominant factor X (its size)" for the exceeded budget: the CPU step's driver, or
+    the item taking most of the stored or peak bytes."""
+    if factor == "cpu_seconds":
+        amount = getattr(est, est.dominant, None)
+        return f"dominant factor {est.dominant}" + (f" ({amount:,})" if isinstance(amount, int) else "")
+    parts = dict(est.stored_by_part if factor == "stored_bytes" else est.peak_by_part)
+    top = max(parts, key=parts.get)
+    return f"dominant factor {top} ({_human(parts[top], 'bytes')})"
+
+
+def verdict(est: CostEstimate, budgets: Budgets) -> dict[str, Any]:
+    """``{"admitted": bool, "error": {field, message, allowed} | None, "budgets": ...}``."""
+    try:
+        admit(est, budgets)
+        error = None
+    except ParameterError as exc:
+        error = {"field": exc.field, "message": exc.message, "allowed": exc.allowed}
+    return {"admitted": error is None, "error": error, "budgets": asdict(budgets)}

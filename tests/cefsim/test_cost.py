@@ -1,0 +1,214 @@
+"""The cost model (SPEC §13): shape of the predictions, admission, and one real campaign."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from cefsim import cost
+from cefsim.errors import ParameterError
+from cefsim.spec import parse_spec
+
+HEAVY = ("numba", "pybullet", "matplotlib", "scipy", "cefsim.phase1", "cefsim.analysis", "cefsim.motion_set")
+
+PAPER_BASE = {"motion_set": {"poses": 16384, "motions": 32768, "grid": 32, "seed": 1},
+              "environments": {"densities": ["D1", "D2", "D3", "D4"], "count": 10_000, "seed": 2}}
+BOUNDS = {"robot": "puma761", "accelerator": "A1", "mode": "exhaustive",
+          "motion_set": {"poses": 65_536, "motions": 131_072, "grid": 128, "seed": 1},
+          "environments": {"densities": ["D1", "D2", "D3", "D4", 0.5, 1.5, 2.5, 3.5], "count": 100_000, "seed": 2}}
+
+
+def spec(**fields):
+    data = {"robot": "jaco2", "accelerator": "A2", "mode": "cef-aware",
+            "motion_set": {"poses": 1024, "motions": 2048, "grid": 32, "seed": 1},
+            "environments": {"densities": ["D1"], "count": 1000, "seed": 2}}
+    for key, value in fields.items():
+        if isinstance(value, dict):
+            data[key] = {**data[key], **value}
+        else:
+            data[key] = value
+    return parse_spec(data)
+
+
+def paper_specs():
+    """The SPEC §14 "paper" preset: 3 robots × 5 accelerators × 3 modes."""
+    for robot in ("jaco2", "puma761", "al5d"):
+        for acc in cost.ACCELERATORS:
+            for mode in cost.MODES:
+                yield parse_spec({**PAPER_BASE, "robot": robot, "accelerator": acc, "mode": mode})
+
+
+def test_importing_the_model_does_not_import_the_simulator():
+    code = ("import sys, cefsim.cost, cefsim.spec; cefsim.cost.estimate(cefsim.spec.CampaignSpec()); "
+            f"print([m for m in {HEAVY!r} if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+QUANTITIES = ("fault_sites", "phase1_rows", "fi_runs", "cpu_seconds", "stored_bytes", "peak_bytes_whole")
+
+
+@pytest.mark.parametrize("acc", cost.ACCELERATORS)
+@pytest.mark.parametrize("mode", cost.MODES)
+@pytest.mark.parametrize("grow", [
+    {"motion_set": {"motions": 4096}},
+    {"motion_set": {"grid": 64}},
+    {"environments": {"count": 4000}},
+    {"environments": {"densities": ["D1", "D3"]}},
+])
+def test_estimates_grow_with_every_size(acc, mode, grow):
+    small = cost.estimate(spec(accelerator=acc, mode=mode))
+    big = cost.estimate(spec(accelerator=acc, mode=mode, **grow))
+    for q in QUANTITIES:
+        assert getattr(big, q) >= getattr(small, q), q
+    assert big.cpu_seconds > small.cpu_seconds
+
+
+def test_voxels_per_motion_follow_grid_and_motion_length():
+    v = [cost.voxels_per_motion("jaco2", g, 16384, 32768) for g in (16, 32, 64, 128)]
+    assert all(b / a > 3.0 for a, b in zip(v, v[1:]))  # between surface (4×) and volume (8×) scaling
+    assert all(b / a < 8.0 for a, b in zip(v, v[1:]))
+    # more poses, same motions per pose: shorter motions, fewer voxels
+    assert cost.voxels_per_motion("jaco2", 32, 16384, 32768) < cost.voxels_per_motion("jaco2", 32, 256, 512)
+    # the issue's paper-scale figures: PUMA 761 41 M swept voxels at G = 32, jaco2 30 M at G = 64
+    assert 41e6 / 1.25 < 32768 * cost.voxels_per_motion("puma761", 32, 16384, 32768) < 41e6 * 1.25
+    assert 30e6 / 1.25 < 32768 * cost.voxels_per_motion("jaco2", 64, 16384, 32768) < 30e6 * 1.25
+
+
+def test_unknown_robot_falls_back_to_the_largest_calibrated_robot():
+    calibrated = max(cost.voxels_per_motion(r, 32, 1024, 2048) for r in cost.CALIBRATED_ROBOTS)
+    assert cost.voxels_per_motion("kuka_iiwa", 32, 1024, 2048) >= calibrated
+    assert cost.robot_coefficients("panda")[1] == "fallback"
+
+
+def _steps(est, names=("image", "phase1", "plan", "phase2", "report", "bundle")):
+    return sum(v for k, v in est.cpu_by_step if k in names)
+
+
+@pytest.mark.parametrize("acc", cost.ACCELERATORS)
+@pytest.mark.parametrize("mode", ["exhaustive", "uniform"])
+def test_cost_is_linear_in_fault_sites(acc, mode):
+    # motions / poses² fixed: the same motion length, so fault sites ∝ motions
+    ests = [cost.estimate(spec(accelerator=acc, mode=mode, motion_set={"poses": 64 * n, "motions": 1024 * n * n}))
+            for n in (1, 2, 3)]
+    sites = [e.fault_sites for e in ests]
+    assert sites[1] / sites[0] == pytest.approx(4, rel=1e-3) and sites[2] / sites[0] == pytest.approx(9, rel=1e-3)
+    cpu = [_steps(e) for e in ests]
+    slope = (cpu[1] - cpu[0]) / (sites[1] - sites[0])
+    assert (cpu[2] - cpu[1]) / (sites[2] - sites[1]) == pytest.approx(slope, rel=1e-6)
+    assert slope > 0
+
+
+@pytest.mark.parametrize("mode", ["exhaustive", "cef-aware"])
+def test_cost_is_linear_in_environments(mode):
+    ests = [cost.estimate(spec(mode=mode, environments={"count": 1000 * n})) for n in (1, 2, 3)]
+    for q in ("fi_runs", "cpu_seconds"):
+        v = [getattr(e, q) for e in ests]
+        assert v[1] > v[0]
+        assert v[2] - v[1] == pytest.approx(v[1] - v[0], rel=1e-6)
+
+
+def test_uniform_sample_does_not_grow_with_large_populations():
+    a = cost.estimate(spec(mode="uniform", environments={"count": 10_000}))
+    b = cost.estimate(spec(mode="uniform", environments={"count": 100_000}))
+    assert a.fi_runs == pytest.approx(b.fi_runs, rel=0.01)  # Leveugle: ~t²/(4e²) pairs per density
+
+
+def test_every_campaign_of_the_paper_is_admitted():
+    worst = {}
+    for s in paper_specs():
+        est = cost.estimate(s)
+        cost.admit(est, cost.DEFAULT_BUDGETS)
+        for q in ("cpu_seconds", "stored_bytes", "peak_bytes"):
+            worst[q] = max(worst.get(q, 0), getattr(est, q))
+    # the budgets are not vacuous: the spec at the validation bounds exceeds every one
+    bounds = cost.estimate(parse_spec(BOUNDS))
+    assert bounds.cpu_seconds > cost.DEFAULT_BUDGETS.cpu_seconds > worst["cpu_seconds"]
+    assert bounds.stored_bytes > cost.DEFAULT_BUDGETS.stored_bytes > worst["stored_bytes"]
+    assert bounds.peak_bytes > cost.DEFAULT_BUDGETS.memory_bytes > worst["peak_bytes"]
+
+
+def test_puma_a1_exhaustive_is_the_paper_heavyweight():
+    puma = cost.estimate(parse_spec({**PAPER_BASE, "robot": "puma761", "accelerator": "A1", "mode": "exhaustive"}))
+    assert 41e6 * 15 / 1.5 < puma.fault_sites < 41e6 * 15 * 1.5  # 15-bit words over ~41 M voxels
+    assert puma.peak_bytes_whole > 8 * 2**30  # today's whole-campaign process: the OOM of issue 10
+    assert puma.peak_bytes < cost.DEFAULT_BUDGETS.memory_bytes  # the biggest shard fits
+
+
+def test_the_bounds_spec_is_refused_naming_the_factor():
+    est = cost.estimate(parse_spec(BOUNDS))
+    with pytest.raises(ParameterError) as info:
+        cost.admit(est, cost.DEFAULT_BUDGETS)
+    err = info.value
+    assert err.field in ("cpu_seconds", "stored_bytes", "peak_bytes")
+    budget = {"cpu_seconds": "CEF_MAX_CPU_SECONDS", "stored_bytes": "CEF_MAX_STORED_BYTES",
+              "peak_bytes": "CEF_MEMORY_BUDGET"}[err.field]
+    assert budget in err.allowed and "exceeds the budget" in err.message
+    parts = dict(est.stored_by_part if err.field == "stored_bytes" else est.peak_by_part)
+    named = est.dominant if err.field == "cpu_seconds" else max(parts, key=parts.get)
+    assert f"dominant factor {named}" in err.message
+    assert cost.verdict(est, cost.DEFAULT_BUDGETS)["admitted"] is False
+
+
+@pytest.mark.parametrize("factor,budgets", [
+    ("cpu_seconds", cost.Budgets(cpu_seconds=1.0, stored_bytes=2**50, memory_bytes=2**50)),
+    ("stored_bytes", cost.Budgets(cpu_seconds=1e12, stored_bytes=1000, memory_bytes=2**50)),
+    ("peak_bytes", cost.Budgets(cpu_seconds=1e12, stored_bytes=2**50, memory_bytes=2**20)),
+])
+def test_admission_names_the_exceeded_budget(factor, budgets):
+    est = cost.estimate(spec())
+    with pytest.raises(ParameterError) as info:
+        cost.admit(est, budgets)
+    assert info.value.field == factor
+
+
+def test_to_dict_has_the_spec_fields():
+    d = cost.estimate(spec()).to_dict()
+    for q in ("fault_sites", "phase1_rows", "fi_runs", "cpu_seconds", "peak_bytes", "stored_bytes", "dominant"):
+        assert q in d
+    assert set(d["cpu_by_step"]) == set(cost.STEPS)
+
+
+def test_small_real_campaign_is_predicted_within_2x():
+    """A real campaign in process: what it computes and stores vs the estimate."""
+    from cefsim.campaign import bundle_files, run_campaign
+
+    s = spec(motion_set={"poses": 128, "motions": 256, "grid": 16}, environments={"count": 50})
+    est = cost.estimate(s, layout="whole")
+    t = time.process_time()
+    report, r = run_campaign(s)
+    cpu = time.process_time() - t
+    files = bundle_files(r, report)
+    stored = (len(r.motion_set.to_bytes()) + sum(len(e.to_bytes()) for e in r.environments.values())
+              + len(r.image.to_bytes()) + len(r.phase1.to_bytes()) + sum(len(p.to_bytes()) for p in r.plans.values())
+              + sum(len(c.to_bytes()) for c in r.counts.values()) + sum(len(b) for b in files.values()))
+    measured = {
+        "fault_sites": r.phase1.fault_sites,
+        "phase1_rows": r.phase1.site.size,
+        "fi_runs": sum(int(c.n_eval.sum()) for c in r.counts.values()),
+        "stored_bytes": stored,
+    }
+    for q, value in measured.items():
+        assert 0.5 <= getattr(est, q) / value <= 2.0, (q, getattr(est, q), value)
+    # CPU on a shared machine (and with kernels loaded from numba's cache): a loose check
+    assert 0.1 <= est.cpu_seconds / cpu <= 10.0, (est.cpu_seconds, cpu)
+
+
+def test_cli_estimate_prints_the_estimate_as_json(tmp_path, capsys):
+    import json
+
+    from cefsim.cli import main
+
+    path = tmp_path / "spec.json"
+    path.write_text(json.dumps(BOUNDS))
+    assert main(["estimate", str(path)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads(json.dumps(cost.estimate(parse_spec(BOUNDS)).to_dict()))
+    assert main(["estimate", str(path), "--layout", "whole"]) == 0
+    assert json.loads(capsys.readouterr().out)["peak_bytes"] == printed["peak_bytes_whole"]
+    path.write_text(json.dumps({**BOUNDS, "motion_set": {"grid": 100}}))
+    assert main(["estimate", str(path)]) == 2
+    assert "motion_set.grid" in capsys.readouterr().err
