@@ -100,7 +100,7 @@ def geometry_points(quick: bool) -> list[dict]:
             motions = 2 * poses
             roadmap = generate_roadmap(robot, poses, motions, 32, 1)
             for grid in grids:
-                n = 96 if grid <= 64 else 16
+                n = 96 if grid <= 64 else 24
                 pick = np.linspace(0, len(roadmap.edges) - 1, n).round().astype(int)
                 sub = dataclasses.replace(roadmap, edges=roadmap.edges[pick], grid=grid)
                 c0 = time.process_time()
@@ -138,6 +138,7 @@ FULL_CONFIGS = [
 ]
 
 
+SAMPLING_MARGINS = (0.025, 0.01, 0.004)
 WARM_UP = [dict(robot="al5d", poses=32, motions=48, grid=16, envs=8, densities=["D2"])]
 
 
@@ -146,7 +147,9 @@ def campaign_points(configs: list[dict], meter: Meter) -> list[dict]:
     from cefsim.spec import parse_spec
 
     points = []
-    for cfg in configs:
+    for index, cfg in enumerate(configs):
+        # sampled modes at several margins, so the FI-run terms are not confounded with a constant
+        margin = SAMPLING_MARGINS[index % len(SAMPLING_MARGINS)]
         base = {
             "robot": cfg["robot"],
             "motion_set": {"poses": cfg["poses"], "motions": cfg["motions"], "grid": cfg["grid"], "seed": 1},
@@ -189,7 +192,8 @@ def campaign_points(configs: list[dict], meter: Meter) -> list[dict]:
             print(f"  {acc:9}: {a_info['fault_sites']:>12,} sites {a_info['phase1_rows']:>11,} rows; image {m_image['cpu']:.2f} "
                   f"phase 1 {m_p1['cpu']:.2f} cpu s", flush=True)
             for mode in cost.MODES:
-                spec = parse_spec({**base, "accelerator": acc, "mode": mode})
+                spec = parse_spec({**base, "accelerator": acc, "mode": mode,
+                                   "error_margin": 0.025 if mode == "exhaustive" else margin})
                 plans, counts = {}, {}
                 m_plan = {"cpu": 0.0, "wall": 0.0, "peak": 0}
                 m_p2 = {"cpu": 0.0, "wall": 0.0, "peak": 0}
@@ -323,7 +327,8 @@ def fit_model(raw: dict) -> dict:
             err = 0.0
             for p in pts:
                 rows, d = p["phase1_rows"], len(p["densities"])
-                per = min(rows / H, math.ceil(cost._leveugle(rows / H, 0.95, 0.025)))
+                margin = p["spec"]["error_margin"]
+                per = min(rows / H, math.ceil(cost._leveugle(rows / H, p["spec"]["confidence"], margin)))
                 err += math.log(max(H * per * d, 1.0) / max(p["plan_sites"], 1.0)) ** 2
             best = min(best, (err, float(H)))
         groups[acc] = best[1]
@@ -416,6 +421,7 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="a few minutes: fewer sizes (model is then rough)")
     parser.add_argument("--raw", default=str(ROOT / "bench" / "out" / "calibration_raw.json"), help="where measurements go")
     parser.add_argument("--fit-only", help="fit from a raw file written earlier; measure nothing")
+    parser.add_argument("--geometry-from", help="reuse the geometry part of a raw file written earlier")
     parser.add_argument("--out", default=str(cost.MODEL_PATH), help="model file to write")
     args = parser.parse_args()
     print(f"load average {os.getloadavg()} on {os.cpu_count()} cores (shared machine)", flush=True)
@@ -424,8 +430,11 @@ def main() -> int:
     else:
         t0 = time.perf_counter()
         meter = Meter()
-        print("== geometry: voxels, boxes, octree nodes per motion", flush=True)
-        geometry = geometry_points(args.quick)
+        if args.geometry_from:  # deterministic: the same roadmaps and sweeps give the same counts
+            geometry = json.loads(Path(args.geometry_from).read_text())["geometry"]
+        else:
+            print("== geometry: voxels, boxes, octree nodes per motion", flush=True)
+            geometry = geometry_points(args.quick)
         print(f"== campaigns (step by step, in process) after {time.perf_counter() - t0:.0f} s", flush=True)
         print("(warm-up: compiles every kernel once, not recorded)", flush=True)
         campaign_points(WARM_UP, meter)

@@ -23,8 +23,9 @@ importing the simulator. How each quantity is modelled:
 - FI runs (Phase 2 evaluations, all densities): exhaustive ``rows·E``; cef-aware
   ``Σ_h min(N_h, n(N_h))·E`` with ``H`` equal CEF groups (``H`` per accelerator fitted
   to the measured plans); uniform Leveugle on ``sites·E`` pairs. A relative margin
-  (SPEC §6) samples in rounds up to a cap: modelled as :data:`RELATIVE_MARGIN_CAP` times
-  the absolute-margin sample, at most the population.
+  (SPEC §6) samples in rounds after that pilot; it is modelled at the rounds' cap
+  (``pilot × SEQUENTIAL_GROWTH^(max_rounds−1)``, at most the population and
+  ``max_fi_runs``): an upper bound, since no pilot has run when admission decides.
 - CPU seconds: per step, a non-negative linear model in sizes (poses, swept voxels,
   obstacle voxels, fault sites, rows, FI runs, environment × motion and environment ×
   swept-voxel products), coefficients per accelerator and mode where kernels differ.
@@ -54,9 +55,12 @@ MODES = ("exhaustive", "cef-aware", "uniform")
 MODEL_PATH = Path(__file__).with_name("cost_model.json")
 
 DEFAULT_ADDRESS_BITS = 8
-# Sequential rounds of a relative margin stop at this many times the absolute-margin
-# Leveugle sample (never above the population): the cost model's upper bound.
-RELATIVE_MARGIN_CAP = 16
+# Sequential Phase-2 rounds (SPEC §6; cefsim.analysis.sequential): round 0 is the
+# single-shot Leveugle plan, each later round at most SEQUENTIAL_GROWTH × the sample so
+# far, at most max_rounds rounds and max_fi_runs runs. A relative margin is modelled at
+# that cap (the sample a pilot cannot bound in advance); an absolute one at round 0.
+SEQUENTIAL_GROWTH = 4.0
+DEFAULT_MAX_ROUNDS = 10
 # Motions are sorted by length, so the last shard sweeps more voxels than the mean one.
 SHARD_SKEW = 1.25  # measured at paper scale: last 1/64 of the motions 1.03-1.04× the mean voxels
 # Service defaults (services.config.Settings.shard_motions / max_shards).
@@ -84,6 +88,7 @@ class CostEstimate:
     # detail: how the figures arise (not needed to code against the estimate)
     swept_voxels: int = 0
     fi_runs_phase1: int = 0
+    fi_runs_round0: int = 0
     peak_layout: str = "sharded"
     peak_bytes_whole: int = 0
     voxel_model: str = "calibrated"
@@ -217,30 +222,39 @@ def _normal_quantile(confidence: float) -> float:
     return (lo + hi) / 2.0
 
 
-def _sample(N: float, spec, cap: bool) -> float:
-    """Sample from a population ``N`` under the spec's margin; ``cap`` = relative rounds."""
+def _pilot(N: float, spec) -> float:
+    """Round-0 sample from a population ``N`` (Leveugle on the spec's margin)."""
     p = 0.5 if spec.expected_p is None else float(spec.expected_p)
-    n = math.ceil(_leveugle(N, spec.confidence, spec.error_margin, p))
-    if cap:
-        n *= RELATIVE_MARGIN_CAP
-    return float(min(N, n))
+    return float(min(N, math.ceil(_leveugle(N, spec.confidence, spec.error_margin, p))))
 
 
-def phase2_runs(spec, s: dict, model: dict | None = None) -> float:
-    """Phase 2 (bit, environment) evaluations over all densities."""
+def _rounds_cap(pilot: float, population: float, spec) -> float:
+    """Sample after the sequential rounds of a relative margin, at their cap."""
+    if getattr(spec, "margin", "absolute") != "relative":
+        return pilot
+    rounds = int(getattr(spec, "max_rounds", DEFAULT_MAX_ROUNDS))
+    return min(population, pilot * SEQUENTIAL_GROWTH ** max(rounds - 1, 0))
+
+
+def phase2_runs(spec, s: dict, model: dict | None = None) -> tuple[float, float]:
+    """``(modelled, round 0)`` Phase 2 (bit, environment) evaluations over all densities."""
     model = model or load_model()
     E, D, rows = s["environments"], s["densities"], s["rows"]
-    relative = getattr(spec, "margin", "absolute") == "relative"
     if spec.mode == "exhaustive":
-        return rows * E * D
+        return rows * E * D, rows * E * D
     if spec.mode == "uniform":
-        return _sample(s["fault_sites"] * E, spec, relative) * D
-    H = max(1.0, min(float(model["cef_groups"][spec.accelerator]), rows))
-    if spec.M is not None:
-        per_group = min(rows / H, float(spec.M))
+        population = s["fault_sites"] * E
+        pilot = _pilot(population, spec)
+        runs = _rounds_cap(pilot, population, spec)
     else:
-        per_group = _sample(rows / H, spec, relative)
-    return H * per_group * E * D
+        H = max(1.0, min(float(model["cef_groups"][spec.accelerator]), rows))
+        per_group = min(rows / H, float(spec.M)) if spec.M is not None else _pilot(rows / H, spec)
+        pilot = H * per_group * E
+        runs = _rounds_cap(pilot, rows * E, spec)
+    cap = getattr(spec, "max_fi_runs", None)
+    if cap is not None:  # a cap on the campaign's Phase-2 runs per density
+        runs, pilot = min(runs, float(cap)), min(pilot, float(cap))
+    return runs * D, pilot * D
 
 
 # --- the estimate -------------------------------------------------------------------
@@ -315,7 +329,7 @@ def estimate(
         raise ParameterError("layout", f"{layout!r} is unknown", "sharded | whole")
     model = model or load_model()
     s = sizes(spec, model)
-    fi = phase2_runs(spec, s, model)
+    fi, fi_pilot = phase2_runs(spec, s, model)
     s["fi_runs"] = fi
     plan_sites = fi / s["environments"] if spec.mode != "uniform" else fi
     s["plan_sites"] = plan_sites
@@ -343,6 +357,7 @@ def estimate(
         dominant=dominant,
         swept_voxels=int(round(s["swept_voxels"])),
         fi_runs_phase1=int(round(s["fault_sites"])),
+        fi_runs_round0=int(round(fi_pilot)),
         peak_layout=layout,
         peak_bytes_whole=int(mem["base"] + sum(v for _, v in whole_parts)),
         voxel_model=voxel_model,

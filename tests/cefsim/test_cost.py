@@ -120,10 +120,12 @@ def test_uniform_sample_does_not_grow_with_large_populations():
 def test_every_campaign_of_the_paper_is_admitted():
     worst = {}
     for s in paper_specs():
-        est = cost.estimate(s)
-        cost.admit(est, cost.DEFAULT_BUDGETS)
-        for q in ("cpu_seconds", "stored_bytes", "peak_bytes"):
-            worst[q] = max(worst.get(q, 0), getattr(est, q))
+        # SPEC §6's default relative margin, modelled at the sequential rounds' cap
+        for variant in (s, s.model_copy(update={"margin": "relative"})):
+            est = cost.estimate(variant)
+            cost.admit(est, cost.DEFAULT_BUDGETS)
+            for q in ("cpu_seconds", "stored_bytes", "peak_bytes"):
+                worst[q] = max(worst.get(q, 0), getattr(est, q))
     # the budgets are not vacuous: the spec at the validation bounds exceeds every one
     bounds = cost.estimate(parse_spec(BOUNDS))
     assert bounds.cpu_seconds > cost.DEFAULT_BUDGETS.cpu_seconds > worst["cpu_seconds"]
@@ -212,3 +214,22 @@ def test_cli_estimate_prints_the_estimate_as_json(tmp_path, capsys):
     path.write_text(json.dumps({**BOUNDS, "motion_set": {"grid": 100}}))
     assert main(["estimate", str(path)]) == 2
     assert "motion_set.grid" in capsys.readouterr().err
+
+
+def test_relative_margin_is_modelled_at_the_rounds_cap():
+    absolute = spec(mode="cef-aware")
+    relative = absolute.model_copy(update={"margin": "relative", "max_rounds": 3})
+    a, r = cost.estimate(absolute), cost.estimate(relative)
+    assert r.fi_runs_round0 == a.fi_runs == a.fi_runs_round0
+    assert r.fi_runs == pytest.approx(min(a.fi_runs * cost.SEQUENTIAL_GROWTH**2, r.phase1_rows * 1000), rel=1e-6)
+    assert r.cpu_seconds > a.cpu_seconds
+    many = cost.estimate(absolute.model_copy(update={"margin": "relative", "max_rounds": 100}))
+    assert many.fi_runs == pytest.approx(many.phase1_rows * 1000, rel=1e-6)  # every row, every environment
+    capped = cost.estimate(absolute.model_copy(update={"margin": "relative", "max_fi_runs": 12345}))
+    assert capped.fi_runs == 12345
+
+
+def test_sequential_constants_match_the_rounds():
+    sequential = pytest.importorskip("cefsim.analysis.sequential")
+    assert cost.SEQUENTIAL_GROWTH == sequential.DEFAULT_GROWTH
+    assert cost.DEFAULT_MAX_ROUNDS == sequential.DEFAULT_MAX_ROUNDS
