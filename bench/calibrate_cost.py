@@ -416,6 +416,43 @@ def validation(raw: dict, model: dict) -> tuple[str, dict]:
     return "\n".join(lines), error
 
 
+PAPER_BASE = {"motion_set": {"poses": 16384, "motions": 32768, "grid": 32, "seed": 1},
+              "environments": {"densities": ["D1", "D2", "D3", "D4"], "count": 10_000, "seed": 2}}
+BOUNDS = {"robot": "puma761", "accelerator": "A1", "mode": "exhaustive",
+          "motion_set": {"poses": 65_536, "motions": 131_072, "grid": 128, "seed": 1},
+          "environments": {"densities": ["D1", "D2", "D3", "D4", 0.5, 1.5, 2.5, 3.5], "count": 100_000, "seed": 2}}
+
+
+def admission_summary(model: dict) -> str:
+    """The paper preset (SPEC §14; relative margin at its rounds' cap too) and the bounds
+    spec against the default budgets."""
+    from cefsim.spec import parse_spec
+
+    budgets = cost.DEFAULT_BUDGETS
+    lines = [f"default budgets: {budgets.cpu_seconds:,.0f} CPU s, {budgets.stored_bytes / 2**30:,.0f} GiB stored, "
+             f"{budgets.memory_bytes / 2**30:,.0f} GiB per process"]
+    worst = {}
+    for robot in cost.CALIBRATED_ROBOTS:
+        for acc in cost.ACCELERATORS:
+            for mode in cost.MODES:
+                spec = parse_spec({**PAPER_BASE, "robot": robot, "accelerator": acc, "mode": mode})
+                for variant in (spec, spec.model_copy(update={"margin": "relative"})):
+                    est = cost.estimate(variant, model=model)
+                    name = f"{robot} {acc} {mode}" + (" relative" if variant is not spec else "")
+                    for q in ("cpu_seconds", "stored_bytes", "peak_bytes", "peak_bytes_whole"):
+                        if getattr(est, q) > worst.get(q, (0, ""))[0]:
+                            worst[q] = (getattr(est, q), name)
+                    if not cost.verdict(est, budgets)["admitted"]:
+                        lines.append(f"REFUSED: {name}: {cost.verdict(est, budgets)['error']['message']}")
+    for q, (value, name) in worst.items():
+        shown = f"{value:,.0f} s" if q == "cpu_seconds" else f"{value / 2**30:,.2f} GiB"
+        lines.append(f"paper preset, largest {q}: {shown} ({name})")
+    bounds = cost.estimate(parse_spec(BOUNDS), model=model)
+    lines.append(f"bounds spec: {bounds.cpu_seconds:,.0f} CPU s, {bounds.stored_bytes / 2**30:,.0f} GiB stored, "
+                 f"{bounds.peak_bytes / 2**30:,.0f} GiB per process → {cost.verdict(bounds, budgets)['error']}")
+    return "\n".join(lines)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="a few minutes: fewer sizes (model is then rough)")
@@ -452,6 +489,7 @@ def main() -> int:
     print("error (predicted / measured, from the spec alone): "
           + "; ".join(f"{k} geo-mean {v['geomean']:.2f}× worst {v['worst']:.2f}×" for k, v in error.items()))
     print(f"model → {args.out}")
+    print(admission_summary(model))
     print(f"load average {os.getloadavg()}")
     return 0
 
