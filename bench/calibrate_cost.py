@@ -138,6 +138,17 @@ FULL_CONFIGS = [
 ]
 
 
+# Few sampled bits per motion: Phase 2 takes the environment-bitset kernel
+# (cefsim.analysis.phase2.prefer_env_bitsets), as cef-aware does at paper scale.
+BITSET_CONFIGS = [
+    dict(robot="jaco2", poses=512, motions=1024, grid=32, envs=2000, densities=["D1"],
+         accelerators=["A1", "A2", "A4"], runs=[{"mode": "cef-aware", "M": 8}, {"mode": "cef-aware", "M": 32}]),
+    dict(robot="puma761", poses=256, motions=512, grid=32, envs=2000, densities=["D3"],
+         accelerators=["A1", "A2", "A4"], runs=[{"mode": "cef-aware", "M": 16}]),
+    # paper scale, one density (A1 is left out: its whole-campaign process needs ~10 GiB today)
+    dict(robot="jaco2", poses=16384, motions=32768, grid=32, envs=10_000, densities=["D1"],
+         accelerators=["A2", "A4"], runs=[{"mode": "cef-aware"}]),
+]
 SAMPLING_MARGINS = (0.025, 0.01, 0.004)
 WARM_UP = [dict(robot="al5d", poses=32, motions=48, grid=16, envs=8, densities=["D2"])]
 
@@ -175,7 +186,7 @@ def campaign_points(configs: list[dict], meter: Meter) -> list[dict]:
             "density_percent": [float(e.density_percent) for e in envs.values()],
         }
         points.append({"kind": "shared", **cfg, **shared, "steps": {"motion_set": m_sweep, "environments": m_envs}})
-        for acc in cost.ACCELERATORS:
+        for acc in cfg.get("accelerators", cost.ACCELERATORS):
             release_memory()
             spec_a = parse_spec({**base, "accelerator": acc})
             try:
@@ -191,9 +202,10 @@ def campaign_points(configs: list[dict], meter: Meter) -> list[dict]:
             }
             print(f"  {acc:9}: {a_info['fault_sites']:>12,} sites {a_info['phase1_rows']:>11,} rows; image {m_image['cpu']:.2f} "
                   f"phase 1 {m_p1['cpu']:.2f} cpu s", flush=True)
-            for mode in cost.MODES:
-                spec = parse_spec({**base, "accelerator": acc, "mode": mode,
-                                   "error_margin": 0.025 if mode == "exhaustive" else margin})
+            for run in cfg.get("runs", [{"mode": m} for m in cost.MODES]):
+                mode = run["mode"]
+                spec = parse_spec({**base, "accelerator": acc,
+                                   "error_margin": 0.025 if mode == "exhaustive" else margin, **run})
                 plans, counts = {}, {}
                 m_plan = {"cpu": 0.0, "wall": 0.0, "peak": 0}
                 m_p2 = {"cpu": 0.0, "wall": 0.0, "peak": 0}
@@ -254,6 +266,12 @@ def nnls(rows: list[dict], names: list[str], target: list[float], floor: float) 
     return {n: float(b / s) for n, b, s in zip(names, beta, scale)}
 
 
+def in_bitset_regime(point: dict) -> bool:
+    """Whether Phase 2 took the environment-bitset kernel (as ``cefsim.cost`` predicts it)."""
+    return point["mode"] == "cef-aware" and point["accelerator"] in cost.BITSET_ACCELERATORS and cost.bitset_regime(
+        point["plan_sites"] / len(point["densities"]), point["motions"], point["density_percent"])
+
+
 def measured_sizes(point: dict) -> dict:
     """The model's size features, from what a measured campaign actually had."""
     d = len(point["densities"])
@@ -264,6 +282,7 @@ def measured_sizes(point: dict) -> dict:
         "env_motions": point["envs"] * d * point["motions"],
         "env_sweep": point["obstacle_voxels"] * point["swept_voxels"] / point["grid"] ** 3,
         "fi_runs": point["fi_runs"], "plan_sites": point["plan_sites"],
+        "bitset_work": point["fi_runs"] * point["swept_voxels"] / point["motions"] / 64.0,
     }
 
 
@@ -319,20 +338,31 @@ def fit_model(raw: dict) -> dict:
         share[acc] = float(np.mean(ratios)) if ratios else 1.0
     model["row_share"] = share
 
+    # Effective CEF groups H(rows) = a·rows^b: more rows, more CEF values with enough bits
+    # to need a full Leveugle sample (A2 at paper scale: ~800 groups; A1, A4: ≤ 7 values).
     groups = {}
     for acc in cost.ACCELERATORS:
-        pts = [p for p in camps if p["accelerator"] == acc and p["mode"] == "cef-aware"]
-        best = (math.inf, 1.0)
-        for H in np.unique(np.round(np.logspace(0, 4, 400))):
-            err = 0.0
-            for p in pts:
-                rows, d = p["phase1_rows"], len(p["densities"])
-                margin = p["spec"]["error_margin"]
-                per = min(rows / H, math.ceil(cost._leveugle(rows / H, p["spec"]["confidence"], margin)))
-                err += math.log(max(H * per * d, 1.0) / max(p["plan_sites"], 1.0)) ** 2
-            best = min(best, (err, float(H)))
-        groups[acc] = best[1]
+        pts = [p for p in camps if p["accelerator"] == acc and p["mode"] == "cef-aware" and p["spec"]["M"] is None]
+        best = (math.inf, 1.0, 0.0)
+        for b in np.linspace(0.0, 1.0, 51):
+            for a in np.logspace(-3, 4, 281):
+                err = 0.0
+                for p in pts:
+                    rows, d = p["phase1_rows"], len(p["densities"])
+                    H = max(1.0, min(a * rows**b, rows))
+                    margin = p["spec"]["error_margin"]
+                    per = min(rows / H, math.ceil(cost._leveugle(rows / H, p["spec"]["confidence"], margin)))
+                    err += math.log(max(H * per * d, 1.0) / max(p["plan_sites"], 1.0)) ** 2
+                best = min(best, (err, float(a), float(b)))
+        groups[acc] = {"scale": best[1], "exp": best[2]}
     model["cef_groups"] = groups
+    # With a given M every non-empty CEF group gives min(N_h, M) bits: count the groups.
+    nonempty = {}
+    for acc in cost.ACCELERATORS:
+        pts = [p for p in camps if p["accelerator"] == acc and p["mode"] == "cef-aware" and p["spec"]["M"] is not None]
+        if pts:
+            nonempty[acc] = float(np.median([p["plan_sites"] / len(p["densities"]) / p["spec"]["M"] for p in pts]))
+    model["cef_groups_nonempty"] = nonempty
 
     cpu = {"motion_set": {}}
     for robot in sorted({p["robot"] for p in shared}):  # sweeping cost per voxel differs by robot (links, shapes)
@@ -351,9 +381,15 @@ def fit_model(raw: dict) -> dict:
         pts = [p for p in camps if p["mode"] == mode]
         cpu["plan"][mode] = nnls([p["sizes"] for p in pts], CPU_FEATURES["plan"], [p["steps"]["plan"]["cpu"] for p in pts], 0.05)
     cpu["phase2"] = {}
+    cpu["phase2_bitsets"] = {}
+    for acc in cost.BITSET_ACCELERATORS:
+        pts = [p for p in camps if p["mode"] == "cef-aware" and p["accelerator"] == acc and in_bitset_regime(p)]
+        if pts:
+            cpu["phase2_bitsets"][acc] = nnls([p["sizes"] for p in pts], ["const", "bitset_work"],
+                                              [p["steps"]["phase2"]["cpu"] for p in pts], 0.05)
     for acc in cost.ACCELERATORS:
         for mode in cost.MODES:
-            pts = [p for p in camps if p["mode"] == mode and p["accelerator"] == acc]
+            pts = [p for p in camps if p["mode"] == mode and p["accelerator"] == acc and not in_bitset_regime(p)]
             cpu["phase2"][f"{acc}/{mode}"] = nnls(
                 [p["sizes"] for p in pts], CPU_FEATURES["phase2"], [p["steps"]["phase2"]["cpu"] for p in pts], 0.05)
     cpu["report"] = {}
@@ -458,6 +494,7 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="a few minutes: fewer sizes (model is then rough)")
     parser.add_argument("--raw", default=str(ROOT / "bench" / "out" / "calibration_raw.json"), help="where measurements go")
     parser.add_argument("--fit-only", help="fit from a raw file written earlier; measure nothing")
+    parser.add_argument("--campaigns-from", help="reuse the (non-bitset) campaigns of a raw file written earlier")
     parser.add_argument("--geometry-from", help="reuse the geometry part of a raw file written earlier")
     parser.add_argument("--out", default=str(cost.MODEL_PATH), help="model file to write")
     args = parser.parse_args()
@@ -475,7 +512,14 @@ def main() -> int:
         print(f"== campaigns (step by step, in process) after {time.perf_counter() - t0:.0f} s", flush=True)
         print("(warm-up: compiles every kernel once, not recorded)", flush=True)
         campaign_points(WARM_UP, meter)
-        campaigns = campaign_points(QUICK_CONFIGS if args.quick else FULL_CONFIGS, meter)
+        if args.campaigns_from:  # reuse measured campaigns, measure only the bitset regime
+            campaigns = [p for p in json.loads(Path(args.campaigns_from).read_text())["campaigns"]
+                         if not p.get("bitset_regime")]
+        else:
+            campaigns = campaign_points(QUICK_CONFIGS if args.quick else FULL_CONFIGS, meter)
+        print("== Phase 2 in the environment-bitset regime", flush=True)
+        bitset = campaign_points(BITSET_CONFIGS[:1] if args.quick else BITSET_CONFIGS, meter)
+        campaigns += [{**p, "bitset_regime": True} for p in bitset]
         raw = {"geometry": geometry, "campaigns": campaigns, "wall_seconds": time.perf_counter() - t0,
                "loadavg": os.getloadavg(), "cpu_count": os.cpu_count()}
         Path(args.raw).parent.mkdir(parents=True, exist_ok=True)

@@ -21,8 +21,8 @@ importing the simulator. How each quantity is modelled:
   the sites that can have an effect (A1 all, A2 all, A3 the used nodes' bits, A4 one per
   swept voxel).
 - FI runs (Phase 2 evaluations, all densities): exhaustive ``rows·E``; cef-aware
-  ``Σ_h min(N_h, n(N_h))·E`` with ``H`` equal CEF groups (``H`` per accelerator fitted
-  to the measured plans); uniform Leveugle on ``sites·E`` pairs. A relative margin
+  ``Σ_h min(N_h, n(N_h))·E`` over ``H = a·rows^b`` equal CEF groups (``a``, ``b`` per
+  accelerator fitted to the measured plans, paper scale included); uniform Leveugle on ``sites·E`` pairs. A relative margin
   (SPEC §6) samples in rounds after that pilot; it is modelled at the rounds' cap
   (``pilot × SEQUENTIAL_GROWTH^(max_rounds−1)``, at most the population and
   ``max_fi_runs``): an upper bound, since no pilot has run when admission decides.
@@ -213,6 +213,7 @@ def _leveugle(N: float, confidence: float, margin: float, p: float = 0.5) -> flo
     return N / (1.0 + margin**2 * (N - 1.0) / (t**2 * p * (1.0 - p)))
 
 
+@lru_cache(maxsize=64)
 def _normal_quantile(confidence: float) -> float:
     """Two-sided normal quantile by bisection on ``erf`` (no SciPy in the API)."""
     target, lo, hi = 1.0 - (1.0 - confidence) / 2.0, 0.0, 40.0
@@ -236,6 +237,13 @@ def _rounds_cap(pilot: float, population: float, spec) -> float:
     return min(population, pilot * SEQUENTIAL_GROWTH ** max(rounds - 1, 0))
 
 
+def _groups(model: dict, acc: str, rows: float) -> float:
+    """Effective CEF groups ``a·rows^b`` (fitted: more rows, more groups big enough to
+    take a full Leveugle sample)."""
+    g = model["cef_groups"][acc]
+    return float(g["scale"]) * max(rows, 1.0) ** float(g["exp"])
+
+
 def phase2_runs(spec, s: dict, model: dict | None = None) -> tuple[float, float]:
     """``(modelled, round 0)`` Phase 2 (bit, environment) evaluations over all densities."""
     model = model or load_model()
@@ -247,8 +255,13 @@ def phase2_runs(spec, s: dict, model: dict | None = None) -> tuple[float, float]
         pilot = _pilot(population, spec)
         runs = _rounds_cap(pilot, population, spec)
     else:
-        H = max(1.0, min(float(model["cef_groups"][spec.accelerator]), rows))
-        per_group = min(rows / H, float(spec.M)) if spec.M is not None else _pilot(rows / H, spec)
+        if spec.M is not None:  # every non-empty group gives min(N_h, M) bits
+            H = model.get("cef_groups_nonempty", {}).get(spec.accelerator)
+            H = max(1.0, min(_groups(model, spec.accelerator, rows) if H is None else H, rows))
+            per_group = min(rows / H, float(spec.M))
+        else:
+            H = max(1.0, min(_groups(model, spec.accelerator, rows), rows))
+            per_group = _pilot(rows / H, spec)
         pilot = H * per_group * E
         runs = _rounds_cap(pilot, rows * E, spec)
     cap = getattr(spec, "max_fi_runs", None)
@@ -271,6 +284,41 @@ def _per_robot(table: dict, robot: str) -> dict:
     return {k: max(c.get(k, 0.0) for c in table.values()) for k in set().union(*table.values())}
 
 
+# Phase 2 of these accelerators picks, per motion chunk, an environment pass (cost ∝
+# obstacle voxels × swept voxels) or environment bitsets (∝ sampled bits × |S_m| × E / 64)
+# by the bits per motion (cefsim.analysis.phase2.prefer_env_bitsets); octree and A1
+# exhaustive runs have kernels of their own.
+BITSET_ACCELERATORS = ("A1", "A2", "A4")
+BITSET_BITS_PER_PERCENT = 2.56  # bitsets while bits per motion < 256 × density fraction
+
+
+def bitset_regime(sites_per_density: float, motions: int, density_percents: list[float]) -> bool:
+    """Whether a cef-aware Phase 2 takes the environment-bitset kernel (for a set of
+    densities: whether it does at their mean)."""
+    touched = max(1.0, min(float(motions), sites_per_density))
+    mean_percent = sum(density_percents) / len(density_percents)
+    return sites_per_density / touched < BITSET_BITS_PER_PERCENT * mean_percent
+
+
+def _phase2_cpu(spec, s: dict, model: dict) -> float:
+    acc, mode, cpu = spec.accelerator, spec.mode, model["cpu"]
+    pass_coef = cpu["phase2"][f"{acc}/{mode}"]
+    if not (mode == "cef-aware" and acc in cpu.get("phase2_bitsets", {})):
+        return _linear(pass_coef, s)
+    # each density picks its kernel: split the step's sizes by density
+    percents = density_percents(spec)
+    D, total = len(percents), sum(percents)
+    out = 0.0
+    for p in percents:
+        part = {k: v / D for k, v in s.items() if isinstance(v, float | int)}
+        part["env_sweep"] = s["env_sweep"] * p / total
+        part["obstacle_voxels"] = s["obstacle_voxels"] * p / total
+        bitsets = bitset_regime(s["plan_sites"] / D, s["motions"], [p])
+        coef = cpu["phase2_bitsets"][acc] if bitsets else pass_coef
+        out += _linear(coef, part) - coef.get("const", 0.0) * (1.0 - 1.0 / D)
+    return out
+
+
 def _cpu_by_step(spec, s: dict, model: dict) -> dict[str, float]:
     cpu = model["cpu"]
     acc, mode = spec.accelerator, spec.mode
@@ -280,7 +328,7 @@ def _cpu_by_step(spec, s: dict, model: dict) -> dict[str, float]:
         "image": _linear(cpu["image"][acc], s),
         "phase1": _linear(cpu["phase1"][acc], s),
         "plan": _linear(cpu["plan"][mode], s),
-        "phase2": _linear(cpu["phase2"][f"{acc}/{mode}"], s),
+        "phase2": _phase2_cpu(spec, s, model),
         "report": _linear(cpu["report"][mode], s),
         "bundle": _linear(cpu["bundle"], s),
     }
@@ -333,6 +381,7 @@ def estimate(
     s["fi_runs"] = fi
     plan_sites = fi / s["environments"] if spec.mode != "uniform" else fi
     s["plan_sites"] = plan_sites
+    s["bitset_work"] = fi * s["voxels_per_motion"] / 64.0
     cpu = _cpu_by_step(spec, s, model)
     steps = sorted(cpu, key=cpu.get)
     dominant = _DRIVER[steps[-1]]
