@@ -4,7 +4,7 @@
 CPU seconds (on the machine that measured the model), peak bytes per process and stored
 bytes of a campaign; :func:`admit` refuses one over a deployment's :class:`Budgets`.
 
-Pure and light: imports NumPy-free math and the coefficients in ``cost_model.json``
+Pure and light: standard-library math (no NumPy) and the coefficients in ``cost_model.json``
 (package data, written by ``bench/calibrate_cost.py``), so the API can call it without
 importing the simulator. How each quantity is modelled:
 
@@ -22,13 +22,16 @@ importing the simulator. How each quantity is modelled:
   swept voxel).
 - FI runs (Phase 2 evaluations, all densities): exhaustive ``rows·E``; cef-aware
   ``Σ_h min(N_h, n(N_h))·E`` over ``H = a·rows^b`` equal CEF groups (``a``, ``b`` per
-  accelerator fitted to the measured plans, paper scale included); uniform Leveugle on ``sites·E`` pairs. A relative margin
-  (SPEC §6) samples in rounds after that pilot; it is modelled at the rounds' cap
+  accelerator fitted to the measured plans, paper scale included; with a given ``M`` the
+  non-empty groups); uniform Leveugle on ``sites·E`` pairs. A relative margin (SPEC §6)
+  samples in rounds after that pilot; it is modelled at the rounds' cap
   (``pilot × SEQUENTIAL_GROWTH^(max_rounds−1)``, at most the population and
   ``max_fi_runs``): an upper bound, since no pilot has run when admission decides.
 - CPU seconds: per step, a non-negative linear model in sizes (poses, swept voxels,
   obstacle voxels, fault sites, rows, FI runs, environment × motion and environment ×
-  swept-voxel products), coefficients per accelerator and mode where kernels differ.
+  swept-voxel products), coefficients per robot (sweep), accelerator and mode where
+  kernels differ; cef-aware Phase 2 of A1/A2/A4 per density in the kernel regime the
+  engine picks (environment bitsets for few bits per motion, else an environment pass).
 - Peak bytes per process: a fixed process base plus bytes per resident item (swept
   voxels, obstacle voxels, words, rows, sampled sites). ``layout="sharded"`` (SPEC §13,
   what admission uses): the biggest shard's items (:data:`SHARD_SKEW` × the mean shard)
