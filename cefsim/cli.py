@@ -1,6 +1,7 @@
 """``cefsim`` — the simulator in process (SPEC §12).
 
     cefsim run SPEC.json --out DIR
+    cefsim estimate SPEC.json
     cefsim motion-set --robot R --poses P --motions M --grid G --seed S --out FILE
     cefsim environments --robot R --grid G --density D --count N --seed S --out FILE
     cefsim phase1 --motion-set FILE --accelerator A --out DIR
@@ -21,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+from .cost import MAX_SHARDS, SHARD_MOTIONS
 from .errors import CefsimError
 
 CACHE_ENV = "CEFSIM_CACHE_DIR"
@@ -101,10 +103,7 @@ def cmd_run(args) -> int:
     from .campaign import run_campaign
     from .spec import parse_spec
 
-    try:
-        data = json.loads(Path(args.spec).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise CefsimError(f"spec: cannot read {args.spec}: {exc}") from None
+    data = _read_spec(args.spec)
     if args.robot:
         robot = _robot(args.robot, args.end_link)
         if isinstance(data, dict) and data.get("robot") in (None, robot):
@@ -128,6 +127,23 @@ def cmd_study(args) -> int:
     run_study(study, args.out, store=_store(args), n_shards=args.shards, progress=_Bars(args.quiet))
     print(f"{len(study.campaigns)} campaigns ({len(study.unique)} distinct); study report written to {args.out}")
     return 0
+
+
+def cmd_estimate(args) -> int:
+    from . import cost
+    from .spec import parse_spec
+
+    spec = parse_spec(_read_spec(args.spec))
+    est = cost.estimate(spec, layout=args.layout, shard_motions=args.shard_motions, max_shards=args.max_shards)
+    print(json.dumps(est.to_dict(), indent=2, sort_keys=True))
+    return 0
+
+
+def _read_spec(path: str) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CefsimError(f"spec: cannot read {path}: {exc}") from None
 
 
 def _print_summary(report: dict, out: str) -> None:
@@ -217,6 +233,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--cache", help=f"artifact cache folder (default ${CACHE_ENV} or ~/.cache/cefsim)")
     st.add_argument("--no-cache", action="store_true", help="build every artifact afresh")
     st.set_defaults(func=cmd_study)
+    est = sub.add_parser("estimate", help="predicted cost of a campaign (SPEC §13), JSON on stdout; runs nothing")
+    est.add_argument("spec", help="campaign spec JSON (SPEC §10)")
+    est.add_argument("--layout", choices=("sharded", "whole"), default="sharded",
+                     help="peak bytes of the biggest shard's process (default) or of the whole campaign in one process")
+    est.add_argument("--shard-motions", type=int, default=SHARD_MOTIONS, help="target motions per shard (CEF_SHARD_MOTIONS)")
+    est.add_argument("--max-shards", type=int, default=MAX_SHARDS, help="shards per phase at most (CEF_MAX_SHARDS)")
+    est.set_defaults(func=cmd_estimate)
 
     ms = sub.add_parser("motion-set", help="build a motion set (motion_set.npz)")
     ms.add_argument("--robot", required=True, help="built-in name, or a .urdf/.zip file")

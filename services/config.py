@@ -16,6 +16,8 @@ from typing import Literal
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from cefsim.cost import DEFAULT_BUDGETS, Budgets
+
 
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CEF_", extra="ignore")
@@ -48,6 +50,12 @@ class Settings(BaseSettings):
     log_format: Literal["text", "json"] = Field("text", description="json: one JSON object per log line")
     worker_metrics_port: int | None = Field(None, ge=1, le=65535, description="cef-worker serves /metrics here (--metrics-port)")
     metrics_host: str = Field("127.0.0.1", description="address cef-worker's metrics server binds (--metrics-host)")
+    # Admission (SPEC §13): a campaign whose predicted cost (cefsim.cost) exceeds one of
+    # these is refused with 422 before anything is stored. Sized for one 2-core, 24 GiB
+    # host: every campaign of the paper's evaluation fits, the validation bounds do not.
+    max_cpu_seconds: float = Field(DEFAULT_BUDGETS.cpu_seconds, gt=0, description="predicted CPU seconds per campaign; more → 422")
+    max_stored_bytes: int = Field(DEFAULT_BUDGETS.stored_bytes, ge=1, description="predicted stored bytes per campaign; more → 422")
+    memory_budget: int = Field(DEFAULT_BUDGETS.memory_bytes, ge=2**28, description="bytes per process; a campaign predicted to need more → 422")
     # Recovery of lost messages (broker restarted empty, a send that failed): a worker
     # sweep re-sends the next step of a running campaign with no progress for this long.
     stall_seconds: float = Field(300.0, gt=0, description="a running campaign idle this long is resumed")
@@ -79,6 +87,11 @@ class Settings(BaseSettings):
     def key_file(self) -> Path:
         """Where the embedded default keeps its local API key (mode 0600)."""
         return self.data_dir.resolve() / "api-key"
+
+    def budgets(self) -> Budgets:
+        """Per-campaign admission budgets (SPEC §13)."""
+        return Budgets(cpu_seconds=self.max_cpu_seconds, stored_bytes=self.max_stored_bytes,
+                       memory_bytes=self.memory_budget)
 
     def shard_count(self, n_motions: int) -> int:
         return max(1, min(self.max_shards, -(-n_motions // self.shard_motions)))
