@@ -14,7 +14,6 @@ from fastapi import APIRouter, FastAPI
 from .. import migrate, observability
 from ..config import get_settings
 
-observability.import_pybullet_quietly()  # before the routes import cefsim
 
 from . import errors  # noqa: E402
 from .limits import BodyLimit  # noqa: E402
@@ -50,9 +49,6 @@ def create_app() -> FastAPI:
                        overrides={f"{API_PREFIX}/robots": robots.MAX_REQUEST_BYTES})
     # Outermost: counts 413s too; labels are the OpenAPI path templates.
     app.add_middleware(observability.HttpMetrics, templates=lambda: list(app.openapi()["paths"]))
-    from ..robots.service import install as install_robots
-
-    install_robots()
     return app
 
 

@@ -27,12 +27,23 @@ def robot_dir() -> Path:
     return Path(os.environ.get("CEFSIM_ROBOT_DIR") or get_settings().data_dir.resolve() / "robots")
 
 
+_installed = False
+
+
 def install() -> None:
-    """Point cefsim at the robot folder and let it fetch unknown ids from the database."""
+    """Point cefsim at the robot folder and let it fetch unknown ids from the database
+    (once per process; the API calls it only where it needs a robot's geometry)."""
+    global _installed
+    if _installed:
+        return
+    from ..observability import import_pybullet_quietly
+
+    import_pybullet_quietly()  # its banner would break JSON log lines
     import cefsim.robots as robots
 
     os.environ.setdefault("CEFSIM_ROBOT_DIR", str(robot_dir()))
     robots.add_robot_resolver(_resolve)
+    _installed = True
 
 
 def _resolve(robot_id: str) -> None:
@@ -51,6 +62,9 @@ def _owned(query, owner_id):
 def check(*, filename: str, data: bytes, end_link: str | None) -> dict:
     """The SPEC §16 summary of an upload; raises ``ParameterError`` on any bad input
     (before anything is stored)."""
+    from ..observability import import_pybullet_quietly
+
+    import_pybullet_quietly()  # its banner would break JSON log lines
     from cefsim.robots import robot_from_source, robot_summary
     from cefsim.robots.urdf import source_from_upload
 

@@ -68,13 +68,26 @@ def test_dry_run_still_validates_the_spec(client):
     assert response.json()["detail"][0]["field"] == "robot"
 
 
-def test_every_paper_campaign_is_admitted(client):
+def test_paper_campaigns_admitted_unless_they_need_more_memory_than_one_process_has(client):
+    """The steps still hold a campaign's Phase 1 rows in one process (cefsim.cost.RUNNING_LAYOUT),
+    so a dry run admits the paper's campaigns except those predicted over CEF_MEMORY_BUDGET
+    (PUMA 761 × A1 among them), and says why for those."""
+    from cefsim import cost
+    from cefsim.spec import parse_spec
+
+    refused = []
     for robot in ("jaco2", "puma761", "al5d"):
         for acc in ("A1", "A2", "A3", "A3_scaled", "A4"):
             for mode in ("exhaustive", "cef-aware", "uniform"):
                 spec = {**PAPER_BASE, "robot": robot, "accelerator": acc, "mode": mode}
                 body = client.post("/v1/campaigns", params={"dry_run": "true"}, json=spec).json()
-                assert body["admitted"], (robot, acc, mode, body["error"])
+                whole = cost.estimate(parse_spec(spec))
+                assert body["admitted"] == (whole.peak_bytes <= cost.DEFAULT_BUDGETS.memory_bytes), (robot, acc, mode)
+                if not body["admitted"]:
+                    assert body["error"]["field"] == "peak_bytes", body["error"]
+                    refused.append((robot, acc, mode))
+    assert ("puma761", "A1", "exhaustive") in refused
+    assert ("jaco2", "A2", "cef-aware") not in refused
 
 
 @pytest.fixture
@@ -97,13 +110,12 @@ def test_a_lowered_budget_refuses_a_tiny_campaign(client, low_cpu_budget):
     assert row_counts() == before
 
 
-API_IMPORTS_SIMULATOR = (
+_API_IMPORTS_SIMULATOR_NOTE = (
     "services/api/routes/campaigns.py imports cefsim.campaign (check_spec), routes/catalog.py "
     "cefsim.analysis.mitigation, services/campaigns/placement.py cefsim.campaign: the lead's issue-10 work"
 )
 
 
-@pytest.mark.xfail(strict=True, reason=API_IMPORTS_SIMULATOR)
 def test_the_api_does_not_import_the_simulator(tmp_path):
     heavy = ("numba", "pybullet", "matplotlib", "cefsim.phase1")
     code = f"import sys, services.api.main; print([m for m in {heavy!r} if m in sys.modules])"

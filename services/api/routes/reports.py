@@ -12,7 +12,7 @@ from fastapi import APIRouter, Header, Query
 from fastapi.responses import HTMLResponse, Response, StreamingResponse
 from sqlalchemy.orm import Session
 
-from cefsim.analysis.mitigation import HEURISTICS
+from cefsim.spec import HEURISTICS
 from cefsim.spec import CampaignSpec
 
 from ...campaigns import placement as placement_service

@@ -70,10 +70,12 @@ def get_robot(robot_id: RobotId, db_session: SessionDep, caller: CallerDep) -> d
 
 def require_usable(*, db_session, robot: str, caller) -> None:
     """A campaign's robot must be a built-in or one of the caller's uploads (422 naming
-    ``robot`` otherwise, before cefsim would fetch it)."""
-    from cefsim.robots import ROBOTS
+    ``robot`` otherwise, before cefsim would fetch it). Built-ins need no simulator here;
+    an upload does (its reachable densities are computed from its geometry)."""
+    from cefsim.spec import ROBOT_NAMES
 
-    if robot in ROBOTS:
+    if robot in ROBOT_NAMES:
         return
     if robots.get(db_session=db_session, robot_id=robot, owner_id=owner_filter(caller)) is None:
         raise ParameterError("robot", f"no robot {robot} among this key's uploads", robots.BUILTIN_ALLOWED)
+    robots.install()

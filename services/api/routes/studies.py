@@ -14,7 +14,7 @@ from kombu.exceptions import OperationalError as BrokerError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from cefsim.campaign import check_spec
+from cefsim.reachability import check_spec
 from cefsim.errors import ParameterError
 from cefsim.study import admit_study, expand_study
 
