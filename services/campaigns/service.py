@@ -97,8 +97,21 @@ def page(*, db_session: Session, limit: int, offset: int, owner_id: int | None |
 
 
 def count_active(*, db_session: Session, owner_id: int | None | _Any = ANY) -> int:
-    """Queued plus running campaigns of one owner."""
-    query = _owned(select(func.count()).select_from(Campaign).where(Campaign.status.in_(ACTIVE)), owner_id)
+    """Queued plus running campaigns of one owner, and cancelled ones whose last step is
+    still running (a live heartbeat): cancel stops a step at its next boundary, and its
+    slot is free only then."""
+    from datetime import timedelta
+
+    from ..config import get_settings
+
+    live = utcnow() - timedelta(seconds=3 * get_settings().heartbeat_seconds)
+    still_running = (
+        select(Shard.id)
+        .where(Shard.campaign_id == Campaign.id, Shard.status == ShardStatus.running.value, Shard.heartbeat_at > live)
+        .exists()
+    )
+    busy = Campaign.status.in_(ACTIVE) | ((Campaign.status == Status.cancelled.value) & still_running)
+    query = _owned(select(func.count()).select_from(Campaign).where(busy), owner_id)
     return int(db_session.scalar(query) or 0)
 
 

@@ -390,3 +390,35 @@ def test_keys_cli_and_concurrent_submissions_on_postgres(tmp_path, queue_name):
     finally:
         with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
             conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def test_cancelled_campaign_holds_its_slot_while_its_step_runs(client):
+    """Cancel stops a running step at its next boundary; until then (a live heartbeat on
+    one of its rows) the campaign still counts against CEF_MAX_ACTIVE_CAMPAIGNS."""
+    from datetime import timedelta
+
+    from sqlalchemy import update
+
+    from services.campaigns import service
+    from services.campaigns.models import Shard
+    from services.database import session_scope, utcnow
+
+    from .test_api import _queued_campaign
+
+    with session_scope() as db_session:
+        before = service.count_active(db_session=db_session, owner_id=KEYS["key_id"])
+    campaign_id = _queued_campaign(spec_with("seed", 700))
+    with session_scope() as db_session:
+        db_session.add(Shard(scope=f"phase2/{campaign_id}/D1", index=0, kind="phase2", campaign_id=campaign_id,
+                             density="D1", start=0, stop=8, status="running", attempts=1, heartbeat_at=utcnow()))
+    assert client.post(f"/v1/campaigns/{campaign_id}/cancel").status_code == 200
+
+    def active() -> int:
+        with session_scope() as db_session:
+            return service.count_active(db_session=db_session, owner_id=KEYS["key_id"])
+
+    assert active() == before + 1  # cancelled, but its step is still running
+    with session_scope() as db_session:  # the heartbeat stops (the step ended or its worker died)
+        db_session.execute(update(Shard).where(Shard.campaign_id == campaign_id)
+                           .values(heartbeat_at=utcnow() - timedelta(hours=1)))
+    assert active() == before
