@@ -113,10 +113,13 @@ def test_admission_names_the_dominant_factor():
     estimate = admit_study(study, StudyBudgets(cpu_seconds=1e9, stored_bytes=10**15, memory_bytes=10**15))
     assert [r["campaign"] for r in estimate["campaigns"]] == [c.campaign_id for c in study.unique]
     assert estimate["total"]["cpu_seconds"] == pytest.approx(sum(r["cpu_seconds"] for r in estimate["campaigns"]))
-    a4 = estimate["campaigns"][1]
+    # A budget between the two campaigns' predictions refuses the costlier one, by name.
+    cheap, dear = sorted(zip(estimate["campaigns"], study.unique), key=lambda rc: rc[0]["cpu_seconds"])
+    between = (cheap[0]["cpu_seconds"] + dear[0]["cpu_seconds"]) / 2
     with pytest.raises(ParameterError) as err:
-        admit_study(study, StudyBudgets(cpu_seconds=a4["cpu_seconds"] / 2, stored_bytes=10**15, memory_bytes=10**15))
-    assert err.value.field == "cpu_seconds" and "accelerator=\"A4\"" in err.value.message
+        admit_study(study, StudyBudgets(cpu_seconds=between, stored_bytes=10**15, memory_bytes=10**15))
+    assert err.value.field == "cpu_seconds"
+    assert f'accelerator="{dear[1].spec.accelerator}"' in err.value.message
 
 
 def _curve(fit_left):
