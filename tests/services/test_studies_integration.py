@@ -57,6 +57,10 @@ def test_study_through_the_service_equals_cefsim_study(pg_url, queue_name, tmp_p
                 stored = client.download(c["campaign_id"], "report.json", tmp_path / "campaigns" / c["campaign_id"])
                 own = tmp_path / "in-process" / "campaigns" / point.campaign_id / "report.json"
                 assert stored.read_bytes() == own.read_bytes(), point.axis_values
+        assert cef_cli(["--url", service.url, "study", "status", study_id]) == 0
+        assert study_id in capsys.readouterr().out
+        assert cef_cli(["--url", service.url, "study", "watch", study_id]) == 0  # finished: returns at once
+        capsys.readouterr()
         assert cef_cli(["--url", service.url, "study", "report", study_id, "--out", str(tmp_path / "out")]) == 0
         for name, data in expected.items():
             assert (tmp_path / "out" / name).read_bytes() == data, name
