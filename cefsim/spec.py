@@ -140,12 +140,30 @@ class AcceleratorOptions(_Strict):
         description=f"A3 / A3_scaled address width a: 2^a entries of 16 + a bits; {ADDRESS_BITS_ALLOWED}",
     )
 
+    @field_validator("address_bits", mode="before")
+    @classmethod
+    def _whole_number(cls, value: Any) -> Any:
+        # JSON has one number type: 9.0 is the integer 9 (as the OpenAPI's "integer" says);
+        # booleans and strings still fail the strict check.
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        return value
+
 
 FAULT_KINDS = ("single", "mcu")
 MCU_DEFAULT_SIZES = {"1": 0.9, "2": 0.08, "3": 0.02}  # SPEC §15's example shares
 SHARE_TOLERANCE = 1e-6  # |Σ shares − 1| allowed (decimal shares such as 0.9 + 0.08 + 0.02)
 MAX_EVENT_SIZE = 8
 MAX_INTERLEAVE = 16
+
+
+def _single_only_schema(schema: dict) -> None:
+    """What the OpenAPI offers for ``fault_model`` while campaigns run single bit flips
+    only (``mcu`` is refused by ``cefsim.reachability.check_spec``)."""
+    schema.clear()
+    schema.update({"type": "object", "additionalProperties": False,
+                   "properties": {"kind": {"type": "string", "enum": ["single"]}},
+                   "description": "single bit flips (SPEC §15; multi-cell upsets are not run by campaigns yet)"})
 
 
 class FaultModelSpec(_Strict):
@@ -202,7 +220,8 @@ class FaultModelSpec(_Strict):
 class CampaignSpec(_Strict):
     """A whole campaign (SPEC §10). Defaults are the paper's."""
 
-    robot: str = Field("jaco2", max_length=64, description=ROBOT_ALLOWED)
+    robot: str = Field("jaco2", max_length=64, description=ROBOT_ALLOWED,
+                       json_schema_extra={"pattern": "^(" + "|".join(ROBOT_NAMES) + "|" + ROBOT_ID_PATTERN + ")$"})
     accelerator: Literal["A1", "A2", "A3", "A3_scaled", "A4"] = "A2"
     motion_set: MotionSetSpec = Field(default_factory=MotionSetSpec)
     environments: EnvironmentsSpec = Field(default_factory=EnvironmentsSpec)
@@ -221,7 +240,7 @@ class CampaignSpec(_Strict):
     accelerator_options: AcceleratorOptions = Field(
         default_factory=AcceleratorOptions, description="design options of the accelerator (SPEC §4)"
     )
-    fault_model: FaultModelSpec = Field(default_factory=FaultModelSpec)
+    fault_model: FaultModelSpec = Field(default_factory=FaultModelSpec, json_schema_extra=_single_only_schema)
     seed: Seed = 3
 
     @model_validator(mode="after")

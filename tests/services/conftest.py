@@ -7,6 +7,7 @@ Redis and a fresh PostgreSQL database, or on the embedded default (SQLite, no Re
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 from collections.abc import Iterator
@@ -100,19 +101,36 @@ def in_process_report(in_process_bundle) -> bytes:
     return in_process_bundle["report.json"]
 
 
+@contextlib.contextmanager
+def fresh_database(prefix: str = "cef_test") -> Iterator[str]:
+    """A new PostgreSQL database (SQLAlchemy URL), dropped afterwards."""
+    name = f"{prefix}_{secrets.token_hex(4)}"
+    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    url = PG_ADMIN.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://", 1) + f"/{name}"
+    try:
+        yield url
+    finally:
+        from services.database import engine_for
+
+        engine_for(url).dispose()
+        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
 @pytest.fixture(scope="session")
 def pg_url() -> Iterator[str]:
     """A fresh PostgreSQL database for this test session, dropped afterwards."""
-    name = f"cef_test_{secrets.token_hex(4)}"
-    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    base = PG_ADMIN.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://", 1)
-    yield f"{base}/{name}"
-    from services.database import engine_for
+    with fresh_database() as url:
+        yield url
 
-    engine_for(f"{base}/{name}").dispose()
-    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-        conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+@pytest.fixture(scope="module")
+def own_pg_url() -> Iterator[str]:
+    """A fresh PostgreSQL database of the module's own: for tests that count every row of
+    a table, or that create keys (a deployment with keys refuses keyless clients)."""
+    with fresh_database("cef_test_own") as url:
+        yield url
 
 
 @pytest.fixture

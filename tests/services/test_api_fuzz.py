@@ -36,12 +36,24 @@ CROSS_FIELD_REFUSALS = (
     ("heuristic", "is not available for"),
     ("density", "is not a density of this campaign"),
     ("budget", " bits"),
+    ("robot", "among this key's uploads"),
+    ("accelerator_options.address_bits", "has no address width to set"),  # only A3 / A3_scaled have one
+    # Admission (SPEC §13): a campaign's predicted cost against the deployment's budgets.
+    ("peak_bytes", "exceeds the budget"), ("cpu_seconds", "exceeds the budget"), ("stored_bytes", "exceeds the budget"),  # a well-formed id of a robot this key never uploaded
 )
+# An upload's content (URDF, meshes, archive) is checked after parsing; no schema says
+# what a valid robot file is, so POST /v1/robots may refuse schema-valid bodies with 422.
+CONTENT_CHECKED = (("POST", "/v1/robots"),)
 
 
-def _cross_field(response) -> bool:
+def _cross_field(response, case=None) -> bool:
     if response.status_code != 422:
         return False
+    if case is not None and (case.method.upper(), case.path) in CONTENT_CHECKED:
+        return True
+    field = ((response.json().get("detail") or [{}])[0].get("field") or "")
+    if case is not None and case.path == "/v1/studies" and field.split(".")[0] in ("base", "axes", "study"):
+        return True  # a study's base and axes are campaign specs and paths, checked against SPEC §10
     detail = response.json().get("detail") or [{}]
     return any(detail[0].get("field") == field and words in (detail[0].get("message") or "")
                for field, words in CROSS_FIELD_REFUSALS)
@@ -52,10 +64,14 @@ def validate(case, response, headers) -> None:
     from schemathesis.core.failures import FailureGroup
     from schemathesis.openapi.checks import RejectedPositiveData
 
+    if response.status_code == 503 and "retry-after" in {k.lower() for k in response.headers}:
+        # A declared "not ready yet" (a placement map no worker has computed), not a failure.
+        assert any(str(code) == "503" for code in case.operation.definition.raw.get("responses", {})), case.path
+        return
     try:
         case.validate_response(response, headers=headers)
     except FailureGroup as group:
-        if not (_cross_field(response) and all(isinstance(e, RejectedPositiveData) for e in group.exceptions)):
+        if not (_cross_field(response, case) and all(isinstance(e, RejectedPositiveData) for e in group.exceptions)):
             raise
 
 
@@ -68,17 +84,24 @@ def _fuzz_key(name: str) -> str:
 
 
 class _NotEager:
-    """Eager Celery off while fuzzing: accepted campaigns are queued, not run."""
+    """Eager Celery off while fuzzing: accepted campaigns are queued, not run, and a new
+    placement map is not waited for (no worker runs here: its 503 + Retry-After is the
+    declared answer)."""
 
     def __enter__(self):
+        from services.config import get_settings
         from services.worker.app import celery_app
 
         celery_app.conf.task_always_eager = False
+        self.wait = get_settings().placement_wait
+        get_settings().placement_wait = 0.0
 
     def __exit__(self, *exc):
+        from services.config import get_settings
         from services.worker.app import celery_app
 
         celery_app.conf.task_always_eager = True
+        get_settings().placement_wait = self.wait
 
 
 def test_every_check_positive_and_negative(client, finished, unit_env):
@@ -142,6 +165,9 @@ def test_stateful_links(client, unit_env):
             for item in client.get("/v1/campaigns", headers=headers, params={"limit": 200}).json()["items"]:
                 client.post(f"/v1/campaigns/{item['id']}/cancel", headers=headers)
                 assert client.delete(f"/v1/campaigns/{item['id']}", headers=headers).status_code == 204
+
+        def before_call(self, case):
+            case.headers = {**(case.headers or {}), **headers}
 
         def get_call_kwargs(self, case):
             return {"headers": headers}

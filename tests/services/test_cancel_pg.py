@@ -21,7 +21,6 @@ import sys
 import time
 from collections.abc import Iterator
 
-import psycopg
 import pytest
 from sqlalchemy import create_engine, text
 
@@ -29,7 +28,7 @@ from services.client import CefClient
 from services.client.api import CefError
 from services.launcher import BIN, LocalService
 
-from .conftest import PG_ADMIN, REDIS, TINY_SPEC
+from .conftest import REDIS, TINY_SPEC
 
 pytestmark = pytest.mark.integration
 
@@ -79,19 +78,6 @@ class Rows:
 
     def dispose(self) -> None:
         self.engine.dispose()
-
-
-@pytest.fixture(scope="module")
-def own_pg_url() -> Iterator[str]:
-    """A fresh PostgreSQL database of this module's own: once keys exist a deployment is
-    closed to keyless clients, which the session's other integration tests are."""
-    name = f"cef_test_keys_{secrets.token_hex(4)}"
-    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    url = PG_ADMIN.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://", 1) + f"/{name}"
-    yield url
-    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-        conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 @pytest.fixture(scope="module")

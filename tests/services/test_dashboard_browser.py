@@ -205,7 +205,7 @@ def test_dashboard_in_chromium(service, browser, downloads):
     assert len(figures) == report_html.count("<figure>") >= 3
     wait.until(lambda d: all(d.execute_script("return arguments[0].complete && arguments[0].naturalWidth", img) for img in figures))
     captions = [f.text for f in browser.find_elements(By.CSS_SELECTOR, "#figures figcaption")]
-    assert "CEF distribution" in captions and "Selective mitigation, D2" in captions
+    assert any(c.startswith("CEF distribution") for c in captions) and "Selective mitigation, D2" in captions
     assert browser.find_elements(By.CSS_SELECTOR, "#plans tbody tr")
 
     # Placement: heuristic + budget → the API's CSV, saved by the browser.

@@ -32,7 +32,8 @@ def value(samples: dict, name: str, **labels) -> float:
     return sum(v for (n, ls), v in samples.items() if n == name and want <= set(ls))
 
 
-def test_metrics_move_as_a_campaign_runs(pg_url, queue_name, tmp_path):
+def test_metrics_move_as_a_campaign_runs(own_pg_url, queue_name, tmp_path):
+    pg_url = own_pg_url  # every campaign and shard counted below is this test's
     env = {"CEF_DATABASE_URL": pg_url, "CEF_BROKER_URL": REDIS, "CEF_QUEUE": queue_name,
            "CEF_SHARD_MOTIONS": SHARD_MOTIONS, "CEF_DATA_DIR": str(tmp_path), "CEF_NUMBA_THREADS": "1"}
     service = LocalService(env, workers=0, log_dir=tmp_path / "logs")

@@ -113,7 +113,8 @@ def download(campaign: FinishedCampaignDep, name: str, db_session: SessionDep) -
     return StreamingResponse(chunks(), media_type=stored.media_type, headers=headers)
 
 
-@router.get("/placement", responses={**ERRORS, 200: {"content": {"application/json": {}, "text/csv": {}}}})
+@router.get("/placement", responses={**ERRORS, 200: {"content": {"application/json": {}, "text/csv": {}}},
+                                     503: {"description": "a worker is still computing the map: ask again after Retry-After"}})
 def placement(
     campaign: FinishedCampaignDep,
     db_session: SessionDep,

@@ -55,7 +55,7 @@ def list_robots(db_session: SessionDep, caller: CallerDep) -> dict:
     return {"items": [_builtin(name) for name in ROBOTS] + [_uploaded(row) for row in own]}
 
 
-@router.get("/{robot_id}", responses=errors(401, 404, 500))
+@router.get("/{robot_id}", responses=errors(401, 404, 422, 500))
 def get_robot(robot_id: RobotId, db_session: SessionDep, caller: CallerDep) -> dict:
     """One robot's summary; another key's upload is 404."""
     from cefsim.robots import ROBOTS

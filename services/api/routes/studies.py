@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 
 from cefsim.reachability import check_spec
 from cefsim.errors import ParameterError
-from cefsim.study import admit_study, expand_study
+from cefsim.study import StudySpec, admit_study, expand_study
 
 from ...auth.models import ApiKey
 from ...campaigns import service as campaigns
@@ -72,9 +72,15 @@ def _active_studies(db_session: Session, owner_id) -> int:
     return active
 
 
+# What the body may hold (cefsim.study.StudySpec checks it; the campaign paths inside
+# ``base`` and ``axes`` are checked there too, naming the path).
+STUDY_BODY_SCHEMA = StudySpec.model_json_schema()
+
+
 @router.post("", status_code=202, response_model=StudyRead, responses={**ERRORS, **errors(429, 503)})
 def submit(db_session: SessionDep, caller: CallerDep, settings: SettingsDep, response: Response,
-           body: Annotated[dict[str, Any], Body(description="a study spec (SPEC §14)")]) -> StudyRead:
+           body: Annotated[dict[str, Any], Body(description="a study spec (SPEC §14)", openapi_examples=None,
+                                                json_schema_extra=STUDY_BODY_SCHEMA)]) -> StudyRead:
     """Expand the study, check every campaign (SPEC §10, reachable densities), estimate
     the whole study and admit or refuse it (422 naming the dominant factor) before
     anything is stored; then link existing campaigns with the same spec (same key) and
