@@ -27,6 +27,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .errors import ParameterError, require
+from . import cost
 from .spec import CampaignSpec, parse_spec
 
 MAX_STUDY_CAMPAIGNS = 256
@@ -227,7 +228,8 @@ def design_axes(study: Study) -> list[str]:
 
 @dataclass(frozen=True)
 class CampaignCost:
-    """What :func:`estimate_campaign` predicts; the fields of ``cefsim.cost.CostEstimate``."""
+    """What :func:`estimate_campaign` predicts: the fields of ``cefsim.cost.CostEstimate``
+    a study reports, and the model that made them."""
 
     fault_sites: int
     phase1_rows: int
@@ -236,65 +238,21 @@ class CampaignCost:
     peak_bytes: int
     stored_bytes: int
     dominant: str
-    model: str  # "cefsim.cost" or "crude fallback"
+    model: str
 
     def as_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-# Crude fallback, used until ``cefsim.cost`` exists: mean swept fraction of the grid per
-# motion and seconds per fault site / per (bit, environment) pair, order of magnitude
-# only (jaco2 at G=32 on this 2-core machine).
-_CRUDE_SWEPT_FRACTION = 0.02
-_CRUDE_SECONDS_PER_SITE = 2e-7
-_CRUDE_SECONDS_PER_RUN = 5e-9
-_CRUDE_ROW_FRACTION = 0.2  # fault sites with CEF or CS_volume > 0 (A4: far fewer)
-
-
-def _crude_estimate(spec: CampaignSpec) -> CampaignCost:
-    grid, motions = spec.motion_set.grid, spec.motion_set.motions
-    k = grid.bit_length() - 1
-    voxels = max(1.0, _CRUDE_SWEPT_FRACTION * grid**3)
-    address_bits = getattr(getattr(spec, "accelerator_options", None), "address_bits", 8) or 8
-    per_motion = {
-        "A1": voxels * 3 * k,
-        "A2": voxels / 8 * 6 * k,
-        "A3": 2**address_bits * (16 + address_bits),
-        "A3_scaled": 2**address_bits * (16 + address_bits),
-        "A4": float(grid**3),
-    }[spec.accelerator]
-    fault_sites = int(motions * per_motion)
-    row_fraction = 0.01 if spec.accelerator == "A4" else _CRUDE_ROW_FRACTION
-    rows = int(fault_sites * row_fraction)
-    envs = spec.environments.count * len(spec.environments.densities)
-    sampled = rows if spec.mode == "exhaustive" else min(rows, 20_000)
-    fi_runs = int((fault_sites if spec.mode == "exhaustive" else sampled) * envs)
-    cpu = fault_sites * _CRUDE_SECONDS_PER_SITE + sampled * envs * _CRUDE_SECONDS_PER_RUN
-    peak = int(200e6 + rows * 24 + fault_sites * 1.0)
-    stored = int(rows * 16 + motions * voxels * 4)
-    return CampaignCost(fault_sites, rows, fi_runs, float(cpu), peak, stored, "cpu_seconds", "crude fallback")
-
-
 def estimate_campaign(spec: CampaignSpec) -> CampaignCost:
-    """The campaign's predicted cost: ``cefsim.cost.estimate`` when that module exists
-    (issue 13's model), else a crude order-of-magnitude fallback (``model`` says which)."""
-    try:
-        from . import cost  # type: ignore[attr-defined]
-    except ImportError:
-        return _crude_estimate(spec)
+    """The campaign's predicted cost (``cefsim.cost.estimate``)."""
     est = cost.estimate(spec)
     return CampaignCost(int(est.fault_sites), int(est.phase1_rows), int(est.fi_runs), float(est.cpu_seconds),
                         int(est.peak_bytes), int(est.stored_bytes), str(est.dominant), "cefsim.cost")
 
 
-@dataclass(frozen=True)
-class StudyBudgets:
-    """Per-campaign budgets (SPEC §13): ``CEF_MAX_CPU_SECONDS``, ``CEF_MAX_STORED_BYTES``,
-    ``CEF_MEMORY_BUDGET``."""
-
-    cpu_seconds: float
-    stored_bytes: int
-    memory_bytes: int
+# Per-campaign budgets of a study are the deployment's campaign budgets (SPEC §13).
+StudyBudgets = cost.Budgets
 
 
 def estimate_study(study: Study) -> dict[str, Any]:
@@ -312,25 +270,12 @@ def admit_study(study: Study, budgets: StudyBudgets) -> dict[str, Any]:
     ``ParameterError`` naming the first campaign over budget (by its axis values) and the
     dominant factor, its estimate and the budget. The whole study is admitted or refused."""
     estimate = estimate_study(study)
-    try:
-        from . import cost  # type: ignore[attr-defined]
-    except ImportError:
-        cost = None
-    for c, row in zip(study.unique, estimate["campaigns"]):
+    for c in study.unique:
         where = ", ".join(f"{p}={_value_words(v)}" for p, v in c.axis_values.items()) or "the base spec"
-        if cost is not None:
-            try:
-                cost.admit(cost.estimate(c.spec), cost.Budgets(budgets.cpu_seconds, budgets.stored_bytes, budgets.memory_bytes))
-            except ParameterError as err:
-                raise ParameterError(err.field, f"campaign at {where}: {err.message}", err.allowed) from None
-            continue
-        over = [(name, row[name], limit) for name, limit in (
-            ("cpu_seconds", budgets.cpu_seconds), ("stored_bytes", budgets.stored_bytes),
-            ("peak_bytes", budgets.memory_bytes)) if row[name] > limit]
-        if over:
-            name, value, limit = max(over, key=lambda o: o[1] / o[2])
-            raise ParameterError(name, f"campaign at {where}: estimated {name} {value:.4g} over the budget "
-                                       f"{limit:.4g} ({row['model']})", f"at most {limit:.4g}")
+        try:
+            cost.admit(cost.estimate(c.spec), budgets)
+        except ParameterError as err:
+            raise ParameterError(err.field, f"campaign at {where}: {err.message}", err.allowed) from None
     return estimate
 
 

@@ -11,7 +11,6 @@ by the same code as ``cefsim study`` (``cefsim.analysis.study_report``).
 from __future__ import annotations
 
 import json
-import os
 import uuid
 from collections.abc import Sequence
 
@@ -19,7 +18,7 @@ from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session
 
 from cefsim.study import Study as StudyPlan
-from cefsim.study import StudyBudgets, expand_study
+from cefsim.study import expand_study
 
 from ..campaigns import service as campaigns
 from ..campaigns.models import ACTIVE, Campaign, Status
@@ -34,27 +33,6 @@ _COLUMN = {"report.json": "report_json", "report.html": "report_html", "table.cs
 _REUSE_ORDER = case((Campaign.status == Status.succeeded.value, 0), (Campaign.status == Status.running.value, 1), else_=2)
 
 # SPEC §13 budgets until the settings carry them (issue 13): one 2-core, 24 GiB host.
-DEFAULT_MAX_CPU_SECONDS = 24 * 3600.0
-DEFAULT_MAX_STORED_BYTES = 20 * 2**30
-DEFAULT_MEMORY_BUDGET = 4 * 2**30
-
-
-def budgets(settings) -> StudyBudgets:
-    """Per-campaign budgets: the settings' fields once they exist, else ``CEF_MAX_CPU_SECONDS``,
-    ``CEF_MAX_STORED_BYTES``, ``CEF_MEMORY_BUDGET`` from the environment, else the defaults."""
-    def pick(field: str, env: str, default: float) -> float:
-        value = getattr(settings, field, None)
-        if value is None:
-            value = os.environ.get(env)
-        return float(value) if value not in (None, "") else default
-
-    return StudyBudgets(
-        cpu_seconds=pick("max_cpu_seconds", "CEF_MAX_CPU_SECONDS", DEFAULT_MAX_CPU_SECONDS),
-        stored_bytes=int(pick("max_stored_bytes", "CEF_MAX_STORED_BYTES", DEFAULT_MAX_STORED_BYTES)),
-        memory_bytes=int(pick("memory_budget", "CEF_MEMORY_BUDGET", DEFAULT_MEMORY_BUDGET)),
-    )
-
-
 def _owned(query, model, owner_id):
     if owner_id is campaigns.ANY:
         return query

@@ -93,7 +93,7 @@ def submit(db_session: SessionDep, caller: CallerDep, settings: SettingsDep, res
         except ParameterError as err:
             where = ", ".join(f"{p}={v}" for p, v in c.axis_values.items())
             raise ParameterError(err.field, f"campaign at {where}: {err.message}", err.allowed) from None
-    estimate = admit_study(plan, studies.budgets(settings))
+    estimate = admit_study(plan, settings.budgets())
     owner_id = None if caller is None else caller.id
     if caller is not None:
         # Serialize this key's submissions, as campaigns do.
