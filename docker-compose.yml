@@ -10,6 +10,9 @@ x-cef-env: &cef-env
   CEF_BROKER_URL: redis://redis:6379/0
   CEF_WORKER_CONCURRENCY: "1"
   CEF_LOG_FORMAT: json
+  # Bundle files too large for the database (the bits export at paper scale): a volume
+  # that the API (serves them) and every worker (writes them) share.
+  CEF_FILE_DIR: /files
   # With several workers per host, CEF_NUMBA_THREADS = cores / workers avoids oversubscription.
   # CEF_NUMBA_THREADS: "2"
 
@@ -52,6 +55,8 @@ services:
     image: cef-campaigns
     environment: *cef-env
     command: ["cef-api", "--host", "0.0.0.0", "--port", "8000"]
+    volumes:
+      - ceffiles:/files
     ports:
       - "8000:8000"
     depends_on:
@@ -69,6 +74,8 @@ services:
     environment: *cef-env
     # Metrics of the worker and its pool processes, scraped by prometheus on the compose network only.
     command: ["cef-worker", "--metrics-port", "9100", "--metrics-host", "0.0.0.0"]
+    volumes:
+      - ceffiles:/files
     expose:
       - "9100"
     # Celery's warm shutdown finishes the running shard; unfinished ones are redelivered.
@@ -91,4 +98,5 @@ volumes:
   pgdata:
   redisdata:
   cefkeys:
+  ceffiles:
   promdata:

@@ -213,7 +213,7 @@ def campaign_points(configs: list[dict], meter: Meter) -> list[dict]:
                     plans[label], m = meter.measure(lambda: C.plan_density(spec, label, phase1, image, e))
                     m_plan = {k: (max if k == "peak" else sum)([m_plan[k], m[k]]) for k in m_plan}
                     counts[label], m = meter.measure(
-                        lambda: C.merge_phase2([C.phase2_shard(plans[label], image, motion_set, e, 0, motion_set.n_motions)]))
+                        lambda: C.merge_phase2([C.phase2_shard(plans[label], image, motion_set, e, 0, motion_set.n_motions, phase1)]))
                     m_p2 = {k: (max if k == "peak" else sum)([m_p2[k], m[k]]) for k in m_p2}
                 results = C.CampaignResults(spec, motion_set, image, phase1, envs, plans, counts)
                 report, m_report = meter.measure(lambda: C.finish_report(results))

@@ -188,7 +188,7 @@ def main() -> None:
                 for mode in ("cef-aware", "uniform"):
                     t = time.perf_counter()
                     plan = plan_phase2(mode, phase1, image, E, seed=seed, label=label, confidence=0.95, error_margin=0.025)
-                    d = estimate(plan, phase1, run_phase2_shard(plan, image, ms, env), bits_cdm=bits_cdm, fit_raw=20.49, reuse_n=reuse_n)
+                    d = estimate(plan, phase1, run_phase2_shard(plan, image, ms, env, phase1=phase1), bits_cdm=bits_cdm, fit_raw=20.49, reuse_n=reuse_n)
                     p = d["p_sdc"]
                     print(f"  {label} ({env.density_percent:.2f} %) {mode}: P={p['estimate']:.4g} CI [{p['ci_low']:.3g}, {p['ci_high']:.3g}] "
                           f"FIT={d['fit']['estimate']:.4g} SIL {d['sil']} (estimate: SIL {d['sil_estimate']}), FI runs {d['fi_runs']:,} → "
@@ -199,7 +199,7 @@ def main() -> None:
             for mode in ("exhaustive", "cef-aware", "uniform"):
                 t = time.perf_counter()
                 plan = plan_phase2(mode, phase1, image, E, seed=seed, label=label, confidence=0.95, error_margin=0.025)
-                counts = run_phase2_shard(plan, image, ms, env)
+                counts = run_phase2_shard(plan, image, ms, env, phase1=phase1)
                 timing[mode] = time.perf_counter() - t
                 results[mode] = (plan, counts)
             ex_plan, ex_counts = results["exhaustive"]

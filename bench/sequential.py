@@ -52,7 +52,7 @@ def main() -> None:
         image = encode_image(name, ms)
         phase1 = run_phase1(image, ms)
         plan = plan_phase2("exhaustive", phase1, image, n_env, seed=3)
-        counts = run_phase2_shard(plan, image, ms, envs)
+        counts = run_phase2_shard(plan, image, ms, envs, phase1=phase1)
         exact = float(counts.sdc.sum()) / (image.fault_sites * n_env)
         cef, _ = phase1.cef_groups()
         row_cef = np.asarray(phase1.cef)
@@ -73,7 +73,7 @@ def main() -> None:
                 group_bits=np.zeros_like(cef), group_target=np.zeros_like(cef),
                 sites=ids // n_env, pair_env=ids % n_env,
             )
-            got = run_phase2_shard(uplan, image, ms, envs)
+            got = run_phase2_shard(uplan, image, ms, envs, phase1=phase1)
             return int(got.n_eval.sum()), int(got.sdc.sum())
 
         for mode in ("cef-aware", "uniform"):

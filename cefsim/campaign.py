@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import json
+import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,8 @@ from .motion_set import (
     sweep_ranges,
     sweep_roadmap,
 )
-from .phase1 import Phase1Result, run_phase1
+from .analysis.phase2 import Phase2Parts
+from .phase1 import BitsParquetWriter, Phase1Parts, Phase1Result, Phase1Summary, run_phase1
 from .spec import CampaignSpec
 from .store import ArtifactStore, environments_key, motion_set_key
 
@@ -138,10 +140,34 @@ def plan_density(spec: CampaignSpec, label: str, phase1: Phase1Result, image: Im
 
 
 def phase2_shard(
-    plan: Phase2Plan, image: Image, motion_set: MotionSet, envs: EnvironmentSet, start: int, stop: int
+    plan: Phase2Plan, image: Image, motion_set: MotionSet, envs: EnvironmentSet, start: int, stop: int, phase1=None
 ) -> Phase2Counts:
-    """Phase 2 SDC-C counts of the plan's sites in motions ``[start, stop)``."""
-    return run_phase2_shard(plan, image, motion_set, envs, start, stop)
+    """Phase 2 SDC-C counts of the plan's sites in motions ``[start, stop)`` (exhaustive:
+    of ``phase1``'s rows there, a Phase1Result or Phase1Parts)."""
+    return run_phase2_shard(plan, image, motion_set, envs, start, stop, phase1)
+
+
+def site_bounds(image: Image, start: int, stop: int) -> tuple[int, int]:
+    """Fault-site range ``[lo, hi)`` of motions ``[start, stop)``."""
+    return int(image.indptr[start]) * image.word_bits, int(image.indptr[stop]) * image.word_bits
+
+
+class SpillDir:
+    """Parts of a campaign run in process, written to a directory and read back when
+    needed, so that ``cefsim run`` holds one part at a time (not the ~10 GB of Phase-1
+    rows of PUMA 761 × A1)."""
+
+    def __init__(self, root: str | Path | None = None):
+        self._tmp = tempfile.TemporaryDirectory(prefix="cefsim-parts-", dir=root)
+        self.root = Path(self._tmp.name)  # removed when the last reader of a part is gone
+
+    def put(self, name: str, obj) -> None:
+        (self.root / name).write_bytes(obj.to_bytes())
+
+    def loader(self, names: Sequence[str], kind) -> Callable[[int], object]:
+        names = list(names)
+        return lambda i: kind.from_bytes((self.root / names[i]).read_bytes())
+
 
 
 def merge_phase2(parts: Sequence[Phase2Counts]) -> Phase2Counts:
@@ -156,10 +182,10 @@ class CampaignResults:
     spec: CampaignSpec
     motion_set: MotionSet
     image: Image
-    phase1: Phase1Result
+    phase1: Phase1Parts | Phase1Result
     environments: Mapping[str, EnvironmentSet]
     plans: Mapping[str, Phase2Plan]
-    counts: Mapping[str, Phase2Counts]
+    counts: Mapping[str, Phase2Parts | Phase2Counts]
 
 
 def density_report(
@@ -209,21 +235,46 @@ def report_json_bytes(report: dict) -> bytes:
 
 
 def bundle_files(
-    results: CampaignResults, report: dict, density_figures: Mapping[str, str] | None = None
+    results: CampaignResults, report: dict, density_figures: Mapping[str, str] | None = None, *, bits: bool = True
 ) -> dict[str, bytes]:
     """The SPEC §11 bundle as ``{file name: bytes}``; the CLI writes it, the API serves it.
-    ``density_figures``: :func:`density_figure` of some densities, already drawn."""
+    ``density_figures``: :func:`density_figure` of some densities, already drawn.
+    ``bits=False`` leaves out ``bits-<A>.parquet`` (GBs at paper scale): :func:`write_bits`
+    streams it to a file instead."""
     acc = results.spec.accelerator
-    files = {
-        "motion_set.npz": results.motion_set.to_bytes(),
-        f"image-{acc}.npz": results.image.to_bytes(),
-        f"bits-{acc}.parquet": _bits_parquet(results),
-        "report.json": report_json_bytes(report),
-        "report.html": render_html(report, density_figures).encode(),
-    }
+    files = {"motion_set.npz": results.motion_set.to_bytes(), f"image-{acc}.npz": results.image.to_bytes()}
+    if bits:
+        buf = io.BytesIO()
+        write_bits(results, buf)
+        files[bits_name(results.spec)] = buf.getvalue()
+    files["report.json"] = report_json_bytes(report)
+    files["report.html"] = render_html(report, density_figures).encode()
     for label, envs in results.environments.items():
         files[f"environments-{label}.npz"] = envs.to_bytes()
     return files
+
+
+def bits_name(spec: CampaignSpec) -> str:
+    return f"bits-{spec.accelerator}.parquet"
+
+
+def write_bits(results: CampaignResults, target) -> None:
+    """Write ``bits-<A>.parquet`` (SPEC §11) to a path or binary file, Phase-1 part by
+    part with each density's counts of the part (bounded memory, same bytes however the
+    campaign was sharded)."""
+    image = results.image
+    parts = _phase1.as_parts(results.phase1, image)
+    counts = {f"sdc_{label}": _counts_parts(c, image) for label, c in results.counts.items()}
+    writer = BitsParquetWriter(target, image, list(counts))
+    for (lo, hi), part in zip(parts.bounds, parts):
+        writer.write(part, {name: c.rows_between(lo, hi) for name, c in counts.items()})
+    writer.close()
+
+
+def _counts_parts(counts, image: Image) -> Phase2Parts:
+    from .analysis.phase2 import as_counts_parts
+
+    return as_counts_parts(counts, image.fault_sites)
 
 
 def run_campaign(
@@ -231,40 +282,55 @@ def run_campaign(
     out_dir: str | Path | None = None,
     *,
     store: ArtifactStore | None = None,
-    n_shards: int = 1,
+    n_shards: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    spill: SpillDir | None = None,
 ) -> tuple[dict, CampaignResults]:
     """Run a whole campaign in process; write the bundle to ``out_dir`` if given.
 
-    ``progress(stage, done, total)`` is called as the work advances.
+    ``progress(stage, done, total)`` is called as the work advances. Phase 1 and Phase 2
+    run in ``n_shards`` motion ranges (default: as the service shards,
+    :func:`cefsim.cost.shard_count`) whose results go to ``spill`` (default: a temporary
+    directory that lives as long as ``results`` read from it); the number of shards
+    never changes a result.
     """
+    from .cost import shard_count
+
     check_spec(spec)
 
     def say(stage: str) -> Callable[[int, int], None]:
         return (lambda done, total: progress(stage, done, total)) if progress else (lambda done, total: None)
 
+    spill = SpillDir() if spill is None else spill
     motion_set = prepare_motion_set(spec, store, say("motion set"))
     image = prepare_image(spec, motion_set, say("image"))
-    shards = motion_shards(motion_set.n_motions, n_shards)
-    parts = []
+    shards = motion_shards(motion_set.n_motions, n_shards or shard_count(motion_set.n_motions))
+    summaries, names = [], []
     for i, (start, stop) in enumerate(shards):
-        parts.append(phase1_shard(image, motion_set, start, stop))
+        part = phase1_shard(image, motion_set, start, stop)
+        summaries.append(Phase1Summary.of(part))
+        names.append(f"phase1-{i}.npz")
+        spill.put(names[-1], part)
+        del part
         say("phase 1")(i + 1, len(shards))
-    phase1 = merge_phase1(parts)
+    phase1 = Phase1Parts(shards, summaries, spill.loader(names, Phase1Result), image.indptr)
     environments, plans, counts = {}, {}, {}
-    labels = spec.density_labels()
-    for label in labels:
+    bounds = [site_bounds(image, a, b) for a, b in shards]
+    for d, label in enumerate(spec.density_labels()):
         envs = prepare_environments(spec, label, store, say(f"environments {label}"))
         plan = plan_density(spec, label, phase1, image, envs)
-        density_parts = []
+        names = []
         for i, (start, stop) in enumerate(shards):
-            density_parts.append(phase2_shard(plan, image, motion_set, envs, start, stop))
+            names.append(f"counts-{d}-{i}.npz")
+            spill.put(names[-1], phase2_shard(plan, image, motion_set, envs, start, stop, phase1))
             say(f"phase 2 {label}")(i + 1, len(shards))
-        environments[label], plans[label], counts[label] = envs, plan, merge_phase2(density_parts)
+        environments[label], plans[label] = envs, plan
+        counts[label] = Phase2Parts(bounds, spill.loader(names, Phase2Counts))
     results = CampaignResults(spec, motion_set, image, phase1, environments, plans, counts)
     report = finish_report(results)
     if out_dir is not None:
-        write_bundle(out_dir, bundle_files(results, report))
+        out = write_bundle(out_dir, bundle_files(results, report, bits=False))
+        write_bits(results, out / bits_name(spec))
     return report, results
 
 
@@ -287,10 +353,3 @@ def _density_value(spec: CampaignSpec, label: str) -> str | float:
 def _density_seed(spec: CampaignSpec, label: str) -> np.random.SeedSequence:
     """Phase 2 sampling stream of one density: spec seed + the density's position."""
     return np.random.SeedSequence([spec.seed, spec.density_labels().index(label)])
-
-
-def _bits_parquet(results: CampaignResults) -> bytes:
-    buf = io.BytesIO()
-    sdc = {f"sdc_{label}": counts for label, counts in results.counts.items()}
-    _phase1.write_bits_parquet(buf, results.phase1, results.image, sdc)
-    return buf.getvalue()

@@ -15,6 +15,7 @@ A fault site is ``(motion, address, bit)``; its global id is
 from __future__ import annotations
 
 import io
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,13 +35,20 @@ __all__ = [
     "golden_fault_effect",
     "phase1_summary",
     "Phase1Summary",
+    "Phase1Parts",
+    "Phase1Index",
+    "as_parts",
     "BitsParquetWriter",
+    "report_blocks",
     "run_phase1",
     "swept_space",
     "write_bits_parquet",
 ]
 
 PHASE1_BATCH = 1024  # motions per kernel call (bounds memory, paces progress)
+# Fault sites per report block (see report_blocks): bounds the per-bit temporaries of the
+# report's passes (~40 B per Phase-1 row) whatever the campaign.
+REPORT_BLOCK_SITES = 1 << 24
 
 
 # --- golden path ---------------------------------------------------------------------
@@ -198,6 +206,13 @@ class Phase1Result:
         """``(motion, address, bit)`` of every row."""
         return image.locate(self.site)
 
+    def between(self, lo_site: int, hi_site: int) -> "Phase1Result":
+        """The rows with ``lo_site ≤ site < hi_site`` (views, no copy); ``motions`` and
+        ``fault_sites`` are not narrowed (use :meth:`Phase1Parts.rows_between`)."""
+        a, b = np.searchsorted(self.site, [lo_site, hi_site])
+        return Phase1Result(self.accelerator, self.word_bits, self.fault_sites, self.motions,
+                            self.site[a:b], self.cef[a:b], self.cs_volume[a:b])
+
     @classmethod
     def merge(cls, parts: list["Phase1Result"]) -> "Phase1Result":
         """Concatenate shard results given in motion order (contiguous ranges)."""
@@ -245,6 +260,121 @@ class Phase1Result:
                 cef=a["cef"].astype(np.int32),
                 cs_volume=a["cs_volume"].astype(np.int32),
             )
+
+
+class Phase1Parts:
+    """Phase 1 of a whole image kept as its parts (contiguous motion ranges, in motion
+    order), each loaded only when needed: what every step after Phase 1 reads, so no
+    process ever holds all rows (PUMA 761 × A1: ~6·10⁸ rows, ~10 GB).
+
+    Parameters
+    ----------
+    ranges : [(start, stop)]  motion ranges of the parts, covering ``[0, n_motions)``
+    summaries : [Phase1Summary]  one per part
+    load : callable(i) -> Phase1Result  part ``i`` (called again whenever it is needed;
+        the last part read is kept)
+    image_indptr : int64 (M + 1,)  the image's word CSR (site bounds of motion ranges)
+    """
+
+    def __init__(self, ranges: Sequence[tuple[int, int]], summaries: Sequence["Phase1Summary"],
+                 load: Callable[[int], Phase1Result], image_indptr: np.ndarray):
+        require(len(ranges) == len(summaries) > 0, "parts", "no Phase 1 parts", "at least one part")
+        for (a, b), (c, d) in zip(ranges, ranges[1:]):
+            require(b == c, "parts", f"part ({c}, {d}) does not continue part ({a}, {b})", "contiguous parts")
+        self.ranges = [(int(a), int(b)) for a, b in ranges]
+        self.summaries = list(summaries)
+        self._load = load
+        self._last: tuple[int, Phase1Result] | None = None
+        self.indptr = np.asarray(image_indptr, dtype=np.int64)
+        self.accelerator = self.summaries[0].accelerator
+        self.word_bits = int(self.summaries[0].word_bits)
+        self.summary = sum(self.summaries[1:], self.summaries[0])
+        self.fault_sites = int(self.summary.fault_sites)
+        self.motions = (self.ranges[0][0], self.ranges[-1][1])
+        self.bounds = [(int(self.indptr[a]) * self.word_bits, int(self.indptr[b]) * self.word_bits) for a, b in self.ranges]
+
+    @classmethod
+    def of(cls, parts: Sequence[Phase1Result], image: Image) -> "Phase1Parts":
+        """Parts held in memory (tests, small campaigns); a merged result is one part."""
+        parts = list(parts)
+        return cls([p.motions for p in parts], [Phase1Summary.of(p) for p in parts], parts.__getitem__, image.indptr)
+
+    def __len__(self) -> int:
+        return len(self.ranges)
+
+    def part(self, i: int) -> Phase1Result:
+        if self._last is None or self._last[0] != i:
+            self._last = None  # free the previous part before reading the next
+            self._last = (i, self._load(i))
+        return self._last[1]
+
+    def __iter__(self) -> Iterator[Phase1Result]:
+        return (self.part(i) for i in range(len(self)))
+
+    def cef_groups(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.summary.cef_groups()
+
+    def rows_between(self, lo_site: int, hi_site: int) -> Phase1Result:
+        """The rows with ``lo_site ≤ site < hi_site``, read from the parts they lie in;
+        ``fault_sites`` = ``hi_site − lo_site`` (bounds on word boundaries)."""
+        pieces = [self.part(i).between(lo_site, hi_site) for i, (a, b) in enumerate(self.bounds) if a < hi_site and b > lo_site]
+        cat = lambda name, dtype: (getattr(pieces[0], name) if len(pieces) == 1 else
+                                   np.concatenate([np.zeros(0, dtype)] + [getattr(p, name) for p in pieces]))
+        wb = self.word_bits
+        first = int(np.searchsorted(self.indptr, lo_site // wb, side="right")) - 1
+        last = int(np.searchsorted(self.indptr, hi_site // wb, side="left"))
+        return Phase1Result(self.accelerator, wb, int(hi_site - lo_site), (first, last),
+                            cat("site", np.int64), cat("cef", np.int32), cat("cs_volume", np.int32))
+
+
+@dataclass(frozen=True, eq=False)
+class Phase1Index:
+    """What a store keeps of a Phase 1 besides its parts: their motion ranges and
+    summaries (a few KB; ``Phase1Parts(index.ranges, index.summaries, load, indptr)``)."""
+
+    ranges: list[tuple[int, int]]
+    summaries: list["Phase1Summary"]
+
+    def to_bytes(self) -> bytes:
+        width = max(s.cef_rows.size for s in self.summaries)
+        hist = np.zeros((len(self.summaries), width), np.int64)
+        for i, s in enumerate(self.summaries):
+            hist[i, : s.cef_rows.size] = s.cef_rows
+        buf = io.BytesIO()
+        np.savez(buf, accelerator=np.array(self.summaries[0].accelerator),
+                 word_bits=np.array(self.summaries[0].word_bits, np.int64),
+                 ranges=np.array(self.ranges, np.int64).reshape(-1, 2),
+                 fault_sites=np.array([s.fault_sites for s in self.summaries], np.int64),
+                 rows=np.array([s.rows for s in self.summaries], np.int64), cef_rows=hist)
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "Phase1Index":
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            acc, wb = str(z["accelerator"]), int(z["word_bits"])
+            summaries = [Phase1Summary(acc, wb, int(f), int(r), np.trim_zeros(h, "b") if h.any() else h[:1].copy())
+                         for f, r, h in zip(z["fault_sites"], z["rows"], z["cef_rows"])]
+            return cls([(int(a), int(b)) for a, b in z["ranges"]], summaries)
+
+
+def as_parts(phase1: "Phase1Result | Phase1Parts", image: Image) -> Phase1Parts:
+    """``phase1`` as :class:`Phase1Parts` (a merged result becomes one part)."""
+    return phase1 if isinstance(phase1, Phase1Parts) else Phase1Parts.of([phase1], image)
+
+
+def report_blocks(image: Image, block_sites: int | None = None) -> list[tuple[int, int]]:
+    """Site ranges ``[(lo, hi)]`` of the report's passes over the bits: whole motions,
+    about ``block_sites`` fault sites each (at least one motion), cut from the image
+    alone — so sums over blocks do not depend on how Phase 1 or 2 were sharded."""
+    limit = REPORT_BLOCK_SITES if block_sites is None else int(block_sites)
+    site_at = np.asarray(image.indptr, dtype=np.int64) * int(image.word_bits)
+    out, m, n = [], 0, site_at.size - 1
+    while m < n:
+        stop = int(np.searchsorted(site_at, site_at[m] + limit, side="right")) - 1
+        stop = min(n, max(stop, m + 1))
+        out.append((int(site_at[m]), int(site_at[stop])))
+        m = stop
+    return out or [(0, 0)]
 
 
 def run_phase1(image: Image, motion_set, start: int = 0, stop: int | None = None, progress: Progress = None) -> Phase1Result:

@@ -291,7 +291,7 @@ def run_study(
     out_dir: str | Path | None = None,
     *,
     store=None,
-    n_shards: int = 1,
+    n_shards: int | None = None,
     progress: Progress = None,
     on_campaign: Callable[[StudyCampaign, dict], None] | None = None,
 ) -> dict[str, bytes]:

@@ -12,8 +12,8 @@ from __future__ import annotations
 STEP_VERSIONS: dict[str, int] = {
     "image": 1,  # accelerator encoders (cefsim.accelerators)
     "access": 1,  # reads per word (cefsim.accelerators.access_counts)
-    "phase1": 1,  # the Phase 1 engine (cefsim.phase1)
-    "plan": 1,  # Phase 2 sampling (cefsim.analysis.phase2.plan_phase2)
+    "phase1": 2,  # the Phase 1 engine (cefsim.phase1); 2: the key holds the index of the parts (Phase1Index)
+    "plan": 2,  # Phase 2 sampling (cefsim.analysis.phase2.plan_phase2); 2: exhaustive plans list no sites
     "counts": 1,  # Phase 2 kernels (cefsim.analysis.kernels)
     "placement": 1,  # placement maps (cefsim.analysis.mitigation.placement_map)
 }

@@ -26,6 +26,9 @@ class Settings(BaseSettings):
     database_url: str = Field("", description="SQLAlchemy URL; default sqlite:///<data_dir>/cef.sqlite")
     broker_url: str = Field("", description="Celery broker; default sqla+sqlite:///<data_dir>/broker.sqlite")
     queue: str = Field("cef", description="Celery queue name (lets several deployments share one Redis)")
+    file_dir: Path | None = Field(None, description="where bundle files too large for the database live "
+                                  "(default <data_dir>/files); a volume the API and every worker share")
+    inline_file_bytes: int = Field(16 * 2**20, ge=0, description="bundle files up to this size stay in the database")
     # A shard is a contiguous motion range; enough shards to keep every worker busy,
     # few enough that per-task overhead (loading blobs) stays small.
     shard_motions: int = Field(512, ge=1, description="target motions per shard")
@@ -82,6 +85,11 @@ class Settings(BaseSettings):
     def embedded(self) -> bool:
         """True when a SQLite file is involved, so the data dir must exist."""
         return self.database_url.startswith("sqlite") or "sqlite" in self.broker_url.split(":", 1)[0]
+
+    @property
+    def files_root(self) -> Path:
+        """Root of the file store (bundle files above ``inline_file_bytes``)."""
+        return (self.file_dir or self.data_dir / "files").resolve()
 
     @property
     def key_file(self) -> Path:

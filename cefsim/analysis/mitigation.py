@@ -63,22 +63,27 @@ class BitProbabilities:
         return self.base * self.fault_sites + float(np.sum(self.p - self.base))
 
 
-def bit_probabilities(plan, phase1, counts, groups) -> BitProbabilities:
-    """Per-bit model of one density from Phase-2 results (rules in the module docstring).
+def bit_probabilities(plan, phase1, counts, groups, totals=None) -> BitProbabilities:
+    """Per-bit model of one density from Phase-2 results (rules in the module docstring),
+    for the bits of one site range (or all of them).
 
     Parameters
     ----------
     plan : Phase2Plan
-    phase1 : Phase1Result
-    counts : Phase2Counts
+    phase1 : Phase1Result  the rows of the range
+    counts : Phase2Counts  the measurements of the range
     groups : GroupEstimates
+    totals : Phase2Tally, optional  of the whole density (default: ``counts`` are all)
     """
     if plan.mode == "exhaustive":
         keep = counts.sdc > 0
         return BitProbabilities(0.0, counts.site[keep], counts.sdc[keep] / float(plan.n_environments), plan.fault_sites)
     p_group = groups.p_sdc.copy()
     if np.isnan(p_group).any():
-        overall = float(counts.sdc.sum()) / max(int(counts.n_eval.sum()), 1)
+        if totals is None:
+            overall = float(counts.sdc.sum()) / max(int(counts.n_eval.sum()), 1)
+        else:
+            overall = float(totals.sdc_total) / max(totals.n_eval, 1)
         p_group = np.where(np.isnan(p_group), overall, p_group)
     # Phase-1 rows reach 10^8 (A1): index them in place rather than copy them.
     row_site = np.asarray(phase1.site, dtype=np.int64)
@@ -89,7 +94,7 @@ def bit_probabilities(plan, phase1, counts, groups) -> BitProbabilities:
         # bits without a Phase-1 row are exactly 0; the zero group's estimate belongs to
         # its bits with C_b ≠ ∅ (see phase2.zero_group_estimate)
         zero = row_cef == 0
-        n_c = int(np.count_nonzero(zero))
+        n_c = int(np.count_nonzero(zero)) if totals is None else totals.zero_rows  # of the whole group
         if n_c:
             row_p[zero] = p_group[0] * groups.bits[0] / n_c
         del zero
@@ -121,6 +126,25 @@ def structure_fit(model: BitProbabilities, n_words: int, word_bits: int, scale: 
     return scale * (model.base * word_bits + extra)
 
 
+def word_sums(phase1, image, column: str) -> np.ndarray:
+    """``Σ`` of a Phase-1 column (``"cef"``, ``"cs_volume"``) over each structure's bits
+    (float64, ``(n_words,)``), part by part (a word's bits are in one part, so the sums
+    do not depend on the parts)."""
+    from ..phase1 import Phase1Parts
+
+    wb = int(image.word_bits)
+    if not isinstance(phase1, Phase1Parts):
+        word = np.asarray(phase1.site, dtype=np.int64) // wb
+        return np.bincount(word, weights=getattr(phase1, column), minlength=int(image.indptr[-1]))
+    parts = phase1
+    out = np.zeros(int(image.indptr[-1]))
+    for (lo, hi), part in zip(parts.bounds, parts):
+        w0, w1 = lo // wb, hi // wb
+        word = np.asarray(part.site, dtype=np.int64) // wb - w0
+        out[w0:w1] = np.bincount(word, weights=getattr(part, column), minlength=w1 - w0)
+    return out
+
+
 def box_volumes(words: np.ndarray, grid: int) -> np.ndarray:
     """Voxels covered by each A2 box word (SPEC §4 layout), int64; invalid boxes 0."""
     k = int(grid).bit_length() - 1
@@ -145,11 +169,8 @@ def structure_scores(
     available). ``uniform`` scores all structures equal (order = seeded permutation).
     """
     n_words = int(image.indptr[-1])
-    word = np.asarray(phase1.site, dtype=np.int64) // word_bits
-    if heuristic == "cef":
-        return np.bincount(word, weights=phase1.cef, minlength=n_words)
-    if heuristic == "cs_volume":
-        return np.bincount(word, weights=phase1.cs_volume, minlength=n_words)
+    if heuristic in ("cef", "cs_volume"):
+        return word_sums(phase1, image, heuristic)
     if heuristic == "access_frequency":
         require(access is not None, "access", "access counts are needed", "int64 reads per word")
         return np.asarray(access, dtype=np.float64)
@@ -172,7 +193,7 @@ def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
     stream = "uniform" if heuristic == "uniform" else "ties"
     perm = stream_rng(seed, "mitigation", stream).permutation(n)
     order = perm if heuristic == "uniform" else perm[np.argsort(-scores[perm], kind="stable")]
-    rank = np.empty(n, dtype=np.int64)
+    rank = np.empty(n, dtype=np.int32 if n < 2**31 else np.int64)  # int32 halves A1's ~10⁸ words
     rank[order] = np.arange(n)
     return rank
 
@@ -215,10 +236,10 @@ class Ordering:
         """Order position of each fault site (int64)."""
         word, bit = np.divmod(np.asarray(site, dtype=np.int64), self.word_bits)
         if self.bit_level is None:
-            return self.word_rank[word] * self.word_bits + (self.word_bits - 1 - bit)
+            return self.word_rank[word].astype(np.int64) * self.word_bits + (self.word_bits - 1 - bit)
         level = self.bit_level[bit]
         offset = np.concatenate([[0], np.cumsum(self.level_bits)])[level] * self.n_words
-        return offset + self.word_rank[word] * self.level_bits[level] + self.bit_slot[bit]
+        return offset + self.word_rank[word].astype(np.int64) * self.level_bits[level] + self.bit_slot[bit]
 
     def protected_bits(self, fraction: float) -> int:
         """Budget in bits for a fraction of all bits, rounded to whole granules."""
@@ -245,12 +266,14 @@ def bit_position_ordering(fields, word_bits: int, seed, n_words: int) -> Orderin
     return Ordering("bit_position", tie, word_bits, level, slot, level_bits)
 
 
-def make_ordering(heuristic: str, *, phase1, image, seed, fields=None, access=None, ideal=None) -> Ordering:
-    """The protection order of one heuristic (see :func:`structure_scores`)."""
+def make_ordering(heuristic: str, *, phase1, image, seed, fields=None, access=None, ideal=None, scores=None) -> Ordering:
+    """The protection order of one heuristic (see :func:`structure_scores`); ``scores``
+    (per structure) given replace the heuristic's own (``ideal``: :func:`structure_extra`)."""
     wb = int(image.word_bits)
     if heuristic == "bit_position":
         return bit_position_ordering(fields, wb, seed, int(image.indptr[-1]))
-    scores = structure_scores(heuristic, phase1=phase1, image=image, word_bits=wb, access=access, ideal=ideal)
+    if scores is None:
+        scores = structure_scores(heuristic, phase1=phase1, image=image, word_bits=wb, access=access, ideal=ideal)
     return Ordering(heuristic, structure_order(scores, seed, heuristic), wb)
 
 
@@ -301,14 +324,51 @@ def protection_profile(model: BitProbabilities, ordering: Ordering, scale: float
     return ProtectionProfile(scale, model.base, n_bits, pos, cum, tail, scale * model.total())
 
 
-def fit_reduction_curve(profile: ProtectionProfile, ordering: Ordering, points: int = CURVE_POINTS) -> dict:
-    """FIT reduction vs protected fraction ``f`` (SPEC §8) on ``points`` budgets in [0, 1].
+def curve_budgets(ordering: Ordering, points: int = CURVE_POINTS) -> np.ndarray:
+    """Protected bits (int64) at ``points`` fractions evenly spaced in [0, 1]."""
+    return np.array([ordering.protected_bits(f) for f in np.linspace(0.0, 1.0, points)], dtype=np.int64)
+
+
+class StreamedProfile:
+    """:class:`ProtectionProfile` at fixed budgets, summed over the bits' site ranges
+    (:func:`cefsim.phase1.report_blocks`) so no process holds every bit's model: ``add``
+    each range's model, then ``fit_left`` / ``total_fit`` as the whole profile gives them
+    (the same numbers for one range; the ranges are cut from the image alone, so the sums
+    do not depend on sharding)."""
+
+    def __init__(self, ordering: Ordering, budgets: np.ndarray, scale: float, base: float, n_bits: int):
+        self.ordering, self.scale, self.base, self.n_bits = ordering, scale, base, int(n_bits)
+        self.budgets = np.asarray(budgets, dtype=np.int64)
+        self.rest = np.zeros(self.budgets.size)
+        self.extra = 0.0
+
+    def add(self, model: BitProbabilities) -> None:
+        profile = protection_profile(model, self.ordering, self.scale)
+        idx = np.searchsorted(profile.position, self.budgets)
+        self.rest += profile.cum_extra[-1] - profile.cum_extra[idx] if self.base else profile.tail_extra[idx]
+        self.extra += float(np.sum(model.p - model.base))
+
+    @property
+    def total_fit(self) -> float:
+        return self.scale * (self.base * self.n_bits + self.extra)
+
+    def fit_left(self, k: np.ndarray) -> np.ndarray:
+        k = np.asarray(k, dtype=np.int64)
+        at = np.searchsorted(self.budgets, k)
+        require(bool(np.all(self.budgets[np.minimum(at, self.budgets.size - 1)] == k)), "budget",
+                "not a budget of this profile", "the budgets it was built for")
+        return np.maximum(self.scale * ((self.n_bits - k) * self.base + self.rest[at]), 0.0)
+
+
+def fit_reduction_curve(profile, ordering: Ordering, points: int = CURVE_POINTS) -> dict:
+    """FIT reduction vs protected fraction ``f`` (SPEC §8) on ``points`` budgets in [0, 1]
+    (``profile``: :class:`ProtectionProfile` or a :class:`StreamedProfile` of those budgets).
 
     Returns ``{"fraction", "protected_bits", "fit_left", "reduction"}`` lists;
     ``reduction = FIT / FIT_left`` is ``None`` where nothing is left.
     """
     total_bits = ordering.n_words * ordering.word_bits
-    k = np.array([ordering.protected_bits(f) for f in np.linspace(0.0, 1.0, points)], dtype=np.int64)
+    k = curve_budgets(ordering, points)
     left = profile.fit_left(k)
     return {
         "fraction": (k / total_bits).tolist(),
@@ -319,7 +379,7 @@ def fit_reduction_curve(profile: ProtectionProfile, ordering: Ordering, points: 
 
 
 def placement_map(
-    model: BitProbabilities,
+    model,
     ordering: Ordering,
     image,
     scale: float,
@@ -329,6 +389,7 @@ def placement_map(
 
     Parameters
     ----------
+    model : BitProbabilities, or an iterable of them over consecutive site ranges
     budget : float or int
         A float is a fraction of all bits in [0, 1]; an int is a number of bits. It is
         rounded to whole structures (down for bits, to nearest for a fraction), as the
@@ -347,9 +408,14 @@ def placement_map(
     else:
         require(0.0 <= float(budget) <= 1.0, "budget", f"{budget} is not a fraction", "0..1 or a bit count")
         k = ordering.protected_bits(float(budget))
-    profile = protection_profile(model, ordering, scale)
     words, bits = _protected_words(ordering, k)
-    removed = _word_bit_fit(model, ordering, words, bits, k, scale)
+    profile, extra = None, np.zeros(words.size)
+    for m in [model] if isinstance(model, BitProbabilities) else model:
+        if profile is None:
+            profile = StreamedProfile(ordering, np.array([k]), scale, m.base, total_bits)
+        profile.add(m)
+        extra += _word_bit_extra(m, ordering, words, k)
+    removed = scale * (bits * profile.base + extra)
     motion = np.searchsorted(image.indptr, words, side="right") - 1
     rows = [
         {"motion": int(m), "address": int(w - image.indptr[m]), "bits": int(b), "fit": float(f)}
@@ -384,17 +450,28 @@ def _protected_words(ordering: Ordering, k: int) -> tuple[np.ndarray, np.ndarray
     return words, bits[words]
 
 
-def _word_bit_fit(
-    model: BitProbabilities, ordering: Ordering, words: np.ndarray, bits: np.ndarray, k: int, scale: float
-) -> np.ndarray:
-    """FIT removed per listed structure by protecting its ``bits`` among the first ``k``."""
+def _word_bit_extra(model: BitProbabilities, ordering: Ordering, words: np.ndarray, k: int) -> np.ndarray:
+    """``Σ (P − base)`` per listed structure over its bits among the first ``k`` of the order."""
     inside = ordering.position(model.site) < k
     lookup = np.full(ordering.n_words, -1, dtype=np.int64)
     lookup[words] = np.arange(words.size)
     idx = lookup[model.site[inside] // ordering.word_bits]
     ok = idx >= 0
-    extra = np.bincount(idx[ok], weights=(model.p[inside] - model.base)[ok], minlength=words.size)
-    return scale * (bits * model.base + extra)
+    return np.bincount(idx[ok], weights=(model.p[inside] - model.base)[ok], minlength=words.size)
+
+
+def structure_extra(models, n_words: int, word_bits: int) -> np.ndarray:
+    """``base·word_bits + Σ_{b∈w} (P(b) − base)`` per structure (float64, ``(n_words,)``)
+    from the models of consecutive site ranges (on word boundaries); times the FIT scale
+    it is :func:`structure_fit`."""
+    extra, base = np.zeros(n_words), 0.0
+    for model in models:
+        base = model.base
+        word = model.site // word_bits
+        if word.size:
+            w0, w1 = int(word[0]), int(word[-1]) + 1
+            extra[w0:w1] = np.bincount(word - w0, weights=model.p - model.base, minlength=w1 - w0)
+    return base * word_bits + extra
 
 
 def technique_table(accelerator: str, word_bits: int) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:

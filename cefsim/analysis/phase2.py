@@ -143,20 +143,6 @@ def site_motion(indptr: np.ndarray, word_bits: int, sites: np.ndarray) -> np.nda
     return np.searchsorted(indptr, np.asarray(sites, dtype=np.int64) // word_bits, side="right") - 1
 
 
-def _cef_groups(phase1) -> tuple[np.ndarray, np.ndarray]:
-    """``phase1.cef_groups()`` (int64) by counting instead of sorting the ~10⁸ rows of A1."""
-    cef = np.asarray(phase1.cef)
-    if cef.size == 0 or cef.min() < 0:
-        return tuple(np.asarray(a, dtype=np.int64) for a in phase1.cef_groups())
-    counts = np.zeros(int(cef.max()) + 1, dtype=np.int64)
-    for a in range(0, cef.size, GROUP_CHUNK):  # bincount casts to int64: bound the copy
-        counts += np.bincount(cef[a : a + GROUP_CHUNK], minlength=counts.size)
-    values = np.flatnonzero(counts[1:]) + 1
-    n = counts[values].astype(np.int64)
-    zero = int(phase1.fault_sites) - int(n.sum())
-    return np.concatenate([[0], values]).astype(np.int64), np.concatenate([[zero], n]).astype(np.int64)
-
-
 def plan_phase2(
     mode: str,
     phase1,
@@ -204,7 +190,8 @@ def plan_phase2(
         "the image Phase 1 ran on",
     )
     p = 0.5 if expected_p is None else float(expected_p)
-    cef, bits = _cef_groups(phase1)
+    parts = _as_parts(phase1, image)
+    cef, bits = parts.cef_groups()
     empty = np.zeros(0, dtype=np.int64)
     common = dict(
         mode=mode, label=str(label), fault_sites=int(phase1.fault_sites),
@@ -213,8 +200,8 @@ def plan_phase2(
         group_cef=cef, group_bits=bits,
     )
     if mode == "exhaustive":
-        sites = np.asarray(phase1.site, dtype=np.int64)  # shared, read-only (A1: ~10⁸ rows)
-        return Phase2Plan(**common, group_target=bits.copy(), sites=sites, pair_env=empty)
+        # every Phase-1 row against every environment: the shards read the rows themselves
+        return Phase2Plan(**common, group_target=bits.copy(), sites=empty, pair_env=empty)
     if mode == "uniform":
         population = int(phase1.fault_sites) * int(n_environments)
         n = min(population, math.ceil(leveugle_n(population, confidence, error_margin, p)))
@@ -223,29 +210,53 @@ def plan_phase2(
             **common, group_target=np.zeros_like(bits),
             sites=ids // n_environments, pair_env=ids % n_environments,
         )
-    row_site = np.asarray(phase1.site, dtype=np.int64)
-    row_cef = np.asarray(phase1.cef)
     # The CEF-0 group is sampled among its bits with C_b ≠ ∅ (its Phase-1 rows): the
     # others provably never give SDC-C (see zero_group_estimate).
     uncertain = bits.copy()
-    uncertain[cef == 0] = np.count_nonzero(row_cef == 0)
+    uncertain[cef == 0] = int(parts.summary.cef_rows[0])
     target = group_sample_sizes(
         cef, uncertain, confidence=confidence, error_margin=error_margin, M=M, expected_p=p, m_policy=m_policy
     )
-    chosen = []
-    # Members of each group, ascending. Many groups (A3: ~600): group the rows by CEF
-    # once (stable sort); few (A1: 6 groups, 10⁸ rows): one mask per group is cheaper.
-    by_cef = None
-    if cef.size > 32:
-        by_cef = np.argsort(row_cef, kind="stable")
-        sorted_cef = row_cef[by_cef].astype(np.int64)
-        g_lo, g_hi = np.searchsorted(sorted_cef, cef), np.searchsorted(sorted_cef, cef + 1)
-    for h, (value, size) in enumerate(zip(cef.tolist(), target.tolist())):
+    # Positions in each group (its members in site order) from the group's own stream;
+    # ``choice(N_h, M_h)`` draws the same indices as ``choice(members, M_h)``.
+    positions = []
+    for value, size, population in zip(cef.tolist(), target.tolist(), uncertain.tolist()):
         rng = stream_rng(seed, "phase2", mode, label, f"cef={value}")
-        members = row_site[by_cef[g_lo[h]:g_hi[h]]] if by_cef is not None else row_site[row_cef == value]
-        chosen.append(np.sort(rng.choice(members, size=size, replace=False)))
-    sites = np.sort(np.concatenate(chosen)) if chosen else empty
+        positions.append(np.sort(rng.choice(population, size=size, replace=False)).astype(np.int64))
+    sites = _sites_at_positions(parts, cef, positions)
     return Phase2Plan(**common, group_target=target, sites=sites, pair_env=empty)
+
+
+def _as_parts(phase1, image):
+    from ..phase1 import as_parts  # cefsim.phase1 imports the accelerators, which import this package
+
+    return as_parts(phase1, image)
+
+
+def _sites_at_positions(parts, cef: np.ndarray, positions: list[np.ndarray]) -> np.ndarray:
+    """Fault sites of the given member positions of each CEF group (group ``h``'s members:
+    its Phase-1 rows in site order), read part by part; ascending."""
+    cef_index = {int(v): h for h, v in enumerate(cef.tolist())}
+    seen = np.zeros(cef.size, dtype=np.int64)  # members of each group in earlier parts
+    chosen = [np.zeros(0, np.int64)]
+    for i, summary in enumerate(parts.summaries):
+        rows = summary.cef_rows
+        here = np.zeros(cef.size, dtype=np.int64)
+        for value in np.flatnonzero(rows).tolist():
+            here[cef_index[value]] = rows[value]
+        lo = [int(np.searchsorted(pos, a)) for pos, a in zip(positions, seen)]
+        hi = [int(np.searchsorted(pos, a)) for pos, a in zip(positions, seen + here)]
+        if any(b > a for a, b in zip(lo, hi)):
+            part = parts.part(i)
+            row_cef = np.asarray(part.cef)
+            by_cef = np.argsort(row_cef, kind="stable")  # members of each group, site order
+            starts = np.searchsorted(row_cef[by_cef], cef)
+            for h, (a, b) in enumerate(zip(lo, hi)):
+                if b > a:
+                    local = positions[h][a:b] - seen[h]
+                    chosen.append(np.asarray(part.site, dtype=np.int64)[by_cef[starts[h] + local]])
+        seen += here
+    return np.sort(np.concatenate(chosen))
 
 
 def _effect_csr(effects) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -288,7 +299,9 @@ def prefer_env_bitsets(cand_motion: np.ndarray, density: float) -> bool:
     return bool(k < 256.0 * density)
 
 
-def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, stop: int | None = None) -> Phase2Counts:
+def run_phase2_shard(
+    plan: Phase2Plan, image, motion_set, envs, start: int = 0, stop: int | None = None, phase1=None
+) -> Phase2Counts:
     """Measure ``plan`` for the motions ``[start, stop)``.
 
     Parameters
@@ -301,6 +314,8 @@ def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, 
         ``obstacle_indptr`` / ``obstacle_voxels``; ``n_environments`` must match the plan.
     start, stop : int
         Motion range of the shard.
+    phase1 : Phase1Result or Phase1Parts
+        Exhaustive mode only: its rows in the range are the sites measured.
 
     Returns
     -------
@@ -313,9 +328,14 @@ def run_phase2_shard(plan: Phase2Plan, image, motion_set, envs, start: int = 0, 
     require(envs.n_environments == plan.n_environments, "envs", "environment count differs from the plan", f"{plan.n_environments}")
     lo_site = int(image.indptr[start]) * plan.word_bits
     hi_site = int(image.indptr[stop]) * plan.word_bits
-    sites = np.asarray(plan.sites, dtype=np.int64)
-    lo, hi = np.searchsorted(sites, [lo_site, hi_site])
-    sites = sites[lo:hi]
+    if plan.mode == "exhaustive":
+        require(phase1 is not None, "phase1", "exhaustive Phase 2 measures the Phase-1 rows", "the Phase 1 result")
+        sites = np.asarray(_as_parts(phase1, image).rows_between(lo_site, hi_site).site, dtype=np.int64)
+        lo = hi = 0
+    else:
+        sites = np.asarray(plan.sites, dtype=np.int64)
+        lo, hi = np.searchsorted(sites, [lo_site, hi_site])
+        sites = sites[lo:hi]
     swept_indptr = np.asarray(motion_set.swept_indptr, dtype=np.int64)
     swept_voxels = np.asarray(motion_set.swept_voxels, dtype=np.int32)
     env_indptr = np.asarray(envs.obstacle_indptr, dtype=np.int64)
@@ -375,6 +395,127 @@ def site_cef(phase1, sites: np.ndarray) -> np.ndarray:
     return np.where(row_site[pos] == sites, np.asarray(phase1.cef)[pos].astype(np.int64), 0)
 
 
+class Phase2Parts:
+    """One density's Phase-2 counts kept as parts (contiguous site ranges, ascending),
+    each loaded only when needed (an exhaustive A1 campaign measures ~10⁸ sites).
+
+    Parameters
+    ----------
+    bounds : [(lo_site, hi_site)]  the site range each part measured
+    load : callable(i) -> Phase2Counts
+    """
+
+    def __init__(self, bounds, load):
+        self.bounds = [(int(a), int(b)) for a, b in bounds]
+        self._load = load
+        self._last = None
+
+    @classmethod
+    def of(cls, parts, bounds) -> "Phase2Parts":
+        parts = list(parts)
+        return cls(bounds, parts.__getitem__)
+
+    def __len__(self) -> int:
+        return len(self.bounds)
+
+    def __iter__(self):
+        return (self.part(i) for i in range(len(self)))
+
+    def part(self, i: int) -> Phase2Counts:
+        if self._last is None or self._last[0] != i:
+            self._last = None
+            self._last = (i, self._load(i))
+        return self._last[1]
+
+    def rows_between(self, lo_site: int, hi_site: int) -> Phase2Counts:
+        """Counts of the sites ``lo_site ≤ site < hi_site``."""
+        pieces = []
+        for i, (a, b) in enumerate(self.bounds):
+            if a < hi_site and b > lo_site:
+                c = self.part(i)
+                x, y = np.searchsorted(c.site, [lo_site, hi_site])
+                pieces.append(Phase2Counts(c.site[x:y], c.n_eval[x:y], c.sdc[x:y]))
+        if len(pieces) == 1:
+            return pieces[0]
+        cat = lambda name: np.concatenate([np.zeros(0, np.int64)] + [np.asarray(getattr(p, name)) for p in pieces])
+        return Phase2Counts(cat("site"), cat("n_eval"), cat("sdc"))
+
+
+def as_counts_parts(counts, fault_sites: int) -> Phase2Parts:
+    """``counts`` as :class:`Phase2Parts` (merged counts become one part)."""
+    return counts if isinstance(counts, Phase2Parts) else Phase2Parts.of([counts], [(0, int(fault_sites))])
+
+
+def site_cef(phase1, sites: np.ndarray) -> np.ndarray:
+    """CEF of each fault site (int64); sites without a Phase-1 row have CEF 0."""
+    row_site = np.asarray(phase1.site, dtype=np.int64)
+    sites = np.asarray(sites, dtype=np.int64)
+    if row_site.size == 0:
+        return np.zeros(sites.size, dtype=np.int64)
+    pos = np.minimum(np.searchsorted(row_site, sites), row_site.size - 1)
+    return np.where(row_site[pos] == sites, np.asarray(phase1.cef)[pos].astype(np.int64), 0)
+
+
+@dataclass(frozen=True)
+class Phase2Tally:
+    """What the estimates need of one density's counts, summed over site ranges (all
+    integers, so the order of the ranges does not matter).
+
+    Attributes
+    ----------
+    sampled, runs, sdc : int64 (H,)  per CEF group: measured bits (pairs for uniform),
+        environments evaluated, SDC-C
+    zero_rows, zero_measured, zero_sdc, zero_eval : int  the CEF-0 group's Phase-1 rows
+        (``C_b ≠ ∅``), and the measured ones' sites, SDC-C and evaluations
+    n_eval, sdc_total : int  over every measured site
+    """
+
+    sampled: np.ndarray
+    runs: np.ndarray
+    sdc: np.ndarray
+    zero_rows: int
+    zero_measured: int
+    zero_sdc: int
+    zero_eval: int
+    n_eval: int
+    sdc_total: int
+
+    @classmethod
+    def of(cls, plan: Phase2Plan, phase1, counts: Phase2Counts) -> "Phase2Tally":
+        """Tally of ``counts`` with the Phase-1 rows of the same site range."""
+        H = plan.group_cef.size
+        sampled, runs, sdc = (np.zeros(H, dtype=np.int64) for _ in range(3))
+        # in chunks: A1 exhaustive has ~10⁸ rows, whose temporaries would cost GiBs
+        for a in range(0, counts.site.size, GROUP_CHUNK):
+            part = slice(a, a + GROUP_CHUNK)
+            g = np.searchsorted(plan.group_cef, site_cef(phase1, counts.site[part]))
+            n_eval = np.asarray(counts.n_eval[part], dtype=np.int64)
+            sampled += np.bincount(g, weights=n_eval if plan.mode == "uniform" else None, minlength=H).astype(np.int64)
+            runs += np.bincount(g, weights=n_eval, minlength=H).astype(np.int64)
+            sdc += np.bincount(g, weights=counts.sdc[part], minlength=H).astype(np.int64)
+        zero_rows = np.asarray(phase1.site, dtype=np.int64)[np.asarray(phase1.cef) == 0]
+        measured = np.isin(counts.site, zero_rows, assume_unique=True)
+        return cls(sampled, runs, sdc, int(zero_rows.size), int(measured.sum()),
+                   int(np.asarray(counts.sdc)[measured].sum()), int(np.asarray(counts.n_eval)[measured].sum()),
+                   int(np.asarray(counts.n_eval).sum()), int(np.asarray(counts.sdc).sum()))
+
+    def __add__(self, other: "Phase2Tally") -> "Phase2Tally":
+        return Phase2Tally(*(a + b for a, b in zip(
+            (getattr(self, f.name) for f in fields(self)), (getattr(other, f.name) for f in fields(other)))))
+
+
+def tally(plan: Phase2Plan, phase1, counts, image) -> Phase2Tally:
+    """:class:`Phase2Tally` of a whole density, read range by range (``phase1``:
+    Phase1Result or Phase1Parts; ``counts``: Phase2Counts or Phase2Parts)."""
+    parts = _as_parts(phase1, image)
+    counts = as_counts_parts(counts, plan.fault_sites)
+    total = None
+    for lo, hi in counts.bounds:
+        t = Phase2Tally.of(plan, parts.rows_between(lo, hi), counts.rows_between(lo, hi))
+        total = t if total is None else total + t
+    return total
+
+
 @dataclass(frozen=True)
 class GroupEstimates:
     """Per-CEF-group SDC-C estimates (arrays of shape (H,), ascending CEF).
@@ -392,18 +533,12 @@ class GroupEstimates:
     ci_high: np.ndarray
 
 
-def group_estimates(plan: Phase2Plan, phase1, counts: Phase2Counts) -> GroupEstimates:
-    """Per-group SDC-C probability and interval (rules in :mod:`cefsim.analysis.stats`)."""
-    H = plan.group_cef.size
-    sampled, runs, sdc = np.zeros(H, dtype=np.int64), np.zeros(H), np.zeros(H, dtype=np.int64)
-    # in chunks: A1 exhaustive has ~10⁸ rows, whose temporaries would cost GiBs
-    for a in range(0, counts.site.size, GROUP_CHUNK):
-        part = slice(a, a + GROUP_CHUNK)
-        g = np.searchsorted(plan.group_cef, site_cef(phase1, counts.site[part]))
-        n_eval = counts.n_eval[part]
-        sampled += np.bincount(g, weights=n_eval if plan.mode == "uniform" else None, minlength=H).astype(np.int64)
-        runs += np.bincount(g, weights=n_eval, minlength=H)
-        sdc += np.bincount(g, weights=counts.sdc[part], minlength=H).astype(np.int64)
+def group_estimates(plan: Phase2Plan, phase1=None, counts=None, *, image=None, totals: Phase2Tally | None = None) -> GroupEstimates:
+    """Per-group SDC-C probability and interval (rules in :mod:`cefsim.analysis.stats`),
+    from ``totals`` or from a merged ``phase1`` and ``counts`` (parts need ``image``)."""
+    if totals is None:
+        totals = tally(plan, phase1, counts, image) if image is not None else Phase2Tally.of(plan, phase1, counts)
+    sampled, runs, sdc = totals.sampled, totals.runs.astype(np.float64), totals.sdc
     E = plan.n_environments
     if plan.mode == "exhaustive":
         p = sdc / (plan.group_bits * float(E))
@@ -417,12 +552,12 @@ def group_estimates(plan: Phase2Plan, phase1, counts: Phase2Counts) -> GroupEsti
         low, high = wilson_interval(np.nan_to_num(p), n_eff, plan.confidence)
     low = np.where(sampled > 0, low, np.nan)
     high = np.where(sampled > 0, high, np.nan)
-    if plan.mode == "cef-aware" and H and plan.group_cef[0] == 0:
-        p[0], low[0], high[0] = zero_group_estimate(plan, phase1, counts)
+    if plan.mode == "cef-aware" and plan.group_cef.size and plan.group_cef[0] == 0:
+        p[0], low[0], high[0] = zero_group_estimate(plan, totals)
     return GroupEstimates(plan.group_cef, plan.group_bits, sampled, sdc, p, low, high)
 
 
-def zero_group_estimate(plan: Phase2Plan, phase1, counts: Phase2Counts) -> tuple[float, float, float]:
+def zero_group_estimate(plan: Phase2Plan, totals: Phase2Tally) -> tuple[float, float, float]:
     """CEF-0 group of a cef-aware plan, stratified by Phase 1.
 
     Phase 1 proved that the group's bits without a Phase-1 row have ``C_b = ∅`` and hence
@@ -431,26 +566,23 @@ def zero_group_estimate(plan: Phase2Plan, phase1, counts: Phase2Counts) -> tuple
     mean ``p_c`` gets the group rule (Wilson, bits as units, finite-population size).
     Returns the group's ``(N_c/N_0)·(p_c, low_c, high_c)``.
     """
-    zero_rows = np.asarray(phase1.site, dtype=np.int64)[np.asarray(phase1.cef) == 0]
-    n_c, n_0 = zero_rows.size, int(plan.group_bits[0])
-    measured = np.isin(counts.site, zero_rows, assume_unique=True)
-    m = int(measured.sum())
+    n_c, n_0, m = totals.zero_rows, int(plan.group_bits[0]), totals.zero_measured
     if n_c == 0 or m == 0:
         return 0.0, 0.0, 0.0
-    p_c = float(counts.sdc[measured].sum()) / float(counts.n_eval[measured].sum())
+    p_c = float(totals.zero_sdc) / float(totals.zero_eval)
     lo, hi = wilson_interval(np.array([p_c]), effective_size(np.array([m]), np.array([n_c])), plan.confidence)
     w = n_c / n_0
     return w * p_c, w * float(lo[0]), w * float(hi[0])
 
 
-def overall_estimate(plan: Phase2Plan, groups: GroupEstimates, counts: Phase2Counts) -> dict:
+def overall_estimate(plan: Phase2Plan, groups: GroupEstimates, totals: Phase2Tally) -> dict:
     """``{estimate, ci_low, ci_high}`` of ``P(SDC-C_CDM)`` (Eq. 1).
 
     cef-aware: MOVER over the group intervals with weights ``N_h/N``; uniform:
     Clopper–Pearson of all pairs; exhaustive: exact.
     """
     if plan.mode == "uniform":
-        n, k = max(int(counts.n_eval.sum()), 1), int(counts.sdc.sum())
+        n, k = max(totals.n_eval, 1), totals.sdc_total
         lo, hi = clopper_pearson(np.array([k]), np.array([n]), plan.confidence)
         return {"estimate": k / n, "ci_low": float(lo[0]), "ci_high": float(hi[0])}
     w = groups.bits / float(plan.fault_sites)
@@ -460,26 +592,29 @@ def overall_estimate(plan: Phase2Plan, groups: GroupEstimates, counts: Phase2Cou
     return {"estimate": est, "ci_low": lo, "ci_high": hi}
 
 
-def fi_runs(plan: Phase2Plan, counts: Phase2Counts) -> int:
+def fi_runs(plan: Phase2Plan, totals: Phase2Tally) -> int:
     """FI runs of the mode: exhaustive ``fault_sites·E``; uniform the pairs; cef-aware
     ``fault_sites`` (Phase 1, one run per bit) plus ``Σ M_h·E``."""
     if plan.mode == "exhaustive":
         return plan.fault_sites * plan.n_environments
-    measured = int(counts.n_eval.sum())
+    measured = totals.n_eval
     return measured if plan.mode == "uniform" else plan.fault_sites + measured
 
 
 def estimate(
     plan: Phase2Plan,
     phase1,
-    counts: Phase2Counts,
+    counts,
     *,
     bits_cdm: int,
     fit_raw: float,
     reuse_n: int,
     exact: float | None = None,
+    image=None,
+    totals: Phase2Tally | None = None,
 ) -> dict:
-    """The SPEC §11 ``densities.<label>`` entry (without the report-level extras).
+    """The SPEC §11 ``densities.<label>`` entry (without the report-level extras), from
+    ``totals`` or from ``phase1`` and ``counts`` (see :func:`group_estimates`).
 
     Parameters
     ----------
@@ -493,9 +628,11 @@ def estimate(
     ``cef_groups`` and, with ``exact``, ``exhaustive`` {``p_sdc``, ``abs_error``,
     ``rel_error``}.
     """
-    groups = group_estimates(plan, phase1, counts)
-    p_sdc = overall_estimate(plan, groups, counts)
-    runs = fi_runs(plan, counts)
+    if totals is None:
+        totals = tally(plan, phase1, counts, image) if image is not None else Phase2Tally.of(plan, phase1, counts)
+    groups = group_estimates(plan, totals=totals)
+    p_sdc = overall_estimate(plan, groups, totals)
+    runs = fi_runs(plan, totals)
     exhaustive_runs = plan.fault_sites * plan.n_environments
     out = {
         "mode": plan.mode,

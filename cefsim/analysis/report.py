@@ -17,17 +17,18 @@ import numpy as np
 from .fit import SIL_BOUNDS
 from .mitigation import (
     HEURISTICS,
+    StreamedProfile,
     bit_probabilities,
+    curve_budgets,
     fit_per_probability,
     fit_reduction_curve,
     make_ordering,
     mitigation_plans,
     placement_map,
-    protection_profile,
-    structure_fit,
+    structure_extra,
 )
 from ..errors import require
-from .phase2 import estimate, group_estimates
+from .phase2 import as_counts_parts, estimate, group_estimates, tally
 
 
 def plain(value):
@@ -70,20 +71,46 @@ def applicable_heuristics(accelerator: str) -> tuple[str, ...]:
     return tuple(h for h in HEURISTICS if h != "box_volume" or accelerator == "A2")
 
 
-def mitigation_section(model, orderings, *, image, scale, accelerator, storage_share) -> dict:
-    """Curves of every heuristic and SIL 1–4 plans for one density's per-bit model."""
-    curves = {
-        name: fit_reduction_curve(protection_profile(model, ordering, scale), ordering)
-        for name, ordering in orderings.items()
-    }
-    per_structure = structure_fit(model, int(image.indptr[-1]), int(image.word_bits), scale)
+def mitigation_section(models, orderings, *, image, scale, accelerator, storage_share) -> dict:
+    """Curves of every heuristic and SIL 1–4 plans for one density's per-bit model.
+
+    ``models()`` yields the model's :class:`BitProbabilities` range by range (one pass
+    per call); ``orderings`` maps a heuristic to its ordering, or to a function of the
+    per-structure FIT sums that builds it (``ideal``)."""
+    n_words, wb = int(image.indptr[-1]), int(image.word_bits)
+    per_structure = structure_extra(models(), n_words, wb)  # ideal's scores: FIT / scale
+    orderings = {name: o(per_structure) if callable(o) else o for name, o in orderings.items()}
+    per_structure *= scale
+    profiles = None
+    for model in models():
+        if profiles is None:
+            profiles = {name: StreamedProfile(o, curve_budgets(o), scale, model.base, o.n_words * o.word_bits)
+                        for name, o in orderings.items()}
+        for profile in profiles.values():
+            profile.add(model)
+    curves = {name: fit_reduction_curve(profiles[name], ordering) for name, ordering in orderings.items()}
     plans = [
         plan.summary
         for plan in mitigation_plans(
-            per_structure, accelerator=accelerator, word_bits=int(image.word_bits), storage_share=storage_share
+            per_structure, accelerator=accelerator, word_bits=wb, storage_share=storage_share
         )
     ]
     return {"curves": curves, "plans": plans}
+
+
+def density_models(plan, phase1, counts, image, groups, totals):
+    """A function yielding one density's per-bit models over :func:`report_blocks` (one
+    pass per call; each block's Phase-1 rows and counts read from their parts)."""
+    from ..phase1 import as_parts, report_blocks
+
+    parts, counts = as_parts(phase1, image), as_counts_parts(counts, plan.fault_sites)
+    blocks = report_blocks(image)
+
+    def models():
+        for lo, hi in blocks:
+            yield bit_probabilities(plan, parts.rows_between(lo, hi), counts.rows_between(lo, hi), groups, totals)
+
+    return models
 
 
 def fit_scale(spec, image, phase1) -> tuple[int, int, float, float]:
@@ -112,27 +139,35 @@ def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget,
     """Placement map (SPEC §8) of one density's results, on the report's FIT scale and orderings."""
     allowed = applicable_heuristics(image.accelerator)
     require(heuristic in allowed, "heuristic", f"{heuristic!r} does not apply to {image.accelerator}", ", ".join(allowed))
-    model = bit_probabilities(plan, phase1, counts, group_estimates(plan, phase1, counts))
-    ordering = heuristic_ordering(heuristic, spec=spec, image=image, phase1=phase1, access=access, model=model)
-    return placement_map(model, ordering, image, fit_scale(spec, image, phase1)[3], budget)
+    totals = tally(plan, phase1, counts, image)
+    models = density_models(plan, phase1, counts, image, group_estimates(plan, totals=totals), totals)
+    if heuristic == "ideal":
+        scores = structure_extra(models(), int(image.indptr[-1]), int(image.word_bits))
+        ordering = make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, scores=scores)
+    else:
+        ordering = heuristic_ordering(heuristic, spec=spec, image=image, phase1=phase1, access=access)
+    return placement_map(models(), ordering, image, fit_scale(spec, image, phase1)[3], budget)
 
 
 def density_section(spec, image, phase1, plan, counts, density_percent: float, access, orderings=None) -> dict:
     """One density's entry of ``report.json["densities"]`` (JSON types): estimates, CEF
     groups, FIT and SIL, and the mitigation curves and plans. Densities are independent,
     so the service computes them in parallel; ``orderings`` (the non-ideal heuristics'
-    orders, shared by all densities) are built here when not given."""
+    orders, shared by all densities) are built here when not given. ``phase1`` and
+    ``counts`` are merged results or parts (Phase1Parts, Phase2Parts): every pass over
+    the bits goes block by block."""
     from ..accelerators import accelerator_of
 
     bits_cdm, reuse_n, fit_raw, scale = fit_scale(spec, image, phase1)
     if orderings is None:
         orderings = density_independent_orderings(spec, image, phase1, access)
-    entry = estimate(plan, phase1, counts, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n)
-    model = bit_probabilities(plan, phase1, counts, group_estimates(plan, phase1, counts))
-    ideal = heuristic_ordering("ideal", spec=spec, image=image, phase1=phase1, model=model)
+    totals = tally(plan, phase1, counts, image)
+    entry = estimate(plan, None, None, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n, totals=totals)
+    models = density_models(plan, phase1, counts, image, group_estimates(plan, totals=totals), totals)
+    ideal = lambda scores: make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, scores=scores)
     entry["density_percent"] = float(density_percent)
     entry["mitigation"] = mitigation_section(
-        model, {**orderings, "ideal": ideal}, image=image, scale=scale,
+        models, {**orderings, "ideal": ideal}, image=image, scale=scale,
         accelerator=image.accelerator, storage_share=tuple(accelerator_of(image).storage_share),
     )
     entry["mitigation"]["ideal_source"] = "exhaustive" if plan.mode == "exhaustive" else "estimated per-bit P(SDC-C)"

@@ -103,4 +103,7 @@ class CampaignFile(Base):
     name: Mapped[str] = mapped_column(String(200), primary_key=True)
     media_type: Mapped[str] = mapped_column(String(100))
     size: Mapped[int] = mapped_column(BigInteger)
-    data: Mapped[bytes] = mapped_column(LargeBinary)
+    # Small files in the row; large ones (the bits export: GBs at paper scale) in the
+    # file store, at ``path`` under Settings.files_root (services/campaigns/files.py).
+    data: Mapped[bytes | None] = mapped_column(LargeBinary)
+    path: Mapped[str | None] = mapped_column(String(500))

@@ -3,7 +3,8 @@
 The API asks for one with :func:`request` (a ``cef.placement`` message) and serves the
 JSON a worker stores under its content key (:func:`stored`): the per-bit models behind
 a map need gigabytes at paper scale, which belong in a worker's memory budget, not in
-the API's. A map is computed once per (counts, heuristic, budget) and kept.
+the API's. A map is computed once per (counts, heuristic, budget) and kept; the worker reads the
+campaign's Phase 1 and Phase 2 parts one at a time.
 """
 
 from __future__ import annotations
@@ -53,11 +54,12 @@ def fetch(campaign_id: str, key: str, density: str, heuristic: str, budget: floa
     return found
 
 
-def compute(spec: CampaignSpec, ms_key: str, density: str, heuristic: str, budget: float | int) -> dict:
-    """The map itself (worker side): the same path as the report's curves."""
+def compute(campaign_id: str, spec: CampaignSpec, ms_key: str, density: str, heuristic: str, budget: float | int) -> dict:
+    """The map itself (worker side): the same path as the report's curves, part by part."""
     from cefsim import campaign as cc
 
-    from ..artifacts.keys import counts_key, image_key, phase1_key, plan_key
+    from ..artifacts.keys import image_key, phase1_key, plan_key
+    from .results import counts_parts, phase1_parts
 
     def need(key: str, kind):
         obj = artifacts.load(key, kind)
@@ -65,13 +67,10 @@ def compute(spec: CampaignSpec, ms_key: str, density: str, heuristic: str, budge
             raise LookupError(f"artifact {key} is missing")
         return obj
 
+    image = need(image_key(spec, ms_key), cc.Image)
     inputs = (
-        spec,
-        need(image_key(spec, ms_key), cc.Image),
-        need(ms_key, cc.MotionSet),
-        need(phase1_key(spec, ms_key), cc.Phase1Result),
-        need(plan_key(spec, density, ms_key), cc.Phase2Plan),
-        need(counts_key(spec, density, ms_key), cc.Phase2Counts),
+        spec, image, need(ms_key, cc.MotionSet), phase1_parts(phase1_key(spec, ms_key), image),
+        need(plan_key(spec, density, ms_key), cc.Phase2Plan), counts_parts(campaign_id, density, image),
     )
     return {"density": density, **cc.placement(*inputs, heuristic, budget)}
 

@@ -118,7 +118,13 @@ def count_active(*, db_session: Session, owner_id: int | None | _Any = ANY) -> i
 def results_checksum(files: dict[str, bytes]) -> str:
     """SHA-256 over the sorted lines ``<name> <sha256 of its bytes>`` of the bundle
     (report.json among them): equal bundles, equal checksums."""
-    lines = "".join(f"{name} {hashlib.sha256(files[name]).hexdigest()}\n" for name in sorted(files))
+    return checksum_of_digests({name: hashlib.sha256(data).hexdigest() for name, data in files.items()})
+
+
+def checksum_of_digests(digests: dict[str, str]) -> str:
+    """:func:`results_checksum` from each file's SHA-256 (files in the store are hashed
+    as they are read, never held whole)."""
+    lines = "".join(f"{name} {digests[name]}\n" for name in sorted(digests))
     return hashlib.sha256(lines.encode()).hexdigest()
 
 
@@ -284,4 +290,7 @@ def delete(*, db_session: Session, campaign: Campaign) -> dict:
         removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
             Artifact.key.startswith("placement.", autoescape=True), Artifact.key.contains(f"/{counts}/", autoescape=True))).rowcount
     db_session.execute(delete_rows(Campaign).where(Campaign.id == campaign.id))
+    from .files import remove
+
+    remove(campaign.id)
     return removed

@@ -20,6 +20,7 @@ from sqlalchemy.orm import Session
 from cefsim.study import Study as StudyPlan
 from cefsim.study import expand_study
 
+from ..campaigns import files as bundle_files
 from ..campaigns import service as campaigns
 from ..campaigns.models import ACTIVE, Campaign, Status
 from ..database import utcnow
@@ -178,7 +179,7 @@ def report_file(*, db_session: Session, study: Study, name: str) -> bytes:
     for (link, campaign), point in zip(rows, plan.campaigns):
         if point.campaign_id not in reports:
             stored = campaigns.get_file(db_session=db_session, campaign_id=campaign.id, name="report.json")
-            reports[point.campaign_id] = json.loads(stored.data)
+            reports[point.campaign_id] = json.loads(bundle_files.read(stored))
     files = study_bundle(plan, reports)
     for file_name, data in files.items():
         setattr(study, _COLUMN[file_name], data)

@@ -10,6 +10,7 @@ by content so a second write is a no-op.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections.abc import Callable
@@ -25,7 +26,9 @@ from cefsim.errors import CefsimError
 from cefsim.spec import CampaignSpec, parse_spec
 
 from ..artifacts import service as artifacts
-from ..artifacts.keys import access_key, counts_key, image_key, motion_set_key, phase1_key, plan_key, roadmap_key
+from ..artifacts.keys import access_key, image_key, motion_set_key, phase1_key, plan_key, roadmap_key
+from ..campaigns import files as bundle_files
+from ..campaigns import results
 from ..campaigns import service as campaigns
 from ..campaigns.models import ACTIVE, Campaign, CampaignFile, Phase, Shard, ShardStatus, Status
 from ..config import get_settings
@@ -365,9 +368,9 @@ def phase1_shard(shard_id: int, redelivered: bool = False) -> Next:
 
 
 def _phase1_landed(p1_key: str) -> Next:
-    """All Phase 1 shards are done: store the merged result once, move waiting campaigns on."""
-    _merge_scope(p1_key, campaigns.phase1_scope(p1_key),
-                 lambda blobs: cc.merge_phase1([cc.Phase1Result.from_bytes(b) for b in blobs]))
+    """All Phase 1 shards are done: store its index once (the parts stay in their rows),
+    move waiting campaigns on."""
+    results.index_phase1(p1_key)
     won = []
     for campaign in _campaigns_on(p1_key, Phase.phase1):
         with session_scope() as db_session:
@@ -473,7 +476,7 @@ def plan_density(row_id: int, redelivered: bool = False) -> Next:
         # A redelivered message of a done plan: its first delivery may have died before sending the shards.
         return Next(phase2_shards=_pending(_rows_of(campaign_id, "phase2", density))) if redelivered and spec else Next()
     motion_set, image = _inputs(spec)
-    phase1 = _load(phase1_key(spec, motion_set_key(spec)), cc.Phase1Result)
+    phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
     envs = cc.prepare_environments(spec, density, STORE)
     STORE.get_or_create(
         plan_key(spec, density), lambda: cc.plan_density(spec, density, phase1, image, envs), cc.Phase2Plan
@@ -492,7 +495,8 @@ def phase2_shard(shard_id: int, redelivered: bool = False) -> Next:
     motion_set, image = _inputs(spec)
     envs = cc.prepare_environments(spec, density, STORE)
     density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
-    part = cc.phase2_shard(density_plan, image, motion_set, envs, claimed.start, claimed.stop)
+    phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
+    part = cc.phase2_shard(density_plan, image, motion_set, envs, claimed.start, claimed.stop, phase1)
     if not _write_shard(shard_id, part.to_bytes()):
         return Next()
     return _density_landed(campaign_id, density, resend=False)
@@ -535,17 +539,12 @@ def report_density(row_id: int, redelivered: bool = False) -> Next:
 
 
 def _report_part(spec: CampaignSpec, campaign_id: str, density: str) -> dict:
-    """``{"section", "figure"}`` of one density, its merged Phase 2 counts stored."""
+    """``{"section", "figure"}`` of one density, read part by part from the shard rows."""
     motion_set, image = _inputs(spec)
-    phase1 = _load(phase1_key(spec, motion_set_key(spec)), cc.Phase1Result)
+    phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
     envs = cc.prepare_environments(spec, density, STORE)
     density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
-    with session_scope() as db_session:
-        blobs = db_session.scalars(
-            select(Shard.result).where(Shard.scope == campaigns.phase2_scope(campaign_id, density)).order_by(Shard.index)
-        ).all()
-    counts = cc.merge_phase2([cc.Phase2Counts.from_bytes(b) for b in blobs])
-    artifacts.save(counts_key(spec, density), counts)
+    counts = results.counts_parts(campaign_id, density, image)
     access = STORE.get_or_create(
         access_key(spec, motion_set_key(spec)), lambda: artifacts.Array(cc.access_counts(image, motion_set)),
         artifacts.Array,
@@ -579,21 +578,25 @@ def finalize(campaign_id: str) -> Next:
         return Next()
     _campaign_attempt(campaign_id, "the report")
     motion_set, image = _inputs(spec)
-    phase1 = _load(phase1_key(spec, motion_set_key(spec)), cc.Phase1Result)
+    phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
     with session_scope() as db_session:
         parts = {density: json.loads(result) for density, result in db_session.execute(
             select(Shard.density, Shard.result).where(_rows_of(campaign_id, "report"), Shard.result.is_not(None)))}
     labels = spec.density_labels()
     for label in set(labels) - set(parts):  # in the report phase since before report sections existed
         parts[label] = _report_part(spec, campaign_id, label)
-    results = cc.CampaignResults(
+    finished = cc.CampaignResults(
         spec, motion_set, image, phase1,
         environments={label: cc.prepare_environments(spec, label, STORE) for label in labels},
         plans={label: _load(plan_key(spec, label), cc.Phase2Plan) for label in labels},
-        counts={label: _load(counts_key(spec, label), cc.Phase2Counts) for label in labels},
+        counts={label: results.counts_parts(campaign_id, label, image) for label in labels},
     )
     report = cc.assemble_report(spec, motion_set, image, phase1, {label: parts[label]["section"] for label in labels})
-    files = cc.bundle_files(results, report, {label: parts[label]["figure"] for label in labels})
+    files = cc.bundle_files(finished, report, {label: parts[label]["figure"] for label in labels}, bits=False)
+    rows = [CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=len(data),
+                         data=data) for name, data in files.items()]
+    digests = {name: hashlib.sha256(data).hexdigest() for name, data in files.items()}
+    rows.append(_bits_file(campaign_id, finished, digests))
     lease.drop()  # before the row lock below, which the heartbeat's UPDATE would wait on
     with session_scope() as db_session:
         # Row lock (a no-op on SQLite, whose writers are serialized anyway): a second
@@ -601,13 +604,28 @@ def finalize(campaign_id: str) -> Next:
         campaign = db_session.scalars(select(Campaign).where(Campaign.id == campaign_id).with_for_update()).one()
         if campaign.status != Status.running.value or campaign.phase != Phase.report.value:
             return Next()
-        db_session.add_all(
-            CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=len(data), data=data)
-            for name, data in files.items()
-        )
-        campaign.checksum = campaigns.results_checksum(files)
+        db_session.add_all(rows)
+        campaign.checksum = campaigns.checksum_of_digests(digests)
         campaign.status, campaign.phase, campaign.finished_at = Status.succeeded.value, Phase.done.value, utcnow()
     return Next()
+
+
+def _bits_file(campaign_id: str, finished: cc.CampaignResults, digests: dict[str, str]) -> CampaignFile:
+    """``bits-<A>.parquet``, written part by part to the file store; kept in the row when
+    it is small (``CEF_INLINE_FILE_BYTES``)."""
+    name = cc.bits_name(finished.spec)
+    path = bundle_files.scratch(campaign_id, name)
+    try:
+        cc.write_bits(finished, path)
+        size, digests[name] = path.stat().st_size, bundle_files.sha256_of(path)
+        row = CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=size)
+        if size <= get_settings().inline_file_bytes:
+            row.data = path.read_bytes()
+        else:
+            row.path = bundle_files.place(campaign_id, name, path)
+    finally:
+        path.unlink(missing_ok=True)
+    return row
 
 
 def fail_campaign(campaign_id: str, message: str) -> None:
@@ -646,7 +664,7 @@ def placement(campaign_id: str, density: str, heuristic: str, budget: float | in
     if artifacts.load(key, artifacts.Json) is not None:
         return Next()  # a duplicate request, already served
     try:
-        maps.store(key, maps.compute(spec, ms_key, density, heuristic, budget))
+        maps.store(key, maps.compute(campaign_id, spec, ms_key, density, heuristic, budget))
     except Exception as exc:  # the API answers with why; the worker log has the trace
         maps.store(key, error=exc)
         if not isinstance(exc, CefsimError):

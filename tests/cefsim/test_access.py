@@ -83,7 +83,7 @@ def campaign():
         image = encode_image(name, ms)
         phase1 = run_phase1(image, ms)
         plan = plan_phase2("exhaustive", phase1, image, envs.n_environments, seed=3)
-        counts = run_phase2_shard(plan, image, ms, envs)
+        counts = run_phase2_shard(plan, image, ms, envs, phase1=phase1)
         keep = counts.sdc > 0
         model = BitProbabilities(0.0, counts.site[keep], counts.sdc[keep] / envs.n_environments, image.fault_sites)
         out[name] = (image, phase1, model, environment_access_counts(image, envs))

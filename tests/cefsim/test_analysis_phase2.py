@@ -74,7 +74,7 @@ def _obstacles(envs):
 def test_exhaustive_equals_golden_cdm(name, built, motion_set, envs):
     image, phase1 = built[name]
     plan = plan_phase2("exhaustive", phase1, image, envs.n_environments, seed=3, label="D4")
-    counts = run_phase2_shard(plan, image, motion_set, envs, 0, motion_set.n_motions)
+    counts = run_phase2_shard(plan, image, motion_set, envs, 0, motion_set.n_motions, phase1)
     assert np.array_equal(counts.site, phase1.site)
     rng = np.random.default_rng(11)
     faulting = counts.site[counts.sdc > 0]
@@ -91,7 +91,7 @@ def test_exhaustive_equals_golden_cdm(name, built, motion_set, envs):
         assert measured == golden_sdc(image, motion_set, site, obstacles).sum(), (name, site)
     # uniform pairs give the golden verdict too
     uplan = plan_phase2("uniform", phase1, image, envs.n_environments, seed=3, label="D4", error_margin=0.05)
-    ucounts = run_phase2_shard(uplan, image, motion_set, envs)
+    ucounts = run_phase2_shard(uplan, image, motion_set, envs, phase1=phase1)
     for site in ucounts.site[:: max(1, ucounts.site.size // 25)]:
         sel = uplan.pair_env[uplan.sites == site]
         truth = golden_sdc(image, motion_set, site, [obstacles[e] for e in sel]).sum()
@@ -103,8 +103,8 @@ def test_sharding_and_bytes_do_not_change_results(mode, built, motion_set, envs)
     image, phase1 = built["A2"]
     plan = plan_phase2(mode, phase1, image, envs.n_environments, seed=5, label="D4", error_margin=0.1)
     plan = Phase2Plan.from_bytes(plan.to_bytes())
-    whole = run_phase2_shard(plan, image, motion_set, envs, 0, motion_set.n_motions)
-    parts = [run_phase2_shard(plan, image, motion_set, envs, a, b) for a, b in [(0, 7), (7, 40), (40, 64)]]
+    whole = run_phase2_shard(plan, image, motion_set, envs, 0, motion_set.n_motions, phase1)
+    parts = [run_phase2_shard(plan, image, motion_set, envs, a, b, phase1) for a, b in [(0, 7), (7, 40), (40, 64)]]
     merged = Phase2Counts.merge(parts)
     for field in ("site", "n_eval", "sdc"):
         assert np.array_equal(getattr(merged, field), getattr(whole, field))
@@ -116,7 +116,7 @@ def test_sharding_and_bytes_do_not_change_results(mode, built, motion_set, envs)
 
 def _exact(phase1, image, motion_set, envs):
     plan = plan_phase2("exhaustive", phase1, image, envs.n_environments, seed=0)
-    counts = run_phase2_shard(plan, image, motion_set, envs)
+    counts = run_phase2_shard(plan, image, motion_set, envs, phase1=phase1)
     return estimate(plan, phase1, counts, bits_cdm=image.fault_sites, fit_raw=20.49, reuse_n=1)
 
 
@@ -129,7 +129,7 @@ def test_intervals_cover_exhaustive_value(mode, margin, built, motion_set, envs)
     for seed in range(20):
         plan = plan_phase2(mode, phase1, image, envs.n_environments, seed=seed, label="D4", error_margin=margin)
         assert mode == "uniform" or (plan.group_target < plan.group_bits).any()  # really sampled
-        counts = run_phase2_shard(plan, image, motion_set, envs)
+        counts = run_phase2_shard(plan, image, motion_set, envs, phase1=phase1)
         p = estimate(plan, phase1, counts, bits_cdm=image.fault_sites, fit_raw=20.49, reuse_n=1)["p_sdc"]
         hits += p["ci_low"] <= exact <= p["ci_high"]
         widths.append(p["ci_high"] - p["ci_low"])
@@ -140,7 +140,7 @@ def test_intervals_cover_exhaustive_value(mode, margin, built, motion_set, envs)
 def test_cef_aware_counts_runs_and_groups(built, motion_set, envs):
     image, phase1 = built["A2"]
     plan = plan_phase2("cef-aware", phase1, image, envs.n_environments, seed=1, label="D4", error_margin=0.1)
-    counts = run_phase2_shard(plan, image, motion_set, envs)
+    counts = run_phase2_shard(plan, image, motion_set, envs, phase1=phase1)
     exact = _exact(phase1, image, motion_set, envs)
     d = estimate(plan, phase1, counts, bits_cdm=image.fault_sites, fit_raw=20.49, reuse_n=1,
                  exact=exact["p_sdc"]["estimate"])
@@ -168,7 +168,7 @@ def report(built, motion_set, envs):
         "environments": {"densities": [4.0], "count": 60, "seed": 2}, "mode": "exhaustive",
     })
     plan = plan_phase2("exhaustive", phase1, image, envs.n_environments, seed=3)
-    counts = run_phase2_shard(plan, image, motion_set, envs)
+    counts = run_phase2_shard(plan, image, motion_set, envs, phase1=phase1)
     access = access_counts(image, motion_set)
     args = (spec, motion_set, {"4": envs}, image, phase1, {"4": plan}, {"4": counts}, access)
     return build_report(*args), args

@@ -193,12 +193,13 @@ def test_small_real_campaign_is_predicted_within_2x():
     cpu = time.process_time() - t
     files = bundle_files(r, report)
     stored = (len(r.motion_set.to_bytes()) + sum(len(e.to_bytes()) for e in r.environments.values())
-              + len(r.image.to_bytes()) + len(r.phase1.to_bytes()) + sum(len(p.to_bytes()) for p in r.plans.values())
-              + sum(len(c.to_bytes()) for c in r.counts.values()) + sum(len(b) for b in files.values()))
+              + len(r.image.to_bytes()) + sum(len(p.to_bytes()) for p in r.phase1)
+              + sum(len(p.to_bytes()) for p in r.plans.values())
+              + sum(len(part.to_bytes()) for c in r.counts.values() for part in c) + sum(len(b) for b in files.values()))
     measured = {
         "fault_sites": r.phase1.fault_sites,
-        "phase1_rows": r.phase1.site.size,
-        "fi_runs": sum(int(c.n_eval.sum()) for c in r.counts.values()),
+        "phase1_rows": r.phase1.summary.rows,
+        "fi_runs": sum(int(part.n_eval.sum()) for c in r.counts.values() for part in c),
         "stored_bytes": stored,
     }
     for q, value in measured.items():

@@ -18,7 +18,7 @@ def test_keys_carry_the_address_width():
         assert key(default, ms_key) == key(given, ms_key)
         assert key(default, ms_key) != key(wide, ms_key)
     assert image_key(default, ms_key) == f"image.v1/A3/{ms_key}"  # as before the option existed
-    assert phase1_key(wide, ms_key) == f"phase1.v1/image.v1/A3-a12/{ms_key}"
+    assert phase1_key(wide, ms_key) == f"phase1.v2/image.v1/A3-a12/{ms_key}"
     assert phase1_key(parse_spec({**base, "accelerator": "A3_scaled"}), ms_key) != phase1_key(default, ms_key)
     with pytest.raises(TypeError):
         phase1_key("A3", ms_key)  # the name alone cannot tell the widths apart

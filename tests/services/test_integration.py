@@ -59,7 +59,8 @@ def test_redis_postgres_real_worker(pg_url, queue_name, tmp_path, in_process_bun
 def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
     """Two cef-worker processes carry one campaign between them (motion-set sweep, Phase 1,
     per-density plans, Phase 2 and report sections): both do work, every row runs once,
-    and the bundle is the in-process one, byte for byte."""
+    and the bundle is the in-process one, byte for byte. The bits export goes to the
+    file store (``CEF_INLINE_FILE_BYTES=0``), is served from there and deleted with the campaign."""
     from cefsim.campaign import bundle_files, run_campaign
     from cefsim.spec import parse_spec
 
@@ -68,15 +69,27 @@ def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
     report, results = run_campaign(parse_spec(spec))
     expected = bundle_files(results, report)
     env = {"CEF_DATABASE_URL": pg_url, "CEF_BROKER_URL": REDIS, "CEF_QUEUE": queue_name,
-           "CEF_SHARD_MOTIONS": "8", "CEF_DATA_DIR": str(tmp_path), "CEF_NUMBA_THREADS": "1"}
+           "CEF_SHARD_MOTIONS": "8", "CEF_DATA_DIR": str(tmp_path), "CEF_NUMBA_THREADS": "1",
+           "CEF_INLINE_FILE_BYTES": "0"}
+    bits = f"bits-{spec['accelerator']}.parquet"
     with LocalService(env, workers=2, log_dir=tmp_path / "logs") as service, CefClient(service.url) as client:
         status = client.wait(client.submit(spec)["id"], timeout=240)
         assert status["status"] == "succeeded", status
         for name, data in expected.items():
             assert client.download(status["id"], name, tmp_path / "out").read_bytes() == data, name
+        stored = tmp_path / "files" / status["id"] / bits
+        assert stored.read_bytes() == expected[bits]
+        engine = create_engine(pg_url)
+        with engine.connect() as conn:
+            row = conn.execute(text("SELECT data IS NULL, path, size FROM files WHERE campaign_id = :c AND name = :n"),
+                               {"c": status["id"], "n": bits}).one()
+        engine.dispose()
+        assert row == (True, f"{status['id']}/{bits}", len(expected[bits]))
+        rows = {kind: _shards(pg_url, status["id"], kind) for kind in ("sweep", "phase1", "plan", "phase2", "report")}
+        client.delete(status["id"])
+        assert not stored.parent.exists()
     for log in ("worker-0.log", "worker-1.log"):
         assert "succeeded in" in (tmp_path / "logs" / log).read_text(), f"{log}: this worker did nothing"
-    rows = {kind: _shards(pg_url, status["id"], kind) for kind in ("sweep", "phase1", "plan", "phase2", "report")}
     assert {kind: len(r) for kind, r in rows.items()} == {"sweep": 2, "phase1": 12, "plan": 2, "phase2": 24, "report": 2}
     assert all(r == ("done", 1) for kind_rows in rows.values() for r in kind_rows)
 

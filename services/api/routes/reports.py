@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Iterator
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Header, Query
@@ -15,6 +14,7 @@ from sqlalchemy.orm import Session
 from cefsim.spec import HEURISTICS
 from cefsim.spec import CampaignSpec
 
+from ...campaigns import files as bundle_files
 from ...campaigns import placement as placement_service
 from ...campaigns import service as campaigns
 from ...campaigns.models import Campaign
@@ -25,14 +25,12 @@ from ..responses import CAMPAIGN_ERRORS as ERRORS
 
 router = APIRouter(prefix="/campaigns/{campaign_id}", tags=["reports"])
 
-CHUNK = 1 << 20
-
 
 def load_report(campaign: Campaign, db_session: Session) -> dict:
     stored = campaigns.get_file(db_session=db_session, campaign_id=campaign.id, name="report.json")
     if stored is None:
         raise ApiError(404, "campaign_id", "campaign has no report.json", None)
-    return json.loads(stored.data)
+    return json.loads(bundle_files.read(stored))
 
 
 def per_density(report: dict, key: str) -> dict:
@@ -86,7 +84,7 @@ def report_html(campaign: FinishedCampaignDep, db_session: SessionDep) -> HTMLRe
     stored = campaigns.get_file(db_session=db_session, campaign_id=campaign.id, name="report.html")
     if stored is None:
         raise ApiError(404, "campaign_id", "campaign has no report.html", None)
-    return HTMLResponse(stored.data)
+    return HTMLResponse(bundle_files.read(stored))
 
 
 @router.get("/files", responses=ERRORS)
@@ -102,15 +100,8 @@ def download(campaign: FinishedCampaignDep, name: str, db_session: SessionDep) -
     if stored is None:
         names = campaigns.file_names(db_session=db_session, campaign_id=campaign.id)
         raise ApiError(404, "name", f"{name!r} is not a file of this campaign", ", ".join(names))
-    data = stored.data
-
-    def chunks() -> Iterator[bytes]:
-        view = memoryview(data)
-        for at in range(0, len(view), CHUNK):
-            yield bytes(view[at : at + CHUNK])
-
     headers = {"Content-Length": str(stored.size), "Content-Disposition": f'attachment; filename="{stored.name}"'}
-    return StreamingResponse(chunks(), media_type=stored.media_type, headers=headers)
+    return StreamingResponse(bundle_files.chunks(stored), media_type=stored.media_type, headers=headers)
 
 
 @router.get("/placement", responses={**ERRORS, 200: {"content": {"application/json": {}, "text/csv": {}}},

@@ -1,0 +1,70 @@
+"""Bundle files of finished campaigns: small ones in the ``files`` rows, large ones (the
+bits export: GBs at paper scale) in the file store, a directory the API and every worker
+share (``CEF_FILE_DIR``, default ``<data_dir>/files``; a volume in docker-compose).
+
+A stored file is ``<root>/<campaign id>/<name>``, written to a temporary name and
+renamed, so a reader never sees half a file and two finalizing workers write the same
+bytes. The row records the relative path and the size.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+from ..config import get_settings
+from .models import CampaignFile
+
+CHUNK = 1 << 20
+
+
+def campaign_dir(campaign_id: str) -> Path:
+    return get_settings().files_root / campaign_id
+
+
+def place(campaign_id: str, name: str, source: Path) -> str:
+    """Move the finished file ``source`` into the store; returns its relative path."""
+    folder = campaign_dir(campaign_id)
+    folder.mkdir(parents=True, exist_ok=True)
+    os.replace(source, folder / name)  # atomic on one filesystem (source is made in the store)
+    return f"{campaign_id}/{name}"
+
+
+def scratch(campaign_id: str, name: str) -> Path:
+    """A temporary path in the store for a file being written (same filesystem as ``place``)."""
+    folder = campaign_dir(campaign_id)
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder / f".{name}.{os.getpid()}.tmp"
+
+
+def sha256_of(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(CHUNK):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def chunks(stored: CampaignFile) -> Iterator[bytes]:
+    """The file's bytes in chunks (bounded memory whatever its size)."""
+    if stored.path is None:
+        view = memoryview(stored.data)
+        for at in range(0, len(view), CHUNK):
+            yield bytes(view[at : at + CHUNK])
+        return
+    with open(get_settings().files_root / stored.path, "rb") as f:
+        while block := f.read(CHUNK):
+            yield block
+
+
+def read(stored: CampaignFile) -> bytes:
+    """The whole file (for small documents: report.json, report.html)."""
+    return stored.data if stored.path is None else b"".join(chunks(stored))
+
+
+def remove(campaign_id: str) -> None:
+    """Delete a campaign's stored files (its rows go with the campaign)."""
+    shutil.rmtree(campaign_dir(campaign_id), ignore_errors=True)

@@ -1,0 +1,69 @@
+"""A campaign's sharded results, read from the shard rows one part at a time.
+
+Phase 1 stays as the parts its shards wrote (rows of scope ``phase1/<key>``, shared by
+every campaign with the same Phase 1) plus a small index under the Phase 1 key (motion
+ranges and per-part CEF summaries); Phase 2 counts stay as the parts of each density's
+shards (scope ``phase2/<campaign>/<density>``). Nothing merges them: the plan, the report,
+placement maps and the bits export read part by part (SPEC §13, bounded memory).
+Worker side only (imports the simulator lazily, so the API can import this package).
+"""
+
+from __future__ import annotations
+
+from sqlalchemy import select
+
+from ..artifacts import service as artifacts
+from ..database import session_scope
+from .models import Shard
+from .service import phase1_scope, phase2_scope
+
+
+def _result(scope: str, index: int) -> bytes:
+    with session_scope() as db_session:
+        data = db_session.scalar(select(Shard.result).where(Shard.scope == scope, Shard.index == index))
+    if data is None:
+        raise LookupError(f"shard {scope}#{index} has no result")
+    return data
+
+
+def _rows(scope: str) -> list[tuple[int, int, int]]:
+    """``(index, start, stop)`` of a scope's rows, in order."""
+    with session_scope() as db_session:
+        return [tuple(r) for r in db_session.execute(
+            select(Shard.index, Shard.start, Shard.stop).where(Shard.scope == scope).order_by(Shard.index))]
+
+
+def index_phase1(p1_key: str) -> None:
+    """Store the Phase 1 index under ``p1_key`` (once), reading the parts one at a time."""
+    from cefsim.phase1 import Phase1Index, Phase1Result, Phase1Summary
+
+    with session_scope() as db_session:
+        if artifacts.exists(db_session=db_session, key=p1_key):
+            return
+    scope = phase1_scope(p1_key)
+    rows = _rows(scope)
+    summaries = [Phase1Summary.of(Phase1Result.from_bytes(_result(scope, i))) for i, _, _ in rows]
+    artifacts.save(p1_key, Phase1Index([(a, b) for _, a, b in rows], summaries))
+
+
+def phase1_parts(p1_key: str, image):
+    """The Phase 1 of ``p1_key`` as ``Phase1Parts`` over its shard rows."""
+    from cefsim.phase1 import Phase1Index, Phase1Parts, Phase1Result
+
+    index = artifacts.load(p1_key, Phase1Index)
+    if index is None:
+        raise LookupError(f"artifact {p1_key} is missing")
+    scope = phase1_scope(p1_key)
+    return Phase1Parts(index.ranges, index.summaries, lambda i: Phase1Result.from_bytes(_result(scope, i)), image.indptr)
+
+
+def counts_parts(campaign_id: str, density: str, image):
+    """One density's Phase 2 counts as ``Phase2Parts`` over its shard rows."""
+    from cefsim.analysis.phase2 import Phase2Counts, Phase2Parts
+    from cefsim.campaign import site_bounds
+
+    scope = phase2_scope(campaign_id, density)
+    rows = _rows(scope)
+    indices = [i for i, _, _ in rows]
+    return Phase2Parts([site_bounds(image, a, b) for _, a, b in rows],
+                       lambda k: Phase2Counts.from_bytes(_result(scope, indices[k])))
