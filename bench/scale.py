@@ -65,8 +65,7 @@ from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+ROOT = Path(__file__).resolve().parents[1]  # the checkout under test (--checkout)
 
 PG_ADMIN = "postgresql://postgres@127.0.0.1:5432/postgres"
 REDIS = "redis://127.0.0.1:6379/14"
@@ -133,11 +132,16 @@ def _hwm(pid: int) -> int | None:
 class Sampler:
     """Peak RSS (VmHWM) and CPU seconds of some root processes and all their descendants,
     sampled every ``interval`` s from /proc. A descendant is labelled after its root
-    (``worker-0`` → ``worker-0 pool``)."""
+    (``worker-0`` → ``worker-0 pool``). With ``limit``, the first process seen over
+    ``limit`` resident bytes is noted in ``over`` and ``on_over()`` is called (a watchdog
+    for a shared machine: the benchmark kills the run)."""
 
-    def __init__(self, roots: dict[int, str], interval: float = 0.5):
+    def __init__(self, roots: dict[int, str], interval: float = 0.5, limit: int | None = None, on_over=None):
         self.roots = dict(roots)
         self.interval = interval
+        self.limit = limit
+        self.on_over = on_over
+        self.over: tuple[str, int] | None = None
         self.procs: dict[int, dict] = {}
         self.base: dict[int, float] = {}
         self._lock = threading.Lock()
@@ -171,6 +175,10 @@ class Sampler:
                 hwm = _hwm(pid)
                 if hwm:
                     rec["peak"] = max(rec["peak"], hwm)
+                    if self.limit and hwm > self.limit and self.over is None:
+                        self.over = (label, hwm)
+                        if self.on_over:
+                            self.on_over()
                 child = f"{self.roots.get(pid, label)} pool" if depth == 0 else f"{label}+"
                 todo.extend((c, child, depth + 1) for c in children.get(pid, ()))
 
@@ -188,14 +196,22 @@ class Sampler:
             return [{**rec, "cpu": rec["cpu"] - self.base.get(pid, 0.0)} for pid, rec in sorted(self.procs.items())]
 
 
-def run_child(cmd: list[str], label: str, log: Path, timeout: float) -> dict:
+def _kill_group(pid: int) -> None:
+    try:
+        os.killpg(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def run_child(cmd: list[str], label: str, log: Path, timeout: float, limit: int | None = None) -> dict:
     """Run ``cmd``; wall, CPU (user + sys, its own rusage) and peak RSS of the child, and
-    the peaks of any descendants. stdout and stderr go to ``log``."""
+    the peaks of any descendants. stdout and stderr go to ``log``. Killed after
+    ``timeout`` s or when a process of it goes over ``limit`` bytes resident."""
     with open(log, "wb") as out:
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=child_env(), start_new_session=True)
-        sampler = Sampler({proc.pid: label}, interval=0.25)
-        timer = threading.Timer(timeout, lambda: os.killpg(proc.pid, signal.SIGKILL))
+        sampler = Sampler({proc.pid: label}, interval=0.25, limit=limit, on_over=lambda: _kill_group(proc.pid))
+        timer = threading.Timer(timeout, lambda: _kill_group(proc.pid))
         timer.start()
         try:
             _, status, usage = os.wait4(proc.pid, 0)
@@ -206,8 +222,12 @@ def run_child(cmd: list[str], label: str, log: Path, timeout: float) -> dict:
     procs = [p for p in sampler.stop() if p["pid"] != proc.pid]
     procs.insert(0, {"label": label, "pid": proc.pid, "peak": usage.ru_maxrss * 1024,
                      "cpu": usage.ru_utime + usage.ru_stime})
-    return {"rc": proc.returncode, "wall": wall, "cpu": usage.ru_utime + usage.ru_stime, "procs": procs,
-            "timed_out": wall >= timeout}
+    why = ""
+    if sampler.over:
+        why = f" (killed by the benchmark: {sampler.over[0]} over {human(limit)} resident, --kill-rss)"
+    elif wall >= timeout:
+        why = f" (killed by the benchmark after {timeout:.0f} s, --timeout)"
+    return {"rc": proc.returncode, "wall": wall, "cpu": usage.ru_utime + usage.ru_stime, "procs": procs, "why": why}
 
 
 def cefsim(*args: str) -> list[str]:
@@ -298,7 +318,7 @@ def step_seconds(log_dir: Path) -> dict[str, list]:
 
 def through_service(spec: dict, workers: int, args, work: Path) -> dict:
     from services.client import CefClient
-    from services.client.api import CefError
+    from services.client.api import FINAL, CefError
     from services.launcher import LocalService
 
     tmp = Path(tempfile.mkdtemp(prefix="svc-", dir=work))
@@ -309,25 +329,36 @@ def through_service(spec: dict, workers: int, args, work: Path) -> dict:
                     CefClient(service.url, data_dir=env["CEF_DATA_DIR"]) as client:
                 roots = {service.api.pid: "api"}
                 roots.update({w.pid: f"worker-{i}" for i, w in enumerate(service.workers)})
-                sampler = Sampler(roots, interval=0.5)
+                limit = args.kill_rss or None
+                sampler = Sampler(roots, interval=0.5, limit=limit,
+                                  on_over=lambda: [_kill_group(p.pid) for p in service.workers])
                 sampler.baseline()
                 t0 = time.perf_counter()
                 try:
-                    status = client.wait(client.submit(spec)["id"], interval=0.5, timeout=args.timeout)
+                    campaign_id = client.submit(spec)["id"]
                 except CefError as exc:
                     sampler.stop()
                     return {"status": "refused", "error": f"{exc.status}: {exc.detail}", "wall": None, "cpu": None,
                             "procs": []}
-                except TimeoutError as exc:
-                    sampler.stop()
-                    return {"status": "failed", "error": str(exc), "wall": None, "cpu": None, "procs": []}
+                why = ""
+                while True:
+                    status = client.status(campaign_id)
+                    if status["status"] in FINAL:
+                        break
+                    if sampler.over:
+                        why = f"killed by the benchmark: {sampler.over[0]} over {human(limit)} resident (--kill-rss)"
+                        break
+                    if time.perf_counter() - t0 > args.timeout:
+                        why = f"still {status['status']} after {args.timeout:.0f} s (--timeout)"
+                        break
+                    time.sleep(0.5)
                 seen = time.perf_counter() - t0
-                report = client.report(status["id"]) if status["status"] == "succeeded" else None
+                report = client.report(campaign_id) if status["status"] == "succeeded" else None
                 procs = sampler.stop()
             steps = step_seconds(tmp / "logs")
         rec = {"procs": procs, "cpu": sum(p["cpu"] for p in procs), "steps": steps, "seen": seen}
         if status["status"] != "succeeded":
-            return {**rec, "status": "failed", "error": f"{status['status']}: {status.get('error')}", "wall": None}
+            return {**rec, "status": "failed", "error": why or f"{status['status']}: {status.get('error')}", "wall": None}
         rec["wall"] = (datetime.fromisoformat(status["finished_at"])
                        - datetime.fromisoformat(status["created_at"])).total_seconds()
         rec.update(status="ok", fault_sites=report["fault_sites"],
@@ -383,8 +414,9 @@ class Bench:
         rec = self.base("motion-set", "in process", robot, grid, "-", [])
         log = self.work / f"motion-set-{robot}-{grid}.log"
         tmp = path.with_name(f".{path.name}.{os.getpid()}.npz")
-        r = run_child(cefsim("motion-set", "--robot", robot, "--poses", str(a.poses), "--motions", str(a.motions),
-                             "--grid", str(grid), "--seed", "1", "--out", str(tmp)), "cefsim motion-set", log, a.timeout)
+        cmd = cefsim("motion-set", "--robot", robot, "--poses", str(a.poses), "--motions", str(a.motions),
+                     "--grid", str(grid), "--seed", "1", "--out", str(tmp))
+        r = run_child(cmd, "cefsim motion-set", log, a.timeout, a.kill_rss or None)
         rec.update(wall=r["wall"], cpu=r["cpu"], procs=r["procs"])
         if r["rc"] != 0:
             self.record({**rec, "status": "failed", "error": f"exit {r['rc']}: {tail(log)}"})
@@ -409,13 +441,13 @@ class Bench:
             cmd = cefsim("phase1", "--motion-set", str(ms), "--accelerator", acc, "--out", str(out))
             if bits and acc in WIDE:
                 cmd += ["--address-bits", str(bits)]
-            r = run_child(cmd, "cefsim phase1", log, self.args.timeout)
+            r = run_child(cmd, "cefsim phase1", log, self.args.timeout, self.args.kill_rss or None)
             rec.update(wall=r["wall"], cpu=r["cpu"], procs=r["procs"])
             doc = out / f"phase1-{acc}.json"
             if r["rc"] == 0 and doc.exists():
                 rec.update(status="ok", fault_sites=json.loads(doc.read_text())["fault_sites"])
             else:
-                rec.update(status="failed", error=f"exit {r['rc']}{' (timed out)' if r['timed_out'] else ''}: {tail(log)}")
+                rec.update(status="failed", error=f"exit {r['rc']}{r['why']}: {tail(log)}")
             shutil.rmtree(out, ignore_errors=True)
             if rec["status"] == "failed" and self.learn_width(robot, grid, acc, log.read_text(errors="replace")):
                 continue
@@ -434,7 +466,7 @@ class Bench:
         (out / "spec.json").write_text(json.dumps(tiny))
         log = self.work / f"{case}-{acc}.log"
         r = run_child(cefsim("run", str(out / "spec.json"), "--out", str(out / "bundle"), "--no-cache"), "cefsim run", log,
-                      self.args.timeout)
+                      self.args.timeout, self.args.kill_rss or None)
         shutil.rmtree(out, ignore_errors=True)
         rec.update(wall=r["wall"], cpu=r["cpu"], procs=r["procs"], status="ok" if r["rc"] == 0 else "failed")
         if r["rc"]:
@@ -462,7 +494,7 @@ class Bench:
             spec_path.write_text(json.dumps(spec))
             log = self.work / f"run-{robot}-{grid}-{acc}-{len(densities)}-a{bits}.log"
             r = run_child(cefsim("run", str(spec_path), "--out", str(out / "bundle"), "--no-cache"), "cefsim run", log,
-                          self.args.timeout)
+                          self.args.timeout, self.args.kill_rss or None)
             rec.update(wall=r["wall"], cpu=r["cpu"], procs=r["procs"])
             report = out / "bundle" / "report.json"
             if r["rc"] == 0 and report.exists():
@@ -470,7 +502,7 @@ class Bench:
                 rec.update(status="ok", fault_sites=doc["fault_sites"],
                            fi_runs=sum(d.get("fi_runs", 0) for d in doc["densities"].values()))
             else:
-                rec.update(status="failed", error=f"exit {r['rc']}{' (timed out)' if r['timed_out'] else ''}: {tail(log)}")
+                rec.update(status="failed", error=f"exit {r['rc']}{r['why']}: {tail(log)}")
             shutil.rmtree(out, ignore_errors=True)
             spec_path.unlink()
             if rec["status"] == "failed" and self.learn_width(robot, grid, acc, log.read_text(errors="replace")):
@@ -520,6 +552,9 @@ def show_run(rec: dict) -> None:
     if rec["status"] != "ok":
         print(f"  {name} {rec['status'].upper()}: {rec.get('error', '')[:400]}  (load {rec['load_start']} → {rec['load_end']})",
               flush=True)
+        if rec.get("procs"):
+            print("      processes: " + ", ".join(f"{p['label']} {human(p['peak'])} {p['cpu']:.1f} cpu s"
+                                                  for p in rec["procs"]), flush=True)
         return
     pred = rec.get("pred", {})
     print(f"  {name} wall {fmt(rec['wall'])} s  cpu {fmt(rec['cpu'])} s (pred {fmt(pred.get('cpu'))})  "
@@ -675,8 +710,13 @@ def parse_args(argv=None):
     p.add_argument("--work", help="scratch folder (default: a temporary one, removed at the end)")
     p.add_argument("--json", help="write machine-readable results here (rewritten after every run)")
     p.add_argument("--baseline", help="a previous --json: compare jaco2 G=32 seconds per fault site")
+    p.add_argument("--checkout", help="the cefsim checkout to measure (default: this benchmark's), e.g. today's code "
+                                      "for a --json to compare a rewrite with (--baseline)")
     p.add_argument("--noise", type=float, default=0.10, help="allowance of the baseline comparison (default 0.10)")
     p.add_argument("--timeout", type=float, help="seconds per run (default 4 h; --quick 20 min)")
+    p.add_argument("--kill-rss", type=float, default=8.0,
+                   help="GiB: kill a run when one of its processes goes over this resident size (default 8, twice the "
+                        "target; the machine is shared and cefsim run holds whole campaigns today; 0: never)")
     p.add_argument("--embedded", action="store_true", help="service on SQLite database + broker instead of PostgreSQL + Redis")
     p.add_argument("--service-env", action="append", default=[], metavar="CEF_X=V",
                    help="extra setting for the service processes (repeatable)")
@@ -693,11 +733,16 @@ def parse_args(argv=None):
     if unknown or set(args.accelerators) - set(ACCELERATORS):
         p.error(f"unknown cases or accelerators: {sorted(unknown | (set(args.accelerators) - set(ACCELERATORS)))}")
     args.service_env = dict(kv.split("=", 1) for kv in args.service_env)
+    args.kill_rss = int(args.kill_rss * GIB)
     return args
 
 
 def main(argv=None) -> int:
+    global ROOT
     args = parse_args(argv)
+    if args.checkout:
+        ROOT = Path(args.checkout).resolve()
+    sys.path.insert(0, str(ROOT))  # services.launcher and the client of the code under test
     bench = Bench(args)
     configs = [(robot, args.grid) for robot in args.robots]
     if args.high_grid and args.high_grid != args.grid and "jaco2" in args.robots:
@@ -707,7 +752,7 @@ def main(argv=None) -> int:
           f"robots × grid {', '.join(f'{r} G={g}' for r, g in configs)}; accelerators {' '.join(args.accelerators)}; "
           f"cases {','.join(args.cases)}; service on {backend}", flush=True)
     print(f"{os.cpu_count()} cores, load average {load()} (1/5/15 min; a shared machine makes timings noisy); "
-          f"work {bench.work}, store {bench.store}", flush=True)
+          f"work {bench.work}, store {bench.store}; code {ROOT}", flush=True)
     t0 = time.perf_counter()
     try:
         accs = list(dict.fromkeys(args.accelerators + ([args.workers_accelerator] if "workers" in args.cases else [])))
