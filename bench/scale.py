@@ -4,6 +4,12 @@ seconds per 10⁶ fault sites and the cost model's prediction beside each measur
 
     PYTHONPATH=$PWD .venv/bin/python bench/scale.py --quick --accelerators A2,A4      # minutes
     PYTHONPATH=$PWD .venv/bin/python bench/scale.py --store ~/.cache/cef-scale --json scale.json   # paper scale, hours
+    ... bench/scale.py --checkout /path/to/old/tree --json before.json; bench/scale.py --baseline before.json
+
+A run whose process goes over ``--kill-rss`` (8 GiB) is killed and counted as failed:
+today ``cefsim run`` holds whole campaigns (PUMA × A1 is predicted at ~47 GiB), and the
+machine is shared. Until admission judges the sharded layout, the service refuses
+(422) the paper-scale campaigns predicted over 4 GiB in one process; they show as REFUSED.
 
 The system is driven only through its public entry points, so the benchmark measures
 whatever the data path is underneath:
@@ -642,6 +648,11 @@ def targets(runs: list[dict], baseline: list[dict] | None, noise: float) -> list
                                f"the in-process ones: "
                                f"{min(net):.2f}–{max(net):.2f}, "
                                f"{sum(1 / MODEL_TARGET <= x <= MODEL_TARGET for x in net)}/{len(net)} within")
+            if what == "CPU seconds" and start:
+                long = [x for x, r in pairs if r.get("pred", {}).get("cpu", 0) >= 10 * start["cpu"]]
+                detail += (f"; runs predicted ≥ 10× a child's start-up ({10 * start['cpu']:.0f} cpu s): "
+                           + (f"{sum(1 / MODEL_TARGET <= x <= MODEL_TARGET for x in long)}/{len(long)} within"
+                              if long else "none (fixed per-process costs dominate these sizes)"))
             add(f"cost model {what}: measured / predicted", f"{min(x for x, _ in pairs):.2f}–{max(x for x, _ in pairs):.2f}",
                 "0.5–2", not off, detail)
     if baseline:
@@ -650,12 +661,14 @@ def targets(runs: list[dict], baseline: list[dict] | None, noise: float) -> list
         for r in runs:
             o = old.get(run_key(r))
             if r["status"] == "ok" and o and r["robot"] == "jaco2" and r["grid"] == 32 and r.get("fault_sites"):
-                pairs.append((per_msite(r["wall"], r["fault_sites"]) / per_msite(o["wall"], o["fault_sites"]), r))
+                pairs.append((per_msite(r["wall"], r["fault_sites"]) / per_msite(o["wall"], o["fault_sites"]),
+                              per_msite(r["cpu"], r["fault_sites"]) / per_msite(o["cpu"], o["fault_sites"]), r))
         if pairs:
             worst = max(pairs, key=lambda t: t[0])
             add("jaco2 G=32 wall s per fault site vs baseline", f"≤ {worst[0]:.2f}x", f"≤ 1 (+{noise:.0%} noise)",
-                worst[0] <= 1 + noise, f"{len(pairs)} runs matched; worst {worst[1]['case']} {worst[1]['where']} "
-                f"{worst[1]['accelerator']}")
+                worst[0] <= 1 + noise, f"{len(pairs)} matching run(s); worst {worst[2]['case']} {worst[2]['where']} "
+                f"{worst[2]['accelerator']}; cpu s per fault site {min(t[1] for t in pairs):.2f}–"
+                f"{max(t[1] for t in pairs):.2f}x the baseline's")
     # Linearity in fault sites: CPU s per 10⁶ sites of the same case and accelerator across sizes.
     groups: dict[tuple, list] = {}
     for r in runs:
