@@ -14,7 +14,7 @@ import io
 import json
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -259,15 +259,17 @@ def bits_name(spec: CampaignSpec) -> str:
 
 
 def write_bits(results: CampaignResults, target) -> None:
-    """Write ``bits-<A>.parquet`` (SPEC §11) to a path or binary file, Phase-1 part by
-    part with each density's counts of the part (bounded memory, same bytes however the
-    campaign was sharded)."""
+    """Write ``bits-<A>.parquet`` (SPEC §11) to a path or binary file, report block by
+    block with each density's counts of the block (bounded memory, same bytes however
+    the campaign was sharded)."""
     image = results.image
     parts = _phase1.as_parts(results.phase1, image)
     counts = {f"sdc_{label}": _counts_parts(c, image) for label, c in results.counts.items()}
     writer = BitsParquetWriter(target, image, list(counts))
-    for (lo, hi), part in zip(parts.bounds, parts):
-        writer.write(part, {name: c.rows_between(lo, hi) for name, c in counts.items()})
+    for start, stop in _phase1.report_block_motions(image):  # blocks, not parts: a part can be 10⁷ rows
+        lo, hi = site_bounds(image, start, stop)
+        rows = replace(parts.rows_between(lo, hi), motions=(start, stop))
+        writer.write(rows, {name: c.rows_between(lo, hi) for name, c in counts.items()})
     writer.close()
 
 

@@ -40,6 +40,7 @@ __all__ = [
     "as_parts",
     "BitsParquetWriter",
     "report_blocks",
+    "report_block_motions",
     "run_phase1",
     "swept_space",
     "write_bits_parquet",
@@ -48,7 +49,7 @@ __all__ = [
 PHASE1_BATCH = 1024  # motions per kernel call (bounds memory, paces progress)
 # Fault sites per report block (see report_blocks): bounds the per-bit temporaries of the
 # report's passes (~40 B per Phase-1 row) whatever the campaign.
-REPORT_BLOCK_SITES = 1 << 24
+REPORT_BLOCK_SITES = 1 << 22
 
 
 # --- golden path ---------------------------------------------------------------------
@@ -362,19 +363,26 @@ def as_parts(phase1: "Phase1Result | Phase1Parts", image: Image) -> Phase1Parts:
     return phase1 if isinstance(phase1, Phase1Parts) else Phase1Parts.of([phase1], image)
 
 
-def report_blocks(image: Image, block_sites: int | None = None) -> list[tuple[int, int]]:
-    """Site ranges ``[(lo, hi)]`` of the report's passes over the bits: whole motions,
-    about ``block_sites`` fault sites each (at least one motion), cut from the image
-    alone — so sums over blocks do not depend on how Phase 1 or 2 were sharded."""
+def report_block_motions(image: Image, block_sites: int | None = None) -> list[tuple[int, int]]:
+    """Motion ranges ``[(start, stop)]`` of the report's passes over the bits: about
+    ``block_sites`` fault sites each (at least one motion), cut from the image alone —
+    so sums over blocks do not depend on how Phase 1 or 2 were sharded."""
     limit = REPORT_BLOCK_SITES if block_sites is None else int(block_sites)
     site_at = np.asarray(image.indptr, dtype=np.int64) * int(image.word_bits)
     out, m, n = [], 0, site_at.size - 1
     while m < n:
         stop = int(np.searchsorted(site_at, site_at[m] + limit, side="right")) - 1
         stop = min(n, max(stop, m + 1))
-        out.append((int(site_at[m]), int(site_at[stop])))
+        out.append((m, stop))
         m = stop
-    return out or [(0, 0)]
+    return out
+
+
+def report_blocks(image: Image, block_sites: int | None = None) -> list[tuple[int, int]]:
+    """Site ranges ``[(lo, hi)]`` of :func:`report_block_motions`."""
+    wb = int(image.word_bits)
+    blocks = [(int(image.indptr[a]) * wb, int(image.indptr[b]) * wb) for a, b in report_block_motions(image, block_sites)]
+    return blocks or [(0, 0)]
 
 
 def run_phase1(image: Image, motion_set, start: int = 0, stop: int | None = None, progress: Progress = None) -> Phase1Result:

@@ -654,3 +654,44 @@ def count_sdc_voxel_registers(sites, words, word_indptr, word_bits, m0, m1, env_
             for o in range(o0, o1):
                 mask[env_voxels[o]] = False
     return out
+
+
+@nb.njit(cache=True)
+def greedy_upgrade_counts(f, ratio, gain, orders, targets):
+    """Walk the technique upgrades of every structure in descending gain per area (as
+    ``argsort(-f·ratio[j])`` over index ``j·n + w``, stable) and count, for each target
+    (ascending), the upgrades per structure taken until the cumulative FIT gain
+    ``Σ f[w]·gain[j]`` first reaches the target (that upgrade included).
+
+    ``orders[j]`` are the structures sorted by ``-f·ratio[j]`` (stable); ``ratio`` is
+    strictly decreasing, so a structure's upgrades come in step order and its count is
+    its technique. Returns int8 ``(len(targets), n)``; the merge never builds the
+    ``S·n`` arrays of a global sort (3·10⁸ entries for PUMA 761 × A1)."""
+    S, n = orders.shape
+    out = np.zeros((targets.size, n), dtype=np.int8)
+    tech = np.zeros(n, dtype=np.int8)
+    head = np.zeros(S, dtype=np.int64)
+    cum = 0.0
+    level = 0
+    total = S * n
+    taken = 0
+    while level < targets.size and taken < total:
+        best = -1
+        best_key = 0.0
+        for j in range(S):
+            if head[j] < n:
+                key = -(f[orders[j, head[j]]] * ratio[j])
+                if best < 0 or key < best_key:  # ties: lower j first (lower global index)
+                    best, best_key = j, key
+        w = orders[best, head[best]]
+        head[best] += 1
+        cum += f[w] * gain[best]
+        tech[w] += 1
+        taken += 1
+        while level < targets.size and cum >= targets[level]:
+            out[level, :] = tech
+            level += 1
+    while level < targets.size:  # never reached: everything is upgraded
+        out[level, :] = tech
+        level += 1
+    return out

@@ -31,6 +31,7 @@ import numpy as np
 from ..errors import require
 from ..spec import HEURISTICS
 from .fit import MBIT, SIL_BOUNDS
+from .kernels import greedy_upgrade_counts
 from .sampling import stream_rng
 
 LATCH_ACCELERATORS = ("A1", "A2")
@@ -129,20 +130,25 @@ def structure_fit(model: BitProbabilities, n_words: int, word_bits: int, scale: 
 def word_sums(phase1, image, column: str) -> np.ndarray:
     """``Σ`` of a Phase-1 column (``"cef"``, ``"cs_volume"``) over each structure's bits
     (float64, ``(n_words,)``), part by part (a word's bits are in one part, so the sums
-    do not depend on the parts)."""
+    do not depend on the parts); both columns come from one pass and are kept on the
+    parts object."""
     from ..phase1 import Phase1Parts
 
     wb = int(image.word_bits)
     if not isinstance(phase1, Phase1Parts):
         word = np.asarray(phase1.site, dtype=np.int64) // wb
         return np.bincount(word, weights=getattr(phase1, column), minlength=int(image.indptr[-1]))
-    parts = phase1
-    out = np.zeros(int(image.indptr[-1]))
-    for (lo, hi), part in zip(parts.bounds, parts):
-        w0, w1 = lo // wb, hi // wb
-        word = np.asarray(part.site, dtype=np.int64) // wb - w0
-        out[w0:w1] = np.bincount(word, weights=getattr(part, column), minlength=w1 - w0)
-    return out
+    memo = phase1.__dict__.setdefault("_word_sums", {})
+    if column not in memo:
+        memo.clear()  # at most one pass's pair is kept
+        out = {name: np.zeros(int(image.indptr[-1])) for name in ("cef", "cs_volume")}
+        for (lo, hi), part in zip(phase1.bounds, phase1):
+            w0, w1 = lo // wb, hi // wb
+            word = np.asarray(part.site, dtype=np.int64) // wb - w0
+            for name, values in out.items():
+                values[w0:w1] = np.bincount(word, weights=getattr(part, name), minlength=w1 - w0)
+        memo.update(out)
+    return memo.pop(column)
 
 
 def box_volumes(words: np.ndarray, grid: int) -> np.ndarray:
@@ -565,23 +571,29 @@ def mitigation_plans(
     total = float(f.sum())
     gain_step = factor[:-1] - factor[1:]  # FIT removed per unit of structure FIT, per step
     cost_step = area[1:] - area[:-1]
-    eff = (f[None, :] * (gain_step / cost_step)[:, None]).ravel()
-    order = np.argsort(-eff, kind="stable")
-    cum = np.cumsum((f[None, :] * gain_step[:, None]).ravel()[order])
+    ratio = gain_step / cost_step
+    # Upgrades in descending gain per area: per step the structures by -f·ratio (stable),
+    # merged across steps by the kernel (the order of one stable argsort over all S·n).
+    index = np.int32 if n < 2**31 else np.int64
+    orders = np.empty((ratio.size, n), dtype=index)
+    for j, r in enumerate(ratio.tolist()):
+        orders[j] = np.argsort(-(f * r), kind="stable")
     protect_all = {
         "technique": names[-1],
         "fit_after": total * float(factor[-1]),
         "area_overhead_percent": 100.0 * storage_share[0] * float(area[-1] - 1.0),
         "power_overhead_percent": 100.0 * storage_share[1] * float(area[-1] - 1.0),
     }
+    upgrading = [level for level in sil_targets if total > SIL_BOUNDS[level]]
+    targets = np.array([(total - SIL_BOUNDS[level]) * (1 - 1e-12) for level in upgrading], dtype=np.float64)
+    by_target = np.argsort(targets, kind="stable")
+    counts = greedy_upgrade_counts(f, ratio, gain_step, orders, targets[by_target]) if upgrading else None
+    del orders
+    techs = {upgrading[k]: counts[i] for i, k in enumerate(by_target.tolist())}
     plans = []
     for level in sil_targets:
         bound = SIL_BOUNDS[level]
-        tech = np.zeros(n, dtype=np.int8)
-        if total > bound:
-            take = min(int(np.searchsorted(cum, (total - bound) * (1 - 1e-12))) + 1, cum.size)
-            step, word = np.divmod(order[:take], n)
-            np.maximum.at(tech, word, (step + 1).astype(np.int8))
+        tech = techs.get(level, np.zeros(n, dtype=np.int8))
         left = float(np.sum(f * factor[tech]))
         extra = float(np.sum(area[tech] - 1.0)) / max(n, 1)
         summary = {

@@ -243,7 +243,8 @@ def stored_bytes(*, db_session: Session, owner_id: int | None | _Any) -> int:
 
 def artifact_keys(spec: dict, digest: str) -> set[str]:
     """Every content-keyed artifact a campaign reads or writes, from its stored canonical
-    spec (placement maps are found by their counts key, see :func:`delete`)."""
+    spec, and the counts keys its placement maps are named by (counts themselves stay in
+    the Phase 2 shard rows; see :func:`delete`)."""
     from cefsim.spec import density_label
     from cefsim.store import environments_key, motion_set_key
 

@@ -184,7 +184,7 @@ def test_delete_removes_only_what_no_other_campaign_uses(client, finished, unit_
     parsed = parse_spec(first_spec)
     ms = keys.motion_set_key(parsed)
     shared = {ms, keys.roadmap_key(ms), keys.image_key(parsed, ms), keys.phase1_key(parsed, ms)}
-    first_only = {keys.plan_key(parsed, d) for d in ("D1", "D2")} | {keys.counts_key(parsed, d) for d in ("D1", "D2")}
+    first_only = {keys.plan_key(parsed, d) for d in ("D1", "D2")}  # its counts stay in its Phase 2 shard rows
     tiny_envs = (campaigns.artifact_keys(parse_spec(TINY_SPEC).canonical(), "tiny")
                  & campaigns.artifact_keys(parsed.canonical(), parsed.digest()))
     assert tiny_envs == {environments_key("jaco2", 16, d, 20, 2) for d in ("D1", "D2")}

@@ -1,0 +1,42 @@
+"""The SIL plans' greedy walk (a per-step sort merged by a kernel, bounded memory) equals
+the plain global sort it replaced, technique for technique, on ties and zeros too."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cefsim.analysis.fit import SIL_BOUNDS
+from cefsim.analysis.mitigation import mitigation_plans, technique_table
+
+
+def _reference(f, accelerator, word_bits):
+    """The former implementation: one stable argsort over all (step, structure) upgrades."""
+    names, area, factor = technique_table(accelerator, word_bits)
+    n, total = f.size, float(f.sum())
+    gain_step, cost_step = factor[:-1] - factor[1:], area[1:] - area[:-1]
+    eff = (f[None, :] * (gain_step / cost_step)[:, None]).ravel()
+    order = np.argsort(-eff, kind="stable")
+    cum = np.cumsum((f[None, :] * gain_step[:, None]).ravel()[order])
+    out = []
+    for level, bound in SIL_BOUNDS.items():
+        tech = np.zeros(n, dtype=np.int8)
+        if total > bound:
+            take = min(int(np.searchsorted(cum, (total - bound) * (1 - 1e-12))) + 1, cum.size)
+            step, word = np.divmod(order[:take], n)
+            np.maximum.at(tech, word, (step + 1).astype(np.int8))
+        out.append(tech)
+    return out
+
+
+@pytest.mark.parametrize("accelerator,word_bits", [("A1", 15), ("A2", 30), ("A4", 64)])
+@pytest.mark.parametrize("seed", range(4))
+def test_merge_equals_global_sort(accelerator, word_bits, seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 3000))
+    # repeated values (ties), zeros, and totals around every SIL bound
+    f = rng.choice(rng.exponential(20.0, size=max(1, n // 7)), size=n) * rng.choice([0, 1, 1, 1], size=n)
+    f *= 10.0 ** rng.uniform(-1, 3) / max(f.sum(), 1e-300) * 1e3
+    plans = mitigation_plans(f, accelerator=accelerator, word_bits=word_bits, storage_share=(0.3, 0.4))
+    for plan, tech in zip(plans, _reference(f, accelerator, word_bits)):
+        assert np.array_equal(plan.technique, tech), plan.summary["sil_target"]
