@@ -287,6 +287,7 @@ def run_campaign(
     n_shards: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     spill: SpillDir | None = None,
+    reuse: CampaignResults | None = None,
 ) -> tuple[dict, CampaignResults]:
     """Run a whole campaign in process; write the bundle to ``out_dir`` if given.
 
@@ -294,7 +295,8 @@ def run_campaign(
     run in ``n_shards`` motion ranges (default: as the service shards,
     :func:`cefsim.cost.shard_count`) whose results go to ``spill`` (default: a temporary
     directory that lives as long as ``results`` read from it); the number of shards
-    never changes a result.
+    never changes a result. ``reuse``: results of an earlier campaign; if it has the
+    same Phase 1 (:func:`phase1_identity`), its motion set, image and Phase 1 are taken.
     """
     from .cost import shard_count
 
@@ -304,18 +306,23 @@ def run_campaign(
         return (lambda done, total: progress(stage, done, total)) if progress else (lambda done, total: None)
 
     spill = SpillDir() if spill is None else spill
-    motion_set = prepare_motion_set(spec, store, say("motion set"))
-    image = prepare_image(spec, motion_set, say("image"))
-    shards = motion_shards(motion_set.n_motions, n_shards or shard_count(motion_set.n_motions))
-    summaries, names = [], []
-    for i, (start, stop) in enumerate(shards):
-        part = phase1_shard(image, motion_set, start, stop)
-        summaries.append(Phase1Summary.of(part))
-        names.append(f"phase1-{i}.npz")
-        spill.put(names[-1], part)
-        del part
-        say("phase 1")(i + 1, len(shards))
-    phase1 = Phase1Parts(shards, summaries, spill.loader(names, Phase1Result), image.indptr)
+    if reuse is not None and phase1_identity(reuse.spec) == phase1_identity(spec):
+        motion_set, image, phase1 = reuse.motion_set, reuse.image, _phase1.as_parts(reuse.phase1, reuse.image)
+        shards = phase1.ranges
+        say("phase 1")(len(shards), len(shards))
+    else:
+        motion_set = prepare_motion_set(spec, store, say("motion set"))
+        image = prepare_image(spec, motion_set, say("image"))
+        shards = motion_shards(motion_set.n_motions, n_shards or shard_count(motion_set.n_motions))
+        summaries, names = [], []
+        for i, (start, stop) in enumerate(shards):
+            part = phase1_shard(image, motion_set, start, stop)
+            summaries.append(Phase1Summary.of(part))
+            names.append(f"phase1-{i}.npz")
+            spill.put(names[-1], part)
+            del part
+            say("phase 1")(i + 1, len(shards))
+        phase1 = Phase1Parts(shards, summaries, spill.loader(names, Phase1Result), image.indptr)
     environments, plans, counts = {}, {}, {}
     bounds = [site_bounds(image, a, b) for a, b in shards]
     for d, label in enumerate(spec.density_labels()):
@@ -334,6 +341,12 @@ def run_campaign(
         out = write_bundle(out_dir, bundle_files(results, report, bits=False))
         write_bits(results, out / bits_name(spec))
     return report, results
+
+
+def phase1_identity(spec: CampaignSpec) -> tuple:
+    """What a campaign's motion set, image and Phase 1 depend on: campaigns equal in it
+    share them (as the service shares them by content key)."""
+    return spec.robot, spec.motion_set.model_dump_json(), spec.accelerator_variant()
 
 
 def write_bundle(out_dir: str | Path, files: Mapping[str, bytes]) -> Path:

@@ -300,22 +300,29 @@ def run_study(
     campaign's report.json under ``campaigns/<id>/``.
 
     ``store``: an :class:`~cefsim.store.ArtifactStore` shared by the campaigns (motion
-    sets and environments are built once). ``on_campaign(campaign, report)`` is called
+    sets and environments are built once); campaigns with the same Phase 1 compute it once. ``on_campaign(campaign, report)`` is called
     after each campaign (the bench times them).
     """
     from .analysis.study_report import study_bundle
-    from .campaign import check_spec, report_json_bytes, run_campaign
+    from .campaign import check_spec, phase1_identity, report_json_bytes, run_campaign
 
     unique = study.unique
     for c in unique:
         check_spec(c.spec)
+    # Campaigns sharing a Phase 1 run one after the other and take it from the previous
+    # one (the service shares it by content key); the bundle does not depend on the order.
+    first = {}
+    for c in unique:
+        first.setdefault(phase1_identity(c.spec), len(first))
+    unique = sorted(unique, key=lambda c: first[phase1_identity(c.spec)])
     reports: dict[str, dict] = {}
+    previous = None
     for i, c in enumerate(unique):
         say = None
         if progress is not None:
             label = f"[{i + 1}/{len(unique)}] " + " ".join(f"{v}" for v in c.axis_values.values())
             say = lambda stage, done, total, label=label: progress(f"{label} {stage}", done, total)
-        report, _ = run_campaign(c.spec, None, store=store, n_shards=n_shards, progress=say)
+        report, previous = run_campaign(c.spec, None, store=store, n_shards=n_shards, progress=say, reuse=previous)
         reports[c.campaign_id] = report
         if out_dir is not None:
             target = Path(out_dir) / "campaigns" / c.campaign_id

@@ -230,3 +230,24 @@ def test_cefsim_study_command(small_bundle, tmp_path, capsys):
     assert main(["-q", "study", str(spec_file), "--out", str(tmp_path / "bad")]) == 2
     err = capsys.readouterr().err
     assert "axes.motion_set.gird" in err and "motion_set.grid" in err
+
+
+def test_campaigns_sharing_a_phase1_compute_it_once(small_bundle, monkeypatch):
+    """The four campaigns have two Phase 1s (A2, A3_scaled): each is computed once, and the
+    study's bytes are those of campaigns run on their own (the small_bundle fixture ran them
+    the same way; here every campaign's report.json is checked against a lone run)."""
+    import cefsim.campaign as campaign
+    from cefsim.campaign import report_json_bytes, run_campaign
+
+    root, files = small_bundle
+    calls = []
+    real = campaign.phase1_shard
+    monkeypatch.setattr(campaign, "phase1_shard", lambda *a, **k: calls.append(a[2:4]) or real(*a, **k))
+    study = expand_study(SMALL_STUDY)
+    again = run_study(study, store=ArtifactStore(root / "cache"))
+    assert again == files
+    assert len(calls) == 2  # one shard per Phase 1 at 96 motions
+    monkeypatch.setattr(campaign, "phase1_shard", real)
+    for c in study.unique:
+        lone, _ = run_campaign(c.spec, store=ArtifactStore(root / "cache"))
+        assert report_json_bytes(lone) == (root / "out" / "campaigns" / c.campaign_id / "report.json").read_bytes()
