@@ -358,15 +358,29 @@ def _resident(s: dict, share: float, envs_share: float, plan_sites: float) -> di
     }
 
 
+def _resident_sharded(s: dict, share: float, envs_share: float, plan_sites: float) -> dict[str, float]:
+    """What the busiest process of the sharded data path holds (SPEC §13): the whole
+    motion set and image (every step reads them), per-word arrays of the report (image,
+    access counts, orderings, per-structure sums), one part's Phase-1 rows and one report
+    block's rows, one density's environments, the plan's sites."""
+    block_rows = s["rows"] / max(s["fault_sites"], 1.0) * REPORT_BLOCK_SITES
+    return {
+        "swept_voxels": s["swept_voxels"], "obstacle_voxels": s["obstacle_voxels"] * envs_share,
+        "words": s["words"], "rows": s["rows"] * share + min(s["rows"], block_rows), "plan_sites": plan_sites,
+    }
+
+
 def shard_count(motions: int, shard_motions: int = SHARD_MOTIONS, max_shards: int = MAX_SHARDS) -> int:
     """Shards per phase, as ``services.config.Settings.shard_count``."""
     return max(1, min(max_shards, -(-motions // shard_motions)))
 
 
-# The layout the campaign steps run in today: Phase 1 rows and the per-bit models of a
-# campaign are still merged in one process (issue 10's sharded data path is not built
-# yet), so admission judges memory on the whole campaign. Switch to "sharded" with it.
-RUNNING_LAYOUT = "whole"
+# The layout the campaign steps run in: the sharded data path (cefsim.phase1.Phase1Parts,
+# report blocks), in process and on the workers alike. "whole" is the former layout
+# (every row in one process), kept to say what the data path saves.
+RUNNING_LAYOUT = "sharded"
+# Fault sites per report block (cefsim.phase1.REPORT_BLOCK_SITES; a test checks they agree).
+REPORT_BLOCK_SITES = 1 << 22
 
 
 def estimate(
@@ -379,8 +393,8 @@ def estimate(
 ) -> CostEstimate:
     """Predict a campaign's cost from its :class:`~cefsim.spec.CampaignSpec` alone.
 
-    ``layout``: ``"sharded"`` (peak of the process running the biggest shard; SPEC §13)
-    or ``"whole"`` (the whole campaign in one process, as ``cefsim run`` is today).
+    ``layout``: ``"sharded"`` (peak of the busiest process of the sharded data path;
+    SPEC §13; how the steps run) or ``"whole"`` (every row in one process, the former layout).
     """
     if layout not in ("sharded", "whole"):
         raise ParameterError("layout", f"{layout!r} is unknown", "sharded | whole")
@@ -400,7 +414,7 @@ def estimate(
     n_shards = shard_count(s["motions"], shard_motions, max_shards)
     share = min(1.0, SHARD_SKEW / n_shards)
     one_density = s["obstacle_voxels_max"] / max(s["obstacle_voxels"], 1.0)
-    shard_parts = _parts(mem["per_item_compute"], _resident(s, share, one_density, plan_sites))
+    shard_parts = _parts(mem["per_item_sharded"], _resident_sharded(s, share, one_density, plan_sites))
     peak_parts = shard_parts if layout == "sharded" else whole_parts
     peak = mem["base"] + sum(v for _, v in peak_parts)
     stored_parts = _parts(model["stored"], s)

@@ -193,14 +193,21 @@ def structure_scores(
 def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
     """Protection order of structures: descending score, ties by the seeded permutation.
 
-    Returns ``rank`` (int64, ``(n_words,)``): position of each structure in the order.
+    Returns ``rank`` (int32, int64 beyond 2³¹ structures; ``(n_words,)``): position of each structure in the order.
     """
     n = scores.size
     stream = "uniform" if heuristic == "uniform" else "ties"
     perm = stream_rng(seed, "mitigation", stream).permutation(n)
-    order = perm if heuristic == "uniform" else perm[np.argsort(-scores[perm], kind="stable")]
-    rank = np.empty(n, dtype=np.int32 if n < 2**31 else np.int64)  # int32 halves A1's ~10⁸ words
-    rank[order] = np.arange(n)
+    index = np.int32 if n < 2**31 else np.int64  # int32 halves A1's ~10⁸ words
+    if heuristic != "uniform":  # one temporary at a time: each is 0.3 GB for PUMA 761 × A1
+        key = scores[perm]
+        np.negative(key, out=key)
+        by_score = np.argsort(key, kind="stable")
+        del key
+        np.take(perm, by_score, out=by_score)
+        perm = by_score
+    rank = np.empty(n, dtype=index)
+    rank[perm] = np.arange(n, dtype=index)
     return rank
 
 
@@ -338,9 +345,9 @@ def curve_budgets(ordering: Ordering, points: int = CURVE_POINTS) -> np.ndarray:
 class StreamedProfile:
     """:class:`ProtectionProfile` at fixed budgets, summed over the bits' site ranges
     (:func:`cefsim.phase1.report_blocks`) so no process holds every bit's model: ``add``
-    each range's model, then ``fit_left`` / ``total_fit`` as the whole profile gives them
-    (the same numbers for one range; the ranges are cut from the image alone, so the sums
-    do not depend on sharding)."""
+    each range's model, then ``fit_left`` / ``total_fit`` (equal to the profile's up to
+    float rounding; the ranges are cut from the image alone, so the sums do not depend on
+    sharding)."""
 
     def __init__(self, ordering: Ordering, budgets: np.ndarray, scale: float, base: float, n_bits: int):
         self.ordering, self.scale, self.base, self.n_bits = ordering, scale, base, int(n_bits)
@@ -349,10 +356,13 @@ class StreamedProfile:
         self.extra = 0.0
 
     def add(self, model: BitProbabilities) -> None:
-        profile = protection_profile(model, self.ordering, self.scale)
-        idx = np.searchsorted(profile.position, self.budgets)
-        self.rest += profile.cum_extra[-1] - profile.cum_extra[idx] if self.base else profile.tail_extra[idx]
-        self.extra += float(np.sum(model.p - model.base))
+        # Bin each bit by the budgets at or below its position (no sort): the FIT left at
+        # budget i is the sum of the bins above i.
+        extra = model.p - model.base
+        above = np.searchsorted(self.budgets, self.ordering.position(model.site), side="right")
+        bins = np.bincount(above, weights=extra, minlength=self.budgets.size + 1)
+        self.rest += np.cumsum(bins[::-1])[::-1][1:]
+        self.extra += float(np.sum(extra))
 
     @property
     def total_fit(self) -> float:
