@@ -407,7 +407,13 @@ def fit_model(raw: dict) -> dict:
     whole = nnls([p["sizes"] for p in camps], ITEM_FEATURES, [max(p["peak"] - base, 0.0) for p in camps], 50e6)
     compute_peak = [max(p["steps"][s]["peak"] for s in ("image", "phase1", "plan", "phase2")) for p in camps]
     compute = nnls([p["sizes"] for p in camps], ITEM_FEATURES, [max(c - base, 0.0) for c in compute_peak], 50e6)
-    model["memory"] = {"base": base, "per_item": whole, "per_item_compute": compute}
+    # Sharded layout (cefsim.cost._sharded_steps): the shard process takes the compute
+    # coefficients; the whole-campaign items every step holds (motion set, image) and the
+    # report's per-word arrays are bytes per item, the per-word one measured at paper scale
+    # (PUMA 761 × A1: docs/DECISIONS.md) — the calibration campaigns are too small to fit it.
+    sharded = dict(cost.load_model()["memory"]["per_item_sharded"])
+    sharded.update({k: compute[k] for k in ("swept_voxels", "rows", "plan_sites", "obstacle_voxels")})
+    model["memory"] = {"base": base, "per_item": whole, "per_item_compute": compute, "per_item_sharded": sharded}
     stored_target = [
         p["motion_set_bytes"] + p["env_bytes"] + p["image_bytes"] + p["phase1_bytes"] + p["plan_bytes"]
         + p["counts_bytes"] + p["bundle_bytes"] for p in camps

@@ -235,9 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.set_defaults(func=cmd_study)
     est = sub.add_parser("estimate", help="predicted cost of a campaign (SPEC §13), JSON on stdout; runs nothing")
     est.add_argument("spec", help="campaign spec JSON (SPEC §10)")
-    est.add_argument("--layout", choices=("sharded", "whole"), default="whole",
-                     help="peak bytes of the whole campaign in one process (default: how the steps run today) "
-                          "or of the biggest shard's process (once data is sharded, issue 10)")
+    est.add_argument("--layout", choices=("sharded", "whole"), default="sharded",
+                     help="peak bytes of the busiest process of the sharded data path (default: how the steps run) "
+                          "or of every row in one process (the former layout)")
     est.add_argument("--shard-motions", type=int, default=SHARD_MOTIONS, help="target motions per shard (CEF_SHARD_MOTIONS)")
     est.add_argument("--max-shards", type=int, default=MAX_SHARDS, help="shards per phase at most (CEF_MAX_SHARDS)")
     est.set_defaults(func=cmd_estimate)

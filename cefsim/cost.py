@@ -34,9 +34,12 @@ importing the simulator. How each quantity is modelled:
   engine picks (environment bitsets for few bits per motion, else an environment pass).
 - Peak bytes per process: a fixed process base plus bytes per resident item (swept
   voxels, obstacle voxels, words, rows, sampled sites). ``layout="sharded"`` (SPEC §13,
-  what admission uses): the biggest shard's items (:data:`SHARD_SKEW` × the mean shard)
-  plus one density's environments; ``layout="whole"``: the whole campaign in one
-  process, as ``cefsim run`` and the report step hold it today.
+  how the steps run, what admission uses): the larger of a shard process (whole motion
+  set and image, the biggest shard's voxels and rows — :data:`SHARD_SKEW` × the mean
+  shard —, one density's environments) and a report process (motion set, per-word
+  arrays, one report block's rows); coefficients ``memory.per_item_sharded``, the
+  per-word one measured at paper scale (PUMA 761 × A1, docs/DECISIONS.md);
+  ``layout="whole"``: every row in one process, the former layout.
 - Stored bytes: motion set, environments, image, Phase-1 rows (16 B/row), plans,
   counts and the bundle, bytes per item fitted to what the artifacts serialize to.
 """
@@ -348,7 +351,7 @@ _PART_NAMES = {"rows": "phase1_rows", "plan_sites": "phase2_sites"}  # model ite
 
 
 def _parts(coef: dict, items: dict) -> tuple[tuple[str, int], ...]:
-    return tuple((_PART_NAMES.get(k, k), int(max(0.0, v * items[k]))) for k, v in coef.items())
+    return tuple((_PART_NAMES.get(k, k), int(max(0.0, v * items[k]))) for k, v in coef.items() if k in items)
 
 
 def _resident(s: dict, share: float, envs_share: float, plan_sites: float) -> dict[str, float]:
@@ -358,15 +361,22 @@ def _resident(s: dict, share: float, envs_share: float, plan_sites: float) -> di
     }
 
 
-def _resident_sharded(s: dict, share: float, envs_share: float, plan_sites: float) -> dict[str, float]:
-    """What the busiest process of the sharded data path holds (SPEC §13): the whole
-    motion set and image (every step reads them), per-word arrays of the report (image,
-    access counts, orderings, per-structure sums), one part's Phase-1 rows and one report
-    block's rows, one density's environments, the plan's sites."""
-    block_rows = s["rows"] / max(s["fault_sites"], 1.0) * REPORT_BLOCK_SITES
+def _sharded_steps(s: dict, share: float, envs_share: float, plan_sites: float, mode: str) -> dict[str, dict[str, float]]:
+    """Items resident in the two heaviest processes of the sharded data path (SPEC §13):
+    a Phase 1/2 shard (the whole motion set and image, the shard's swept voxels and
+    Phase-1 rows, one density's environments, the plan's sites) and a report step (motion
+    set, per-word arrays — image, access counts, orderings, per-structure sums, the SIL
+    plans' sort —, one report block's rows). The peak is the larger of the two. An
+    exhaustive plan lists no sites: its shards measure their own Phase-1 rows."""
+    block_rows = min(s["rows"], s["rows"] / max(s["fault_sites"], 1.0) * REPORT_BLOCK_SITES)
     return {
-        "swept_voxels": s["swept_voxels"], "obstacle_voxels": s["obstacle_voxels"] * envs_share,
-        "words": s["words"], "rows": s["rows"] * share + min(s["rows"], block_rows), "plan_sites": plan_sites,
+        "shard": {"motion_set_voxels": s["swept_voxels"], "image_words": s["words"],
+                  "swept_voxels": s["swept_voxels"] * share, "rows": s["rows"] * share,
+                  "obstacle_voxels": s["obstacle_voxels"] * envs_share,
+                  # the kernels' per-site working set of the shard's own sites (the plan's
+                  # site list itself is 16 B/site; exhaustive plans list none)
+                  "plan_sites": 0.0 if mode == "exhaustive" else plan_sites * share},
+        "report": {"motion_set_voxels": s["swept_voxels"], "words": s["words"], "rows": block_rows},
     }
 
 
@@ -414,7 +424,9 @@ def estimate(
     n_shards = shard_count(s["motions"], shard_motions, max_shards)
     share = min(1.0, SHARD_SKEW / n_shards)
     one_density = s["obstacle_voxels_max"] / max(s["obstacle_voxels"], 1.0)
-    shard_parts = _parts(mem["per_item_sharded"], _resident_sharded(s, share, one_density, plan_sites))
+    shard_parts = max((_parts(mem["per_item_sharded"], items) for items in
+                       _sharded_steps(s, share, one_density, plan_sites, spec.mode).values()),
+                      key=lambda parts: sum(v for _, v in parts))
     peak_parts = shard_parts if layout == "sharded" else whole_parts
     peak = mem["base"] + sum(v for _, v in peak_parts)
     stored_parts = _parts(model["stored"], s)

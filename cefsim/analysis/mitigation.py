@@ -587,7 +587,10 @@ def mitigation_plans(
     index = np.int32 if n < 2**31 else np.int64
     orders = np.empty((ratio.size, n), dtype=index)
     for j, r in enumerate(ratio.tolist()):
-        orders[j] = np.argsort(-(f * r), kind="stable")
+        key = f * r
+        np.negative(key, out=key)
+        orders[j] = np.argsort(key, kind="stable")
+        del key
     protect_all = {
         "technique": names[-1],
         "fit_after": total * float(factor[-1]),

@@ -117,35 +117,40 @@ def test_uniform_sample_does_not_grow_with_large_populations():
     assert a.fi_runs == pytest.approx(b.fi_runs, rel=0.01)  # Leveugle: ~t²/(4e²) pairs per density
 
 
-def test_every_campaign_of_the_paper_is_admitted_once_data_is_sharded():
-    """The default budgets are sized for the sharded layout (SPEC §13's target); today's
-    whole-campaign processes refuse the paper's heaviest campaigns for memory (below)."""
+def test_every_campaign_of_the_paper_is_admitted():
+    """The default budgets admit every campaign of the paper's evaluation in the layout the
+    steps run in (sharded) and refuse the spec at the validation bounds."""
+    assert cost.RUNNING_LAYOUT == "sharded"
     worst = {}
     for s in paper_specs():
         # SPEC §6's default relative margin, modelled at the sequential rounds' cap
         for variant in (s, s.model_copy(update={"margin": "relative"})):
-            est = cost.estimate(variant, layout="sharded")
+            est = cost.estimate(variant)
             cost.admit(est, cost.DEFAULT_BUDGETS)
             for q in ("cpu_seconds", "stored_bytes", "peak_bytes"):
                 worst[q] = max(worst.get(q, 0), getattr(est, q))
     # the budgets are not vacuous: the spec at the validation bounds exceeds every one
-    bounds = cost.estimate(parse_spec(BOUNDS), layout="sharded")
+    bounds = cost.estimate(parse_spec(BOUNDS))
     assert bounds.cpu_seconds > cost.DEFAULT_BUDGETS.cpu_seconds > worst["cpu_seconds"]
     assert bounds.stored_bytes > cost.DEFAULT_BUDGETS.stored_bytes > worst["stored_bytes"]
     assert bounds.peak_bytes > cost.DEFAULT_BUDGETS.memory_bytes > worst["peak_bytes"]
 
 
+def test_report_block_size_mirrors_the_data_path():
+    import cefsim.phase1
+
+    assert cost.REPORT_BLOCK_SITES == cefsim.phase1.REPORT_BLOCK_SITES
+
+
 def test_puma_a1_exhaustive_is_the_paper_heavyweight():
     spec = parse_spec({**PAPER_BASE, "robot": "puma761", "accelerator": "A1", "mode": "exhaustive"})
-    puma = cost.estimate(spec, layout="sharded")
+    puma = cost.estimate(spec)
     assert 41e6 * 15 / 1.5 < puma.fault_sites < 41e6 * 15 * 1.5  # 15-bit words over ~41 M voxels
-    assert puma.peak_bytes_whole > 8 * 2**30  # today's whole-campaign process: the OOM of issue 10
-    assert puma.peak_bytes < cost.DEFAULT_BUDGETS.memory_bytes  # the biggest shard fits
-    # Admission judges the layout the steps run in today, so it refuses this one for memory.
-    assert cost.RUNNING_LAYOUT == "whole"
-    with pytest.raises(ParameterError) as refused:
-        cost.admit(cost.estimate(spec), cost.DEFAULT_BUDGETS)
-    assert refused.value.field == "peak_bytes"
+    assert puma.peak_bytes_whole > 8 * 2**30  # every row in one process: the OOM of issue 10
+    assert puma.peak_bytes < cost.DEFAULT_BUDGETS.memory_bytes  # the sharded data path fits
+    cost.admit(puma, cost.DEFAULT_BUDGETS)
+    # its report process dominates: per-word arrays of ~4·10⁷ words
+    assert max(puma.peak_by_part, key=lambda kv: kv[1])[0] == "words"
 
 
 def test_the_bounds_spec_is_refused_naming_the_factor():

@@ -68,26 +68,17 @@ def test_dry_run_still_validates_the_spec(client):
     assert response.json()["detail"][0]["field"] == "robot"
 
 
-def test_paper_campaigns_admitted_unless_they_need_more_memory_than_one_process_has(client):
-    """The steps still hold a campaign's Phase 1 rows in one process (cefsim.cost.RUNNING_LAYOUT),
-    so a dry run admits the paper's campaigns except those predicted over CEF_MEMORY_BUDGET
-    (PUMA 761 × A1 among them), and says why for those."""
-    from cefsim import cost
-    from cefsim.spec import parse_spec
-
-    refused = []
+def test_every_paper_campaign_is_admitted(client):
+    """The sharded data path (cefsim.cost.RUNNING_LAYOUT) holds one part and one report
+    block per process: a dry run admits all 45 campaigns of the paper's evaluation, PUMA 761
+    × A1 exhaustive included, within the default budgets."""
     for robot in ("jaco2", "puma761", "al5d"):
         for acc in ("A1", "A2", "A3", "A3_scaled", "A4"):
             for mode in ("exhaustive", "cef-aware", "uniform"):
                 spec = {**PAPER_BASE, "robot": robot, "accelerator": acc, "mode": mode}
                 body = client.post("/v1/campaigns", params={"dry_run": "true"}, json=spec).json()
-                whole = cost.estimate(parse_spec(spec))
-                assert body["admitted"] == (whole.peak_bytes <= cost.DEFAULT_BUDGETS.memory_bytes), (robot, acc, mode)
-                if not body["admitted"]:
-                    assert body["error"]["field"] == "peak_bytes", body["error"]
-                    refused.append((robot, acc, mode))
-    assert ("puma761", "A1", "exhaustive") in refused
-    assert ("jaco2", "A2", "cef-aware") not in refused
+                assert body["admitted"], (robot, acc, mode, body.get("error"))
+                assert body["estimate"]["peak_layout"] == "sharded"
 
 
 @pytest.fixture
