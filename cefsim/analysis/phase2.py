@@ -385,16 +385,6 @@ def run_phase2_shard(
     return Phase2Counts(site=sites, n_eval=_every_env(sites.size, plan.n_environments), sdc=sdc)
 
 
-def site_cef(phase1, sites: np.ndarray) -> np.ndarray:
-    """CEF of each fault site (int64); sites without a Phase-1 row have CEF 0."""
-    row_site = np.asarray(phase1.site, dtype=np.int64)
-    sites = np.asarray(sites, dtype=np.int64)
-    if row_site.size == 0:
-        return np.zeros(sites.size, dtype=np.int64)
-    pos = np.minimum(np.searchsorted(row_site, sites), row_site.size - 1)
-    return np.where(row_site[pos] == sites, np.asarray(phase1.cef)[pos].astype(np.int64), 0)
-
-
 class Phase2Parts:
     """One density's Phase-2 counts kept as parts (contiguous site ranges, ascending),
     each loaded only when needed (an exhaustive A1 campaign measures ~10⁸ sites).
