@@ -304,20 +304,25 @@ def _partials_before(w, o):
 
 
 @njit(cache=True, inline="always")
-def _entry(entries, p, faulty, address):
-    """Entry ``address`` of the motion with entry ``p`` replaced by ``faulty``."""
-    return faulty if address == p else np.int64(entries[address])
+def _entry(entries, fa, fv, nf, address):
+    """Entry ``address`` of the motion with the faulty entries ``fa[:nf]`` → ``fv[:nf]``
+    (one for a single bit flip, one per word a multi-cell upset touches)."""
+    for j in range(nf):
+        if fa[j] == address:
+            return fv[j]
+    return np.int64(entries[address])
 
 
 @njit(cache=True)
-def _detects(entries, p, faulty, x, y, z, ox, oy, oz, size, address_mask):
-    """The hardware traversal for voxel ``(x, y, z)`` inside the cube of node ``p``
-    (origin ``o*``, ``size``), started at ``p`` — the path from the root to ``p`` reads
-    only its unchanged ancestors."""
+def _detects(entries, fa, fv, nf, p, x, y, z, size, address_mask):
+    """The hardware traversal for voxel ``(x, y, z)`` (relative to the cube of node
+    ``p``, side ``size``) started at ``p``, every read seeing the faulty entries — the
+    path from the root to ``p`` reads only its unchanged ancestors."""
     address = p
     h = size >> 1
+    ox = oy = oz = 0
     while True:
-        w = _entry(entries, p, faulty, address)
+        w = _entry(entries, fa, fv, nf, address)
         o = (1 if x - ox >= h else 0) | (2 if y - oy >= h else 0) | (4 if z - oz >= h else 0)
         status = (w >> 2 * o) & 3
         if status & 2:
@@ -334,19 +339,19 @@ def _detects(entries, p, faulty, x, y, z, ox, oy, oz, size, address_mask):
 
 
 @njit(cache=True)
-def _undetected(entries, p, faulty, address_mask, side, first, codes, lo, hi, stack, lost):
+def _undetected(entries, fa, fv, nf, p, address_mask, side, first, codes, lo, hi, stack, lost, n):
     """Swept voxels ``codes[lo:hi]`` (Morton order, inside the cube of node ``p`` of
     side ``side`` and Morton code ``first``) that the faulty tree does not detect, found
     by descending the tree and the Morton range together: an empty octant loses its
     whole sub-range, a full or one-voxel partial octant keeps it, a partial one is
-    descended. Writes their positions in ``codes`` to ``lost``; returns how many."""
+    descended. Appends their positions in ``codes`` to ``lost[n:]``; returns the new
+    ``n``."""
     stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, first, side, lo, hi
     top = 1
-    n = 0
     while top:
         top -= 1
         address, base, s, a, b = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
-        w = _entry(entries, p, faulty, address)
+        w = _entry(entries, fa, fv, nf, address)
         h = s >> 1
         shift = 0  # log2 of the voxels per octant, h³
         while (1 << shift) < h * h * h:
@@ -371,19 +376,19 @@ def _undetected(entries, p, faulty, address_mask, side, first, codes, lo, hi, st
 
 
 @njit(cache=True)
-def _added(entries, p, faulty, cube, in_swept, codes, size, k, address_mask, stack, avox, start, fill):
-    """Decode the faulty subtree of node ``p`` and count the decoded voxels outside the
-    swept space (dense mask ``in_swept``, Morton ``codes``); with ``fill`` also write them
-    from ``avox[start]``. Counting alone needs no enumeration: a decoded cube adds its
-    volume minus the swept voxels in its Morton range. Descent halves the cube, so it
-    terminates."""
-    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, cube[0], cube[1], cube[2], cube[3]
+def _added(entries, fa, fv, nf, p, cx, cy, cz, cs, in_swept, codes, size, k, address_mask, stack, avox, start, fill):
+    """Decode the faulty subtree of node ``p`` (cube ``(cx, cy, cz)``, side ``cs``) and
+    count the decoded voxels outside the swept space (dense mask ``in_swept``, Morton
+    ``codes``); with ``fill`` also write them from ``avox[start]``. Counting alone needs
+    no enumeration: a decoded cube adds its volume minus the swept voxels in its Morton
+    range. Descent halves the cube, so it terminates."""
+    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, cx, cy, cz, cs
     top = 1
     n = 0
     while top:
         top -= 1
         address, x, y, z, s = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
-        w = _entry(entries, p, faulty, address)
+        w = _entry(entries, fa, fv, nf, address)
         h = s >> 1
         for o in range(8):
             ox, oy, oz = x + (o & 1) * h, y + ((o >> 1) & 1) * h, z + ((o >> 2) & 1) * h
@@ -433,6 +438,8 @@ def _site_effects(
         in_swept = np.zeros(size**3, dtype=np.bool_)
         stack = np.empty((8 * k + 1, 5), dtype=np.int64)
         lost = np.empty(max_voxels, dtype=np.int64)
+        fa = np.empty(1, dtype=np.int64)  # the one faulty entry (address, word)
+        fv = np.empty(1, dtype=np.int64)
         first_motion, stop_motion = chunk_range(n_motions, chunk)
         for m in range(first_motion, stop_motion):
             entries = words[word_indptr[m] : word_indptr[m + 1]]
@@ -447,6 +454,7 @@ def _site_effects(
                     continue
                 p = word - word_indptr[m]
                 faulty = np.int64(entries[p]) ^ (np.int64(1) << bit)
+                fa[0], fv[0] = p, faulty
                 w = np.int64(entries[p])
                 octant = bit >> 1
                 shifts_r = bit < 16 and ((w >> 2 * octant) & 3 == 1) != ((faulty >> 2 * octant) & 3 == 1)
@@ -463,7 +471,7 @@ def _site_effects(
                         continue
                     lo = np.searchsorted(motion_codes, first + o * q)
                     hi = np.searchsorted(motion_codes, first + (o + 1) * q)
-                    n_lost = _undetected(entries, p, faulty, address_mask, side, first, motion_codes, lo, hi, stack, lost)
+                    n_lost = _undetected(entries, fa, fv, 1, p, address_mask, side, first, motion_codes, lo, hi, stack, lost, 0)
                     for i in range(n_lost):
                         v = by_code[v0 + lost[i]]
                         if fill:
@@ -483,7 +491,7 @@ def _site_effects(
                                 if not (
                                     inside
                                     and (changed >> uo) & 1
-                                    and _detects(entries, p, faulty, ux, uy, uz, 0, 0, 0, side, address_mask)
+                                    and _detects(entries, fa, fv, 1, p, ux, uy, uz, side, address_mask)
                                 ):
                                     cef[s] += 1
                 cs[s] = n
@@ -491,8 +499,9 @@ def _site_effects(
                     cvox[cip[s] : cip[s] + n].sort()
                 if with_added or fill:
                     n_added[s] = _added(
-                        entries, p, faulty, cube[word], in_swept, motion_codes, size, k, address_mask, stack, avox, aip[s], fill
-                    )
+                        entries, fa, fv, 1, p, ox, oy, oz, side, in_swept, motion_codes, size, k, address_mask, stack,
+                        avox, aip[s], fill,
+                    )  # fmt: skip
                     if fill:
                         avox[aip[s] : aip[s] + n_added[s]].sort()
             in_swept[voxels[v0:v1]] = False

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..accelerators.base import CHUNKS, chunk_range, clear_voxels, index_voxels, neighbour
-from ..accelerators.octree import _morton, _partials_before
+from ..accelerators.octree import _added, _detects, _morton, _partials_before, _undetected
 
 MAX_WORDS = 8  # an event of at most 8 cells touches at most 8 words
 
@@ -41,6 +41,27 @@ def _in_list(a, n, x):
         if a[i] == x:
             return True
     return False
+
+
+@njit(cache=True, inline="always")
+def _listed_effect(crit, nc, add, na, where, k, e, fill, cip, cvox, aip, avox):
+    """``(cef, cs_volume, n_added)`` of event ``e`` whose ``C`` and ``A`` are the short
+    lists ``crit[:nc]`` and ``add[:na]`` (``where``: the motion's voxel map); a face of
+    ``C`` is covered by ``S_m`` or ``A``. With ``fill`` the lists are sorted and written."""
+    c = 0
+    for i in range(nc):
+        for d in range(6):
+            u = neighbour(crit[i], d, k)
+            if u < 0 or (where[u] < 0 and not _in_list(add, na, u)):
+                c += 1
+    if fill:
+        _insertion_sort(crit, 0, nc)
+        _insertion_sort(add, 0, na)
+        for i in range(nc):
+            cvox[cip[e] + i] = crit[i]
+        for i in range(na):
+            avox[aip[e] + i] = add[i]
+    return c, nc, na
 
 
 # --- A1: voxel registers -------------------------------------------------------------
@@ -82,20 +103,7 @@ def voxel_register_events(
                     if where[new[j]] < 0 and not _in_list(add, na, new[j]):
                         add[na] = new[j]
                         na += 1
-                c = 0
-                for i in range(nc):
-                    for d in range(6):
-                        u = neighbour(crit[i], d, k)
-                        if u < 0 or (where[u] < 0 and not _in_list(add, na, u)):
-                            c += 1
-                cef[e], cs[e], n_added[e] = c, nc, na
-                if fill:
-                    _insertion_sort(crit, 0, nc)
-                    _insertion_sort(add, 0, na)
-                    for i in range(nc):
-                        cvox[cip[e] + i] = crit[i]
-                    for i in range(na):
-                        avox[aip[e] + i] = add[i]
+                cef[e], cs[e], n_added[e] = _listed_effect(crit, nc, add, na, where, k, e, fill, cip, cvox, aip, avox)
             clear_voxels(where, swept)
     return cef, cs, n_added
 
@@ -140,20 +148,7 @@ def flat_octree_events(
                                 na += 1
                         mask = (mask >> 1) & np.int64(0x7FFFFFFFFFFFFFFF)
                         b += 1
-                c = 0
-                for i in range(nc):
-                    for d in range(6):
-                        u = neighbour(crit[i], d, k)
-                        if u < 0 or (where[u] < 0 and not _in_list(add, na, u)):
-                            c += 1
-                cef[e], cs[e], n_added[e] = c, nc, na
-                if fill:
-                    _insertion_sort(crit, 0, nc)
-                    _insertion_sort(add, 0, na)
-                    for i in range(nc):
-                        cvox[cip[e] + i] = crit[i]
-                    for i in range(na):
-                        avox[aip[e] + i] = add[i]
+                cef[e], cs[e], n_added[e] = _listed_effect(crit, nc, add, na, where, k, e, fill, cip, cvox, aip, avox)
             clear_voxels(where, swept)
     return cef, cs, n_added
 
@@ -396,107 +391,6 @@ def box_register_events(
 
 
 # --- A3: octree ----------------------------------------------------------------------
-
-
-@njit(cache=True, inline="always")
-def _entry(entries, fa, fv, nf, address):
-    """Entry ``address`` of the motion with the faulty entries ``fa[:nf]`` → ``fv[:nf]``."""
-    for j in range(nf):
-        if fa[j] == address:
-            return fv[j]
-    return np.int64(entries[address])
-
-
-@njit(cache=True)
-def _detects(entries, fa, fv, nf, p, x, y, z, size, address_mask):
-    """Hardware traversal for voxel ``(x, y, z)`` (relative to the cube of node ``p``,
-    side ``size``) started at ``p``, every read seeing the faulty entries."""
-    address = p
-    h = size >> 1
-    ox = oy = oz = 0
-    while True:
-        w = _entry(entries, fa, fv, nf, address)
-        o = (1 if x - ox >= h else 0) | (2 if y - oy >= h else 0) | (4 if z - oz >= h else 0)
-        status = (w >> 2 * o) & 3
-        if status & 2:
-            return True
-        if status == 0:
-            return False
-        if h == 1:
-            return True
-        address = ((w >> 16) + _partials_before(w, o)) & address_mask
-        ox += (o & 1) * h
-        oy += ((o >> 1) & 1) * h
-        oz += ((o >> 2) & 1) * h
-        h >>= 1
-
-
-@njit(cache=True)
-def _undetected(entries, fa, fv, nf, p, address_mask, side, first, codes, lo, hi, stack, lost, n):
-    """As ``octree._undetected`` with several faulty entries: appends the positions (in
-    ``codes``) of the swept voxels ``codes[lo:hi]`` inside node ``p``'s cube that the
-    faulty tree misses to ``lost[n:]``; returns the new ``n``."""
-    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, first, side, lo, hi
-    top = 1
-    while top:
-        top -= 1
-        address, base, s, a, b = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
-        w = _entry(entries, fa, fv, nf, address)
-        h = s >> 1
-        shift = 0
-        while (1 << shift) < h * h * h:
-            shift += 1
-        cursor = a
-        while cursor < b:
-            o = (codes[cursor] - base) >> shift
-            end = cursor + 1
-            while end < b and (codes[end] - base) >> shift == o:
-                end += 1
-            status = (w >> 2 * o) & 3
-            if status == 0:
-                for i in range(cursor, end):
-                    lost[n] = i
-                    n += 1
-            elif status == 1 and h > 1:
-                stack[top, 0] = ((w >> 16) + _partials_before(w, o)) & address_mask
-                stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = base + (o << shift), h, cursor, end
-                top += 1
-            cursor = end
-    return n
-
-
-@njit(cache=True)
-def _added(entries, fa, fv, nf, p, cx, cy, cz, cs, in_swept, codes, size, k, address_mask, stack, avox, start, fill):
-    """As ``octree._added`` with several faulty entries: decoded voxels of the faulty
-    subtree of node ``p`` (cube ``(cx, cy, cz)``, side ``cs``) outside ``S_m``."""
-    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, cx, cy, cz, cs
-    top = 1
-    n = 0
-    while top:
-        top -= 1
-        address, x, y, z, s = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
-        w = _entry(entries, fa, fv, nf, address)
-        h = s >> 1
-        for o in range(8):
-            ox, oy, oz = x + (o & 1) * h, y + ((o >> 1) & 1) * h, z + ((o >> 2) & 1) * h
-            status = (w >> 2 * o) & 3
-            if status & 2 or (status == 1 and h == 1):
-                if not fill:
-                    first = _morton(ox, oy, oz, k)
-                    n += h * h * h - (np.searchsorted(codes, first + h * h * h) - np.searchsorted(codes, first))
-                    continue
-                for vz in range(oz, oz + h):
-                    for vy in range(oy, oy + h):
-                        for vx in range(ox, ox + h):
-                            v = vx + size * (vy + size * vz)
-                            if not in_swept[v]:
-                                avox[start + n] = v
-                                n += 1
-            elif status == 1:
-                stack[top, 0] = ((w >> 16) + _partials_before(w, o)) & address_mask
-                stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = ox, oy, oz, h
-                top += 1
-    return n
 
 
 @njit(cache=True, inline="always")
