@@ -301,6 +301,29 @@ class EventPhase1Result:
             )
 
 
+def _phase1_rows(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray, lo: int, hi: int):
+    """``(event, cef, cs_volume)`` of the events of motions ``[lo, hi)`` with an effect."""
+    if image.accelerator == "A4":  # events enumerated in the kernel from the swept voxels
+        part = motion_slice(image, motion_set, lo, hi)
+        bound = np.diff(part.voxel_indptr) * int(sizes.sum())
+        out_ptr = np.concatenate([[0], np.cumsum(bound)]).astype(np.int64)
+        ids, cef, cs, n_rows = kernels.flat_octree_phase1(
+            part.word_indptr, part.voxels, part.voxel_indptr, check_grid(part.grid), layout.row_indptr[lo : hi + 1],
+            layout.interleave, sizes, out_ptr,
+        )  # fmt: skip
+        keep = np.arange(out_ptr[-1]) - np.repeat(out_ptr[:-1], bound) < np.repeat(n_rows, bound)
+        return ids[keep], cef[keep], cs[keep]
+    events = candidate_events(image, motion_set, layout, sizes, lo, hi)
+    if events.size == 0:
+        return events, np.zeros(0, np.int32), np.zeros(0, np.int32)
+    part = motion_slice(image, motion_set, lo, hi)
+    flip_ptr, flip_word, flip_mask = event_flips(layout, events)
+    motion_ptr = np.searchsorted(events, layout.row_indptr[lo : hi + 1] * layout.columns * 8).astype(np.int64)
+    cef, cs, _ = _flip_kernel(image, part, flip_ptr, flip_word - part.word_offset, flip_mask, motion_ptr, False, None)
+    keep = (cef > 0) | (cs > 0)
+    return events[keep], cef[keep], cs[keep]
+
+
 def run_event_phase1(
     image: Image, motion_set, layout: EventLayout, sizes, start: int = 0, stop: int | None = None, progress: Progress = None
 ) -> EventPhase1Result:
@@ -316,17 +339,9 @@ def run_event_phase1(
     ids, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]
     for lo in range(start, stop, EVENT_BATCH):
         hi = min(stop, lo + EVENT_BATCH)
-        events = candidate_events(image, motion_set, layout, sizes, lo, hi)
-        if events.size:
-            part = motion_slice(image, motion_set, lo, hi)
-            flip_ptr, flip_word, flip_mask = event_flips(layout, events)
-            first_row = layout.row_indptr[lo:hi + 1]
-            motion_ptr = np.searchsorted(events, first_row * layout.columns * 8).astype(np.int64)
-            cef, cs, _ = _flip_kernel(image, part, flip_ptr, flip_word - part.word_offset, flip_mask, motion_ptr, False, None)
-            keep = (cef > 0) | (cs > 0)
-            ids.append(events[keep])
-            cefs.append(cef[keep])
-            volumes.append(cs[keep])
+        rows = _phase1_rows(image, motion_set, layout, sizes, lo, hi)
+        for out, part in zip((ids, cefs, volumes), rows):
+            out.append(part)
         if progress is not None:
             progress(hi - start, stop - start)
     return EventPhase1Result(

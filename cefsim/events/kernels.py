@@ -20,6 +20,7 @@ from numba import njit, prange
 
 from ..accelerators.base import CHUNKS, chunk_range, clear_voxels, index_voxels, neighbour
 from ..accelerators.octree import _added, _detects, _morton, _partials_before, _undetected
+from .layout import _valid
 
 MAX_WORDS = 8  # an event of at most 8 cells touches at most 8 words
 
@@ -153,12 +154,98 @@ def flat_octree_events(
     return cef, cs, n_added
 
 
+@njit(cache=True, parallel=True)
+def flat_octree_phase1(word_indptr, voxels, voxel_indptr, k, first_rows, interleave, sizes, out_ptr):
+    """Phase 1 of A4 without a list of events: every event site of ``sizes`` that flips
+    a swept voxel's bit (the others have no effect), in id order, with its CEF and CS
+    volume (``flat_octree_events``'s argument). A row's occupied columns are found from
+    its words' swept bits; the starts of events touching them follow.
+
+    ``first_rows`` (n_motions + 1): global row of each motion's first row;
+    ``out_ptr`` (n_motions + 1): motion ``m`` writes at most ``out_ptr[m+1] − out_ptr[m]``
+    rows from ``out_ptr[m]`` (its swept voxels × the sum of the sizes). Returns
+    ``(id int64, cef int32, cs int32, n_rows int64 per motion)``.
+    """
+    n_motions = word_indptr.size - 1
+    columns = 64 * interleave
+    max_size = sizes[-1]
+    ids = np.empty(out_ptr[-1], dtype=np.int64)
+    cef = np.empty(out_ptr[-1], dtype=np.int32)
+    cs = np.empty(out_ptr[-1], dtype=np.int32)
+    n_rows = np.zeros(n_motions, dtype=np.int64)
+    none = np.zeros(1, dtype=np.int64)
+    for chunk in prange(CHUNKS):
+        where = np.full(1 << 3 * k, -1, dtype=np.int32)
+        crit = np.empty(MAX_WORDS, dtype=np.int64)
+        add = np.empty(MAX_WORDS, dtype=np.int64)
+        masks = np.zeros(interleave, dtype=np.int64)
+        cols = np.empty(columns, dtype=np.int64)
+        first, stop = chunk_range(n_motions, chunk)
+        for m in range(first, stop):
+            swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
+            index_voxels(where, swept)
+            n_words = word_indptr[m + 1] - word_indptr[m]
+            n = out_ptr[m]
+            i0 = 0
+            while i0 < swept.size:
+                r = (swept[i0] >> 6) // interleave  # the row of this run of voxels
+                i1 = i0
+                union = np.int64(0)
+                while i1 < swept.size and (swept[i1] >> 6) // interleave == r:
+                    bit = np.int64(1) << (swept[i1] & 63)
+                    masks[(swept[i1] >> 6) - r * interleave] |= bit
+                    union |= bit
+                    i1 += 1
+                width = min(interleave, n_words - r * interleave)
+                n_cols = 0  # occupied columns bit·I + i, ascending
+                for b in range(64):
+                    if (union >> b) & 1:
+                        for i in range(width):
+                            if (masks[i] >> b) & 1:
+                                cols[n_cols] = b * interleave + i
+                                n_cols += 1
+                for i in range(width):
+                    masks[i] = 0
+                last = -1  # starts up to here are done
+                for q in range(n_cols):
+                    p = cols[q]  # the first occupied column at or after every start below
+                    for c in range(max(p - max_size + 1, last + 1, 0), p + 1):
+                        for size in sizes:
+                            if c <= p - size or not _valid(c, size, width, columns, interleave):
+                                continue
+                            nc = 0
+                            na = 0
+                            for t in range(c, c + size):
+                                v = ((r * interleave + t % interleave) << 6) + t // interleave
+                                if where[v] >= 0:
+                                    crit[nc] = v
+                                    nc += 1
+                                else:
+                                    add[na] = v
+                                    na += 1
+                            ids[n] = ((first_rows[m] + r) * columns + c) * 8 + size - 1
+                            cef[n], cs[n], _ = _listed_effect(crit, nc, add, na, where, k, 0, False, none, none, none, none)
+                            n += 1
+                    last = p
+                i0 = i1
+            n_rows[m] = n - out_ptr[m]
+            clear_voxels(where, swept)
+    return ids, cef, cs, n_rows
+
+
 # --- A2: box registers --------------------------------------------------------------
 
 
 @njit(cache=True, inline="always")
 def _box_has(b, x, y, z):
     return b[0] <= x <= b[3] and b[1] <= y <= b[4] and b[2] <= z <= b[5]
+
+
+@njit(cache=True, inline="always")
+def _boxes_meet(a, b):
+    return (
+        a[0] <= b[3] and b[0] <= a[3] and a[1] <= b[4] and b[1] <= a[4] and a[2] <= b[5] and b[2] <= a[5]
+    )  # fmt: skip
 
 
 @njit(cache=True)
@@ -279,6 +366,9 @@ def box_register_events(
         valid = np.empty(MAX_WORDS, dtype=np.bool_)
         parts = np.empty((6, 6), dtype=np.int64)
         scratch = np.empty((4, 3), dtype=np.int64)
+        others = np.empty(MAX_WORDS, dtype=np.int64)
+        keepers = np.empty(MAX_WORDS, dtype=np.int64)
+        grown = np.empty(MAX_WORDS, dtype=np.int64)
         crit = np.empty(max(max_voxels, 1), dtype=np.int64)
         sums = np.empty((2, (size + 1) ** 3), dtype=np.int64)
         first, stop = chunk_range(n_motions, chunk)
@@ -305,42 +395,74 @@ def box_register_events(
                         and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
                     ):  # fmt: skip
                         no_added = False
-                if nb == 1 and no_added and not fill:
-                    # one box shrinks or vanishes: its lost parts hold the critical voxels
-                    # (covered by it alone), each voxel with its own faces: O(1) per part
-                    n_parts = _box_difference(old[0], new[0], valid[0], parts, scratch)
-                    for q in range(n_parts):
-                        nc += _box_sum(sums, 0, parts[q], x0, y0, z0, nx, ny)
-                        c += _box_sum(sums, 1, parts[q], x0, y0, z0, nx, ny)
-                    cef[e], cs[e] = c, nc
-                    continue
+                if no_added and not fill:
+                    # boxes shrink or vanish: when no lost part of a box meets another old
+                    # box of the event (one box: always), a lost voxel is critical iff its
+                    # box alone covers it, and the lost parts are disjoint: O(1) per part
+                    # from the tables, each voxel with its own faces (A = ∅)
+                    apart = True
+                    for j in range(nb):
+                        n_parts = _box_difference(old[j], new[j], valid[j], parts, scratch)
+                        for q in range(n_parts):
+                            for jj in range(nb):
+                                if jj != j and _boxes_meet(parts[q], old[jj]):
+                                    apart = False
+                            nc += _box_sum(sums, 0, parts[q], x0, y0, z0, nx, ny)
+                            c += _box_sum(sums, 1, parts[q], x0, y0, z0, nx, ny)
+                        if not apart:
+                            break
+                    if apart:
+                        cef[e], cs[e] = c, nc
+                        continue
+                    nc = 0
+                    c = 0
+                n_grown = 0  # new boxes reaching outside their old box: the only ones holding A
+                for j in range(nb):
+                    if valid[j] and not (
+                        new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
+                        and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
+                    ):  # fmt: skip
+                        grown[n_grown] = j
+                        n_grown += 1
                 for j in range(nb):
                     n_parts = _box_difference(old[j], new[j], valid[j], parts, scratch)
                     for q in range(n_parts):
+                        # a part lies in old box j, outside new box j: only the other boxes
+                        # meeting it can hold its voxels (and only then may another box's
+                        # lost part reach them, so only then are voxels stamped)
+                        n_old = 0
+                        n_new = 0
+                        for jj in range(nb):
+                            if jj != j and _boxes_meet(parts[q], old[jj]):
+                                others[n_old] = jj
+                                n_old += 1
+                            if jj != j and valid[jj] and _boxes_meet(parts[q], new[jj]):
+                                keepers[n_new] = jj
+                                n_new += 1
                         for z in range(parts[q, 2], parts[q, 5] + 1):
                             for y in range(parts[q, 1], parts[q, 4] + 1):
                                 for x in range(parts[q, 0], parts[q, 3] + 1):
                                     v = x + size * (y + size * z)
                                     i = where[v]
-                                    if nb == 1:  # parts are disjoint, outside the new box
+                                    if n_old == 0:
                                         if cover[off + i] > 1:
                                             continue
                                     else:
                                         if stamp[v] == current:
                                             continue
                                         stamp[v] = current
-                                        left = cover[off + i]
-                                        for jj in range(nb):
-                                            if _box_has(old[jj], x, y, z):
+                                        left = cover[off + i] - 1
+                                        for t in range(n_old):
+                                            if _box_has(old[others[t]], x, y, z):
                                                 left -= 1
                                         if left > 0:
                                             continue
-                                        kept = False
-                                        for jj in range(nb):
-                                            if valid[jj] and _box_has(new[jj], x, y, z):
-                                                kept = True
-                                        if kept:
-                                            continue
+                                    kept = False
+                                    for t in range(n_new):
+                                        if _box_has(new[keepers[t]], x, y, z):
+                                            kept = True
+                                    if kept:
+                                        continue
                                     crit[nc] = v
                                     nc += 1
                                     if no_added:  # A = ∅: the voxel's own exposed faces
@@ -355,9 +477,9 @@ def box_register_events(
                                             c += 1
                                             continue
                                         ux, uy, uz = u & (size - 1), (u >> k) & (size - 1), u >> 2 * k
-                                        in_added = False
-                                        for jj in range(nb):
-                                            if valid[jj] and _box_has(new[jj], ux, uy, uz):
+                                        in_added = False  # u is outside S_m: in A iff a grown box holds it
+                                        for t in range(n_grown):
+                                            if _box_has(new[grown[t]], ux, uy, uz):
                                                 in_added = True
                                         if not in_added:
                                             c += 1

@@ -212,6 +212,27 @@ def test_fast_equals_golden_on_sampled_events_at_g32(name, interleave, jaco_smal
     assert_fast_equals_golden(image, jaco_small, layout, ids, phase1)
 
 
+@pytest.mark.parametrize("interleave", [1, 2, 4, 16])
+def test_a2_a4_phase1_rows_equal_the_event_list_path(interleave, jaco_small):
+    """run_event_phase1 enumerates A4 events in its kernel (and A2's box events with
+    its own tables): its rows equal flip_cef over the listed candidate events, short
+    rows (G = 8, I = 16: 8 words a motion) and sizes 1–3, 5 included."""
+    from cefsim.events.engine import flip_cef
+
+    sizes = (1, 2, 3, 5)
+    for name in ("A2", "A4"):
+        for ms, n in ((synthetic_motion_set(3, 8, seed=5), 3), (synthetic_motion_set(2, 16, seed=6), 2), (jaco_small, 12)):
+            image = encode_image(name, ms)
+            layout = event_layout(image, interleave)
+            p = run_event_phase1(image, ms, layout, sizes, 0, n)
+            ids = candidate_events(image, ms, layout, sizes, 0, n)
+            cef, cs = flip_cef(image, ms, *event_flips(layout, ids))
+            keep = (cef > 0) | (cs > 0)
+            assert np.array_equal(p.event, ids[keep]), (name, ms.grid)
+            assert np.array_equal(p.cef, cef[keep]) and np.array_equal(p.cs_volume, cs[keep]), (name, ms.grid)
+            assert p.events.tolist() == event_counts(layout, sizes, 0, n).tolist()
+
+
 def test_size_1_at_interleave_1_is_the_single_bit_phase1():
     ms = synthetic_motion_set(3, 16, seed=3)
     for name in ("A2", "A3", "A4"):
