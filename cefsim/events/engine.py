@@ -311,8 +311,7 @@ def _phase1_rows(image: Image, motion_set, layout: EventLayout, sizes: np.ndarra
             part.word_indptr, part.voxels, part.voxel_indptr, check_grid(part.grid), layout.row_indptr[lo : hi + 1],
             layout.interleave, sizes, out_ptr,
         )  # fmt: skip
-        keep = np.arange(out_ptr[-1]) - np.repeat(out_ptr[:-1], bound) < np.repeat(n_rows, bound)
-        return ids[keep], cef[keep], cs[keep]
+        return kernels.compact_rows(out_ptr, n_rows, ids, cef, cs)
     events = candidate_events(image, motion_set, layout, sizes, lo, hi)
     if events.size == 0:
         return events, np.zeros(0, np.int32), np.zeros(0, np.int32)

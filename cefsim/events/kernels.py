@@ -7,6 +7,9 @@ Every kernel takes a motion slice (as the single-bit kernels in
 return ``(cef int32, cs_volume int32, n_added int32)`` and, with ``fill``, write the
 critical and added voxels (ascending) into the CSR slots ``cip/cvox`` and ``aip/avox``.
 ``n_added`` is only exact when ``with_added`` or ``fill`` (A2, A3; zero otherwise).
+:func:`flat_octree_phase1` is A4's Phase 1 without an event list: it enumerates the
+events touching swept voxels itself. The A3 traversal helpers are the single-bit
+kernel's (``cefsim.accelerators.octree``), which take a set of faulty entries.
 
 The arguments follow SPEC §5 with ``S'`` the decoding of the faulty words:
 ``C = S_m \\ S'``, ``A = S' \\ S_m``, CEF = faces of ``C`` whose neighbour is outside
@@ -231,6 +234,24 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, k, first_rows, interle
             n_rows[m] = n - out_ptr[m]
             clear_voxels(where, swept)
     return ids, cef, cs, n_rows
+
+
+@njit(cache=True, parallel=True)
+def compact_rows(out_ptr, n_rows, ids, cef, cs):
+    """The first ``n_rows[m]`` rows of each motion's slot ``out_ptr[m]:out_ptr[m+1]``,
+    concatenated: ``(id, cef, cs)``."""
+    start = np.zeros(n_rows.size + 1, dtype=np.int64)
+    for m in range(n_rows.size):
+        start[m + 1] = start[m] + n_rows[m]
+    out_id = np.empty(start[-1], dtype=np.int64)
+    out_cef = np.empty(start[-1], dtype=np.int32)
+    out_cs = np.empty(start[-1], dtype=np.int32)
+    for m in prange(n_rows.size):
+        for i in range(n_rows[m]):
+            out_id[start[m] + i] = ids[out_ptr[m] + i]
+            out_cef[start[m] + i] = cef[out_ptr[m] + i]
+            out_cs[start[m] + i] = cs[out_ptr[m] + i]
+    return out_id, out_cef, out_cs
 
 
 # --- A2: box registers --------------------------------------------------------------
@@ -468,21 +489,31 @@ def box_register_events(
                                     if no_added:  # A = ∅: the voxel's own exposed faces
                                         c += faces[off + i]
                                         continue
-                                    ex = exposed[off + i]  # faces toward S_m are covered
+                                    # its exposed faces (toward S_m they are covered) less those
+                                    # into a grown box: u is outside S_m, so in A iff one holds it
+                                    c += faces[off + i]
+                                    near = False
+                                    for t in range(n_grown):
+                                        g = grown[t]
+                                        if (
+                                            new[g, 0] - 1 <= x <= new[g, 3] + 1 and new[g, 1] - 1 <= y <= new[g, 4] + 1
+                                            and new[g, 2] - 1 <= z <= new[g, 5] + 1
+                                        ):  # fmt: skip
+                                            near = True
+                                    if not near:
+                                        continue
+                                    ex = exposed[off + i]
                                     for d in range(6):
                                         if not (ex >> d) & 1:
                                             continue
                                         u = neighbour(v, d, k)
                                         if u < 0:
-                                            c += 1
                                             continue
                                         ux, uy, uz = u & (size - 1), (u >> k) & (size - 1), u >> 2 * k
-                                        in_added = False  # u is outside S_m: in A iff a grown box holds it
                                         for t in range(n_grown):
                                             if _box_has(new[grown[t]], ux, uy, uz):
-                                                in_added = True
-                                        if not in_added:
-                                            c += 1
+                                                c -= 1
+                                                break
                 cef[e], cs[e] = c, nc
                 if fill:
                     crit[:nc].sort()
