@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..accelerators import EffectBuffers, Image, get_accelerator, motion_slice
-from ..accelerators.base import Progress, exposed_directions, output_arrays
+from ..accelerators.base import Progress, exposed_directions, exposed_face_counts, output_arrays
 from ..accelerators.box import _cover_counts
 from ..errors import require
 from ..grid import check_grid, exposed_faces, to_mask
@@ -30,6 +30,7 @@ from . import kernels
 from .layout import EventLayout, all_events, check_sizes, event_counts, event_flips, events_touching, valid_events
 
 EVENT_BATCH = 256  # motions per kernel call: an A2 batch holds ~10⁶–10⁷ events
+A4_BATCH = 1024  # A4 lists no events: its rows (~1 kB a motion) bound a batch, as in single-bit Phase 1
 
 
 # --- golden path ---------------------------------------------------------------------
@@ -308,7 +309,8 @@ def _phase1_rows(image: Image, motion_set, layout: EventLayout, sizes: np.ndarra
         bound = np.diff(part.voxel_indptr) * int(sizes.sum())
         out_ptr = np.concatenate([[0], np.cumsum(bound)]).astype(np.int64)
         ids, cef, cs, n_rows = kernels.flat_octree_phase1(
-            part.word_indptr, part.voxels, part.voxel_indptr, check_grid(part.grid), layout.row_indptr[lo : hi + 1],
+            part.word_indptr, part.voxels, part.voxel_indptr, exposed_face_counts(part.voxels, part.voxel_indptr, check_grid(part.grid)),
+            check_grid(part.grid), layout.row_indptr[lo : hi + 1],
             layout.interleave, sizes, out_ptr,
         )  # fmt: skip
         return kernels.compact_rows(out_ptr, n_rows, ids, cef, cs)
@@ -336,8 +338,9 @@ def run_event_phase1(
     stop = image.n_motions if stop is None else stop
     require(0 <= start <= stop <= image.n_motions, "stop", f"motion range [{start}, {stop})", f"0 ≤ start ≤ stop ≤ {image.n_motions}")
     ids, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]
-    for lo in range(start, stop, EVENT_BATCH):
-        hi = min(stop, lo + EVENT_BATCH)
+    batch = A4_BATCH if image.accelerator == "A4" else EVENT_BATCH
+    for lo in range(start, stop, batch):
+        hi = min(stop, lo + batch)
         rows = _phase1_rows(image, motion_set, layout, sizes, lo, hi)
         for out, part in zip((ids, cefs, volumes), rows):
             out.append(part)

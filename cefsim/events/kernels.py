@@ -158,11 +158,13 @@ def flat_octree_events(
 
 
 @njit(cache=True, parallel=True)
-def flat_octree_phase1(word_indptr, voxels, voxel_indptr, k, first_rows, interleave, sizes, out_ptr):
+def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, interleave, sizes, out_ptr):
     """Phase 1 of A4 without a list of events: every event site of ``sizes`` that flips
     a swept voxel's bit (the others have no effect), in id order, with its CEF and CS
     volume (``flat_octree_events``'s argument). A row's occupied columns are found from
-    its words' swept bits; the starts of events touching them follow.
+    its words' swept bits; the starts of events touching them follow. CEF: the exposed
+    faces (``faces``, aligned with ``voxels``) of the flipped swept voxels, less one per
+    flipped empty voxel next to one of them (it joins ``A`` and covers that face).
 
     ``first_rows`` (n_motions + 1): global row of each motion's first row;
     ``out_ptr`` (n_motions + 1): motion ``m`` writes at most ``out_ptr[m+1] − out_ptr[m]``
@@ -176,7 +178,6 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, k, first_rows, interle
     cef = np.empty(out_ptr[-1], dtype=np.int32)
     cs = np.empty(out_ptr[-1], dtype=np.int32)
     n_rows = np.zeros(n_motions, dtype=np.int64)
-    none = np.zeros(1, dtype=np.int64)
     for chunk in prange(CHUNKS):
         where = np.full(1 << 3 * k, -1, dtype=np.int32)
         crit = np.empty(MAX_WORDS, dtype=np.int64)
@@ -218,16 +219,23 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, k, first_rows, interle
                                 continue
                             nc = 0
                             na = 0
+                            f = 0
                             for t in range(c, c + size):
                                 v = ((r * interleave + t % interleave) << 6) + t // interleave
                                 if where[v] >= 0:
                                     crit[nc] = v
                                     nc += 1
+                                    f += faces[voxel_indptr[m] + where[v]]
                                 else:
                                     add[na] = v
                                     na += 1
+                            for j in range(na):
+                                for d in range(6):
+                                    u = neighbour(add[j], d, k)
+                                    if u >= 0 and where[u] >= 0 and _in_list(crit, nc, u):
+                                        f -= 1
                             ids[n] = ((first_rows[m] + r) * columns + c) * 8 + size - 1
-                            cef[n], cs[n], _ = _listed_effect(crit, nc, add, na, where, k, 0, False, none, none, none, none)
+                            cef[n], cs[n] = f, nc
                             n += 1
                     last = p
                 i0 = i1
@@ -236,7 +244,7 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, k, first_rows, interle
     return ids, cef, cs, n_rows
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def compact_rows(out_ptr, n_rows, ids, cef, cs):
     """The first ``n_rows[m]`` rows of each motion's slot ``out_ptr[m]:out_ptr[m+1]``,
     concatenated: ``(id, cef, cs)``."""
@@ -246,7 +254,7 @@ def compact_rows(out_ptr, n_rows, ids, cef, cs):
     out_id = np.empty(start[-1], dtype=np.int64)
     out_cef = np.empty(start[-1], dtype=np.int32)
     out_cs = np.empty(start[-1], dtype=np.int32)
-    for m in prange(n_rows.size):
+    for m in range(n_rows.size):  # memory-bound: one thread is enough
         for i in range(n_rows[m]):
             out_id[start[m] + i] = ids[out_ptr[m] + i]
             out_cef[start[m] + i] = cef[out_ptr[m] + i]
