@@ -9,7 +9,8 @@ own process; in it, after a numba warm-up on 64 motions:
 
 * single-bit Phase 1 (``run_phase1``) — the baseline — then event Phase 1
   (``run_event_phase1``) at every interleave: wall, CPU and peak RSS of each step (RSS
-  sampled every 20 ms, so each step's own peak) and the ratio to the baseline;
+  sampled every 20 ms, so each step's own peak) and the wall and CPU ratios to the
+  baseline (on a loaded machine the CPU ratio is the steadier one);
 * Phase 2 on D2 (``--count`` environments): ``--sample`` Phase 1 rows per event size,
   SDC-C against every environment, ``P(SDC | k)`` and the SPEC §15 FIT beside the
   single-bit FIT (size 1 at I = 1 is the single-bit model, exactly);
@@ -117,7 +118,7 @@ def worker(name: str, args) -> dict:
     with Meter() as m:
         single = run_phase1(image, ms, 0, n)
     out["phase1_single"] = m.row() | {"rows": int(single.site.size), "fault_sites": int(single.fault_sites)}
-    base = m.wall
+    base, base_cpu = m.wall, m.cpu
     out["interleave"] = {}
     for interleave in args.interleave:
         lay = event_layout(image, interleave)
@@ -126,6 +127,7 @@ def worker(name: str, args) -> dict:
             p1 = run_event_phase1(image, ms, lay, list(SHARES), 0, n)
         entry["phase1"] = m.row() | {
             "rows": int(p1.event.size), "events": p1.events.tolist(), "ratio_to_single": round(m.wall / base, 2),
+            "cpu_ratio_to_single": round(m.cpu / base_cpu, 2),
             "load": os.getloadavg(),
         }  # fmt: skip
         sample = sample_event_rows(p1, args.sample, seed=7)
