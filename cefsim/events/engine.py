@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..accelerators import EffectBuffers, Image, get_accelerator, motion_slice
-from ..accelerators.base import Progress, exposed_directions, output_arrays
+from ..accelerators.base import Progress, exposed_directions, exposed_face_counts, output_arrays
 from ..accelerators.box import _cover_counts
 from ..errors import require
 from ..grid import check_grid, exposed_faces, to_mask
@@ -30,6 +30,7 @@ from . import kernels
 from .layout import EventLayout, all_events, check_sizes, event_counts, event_flips, events_touching, valid_events
 
 EVENT_BATCH = 256  # motions per kernel call: an A2 batch holds ~10⁶–10⁷ events
+A4_BATCH = 1024  # A4 lists no events: its rows (~1 kB a motion) bound a batch, as in single-bit Phase 1
 
 
 # --- golden path ---------------------------------------------------------------------
@@ -301,6 +302,29 @@ class EventPhase1Result:
             )
 
 
+def _phase1_rows(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray, lo: int, hi: int):
+    """``(event, cef, cs_volume)`` of the events of motions ``[lo, hi)`` with an effect."""
+    if image.accelerator == "A4":  # events enumerated in the kernel from the swept voxels
+        part = motion_slice(image, motion_set, lo, hi)
+        bound = np.diff(part.voxel_indptr) * int(sizes.sum())
+        out_ptr = np.concatenate([[0], np.cumsum(bound)]).astype(np.int64)
+        ids, cef, cs, n_rows = kernels.flat_octree_phase1(
+            part.word_indptr, part.voxels, part.voxel_indptr, exposed_face_counts(part.voxels, part.voxel_indptr, check_grid(part.grid)),
+            check_grid(part.grid), layout.row_indptr[lo : hi + 1],
+            layout.interleave, sizes, out_ptr,
+        )  # fmt: skip
+        return kernels.compact_rows(out_ptr, n_rows, ids, cef, cs)
+    events = candidate_events(image, motion_set, layout, sizes, lo, hi)
+    if events.size == 0:
+        return events, np.zeros(0, np.int32), np.zeros(0, np.int32)
+    part = motion_slice(image, motion_set, lo, hi)
+    flip_ptr, flip_word, flip_mask = event_flips(layout, events)
+    motion_ptr = np.searchsorted(events, layout.row_indptr[lo : hi + 1] * layout.columns * 8).astype(np.int64)
+    cef, cs, _ = _flip_kernel(image, part, flip_ptr, flip_word - part.word_offset, flip_mask, motion_ptr, False, None)
+    keep = (cef > 0) | (cs > 0)
+    return events[keep], cef[keep], cs[keep]
+
+
 def run_event_phase1(
     image: Image, motion_set, layout: EventLayout, sizes, start: int = 0, stop: int | None = None, progress: Progress = None
 ) -> EventPhase1Result:
@@ -314,19 +338,12 @@ def run_event_phase1(
     stop = image.n_motions if stop is None else stop
     require(0 <= start <= stop <= image.n_motions, "stop", f"motion range [{start}, {stop})", f"0 ≤ start ≤ stop ≤ {image.n_motions}")
     ids, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]
-    for lo in range(start, stop, EVENT_BATCH):
-        hi = min(stop, lo + EVENT_BATCH)
-        events = candidate_events(image, motion_set, layout, sizes, lo, hi)
-        if events.size:
-            part = motion_slice(image, motion_set, lo, hi)
-            flip_ptr, flip_word, flip_mask = event_flips(layout, events)
-            first_row = layout.row_indptr[lo:hi + 1]
-            motion_ptr = np.searchsorted(events, first_row * layout.columns * 8).astype(np.int64)
-            cef, cs, _ = _flip_kernel(image, part, flip_ptr, flip_word - part.word_offset, flip_mask, motion_ptr, False, None)
-            keep = (cef > 0) | (cs > 0)
-            ids.append(events[keep])
-            cefs.append(cef[keep])
-            volumes.append(cs[keep])
+    batch = A4_BATCH if image.accelerator == "A4" else EVENT_BATCH
+    for lo in range(start, stop, batch):
+        hi = min(stop, lo + batch)
+        rows = _phase1_rows(image, motion_set, layout, sizes, lo, hi)
+        for out, part in zip((ids, cefs, volumes), rows):
+            out.append(part)
         if progress is not None:
             progress(hi - start, stop - start)
     return EventPhase1Result(

@@ -7,6 +7,9 @@ Every kernel takes a motion slice (as the single-bit kernels in
 return ``(cef int32, cs_volume int32, n_added int32)`` and, with ``fill``, write the
 critical and added voxels (ascending) into the CSR slots ``cip/cvox`` and ``aip/avox``.
 ``n_added`` is only exact when ``with_added`` or ``fill`` (A2, A3; zero otherwise).
+:func:`flat_octree_phase1` is A4's Phase 1 without an event list: it enumerates the
+events touching swept voxels itself. The A3 traversal helpers are the single-bit
+kernel's (``cefsim.accelerators.octree``), which take a set of faulty entries.
 
 The arguments follow SPEC §5 with ``S'`` the decoding of the faulty words:
 ``C = S_m \\ S'``, ``A = S' \\ S_m``, CEF = faces of ``C`` whose neighbour is outside
@@ -19,7 +22,8 @@ import numpy as np
 from numba import njit, prange
 
 from ..accelerators.base import CHUNKS, chunk_range, clear_voxels, index_voxels, neighbour
-from ..accelerators.octree import _morton, _partials_before
+from ..accelerators.octree import _added, _detects, _morton, _partials_before, _undetected
+from .layout import _valid
 
 MAX_WORDS = 8  # an event of at most 8 cells touches at most 8 words
 
@@ -41,6 +45,27 @@ def _in_list(a, n, x):
         if a[i] == x:
             return True
     return False
+
+
+@njit(cache=True, inline="always")
+def _listed_effect(crit, nc, add, na, where, k, e, fill, cip, cvox, aip, avox):
+    """``(cef, cs_volume, n_added)`` of event ``e`` whose ``C`` and ``A`` are the short
+    lists ``crit[:nc]`` and ``add[:na]`` (``where``: the motion's voxel map); a face of
+    ``C`` is covered by ``S_m`` or ``A``. With ``fill`` the lists are sorted and written."""
+    c = 0
+    for i in range(nc):
+        for d in range(6):
+            u = neighbour(crit[i], d, k)
+            if u < 0 or (where[u] < 0 and not _in_list(add, na, u)):
+                c += 1
+    if fill:
+        _insertion_sort(crit, 0, nc)
+        _insertion_sort(add, 0, na)
+        for i in range(nc):
+            cvox[cip[e] + i] = crit[i]
+        for i in range(na):
+            avox[aip[e] + i] = add[i]
+    return c, nc, na
 
 
 # --- A1: voxel registers -------------------------------------------------------------
@@ -82,20 +107,7 @@ def voxel_register_events(
                     if where[new[j]] < 0 and not _in_list(add, na, new[j]):
                         add[na] = new[j]
                         na += 1
-                c = 0
-                for i in range(nc):
-                    for d in range(6):
-                        u = neighbour(crit[i], d, k)
-                        if u < 0 or (where[u] < 0 and not _in_list(add, na, u)):
-                            c += 1
-                cef[e], cs[e], n_added[e] = c, nc, na
-                if fill:
-                    _insertion_sort(crit, 0, nc)
-                    _insertion_sort(add, 0, na)
-                    for i in range(nc):
-                        cvox[cip[e] + i] = crit[i]
-                    for i in range(na):
-                        avox[aip[e] + i] = add[i]
+                cef[e], cs[e], n_added[e] = _listed_effect(crit, nc, add, na, where, k, e, fill, cip, cvox, aip, avox)
             clear_voxels(where, swept)
     return cef, cs, n_added
 
@@ -140,22 +152,114 @@ def flat_octree_events(
                                 na += 1
                         mask = (mask >> 1) & np.int64(0x7FFFFFFFFFFFFFFF)
                         b += 1
-                c = 0
-                for i in range(nc):
-                    for d in range(6):
-                        u = neighbour(crit[i], d, k)
-                        if u < 0 or (where[u] < 0 and not _in_list(add, na, u)):
-                            c += 1
-                cef[e], cs[e], n_added[e] = c, nc, na
-                if fill:
-                    _insertion_sort(crit, 0, nc)
-                    _insertion_sort(add, 0, na)
-                    for i in range(nc):
-                        cvox[cip[e] + i] = crit[i]
-                    for i in range(na):
-                        avox[aip[e] + i] = add[i]
+                cef[e], cs[e], n_added[e] = _listed_effect(crit, nc, add, na, where, k, e, fill, cip, cvox, aip, avox)
             clear_voxels(where, swept)
     return cef, cs, n_added
+
+
+@njit(cache=True, parallel=True)
+def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, interleave, sizes, out_ptr):
+    """Phase 1 of A4 without a list of events: every event site of ``sizes`` that flips
+    a swept voxel's bit (the others have no effect), in id order, with its CEF and CS
+    volume (``flat_octree_events``'s argument). A row's occupied columns are found from
+    its words' swept bits; the starts of events touching them follow. CEF: the exposed
+    faces (``faces``, aligned with ``voxels``) of the flipped swept voxels, less one per
+    flipped empty voxel next to one of them (it joins ``A`` and covers that face).
+
+    ``first_rows`` (n_motions + 1): global row of each motion's first row;
+    ``out_ptr`` (n_motions + 1): motion ``m`` writes at most ``out_ptr[m+1] − out_ptr[m]``
+    rows from ``out_ptr[m]`` (its swept voxels × the sum of the sizes). Returns
+    ``(id int64, cef int32, cs int32, n_rows int64 per motion)``.
+    """
+    n_motions = word_indptr.size - 1
+    columns = 64 * interleave
+    max_size = sizes[-1]
+    ids = np.empty(out_ptr[-1], dtype=np.int64)
+    cef = np.empty(out_ptr[-1], dtype=np.int32)
+    cs = np.empty(out_ptr[-1], dtype=np.int32)
+    n_rows = np.zeros(n_motions, dtype=np.int64)
+    for chunk in prange(CHUNKS):
+        where = np.full(1 << 3 * k, -1, dtype=np.int32)
+        crit = np.empty(MAX_WORDS, dtype=np.int64)
+        add = np.empty(MAX_WORDS, dtype=np.int64)
+        masks = np.zeros(interleave, dtype=np.int64)
+        cols = np.empty(columns, dtype=np.int64)
+        first, stop = chunk_range(n_motions, chunk)
+        for m in range(first, stop):
+            swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
+            index_voxels(where, swept)
+            n_words = word_indptr[m + 1] - word_indptr[m]
+            n = out_ptr[m]
+            i0 = 0
+            while i0 < swept.size:
+                r = (swept[i0] >> 6) // interleave  # the row of this run of voxels
+                i1 = i0
+                union = np.int64(0)
+                while i1 < swept.size and (swept[i1] >> 6) // interleave == r:
+                    bit = np.int64(1) << (swept[i1] & 63)
+                    masks[(swept[i1] >> 6) - r * interleave] |= bit
+                    union |= bit
+                    i1 += 1
+                width = min(interleave, n_words - r * interleave)
+                n_cols = 0  # occupied columns bit·I + i, ascending
+                for b in range(64):
+                    if (union >> b) & 1:
+                        for i in range(width):
+                            if (masks[i] >> b) & 1:
+                                cols[n_cols] = b * interleave + i
+                                n_cols += 1
+                for i in range(width):
+                    masks[i] = 0
+                last = -1  # starts up to here are done
+                for q in range(n_cols):
+                    p = cols[q]  # the first occupied column at or after every start below
+                    for c in range(max(p - max_size + 1, last + 1, 0), p + 1):
+                        for size in sizes:
+                            if c <= p - size or not _valid(c, size, width, columns, interleave):
+                                continue
+                            nc = 0
+                            na = 0
+                            f = 0
+                            for t in range(c, c + size):
+                                v = ((r * interleave + t % interleave) << 6) + t // interleave
+                                if where[v] >= 0:
+                                    crit[nc] = v
+                                    nc += 1
+                                    f += faces[voxel_indptr[m] + where[v]]
+                                else:
+                                    add[na] = v
+                                    na += 1
+                            for j in range(na):
+                                for d in range(6):
+                                    u = neighbour(add[j], d, k)
+                                    if u >= 0 and where[u] >= 0 and _in_list(crit, nc, u):
+                                        f -= 1
+                            ids[n] = ((first_rows[m] + r) * columns + c) * 8 + size - 1
+                            cef[n], cs[n] = f, nc
+                            n += 1
+                    last = p
+                i0 = i1
+            n_rows[m] = n - out_ptr[m]
+            clear_voxels(where, swept)
+    return ids, cef, cs, n_rows
+
+
+@njit(cache=True)
+def compact_rows(out_ptr, n_rows, ids, cef, cs):
+    """The first ``n_rows[m]`` rows of each motion's slot ``out_ptr[m]:out_ptr[m+1]``,
+    concatenated: ``(id, cef, cs)``."""
+    start = np.zeros(n_rows.size + 1, dtype=np.int64)
+    for m in range(n_rows.size):
+        start[m + 1] = start[m] + n_rows[m]
+    out_id = np.empty(start[-1], dtype=np.int64)
+    out_cef = np.empty(start[-1], dtype=np.int32)
+    out_cs = np.empty(start[-1], dtype=np.int32)
+    for m in range(n_rows.size):  # memory-bound: one thread is enough
+        for i in range(n_rows[m]):
+            out_id[start[m] + i] = ids[out_ptr[m] + i]
+            out_cef[start[m] + i] = cef[out_ptr[m] + i]
+            out_cs[start[m] + i] = cs[out_ptr[m] + i]
+    return out_id, out_cef, out_cs
 
 
 # --- A2: box registers --------------------------------------------------------------
@@ -164,6 +268,13 @@ def flat_octree_events(
 @njit(cache=True, inline="always")
 def _box_has(b, x, y, z):
     return b[0] <= x <= b[3] and b[1] <= y <= b[4] and b[2] <= z <= b[5]
+
+
+@njit(cache=True, inline="always")
+def _boxes_meet(a, b):
+    return (
+        a[0] <= b[3] and b[0] <= a[3] and a[1] <= b[4] and b[1] <= a[4] and a[2] <= b[5] and b[2] <= a[5]
+    )  # fmt: skip
 
 
 @njit(cache=True)
@@ -284,6 +395,9 @@ def box_register_events(
         valid = np.empty(MAX_WORDS, dtype=np.bool_)
         parts = np.empty((6, 6), dtype=np.int64)
         scratch = np.empty((4, 3), dtype=np.int64)
+        others = np.empty(MAX_WORDS, dtype=np.int64)
+        keepers = np.empty(MAX_WORDS, dtype=np.int64)
+        grown = np.empty(MAX_WORDS, dtype=np.int64)
         crit = np.empty(max(max_voxels, 1), dtype=np.int64)
         sums = np.empty((2, (size + 1) ** 3), dtype=np.int64)
         first, stop = chunk_range(n_motions, chunk)
@@ -310,62 +424,104 @@ def box_register_events(
                         and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
                     ):  # fmt: skip
                         no_added = False
-                if nb == 1 and no_added and not fill:
-                    # one box shrinks or vanishes: its lost parts hold the critical voxels
-                    # (covered by it alone), each voxel with its own faces: O(1) per part
-                    n_parts = _box_difference(old[0], new[0], valid[0], parts, scratch)
-                    for q in range(n_parts):
-                        nc += _box_sum(sums, 0, parts[q], x0, y0, z0, nx, ny)
-                        c += _box_sum(sums, 1, parts[q], x0, y0, z0, nx, ny)
-                    cef[e], cs[e] = c, nc
-                    continue
+                if no_added and not fill:
+                    # boxes shrink or vanish: when no lost part of a box meets another old
+                    # box of the event (one box: always), a lost voxel is critical iff its
+                    # box alone covers it, and the lost parts are disjoint: O(1) per part
+                    # from the tables, each voxel with its own faces (A = ∅)
+                    apart = True
+                    for j in range(nb):
+                        n_parts = _box_difference(old[j], new[j], valid[j], parts, scratch)
+                        for q in range(n_parts):
+                            for jj in range(nb):
+                                if jj != j and _boxes_meet(parts[q], old[jj]):
+                                    apart = False
+                            nc += _box_sum(sums, 0, parts[q], x0, y0, z0, nx, ny)
+                            c += _box_sum(sums, 1, parts[q], x0, y0, z0, nx, ny)
+                        if not apart:
+                            break
+                    if apart:
+                        cef[e], cs[e] = c, nc
+                        continue
+                    nc = 0
+                    c = 0
+                n_grown = 0  # new boxes reaching outside their old box: the only ones holding A
+                for j in range(nb):
+                    if valid[j] and not (
+                        new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
+                        and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
+                    ):  # fmt: skip
+                        grown[n_grown] = j
+                        n_grown += 1
                 for j in range(nb):
                     n_parts = _box_difference(old[j], new[j], valid[j], parts, scratch)
                     for q in range(n_parts):
+                        # a part lies in old box j, outside new box j: only the other boxes
+                        # meeting it can hold its voxels (and only then may another box's
+                        # lost part reach them, so only then are voxels stamped)
+                        n_old = 0
+                        n_new = 0
+                        for jj in range(nb):
+                            if jj != j and _boxes_meet(parts[q], old[jj]):
+                                others[n_old] = jj
+                                n_old += 1
+                            if jj != j and valid[jj] and _boxes_meet(parts[q], new[jj]):
+                                keepers[n_new] = jj
+                                n_new += 1
                         for z in range(parts[q, 2], parts[q, 5] + 1):
                             for y in range(parts[q, 1], parts[q, 4] + 1):
                                 for x in range(parts[q, 0], parts[q, 3] + 1):
                                     v = x + size * (y + size * z)
                                     i = where[v]
-                                    if nb == 1:  # parts are disjoint, outside the new box
+                                    if n_old == 0:
                                         if cover[off + i] > 1:
                                             continue
                                     else:
                                         if stamp[v] == current:
                                             continue
                                         stamp[v] = current
-                                        left = cover[off + i]
-                                        for jj in range(nb):
-                                            if _box_has(old[jj], x, y, z):
+                                        left = cover[off + i] - 1
+                                        for t in range(n_old):
+                                            if _box_has(old[others[t]], x, y, z):
                                                 left -= 1
                                         if left > 0:
                                             continue
-                                        kept = False
-                                        for jj in range(nb):
-                                            if valid[jj] and _box_has(new[jj], x, y, z):
-                                                kept = True
-                                        if kept:
-                                            continue
+                                    kept = False
+                                    for t in range(n_new):
+                                        if _box_has(new[keepers[t]], x, y, z):
+                                            kept = True
+                                    if kept:
+                                        continue
                                     crit[nc] = v
                                     nc += 1
                                     if no_added:  # A = ∅: the voxel's own exposed faces
                                         c += faces[off + i]
                                         continue
-                                    ex = exposed[off + i]  # faces toward S_m are covered
+                                    # its exposed faces (toward S_m they are covered) less those
+                                    # into a grown box: u is outside S_m, so in A iff one holds it
+                                    c += faces[off + i]
+                                    near = False
+                                    for t in range(n_grown):
+                                        g = grown[t]
+                                        if (
+                                            new[g, 0] - 1 <= x <= new[g, 3] + 1 and new[g, 1] - 1 <= y <= new[g, 4] + 1
+                                            and new[g, 2] - 1 <= z <= new[g, 5] + 1
+                                        ):  # fmt: skip
+                                            near = True
+                                    if not near:
+                                        continue
+                                    ex = exposed[off + i]
                                     for d in range(6):
                                         if not (ex >> d) & 1:
                                             continue
                                         u = neighbour(v, d, k)
                                         if u < 0:
-                                            c += 1
                                             continue
                                         ux, uy, uz = u & (size - 1), (u >> k) & (size - 1), u >> 2 * k
-                                        in_added = False
-                                        for jj in range(nb):
-                                            if valid[jj] and _box_has(new[jj], ux, uy, uz):
-                                                in_added = True
-                                        if not in_added:
-                                            c += 1
+                                        for t in range(n_grown):
+                                            if _box_has(new[grown[t]], ux, uy, uz):
+                                                c -= 1
+                                                break
                 cef[e], cs[e] = c, nc
                 if fill:
                     crit[:nc].sort()
@@ -396,107 +552,6 @@ def box_register_events(
 
 
 # --- A3: octree ----------------------------------------------------------------------
-
-
-@njit(cache=True, inline="always")
-def _entry(entries, fa, fv, nf, address):
-    """Entry ``address`` of the motion with the faulty entries ``fa[:nf]`` → ``fv[:nf]``."""
-    for j in range(nf):
-        if fa[j] == address:
-            return fv[j]
-    return np.int64(entries[address])
-
-
-@njit(cache=True)
-def _detects(entries, fa, fv, nf, p, x, y, z, size, address_mask):
-    """Hardware traversal for voxel ``(x, y, z)`` (relative to the cube of node ``p``,
-    side ``size``) started at ``p``, every read seeing the faulty entries."""
-    address = p
-    h = size >> 1
-    ox = oy = oz = 0
-    while True:
-        w = _entry(entries, fa, fv, nf, address)
-        o = (1 if x - ox >= h else 0) | (2 if y - oy >= h else 0) | (4 if z - oz >= h else 0)
-        status = (w >> 2 * o) & 3
-        if status & 2:
-            return True
-        if status == 0:
-            return False
-        if h == 1:
-            return True
-        address = ((w >> 16) + _partials_before(w, o)) & address_mask
-        ox += (o & 1) * h
-        oy += ((o >> 1) & 1) * h
-        oz += ((o >> 2) & 1) * h
-        h >>= 1
-
-
-@njit(cache=True)
-def _undetected(entries, fa, fv, nf, p, address_mask, side, first, codes, lo, hi, stack, lost, n):
-    """As ``octree._undetected`` with several faulty entries: appends the positions (in
-    ``codes``) of the swept voxels ``codes[lo:hi]`` inside node ``p``'s cube that the
-    faulty tree misses to ``lost[n:]``; returns the new ``n``."""
-    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, first, side, lo, hi
-    top = 1
-    while top:
-        top -= 1
-        address, base, s, a, b = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
-        w = _entry(entries, fa, fv, nf, address)
-        h = s >> 1
-        shift = 0
-        while (1 << shift) < h * h * h:
-            shift += 1
-        cursor = a
-        while cursor < b:
-            o = (codes[cursor] - base) >> shift
-            end = cursor + 1
-            while end < b and (codes[end] - base) >> shift == o:
-                end += 1
-            status = (w >> 2 * o) & 3
-            if status == 0:
-                for i in range(cursor, end):
-                    lost[n] = i
-                    n += 1
-            elif status == 1 and h > 1:
-                stack[top, 0] = ((w >> 16) + _partials_before(w, o)) & address_mask
-                stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = base + (o << shift), h, cursor, end
-                top += 1
-            cursor = end
-    return n
-
-
-@njit(cache=True)
-def _added(entries, fa, fv, nf, p, cx, cy, cz, cs, in_swept, codes, size, k, address_mask, stack, avox, start, fill):
-    """As ``octree._added`` with several faulty entries: decoded voxels of the faulty
-    subtree of node ``p`` (cube ``(cx, cy, cz)``, side ``cs``) outside ``S_m``."""
-    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3], stack[0, 4] = p, cx, cy, cz, cs
-    top = 1
-    n = 0
-    while top:
-        top -= 1
-        address, x, y, z, s = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4]
-        w = _entry(entries, fa, fv, nf, address)
-        h = s >> 1
-        for o in range(8):
-            ox, oy, oz = x + (o & 1) * h, y + ((o >> 1) & 1) * h, z + ((o >> 2) & 1) * h
-            status = (w >> 2 * o) & 3
-            if status & 2 or (status == 1 and h == 1):
-                if not fill:
-                    first = _morton(ox, oy, oz, k)
-                    n += h * h * h - (np.searchsorted(codes, first + h * h * h) - np.searchsorted(codes, first))
-                    continue
-                for vz in range(oz, oz + h):
-                    for vy in range(oy, oy + h):
-                        for vx in range(ox, ox + h):
-                            v = vx + size * (vy + size * vz)
-                            if not in_swept[v]:
-                                avox[start + n] = v
-                                n += 1
-            elif status == 1:
-                stack[top, 0] = ((w >> 16) + _partials_before(w, o)) & address_mask
-                stack[top, 1], stack[top, 2], stack[top, 3], stack[top, 4] = ox, oy, oz, h
-                top += 1
-    return n
 
 
 @njit(cache=True, inline="always")
