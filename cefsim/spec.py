@@ -39,6 +39,7 @@ MAX_ENVIRONMENTS = 100_000
 MAX_DENSITIES = 8
 MAX_M = 10_000_000
 MAX_ROUNDS = 100  # sequential Phase-2 rounds (SPEC §6), round 0 included
+DEFAULT_MAX_ROUNDS = 10  # as cefsim.analysis.sequential.DEFAULT_MAX_ROUNDS
 MAX_FI_RUNS = 10**13  # Phase-2 FI runs cap; paper-scale exhaustive is ~10^13
 MAX_SEED = 2**32 - 1
 MIN_DENSITY_PERCENT = 0.05
@@ -235,6 +236,19 @@ class CampaignSpec(_Strict):
     expected_p: float | None = Field(
         None, gt=0.0, lt=1.0, description="pilot estimate of the SDC-C proportion; null = 0.5"
     )
+    margin: Literal["relative", "absolute"] = Field(
+        "relative",
+        description="error_margin relative to the estimate (the paper's 2.5 % error; sampled in rounds) "
+        "or absolute (SPEC §6)",
+    )
+    max_rounds: int = Field(
+        DEFAULT_MAX_ROUNDS, ge=1, le=MAX_ROUNDS,
+        description=f"Phase-2 sampling rounds at most, the first included (1 = one plan); 1 to {MAX_ROUNDS}",
+    )
+    max_fi_runs: int | None = Field(
+        None, ge=1, le=MAX_FI_RUNS,
+        description=f"Phase-2 FI runs at most per density; null = no cap; 1 to {MAX_FI_RUNS}",
+    )
     fit_raw: float = Field(20.49, gt=0.0, le=1e6, description="raw FIT per Mb")
     reuse_n: int | None = Field(None, ge=1, le=10**9, description="executions per reload; null = accelerator default")
     accelerator_options: AcceleratorOptions = Field(
@@ -267,12 +281,18 @@ class CampaignSpec(_Strict):
 
         ``accelerator_options`` appears only when it differs from the default, and so does
         ``fault_model`` (single bit flips), so every spec written before those options existed
-        keeps its canonical form, digest and report bytes."""
+        keeps its canonical form, digest and report bytes. The sampling caps (``margin``,
+        ``max_rounds``, ``max_fi_runs``) do not apply to exhaustive campaigns and are left
+        out of theirs (their results and digests are those of before the fields existed);
+        cef-aware and uniform specs carry them, defaults filled in (the default relative
+        margin changed their results, so their digests change with them)."""
         exclude = set()
         if self.accelerator_options == AcceleratorOptions():
             exclude.add("accelerator_options")
         if self.fault_model.kind == "single":
             exclude.add("fault_model")
+        if self.mode == "exhaustive":
+            exclude |= {"margin", "max_rounds", "max_fi_runs"}
         return json.loads(self.model_dump_json(exclude=exclude or None))
 
     def accelerator_variant(self) -> str:
@@ -297,6 +317,14 @@ def density_label(value: str | float) -> str:
     return f"{float(value):g}"
 
 
+# Fields whose refusal names the whole allowed range (not only the bound crossed).
+WHOLE_RANGES = {
+    "max_rounds": f"an integer from 1 to {MAX_ROUNDS}",
+    "max_fi_runs": f"an integer from 1 to {MAX_FI_RUNS}, or null (no cap)",
+    "margin": "'relative' or 'absolute'",
+}
+
+
 def _field_path(loc: tuple) -> str:
     return ".".join(str(p) for p in loc if not (isinstance(p, str) and p.startswith("function-")))
 
@@ -310,7 +338,7 @@ def parse_spec(data: Any) -> CampaignSpec:
         message = first["msg"].removeprefix("Value error, ")
         refusal = (first.get("ctx") or {}).get("error")
         field = getattr(refusal, "field", None) or _field_path(first["loc"]) or "spec"
-        raise ParameterError(field, message, _allowed(first)) from None
+        raise ParameterError(field, message, WHOLE_RANGES.get(field) or _allowed(first)) from None
 
 
 def _allowed(error: dict) -> str | None:

@@ -103,3 +103,42 @@ def test_accelerator_options_unknown_keys_are_refused():
     with pytest.raises(ParameterError) as err:
         parse_spec({"accelerator": "A3", "accelerator_options": {"address_bits": 9, "levels": 3}})
     assert err.value.field == "accelerator_options.levels"
+
+
+# --- margin, max_rounds, max_fi_runs (SPEC §6, §10) -----------------------------------------
+
+
+def test_margin_defaults_to_relative_with_round_caps():
+    spec = parse_spec({})
+    assert (spec.margin, spec.max_rounds, spec.max_fi_runs) == ("relative", 10, None)
+    canon = spec.canonical()
+    assert (canon["margin"], canon["max_rounds"], canon["max_fi_runs"]) == ("relative", 10, None)
+    assert parse_spec(canon) == spec
+    assert parse_spec({"margin": "absolute"}).digest() != spec.digest()
+    assert parse_spec({"max_rounds": 3}).digest() != spec.digest()
+
+
+def test_exhaustive_canonical_leaves_the_sampling_caps_out():
+    # exhaustive measures everything: the caps do not apply, and its digest is that of before
+    plain = parse_spec({"mode": "exhaustive"})
+    capped = parse_spec({"mode": "exhaustive", "margin": "absolute", "max_rounds": 2, "max_fi_runs": 5})
+    assert not {"margin", "max_rounds", "max_fi_runs"} & set(plain.canonical())
+    assert capped.digest() == plain.digest()
+
+
+@pytest.mark.parametrize(
+    "data, field, words",
+    [
+        ({"margin": "percent"}, "margin", "'relative' or 'absolute'"),
+        ({"max_rounds": 0}, "max_rounds", "1 to 100"),
+        ({"max_rounds": 101}, "max_rounds", "1 to 100"),
+        ({"max_rounds": 2.5}, "max_rounds", "1 to 100"),
+        ({"max_fi_runs": 0}, "max_fi_runs", "1 to 10000000000000"),
+        ({"max_fi_runs": 10**13 + 1}, "max_fi_runs", "1 to 10000000000000"),
+    ],
+)
+def test_sampling_cap_refusals_name_field_and_whole_range(data, field, words):
+    with pytest.raises(ParameterError) as err:
+        parse_spec(data)
+    assert err.value.field == field
+    assert words in str(err.value)

@@ -167,6 +167,9 @@ BOUNDS = [
     ("fit_raw", 0.0, "> 0.0"), ("fit_raw", 1e7, "<= 1000000"),
     ("reuse_n", 0, ">= 1"), ("reuse_n", 10**9 + 1, "<= 1000000000"),
     ("expected_p", 0.0, "> 0.0"), ("expected_p", 1.0, "< 1.0"),
+    ("margin", "percent", "'relative' or 'absolute'"),
+    ("max_rounds", 0, "1 to 100"), ("max_rounds", s.MAX_ROUNDS + 1, "1 to 100"),
+    ("max_fi_runs", 0, f"1 to {s.MAX_FI_RUNS}"), ("max_fi_runs", s.MAX_FI_RUNS + 1, f"1 to {s.MAX_FI_RUNS}"),
 ]
 
 
