@@ -45,7 +45,9 @@ from .motion_set import (
     sweep_ranges,
     sweep_roadmap,
 )
-from .analysis.phase2 import Phase2Parts
+from .analysis.phase2 import Phase2Parts, Phase2Tally, first_round_plan, next_round_plan
+from .analysis.phase2 import tally as phase2_tally
+from .analysis.report import spec_round_config
 from .phase1 import BitsParquetWriter, Phase1Parts, Phase1Result, Phase1Summary, run_phase1
 from .spec import CampaignSpec
 from .store import ArtifactStore, environments_key, motion_set_key
@@ -124,8 +126,8 @@ def merge_phase1(parts: Sequence[Phase1Result]) -> Phase1Result:
 
 
 def plan_density(spec: CampaignSpec, label: str, phase1: Phase1Result, image: Image, envs: EnvironmentSet) -> Phase2Plan:
-    """The deterministic Phase 2 plan of one density."""
-    return plan_phase2(
+    """The deterministic Phase 2 plan of one density: round 0 of its rounds (SPEC §6)."""
+    plan = plan_phase2(
         spec.mode,
         phase1,
         image,
@@ -137,6 +139,25 @@ def plan_density(spec: CampaignSpec, label: str, phase1: Phase1Result, image: Im
         m_policy=spec.m_policy,
         seed=_density_seed(spec, label),
     )
+    return first_round_plan(plan, phase1, image, density_round_config(spec, label))
+
+
+def density_round_config(spec: CampaignSpec, label: str):
+    """The round configuration of one density (its sampling seed, the spec's caps)."""
+    return spec_round_config(spec, _density_seed(spec, label))
+
+
+def round_tally(plan: Phase2Plan, phase1, counts, image: Image) -> Phase2Tally:
+    """Integer tally of one round's counts (a Phase2Parts of that round's shards)."""
+    return phase2_tally(plan, phase1, counts, image)
+
+
+def next_density_round(spec: CampaignSpec, label: str, plans: Sequence[Phase2Plan], phase1, image: Image,
+                       totals: Phase2Tally) -> Phase2Plan | None:
+    """The plan of the round after ``plans`` (rounds 0…r of one density, whose tallies
+    add up to ``totals``), or ``None`` when the density's rounds are over. Decided from
+    ``totals`` alone (small); the sites are mapped from Phase 1 part by part."""
+    return next_round_plan(list(plans), phase1, image, density_round_config(spec, label), totals)
 
 
 def phase2_shard(
@@ -184,8 +205,9 @@ class CampaignResults:
     image: Image
     phase1: Phase1Parts | Phase1Result
     environments: Mapping[str, EnvironmentSet]
-    plans: Mapping[str, Phase2Plan]
-    counts: Mapping[str, Phase2Parts | Phase2Counts]
+    plans: Mapping[str, Phase2Plan]  # round 0 of each density
+    counts: Mapping[str, Phase2Parts | Phase2Counts]  # every round's counts
+    rounds: Mapping[str, int] | None = None  # Phase-2 rounds measured per density (default 1)
 
 
 def density_report(
@@ -196,11 +218,13 @@ def density_report(
     counts: Phase2Counts,
     envs: EnvironmentSet,
     access: np.ndarray,
+    rounds: int = 1,
 ) -> dict:
-    """One density's section of report.json; ``access`` from :func:`access_counts`.
+    """One density's section of report.json; ``access`` from :func:`access_counts`;
+    ``plan`` round 0, ``counts`` of all ``rounds``.
     Densities are independent: the service builds them in parallel, then
     :func:`assemble_report` joins them in the spec's order."""
-    return density_section(spec, image, phase1, plan, counts, envs.density_percent, access)
+    return density_section(spec, image, phase1, plan, counts, envs.density_percent, access, rounds=rounds)
 
 
 def finish_report(results: CampaignResults) -> dict:
@@ -208,7 +232,7 @@ def finish_report(results: CampaignResults) -> dict:
     access = access_counts(results.image, results.motion_set)
     return build_report(
         results.spec, results.motion_set, dict(results.environments), results.image, results.phase1,
-        dict(results.plans), dict(results.counts), access,
+        dict(results.plans), dict(results.counts), access, dict(results.rounds or {}),
     )
 
 
@@ -314,19 +338,32 @@ def run_campaign(
         del part
         say("phase 1")(i + 1, len(shards))
     phase1 = Phase1Parts(shards, summaries, spill.loader(names, Phase1Result), image.indptr)
-    environments, plans, counts = {}, {}, {}
+    environments, plans, counts, rounds = {}, {}, {}, {}
     bounds = [site_bounds(image, a, b) for a, b in shards]
     for d, label in enumerate(spec.density_labels()):
         envs = prepare_environments(spec, label, store, say(f"environments {label}"))
         plan = plan_density(spec, label, phase1, image, envs)
-        names = []
-        for i, (start, stop) in enumerate(shards):
-            names.append(f"counts-{d}-{i}.npz")
-            spill.put(names[-1], phase2_shard(plan, image, motion_set, envs, start, stop, phase1))
-            say(f"phase 2 {label}")(i + 1, len(shards))
-        environments[label], plans[label] = envs, plan
-        counts[label] = Phase2Parts(bounds, spill.loader(names, Phase2Counts))
-    results = CampaignResults(spec, motion_set, image, phase1, environments, plans, counts)
+        # Phase 2 in rounds (SPEC §6): each round's shards measure its plan; the next round
+        # is decided from the integer tallies of the rounds so far.
+        round_plans, names, all_bounds, totals = [], [], [], None
+        while plan is not None:
+            r, mine = len(round_plans), []
+            for i, (start, stop) in enumerate(shards):
+                mine.append(f"counts-{d}-r{r}-{i}.npz" if r else f"counts-{d}-{i}.npz")
+                spill.put(mine[-1], phase2_shard(plan, image, motion_set, envs, start, stop, phase1))
+                say(f"phase 2 {label}" + (f" round {r}" if r else ""))(i + 1, len(shards))
+            round_plans.append(plan)
+            names += mine
+            all_bounds += bounds
+            if plan.mode == "exhaustive":
+                break  # one round: everything is measured
+            measured = round_tally(plan, phase1, Phase2Parts(bounds, spill.loader(mine, Phase2Counts)), image)
+            totals = measured if totals is None else totals + measured
+            plan = next_density_round(spec, label, round_plans, phase1, image, totals)
+        environments[label], plans[label], rounds[label] = envs, round_plans[0], len(round_plans)
+        counts[label] = Phase2Parts(all_bounds, spill.loader(names, Phase2Counts))
+    results = CampaignResults(spec, motion_set, image, phase1, environments, plans, counts,
+                              rounds if spec.mode != "exhaustive" else None)
     report = finish_report(results)
     if out_dir is not None:
         out = write_bundle(out_dir, bundle_files(results, report, bits=False))

@@ -438,7 +438,17 @@ class Phase2Parts:
         if len(pieces) == 1:
             return pieces[0]
         cat = lambda name: np.concatenate([np.zeros(0, np.int64)] + [np.asarray(getattr(p, name)) for p in pieces])
-        return Phase2Counts(cat("site"), cat("n_eval"), cat("sdc"))
+        site, n_eval, sdc = cat("site"), cat("n_eval"), cat("sdc")
+        if site.size and not np.all(np.diff(site) > 0):
+            # parts of different rounds overlap in site range: sites ascending, and a site
+            # measured in two rounds (uniform pairs of other environments) is one row
+            order = np.argsort(site, kind="stable")
+            site, n_eval, sdc = site[order], n_eval[order], sdc[order]
+            first = np.flatnonzero(np.r_[True, np.diff(site) > 0])
+            site = site[first]
+            n_eval = np.add.reduceat(n_eval, first).astype(np.int64)
+            sdc = np.add.reduceat(sdc, first).astype(np.int64)
+        return Phase2Counts(site, n_eval, sdc)
 
 
 def as_counts_parts(counts, fault_sites: int) -> Phase2Parts:
@@ -468,6 +478,8 @@ class Phase2Tally:
     zero_rows, zero_measured, zero_sdc, zero_eval : int  the CEF-0 group's Phase-1 rows
         (``C_b ≠ ∅``), and the measured ones' sites, SDC-C and evaluations
     n_eval, sdc_total : int  over every measured site
+    sdc_sq : int64 (H,)  per CEF group: Σ over the measured sites of (SDC-C count)²
+        (cef-aware: the design-effect interval of a relative margin; zeros otherwise)
     """
 
     sampled: np.ndarray
@@ -479,12 +491,13 @@ class Phase2Tally:
     zero_eval: int
     n_eval: int
     sdc_total: int
+    sdc_sq: np.ndarray
 
     @classmethod
     def of(cls, plan: Phase2Plan, phase1, counts: Phase2Counts) -> "Phase2Tally":
         """Tally of ``counts`` with the Phase-1 rows of the same site range."""
         H = plan.group_cef.size
-        sampled, runs, sdc = (np.zeros(H, dtype=np.int64) for _ in range(3))
+        sampled, runs, sdc, sdc_sq = (np.zeros(H, dtype=np.int64) for _ in range(4))
         # in chunks: A1 exhaustive has ~10⁸ rows, whose temporaries would cost GiBs
         for a in range(0, counts.site.size, GROUP_CHUNK):
             part = slice(a, a + GROUP_CHUNK)
@@ -493,11 +506,13 @@ class Phase2Tally:
             sampled += np.bincount(g, weights=n_eval if plan.mode == "uniform" else None, minlength=H).astype(np.int64)
             runs += np.bincount(g, weights=n_eval, minlength=H).astype(np.int64)
             sdc += np.bincount(g, weights=counts.sdc[part], minlength=H).astype(np.int64)
+            if plan.mode == "cef-aware":  # exact integers (few sampled rows)
+                np.add.at(sdc_sq, g, np.asarray(counts.sdc[part], dtype=np.int64) ** 2)
         zero_rows = np.asarray(phase1.site, dtype=np.int64)[np.asarray(phase1.cef) == 0]
         measured = np.isin(counts.site, zero_rows, assume_unique=True)
         return cls(sampled, runs, sdc, int(zero_rows.size), int(measured.sum()),
                    int(np.asarray(counts.sdc)[measured].sum()), int(np.asarray(counts.n_eval)[measured].sum()),
-                   int(np.asarray(counts.n_eval).sum()), int(np.asarray(counts.sdc).sum()))
+                   int(np.asarray(counts.n_eval).sum()), int(np.asarray(counts.sdc).sum()), sdc_sq)
 
     def __add__(self, other: "Phase2Tally") -> "Phase2Tally":
         return Phase2Tally(*(a + b for a, b in zip(
@@ -509,8 +524,13 @@ def tally(plan: Phase2Plan, phase1, counts, image) -> Phase2Tally:
     Phase1Result or Phase1Parts; ``counts``: Phase2Counts or Phase2Parts)."""
     parts = _as_parts(phase1, image)
     counts = as_counts_parts(counts, plan.fault_sites)
+    # Disjoint ranges (the counts' own, or Phase 1's when rounds overlap) so that every
+    # Phase-1 row and every measured site is counted once.
+    bounds = counts.bounds
+    if any(b[0] < a[1] for a, b in zip(bounds, bounds[1:])):
+        bounds = parts.bounds
     total = None
-    for lo, hi in counts.bounds:
+    for lo, hi in bounds:
         t = Phase2Tally.of(plan, parts.rows_between(lo, hi), counts.rows_between(lo, hi))
         total = t if total is None else total + t
     return total
@@ -612,6 +632,7 @@ def estimate(
     exact: float | None = None,
     image=None,
     totals: Phase2Tally | None = None,
+    rounds: tuple | None = None,
 ) -> dict:
     """The SPEC §11 ``densities.<label>`` entry (without the report-level extras), from
     ``totals`` or from ``phase1`` and ``counts`` (see :func:`group_estimates`).
@@ -620,6 +641,11 @@ def estimate(
     ----------
     exact : float, optional
         Exhaustive ``P(SDC-C_CDM)`` of the same density, for the error fields.
+    rounds : (RoundConfig, int, int), optional
+        Sampled modes: the density's round configuration, the rounds measured and the
+        Phase-1 rows of CEF 0; gives the SPEC §6 fields (``margin``, ``fi_runs`` of Phase 2,
+        ``fi_runs_phase1``, ``speedup``, ``speedup_phase2``; a relative cef-aware margin
+        judged on the design-effect interval). ``None``: the single-shot entry of before.
 
     Returns
     -------
@@ -632,23 +658,72 @@ def estimate(
         totals = tally(plan, phase1, counts, image) if image is not None else Phase2Tally.of(plan, phase1, counts)
     groups = group_estimates(plan, totals=totals)
     p_sdc = overall_estimate(plan, groups, totals)
-    runs = fi_runs(plan, totals)
     exhaustive_runs = plan.fault_sites * plan.n_environments
-    out = {
-        "mode": plan.mode,
-        "environments": plan.n_environments,
-        "p_sdc": p_sdc,
-        **fit_summary(bits_cdm, p_sdc, fit_raw, reuse_n),
-        "fi_runs": runs,
-        "fi_runs_exhaustive": exhaustive_runs,
-        "speedup": exhaustive_runs / runs if runs else None,
-        "interval_method": INTERVAL_METHOD,
-        "cef_groups": group_rows(groups),
-    }
+    if plan.mode == "exhaustive" or rounds is None:
+        runs = fi_runs(plan, totals)
+        out = {
+            "mode": plan.mode,
+            "environments": plan.n_environments,
+            "p_sdc": p_sdc,
+            **fit_summary(bits_cdm, p_sdc, fit_raw, reuse_n),
+            "fi_runs": runs,
+            "fi_runs_exhaustive": exhaustive_runs,
+            "speedup": exhaustive_runs / runs if runs else None,
+            "interval_method": INTERVAL_METHOD,
+            "cef_groups": group_rows(groups),
+        }
+    else:
+        out = _sampled_entry(plan, totals, groups, p_sdc, rounds, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n)
     if exact is not None:
         err = abs(p_sdc["estimate"] - exact)
         out["exhaustive"] = {"p_sdc": float(exact), "abs_error": err, "rel_error": err / exact if exact > 0 else None}
     return out
+
+
+def _sampled_entry(plan, totals, groups, p_sdc, rounds, *, bits_cdm, fit_raw, reuse_n) -> dict:
+    """Density entry of a sampled mode run in rounds (see :func:`estimate`)."""
+    from .sequential import fi_run_counts
+    from .stats import DESIGN_INTERVAL_METHOD, interval_margin
+
+    config, n_rounds, zero_rows = rounds
+    report, design = rounds_entry(plan, totals, config, n_rounds, zero_rows)
+    method = INTERVAL_METHOD
+    if plan.mode == "uniform":
+        method = "exact Clopper-Pearson on the (bit, environment) pair counts, per group and overall"
+        if report["exhausted"]:  # every pair measured: the estimate is exact
+            p_sdc = {k: report["p_sdc"][k] for k in ("estimate", "ci_low", "ci_high")}
+            method = "every (bit, environment) pair measured: exact"
+    elif design is not None:  # relative margin: design-effect intervals, per group and overall
+        p_lib, low, high = design
+        low, high = low.copy(), high.copy()
+        if plan.group_cef.size and plan.group_cef[0] == 0 and plan.group_bits[0] > 0:
+            w = zero_rows / float(plan.group_bits[0])  # as zero_group_estimate
+            low[0], high[0] = w * low[0], w * high[0]
+        groups = replace_groups(groups, low, high)
+        p_sdc = {k: report["p_sdc"][k] for k in ("estimate", "ci_low", "ci_high")}
+        method = DESIGN_INTERVAL_METHOD
+    margin = interval_margin(p_sdc["estimate"], p_sdc["ci_low"], p_sdc["ci_high"], config.margin, config.error_margin)
+    margin.update(rounds=int(n_rounds), max_rounds=int(config.max_rounds), max_fi_runs=config.max_fi_runs,
+                  exhausted=bool(report["exhausted"]))
+    runs = fi_run_counts(plan.mode, plan.fault_sites, plan.n_environments, totals.n_eval)
+    return {
+        "mode": plan.mode,
+        "environments": plan.n_environments,
+        "p_sdc": p_sdc,
+        **fit_summary(bits_cdm, p_sdc, fit_raw, reuse_n),
+        **runs,
+        "margin": margin,
+        "interval_method": method,
+        "cef_groups": group_rows(groups),
+    }
+
+
+def replace_groups(groups: GroupEstimates, low: np.ndarray, high: np.ndarray) -> GroupEstimates:
+    """``groups`` with other intervals (NaN kept where the group's had none: nothing sampled)."""
+    from dataclasses import replace
+
+    none = np.isnan(groups.ci_low) | np.isnan(groups.ci_high)
+    return replace(groups, ci_low=np.where(none, np.nan, low), ci_high=np.where(none, np.nan, high))
 
 
 def group_rows(groups: GroupEstimates) -> list[dict]:
@@ -660,3 +735,127 @@ def group_rows(groups: GroupEstimates) -> list[dict]:
             groups.cef, groups.bits, groups.sampled, groups.sdc, groups.p_sdc, groups.ci_low, groups.ci_high
         )
     ]
+
+
+# --- Phase 2 in rounds (SPEC §6; cefsim.analysis.sequential) -------------------------
+#
+# Round 0 is the plan above; each later round is a Phase2Plan of its own (same common
+# fields; ``group_target`` the bits drawn per group in that round, ``sites`` them; uniform:
+# the round's pairs), measured by shards like round 0. A round is decided from the
+# integer tallies of the rounds before (small), its positions drawn by the sequential
+# library from the seed and mapped to sites part by part, so the rounds — and every
+# result — are the same at any shard count.
+
+
+def round_config(
+    mode: str, *, seed, label: str = "", confidence: float, error_margin: float, margin: str, M=None,
+    expected_p=None, m_policy: str = "per-group", max_rounds: int, max_fi_runs=None,
+):
+    """The :class:`~cefsim.analysis.sequential.RoundConfig` of a density's rounds."""
+    from .sequential import RoundConfig
+
+    return RoundConfig(seed=seed, label=str(label), mode=mode, confidence=float(confidence),
+                       error_margin=float(error_margin), margin=margin, M=M, expected_p=expected_p,
+                       m_policy=m_policy, max_rounds=int(max_rounds), max_fi_runs=max_fi_runs)
+
+
+def round_sizes(plans) -> tuple:
+    """What each round drew: bits per group (cef-aware, int64 (H,)) or pairs (uniform)."""
+    return tuple(int(p.sites.size) if p.mode == "uniform" else np.asarray(p.group_target, dtype=np.int64)
+                 for p in plans)
+
+
+def round_state(plan: Phase2Plan, config, zero_rows: int, sizes: tuple, totals: Phase2Tally | None):
+    """The sequential library's state after the rounds ``sizes`` whose counts add up to
+    ``totals`` (``None``: no round measured yet). ``zero_rows``: Phase-1 rows of CEF 0
+    (the CEF-0 group's population, :func:`plan_phase2`)."""
+    from dataclasses import replace
+
+    from .sequential import CefGroups, CefRounds, GroupTally, UniformRounds
+
+    if plan.mode == "uniform":
+        n_eval, sdc = (0, 0) if totals is None else (int(totals.n_eval), int(totals.sdc_total))
+        return UniformRounds(plan.fault_sites, plan.n_environments, replace(config, mode="uniform"),
+                             tuple(int(s) for s in sizes), n_eval, sdc)
+    population = np.asarray(plan.group_bits, dtype=np.int64).copy()
+    population[np.asarray(plan.group_cef) == 0] = int(zero_rows)
+    groups = CefGroups(plan.group_cef, population, plan.fault_sites, plan.n_environments)
+    tally = None if totals is None else GroupTally(totals.sampled, totals.runs, totals.sdc, totals.sdc_sq)
+    return CefRounds(groups, config, tuple(np.asarray(s, dtype=np.int64) for s in sizes), tally)
+
+
+def next_round_plan(plans: list[Phase2Plan], phase1, image, config, totals: Phase2Tally) -> Phase2Plan | None:
+    """The plan of the round after ``plans`` (rounds 0…r, whose counts add up to
+    ``totals``), or ``None`` when the rounds are over (margin met, a cap, population
+    exhausted). Exhaustive campaigns have one round."""
+    from dataclasses import replace
+
+    from .sequential import next_round, next_uniform_round, round_positions, uniform_pairs
+
+    base = plans[0]
+    if base.mode == "exhaustive":
+        return None
+    parts = _as_parts(phase1, image)
+    state = round_state(base, config, int(parts.summary.cef_rows[0]), round_sizes(plans), totals)
+    empty = np.zeros(0, dtype=np.int64)
+    if base.mode == "uniform":
+        size = next_uniform_round(state)
+        if size is None:
+            return None
+        E = base.n_environments
+        taken = np.concatenate([np.asarray(p.sites, dtype=np.int64) * E + np.asarray(p.pair_env, dtype=np.int64)
+                                for p in plans])
+        ids = uniform_pairs(state, int(size), taken)
+        return replace(base, sites=ids // E, pair_env=ids % E)
+    sizes = next_round(state)
+    if sizes is None:
+        return None
+    positions = round_positions(state, sizes)
+    sites = _sites_at_positions(parts, base.group_cef, positions)
+    return replace(base, group_target=np.asarray(sizes, dtype=np.int64), sites=sites, pair_env=empty)
+
+
+def first_round_plan(plan: Phase2Plan, phase1, image, config) -> Phase2Plan:
+    """Round 0: ``plan`` (:func:`plan_phase2`) unless ``max_fi_runs`` trims the pilot, then
+    the trimmed draw (the same streams)."""
+    from dataclasses import replace
+
+    from .sequential import next_round, next_uniform_round, round_positions
+
+    if plan.mode == "exhaustive" or config.max_fi_runs is None:
+        return plan
+    parts = _as_parts(phase1, image)
+    state = round_state(plan, config, int(parts.summary.cef_rows[0]), (), None)
+    if plan.mode == "uniform":
+        size = next_uniform_round(state) or 0
+        if size == plan.sites.size:
+            return plan
+        from .sampling import sample_without_replacement
+
+        ids = sample_without_replacement(stream_rng(config.seed, "phase2", "uniform", config.label),
+                                         int(plan.fault_sites) * plan.n_environments, int(size))
+        return replace(plan, sites=ids // plan.n_environments, pair_env=ids % plan.n_environments)
+    sizes = next_round(state)
+    sizes = np.zeros_like(plan.group_target) if sizes is None else np.asarray(sizes, dtype=np.int64)
+    if np.array_equal(sizes, plan.group_target):
+        return plan
+    sites = _sites_at_positions(parts, plan.group_cef, round_positions(state, sizes))
+    return replace(plan, group_target=sizes, sites=sites)
+
+
+def rounds_entry(plan: Phase2Plan, totals: Phase2Tally, config, rounds: int, zero_rows: int):
+    """The sequential library's view of a finished sampled density: ``(report, groups)``,
+    ``report`` the :func:`~cefsim.analysis.sequential.margin_report` (uniform:
+    ``uniform_margin_report``) dict, ``groups`` the per-group ``(p, low, high)`` of a
+    cef-aware relative margin (design-effect intervals) or ``None``."""
+    from .sequential import group_intervals, margin_report, uniform_margin_report
+
+    if plan.mode == "uniform":
+        state = round_state(plan, config, zero_rows, (0,) * int(rounds), totals)
+        return uniform_margin_report(state), None
+    placeholder = (np.zeros(plan.group_cef.size, dtype=np.int64),) * int(rounds)
+    state = round_state(plan, config, zero_rows, placeholder, totals)
+    groups = None
+    if config.margin == "relative":
+        groups = group_intervals(state.groups, state.tally, config.confidence, "relative")
+    return margin_report(state), groups

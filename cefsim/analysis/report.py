@@ -71,7 +71,7 @@ def applicable_heuristics(accelerator: str) -> tuple[str, ...]:
     return tuple(h for h in HEURISTICS if h != "box_volume" or accelerator == "A2")
 
 
-def mitigation_section(models, orderings, *, image, scale, accelerator, storage_share) -> dict:
+def mitigation_section(models, orderings, *, image, scale, accelerator, storage_share, plan_factor: float = 1.0) -> dict:
     """Curves of every heuristic and SIL 1–4 plans for one density's per-bit model.
 
     ``models()`` yields the model's :class:`BitProbabilities` range by range (one pass
@@ -89,6 +89,8 @@ def mitigation_section(models, orderings, *, image, scale, accelerator, storage_
         for profile in profiles.values():
             profile.add(model)
     curves = {name: fit_reduction_curve(profiles[name], ordering) for name, ordering in orderings.items()}
+    if plan_factor != 1.0:  # plans judged on the FIT that ``sil`` is judged on (SPEC §8)
+        per_structure = per_structure * plan_factor
     plans = [
         plan.summary
         for plan in mitigation_plans(
@@ -149,7 +151,17 @@ def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget,
     return placement_map(models(), ordering, image, fit_scale(spec, image, phase1)[3], budget)
 
 
-def density_section(spec, image, phase1, plan, counts, density_percent: float, access, orderings=None) -> dict:
+def spec_round_config(spec, seed=0, label: str = ""):
+    """The spec's Phase-2 round configuration (SPEC §6) for a density's sampling ``seed``."""
+    from .phase2 import round_config
+
+    return round_config(spec.mode, seed=seed, label=label, confidence=spec.confidence, error_margin=spec.error_margin,
+                        margin=spec.margin, M=spec.M, expected_p=spec.expected_p, m_policy=spec.m_policy,
+                        max_rounds=spec.max_rounds, max_fi_runs=spec.max_fi_runs)
+
+
+def density_section(spec, image, phase1, plan, counts, density_percent: float, access, orderings=None,
+                    rounds: int = 1) -> dict:
     """One density's entry of ``report.json["densities"]`` (JSON types): estimates, CEF
     groups, FIT and SIL, and the mitigation curves and plans. Densities are independent,
     so the service computes them in parallel; ``orderings`` (the non-ideal heuristics'
@@ -162,15 +174,35 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
     if orderings is None:
         orderings = density_independent_orderings(spec, image, phase1, access)
     totals = tally(plan, phase1, counts, image)
-    entry = estimate(plan, None, None, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n, totals=totals)
+    sequential = None
+    if plan.mode != "exhaustive":
+        from ..phase1 import as_parts
+
+        zero_rows = int(as_parts(phase1, image).summary.cef_rows[0])
+        sequential = (spec_round_config(spec), int(rounds), zero_rows)
+    entry = estimate(plan, None, None, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n, totals=totals,
+                     rounds=sequential)
     models = density_models(plan, phase1, counts, image, group_estimates(plan, totals=totals), totals)
     ideal = lambda scores: make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, scores=scores)
     entry["density_percent"] = float(density_percent)
+    # Plans on the FIT ``sil`` is judged on, the interval's upper end (SPEC §8): every
+    # structure's FIT scaled by FIT_high / FIT_estimate (1 for exhaustive, exact).
+    fit = entry["fit"]
+    plan_factor = 1.0
+    if plan.mode != "exhaustive" and fit["estimate"] > 0:
+        plan_factor = float(fit["ci_high"]) / float(fit["estimate"])
     entry["mitigation"] = mitigation_section(
         models, {**orderings, "ideal": ideal}, image=image, scale=scale,
         accelerator=image.accelerator, storage_share=tuple(accelerator_of(image).storage_share),
+        plan_factor=plan_factor,
     )
     entry["mitigation"]["ideal_source"] = "exhaustive" if plan.mode == "exhaustive" else "estimated per-bit P(SDC-C)"
+    if plan.mode != "exhaustive":
+        entry["mitigation"]["plans_fit"] = (
+            "upper end of the FIT interval, as sil (each structure's FIT times fit.ci_high / fit.estimate)")
+        entry["mitigation"]["curves_source"] = (
+            "CEF-group model: measured bits their own P(SDC-C), the others their group's estimate; "
+            "the 'ideal' curve ranks on that model, not on exhaustive results")
     return plain(entry)
 
 
@@ -202,7 +234,7 @@ def assemble_report(spec, motion_set, image, phase1, densities: dict) -> dict:
     })
 
 
-def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, access) -> dict:
+def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, access, rounds=None) -> dict:
     """report.json content (SPEC §11), all densities in one call.
 
     Parameters
@@ -217,10 +249,15 @@ def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, 
         Keyed by density label, as ``envs_by_label``.
     access : int64 (n_words,)
         Reads per word per collision query (``access_counts``).
+    rounds : dict[str, int], optional
+        Phase-2 rounds measured per density (default 1); ``plans`` hold round 0 and
+        ``counts`` the counts of every round.
     """
     orderings = density_independent_orderings(spec, image, phase1, access)
+    rounds = rounds or {}
     densities = {
-        label: density_section(spec, image, phase1, plans[label], counts[label], envs.density_percent, access, orderings)
+        label: density_section(spec, image, phase1, plans[label], counts[label], envs.density_percent, access, orderings,
+                               rounds=rounds.get(label, 1))
         for label, envs in envs_by_label.items()
     }
     return assemble_report(spec, motion_set, image, phase1, densities)

@@ -482,8 +482,12 @@ def uniform_pairs(state: UniformRounds, size: int, taken: np.ndarray | None = No
 
 
 def uniform_interval(state: UniformRounds) -> dict:
-    """Clopper–Pearson ``{estimate, ci_low, ci_high}`` on the pairs so far."""
+    """Clopper–Pearson ``{estimate, ci_low, ci_high}`` on the pairs so far; exact (zero
+    width) once every pair of the population was measured."""
     n, k = max(int(state.n_eval), 1), int(state.sdc)
+    if int(state.n_eval) >= state.population:
+        return {"estimate": k / n, "ci_low": k / n, "ci_high": k / n,
+                "interval_method": "every (bit, environment) pair measured: exact"}
     lo, hi = clopper_pearson(np.array([k]), np.array([n]), state.config.confidence)
     return {"estimate": k / n, "ci_low": float(lo[0]), "ci_high": float(hi[0]),
             "interval_method": "exact Clopper-Pearson on the (bit, environment) pair counts"}
