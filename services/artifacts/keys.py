@@ -44,10 +44,12 @@ def _variant(spec: CampaignSpec) -> str:
     return spec.accelerator_variant()
 
 
-def plan_key(spec: CampaignSpec, density: str, ms_key: str | None = None) -> str:
+def plan_key(spec: CampaignSpec, density: str, ms_key: str | None = None, round: int = 0) -> str:
     """``ms_key``: the spec's motion-set key if known (the API has it on the campaign row
-    and does not import the simulator to compute it)."""
-    return versioned("plan", f"{phase1_key(spec, ms_key or motion_set_key(spec))}/{spec.digest()}/{density}")
+    and does not import the simulator to compute it). ``round``: the Phase-2 round
+    (SPEC §6); round 0 has the key of before rounds existed, round r ≥ 1 ``…/round=<r>``."""
+    key = versioned("plan", f"{phase1_key(spec, ms_key or motion_set_key(spec))}/{spec.digest()}/{density}")
+    return key if not round else f"{key}/round={int(round)}"
 
 
 def counts_key(spec: CampaignSpec, density: str, ms_key: str | None = None) -> str:

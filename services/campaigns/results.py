@@ -10,12 +10,12 @@ Worker side only (imports the simulator lazily, so the API can import this packa
 
 from __future__ import annotations
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 
 from ..artifacts import service as artifacts
 from ..database import session_scope
 from .models import Shard
-from .service import phase1_scope, phase2_scope
+from .service import ROUND_STRIDE, phase1_scope
 
 
 def _result(scope: str, index: int) -> bytes:
@@ -57,13 +57,41 @@ def phase1_parts(p1_key: str, image):
     return Phase1Parts(index.ranges, index.summaries, lambda i: Phase1Result.from_bytes(_result(scope, i)), image.indptr)
 
 
-def counts_parts(campaign_id: str, density: str, image):
-    """One density's Phase 2 counts as ``Phase2Parts`` over its shard rows."""
+def _density_rows(campaign_id: str, density: str) -> list[tuple[int, int, int, int]]:
+    """``(id, index, start, stop)`` of one density's Phase 2 rows of every round, in index
+    (round, shard) order."""
+    with session_scope() as db_session:
+        return [tuple(r) for r in db_session.execute(
+            select(Shard.id, Shard.index, Shard.start, Shard.stop)
+            .where(Shard.campaign_id == campaign_id, Shard.kind == "phase2", Shard.density == density)
+            .order_by(Shard.index))]
+
+
+def _result_of(row_id: int) -> bytes:
+    with session_scope() as db_session:
+        data = db_session.scalar(select(Shard.result).where(Shard.id == row_id))
+    if data is None:
+        raise LookupError(f"shard {row_id} has no result")
+    return data
+
+
+def phase2_rounds(campaign_id: str, density: str) -> int:
+    """Phase-2 rounds whose rows exist for one density (at least 1)."""
+    with session_scope() as db_session:
+        top = db_session.scalar(select(func.max(Shard.index)).where(
+            Shard.campaign_id == campaign_id, Shard.kind == "phase2", Shard.density == density))
+    return 1 if top is None else int(top) // ROUND_STRIDE + 1
+
+
+def counts_parts(campaign_id: str, density: str, image, round: int | None = None):
+    """One density's Phase 2 counts as ``Phase2Parts`` over its shard rows: of every round
+    (``round=None``, what the report reads) or of one round."""
     from cefsim.analysis.phase2 import Phase2Counts, Phase2Parts
     from cefsim.campaign import site_bounds
 
-    scope = phase2_scope(campaign_id, density)
-    rows = _rows(scope)
-    indices = [i for i, _, _ in rows]
-    return Phase2Parts([site_bounds(image, a, b) for _, a, b in rows],
-                       lambda k: Phase2Counts.from_bytes(_result(scope, indices[k])))
+    rows = _density_rows(campaign_id, density)
+    if round is not None:
+        rows = [r for r in rows if r[1] // ROUND_STRIDE == round]
+    ids = [row_id for row_id, _, _, _ in rows]
+    return Phase2Parts([site_bounds(image, a, b) for _, _, a, b in rows],
+                       lambda k: Phase2Counts.from_bytes(_result_of(ids[k])))

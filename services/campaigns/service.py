@@ -38,8 +38,15 @@ def phase1_scope(phase1_key: str) -> str:
     return f"phase1/{phase1_key}"
 
 
-def phase2_scope(campaign_id: str, density: str) -> str:
-    return f"phase2/{campaign_id}/{density}"
+# Phase 2 rows of round r have the index r·ROUND_STRIDE + shard (so index order is round
+# order across a density's scopes, and a round's rows are told apart without a column).
+ROUND_STRIDE = 1_000_000
+
+
+def phase2_scope(campaign_id: str, density: str, round: int = 0) -> str:
+    """Rows of one density's Phase 2 shards of one round (round 0: the scope of before)."""
+    base = f"phase2/{campaign_id}/{density}"
+    return base if not round else f"{base}/round={int(round)}"
 
 
 def plan_scope(campaign_id: str) -> str:
@@ -258,6 +265,8 @@ def artifact_keys(spec: dict, digest: str) -> set[str]:
         label = density_label(value)
         found |= {keys.plan_key(parsed, label, ms), keys.counts_key(parsed, label, ms),
                   environments_key(spec["robot"], ms_spec["grid"], value, env["count"], env["seed"])}
+        if parsed.mode != "exhaustive":  # the plans of later Phase-2 rounds
+            found |= {keys.plan_key(parsed, label, ms, r) for r in range(1, parsed.max_rounds)}
     return found
 
 

@@ -84,11 +84,12 @@ def _retry_failed(scope: str) -> None:
                            .values(status=ShardStatus.queued.value, attempts=0, heartbeat_at=None))
 
 
-def _motion_rows(scope: str, kind: str, campaign_id: str, n_motions: int, density: str | None = None) -> list[Shard]:
-    """Shard rows over motion ranges."""
+def _motion_rows(scope: str, kind: str, campaign_id: str, n_motions: int, density: str | None = None,
+                 first_index: int = 0) -> list[Shard]:
+    """Shard rows over motion ranges (indices from ``first_index``)."""
     ranges = cc.motion_shards(n_motions, get_settings().shard_count(n_motions))
-    return [Shard(scope=scope, index=i, kind=kind, campaign_id=campaign_id, density=density, start=a, stop=b)
-            for i, (a, b) in enumerate(ranges)]
+    return [Shard(scope=scope, index=first_index + i, kind=kind, campaign_id=campaign_id, density=density, start=a,
+                  stop=b) for i, (a, b) in enumerate(ranges)]
 
 
 def _pending(scope_filter) -> list[int]:
@@ -494,19 +495,23 @@ def phase2_shard(shard_id: int, redelivered: bool = False) -> Next:
         return _density_landed(campaign_id, density, resend=True) if redelivered and spec else Next()
     motion_set, image = _inputs(spec)
     envs = cc.prepare_environments(spec, density, STORE)
-    density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
+    round_plan = _load(plan_key(spec, density, round=claimed.index // campaigns.ROUND_STRIDE), cc.Phase2Plan)
     phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
-    part = cc.phase2_shard(density_plan, image, motion_set, envs, claimed.start, claimed.stop, phase1)
+    part = cc.phase2_shard(round_plan, image, motion_set, envs, claimed.start, claimed.stop, phase1)
     if not _write_shard(shard_id, part.to_bytes()):
         return Next()
     return _density_landed(campaign_id, density, resend=False)
 
 
 def _density_landed(campaign_id: str, density: str, *, resend: bool) -> Next:
-    """A density's Phase 2 shards are all done: its report row, sent once by the step that
-    inserted it (or again, if not done, when ``resend``: after a redelivery or a lost message)."""
+    """A density's Phase 2 shards are all done: its next round (SPEC §6), or, when its
+    rounds are over, its report row, sent once by the step that inserted it (or again, if
+    not done, when ``resend``: after a redelivery or a lost message)."""
     if _pending(_rows_of(campaign_id, "phase2", density)):
         return Next()
+    later = _next_round(campaign_id, density)
+    if later is not None:
+        return later
     scope = campaigns.report_scope(campaign_id)
     with session_scope() as db_session:
         index = db_session.scalar(select(Shard.index).where(_rows_of(campaign_id, "plan", density)))
@@ -522,6 +527,35 @@ def _density_landed(campaign_id: str, density: str, *, resend: bool) -> Next:
         row_id, status = db_session.execute(
             select(Shard.id, Shard.status).where(Shard.scope == scope, Shard.index == index)).one()
     return Next(density_reports=[row_id] if created or (resend and status != ShardStatus.done.value) else [])
+
+
+def _next_round(campaign_id: str, density: str) -> Next | None:
+    """Every shard of a density's last round is done: decide the next round from the
+    rounds' integer tallies (read part by part), store its plan under the round's content
+    key and create its shard rows — once: rows are unique by (scope, index), and a
+    duplicate decides the same round (deterministic) and finds them. ``None`` when the
+    rounds are over (or the mode has one round); ``Next()`` when the campaign left Phase 2."""
+    spec = _running(campaign_id, Phase.phase2)
+    if spec is None:
+        return Next()
+    if spec.mode == "exhaustive":
+        return None
+    rounds = results.phase2_rounds(campaign_id, density)
+    motion_set, image = _inputs(spec)
+    phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
+    plans = [_load(plan_key(spec, density, round=r), cc.Phase2Plan) for r in range(rounds)]
+    totals = None
+    for r, round_plan in enumerate(plans):
+        t = cc.round_tally(round_plan, phase1, results.counts_parts(campaign_id, density, image, round=r), image)
+        totals = t if totals is None else totals + t
+    decided = cc.next_density_round(spec, density, plans, phase1, image, totals)
+    if decided is None:
+        return None
+    STORE.get_or_create(plan_key(spec, density, round=rounds), lambda: decided, cc.Phase2Plan)
+    scope = campaigns.phase2_scope(campaign_id, density, rounds)
+    _ensure_rows(_motion_rows(scope, "phase2", campaign_id, motion_set.n_motions, density,
+                              first_index=rounds * campaigns.ROUND_STRIDE))
+    return Next(phase2_shards=_pending(Shard.scope == scope))
 
 
 def report_density(row_id: int, redelivered: bool = False) -> Next:
@@ -545,11 +579,12 @@ def _report_part(spec: CampaignSpec, campaign_id: str, density: str) -> dict:
     envs = cc.prepare_environments(spec, density, STORE)
     density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
     counts = results.counts_parts(campaign_id, density, image)
+    rounds = results.phase2_rounds(campaign_id, density)
     access = STORE.get_or_create(
         access_key(spec, motion_set_key(spec)), lambda: artifacts.Array(cc.access_counts(image, motion_set)),
         artifacts.Array,
     ).values  # once per image, not per density (A3: 0.8 s at 2,048 motions)
-    section = cc.density_report(spec, image, phase1, density_plan, counts, envs, access)
+    section = cc.density_report(spec, image, phase1, density_plan, counts, envs, access, rounds=rounds)
     return {"section": section, "figure": cc.density_figure(density, section)}
 
 
@@ -590,6 +625,8 @@ def finalize(campaign_id: str) -> Next:
         environments={label: cc.prepare_environments(spec, label, STORE) for label in labels},
         plans={label: _load(plan_key(spec, label), cc.Phase2Plan) for label in labels},
         counts={label: results.counts_parts(campaign_id, label, image) for label in labels},
+        rounds=None if spec.mode == "exhaustive" else {
+            label: results.phase2_rounds(campaign_id, label) for label in labels},
     )
     report = cc.assemble_report(spec, motion_set, image, phase1, {label: parts[label]["section"] for label in labels})
     files = cc.bundle_files(finished, report, {label: parts[label]["figure"] for label in labels}, bits=False)

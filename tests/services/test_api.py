@@ -312,3 +312,53 @@ def test_campaigns_in_flight_across_the_upgrade_finish(client, in_process_bundle
         assert status["status"] == "succeeded", status
         response = client.get(f"/v1/campaigns/{campaign_id}/files/report.json")
         assert response.content == in_process_bundle["report.json"]
+
+
+def test_phase2_rounds_once_despite_duplicates(client):
+    """Relative margin (SPEC §6): a density's Phase 2 runs in rounds, each decided when the
+    round's shards are done. Every Phase 2 message delivered twice (the second as a
+    redelivery) and every density's landing replayed still creates each round once, and
+    the report is the in-process one, for a cef-aware and a uniform campaign."""
+    from sqlalchemy import select
+
+    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.spec import parse_spec
+    from services.campaigns.models import Shard
+    from services.campaigns.service import ROUND_STRIDE
+    from services.database import session_scope
+    from services.worker import pipeline
+
+    uniform = {**TINY_SPEC, "accelerator": "A3", "mode": "uniform", "max_rounds": 3,
+               "environments": {"densities": ["D1"], "count": 10, "seed": 4}}
+    for spec in ({**TINY_SPEC, "margin": "relative"}, uniform):
+        report, results = run_campaign(parse_spec(spec))
+        assert max(results.rounds.values()) > 1, results.rounds
+        campaign_id = _queued_campaign(spec)
+        steps = {"prepare": pipeline.start, "sweep_shards": pipeline.sweep_shard,
+                 "phase1_shards": pipeline.phase1_shard, "plan": pipeline.plan,
+                 "density_plans": pipeline.plan_density, "density_reports": pipeline.report_density,
+                 "finalize": pipeline.finalize}
+        queue = [("prepare", campaign_id)]
+        while queue:
+            kind, arg = queue.pop(0)
+            if kind == "phase2_shards":
+                nxt = pipeline.phase2_shard(arg)
+                again = pipeline.phase2_shard(arg, redelivered=True)  # a duplicate, after the first
+                for label in spec["environments"]["densities"]:
+                    pipeline._density_landed(campaign_id, label, resend=True)
+                nxt.phase2_shards += again.phase2_shards
+                nxt.density_reports += again.density_reports
+            else:
+                nxt = steps[kind](arg)
+            queue += [(f, v) for f in ("prepare", "sweep_shards", "phase1_shards", "plan", "density_plans",
+                                      "phase2_shards", "density_reports", "finalize") for v in getattr(nxt, f)]
+        status = client.get(f"/v1/campaigns/{campaign_id}").json()
+        assert status["status"] == "succeeded", status
+        assert client.get(f"/v1/campaigns/{campaign_id}/files/report.json").content == report_json_bytes(report)
+        with session_scope() as db_session:
+            rows = db_session.execute(select(Shard.density, Shard.index, Shard.status, Shard.attempts).where(
+                Shard.campaign_id == campaign_id, Shard.kind == "phase2")).all()
+        for label, n_rounds in results.rounds.items():
+            mine = [r for r in rows if r.density == label]
+            assert sorted({r.index // ROUND_STRIDE for r in mine}) == list(range(n_rounds))
+            assert all((r.status, r.attempts) == ("done", 1) for r in mine)

@@ -53,7 +53,8 @@ def test_redis_postgres_real_worker(pg_url, queue_name, tmp_path, in_process_bun
         assert second["status"] == "succeeded", second
         assert second["progress"]["phase1"]["reused"] is True
         assert _shards(pg_url, second["id"], "phase1") == []
-        assert len(_shards(pg_url, second["id"], "phase2")) == 3
+        # relative margin (the default): Phase 2 in two rounds of 3 shards each
+        assert len(_shards(pg_url, second["id"], "phase2")) == 3 * 2
 
 
 def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
@@ -66,8 +67,11 @@ def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
 
     spec = copy.deepcopy(TINY_SPEC)
     spec["motion_set"]["seed"] = 11  # nothing stored yet
+    spec["margin"] = "relative"  # the default, said: Phase 2 in rounds (SPEC §6)
     report, results = run_campaign(parse_spec(spec))
     expected = bundle_files(results, report)
+    rounds = {label: d["margin"]["rounds"] for label, d in report["densities"].items()}
+    assert rounds == {"D1": 2, "D2": 2} and all(d["margin"]["met"] for d in report["densities"].values())
     env = {"CEF_DATABASE_URL": pg_url, "CEF_BROKER_URL": REDIS, "CEF_QUEUE": queue_name,
            "CEF_SHARD_MOTIONS": "8", "CEF_DATA_DIR": str(tmp_path), "CEF_NUMBA_THREADS": "1",
            "CEF_INLINE_FILE_BYTES": "0"}
@@ -90,7 +94,10 @@ def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
         assert not stored.parent.exists()
     for log in ("worker-0.log", "worker-1.log"):
         assert "succeeded in" in (tmp_path / "logs" / log).read_text(), f"{log}: this worker did nothing"
-    assert {kind: len(r) for kind, r in rows.items()} == {"sweep": 2, "phase1": 12, "plan": 2, "phase2": 24, "report": 2}
+    # 12 Phase 2 shards per round: the service ran each density's rounds as run_campaign did
+    phase2_rows = 12 * sum(rounds.values())
+    assert {kind: len(r) for kind, r in rows.items()} == {"sweep": 2, "phase1": 12, "plan": 2, "phase2": phase2_rows,
+                                                         "report": 2}
     assert all(r == ("done", 1) for kind_rows in rows.values() for r in kind_rows)
 
 
