@@ -688,11 +688,9 @@ def _sampled_entry(plan, totals, groups, p_sdc, rounds, *, bits_cdm, fit_raw, re
     config, n_rounds, zero_rows = rounds
     report, design = rounds_entry(plan, totals, config, n_rounds, zero_rows)
     method = INTERVAL_METHOD
-    if plan.mode == "uniform":
-        method = "exact Clopper-Pearson on the (bit, environment) pair counts, per group and overall"
-        if report["exhausted"]:  # every pair measured: the estimate is exact
-            p_sdc = {k: report["p_sdc"][k] for k in ("estimate", "ci_low", "ci_high")}
-            method = "every (bit, environment) pair measured: exact"
+    if plan.mode == "uniform":  # finite-population Clopper-Pearson (exact once every pair was measured)
+        p_sdc = {k: report["p_sdc"][k] for k in ("estimate", "ci_low", "ci_high")}
+        method = report["p_sdc"]["interval_method"]
     elif design is not None:  # relative margin: design-effect intervals, per group and overall
         p_lib, low, high = design
         low, high = low.copy(), high.copy()

@@ -482,15 +482,24 @@ def uniform_pairs(state: UniformRounds, size: int, taken: np.ndarray | None = No
 
 
 def uniform_interval(state: UniformRounds) -> dict:
-    """Clopper–Pearson ``{estimate, ci_low, ci_high}`` on the pairs so far; exact (zero
-    width) once every pair of the population was measured."""
+    """Clopper–Pearson ``{estimate, ci_low, ci_high}`` on the pairs so far, on the
+    finite-population effective size ``n(P−1)/(P−n)`` (pairs are drawn without
+    replacement from ``P``; the SDC-C count scaled alike); exact (zero width) once every
+    pair was measured."""
     n, k = max(int(state.n_eval), 1), int(state.sdc)
     if int(state.n_eval) >= state.population:
         return {"estimate": k / n, "ci_low": k / n, "ci_high": k / n,
                 "interval_method": "every (bit, environment) pair measured: exact"}
-    lo, hi = clopper_pearson(np.array([k]), np.array([n]), state.config.confidence)
+    n_eff = float(effective_size(np.array([n]), np.array([state.population]))[0])
+    lo, hi = clopper_pearson(np.array([k * n_eff / n]), np.array([n_eff]), state.config.confidence)
     return {"estimate": k / n, "ci_low": float(lo[0]), "ci_high": float(hi[0]),
-            "interval_method": "exact Clopper-Pearson on the (bit, environment) pair counts"}
+            "interval_method": UNIFORM_INTERVAL_METHOD}
+
+
+UNIFORM_INTERVAL_METHOD = (
+    "Clopper-Pearson on the (bit, environment) pairs, at the finite-population effective size "
+    "n(P-1)/(P-n) of the P pairs (SDC-C count scaled alike); per group: Clopper-Pearson on the group's pairs"
+)
 
 
 def uniform_margin_report(state: UniformRounds) -> dict:
