@@ -226,7 +226,9 @@ def test_cli_estimate_prints_the_estimate_as_json(tmp_path, capsys):
 
 
 def test_relative_margin_is_modelled_at_the_rounds_cap():
-    absolute = spec(mode="cef-aware")
+    absolute = spec(mode="cef-aware", margin="absolute")
+    assert spec(mode="cef-aware").margin == "relative"  # the default, modelled at its cap
+    assert cost.estimate(spec(mode="cef-aware")).fi_runs > cost.estimate(absolute).fi_runs
     relative = absolute.model_copy(update={"margin": "relative", "max_rounds": 3})
     a, r = cost.estimate(absolute), cost.estimate(relative)
     assert r.fi_runs_round0 == a.fi_runs == a.fi_runs_round0
