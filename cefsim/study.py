@@ -47,7 +47,8 @@ PAPER_AXES: dict[str, list[Any]] = {
 
 # Spec fields that only say how Phase 2 samples: campaigns differing only in these
 # measure the same inputs, so an exhaustive one among them is the others' reference.
-SAMPLING_FIELDS = ("mode", "confidence", "error_margin", "M", "m_policy", "expected_p", "margin", "seed")
+SAMPLING_FIELDS = ("mode", "confidence", "error_margin", "M", "m_policy", "expected_p", "margin", "max_rounds",
+                   "max_fi_runs", "seed")
 
 
 class StudySpec(BaseModel):

@@ -232,11 +232,14 @@ def heuristics_section(study, reports: Mapping[str, dict]) -> dict:
             }
             for h in names
         }
-    pooled = {}
-    for h, accs in POOLS.items():
-        used = [a for a in accs if a in per_accelerator and h in per_accelerator[a]]
-        pooled[h] = {"accelerators": used,
-                     "geomean": _geomean([per_accelerator[a][h]["geomean"] for a in used])}
+    # pooled across accelerators as the paper pools (cefsim.analysis.compare.pool, which
+    # reproduces the paper's 12.30 / 9.60 / 4.23 from its per-accelerator figures)
+    from .compare import pool
+
+    figures = {h: {a: per_accelerator[a][h]["geomean"] for a in per_accelerator if h in per_accelerator[a]}
+               for h in POOLS}
+    pooled = {h: {"accelerators": p["accelerators"], "geomean": p["value"], "missing": p["missing"]}
+              for h, p in pool(figures, POOLS).items()}
     return {"fractions": list(FIXED_FRACTIONS), "geomean_fractions": f"{GEOMEAN_FRACTIONS[0]:g} to "
             f"{GEOMEAN_FRACTIONS[-1]:g} step 0.01", "points": points, "per_accelerator": per_accelerator,
             "pooled": pooled}
