@@ -118,6 +118,16 @@ def test_every_check_positive_and_negative(client, finished, unit_env):
     began = time.monotonic()
     seen: dict[tuple[str, int], int] = {}
     with _NotEager():
+        # All but one of the fuzz key's active campaigns queued up front, so the limit's
+        # 429 is reached whatever schema-valid specs the generator draws (many are refused
+        # by admission since the relative margin is modelled at its rounds' cap).
+        from services.config import get_settings
+
+        from .conftest import TINY_SPEC
+
+        for _ in range(get_settings().max_active_campaigns - 1):
+            queued = client.post("/v1/campaigns", json=TINY_SPEC, headers={"Authorization": f"Bearer {fuzz_key}"})
+            assert queued.status_code == 202, queued.text
         for operation in operations:
             # Submissions use a key of their own (its active limit fills up); everything
             # else the owner of the finished campaign, so reports and files answer 200.
