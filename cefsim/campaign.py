@@ -224,7 +224,7 @@ def density_report(
     ``plan`` round 0, ``counts`` of all ``rounds``.
     Densities are independent: the service builds them in parallel, then
     :func:`assemble_report` joins them in the spec's order."""
-    return density_section(spec, image, phase1, plan, counts, envs.density_percent, access, rounds=rounds)
+    return density_section(spec, image, phase1, plan, counts, envs.density_percent, access, rounds=rounds, envs=envs)
 
 
 def finish_report(results: CampaignResults) -> dict:
@@ -245,12 +245,16 @@ def placement(
     counts: Phase2Counts,
     heuristic: str,
     budget: float | int,
+    envs: EnvironmentSet | None = None,
 ) -> dict:
     """Placement map (SPEC §8) for one density: the structures, by motion and address,
     that go into protected memory for ``budget`` (a fraction of bits, or a bit count),
-    with the FIT left — on the same FIT scale and orderings as the report's curves."""
-    access = access_counts(image, motion_set) if heuristic == "access_frequency" else None
-    return density_placement(spec, image, phase1, plan, counts, heuristic, budget, access=access)
+    with the FIT left — on the same FIT scale and orderings as the report's curves
+    (``envs``: the density's environments, on which access frequency is measured)."""
+    access = None
+    if heuristic == "access_frequency" and envs is None:
+        access = access_counts(image, motion_set)
+    return density_placement(spec, image, phase1, plan, counts, heuristic, budget, access=access, envs=envs)
 
 
 def report_json_bytes(report: dict) -> bytes:

@@ -137,7 +137,7 @@ def heuristic_ordering(name: str, *, spec, image, phase1, access=None, model=Non
     return make_ordering(name, phase1=phase1, image=image, seed=spec.seed, fields=fields, access=access)
 
 
-def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget, access=None) -> dict:
+def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget, access=None, envs=None) -> dict:
     """Placement map (SPEC §8) of one density's results, on the report's FIT scale and orderings."""
     allowed = applicable_heuristics(image.accelerator)
     require(heuristic in allowed, "heuristic", f"{heuristic!r} does not apply to {image.accelerator}", ", ".join(allowed))
@@ -147,6 +147,8 @@ def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget,
         scores = structure_extra(models(), int(image.indptr[-1]), int(image.word_bits))
         ordering = make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, scores=scores)
     else:
+        if heuristic == "access_frequency" and envs is not None:
+            access = density_access(image, envs)
         ordering = heuristic_ordering(heuristic, spec=spec, image=image, phase1=phase1, access=access)
     return placement_map(models(), ordering, image, fit_scale(spec, image, phase1)[3], budget)
 
@@ -161,7 +163,7 @@ def spec_round_config(spec, seed=0, label: str = ""):
 
 
 def density_section(spec, image, phase1, plan, counts, density_percent: float, access, orderings=None,
-                    rounds: int = 1) -> dict:
+                    rounds: int = 1, envs=None) -> dict:
     """One density's entry of ``report.json["densities"]`` (JSON types): estimates, CEF
     groups, FIT and SIL, and the mitigation curves and plans. Densities are independent,
     so the service computes them in parallel; ``orderings`` (the non-ideal heuristics'
@@ -171,8 +173,13 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
     from ..accelerators import accelerator_of
 
     bits_cdm, reuse_n, fit_raw, scale = fit_scale(spec, image, phase1)
+    if envs is not None:  # access frequency measured on this density's environments (SPEC §8)
+        access = density_access(image, envs)
     if orderings is None:
         orderings = density_independent_orderings(spec, image, phase1, access)
+    elif envs is not None and "access_frequency" in orderings:
+        orderings = {**orderings, "access_frequency": heuristic_ordering(
+            "access_frequency", spec=spec, image=image, phase1=phase1, access=access)}
     totals = tally(plan, phase1, counts, image)
     sequential = None
     if plan.mode != "exhaustive":
@@ -204,6 +211,14 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
             "CEF-group model: measured bits their own P(SDC-C), the others their group's estimate; "
             "the 'ideal' curve ranks on that model, not on exhaustive results")
     return plain(entry)
+
+
+def density_access(image, envs):
+    """Reads of every word over one collision query per environment of the density, its
+    obstacle voxels as input (SPEC §8; :func:`~cefsim.accelerators.access.environment_access_counts`)."""
+    from ..accelerators.access import environment_access_counts
+
+    return environment_access_counts(image, envs)
 
 
 def density_independent_orderings(spec, image, phase1, access) -> dict:
@@ -257,7 +272,7 @@ def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, 
     rounds = rounds or {}
     densities = {
         label: density_section(spec, image, phase1, plans[label], counts[label], envs.density_percent, access, orderings,
-                               rounds=rounds.get(label, 1))
+                               rounds=rounds.get(label, 1), envs=envs)
         for label, envs in envs_by_label.items()
     }
     return assemble_report(spec, motion_set, image, phase1, densities)

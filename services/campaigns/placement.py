@@ -72,7 +72,8 @@ def compute(campaign_id: str, spec: CampaignSpec, ms_key: str, density: str, heu
         spec, image, need(ms_key, cc.MotionSet), phase1_parts(phase1_key(spec, ms_key), image),
         need(plan_key(spec, density, ms_key), cc.Phase2Plan), counts_parts(campaign_id, density, image),
     )
-    return {"density": density, **cc.placement(*inputs, heuristic, budget)}
+    envs = cc.prepare_environments(spec, density, artifacts.DatabaseArtifactStore())  # access frequency's workload
+    return {"density": density, **cc.placement(*inputs, heuristic, budget, envs)}
 
 
 def store(key: str, result: dict | None = None, error: ParameterError | Exception | None = None) -> None:
