@@ -244,9 +244,21 @@ def assemble_report(spec, motion_set, image, phase1, densities: dict) -> dict:
         "motions": int(motion_set.n_motions),
         "reuse_n": reuse_n,
         "fit_raw": fit_raw,
-        "cef_distribution": cef_distribution(phase1),
+        "cef_distribution": {**cef_distribution(phase1), **octree_shares(image, phase1)},
         "densities": densities,
     })
+
+
+def octree_shares(image, phase1) -> dict:
+    """A3/A3_scaled (SPEC §8): CEF shares over all ``2^a`` entries and over the entries in
+    use (reached by the fault-free tree), summed Phase-1 part by part; ``{}`` otherwise."""
+    if image.accelerator not in ("A3", "A3_scaled"):
+        return {}
+    from ..accelerators.access import cef_share_counts, merge_share_counts
+    from ..phase1 import as_parts
+
+    merged = merge_share_counts([cef_share_counts(part, image) for part in as_parts(phase1, image)])
+    return {"entry_shares": merged}
 
 
 def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, access, rounds=None) -> dict:
