@@ -36,7 +36,8 @@ def test_submit_answers_202_with_location(client, finished):
     p = finished["progress"]
     assert p["prepare"] == {"done": 2, "total": 2}  # the motion set swept in blocks of 64 motions
     assert p["phase1"]["total"] == 3 and p["phase1"]["done"] == 3
-    assert p["phase2"]["total"] == 6 and p["phase2"]["done"] == 6  # 3 shards × 2 densities
+    # 3 shards × 2 rounds × 2 densities (the relative margin, the default, takes two rounds here)
+    assert p["phase2"]["total"] == 12 and p["phase2"]["done"] == 12
     assert p["report"] == {"done": 2, "total": 2}  # a report section per density
     assert {"report.json", "report.html", "motion_set.npz", "image-A2.npz", "bits-A2.parquet",
             "environments-D1.npz", "environments-D2.npz"} == set(finished["files"])
