@@ -11,6 +11,7 @@ and the redelivery visible in ``attempts``."""
 from __future__ import annotations
 
 import copy
+import json
 import signal
 import socket
 import subprocess
@@ -207,14 +208,16 @@ def check_outcome(client: CefClient, db: Db, campaign_id: str, spec: dict, tmp_p
     status = client.wait(campaign_id, timeout=180)
     assert status["status"] == "succeeded", status
     assert client.download(campaign_id, "report.json", tmp_path / "out").read_bytes() == reference(spec)
-    counts = {"sweep": SWEEPS, "phase1": SHARDS, "plan": 2, "phase2": 2 * SHARDS, "report": 2}
+    # Phase 2 in rounds (the relative margin, the default): SHARDS rows per density and round
+    rounds = sum(d.get("margin", {}).get("rounds", 1) for d in json.loads(reference(spec))["densities"].values())
+    counts = {"sweep": SWEEPS, "phase1": SHARDS, "plan": 2, "phase2": rounds * SHARDS, "report": 2}
     rows = {kind: db.shards(campaign_id, kind) for kind in counts}
     for kind, n in counts.items():
         assert len(rows[kind]) == n and len({(scope, i) for scope, i, _, _ in rows[kind]}) == n  # each row once
         assert all(s == "done" for _, _, s, _ in rows[kind])
     assert status["progress"]["prepare"] == {"done": SWEEPS, "total": SWEEPS}
     assert status["progress"]["phase1"] == {"done": SHARDS, "total": SHARDS, "reused": False}
-    assert status["progress"]["phase2"] == {"done": 2 * SHARDS, "total": 2 * SHARDS}
+    assert status["progress"]["phase2"] == {"done": rounds * SHARDS, "total": rounds * SHARDS}
     assert status["progress"]["report"] == {"done": 2, "total": 2}
     return {kind: [a for *_, a in r] for kind, r in rows.items()}
 
