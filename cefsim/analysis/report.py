@@ -423,15 +423,35 @@ def render_html(report: dict, density_figures: Mapping[str, str] | None = None) 
                 f"<td>{html.escape(', '.join(f'{k}: {v:,}' for k, v in p['structures'].items()))}</td>"
                 f"<td>{full['technique']}: {_fmt(full['area_overhead_percent'])} / {_fmt(full['power_overhead_percent'])}</td></tr>"
             )
+    margin_rows = ["<tr><th>density</th><th>margin</th><th>met</th><th>half-width / target</th><th>rounds</th>"
+                   "<th>FI runs (Phase 2)</th><th>FI runs (Phase 1)</th><th>speedup</th><th>speedup (Phase 2 only)</th></tr>"]
+    for label, d in report["densities"].items():
+        m = d.get("margin")
+        if m is None:
+            continue
+        margin_rows.append(
+            f"<tr><td>{html.escape(label)}</td><td>{html.escape(m['margin'])} {_fmt(m['error_margin'])}</td>"
+            f"<td>{'yes' if m['met'] else 'NOT MET'}</td><td>{_fmt(m['ratio'])}</td>"
+            f"<td>{m['rounds']} of at most {m['max_rounds']}</td><td>{_fmt(d['fi_runs'])}</td>"
+            f"<td>{_fmt(d['fi_runs_phase1'])}</td><td>{_fmt(d['speedup'])}</td><td>{_fmt(d['speedup_phase2'])}</td></tr>"
+        )
     dist = report["cef_distribution"]
+    shares = dist.get("entry_shares")
+    share_line = [] if shares is None else [
+        "<p>Entries (A3): " + " · ".join(
+            f"CEF &gt; {t}: {v['all']:.2%} of all 2<sup>a</sup> entries' bits, {v['in_use']:.2%} of the entries in use"
+            for t, v in shares["share"].items()) + "</p>"]
     body = head + [
         "<h2>SDC-C probability, FIT and SIL</h2>",
         "<p>SIL is judged on the upper end of the FIT interval; intervals: "
         + html.escape(next(iter(report["densities"].values()), {}).get("interval_method", "")) + ".</p>",
         "<table>" + "".join(rows) + "</table>",
+        *(["<h2>Phase 2 rounds and the error margin</h2>", "<table>" + "".join(margin_rows) + "</table>"]
+          if len(margin_rows) > 1 else []),
         "<h2>CEF distribution</h2>",
         f"<p>CEF 0: {dist['fraction_cef_0']:.2%} of bits · CEF &gt; 6: {dist['fraction_cef_gt_6']:.2%} · "
         f"CEF &gt; 10: {dist['fraction_cef_gt_10']:.2%} · mean {dist['mean']:.3g} · max {dist['max']}</p>",
+        *share_line,
         "<h2>Mitigation plans (cheapest technique assignment per SIL target)</h2>",
         "<table>" + "".join(plan_rows) + "</table>",
     ]
