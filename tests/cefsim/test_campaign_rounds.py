@@ -80,3 +80,39 @@ def test_relative_margin_met_and_covers_exhaustive(accelerator, mode, error_marg
         assert entry["fi_runs"] < entry["fi_runs_exhaustive"] or margin["exhausted"]
     assert covered >= 18, (covered, exact)
     assert max(rounds) > 1  # the pilot alone did not meet it: rounds were run
+
+
+def test_highest_cef_sizes_one_m_from_the_top_group_as_the_paper():
+    """m_policy highest-cef (SPEC §6, paper §5.3): after the pilot, one round to
+    min(N_h, ⌈M / E⌉) bits per group, M = Leveugle on the top group's (bits × environments)
+    at its measured P(SDC) with the relative margin; then the report says whether that met
+    the margin (in a campaign this small it does not, and says by how much)."""
+    import math
+
+    from cefsim.analysis.sampling import leveugle_n
+
+    motion_set, image, phase1, envs, _ = _inputs("A1")
+    spec = parse_spec(_spec("A1", "cef-aware", m_policy="highest-cef", margin="relative", error_margin=0.05))
+    n = motion_set.n_motions
+    plan0 = cc.plan_density(spec, "D4", phase1, image, envs)
+    counts0 = cc.phase2_shard(plan0, image, motion_set, envs, 0, n, phase1)
+    t0 = cc.round_tally(plan0, phase1, counts0, image)
+    plan1 = cc.next_density_round(spec, "D4", [plan0], phase1, image, t0)
+    assert plan1 is not None
+    E = envs.n_environments
+    top = int(np.flatnonzero(plan0.group_bits > 0)[-1])
+    p_top = t0.sdc[top] / t0.runs[top]
+    assert 0 < p_top < 1
+    N = plan0.group_bits.copy()
+    N[plan0.group_cef == 0] = int(cc._phase1.as_parts(phase1, image).summary.cef_rows[0])
+    M = math.ceil(leveugle_n(float(N[top]) * E, 0.95, 0.05 * p_top, p_top))
+    expected = np.maximum(np.minimum(N, math.ceil(M / E)) - plan0.group_target, 0)
+    assert plan1.group_target.tolist() == expected.tolist()
+    assert plan1.sites.size == int(expected.sum()) and not np.isin(plan1.sites, plan0.sites).any()
+    counts1 = cc.phase2_shard(plan1, image, motion_set, envs, 0, n, phase1)
+    totals = t0 + cc.round_tally(plan1, phase1, counts1, image)
+    assert cc.next_density_round(spec, "D4", [plan0, plan1], phase1, image, totals) is None  # one M, one round
+    zero_rows = int(N[plan0.group_cef == 0].sum())
+    entry = estimate(plan0, None, None, bits_cdm=1, fit_raw=1.0, reuse_n=1, totals=totals,
+                     rounds=(cc.density_round_config(spec, "D4"), 2, zero_rows))
+    assert entry["margin"]["rounds"] == 2 and entry["margin"]["met"] is False and entry["margin"]["ratio"] > 1
