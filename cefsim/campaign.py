@@ -355,7 +355,8 @@ def run_campaign(
             for i, (start, stop) in enumerate(shards):
                 mine.append(f"counts-{d}-r{r}-{i}.npz" if r else f"counts-{d}-{i}.npz")
                 spill.put(mine[-1], phase2_shard(plan, image, motion_set, envs, start, stop, phase1))
-                say(f"phase 2 {label}" + (f" round {r}" if r else ""))(i + 1, len(shards))
+                # one stage over every round (more may follow): done only after the last
+                say(f"phase 2 {label}")(r * len(shards) + i + 1, (r + 1) * len(shards) + 1)
             round_plans.append(plan)
             names += mine
             all_bounds += bounds
@@ -364,6 +365,7 @@ def run_campaign(
             measured = round_tally(plan, phase1, Phase2Parts(bounds, spill.loader(mine, Phase2Counts)), image)
             totals = measured if totals is None else totals + measured
             plan = next_density_round(spec, label, round_plans, phase1, image, totals)
+        say(f"phase 2 {label}")(len(names), len(names))
         environments[label], plans[label], rounds[label] = envs, round_plans[0], len(round_plans)
         counts[label] = Phase2Parts(all_bounds, spill.loader(names, Phase2Counts))
     results = CampaignResults(spec, motion_set, image, phase1, environments, plans, counts,
