@@ -509,12 +509,14 @@ def _density_landed(campaign_id: str, density: str, *, resend: bool) -> Next:
     not done, when ``resend``: after a redelivery or a lost message)."""
     if _pending(_rows_of(campaign_id, "phase2", density)):
         return Next()
-    later = _next_round(campaign_id, density)
-    if later is not None:
-        return later
     scope = campaigns.report_scope(campaign_id)
     with session_scope() as db_session:
         index = db_session.scalar(select(Shard.index).where(_rows_of(campaign_id, "plan", density)))
+        reported = db_session.scalar(select(Shard.id).where(Shard.scope == scope, Shard.index == index)) is not None
+    if not reported:  # the report row exists only once the rounds are over: no need to decide again
+        later = _next_round(campaign_id, density)
+        if later is not None:
+            return later
     created = False
     try:
         with session_scope() as db_session:
