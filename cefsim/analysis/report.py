@@ -71,7 +71,7 @@ def applicable_heuristics(accelerator: str) -> tuple[str, ...]:
     return tuple(h for h in HEURISTICS if h != "box_volume" or accelerator == "A2")
 
 
-def mitigation_section(models, orderings, *, image, scale, accelerator, storage_share) -> dict:
+def mitigation_section(models, orderings, *, image, scale, accelerator, storage_share, plan_factor: float = 1.0) -> dict:
     """Curves of every heuristic and SIL 1–4 plans for one density's per-bit model.
 
     ``models()`` yields the model's :class:`BitProbabilities` range by range (one pass
@@ -89,6 +89,8 @@ def mitigation_section(models, orderings, *, image, scale, accelerator, storage_
         for profile in profiles.values():
             profile.add(model)
     curves = {name: fit_reduction_curve(profiles[name], ordering) for name, ordering in orderings.items()}
+    if plan_factor != 1.0:  # plans judged on the FIT that ``sil`` is judged on (SPEC §8)
+        per_structure = per_structure * plan_factor
     plans = [
         plan.summary
         for plan in mitigation_plans(
@@ -135,7 +137,7 @@ def heuristic_ordering(name: str, *, spec, image, phase1, access=None, model=Non
     return make_ordering(name, phase1=phase1, image=image, seed=spec.seed, fields=fields, access=access)
 
 
-def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget, access=None) -> dict:
+def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget, access=None, envs=None) -> dict:
     """Placement map (SPEC §8) of one density's results, on the report's FIT scale and orderings."""
     allowed = applicable_heuristics(image.accelerator)
     require(heuristic in allowed, "heuristic", f"{heuristic!r} does not apply to {image.accelerator}", ", ".join(allowed))
@@ -145,11 +147,23 @@ def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget,
         scores = structure_extra(models(), int(image.indptr[-1]), int(image.word_bits))
         ordering = make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, scores=scores)
     else:
+        if heuristic == "access_frequency" and envs is not None:
+            access = density_access(image, envs)
         ordering = heuristic_ordering(heuristic, spec=spec, image=image, phase1=phase1, access=access)
     return placement_map(models(), ordering, image, fit_scale(spec, image, phase1)[3], budget)
 
 
-def density_section(spec, image, phase1, plan, counts, density_percent: float, access, orderings=None) -> dict:
+def spec_round_config(spec, seed=0, label: str = ""):
+    """The spec's Phase-2 round configuration (SPEC §6) for a density's sampling ``seed``."""
+    from .phase2 import round_config
+
+    return round_config(spec.mode, seed=seed, label=label, confidence=spec.confidence, error_margin=spec.error_margin,
+                        margin=spec.margin, M=spec.M, expected_p=spec.expected_p, m_policy=spec.m_policy,
+                        max_rounds=spec.max_rounds, max_fi_runs=spec.max_fi_runs)
+
+
+def density_section(spec, image, phase1, plan, counts, density_percent: float, access, orderings=None,
+                    rounds: int = 1, envs=None) -> dict:
     """One density's entry of ``report.json["densities"]`` (JSON types): estimates, CEF
     groups, FIT and SIL, and the mitigation curves and plans. Densities are independent,
     so the service computes them in parallel; ``orderings`` (the non-ideal heuristics'
@@ -159,19 +173,52 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
     from ..accelerators import accelerator_of
 
     bits_cdm, reuse_n, fit_raw, scale = fit_scale(spec, image, phase1)
+    if envs is not None:  # access frequency measured on this density's environments (SPEC §8)
+        access = density_access(image, envs)
     if orderings is None:
         orderings = density_independent_orderings(spec, image, phase1, access)
+    elif envs is not None and "access_frequency" in orderings:
+        orderings = {**orderings, "access_frequency": heuristic_ordering(
+            "access_frequency", spec=spec, image=image, phase1=phase1, access=access)}
     totals = tally(plan, phase1, counts, image)
-    entry = estimate(plan, None, None, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n, totals=totals)
+    sequential = None
+    if plan.mode != "exhaustive":
+        from ..phase1 import as_parts
+
+        zero_rows = int(as_parts(phase1, image).summary.cef_rows[0])
+        sequential = (spec_round_config(spec), int(rounds), zero_rows)
+    entry = estimate(plan, None, None, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n, totals=totals,
+                     rounds=sequential)
     models = density_models(plan, phase1, counts, image, group_estimates(plan, totals=totals), totals)
     ideal = lambda scores: make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, scores=scores)
     entry["density_percent"] = float(density_percent)
+    # Plans on the FIT ``sil`` is judged on, the interval's upper end (SPEC §8): every
+    # structure's FIT scaled by FIT_high / FIT_estimate (1 for exhaustive, exact).
+    fit = entry["fit"]
+    plan_factor = 1.0
+    if plan.mode != "exhaustive" and fit["estimate"] > 0:
+        plan_factor = float(fit["ci_high"]) / float(fit["estimate"])
     entry["mitigation"] = mitigation_section(
         models, {**orderings, "ideal": ideal}, image=image, scale=scale,
         accelerator=image.accelerator, storage_share=tuple(accelerator_of(image).storage_share),
+        plan_factor=plan_factor,
     )
     entry["mitigation"]["ideal_source"] = "exhaustive" if plan.mode == "exhaustive" else "estimated per-bit P(SDC-C)"
+    if plan.mode != "exhaustive":
+        entry["mitigation"]["plans_fit"] = (
+            "upper end of the FIT interval, as sil (each structure's FIT times fit.ci_high / fit.estimate)")
+        entry["mitigation"]["curves_source"] = (
+            "CEF-group model: measured bits their own P(SDC-C), the others their group's estimate; "
+            "the 'ideal' curve ranks on that model, not on exhaustive results")
     return plain(entry)
+
+
+def density_access(image, envs):
+    """Reads of every word over one collision query per environment of the density, its
+    obstacle voxels as input (SPEC §8; :func:`~cefsim.accelerators.access.environment_access_counts`)."""
+    from ..accelerators.access import environment_access_counts
+
+    return environment_access_counts(image, envs)
 
 
 def density_independent_orderings(spec, image, phase1, access) -> dict:
@@ -197,12 +244,24 @@ def assemble_report(spec, motion_set, image, phase1, densities: dict) -> dict:
         "motions": int(motion_set.n_motions),
         "reuse_n": reuse_n,
         "fit_raw": fit_raw,
-        "cef_distribution": cef_distribution(phase1),
+        "cef_distribution": {**cef_distribution(phase1), **octree_shares(image, phase1)},
         "densities": densities,
     })
 
 
-def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, access) -> dict:
+def octree_shares(image, phase1) -> dict:
+    """A3/A3_scaled (SPEC §8): CEF shares over all ``2^a`` entries and over the entries in
+    use (reached by the fault-free tree), summed Phase-1 part by part; ``{}`` otherwise."""
+    if image.accelerator not in ("A3", "A3_scaled"):
+        return {}
+    from ..accelerators.access import cef_share_counts, merge_share_counts
+    from ..phase1 import as_parts
+
+    merged = merge_share_counts([cef_share_counts(part, image) for part in as_parts(phase1, image)])
+    return {"entry_shares": merged}
+
+
+def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, access, rounds=None) -> dict:
     """report.json content (SPEC §11), all densities in one call.
 
     Parameters
@@ -217,10 +276,15 @@ def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, 
         Keyed by density label, as ``envs_by_label``.
     access : int64 (n_words,)
         Reads per word per collision query (``access_counts``).
+    rounds : dict[str, int], optional
+        Phase-2 rounds measured per density (default 1); ``plans`` hold round 0 and
+        ``counts`` the counts of every round.
     """
     orderings = density_independent_orderings(spec, image, phase1, access)
+    rounds = rounds or {}
     densities = {
-        label: density_section(spec, image, phase1, plans[label], counts[label], envs.density_percent, access, orderings)
+        label: density_section(spec, image, phase1, plans[label], counts[label], envs.density_percent, access, orderings,
+                               rounds=rounds.get(label, 1), envs=envs)
         for label, envs in envs_by_label.items()
     }
     return assemble_report(spec, motion_set, image, phase1, densities)
@@ -359,15 +423,35 @@ def render_html(report: dict, density_figures: Mapping[str, str] | None = None) 
                 f"<td>{html.escape(', '.join(f'{k}: {v:,}' for k, v in p['structures'].items()))}</td>"
                 f"<td>{full['technique']}: {_fmt(full['area_overhead_percent'])} / {_fmt(full['power_overhead_percent'])}</td></tr>"
             )
+    margin_rows = ["<tr><th>density</th><th>margin</th><th>met</th><th>half-width / target</th><th>rounds</th>"
+                   "<th>FI runs (Phase 2)</th><th>FI runs (Phase 1)</th><th>speedup</th><th>speedup (Phase 2 only)</th></tr>"]
+    for label, d in report["densities"].items():
+        m = d.get("margin")
+        if m is None:
+            continue
+        margin_rows.append(
+            f"<tr><td>{html.escape(label)}</td><td>{html.escape(m['margin'])} {_fmt(m['error_margin'])}</td>"
+            f"<td>{'yes' if m['met'] else 'NOT MET'}</td><td>{_fmt(m['ratio'])}</td>"
+            f"<td>{m['rounds']} of at most {m['max_rounds']}</td><td>{_fmt(d['fi_runs'])}</td>"
+            f"<td>{_fmt(d['fi_runs_phase1'])}</td><td>{_fmt(d['speedup'])}</td><td>{_fmt(d['speedup_phase2'])}</td></tr>"
+        )
     dist = report["cef_distribution"]
+    shares = dist.get("entry_shares")
+    share_line = [] if shares is None else [
+        "<p>Entries (A3): " + " · ".join(
+            f"CEF &gt; {t}: {v['all']:.2%} of all 2<sup>a</sup> entries' bits, {v['in_use']:.2%} of the entries in use"
+            for t, v in shares["share"].items()) + "</p>"]
     body = head + [
         "<h2>SDC-C probability, FIT and SIL</h2>",
         "<p>SIL is judged on the upper end of the FIT interval; intervals: "
         + html.escape(next(iter(report["densities"].values()), {}).get("interval_method", "")) + ".</p>",
         "<table>" + "".join(rows) + "</table>",
+        *(["<h2>Phase 2 rounds and the error margin</h2>", "<table>" + "".join(margin_rows) + "</table>"]
+          if len(margin_rows) > 1 else []),
         "<h2>CEF distribution</h2>",
         f"<p>CEF 0: {dist['fraction_cef_0']:.2%} of bits · CEF &gt; 6: {dist['fraction_cef_gt_6']:.2%} · "
         f"CEF &gt; 10: {dist['fraction_cef_gt_10']:.2%} · mean {dist['mean']:.3g} · max {dist['max']}</p>",
+        *share_line,
         "<h2>Mitigation plans (cheapest technique assignment per SIL target)</h2>",
         "<table>" + "".join(plan_rows) + "</table>",
     ]
