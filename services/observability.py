@@ -236,8 +236,21 @@ def run_step(task, step, arg, **kw):
             except Exception as exc:  # a metric must never fail a step
                 log.debug("fault sites of shard %s unreadable: %s", shard, exc)
         log.info("%s %s in %.3f s", name, "done" if outcome == "ok" else "raised", seconds,
-                 extra={"seconds": round(seconds, 6), "outcome": outcome, "retries": retries})
+                 extra={"seconds": round(seconds, 6), "outcome": outcome, "retries": retries,
+                        "peak_rss_bytes": peak_rss_bytes()})
         _context.reset(token)
+        release_memory()
+
+
+def release_memory() -> None:
+    """Give the heap's free pages back to the OS after a step (glibc keeps them otherwise,
+    and one step's freed GBs would add to the next step's resident set)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
 
 
 def serve_worker_metrics(port: int, host: str = "127.0.0.1") -> str:

@@ -631,11 +631,12 @@ def finalize(campaign_id: str) -> Next:
             label: results.phase2_rounds(campaign_id, label) for label in labels},
     )
     report = cc.assemble_report(spec, motion_set, image, phase1, {label: parts[label]["section"] for label in labels})
+    digests: dict[str, str] = {}
+    bits = _bits_file(campaign_id, finished, digests)  # first: its passes are the step's peak
     files = cc.bundle_files(finished, report, {label: parts[label]["figure"] for label in labels}, bits=False)
     rows = [CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=len(data),
-                         data=data) for name, data in files.items()]
-    digests = {name: hashlib.sha256(data).hexdigest() for name, data in files.items()}
-    rows.append(_bits_file(campaign_id, finished, digests))
+                         data=data) for name, data in files.items()] + [bits]
+    digests.update({name: hashlib.sha256(data).hexdigest() for name, data in files.items()})
     lease.drop()  # before the row lock below, which the heartbeat's UPDATE would wait on
     with session_scope() as db_session:
         # Row lock (a no-op on SQLite, whose writers are serialized anyway): a second

@@ -71,9 +71,10 @@ def test_metrics_move_as_a_campaign_runs(own_pg_url, queue_name, tmp_path):
     assert value(after, "cef_campaigns", status="queued") + value(after, "cef_campaigns", status="running") == 0
     assert value(after, "cef_queue_depth", queue=queue_name) == 0
     # 96 motions in shards of 32, two densities: 3 Phase 1 rows, 3 Phase 2 rows per
-    # density, a plan and a report row per density; all done.
+    # density and round (TINY_SPEC's relative margin takes two rounds), a plan and a
+    # report row per density; all done.
     rows = shard_rows(pg_url)
-    assert {k: rows[k] for k in ("phase1", "plan", "phase2", "report")} == {"phase1": 3, "plan": 2, "phase2": 6, "report": 2}
+    assert {k: rows[k] for k in ("phase1", "plan", "phase2", "report")} == {"phase1": 3, "plan": 2, "phase2": 12, "report": 2}
     for kind, count in rows.items():
         assert value(after, "cef_shards", kind=kind, status="done") == count, kind
         for pending in ("queued", "running", "failed"):
