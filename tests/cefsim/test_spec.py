@@ -142,3 +142,14 @@ def test_sampling_cap_refusals_name_field_and_whole_range(data, field, words):
         parse_spec(data)
     assert err.value.field == field
     assert words in str(err.value)
+
+
+@pytest.mark.parametrize("path", ["M", "reuse_n", "max_rounds", "max_fi_runs", "confidence", "motion_set.poses",
+                                  "environments.count", "accelerator_options.address_bits"])
+def test_booleans_are_not_numbers(path):
+    """JSON true is not 1 (pydantic's lax mode would read it so): refused naming the field."""
+    spec, *inner = path.split(".")
+    body = {"robot": "jaco2", spec: {inner[0]: True} if inner else True}
+    with pytest.raises(ParameterError) as refused:
+        parse_spec(body)
+    assert refused.value.field == path

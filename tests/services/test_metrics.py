@@ -86,7 +86,7 @@ def test_metrics_move_as_a_campaign_runs(own_pg_url, queue_name, tmp_path):
     # The worker: every step kind ran, timed; Phase 1 covered the image's fault sites.
     steps = {dict(ls)["step"]: v for (n, ls), v in work.items()
              if n == "cef_worker_step_seconds_count" and dict(ls)["outcome"] == "ok"}
-    assert (steps["sweep_shard"], steps["phase1_shard"], steps["phase2_shard"]) == (rows["sweep"], 3, 6), steps
+    assert (steps["sweep_shard"], steps["phase1_shard"], steps["phase2_shard"]) == (rows["sweep"], 3, rows["phase2"]), steps
     assert {"start", "plan", "plan_density", "report_density", "finalize"} <= set(steps), steps
     assert value(work, "cef_worker_step_seconds_sum", step="phase1_shard") > 0
     fault_sites = client_report_fault_sites(tmp_path, pg_url, campaign_id)
