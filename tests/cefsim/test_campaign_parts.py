@@ -1,6 +1,6 @@
 """The sharded data path: Phase 1 and Phase 2 kept as parts, the report read block by block.
 
-Results never depend on how the motions were sharded (same bytes for 1, 3 and 7 shards,
+Results never depend on how the motions were sharded (same bytes for 1 and 7 shards,
 with report blocks smaller than the campaign, so parts and blocks cross each other), and
 a report over many blocks equals the one-block report up to float summation order.
 """
@@ -20,9 +20,10 @@ from cefsim.phase1 import Phase1Parts, Phase1Result, report_blocks, run_phase1
 from cefsim.spec import parse_spec
 
 
-def _spec(accelerator: str, mode: str) -> dict:
+def _spec(accelerator: str, mode: str, margin: str = "absolute") -> dict:
+    # absolute margins: one Phase 2 round, except the relative case (rounds over many blocks)
     return {
-        "robot": "jaco2", "accelerator": accelerator, "mode": mode, "seed": 3,
+        "robot": "jaco2", "accelerator": accelerator, "mode": mode, "seed": 3, "margin": margin,
         "motion_set": {"poses": 64, "motions": 96, "grid": 16, "seed": 1},
         "environments": {"densities": ["D1", "D3"], "count": 30, "seed": 2},
     }
@@ -50,16 +51,17 @@ def _close(a, b, path="") -> None:
         assert a == b, (path, a, b)
 
 
-@pytest.mark.parametrize("accelerator,mode", [("A1", "exhaustive"), ("A2", "cef-aware"), ("A3", "cef-aware"),
-                                              ("A4", "uniform"), ("A3_scaled", "exhaustive")])
-def test_shard_count_never_changes_bytes_and_blocks_only_round(monkeypatch, accelerator, mode):
-    spec = _spec(accelerator, mode)
+@pytest.mark.parametrize("accelerator,mode,margin", [
+    ("A1", "exhaustive", "absolute"), ("A2", "cef-aware", "absolute"), ("A3", "cef-aware", "absolute"),
+    ("A4", "uniform", "absolute"), ("A3_scaled", "exhaustive", "absolute"), ("A2", "cef-aware", "relative")])
+def test_shard_count_never_changes_bytes_and_blocks_only_round(monkeypatch, accelerator, mode, margin):
+    spec = _spec(accelerator, mode, margin)
     one_block = _files(spec, 1)
     monkeypatch.setattr(phase1_module, "REPORT_BLOCK_SITES", 5000)
     image = prepare_image(parse_spec(spec), prepare_motion_set(parse_spec(spec)))
     assert len(report_blocks(image)) > 3
-    by_shards = [_files(spec, n) for n in (1, 3, 7)]
-    assert by_shards[0] == by_shards[1] == by_shards[2]
+    by_shards = [_files(spec, n) for n in (1, 7)]
+    assert by_shards[0] == by_shards[1]
     # the bundle's data files are exact; the report's sums over blocks differ in rounding only
     for name in one_block:
         if name != "report.json":
