@@ -260,6 +260,8 @@ def spec_of(robot: str, grid: int, acc: str, args, densities: list[str], bits: i
         "environments": {"densities": densities, "count": args.count, "seed": 2},
         "mode": "cef-aware",
     }
+    if args.margin:
+        spec["margin"] = args.margin
     if bits and acc in WIDE:
         spec["accelerator_options"] = {"address_bits": bits}
     return spec
@@ -717,6 +719,8 @@ def parse_args(argv=None):
     p.add_argument("--count", type=int, help="environments per density (default 10,000; --quick 200)")
     p.add_argument("--cases", default="phase1,campaign,service,workers", help="phase1,campaign,service,workers")
     p.add_argument("--workers-accelerator", default="A2", help="accelerator of the four-density workers case")
+    p.add_argument("--margin", choices=("relative", "absolute"),
+                   help="the campaigns' error margin (default: the spec's, relative: Phase 2 in rounds)")
     p.add_argument("--address-bits", type=int, help="A3/A3_scaled address width to start with (default: cefsim's; "
                                                     "a refusal naming a wider one is retried with it)")
     p.add_argument("--store", help="folder keeping motion sets across runs (default: a temporary one)")
