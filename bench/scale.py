@@ -67,13 +67,11 @@ import sys
 import tempfile
 import threading
 import time
-from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]  # the checkout under test (--checkout)
 
-PG_ADMIN = "postgresql://postgres@127.0.0.1:5432/postgres"
 REDIS = "redis://127.0.0.1:6379/14"
 ACCELERATORS = ("A1", "A2", "A3", "A3_scaled", "A4")
 WIDE = ("A3", "A3_scaled")  # accelerators with accelerator_options.address_bits
@@ -293,25 +291,6 @@ def prediction(est: dict | None, steps: tuple[str, ...] | None = None) -> dict:
 # --- the service ----------------------------------------------------------------------
 
 
-@contextmanager
-def fresh_backend(embedded: bool, tmp: Path):
-    """Settings of a service on a database and queue of its own (dropped afterwards)."""
-    if embedded:
-        yield {"CEF_DATA_DIR": str(tmp), "CEF_DATABASE_URL": "", "CEF_BROKER_URL": ""}
-        return
-    import psycopg
-
-    name = f"cef_scale_{secrets.token_hex(4)}"
-    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield {"CEF_DATA_DIR": str(tmp), "CEF_BROKER_URL": REDIS, "CEF_QUEUE": f"cef-scale-{name}",
-               "CEF_DATABASE_URL": f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}"}
-    finally:
-        with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-
-
 def step_seconds(log_dir: Path) -> dict[str, list]:
     """Seconds and task count per step kind, summed over the workers' logs (Celery's
     "Task cef.<step>[…] succeeded in S s" lines; empty if the task names change)."""
@@ -325,6 +304,9 @@ def step_seconds(log_dir: Path) -> dict[str, list]:
 
 
 def through_service(spec: dict, workers: int, args, work: Path) -> dict:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from service import fresh_backend  # bench/service.py: a database and queue of its own
+
     from services.client import CefClient
     from services.client.api import FINAL, CefError
     from services.launcher import LocalService
