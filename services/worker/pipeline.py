@@ -26,7 +26,7 @@ from cefsim.errors import CefsimError
 from cefsim.spec import CampaignSpec, parse_spec
 
 from ..artifacts import service as artifacts
-from ..artifacts.keys import access_key, image_key, motion_set_key, phase1_key, plan_key, roadmap_key
+from ..artifacts.keys import image_key, motion_set_key, phase1_key, plan_key, roadmap_key
 from ..campaigns import files as bundle_files
 from ..campaigns import results
 from ..campaigns import service as campaigns
@@ -582,11 +582,9 @@ def _report_part(spec: CampaignSpec, campaign_id: str, density: str) -> dict:
     density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
     counts = results.counts_parts(campaign_id, density, image)
     rounds = results.phase2_rounds(campaign_id, density)
-    access = STORE.get_or_create(
-        access_key(spec, motion_set_key(spec)), lambda: artifacts.Array(cc.access_counts(image, motion_set)),
-        artifacts.Array,
-    ).values  # once per image, not per density (A3: 0.8 s at 2,048 motions)
-    section = cc.density_report(spec, image, phase1, density_plan, counts, envs, access, rounds=rounds)
+    # access frequency is measured on the density's environments (density_access), so the
+    # motion set's own reads are not needed: not computed, not cached (a word array each)
+    section = cc.density_report(spec, image, phase1, density_plan, counts, envs, None, rounds=rounds)
     return {"section": section, "figure": cc.density_figure(density, section)}
 
 
