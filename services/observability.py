@@ -208,22 +208,22 @@ def _phase1_fault_sites(shard_id: int) -> int:
         return int(npz["fault_sites"]) if "fault_sites" in npz.files else 0
 
 
-def run_step(task, step, arg, **kw):
-    """Run ``step(arg, **kw)`` for Celery ``task``, observed: the step's log context
-    (campaign id, step, shard), its runtime, outcome, retries and peak RSS, a closing log
-    line with ``seconds``, and for a Phase 1 shard the fault sites it covered. Exceptions
-    propagate unchanged (the caller retries or fails the campaign)."""
-    name = task.name.removeprefix("cef.")
+def run_step(task, name: str, ident, step, *args, **kw):
+    """Run ``step(*args, **kw)``, a step of kind ``name`` on ``ident`` (a campaign id, or a
+    row id when an int), for Celery ``task``, observed: the step's log context (campaign
+    id, step, shard), its runtime, outcome, retries and peak RSS, a closing log line with
+    ``seconds``, and for a Phase 1 shard the fault sites it covered. Exceptions propagate
+    unchanged (the caller retries or fails the campaign)."""
     retries = int(getattr(task.request, "retries", 0) or 0)
-    shard = arg if isinstance(arg, int) else None
-    campaign_id, kind = (arg, None) if shard is None else _shard_row(shard)
+    shard = ident if isinstance(ident, int) else None
+    campaign_id, kind = (ident, None) if shard is None else _shard_row(shard)
     token = _context.set({"campaign_id": campaign_id, "step": name, "shard": shard})
     metrics = _worker_metrics()
     if retries:
         metrics.retries.labels(name).inc()
     began, outcome = time.perf_counter(), "error"
     try:
-        result = step(arg, **kw)
+        result = step(*args, **kw)
         outcome = "ok"
         return result
     finally:

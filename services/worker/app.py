@@ -7,7 +7,8 @@ from celery import Celery
 
 from ..config import Settings, get_settings
 
-START = "cef.start"
+STEP_TASK = "cef.step"  # the one task of the campaign graph: (kind, id)
+LEGACY_START = "cef.start"  # its start messages before the one task
 
 
 def create_celery(settings: Settings) -> Celery:
@@ -60,4 +61,4 @@ celery_app = create_celery(get_settings())
 
 def enqueue_start(campaign_id: str) -> None:
     """Send the first step by name, so the API process need not import cefsim."""
-    celery_app.signature(START, args=(campaign_id,)).apply_async()
+    celery_app.signature(STEP_TASK, args=("start", campaign_id)).apply_async()

@@ -1,6 +1,9 @@
-"""The campaign state machine, free of Celery: each step reads ids from the database,
-does its cefsim work, writes its result idempotently and returns the ids of the
-messages to send next. ``tasks.py`` sends them.
+"""The service's executor of the campaign graph (:mod:`cefsim.steps`), free of Celery:
+one handler per declared step kind reads ids from the database, claims its row, does
+its cefsim work, writes its result idempotently and returns the messages to send next
+(``(kind, id)`` pairs, each a transition the graph declares). :func:`run` is the one
+entry point ``tasks.py`` calls; :func:`reconcile` is the one recovery routine, serving
+redelivered messages, worker start and stalled campaigns alike.
 
 Every step may run twice (a redelivered message after a worker died, or a duplicate):
 shard results are written with ``UPDATE ... WHERE status != 'done'``, phases move
@@ -22,6 +25,7 @@ from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 
 from cefsim import campaign as cc
+from cefsim import steps as graph
 from cefsim.errors import CefsimError
 from cefsim.spec import CampaignSpec, parse_spec
 
@@ -40,16 +44,20 @@ STORE = artifacts.DatabaseArtifactStore()
 
 @dataclass
 class Next:
-    """Messages a step asks to send."""
+    """Messages a step asks to send: ``(kind, id)``, ``kind`` a step of :mod:`cefsim.steps`
+    (its ``unit`` says whether ``id`` is a campaign id or a row id)."""
 
-    prepare: list[str] = field(default_factory=list)  # campaigns: start (again, once a motion set landed)
-    sweep_shards: list[int] = field(default_factory=list)
-    phase1_shards: list[int] = field(default_factory=list)
-    plan: list[str] = field(default_factory=list)  # campaigns: Phase 2 fan-out
-    density_plans: list[int] = field(default_factory=list)
-    phase2_shards: list[int] = field(default_factory=list)
-    density_reports: list[int] = field(default_factory=list)
-    finalize: list[str] = field(default_factory=list)
+    messages: list[tuple[str, int | str]] = field(default_factory=list)
+
+    @classmethod
+    def of(cls, kind: str, ids) -> "Next":
+        return cls([(kind, ident) for ident in ids])
+
+    def __add__(self, other: "Next") -> "Next":
+        return Next(self.messages + other.messages)
+
+    def ids(self, kind: str) -> list:
+        return [ident for k, ident in self.messages if k == kind]
 
 
 def _load(key: str, kind):
@@ -146,7 +154,7 @@ def start(campaign_id: str) -> Next:
         have_result = artifacts.exists(db_session=db_session, key=p1_key)
     if have_result:
         return _phase1_landed(p1_key)
-    return Next(phase1_shards=_pending(Shard.scope == scope))
+    return Next.of("phase1_shard", _pending(Shard.scope == scope))
 
 
 def _sweep(campaign_id: str, spec: CampaignSpec, ms_key: str) -> Next:
@@ -159,7 +167,7 @@ def _sweep(campaign_id: str, spec: CampaignSpec, ms_key: str) -> Next:
                   for i, (a, b) in enumerate(ranges)])
     _retry_failed(scope)
     pending = _pending(Shard.scope == scope)
-    return Next(sweep_shards=pending) if pending else _motion_set_landed(ms_key)
+    return Next.of("sweep_shard", pending) if pending else _motion_set_landed(ms_key)
 
 
 def _waiting_for(ms_key: str) -> list[str]:
@@ -169,7 +177,7 @@ def _waiting_for(ms_key: str) -> list[str]:
             Campaign.motion_set_key == ms_key, Campaign.status.in_(ACTIVE), Campaign.phase == Phase.prepare.value)))
 
 
-def sweep_shard(shard_id: int, redelivered: bool = False) -> Next:
+def sweep_shard(shard_id: int) -> Next | None:
     with session_scope() as db_session:
         shard = db_session.get(Shard, shard_id)
         if shard is None:
@@ -179,8 +187,7 @@ def sweep_shard(shard_id: int, redelivered: bool = False) -> Next:
         return Next()  # every campaign waiting for this motion set was cancelled or failed
     claimed = _claim(shard_id)
     if claimed is None:
-        # Redelivered: the first delivery may have died before starting the waiting campaigns.
-        return _motion_set_landed(ms_key) if redelivered and not _pending(Shard.scope == campaigns.sweep_scope(ms_key)) else Next()
+        return None  # done already
     _delay()
     part = cc.sweep_shard(_load(roadmap_key(ms_key), cc.Roadmap), claimed.start, claimed.stop, progress=lease.check_cancelled)
     return _motion_set_landed(ms_key) if _wrote_last(shard_id, campaigns.sweep_scope(ms_key), part) else Next()
@@ -190,7 +197,7 @@ def _motion_set_landed(ms_key: str) -> Next:
     """All sweep shards are done: store the motion set once, start the waiting campaigns again."""
     _merge_scope(ms_key, campaigns.sweep_scope(ms_key), lambda blobs: cc.assemble_motion_set(
         _load(roadmap_key(ms_key), cc.Roadmap), [cc.SweptPart.from_bytes(b) for b in blobs]))
-    return Next(prepare=_waiting_for(ms_key))
+    return Next.of("start", _waiting_for(ms_key))
 
 
 def _wrote_last(shard_id: int, scope: str, part) -> bool:
@@ -208,22 +215,46 @@ def _merge_scope(key: str, scope: str, merge: Callable[[list[bytes]], object]) -
     artifacts.save(key, merge(blobs))
 
 
-def resume(campaign_id: str) -> Next:
-    """Send again whatever an active campaign waits for (after its message was lost:
-    the SQLite broker does not redeliver the message of a worker that died)."""
+def run(kind: str, ident: int | str, redelivered: bool = False) -> Next:
+    """Run one step of kind ``kind`` on ``ident`` (a campaign or row id, by the kind's
+    ``unit``). A row found done already means a duplicate — or, when ``redelivered``, an
+    earlier delivery that may have died before sending its next messages: then the
+    campaigns waiting on the row are reconciled. Raises ``RuntimeError`` on a transition
+    the graph does not declare (a bug, caught by the pipeline tests)."""
+    if kind == graph.RECONCILE:
+        return reconcile(str(ident))
+    nxt = HANDLERS[kind](ident)
+    if nxt is None:
+        if not redelivered:
+            return Next()
+        nxt = Next()
+        for campaign_id in _dependents(int(ident)):
+            nxt += reconcile(campaign_id)
+        return nxt
+    undeclared = {k for k, _ in nxt.messages} - set(graph.STEP[kind].next)
+    if undeclared:
+        raise RuntimeError(f"step {kind} sent {sorted(undeclared)}, which cefsim.steps does not declare")
+    return nxt
+
+
+def reconcile(campaign_id: str) -> Next:
+    """Send again whatever an active campaign waits for: after a redelivery, at worker
+    start (the SQLite broker does not redeliver the message of a worker that died) and
+    when it stalls. Light: heavy work is only ever sent, never done here. Duplicates it
+    causes are harmless (rows are claimed once, phases move by conditional UPDATEs)."""
     with session_scope() as db_session:
         campaign = campaigns.get(db_session=db_session, campaign_id=campaign_id)
         if campaign is None or campaign.status not in ACTIVE:
             return Next()
         phase, p1_key = Phase(campaign.phase), campaign.phase1_key
     if phase in (Phase.queued, Phase.prepare):
-        return start(campaign_id)
+        return Next.of("start", [campaign_id])
     if phase is Phase.phase1:
         pending = _pending(Shard.scope == campaigns.phase1_scope(p1_key))
-        return Next(phase1_shards=pending) if pending else _phase1_landed(p1_key)
+        return Next.of("phase1_shard", pending) if pending else _phase1_landed(p1_key)
     if phase is Phase.phase2:
         return plan(campaign_id)
-    return Next(finalize=[campaign_id])
+    return Next.of("finalize", [campaign_id])
 
 
 def claim_stalled(stall_seconds: float) -> list[str]:
@@ -330,15 +361,28 @@ def _campaign_attempt(campaign_id: str, step: str) -> None:
 
 def _wanted(shard: Shard) -> bool:
     """Some active campaign still waits for the row."""
+    return bool(_dependents(shard.id))
+
+
+_ROW_STEP = {"sweep": "sweep_shard", "phase1": "phase1_shard", "plan": "plan_density", "phase2": "phase2_shard",
+             "report": "report_density"}  # a row's kind → the step kind that computes it
+
+
+def _dependents(row_id: int) -> list[str]:
+    """Active campaigns that wait on a row, by its step's ``waits`` (cefsim.steps): every
+    campaign waiting for its motion set, every campaign on its Phase 1 key, or its own."""
     with session_scope() as db_session:
-        creator = db_session.get(Campaign, shard.campaign_id)
+        row = db_session.get(Shard, row_id)
+        creator = db_session.get(Campaign, row.campaign_id) if row is not None else None
         if creator is None:
-            return False
-        if shard.kind == "sweep":
-            return bool(_waiting_for(creator.motion_set_key))
-        if shard.kind == "phase1":
-            return bool(_campaigns_on(creator.phase1_key))
-        return creator.status in ACTIVE
+            return []
+        waits = graph.STEP[_ROW_STEP[row.kind]].waits
+        if waits == "campaign":
+            return [creator.id] if creator.status in ACTIVE else []
+        ms_key, p1_key = creator.motion_set_key, creator.phase1_key
+    if waits == "motion_set":
+        return _waiting_for(ms_key)
+    return [c.id for c in _campaigns_on(p1_key)]
 
 
 def _campaigns_on(p1_key: str, phase: Phase | None = None) -> list[Campaign]:
@@ -349,7 +393,7 @@ def _campaigns_on(p1_key: str, phase: Phase | None = None) -> list[Campaign]:
         return list(db_session.scalars(query))
 
 
-def phase1_shard(shard_id: int, redelivered: bool = False) -> Next:
+def phase1_shard(shard_id: int) -> Next | None:
     with session_scope() as db_session:
         shard = db_session.get(Shard, shard_id)
         if shard is None:
@@ -361,7 +405,7 @@ def phase1_shard(shard_id: int, redelivered: bool = False) -> Next:
         return Next()  # every campaign waiting for this Phase 1 was cancelled or failed
     claimed = _claim(shard_id)
     if claimed is None:
-        return _redelivered_phase1(p1_key) if redelivered else Next()
+        return None  # done already
     _delay()
     motion_set, image = _inputs(spec)
     part = cc.phase1_shard(image, motion_set, claimed.start, claimed.stop, progress=lease.check_cancelled)
@@ -377,20 +421,7 @@ def _phase1_landed(p1_key: str) -> Next:
         with session_scope() as db_session:
             if campaigns.advance(db_session=db_session, campaign_id=campaign.id, frm=Phase.phase1, to=Phase.phase2):
                 won.append(campaign.id)
-    return Next(plan=won)
-
-
-def _redelivered_phase1(p1_key: str) -> Next:
-    """A redelivered message of a finished shard: its first delivery may have died between
-    moving campaigns to Phase 2 and sending their plan messages, so send them again.
-    (Plain duplicates, e.g. from ``resume``, do not get here: that would multiply work.)"""
-    if _pending(Shard.scope == campaigns.phase1_scope(p1_key)):
-        return Next()
-    nxt = _phase1_landed(p1_key)
-    for campaign in _campaigns_on(p1_key, Phase.phase2):
-        if not _has_phase2_shards(campaign.id) and campaign.id not in nxt.plan:
-            nxt.plan.append(campaign.id)
-    return nxt
+    return Next.of("plan", won)
 
 
 # --- Phase 2 and the report: per density, plan → shards → report section; then one join.
@@ -402,11 +433,6 @@ def _redelivered_phase1(p1_key: str) -> Next:
 def _rows_of(campaign_id: str, kind: str, density: str | None = None):
     condition = (Shard.campaign_id == campaign_id) & (Shard.kind == kind)
     return condition if density is None else condition & (Shard.density == density)
-
-
-def _has_phase2_shards(campaign_id: str) -> bool:
-    with session_scope() as db_session:
-        return db_session.scalar(select(Shard.id).where(_rows_of(campaign_id, "phase2")).limit(1)) is not None
 
 
 def _running(campaign_id: str, phase: Phase) -> CampaignSpec | None:
@@ -459,23 +485,21 @@ def plan(campaign_id: str) -> Next:
     nxt = Next()
     for label in labels:
         if plans := _pending(_rows_of(campaign_id, "plan", label)):
-            nxt.density_plans += plans
-        else:
-            nxt.phase2_shards += _pending(_rows_of(campaign_id, "phase2", label))
-            nxt.density_reports += _density_landed(campaign_id, label, resend=True).density_reports
-    if not (nxt.density_plans or nxt.phase2_shards or nxt.density_reports):
-        return _reports_landed(campaign_id, len(labels))
-    return nxt
+            nxt += Next.of("plan_density", plans)
+        elif shards := _pending(_rows_of(campaign_id, "phase2", label)):
+            nxt += Next.of("phase2_shard", shards)
+        else:  # its next round, or its report row (sent again if not done)
+            nxt += _density_landed(campaign_id, label, resend=True)
+    return nxt if nxt.messages else _reports_landed(campaign_id, len(labels))
 
 
-def plan_density(row_id: int, redelivered: bool = False) -> Next:
+def plan_density(row_id: int) -> Next | None:
     """Environments and the Phase 2 plan of one density, then that density's shards."""
     if (row := _open(row_id)) is None:
         return Next()
     campaign_id, density, spec = row.campaign_id, row.density, row.spec
     if row.claimed is None:
-        # A redelivered message of a done plan: its first delivery may have died before sending the shards.
-        return Next(phase2_shards=_pending(_rows_of(campaign_id, "phase2", density))) if redelivered and spec else Next()
+        return None if spec else Next()
     motion_set, image = _inputs(spec)
     phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
     envs = cc.prepare_environments(spec, density, STORE)
@@ -484,15 +508,15 @@ def plan_density(row_id: int, redelivered: bool = False) -> Next:
     )
     if not _write_shard(row_id, None):
         return Next()  # a concurrent duplicate wrote it and carries on
-    return Next(phase2_shards=_pending(_rows_of(campaign_id, "phase2", density)))
+    return Next.of("phase2_shard", _pending(_rows_of(campaign_id, "phase2", density)))
 
 
-def phase2_shard(shard_id: int, redelivered: bool = False) -> Next:
+def phase2_shard(shard_id: int) -> Next | None:
     if (row := _open(shard_id)) is None:
         return Next()
     campaign_id, density, spec, claimed = row.campaign_id, row.density, row.spec, row.claimed
     if claimed is None:
-        return _density_landed(campaign_id, density, resend=True) if redelivered and spec else Next()
+        return None if spec else Next()
     motion_set, image = _inputs(spec)
     envs = cc.prepare_environments(spec, density, STORE)
     round_plan = _load(plan_key(spec, density, round=claimed.index // campaigns.ROUND_STRIDE), cc.Phase2Plan)
@@ -528,7 +552,7 @@ def _density_landed(campaign_id: str, density: str, *, resend: bool) -> Next:
     with session_scope() as db_session:
         row_id, status = db_session.execute(
             select(Shard.id, Shard.status).where(Shard.scope == scope, Shard.index == index)).one()
-    return Next(density_reports=[row_id] if created or (resend and status != ShardStatus.done.value) else [])
+    return Next.of("report_density", [row_id] if created or (resend and status != ShardStatus.done.value) else [])
 
 
 def _next_round(campaign_id: str, density: str) -> Next | None:
@@ -557,17 +581,17 @@ def _next_round(campaign_id: str, density: str) -> Next | None:
     scope = campaigns.phase2_scope(campaign_id, density, rounds)
     _ensure_rows(_motion_rows(scope, "phase2", campaign_id, motion_set.n_motions, density,
                               first_index=rounds * campaigns.ROUND_STRIDE))
-    return Next(phase2_shards=_pending(Shard.scope == scope))
+    return Next.of("phase2_shard", _pending(Shard.scope == scope))
 
 
-def report_density(row_id: int, redelivered: bool = False) -> Next:
+def report_density(row_id: int) -> Next | None:
     """Merge one density's Phase 2 shards, store the counts, build its report section and
     draw its figure; the last density to land sends ``finalize``."""
     if (row := _open(row_id)) is None:
         return Next()
     campaign_id, spec = row.campaign_id, row.spec
     if row.claimed is None:
-        return _redelivered_report(campaign_id) if redelivered else Next()
+        return None if spec else Next()
     part = _report_part(spec, campaign_id, row.density)
     if not _write_shard(row_id, json.dumps(part, allow_nan=False).encode()):
         return Next()
@@ -596,14 +620,7 @@ def _reports_landed(campaign_id: str, n_densities: int) -> Next:
         return Next()
     with session_scope() as db_session:
         won = campaigns.advance(db_session=db_session, campaign_id=campaign_id, frm=Phase.phase2, to=Phase.report)
-    return Next(finalize=[campaign_id] if won else [])
-
-
-def _redelivered_report(campaign_id: str) -> Next:
-    """As ``_redelivered_phase1``: send finalize again if the first delivery died after advancing."""
-    if (spec := _running(campaign_id, Phase.phase2)) is not None:
-        return _reports_landed(campaign_id, len(spec.density_labels()))
-    return Next(finalize=[campaign_id]) if _running(campaign_id, Phase.report) is not None else Next()
+    return Next.of("finalize", [campaign_id] if won else [])
 
 
 def finalize(campaign_id: str) -> Next:
@@ -666,26 +683,17 @@ def _bits_file(campaign_id: str, finished: cc.CampaignResults, digests: dict[str
     return row
 
 
-def fail_campaign(campaign_id: str, message: str) -> None:
+def fail(kind: str, ident: int | str, message: str) -> None:
+    """A step of ``kind`` failed for good: fail its campaign, or — for a row — mark the row
+    failed and fail every campaign waiting on it (a later campaign with the same motion
+    set or Phase 1 key re-sends failed shared rows)."""
+    if kind == graph.RECONCILE or graph.STEP[kind].unit == "campaign":
+        ids = [str(ident)]
+    else:
+        ids = _dependents(int(ident))
+        with session_scope() as db_session:
+            db_session.execute(update(Shard).where(Shard.id == int(ident)).values(status=ShardStatus.failed.value))
     with session_scope() as db_session:
-        campaigns.fail(db_session=db_session, campaign_ids=[campaign_id], message=message)
-
-
-def fail_shard(shard_id: int, message: str) -> None:
-    """A shard raised: mark it failed and fail the campaigns that depend on it. A later
-    campaign with the same motion set or Phase 1 key re-sends failed shared shards."""
-    with session_scope() as db_session:
-        shard = db_session.get(Shard, shard_id)
-        if shard is None:
-            return
-        shard.status = ShardStatus.failed.value
-        creator = db_session.get(Campaign, shard.campaign_id)
-        if shard.kind == "sweep":
-            ids = list(db_session.scalars(select(Campaign.id).where(Campaign.motion_set_key == creator.motion_set_key)))
-        elif shard.kind == "phase1":
-            ids = list(db_session.scalars(select(Campaign.id).where(Campaign.phase1_key == creator.phase1_key)))
-        else:
-            ids = [shard.campaign_id]
         campaigns.fail(db_session=db_session, campaign_ids=ids, message=message)
 
 
@@ -708,3 +716,14 @@ def placement(campaign_id: str, density: str, heuristic: str, budget: float | in
         if not isinstance(exc, CefsimError):
             raise
     return Next()
+
+
+# One handler per step kind of the graph, checked at import: the declaration and this
+# executor cannot drift apart.
+HANDLERS: dict[str, Callable[..., Next | None]] = {
+    "start": start, "sweep_shard": sweep_shard, "phase1_shard": phase1_shard, "plan": plan,
+    "plan_density": plan_density, "phase2_shard": phase2_shard, "report_density": report_density,
+    "finalize": finalize,
+}
+if set(HANDLERS) != set(graph.STEP) or set(_ROW_STEP.values()) != {k.name for k in graph.STEPS if k.unit == "row"}:
+    raise RuntimeError("services.worker.pipeline handles other step kinds than cefsim.steps declares")

@@ -126,27 +126,28 @@ def test_cancelled_campaign_shards_exit_without_work(client):
 
     # Motion sets of their own, so nothing is already stored by another test.
     cancelled_early = _queued_campaign(spec_with("motion_set.seed", 8))
-    nxt = pipeline.start(cancelled_early)
-    assert len(nxt.sweep_shards) == 2 and not nxt.phase1_shards  # 96 motions in blocks of 64
+    nxt = pipeline.run("start", cancelled_early)
+    sweeps = nxt.ids("sweep_shard")
+    assert len(sweeps) == 2 and not nxt.ids("phase1_shard")  # 96 motions in blocks of 64
     client.post(f"/v1/campaigns/{cancelled_early}/cancel")
-    assert pipeline.sweep_shard(nxt.sweep_shards[0]) == pipeline.Next()
+    assert pipeline.run("sweep_shard", sweeps[0]) == pipeline.Next()
     with session_scope() as db_session:
-        assert db_session.get(Shard, nxt.sweep_shards[0]).status == "queued"
+        assert db_session.get(Shard, sweeps[0]).status == "queued"
 
     campaign_id = _queued_campaign(spec_with("motion_set.seed", 7))
-    nxt = pipeline.start(campaign_id)
-    assert len(nxt.sweep_shards) == 2
-    assert pipeline.sweep_shard(nxt.sweep_shards[0]) == pipeline.Next()  # the other is still to do
-    assert pipeline.sweep_shard(nxt.sweep_shards[1]) == pipeline.Next(prepare=[campaign_id])
-    nxt = pipeline.start(campaign_id)
-    assert len(nxt.phase1_shards) == 3
-    assert pipeline.start(campaign_id) == pipeline.Next()  # a duplicate start does not move it twice
+    sweeps = pipeline.run("start", campaign_id).ids("sweep_shard")
+    assert len(sweeps) == 2
+    assert pipeline.run("sweep_shard", sweeps[0]) == pipeline.Next()  # the other is still to do
+    assert pipeline.run("sweep_shard", sweeps[1]) == pipeline.Next([("start", campaign_id)])
+    phase1 = pipeline.run("start", campaign_id).ids("phase1_shard")
+    assert len(phase1) == 3
+    assert pipeline.run("start", campaign_id) == pipeline.Next()  # a duplicate start does not move it twice
     client.post(f"/v1/campaigns/{campaign_id}/cancel")
-    assert pipeline.phase1_shard(nxt.phase1_shards[0]) == pipeline.Next()
+    assert pipeline.run("phase1_shard", phase1[0]) == pipeline.Next()
     with session_scope() as db_session:
-        shard = db_session.get(Shard, nxt.phase1_shards[0])
+        shard = db_session.get(Shard, phase1[0])
         assert shard.status == "queued" and shard.result is None
-    assert pipeline.start(campaign_id) == pipeline.Next()
+    assert pipeline.run("start", campaign_id) == pipeline.Next()
 
 
 def test_unknown_ids_and_paths_are_404(client):
@@ -271,14 +272,9 @@ def _drive(first: tuple[str, object], until=lambda step: False) -> list[tuple[st
     step for which ``until(step)`` holds and return what is left."""
     from services.worker import pipeline
 
-    steps = {"prepare": pipeline.start, "sweep_shards": pipeline.sweep_shard, "phase1_shards": pipeline.phase1_shard,
-             "plan": pipeline.plan, "density_plans": pipeline.plan_density, "phase2_shards": pipeline.phase2_shard,
-             "density_reports": pipeline.report_density, "finalize": pipeline.finalize}
     queue = [first]
     while queue and not until(queue[0]):
-        kind, arg = queue.pop(0)
-        nxt = steps[kind](arg)
-        queue += [(field, value) for field in steps for value in getattr(nxt, field)]
+        queue += pipeline.run(*queue.pop(0)).messages
     return queue
 
 
@@ -294,19 +290,19 @@ def test_campaigns_in_flight_across_the_upgrade_finish(client, in_process_bundle
     from services.worker import pipeline
 
     in_phase2 = _queued_campaign(TINY_SPEC)
-    left = _drive(("prepare", in_phase2), until=lambda step: step[0] == "density_plans")
-    assert left and all(kind == "density_plans" for kind, _ in left)
+    left = _drive(("start", in_phase2), until=lambda step: step[0] == "plan_density")
+    assert left and all(kind == "plan_density" for kind, _ in left)
     with session_scope() as db_session:  # as the old pipeline left it: Phase 2 rows only
         db_session.execute(delete(Shard).where(Shard.campaign_id == in_phase2, Shard.kind == "plan"))
-    assert _drive(("plan", in_phase2)) == []  # what resume() sends in Phase 2
+    assert _drive(("reconcile", in_phase2)) == []  # reconcile sends ("plan", id) in Phase 2
 
     in_report = _queued_campaign(TINY_SPEC)
-    assert _drive(("prepare", in_report), until=lambda step: step[0] == "finalize") == [("finalize", in_report)]
+    assert _drive(("start", in_report), until=lambda step: step[0] == "finalize") == [("finalize", in_report)]
     with session_scope() as db_session:
         db_session.execute(delete(Shard).where(Shard.campaign_id == in_report, Shard.kind == "report"))
         db_session.execute(delete(Artifact).where(Artifact.key.like("counts/%")))
     pipeline.artifacts._cache.clear()
-    assert pipeline.finalize(in_report) == pipeline.Next()
+    assert pipeline.run("finalize", in_report) == pipeline.Next()
 
     for campaign_id in (in_phase2, in_report):
         status = client.get(f"/v1/campaigns/{campaign_id}").json()
@@ -335,24 +331,15 @@ def test_phase2_rounds_once_despite_duplicates(client):
         report, results = run_campaign(parse_spec(spec))
         assert max(results.rounds.values()) > 1, results.rounds
         campaign_id = _queued_campaign(spec)
-        steps = {"prepare": pipeline.start, "sweep_shards": pipeline.sweep_shard,
-                 "phase1_shards": pipeline.phase1_shard, "plan": pipeline.plan,
-                 "density_plans": pipeline.plan_density, "density_reports": pipeline.report_density,
-                 "finalize": pipeline.finalize}
-        queue = [("prepare", campaign_id)]
+        queue = [("start", campaign_id)]
         while queue:
             kind, arg = queue.pop(0)
-            if kind == "phase2_shards":
-                nxt = pipeline.phase2_shard(arg)
-                again = pipeline.phase2_shard(arg, redelivered=True)  # a duplicate, after the first
+            nxt = pipeline.run(kind, arg)
+            if kind == "phase2_shard":
+                nxt += pipeline.run(kind, arg, redelivered=True)  # a duplicate, after the first
                 for label in spec["environments"]["densities"]:
                     pipeline._density_landed(campaign_id, label, resend=True)
-                nxt.phase2_shards += again.phase2_shards
-                nxt.density_reports += again.density_reports
-            else:
-                nxt = steps[kind](arg)
-            queue += [(f, v) for f in ("prepare", "sweep_shards", "phase1_shards", "plan", "density_plans",
-                                      "phase2_shards", "density_reports", "finalize") for v in getattr(nxt, f)]
+            queue += nxt.messages
         status = client.get(f"/v1/campaigns/{campaign_id}").json()
         assert status["status"] == "succeeded", status
         assert client.get(f"/v1/campaigns/{campaign_id}/files/report.json").content == report_json_bytes(report)
@@ -363,3 +350,17 @@ def test_phase2_rounds_once_despite_duplicates(client):
             mine = [r for r in rows if r.density == label]
             assert sorted({r.index // ROUND_STRIDE for r in mine}) == list(range(n_rounds))
             assert all((r.status, r.attempts) == ("done", 1) for r in mine)
+
+
+def test_executor_handles_exactly_the_declared_steps_and_refuses_undeclared_transitions(monkeypatch):
+    """``pipeline.run`` is the graph's executor: one handler per kind of cefsim.steps, and a
+    handler sending a kind its step does not declare is a bug that raises, naming both."""
+    from cefsim import steps
+    from services.worker import pipeline
+
+    assert set(pipeline.HANDLERS) == set(steps.STEP)
+    monkeypatch.setitem(pipeline.HANDLERS, "plan_density", lambda row_id: pipeline.Next([("finalize", "c0ffee")]))
+    with pytest.raises(RuntimeError, match="step plan_density sent \\['finalize'\\]"):
+        pipeline.run("plan_density", 1)
+    monkeypatch.setitem(pipeline.HANDLERS, "plan_density", lambda row_id: pipeline.Next([("phase2_shard", 7)]))
+    assert pipeline.run("plan_density", 1).ids("phase2_shard") == [7]

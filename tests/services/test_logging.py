@@ -35,7 +35,7 @@ def json_lines(text: str) -> list[dict]:
 
 def test_a_step_logs_its_context_and_seconds(capsys):
     """Records logged inside a step carry its campaign and step; the closing line its seconds.
-    ``tasks.start`` is the real Celery task object (request.retries 0 outside a worker)."""
+    ``tasks.step`` is the real Celery task object (request.retries 0 outside a worker)."""
     from services.worker import tasks
 
     observability.configure_logging("INFO", "json")
@@ -44,9 +44,9 @@ def test_a_step_logs_its_context_and_seconds(capsys):
             logging.getLogger("cef.pipeline").warning("working on %s", campaign_id)
             return "next"
 
-        assert observability.run_step(tasks.start, step, "c0ffee") == "next"
+        assert observability.run_step(tasks.step, "start", "c0ffee", step, "c0ffee") == "next"
         with pytest.raises(ZeroDivisionError):
-            observability.run_step(tasks.start, lambda _: 1 / 0, "c0ffee")
+            observability.run_step(tasks.step, "start", "c0ffee", lambda _: 1 / 0, "c0ffee")
         logging.getLogger("cef.other").error("outside", exc_info=(ValueError, ValueError("x"), None))
     finally:
         logging.getLogger().handlers.clear()
