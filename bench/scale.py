@@ -6,10 +6,10 @@ seconds per 10⁶ fault sites and the cost model's prediction beside each measur
     PYTHONPATH=$PWD .venv/bin/python bench/scale.py --store ~/.cache/cef-scale --json scale.json   # paper scale, hours
     ... bench/scale.py --checkout /path/to/old/tree --json before.json; bench/scale.py --baseline before.json
 
-A run whose process goes over ``--kill-rss`` (8 GiB) is killed and counted as failed:
-today ``cefsim run`` holds whole campaigns (PUMA × A1 is predicted at ~47 GiB), and the
-machine is shared. Until admission judges the sharded layout, the service refuses
-(422) the paper-scale campaigns predicted over 4 GiB in one process; they show as REFUSED.
+A run whose process goes over ``--kill-rss`` (8 GiB) is killed and counted as failed (the
+machine is shared; the target is 4 GiB). A campaign the service refuses at admission
+(422: predicted over ``CEF_MEMORY_BUDGET`` per process of the sharded layout, or over
+the CPU budget) shows as REFUSED; every paper-scale campaign is admitted today.
 
 The system is driven only through its public entry points, so the benchmark measures
 whatever the data path is underneath:

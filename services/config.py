@@ -42,6 +42,9 @@ class Settings(BaseSettings):
     visibility_timeout: int = Field(3600, ge=1)
     broker_poll_interval: float = Field(0.05, gt=0, description="seconds between polls of the SQLite broker")
     artifact_cache: int = Field(32, ge=0, description="decoded artifacts kept per worker process")
+    # A paper-scale motion set and image are a few hundred MB each: kept, so the shards of
+    # a phase do not decode them again; rounds' plans and environments beyond it are not.
+    artifact_cache_bytes: int = Field(1 << 30, ge=0, description="bytes of decoded artifacts kept per worker process (their numpy arrays); a larger artifact is not kept")
     # Limits (docs/security.md).
     max_body_bytes: int = Field(64 * 1024, ge=1024, description="largest request body; larger → 413")
     max_active_campaigns: int = Field(4, ge=1, description="queued + running campaigns per API key; more → 429")

@@ -52,17 +52,50 @@ class Json:
         return cls(json.loads(data))
 
 
-_cache: OrderedDict[str, object] = OrderedDict()
+_cache: OrderedDict[str, tuple[object, int]] = OrderedDict()  # key → (object, bytes)
 _cache_lock = Lock()
 
 
-def _remember(key: str, obj: object) -> None:
-    limit = get_settings().artifact_cache
+def footprint(obj: object, stored: int = 0) -> int:
+    """Bytes an artifact holds in memory: its numpy arrays (attributes, and arrays in
+    lists, tuples and dicts among them, two levels deep), at least ``stored``."""
+
+    def arrays(value, depth: int) -> int:
+        if isinstance(value, np.ndarray):
+            return value.nbytes
+        if depth == 0:
+            return 0
+        if isinstance(value, dict):
+            value = list(value.values())
+        elif hasattr(value, "__dict__") or hasattr(value, "__slots__"):
+            names = getattr(value, "__slots__", None) or list(vars(value))
+            value = [getattr(value, name, None) for name in names]
+        if isinstance(value, (list, tuple)):
+            return sum(arrays(v, depth - 1) for v in value)
+        return 0
+
+    return max(int(stored), arrays(obj, 3))
+
+
+def _remember(key: str, obj: object, stored: int) -> None:
+    """Keep ``obj`` unless it alone exceeds the byte budget; evict the least recently
+    used beyond ``CEF_ARTIFACT_CACHE`` entries or ``CEF_ARTIFACT_CACHE_BYTES``."""
+    settings = get_settings()
+    size = footprint(obj, stored)
     with _cache_lock:
-        _cache[key] = obj
-        _cache.move_to_end(key)
-        while len(_cache) > limit:
-            _cache.popitem(last=False)
+        _cache.pop(key, None)
+        if size > settings.artifact_cache_bytes:
+            return
+        _cache[key] = (obj, size)
+        total = sum(n for _, n in _cache.values())
+        while len(_cache) > settings.artifact_cache or total > settings.artifact_cache_bytes:
+            total -= _cache.popitem(last=False)[1][1]
+
+
+def cached_bytes() -> int:
+    """Bytes the cache holds now (its budget: ``CEF_ARTIFACT_CACHE_BYTES``)."""
+    with _cache_lock:
+        return sum(n for _, n in _cache.values())
 
 
 def exists(*, db_session: Session, key: str) -> bool:
@@ -75,14 +108,14 @@ def load(key: str, kind: type[T], *, cache: bool = True) -> T | None:
     with _cache_lock:
         if cache and key in _cache:
             _cache.move_to_end(key)
-            return _cache[key]  # type: ignore[return-value]
+            return _cache[key][0]  # type: ignore[return-value]
     with session_scope() as db_session:
         data = db_session.scalar(select(Artifact.data).where(Artifact.key == key))
     if data is None:
         return None
     obj = kind.from_bytes(data)
     if cache:
-        _remember(key, obj)
+        _remember(key, obj, len(data))
     return obj
 
 
@@ -95,7 +128,7 @@ def save(key: str, obj: object) -> None:
                 db_session.add(Artifact(key=key, kind=type(obj).__name__, size=len(data), data=data))
     except IntegrityError:
         pass  # a concurrent worker stored the same content first
-    _remember(key, obj)
+    _remember(key, obj, len(data))
 
 
 def get_or_create(key: str, build: Callable[[], T], kind: type[T]) -> T:

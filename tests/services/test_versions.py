@@ -55,3 +55,26 @@ def test_keys_carry_every_step_version(monkeypatch):
                      "access": keys.access_key(spec, ms), "plan": keys.plan_key(spec, "D1"),
                      "counts": keys.counts_key(spec, "D1")}
         assert {name for name in after if after[name] != before[name]} == changed, kind
+
+
+def test_artifact_cache_keeps_at_most_its_byte_budget(unit_env, monkeypatch):
+    """Decoded artifacts are kept per process within ``CEF_ARTIFACT_CACHE_BYTES`` (their
+    numpy arrays counted), least recently used evicted first; one larger than the budget
+    is not kept at all, and every artifact still loads from the database."""
+    import numpy as np
+
+    from services.artifacts import service as artifacts
+    from services.config import get_settings
+
+    monkeypatch.setattr(get_settings(), "artifact_cache_bytes", 3.5 * 2**20)
+    artifacts._cache.clear()
+    mib = lambda fill: artifacts.Array(np.full(2**20 // 8, fill, dtype=np.int64))  # 1 MiB each
+    for i in range(5):
+        artifacts.save(f"test/cache-{i}", mib(i))
+    assert list(artifacts._cache) == ["test/cache-2", "test/cache-3", "test/cache-4"]
+    assert 3 * 2**20 < artifacts.cached_bytes() <= 3.5 * 2**20  # .npy headers beside the arrays
+    assert int(artifacts.load("test/cache-0", artifacts.Array).values[0]) == 0  # from the database
+    assert list(artifacts._cache) == ["test/cache-3", "test/cache-4", "test/cache-0"]
+    artifacts.save("test/cache-big", artifacts.Array(np.zeros(2**20, dtype=np.int64)))  # 8 MiB
+    assert list(artifacts._cache) == ["test/cache-3", "test/cache-4", "test/cache-0"]
+    assert artifacts.footprint(artifacts.Array(np.zeros(10, np.int32)), stored=7) == 40
