@@ -86,7 +86,6 @@ TWO_WORKER_TARGET = 1.3    # 2 workers ≥ 1.3 × faster than 1
 MODEL_TARGET = 2.0         # predicted within 2× of measured
 
 NEEDS_BITS = re.compile(r"address_bits to (\d+) or more")
-TASK_DONE = re.compile(rb"Task cef\.(\w+)\[[^\]]+\] succeeded in ([0-9.]+)s")
 
 
 def load() -> str:
@@ -291,21 +290,9 @@ def prediction(est: dict | None, steps: tuple[str, ...] | None = None) -> dict:
 # --- the service ----------------------------------------------------------------------
 
 
-def step_seconds(log_dir: Path) -> dict[str, list]:
-    """Seconds and task count per step kind, summed over the workers' logs (Celery's
-    "Task cef.<step>[…] succeeded in S s" lines; empty if the task names change)."""
-    total: dict[str, list] = {}
-    for log in sorted(log_dir.glob("worker-*.log")):
-        for name, seconds in TASK_DONE.findall(log.read_bytes()):
-            t = total.setdefault(name.decode(), [0.0, 0])
-            t[0] += float(seconds)
-            t[1] += 1
-    return total
-
-
 def through_service(spec: dict, workers: int, args, work: Path) -> dict:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from service import fresh_backend  # bench/service.py: a database and queue of its own
+    from service import fresh_backend, step_totals  # bench/service.py: a database and queue of its own
 
     from services.client import CefClient
     from services.client.api import FINAL, CefError
@@ -345,7 +332,7 @@ def through_service(spec: dict, workers: int, args, work: Path) -> dict:
                 seen = time.perf_counter() - t0
                 report = client.report(campaign_id) if status["status"] == "succeeded" else None
                 procs = sampler.stop()
-            steps = step_seconds(tmp / "logs")
+            steps = step_totals(tmp / "logs")
         rec = {"procs": procs, "cpu": sum(p["cpu"] for p in procs), "steps": steps, "seen": seen}
         if status["status"] != "succeeded":
             return {**rec, "status": "failed", "error": why or f"{status['status']}: {status.get('error')}", "wall": None}
@@ -553,7 +540,8 @@ def show_run(rec: dict) -> None:
     print("      processes: " + ", ".join(f"{p['label']} {human(p['peak'])} {p['cpu']:.1f} cpu s" for p in rec["procs"]),
           flush=True)
     if rec.get("steps"):
-        print("      worker steps (s/tasks): " + ", ".join(f"{k} {v[0]:.1f}/{v[1]}" for k, v in rec["steps"].items()),
+        print("      worker steps (s/steps/peak GiB): " + ", ".join(
+            f"{k} {v[0]:.1f}/{v[1]}/{v[2] / 2**30:.2f}" for k, v in rec["steps"].items()),
               flush=True)
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import secrets
 import subprocess
 import sys
@@ -65,29 +64,42 @@ def in_process(spec: dict) -> float:
 @contextmanager
 def fresh_backend(embedded: bool, tmp: Path):
     if embedded:
-        yield {"CEF_DATA_DIR": str(tmp), "CEF_DATABASE_URL": "", "CEF_BROKER_URL": ""}
+        yield {"CEF_DATA_DIR": str(tmp), "CEF_DATABASE_URL": "", "CEF_BROKER_URL": "", "CEF_LOG_FORMAT": "json"}
         return
     name = f"cef_bench_{secrets.token_hex(4)}"
     with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
         conn.execute(f'CREATE DATABASE "{name}"')
     try:
-        yield {"CEF_DATA_DIR": str(tmp), "CEF_BROKER_URL": REDIS, "CEF_QUEUE": f"cef-bench-{name}",
+        yield {"CEF_DATA_DIR": str(tmp), "CEF_BROKER_URL": REDIS, "CEF_QUEUE": f"cef-bench-{name}", "CEF_LOG_FORMAT": "json",
                "CEF_DATABASE_URL": f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}"}
     finally:
         with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
             conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
-TASK_DONE = re.compile(rb"Task cef\.(\w+)\[[^\]]+\] succeeded in ([0-9.]+)s")
+def step_totals(log_dir: Path) -> dict[str, list]:
+    """Per step kind: ``[seconds, steps, largest peak RSS in bytes]``, summed over the
+    workers' logs (the JSON step lines of ``services.observability.run_step``; the
+    workers run with ``CEF_LOG_FORMAT=json``, see :func:`fresh_backend`)."""
+    total: dict[str, list] = {}
+    for log in sorted(log_dir.glob("worker-*.log")):
+        for line in log.read_text(errors="replace").splitlines():
+            try:
+                record = json.loads(line)
+            except ValueError:
+                continue
+            if record.get("logger") != "cef.steps" or record.get("outcome") != "ok" or "seconds" not in record:
+                continue
+            t = total.setdefault(record["step"], [0.0, 0, 0])
+            t[0] += float(record["seconds"])
+            t[1] += 1
+            t[2] = max(t[2], int(record.get("peak_rss_bytes") or 0))
+    return total
 
 
 def step_seconds(log_dir: Path) -> str:
-    """Seconds spent in each step, summed over the workers' logs (with task counts)."""
-    total: dict[str, list[float]] = {}
-    for log in sorted(log_dir.glob("worker-*.log")):
-        for name, seconds in TASK_DONE.findall(log.read_bytes()):
-            total.setdefault(name.decode(), []).append(float(seconds))
-    return ", ".join(f"{name} {sum(s):.1f} s/{len(s)}" for name, s in total.items())
+    """Seconds spent in each step, summed over the workers' logs (with step counts)."""
+    return ", ".join(f"{name} {s:.1f} s/{n}" for name, (s, n, _) in step_totals(log_dir).items())
 
 
 def through_service(spec: dict, workers: int, args) -> float:
