@@ -42,7 +42,7 @@ http_log = logging.getLogger("cef.http")
 # Fields every JSON line carries (null when a record has none).
 LOG_FIELDS = ("campaign_id", "step", "shard", "seconds")
 # Further fields that go into a JSON line when a record sets them (``extra=``).
-_EXTRA_FIELDS = ("method", "path", "route", "status", "outcome", "retries")
+_EXTRA_FIELDS = ("method", "path", "route", "status", "outcome", "retries", "peak_rss_bytes")
 
 _context: contextvars.ContextVar[dict[str, Any]] = contextvars.ContextVar("cef_log_context", default={})
 

@@ -55,6 +55,7 @@ def test_a_step_logs_its_context_and_seconds(capsys):
     assert (inside["campaign_id"], inside["step"], inside["shard"], inside["seconds"]) == ("c0ffee", "start", None, None)
     assert done["campaign_id"] == "c0ffee" and done["step"] == "start" and done["outcome"] == "ok"
     assert isinstance(done["seconds"], float) and 0 <= done["seconds"] < 5
+    assert 2**20 < done["peak_rss_bytes"] < 2**40  # the process's peak so far, in bytes
     assert raised["outcome"] == "error"
     assert outside["campaign_id"] is None and outside["step"] is None  # the context ended with the step
     assert outside["exception"].startswith("ValueError")
