@@ -49,6 +49,8 @@ from .analysis.phase2 import Phase2Parts, Phase2Tally, first_round_plan, next_ro
 from .analysis.phase2 import tally as phase2_tally
 from .analysis.report import spec_round_config
 from .phase1 import BitsParquetWriter, Phase1Parts, Phase1Result, Phase1Summary, run_phase1
+from . import mcu as _mcu
+from .mcu import McuCounts, McuCountsParts, McuPart, McuParts, McuPlan, McuResults, McuSummary, is_mcu
 from .spec import CampaignSpec
 from .store import ArtifactStore, environments_key, motion_set_key
 
@@ -168,6 +170,31 @@ def phase2_shard(
     return run_phase2_shard(plan, image, motion_set, envs, start, stop, phase1)
 
 
+def mcu_phase1_shard(spec: CampaignSpec, image: Image, motion_set: MotionSet, start: int, stop: int) -> McuPart:
+    """mcu campaigns (SPEC §15): event Phase 1 and SEC-DED residual Phase 1 of motions
+    ``[start, stop)``, beside :func:`phase1_shard` of the same range."""
+    return _mcu.mcu_phase1_shard(spec, image, motion_set, start, stop)
+
+
+def mcu_plan_density(spec: CampaignSpec, label: str, parts: McuParts, envs: EnvironmentSet) -> McuPlan:
+    """One density's event sampling plan (per-size inclusion thresholds), from the event
+    Phase 1 summaries alone."""
+    return _mcu.mcu_plan(spec, label, parts.summary, envs.n_environments)
+
+
+def mcu_phase2_shard(spec: CampaignSpec, plan: McuPlan, image: Image, motion_set: MotionSet, envs: EnvironmentSet,
+                     parts: McuParts, start: int, stop: int) -> McuCounts:
+    """SDC-C of the plan's events (unprotected and under SEC-DED) in motions ``[start, stop)``."""
+    return _mcu.mcu_phase2_shard(spec, plan, image, motion_set, envs, parts, start, stop)
+
+
+def mcu_density_report(spec: CampaignSpec, image: Image, section: dict, parts: McuParts, plan: McuPlan,
+                       counts: McuCountsParts, envs: EnvironmentSet) -> dict:
+    """The density section of an mcu campaign: ``section`` (single-bit, from
+    :func:`density_report`) with the SPEC §15 numbers in its headline fields and ``mcu``."""
+    return _mcu.merge_section(section, _mcu.mcu_section(spec, image, parts, plan, counts, envs, section))
+
+
 def site_bounds(image: Image, start: int, stop: int) -> tuple[int, int]:
     """Fault-site range ``[lo, hi)`` of motions ``[start, stop)``."""
     return int(image.indptr[start]) * image.word_bits, int(image.indptr[stop]) * image.word_bits
@@ -208,6 +235,7 @@ class CampaignResults:
     plans: Mapping[str, Phase2Plan]  # round 0 of each density
     counts: Mapping[str, Phase2Parts | Phase2Counts]  # every round's counts
     rounds: Mapping[str, int] | None = None  # Phase-2 rounds measured per density (default 1)
+    mcu: McuResults | None = None  # fault_model mcu: event Phase 1 parts, plans and counts (SPEC §15)
 
 
 def density_report(
@@ -229,6 +257,15 @@ def density_report(
 
 def finish_report(results: CampaignResults) -> dict:
     """report.json content (SPEC §11). No times, paths or hostnames: same spec, same bytes."""
+    if results.mcu is not None:  # per density, as the service builds it
+        spec, image, m = results.spec, results.image, results.mcu
+        rounds = dict(results.rounds or {})
+        sections = {}
+        for label, envs in results.environments.items():
+            single = density_report(spec, image, results.phase1, results.plans[label], results.counts[label], envs,
+                                    None, rounds=rounds.get(label, 1))
+            sections[label] = mcu_density_report(spec, image, single, m.parts, m.plans[label], m.counts[label], envs)
+        return assemble_report(spec, results.motion_set, image, results.phase1, sections)
     access = access_counts(results.image, results.motion_set)
     return build_report(
         results.spec, results.motion_set, dict(results.environments), results.image, results.phase1,
@@ -275,6 +312,10 @@ def bundle_files(
         buf = io.BytesIO()
         write_bits(results, buf)
         files[bits_name(results.spec)] = buf.getvalue()
+    if bits and results.mcu is not None:
+        buf = io.BytesIO()
+        write_events(results, buf)
+        files[events_name(results.spec)] = buf.getvalue()
     files["report.json"] = report_json_bytes(report)
     files["report.html"] = render_html(report, density_figures).encode()
     for label, envs in results.environments.items():
@@ -286,6 +327,15 @@ def bits_name(spec: CampaignSpec) -> str:
     return f"bits-{spec.accelerator}.parquet"
 
 
+def events_name(spec: CampaignSpec) -> str:
+    return _mcu.events_name(spec)
+
+
+def write_events(results: CampaignResults, target) -> None:
+    """Write ``events-<A>.parquet`` (SPEC §15) of an mcu campaign, part by part."""
+    _mcu.write_events(target, results.spec, results.image, results.mcu)
+
+
 def write_bits(results: CampaignResults, target) -> None:
     """Write ``bits-<A>.parquet`` (SPEC §11) to a path or binary file, report block by
     block with each density's counts of the block (bounded memory, same bytes however
@@ -293,11 +343,13 @@ def write_bits(results: CampaignResults, target) -> None:
     image = results.image
     parts = _phase1.as_parts(results.phase1, image)
     counts = {f"sdc_{label}": _counts_parts(c, image) for label, c in results.counts.items()}
-    writer = BitsParquetWriter(target, image, list(counts))
+    m = results.mcu  # mcu: the bit CEF averaged over the events touching the bit (SPEC §15)
+    writer = BitsParquetWriter(target, image, list(counts), ("bit_cef",) if m is not None else ())
     for start, stop in _phase1.report_block_motions(image):  # blocks, not parts: a part can be 10⁷ rows
         lo, hi = site_bounds(image, start, stop)
         rows = replace(parts.rows_between(lo, hi), motions=(start, stop))
-        writer.write(rows, {name: c.rows_between(lo, hi) for name, c in counts.items()})
+        floats = None if m is None else {"bit_cef": _mcu.bit_cef_part(results.spec, image, m.parts, start, stop)}
+        writer.write(rows, {name: c.rows_between(lo, hi) for name, c in counts.items()}, floats)
     writer.close()
 
 
@@ -351,6 +403,18 @@ def run_campaign(
             del part
             say("phase 1")(i + 1, len(shards))
         phase1 = Phase1Parts(shards, summaries, spill.loader(names, Phase1Result), image.indptr)
+    mcu_parts = None
+    if is_mcu(spec):  # event Phase 1 on the same motion ranges (SPEC §15)
+        msummaries, mnames = [], []
+        for i, (start, stop) in enumerate(shards):
+            part = mcu_phase1_shard(spec, image, motion_set, start, stop)
+            msummaries.append(McuSummary.of(part))
+            mnames.append(f"mcu-phase1-{i}.npz")
+            spill.put(mnames[-1], part)
+            del part
+            say("event phase 1")(i + 1, len(shards))
+        mcu_parts = McuParts(shards, msummaries, spill.loader(mnames, McuPart))
+    mcu_plans, mcu_counts = {}, {}
     environments, plans, counts, rounds = {}, {}, {}, {}
     bounds = [site_bounds(image, a, b) for a, b in shards]
     for d, label in enumerate(spec.density_labels()):
@@ -377,12 +441,23 @@ def run_campaign(
         say(f"phase 2 {label}")(len(names), len(names))
         environments[label], plans[label], rounds[label] = envs, round_plans[0], len(round_plans)
         counts[label] = Phase2Parts(all_bounds, spill.loader(names, Phase2Counts))
+        if mcu_parts is not None:
+            mcu_plans[label] = mplan = mcu_plan_density(spec, label, mcu_parts, envs)
+            mnames = []
+            for i, (start, stop) in enumerate(shards):
+                mnames.append(f"mcu-counts-{d}-{i}.npz")
+                spill.put(mnames[-1], mcu_phase2_shard(spec, mplan, image, motion_set, envs, mcu_parts, start, stop))
+                say(f"event phase 2 {label}")(i + 1, len(shards))
+            mcu_counts[label] = McuCountsParts(shards, spill.loader(mnames, McuCounts))
     results = CampaignResults(spec, motion_set, image, phase1, environments, plans, counts,
-                              rounds if spec.mode != "exhaustive" else None)
+                              rounds if spec.mode != "exhaustive" else None,
+                              McuResults(mcu_parts, mcu_plans, mcu_counts) if mcu_parts is not None else None)
     report = finish_report(results)
     if out_dir is not None:
         out = write_bundle(out_dir, bundle_files(results, report, bits=False))
         write_bits(results, out / bits_name(spec))
+        if results.mcu is not None:
+            write_events(results, out / events_name(spec))
     return report, results
 
 

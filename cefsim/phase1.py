@@ -507,24 +507,28 @@ class BitsParquetWriter:
     name in ``sdc_names``. The bytes do not depend on how the motions were split.
     """
 
-    def __init__(self, path, image: Image, sdc_names: list[str] | tuple[str, ...] = ()):
+    def __init__(self, path, image: Image, sdc_names: list[str] | tuple[str, ...] = (),
+                 float_names: list[str] | tuple[str, ...] = ()):
         import pyarrow as pa
         import pyarrow.parquet as pq
 
         self._pa = pa
-        self.image, self.sdc_names = image, tuple(sdc_names)
+        self.image, self.sdc_names, self.float_names = image, tuple(sdc_names), tuple(float_names)
         fields = [(name, pa.int32()) for name in ("motion", "address", "bit", "cef", "cs_volume")]
-        self.schema = pa.schema(fields + [(name, pa.int64()) for name in self.sdc_names])
+        self.schema = pa.schema(fields + [(name, pa.int64()) for name in self.sdc_names]
+                                + [(name, pa.float64()) for name in self.float_names])
         self._writer = pq.ParquetWriter(path, self.schema)
         self._pending: list = []
         self._pending_rows = 0
         self._next_motion = 0
         self._written = 0
 
-    def write(self, part: Phase1Result, sdc_parts: dict | None = None) -> None:
+    def write(self, part: Phase1Result, sdc_parts: dict | None = None, floats: dict | None = None) -> None:
         """Add the rows of one Phase 1 part (motions ``part.motions``, continuing the
         previous part) with the Phase 2 measurements of those motions: ``{"sdc_<density>":
-        obj with site (int64) and sdc}`` (sites outside the part are ignored)."""
+        obj with site (int64) and sdc}`` (sites outside the part are ignored). ``floats``:
+        ``{name: (site ascending, value)}`` of the ``float_names`` columns (0.0 elsewhere;
+        a site with a non-zero value gets a row, e.g. the MCU ``bit_cef``)."""
         pa = self._pa
         lo, hi = part.motions
         require(lo == self._next_motion and part.accelerator == self.image.accelerator, "phase1",
@@ -541,7 +545,14 @@ class BitsParquetWriter:
         site = np.asarray(part.site, dtype=np.int64)
         # Rows: Phase 1's sites (ascending, unique; up to 10^8) plus the few measured sites
         # with SDC-C but no Phase-1 row, merged in place of a unique() over everything.
-        extra = np.unique(np.concatenate([np.zeros(0, np.int64)] + [s[c > 0] for s, c in measured.values()]))
+        valued = {}
+        for name in self.float_names:
+            vs, vv = (floats or {}).get(name, (np.zeros(0, np.int64), np.zeros(0)))
+            vs, vv = np.asarray(vs, dtype=np.int64), np.asarray(vv, dtype=np.float64)
+            a, b = np.searchsorted(vs, [first, last])
+            valued[name] = (vs[a:b], vv[a:b])
+        extra = np.unique(np.concatenate([np.zeros(0, np.int64)] + [s[c > 0] for s, c in measured.values()]
+                                         + [s[v != 0] for s, v in valued.values()]))
         extra = extra[~_lookup(site, extra)[0]]
         rows = np.insert(site, np.searchsorted(site, extra), extra) if extra.size else site
         cef = np.zeros(rows.size, dtype=np.int32)
@@ -563,6 +574,12 @@ class BitsParquetWriter:
             unmeasured = np.ones(rows.size, dtype=bool)
             unmeasured[at] = False
             columns.append(pa.array(counts, mask=unmeasured))
+        for name in self.float_names:
+            s, v = valued[name]
+            in_rows, at = _lookup(rows, s)
+            values = np.zeros(rows.size, dtype=np.float64)
+            values[at] = v[in_rows]
+            columns.append(pa.array(values))
         self._pending.append(pa.Table.from_arrays(columns, schema=self.schema))
         self._pending_rows += rows.size
         self._flush(final=False)

@@ -37,15 +37,7 @@ def reachable_density_range(robot: str, grid: int) -> tuple[float, float]:
 
 def check_spec(spec: CampaignSpec) -> None:
     """Refuse, before any work starts, what a later step would refuse: a density that the
-    robot's obstacles cannot reach on this grid, and a fault model the campaign pipeline
-    does not run yet (multi-cell upsets: the library is in ``cefsim.events``, the campaign
-    steps for them are not)."""
-    require(
-        spec.fault_model.kind == "single",
-        "fault_model.kind",
-        "multi-cell upset campaigns are not run yet (cefsim.events computes them; the campaign pipeline does not)",
-        "single",
-    )
+    robot's obstacles cannot reach on this grid."""
     low, high = reachable_density_range(spec.robot, spec.motion_set.grid)
     for value in spec.environments.densities:
         label, target = (value, DENSITY_PRESETS[value]) if isinstance(value, str) else (f"{float(value):g}", float(value))

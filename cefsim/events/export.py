@@ -1,8 +1,9 @@
 """``events-<A>.parquet`` (SPEC §15): one row per event site with a non-zero ``cef`` or
 ``cs_volume`` or a measured SDC-C, ordered by (motion, row, column, size).
 
-Written shard by shard as row groups (shards in motion order), like
-``cefsim.phase1.write_bits_parquet`` for bits: columns ``motion``, ``row``, ``column``,
+Written shard by shard (shards in motion order) in row groups of a fixed size, like
+``cefsim.phase1.BitsParquetWriter`` for bits, so the bytes do not depend on how the
+motions were split: columns ``motion``, ``row``, ``column``,
 ``size``, ``cef``, ``cs_volume`` (int32) and ``sdc_<density>`` (int64, null where the
 event was not measured).
 """
@@ -38,6 +39,9 @@ class EventsParquetWriter:
         self.schema = pa.schema(fields + [(n, pa.int64()) for n in self._names])
         self._writer = pq.ParquetWriter(path, self.schema)
         self._last = -1
+        self._pending: list = []
+        self._pending_rows = 0
+        self._written = 0
 
     def write(self, phase1: EventPhase1Result, layout: EventLayout, sdc_columns: dict | None = None) -> None:
         """One shard: its Phase 1 rows plus measured events (``{"sdc_<d>": counts}``, each
@@ -72,11 +76,30 @@ class EventsParquetWriter:
                 counts[where] = c[found]
                 unmeasured[where] = False
             columns[name] = pa.array(counts, mask=unmeasured)
-        self._writer.write_table(pa.table(columns, schema=self.schema))
+        self._pending.append(pa.table(columns, schema=self.schema))
+        self._pending_rows += rows.size
+        self._flush(final=False)
         if rows.size:
             self._last = int(rows[-1])
 
+    def _flush(self, final: bool) -> None:
+        from ..phase1 import BITS_ROW_GROUP
+
+        if not self._pending_rows or (not final and self._pending_rows < BITS_ROW_GROUP):
+            return
+        import pyarrow as pa
+
+        table = pa.concat_tables(self._pending).combine_chunks()
+        n = table.num_rows if final else table.num_rows // BITS_ROW_GROUP * BITS_ROW_GROUP
+        self._writer.write_table(table.slice(0, n), row_group_size=BITS_ROW_GROUP)
+        self._written += n
+        rest = table.slice(n)
+        self._pending, self._pending_rows = ([rest], rest.num_rows) if rest.num_rows else ([], 0)
+
     def close(self) -> None:
+        self._flush(final=True)
+        if not self._written:
+            self._writer.write_table(self.schema.empty_table())
         self._writer.close()
 
     def __enter__(self):

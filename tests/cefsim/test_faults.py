@@ -11,6 +11,7 @@ from cefsim.accelerators import encode_image
 from cefsim.errors import ParameterError
 from cefsim.events import (
     EventPhase1Result,
+    EventSdcCounts,
     EventsParquetWriter,
     all_events,
     bit_cef,
@@ -353,7 +354,7 @@ def test_p_sdc_by_size_and_fit_follow_spec_15():
         assert ps[k]["ci_low"] <= ps[k]["estimate"] <= ps[k]["ci_high"] and ps[k]["measured"] == min(20, ps[k]["rows"])
 
 
-def test_events_parquet_by_shard_as_row_groups():
+def test_events_parquet_by_shard_same_bytes_as_whole():
     ms = synthetic_motion_set(4, 8, seed=6)
     image = encode_image("A4", ms)
     layout = event_layout(image, 2)
@@ -365,7 +366,12 @@ def test_events_parquet_by_shard_as_row_groups():
             measured = event_sdc_counts(image, ms, layout, p.event[:5], envs)
             writer.write(p, layout, {"sdc_D1": measured})
     table = pq.read_table(io.BytesIO(buf.getvalue()))
-    assert pq.ParquetFile(io.BytesIO(buf.getvalue())).num_row_groups == 2
+    one = io.BytesIO()  # fixed row groups: written in one piece, the same bytes
+    merged = EventPhase1Result.merge(parts)
+    with EventsParquetWriter(one, ["sdc_D1"]) as writer:
+        measured = [event_sdc_counts(image, ms, layout, p.event[:5], envs) for p in parts]
+        writer.write(merged, layout, {"sdc_D1": EventSdcCounts.merge(measured)})
+    assert one.getvalue() == buf.getvalue()
     assert table.column_names == ["motion", "row", "column", "size", "cef", "cs_volume", "sdc_D1"]
     whole = EventPhase1Result.merge(parts)
     ids = layout.event_ids(*(table.column(c).to_numpy() for c in ("motion", "row", "column", "size")))

@@ -1,0 +1,623 @@
+"""Multi-cell upset campaigns (SPEC §15) as campaign steps, beside the single-bit ones.
+
+An mcu campaign runs the whole single-bit campaign (its numbers go side by side in the
+report) plus, on the same motion ranges:
+
+* Phase 1 (:func:`mcu_phase1_shard`): the event engine (``run_event_phase1``) at the
+  spec's interleave and the SEC-DED residual Phase 1 (``run_ecc_phase1``) of the same
+  layout → one :class:`McuPart` per motion range, summarized by :class:`McuSummary`
+  (mergeable integer counts);
+* per density, the sampling plan (:func:`mcu_plan`, from the summaries alone): a
+  per-size inclusion threshold on a counter-based hash of the event id, so a shard
+  decides which of its rows are measured without knowing the others — the same events
+  whatever the sharding;
+* Phase 2 (:func:`mcu_phase2_shard`): SDC-C of the sampled rows with C ≠ ∅ (unprotected)
+  and of the sampled residual rows (under SEC-DED) → :class:`McuCounts` per range;
+* the report (:func:`mcu_section`): ``P(SDC | k)``, the SPEC §15 FIT and FIT by size,
+  single-bit vs MCU FIT, DUE FIT, SEC-DED without and with interleaving, curves over the
+  same heuristics on event-aware scores and SIL plans; read part by part.
+
+Estimates are integer tallies (no float sum depends on the part boundaries), so the same
+spec gives the same bytes at any shard count.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.random import SeedSequence
+
+from .analysis.ecc import PASSES, due_fit, ecc_event_counts, ecc_event_sdc, run_ecc_phase1
+from .analysis.fit import SIL_BOUNDS, fit_rate, sil_level
+from .analysis.mitigation import (
+    ECC_CHECK_BITS,
+    BitProbabilities,
+    StreamedProfile,
+    curve_budgets,
+    fit_reduction_curve,
+    make_ordering,
+    mitigation_plans,
+)
+from .analysis.sampling import leveugle_n
+from .analysis.stats import effective_size, wilson_interval
+from .errors import require
+from .events import EventPhase1Result, bit_cef, event_flips, event_layout, event_sdc_counts, run_event_phase1
+
+MCU_STREAM = 0x4D435032  # seed label of the event sampling hash ("MCP2")
+FULL = 1 << 53  # inclusion threshold meaning "every row"
+STEP_VERSION = 1  # of everything below (event Phase 1, plan, counts): in the service's keys
+
+
+def is_mcu(spec) -> bool:
+    return spec.fault_model.kind == "mcu"
+
+
+def shares(spec) -> dict[int, float]:
+    return spec.fault_model.shares()
+
+
+def sizes(spec) -> list[int]:
+    return sorted(shares(spec))
+
+
+def layout_of(spec, image, interleave: int | None = None):
+    return event_layout(image, spec.fault_model.interleave if interleave is None else interleave)
+
+
+def interleaved(spec) -> int:
+    """Interleave of the "SEC-DED + interleaving" option: the spec's, raised to the
+    smallest power of two ≥ the largest event size (then every event of the model puts at
+    most one cell in a word, all corrected: exact, no measurement)."""
+    need = 1 << (max(sizes(spec)) - 1).bit_length()
+    return max(int(spec.fault_model.interleave), need)
+
+
+def secded_check_bits(accelerator: str, word_bits: int) -> int:
+    """SPEC §8's check bits for A3/A3_scaled/A4; for A1/A2 (optional ECC) the Hamming
+    SEC-DED count: the smallest r with 2^r ≥ B + r + 1, plus one parity bit."""
+    if accelerator in ECC_CHECK_BITS:
+        return ECC_CHECK_BITS[accelerator]
+    r = 1
+    while (1 << r) < word_bits + r + 1:
+        r += 1
+    return r + 1
+
+
+# --- Phase 1 -------------------------------------------------------------------------
+
+
+def _result_bytes(p: EventPhase1Result) -> np.ndarray:
+    return np.frombuffer(p.to_bytes(), dtype=np.uint8)
+
+
+@dataclass(frozen=True, eq=False)
+class McuPart:
+    """Event Phase 1 of one motion range: ``events`` (unprotected) and ``ecc`` (the
+    residual of SEC-DED on every word, same layout)."""
+
+    events: EventPhase1Result
+    ecc: EventPhase1Result
+
+    @property
+    def motions(self) -> tuple[int, int]:
+        return self.events.motions
+
+    def to_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        np.savez(buf, events=_result_bytes(self.events), ecc=_result_bytes(self.ecc))
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "McuPart":
+        with np.load(io.BytesIO(data), allow_pickle=False) as a:
+            return cls(EventPhase1Result.from_bytes(a["events"].tobytes()), EventPhase1Result.from_bytes(a["ecc"].tobytes()))
+
+
+def _rows_by_size(p: EventPhase1Result) -> np.ndarray:
+    """Rows with C ≠ ∅ (cs_volume > 0) per size of ``p.sizes``."""
+    size = p.size[p.cs_volume > 0]
+    return np.array([int(np.count_nonzero(size == k)) for k in p.sizes.tolist()], dtype=np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class McuSummary:
+    """Integer counts of event Phase 1 parts, mergeable (``+``): per size (``sizes``)
+    the event sites ``events`` (N_k), the rows with C ≠ ∅ unprotected (``rows``, R_k) and
+    under SEC-DED (``ecc_rows``); ``phase1_rows`` all rows (cef or cs_volume > 0)."""
+
+    sizes: np.ndarray
+    events: np.ndarray
+    rows: np.ndarray
+    ecc_rows: np.ndarray
+    phase1_rows: int
+
+    @classmethod
+    def of(cls, part: McuPart) -> "McuSummary":
+        e = part.events
+        return cls(e.sizes.astype(np.int64), e.events.astype(np.int64), _rows_by_size(e), _rows_by_size(part.ecc),
+                   int(e.event.size))
+
+    def __add__(self, other: "McuSummary") -> "McuSummary":
+        return McuSummary(self.sizes, self.events + other.events, self.rows + other.rows,
+                          self.ecc_rows + other.ecc_rows, self.phase1_rows + other.phase1_rows)
+
+    def to_dict(self) -> dict:
+        return {"sizes": self.sizes.tolist(), "events": self.events.tolist(), "rows": self.rows.tolist(),
+                "ecc_rows": self.ecc_rows.tolist(), "phase1_rows": self.phase1_rows}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "McuSummary":
+        return cls(*(np.array(d[k], dtype=np.int64) for k in ("sizes", "events", "rows", "ecc_rows")), int(d["phase1_rows"]))
+
+
+def mcu_phase1_shard(spec, image, motion_set, start: int, stop: int) -> McuPart:
+    """Event Phase 1 (fast engine) and SEC-DED residual Phase 1 of motions ``[start, stop)``."""
+    layout = layout_of(spec, image)
+    return McuPart(run_event_phase1(image, motion_set, layout, sizes(spec), start, stop),
+                   run_ecc_phase1(image, motion_set, layout, sizes(spec), start, stop))
+
+
+class McuParts:
+    """Event Phase 1 kept as its parts (contiguous motion ranges), loaded one at a time."""
+
+    def __init__(self, ranges: Sequence[tuple[int, int]], summaries: Sequence[McuSummary], load: Callable[[int], McuPart]):
+        require(len(ranges) == len(summaries) > 0, "parts", "no event Phase 1 parts", "at least one part")
+        self.ranges = [(int(a), int(b)) for a, b in ranges]
+        self.summaries = list(summaries)
+        self.summary = sum(self.summaries[1:], self.summaries[0])
+        self._load = load
+        self._last: tuple[int, McuPart] | None = None
+
+    @classmethod
+    def of(cls, parts: Sequence[McuPart]) -> "McuParts":
+        parts = list(parts)
+        return cls([p.motions for p in parts], [McuSummary.of(p) for p in parts], parts.__getitem__)
+
+    def __len__(self) -> int:
+        return len(self.ranges)
+
+    def part(self, i: int) -> McuPart:
+        if self._last is None or self._last[0] != i:
+            self._last = None
+            self._last = (i, self._load(i))
+        return self._last[1]
+
+    def rows_in(self, layout, start: int, stop: int) -> tuple[EventPhase1Result, EventPhase1Result]:
+        """Rows (unprotected, under SEC-DED) of motions ``[start, stop)``, from the parts they lie in."""
+        lo, hi = layout.id_range(start, stop)
+        out = []
+        for which in ("events", "ecc"):
+            pieces = []
+            for i, (a, b) in enumerate(self.ranges):
+                if a < stop and b > start:
+                    p = getattr(self.part(i), which)
+                    keep = (p.event >= lo) & (p.event < hi)
+                    pieces.append(replace(p, event=p.event[keep], cef=p.cef[keep], cs_volume=p.cs_volume[keep]))
+            first = pieces[0]
+            out.append(replace(first, motions=(start, stop),
+                               event=np.concatenate([p.event for p in pieces]),
+                               cef=np.concatenate([p.cef for p in pieces]),
+                               cs_volume=np.concatenate([p.cs_volume for p in pieces])))
+        return out[0], out[1]
+
+
+# --- Phase 2 plan and shards ---------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class McuPlan:
+    """Per-size inclusion thresholds (of 2^53) of rows with C ≠ ∅, unprotected and under
+    SEC-DED, and the hash key of one density's event sampling."""
+
+    sizes: list[int]
+    threshold: list[int]
+    ecc_threshold: list[int]
+    target: list[int]
+    ecc_target: list[int]
+    key: int
+    n_environments: int
+
+    def to_bytes(self) -> bytes:
+        return json.dumps(self.__dict__, sort_keys=True).encode()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "McuPlan":
+        return cls(**json.loads(data))
+
+
+def _target(spec, rows: int) -> int:
+    """Rows of one size to measure: all (exhaustive), else ``M`` or Leveugle's n over the
+    size's rows with the spec's confidence and error margin (SPEC §6), at most all."""
+    if rows == 0 or spec.mode == "exhaustive":
+        return rows
+    if spec.M is not None:
+        return min(rows, int(spec.M))
+    p = spec.expected_p if spec.expected_p is not None else 0.5
+    return min(rows, int(math.ceil(leveugle_n(rows, spec.confidence, spec.error_margin, p))))
+
+
+def _threshold(target: int, rows: int) -> int:
+    return FULL if target >= rows else int(math.ceil(target / rows * FULL))
+
+
+def mcu_plan(spec, label: str, summary: McuSummary, n_environments: int) -> McuPlan:
+    """The event sampling plan of one density, from the Phase 1 summary alone."""
+    index = spec.density_labels().index(label)
+    key = int(SeedSequence([int(spec.seed), index, MCU_STREAM]).generate_state(1, np.uint64)[0])
+    target = [_target(spec, int(r)) for r in summary.rows]
+    ecc_target = [_target(spec, int(r)) for r in summary.ecc_rows]
+    return McuPlan(
+        sizes=summary.sizes.tolist(),
+        threshold=[_threshold(t, int(r)) for t, r in zip(target, summary.rows)],
+        ecc_threshold=[_threshold(t, int(r)) for t, r in zip(ecc_target, summary.ecc_rows)],
+        target=target, ecc_target=ecc_target, key=key, n_environments=int(n_environments),
+    )
+
+
+def _hash53(ids: np.ndarray, key: int, salt: int) -> np.ndarray:
+    """splitmix64 of ``id ^ key`` (+ salt), top 53 bits: a uniform draw per event id."""
+    with np.errstate(over="ignore"):
+        x = np.asarray(ids, dtype=np.int64).view(np.uint64) ^ np.uint64(key)
+        x = x + np.uint64(0x9E3779B97F4A7C15) * np.uint64(salt + 1)
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        x = x ^ (x >> np.uint64(31))
+    return (x >> np.uint64(11)).astype(np.int64)
+
+
+def _sample(p: EventPhase1Result, plan: McuPlan, thresholds: list[int], salt: int) -> np.ndarray:
+    ids = p.event[p.cs_volume > 0]
+    size = ids % 8 + 1
+    thr = np.zeros(9, dtype=np.int64)
+    for k, t in zip(plan.sizes, thresholds):
+        thr[k] = t
+    return ids[_hash53(ids, plan.key, salt) < thr[size]]
+
+
+@dataclass(frozen=True, eq=False)
+class McuCounts:
+    """SDC-C of one motion range's sampled events: ``event``/``sdc`` unprotected,
+    ``ecc_event``/``ecc_sdc`` of what SEC-DED lets through (ids ascending)."""
+
+    motions: tuple[int, int]
+    event: np.ndarray
+    sdc: np.ndarray
+    ecc_event: np.ndarray
+    ecc_sdc: np.ndarray
+    n_environments: int
+
+    def to_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        np.savez(buf, motions=np.array(self.motions, np.int64), event=self.event, sdc=self.sdc,
+                 ecc_event=self.ecc_event, ecc_sdc=self.ecc_sdc, n_environments=np.array(self.n_environments, np.int64))
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "McuCounts":
+        with np.load(io.BytesIO(data), allow_pickle=False) as a:
+            return cls(tuple(int(m) for m in a["motions"]), a["event"].astype(np.int64), a["sdc"].astype(np.int64),
+                       a["ecc_event"].astype(np.int64), a["ecc_sdc"].astype(np.int64), int(a["n_environments"]))
+
+
+def mcu_phase2_shard(spec, plan: McuPlan, image, motion_set, envs, parts: McuParts, start: int, stop: int) -> McuCounts:
+    """SDC-C of the plan's events in motions ``[start, stop)`` against every environment."""
+    layout = layout_of(spec, image)
+    events, ecc = parts.rows_in(layout, start, stop)
+    ids = _sample(events, plan, plan.threshold, 0)
+    ecc_ids = _sample(ecc, plan, plan.ecc_threshold, 1)
+    sdc = event_sdc_counts(image, motion_set, layout, ids, envs).sdc if ids.size else np.zeros(0, np.int64)
+    ecc_sdc = ecc_event_sdc(image, motion_set, layout, ecc_ids, envs)[1] if ecc_ids.size else np.zeros(0, np.int64)
+    return McuCounts((start, stop), ids, np.asarray(sdc, np.int64), ecc_ids, np.asarray(ecc_sdc, np.int64),
+                     envs.n_environments)
+
+
+# --- estimates -----------------------------------------------------------------------
+
+
+def _tally(counts: Sequence[McuCounts] | Callable, plan: McuPlan) -> dict:
+    """Integer tallies per size: measured events and their SDC-C sums (both kinds)."""
+    n = {k: [0, 0, 0, 0] for k in plan.sizes}  # measured, sdc, ecc measured, ecc sdc
+    for c in counts:
+        for j, (event, sdc) in enumerate(((c.event, c.sdc), (c.ecc_event, c.ecc_sdc))):
+            size = event % 8 + 1
+            for k in plan.sizes:
+                sel = size == k
+                n[k][2 * j] += int(np.count_nonzero(sel))
+                n[k][2 * j + 1] += int(sdc[sel].sum())
+    return n
+
+
+def _p_by_size(summary: McuSummary, rows: np.ndarray, measured: dict, n_env: int, confidence: float) -> dict:
+    """``P(SDC | k)`` per size from integer tallies (the rules of ``p_sdc_by_size``)."""
+    out = {}
+    for i, k in enumerate(summary.sizes.tolist()):
+        r, n_k = int(rows[i]), int(summary.events[i])
+        n, s = measured[k]
+        weight = r / n_k if n_k else 0.0
+        if n == 0:  # nothing measured: 0, bounded by every row failing in every environment
+            est, low, high = 0.0, 0.0, (weight if r else 0.0)
+        else:
+            p_hat = s / (n * max(n_env, 1))
+            a, b = wilson_interval(np.array([p_hat]), effective_size(np.array([n]), np.array([max(r, n)])), confidence)
+            est, low, high = weight * p_hat, weight * float(a[0]), weight * float(b[0])
+        out[int(k)] = {"estimate": est, "ci_low": low, "ci_high": high, "events": n_k, "rows": r, "measured": n,
+                       "sdc": int(s)}
+    return out
+
+
+def _fit(bits_cdm, p_by_size, shares_, fit_raw, reuse_n) -> tuple[dict, dict]:
+    keys = ("estimate", "ci_low", "ci_high")
+    by_size = {k: {key: fit_rate(bits_cdm, shares_.get(k, 0.0) * p[key], fit_raw, reuse_n) for key in keys}
+               for k, p in p_by_size.items()}
+    p = {key: sum(shares_.get(k, 0.0) * v[key] for k, v in p_by_size.items()) for key in keys}
+    return {key: fit_rate(bits_cdm, p[key], fit_raw, reuse_n) for key in keys}, {"by_size": by_size, "p_sdc": p}
+
+
+def _event_weights(event: np.ndarray, summary: McuSummary, rows: np.ndarray, measured: dict, shares_: dict) -> np.ndarray:
+    """``share_k / N_k · R_k / n_k`` of each measured event (what it stands for)."""
+    w = np.zeros(9)
+    for i, k in enumerate(summary.sizes.tolist()):
+        n = measured[k][0]
+        if n and summary.events[i]:
+            w[k] = shares_.get(k, 0.0) / float(summary.events[i]) * float(rows[i]) / n
+    return w[event % 8 + 1]
+
+
+def _spread(layout, ids: np.ndarray, value: np.ndarray, residual: bool = False):
+    """Each event's ``value`` split over its cells (bits): ``(site, amount)`` unsorted.
+    ``residual``: only over the cells of words with ≥ 3 flips (what SEC-DED lets through)."""
+    flip_ptr, word, mask = event_flips(layout, ids)
+    ev = np.repeat(np.arange(ids.size), np.diff(flip_ptr))
+    bits = np.unpackbits(mask.astype("<u8").view(np.uint8).reshape(-1, 8), axis=1, bitorder="little")
+    if residual:
+        bits[bits.sum(axis=1) < 3] = 0
+    entry, bit = np.nonzero(bits)
+    e = ev[entry]
+    cells = np.bincount(e, minlength=ids.size)
+    return word[entry] * layout.word_bits + bit, value[e] / np.maximum(cells[e], 1)
+
+
+def _greedy(fit: np.ndarray, residual: np.ndarray, area: float, share: tuple, name: str, level: int,
+            total_scale: float) -> dict:
+    """Cheapest set of structures to give one technique (uniform area, residual FIT per
+    structure) for a SIL bound: descending gain (stable: lower word first)."""
+    bound = SIL_BOUNDS[level]
+    gain = (fit - residual) * total_scale
+    total = float(fit.sum()) * total_scale
+    order = np.argsort(-gain, kind="stable")
+    left = total - np.concatenate([[0.0], np.cumsum(gain[order])])
+    ok = np.flatnonzero(left <= bound * (1 - 1e-12))
+    count = int(ok[0]) if ok.size else fit.size
+    if total <= bound:
+        count = 0
+    after = float(left[count])
+    extra = (area - 1.0) * count / max(fit.size, 1)
+    return {"technique": name, "sil_target": level, "fit_bound": bound, "fit_before": total, "fit_after": after,
+            "feasible": bool(after <= bound * (1 + 1e-9)), "structures": count,
+            "area_overhead_percent": 100.0 * share[0] * extra, "power_overhead_percent": 100.0 * share[1] * extra}
+
+
+def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, single: dict, access=None) -> dict:
+    """The ``mcu`` entry of one density (JSON types) from the event parts and this
+    density's counts (``counts()`` yields its :class:`McuCounts` in motion order; called
+    a few times). ``single`` is the density's single-bit section (its FIT goes beside)."""
+    from .accelerators import accelerator_of
+    from .analysis.report import applicable_heuristics, density_access, fit_scale, heuristic_ordering, plain
+
+    bits_cdm, reuse_n, fit_raw, _ = fit_scale(spec, image, single_fault_sites(image))
+    shares_ = shares(spec)
+    scale = bits_cdm / 2**20 * fit_raw * reuse_n
+    summary, n_env, conf = parts.summary, plan.n_environments, spec.confidence
+    layout = layout_of(spec, image)
+    t = _tally(counts(), plan)
+    measured = {k: (v[0], v[1]) for k, v in t.items()}
+    ecc_measured = {k: (v[2], v[3]) for k, v in t.items()}
+    p_by = _p_by_size(summary, summary.rows, measured, n_env, conf)
+    fit, extra = _fit(bits_cdm, p_by, shares_, fit_raw, reuse_n)
+    p_ecc = _p_by_size(summary, summary.ecc_rows, ecc_measured, n_env, conf)
+    fit_ecc, extra_ecc = _fit(bits_cdm, p_ecc, shares_, fit_raw, reuse_n)
+    outcomes = _outcomes(spec, image, parts, None)
+    due = due_fit(bits_cdm, outcomes, shares_, fit_raw, reuse_n)
+    i2 = interleaved(spec)
+    outcomes_i = _outcomes(spec, image, parts, i2) if i2 != spec.fault_model.interleave else outcomes
+    due_i = due_fit(bits_cdm, outcomes_i, shares_, fit_raw, reuse_n)
+    require(all(c["passes"] == 0 for c in outcomes_i.values()), "fault_model.interleave",
+            "an event puts several cells in a word at the interleaved layout", "interleave ≥ largest size")
+    fi_runs = sum(v[0] + v[2] for v in t.values()) * n_env
+    # per-structure (word) and per-bit event-aware FIT from the measured events
+    n_words, wb = int(image.indptr[-1]), int(image.word_bits)
+    word_fit, word_ecc = np.zeros(n_words), np.zeros(n_words)
+    cef_score, cs_score = np.zeros(n_words), np.zeros(n_words)
+    bit_site, bit_fit = [np.zeros(0, np.int64)], [np.zeros(0)]
+    for c in counts():
+        w = _event_weights(c.event, summary, summary.rows, measured, shares_) * c.sdc / max(n_env, 1)
+        site, amount = _spread(layout, c.event, w)
+        np.add.at(word_fit, site // wb, amount)
+        keep = amount > 0
+        bit_site.append(site[keep])
+        bit_fit.append(amount[keep])
+        w = _event_weights(c.ecc_event, summary, summary.ecc_rows, ecc_measured, shares_) * c.ecc_sdc / max(n_env, 1)
+        site, amount = _spread(layout, c.ecc_event, w, residual=True)
+        np.add.at(word_ecc, site // wb, amount)
+    for i in range(len(parts)):
+        p = parts.part(i).events
+        for arr, column in ((cef_score, p.cef), (cs_score, p.cs_volume)):
+            site, value = bit_cef(replace(p, cef=column), layout, shares_)
+            np.add.at(arr, site // wb, value)
+    site = np.concatenate(bit_site)
+    order = np.argsort(site, kind="stable")
+    site, amount = site[order], np.concatenate(bit_fit)[order]
+    uniq, start = np.unique(site, return_index=True)
+    model = BitProbabilities(0.0, uniq, np.add.reduceat(amount, start) if amount.size else amount, n_words * wb)
+    # curves: the SPEC §8 heuristics ranking structures on event-aware scores
+    acc = accelerator_of(image)
+    if envs is not None:
+        access = density_access(image, envs)
+    curves = {}
+    for name in applicable_heuristics(image.accelerator):
+        if name in ("cef", "cs_volume", "ideal"):
+            scores = {"cef": cef_score, "cs_volume": cs_score, "ideal": word_fit}[name]
+            ordering = make_ordering(name, phase1=None, image=image, seed=spec.seed, scores=scores)
+        else:
+            ordering = heuristic_ordering(name, spec=spec, image=image, phase1=None, access=access)
+        profile = StreamedProfile(ordering, curve_budgets(ordering), scale, 0.0, n_words * wb)
+        profile.add(model)
+        curves[name] = fit_reduction_curve(profile, ordering)
+    # plans on the FIT's upper end (as sil), per technique family
+    factor = fit["ci_high"] / fit["estimate"] if fit["estimate"] > 0 else 1.0
+    ecc_factor = fit_ecc["ci_high"] / fit_ecc["estimate"] if fit_ecc["estimate"] > 0 else 1.0
+    share = tuple(acc.storage_share)
+    check = secded_check_bits(image.accelerator, wb)
+    ecc_area = 1.0 + check / wb
+    f_hi = word_fit * scale * factor
+    families = {
+        "secded": [_greedy(f_hi, word_ecc * scale * ecc_factor, ecc_area, share, "SEC-DED", lv, 1.0) for lv in SIL_BOUNDS],
+        "secded_interleaved": [_greedy(f_hi, np.zeros(n_words), ecc_area, share, f"SEC-DED + interleave {i2}", lv, 1.0)
+                               for lv in SIL_BOUNDS],
+    }
+    if image.accelerator in ("A1", "A2"):
+        families["latches"] = [p.summary for p in mitigation_plans(f_hi, accelerator=image.accelerator, word_bits=wb,
+                                                                    storage_share=share)]
+    else:
+        families["tmr"] = [_greedy(f_hi, f_hi * 1e-6, 3.5, share, "TMR", lv, 1.0) for lv in SIL_BOUNDS]
+    best = []
+    for lv in SIL_BOUNDS:
+        options = [(name, plans[lv - 1]) for name, plans in families.items()]
+        feasible = [o for o in options if o[1]["feasible"]]
+        name, p = min(feasible or options, key=lambda o: (o[1]["area_overhead_percent"], o[1]["fit_after"]))
+        best.append({"sil_target": lv, "family": name, "feasible": p["feasible"], "fit_after": p["fit_after"],
+                     "area_overhead_percent": p["area_overhead_percent"]})
+    protect_all = {
+        "SEC-DED": {"sdc_fit": fit_ecc, "due_fit": due["fit"], "area_overhead_percent": 100 * share[0] * (ecc_area - 1)},
+        f"SEC-DED + interleave {i2}": {"sdc_fit": {k: 0.0 for k in fit}, "due_fit": due_i["fit"],
+                                       "area_overhead_percent": 100 * share[0] * (ecc_area - 1)},
+        "TMR": {"sdc_fit": {k: v * 1e-6 for k, v in fit.items()}, "due_fit": 0.0,
+                "area_overhead_percent": 100 * share[0] * 2.5},
+    }
+    entry = {
+        "fault_model": {"sizes": {str(k): v for k, v in shares_.items()}, "interleave": spec.fault_model.interleave},
+        "p_sdc_by_size": p_by,
+        "p_sdc": extra["p_sdc"],
+        "fit": fit,
+        "fit_by_size": extra["by_size"],
+        "sil": sil_level(fit["ci_high"]),
+        "sil_estimate": sil_level(fit["estimate"]),
+        "single_bit": {"p_sdc": single["p_sdc"], "fit": single["fit"], "sil": single["sil"]},
+        "due": {"fit": due["fit"], "p_due": due["p_due"], "outcomes": outcomes, "interleave": spec.fault_model.interleave},
+        "ecc": {
+            "without_interleaving": {"interleave": spec.fault_model.interleave, "sdc_fit": fit_ecc,
+                                     "p_sdc_by_size": p_ecc, "fit_by_size": extra_ecc["by_size"],
+                                     "due_fit": due["fit"], "p_due": due["p_due"], "outcomes": outcomes},
+            "with_interleaving": {"interleave": i2, "sdc_fit": {k: 0.0 for k in fit}, "due_fit": due_i["fit"],
+                                  "p_due": due_i["p_due"], "outcomes": outcomes_i,
+                                  "exact": "every event puts at most one cell in a word: all corrected"},
+            "check_bits": check,
+        },
+        "fi_runs": fi_runs,
+        "fi_runs_phase1": int(summary.events.sum()),
+        "phase1_rows": summary.phase1_rows,
+        "mitigation": {"curves": curves, "plans": families, "best": best, "protect_all": protect_all,
+                       "plans_fit": "upper end of the FIT interval, as sil",
+                       "scores": "event FIT split over the cells it flips (measured events, weighted by what they stand for)"},
+    }
+    return plain(entry)
+
+
+def single_fault_sites(image):
+    """A stand-in with ``fault_sites`` for :func:`cefsim.analysis.report.fit_scale`."""
+    class _Sites:
+        fault_sites = int(image.fault_sites)
+    return _Sites()
+
+
+def _outcomes(spec, image, parts: McuParts, interleave: int | None) -> dict:
+    layout = layout_of(spec, image, interleave)
+    total = None
+    for a, b in parts.ranges:
+        c = ecc_event_counts(layout, sizes(spec), a, b)
+        total = c if total is None else {k: {o: total[k][o] + v for o, v in c[k].items()} for k in c}
+    return total
+
+
+def merge_section(section: dict, mcu: dict) -> dict:
+    """The density's report section of an mcu campaign: the §15 numbers (p_sdc, fit, sil)
+    in the headline fields, the single-bit ones under ``mcu.single_bit``, and ``mcu``."""
+    out = dict(section)
+    for key in ("p_sdc", "fit", "sil", "sil_estimate"):
+        out[key] = mcu[key]
+    out["mcu"] = mcu
+    return out
+
+
+# --- exports -------------------------------------------------------------------------
+
+
+def events_name(spec) -> str:
+    return f"events-{spec.accelerator}.parquet"
+
+
+class McuCountsParts:
+    """One density's :class:`McuCounts` as parts over motion ranges (loaded one at a time)."""
+
+    def __init__(self, ranges: Sequence[tuple[int, int]], load: Callable[[int], McuCounts]):
+        self.ranges = [(int(a), int(b)) for a, b in ranges]
+        self._load = load
+
+    def __iter__(self):
+        return (self._load(i) for i in range(len(self.ranges)))
+
+    def __call__(self):
+        return iter(self)
+
+    def between(self, layout, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(event, sdc)`` unprotected of motions ``[start, stop)``."""
+        lo, hi = layout.id_range(start, stop)
+        ev, sdc = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+        for i, (a, b) in enumerate(self.ranges):
+            if a < stop and b > start:
+                c = self._load(i)
+                keep = (c.event >= lo) & (c.event < hi)
+                ev.append(c.event[keep])
+                sdc.append(c.sdc[keep])
+        return np.concatenate(ev), np.concatenate(sdc)
+
+
+@dataclass(frozen=True, eq=False)
+class McuResults:
+    """What an mcu campaign adds to its single-bit results."""
+
+    parts: McuParts
+    plans: dict  # label -> McuPlan
+    counts: dict  # label -> McuCountsParts
+
+
+@dataclass(frozen=True)
+class _Measured:
+    event: np.ndarray
+    sdc: np.ndarray
+
+
+def write_events(target, spec, image, mcu: McuResults) -> None:
+    """``events-<A>.parquet`` (SPEC §15) Phase-1 part by part, each with the densities'
+    measurements of its motions (same bytes however the motions were split into parts
+    only if the parts are the same; the parts are the shards' motion ranges)."""
+    from .events import EventsParquetWriter
+
+    layout = layout_of(spec, image)
+    names = [f"sdc_{label}" for label in mcu.counts]
+    with EventsParquetWriter(target, names) as writer:
+        for i, (a, b) in enumerate(mcu.parts.ranges):
+            cols = {f"sdc_{label}": _Measured(*c.between(layout, a, b)) for label, c in mcu.counts.items()}
+            writer.write(mcu.parts.part(i).events, layout, cols)
+
+
+def bit_cef_part(spec, image, parts: McuParts, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bit CEF (the average over the events touching the bit, ``bit_cef``) of motions ``[start, stop)``."""
+    layout = layout_of(spec, image)
+    events, _ = parts.rows_in(layout, start, stop)
+    return bit_cef(events, layout, shares(spec))
