@@ -154,6 +154,13 @@ class McuSummary:
     def from_dict(cls, d: dict) -> "McuSummary":
         return cls(*(np.array(d[k], dtype=np.int64) for k in ("sizes", "events", "rows", "ecc_rows")), int(d["phase1_rows"]))
 
+    def to_bytes(self) -> bytes:
+        return json.dumps(self.to_dict(), sort_keys=True).encode()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "McuSummary":
+        return cls.from_dict(json.loads(data))
+
 
 def mcu_phase1_shard(spec, image, motion_set, start: int, stop: int) -> McuPart:
     """Event Phase 1 (fast engine) and SEC-DED residual Phase 1 of motions ``[start, stop)``."""

@@ -169,12 +169,15 @@ MAX_INTERLEAVE = 16
 
 
 def _single_only_schema(schema: dict) -> None:
-    """What the OpenAPI offers for ``fault_model`` while campaigns run single bit flips
-    only (``mcu`` is refused by ``cefsim.reachability.check_spec``)."""
+    """What the OpenAPI offers for ``fault_model``: the default kind only. ``mcu`` (SPEC
+    §15) is accepted and run too, but left out of the schema, whose fuzzing would take
+    every schema-valid size map (shares need to sum to 1, which JSON Schema cannot say)
+    for a valid campaign."""
     schema.clear()
     schema.update({"type": "object", "additionalProperties": False,
                    "properties": {"kind": {"type": "string", "enum": ["single"]}},
-                   "description": "single bit flips (SPEC §15; multi-cell upsets are not run by campaigns yet)"})
+                   "description": "single bit flips; also accepted: {\"kind\": \"mcu\", \"sizes\": {\"1\": 0.9, ...}, "
+                                  "\"interleave\": 1} (SPEC §15: shares summing to 1, sizes 1-8, interleave a power of two up to 16)"})
 
 
 class FaultModelSpec(_Strict):

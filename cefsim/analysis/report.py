@@ -389,6 +389,60 @@ def _fmt(x, digits=4) -> str:
     return f"{x:,}" if isinstance(x, int) else html.escape(str(x))
 
 
+def mcu_html(report: dict) -> list[str]:
+    """The SPEC §15 sections of an mcu campaign (nothing for single bit flips)."""
+    dens = {label: d["mcu"] for label, d in report["densities"].items() if "mcu" in d}
+    if not dens:
+        return []
+    first = next(iter(dens.values()))
+    fm = first["fault_model"]
+    out = ["<h2>Multi-cell upsets (SPEC §15)</h2>",
+           "<p>Event sizes and shares: " + ", ".join(f"{k}: {_fmt(v)}" for k, v in fm["sizes"].items())
+           + f" · interleave {fm['interleave']} · the headline P(SDC-C), FIT and SIL above are the MCU figures.</p>"]
+    rows = ["<tr><th>density</th><th>size</th><th>share</th><th>event sites</th><th>rows with C≠∅</th><th>measured</th>"
+            "<th>P(SDC | k)</th><th>CI</th><th>FIT (share of)</th></tr>"]
+    for label, m in dens.items():
+        for k, p in m["p_sdc_by_size"].items():
+            f = m["fit_by_size"][k]
+            rows.append(f"<tr><td>{html.escape(label)}</td><td>{k}</td><td>{_fmt(m['fault_model']['sizes'].get(k))}</td>"
+                        f"<td>{_fmt(p['events'])}</td><td>{_fmt(p['rows'])}</td><td>{_fmt(p['measured'])}</td>"
+                        f"<td>{_fmt(p['estimate'])}</td><td>[{_fmt(p['ci_low'])}, {_fmt(p['ci_high'])}]</td>"
+                        f"<td>{_fmt(f['estimate'])}</td></tr>")
+    out += ["<h3>FIT by event size</h3>", "<table>" + "".join(rows) + "</table>"]
+    rows = ["<tr><th>density</th><th>single-bit FIT</th><th>CI</th><th>SIL</th><th>MCU SDC FIT</th><th>CI</th><th>SIL</th>"
+            "<th>DUE FIT (SEC-DED)</th></tr>"]
+    for label, m in dens.items():
+        s, f = m["single_bit"]["fit"], m["fit"]
+        rows.append(f"<tr><td>{html.escape(label)}</td><td>{_fmt(s['estimate'])}</td><td>[{_fmt(s['ci_low'])}, {_fmt(s['ci_high'])}]</td>"
+                    f"<td>{m['single_bit']['sil']}</td><td>{_fmt(f['estimate'])}</td><td>[{_fmt(f['ci_low'])}, {_fmt(f['ci_high'])}]</td>"
+                    f"<td>{m['sil']}</td><td>{_fmt(m['due']['fit'])}</td></tr>")
+    out += ["<h3>Single-bit vs MCU FIT, DUE FIT</h3>", "<table>" + "".join(rows) + "</table>"]
+    rows = ["<tr><th>density</th><th>ECC</th><th>interleave</th><th>SDC FIT</th><th>CI</th><th>DUE FIT</th>"
+            "<th>corrected / DUE / passes (events)</th></tr>"]
+    for label, m in dens.items():
+        for name, e in m["ecc"].items():
+            if not isinstance(e, dict):
+                continue
+            tot = {o: sum(c[o] for c in e["outcomes"].values()) for o in ("corrected", "due", "passes")}
+            f = e["sdc_fit"]
+            rows.append(f"<tr><td>{html.escape(label)}</td><td>SEC-DED {html.escape(name.replace('_', ' '))}</td>"
+                        f"<td>{e['interleave']}</td><td>{_fmt(f['estimate'])}</td><td>[{_fmt(f['ci_low'])}, {_fmt(f['ci_high'])}]</td>"
+                        f"<td>{_fmt(e['due_fit'])}</td><td>{_fmt(tot['corrected'])} / {_fmt(tot['due'])} / {_fmt(tot['passes'])}</td></tr>")
+    out += ["<h3>SEC-DED with and without interleaving (every word protected)</h3>",
+            f"<p>{first['ecc']['check_bits']} check bits per word.</p>", "<table>" + "".join(rows) + "</table>"]
+    rows = ["<tr><th>density</th><th>SIL target</th><th>technique</th><th>feasible</th><th>FIT after</th><th>area %</th>"
+            "<th>power %</th><th>structures</th></tr>"]
+    for label, m in dens.items():
+        for family, plans in m["mitigation"]["plans"].items():
+            for p in plans:
+                n = p["structures"] if isinstance(p["structures"], int) else sum(p["structures"].values())
+                rows.append(f"<tr><td>{html.escape(label)}</td><td>{p['sil_target']}</td><td>{html.escape(p.get('technique', family))}</td>"
+                            f"<td>{_fmt(p['feasible'])}</td><td>{_fmt(p['fit_after'])}</td><td>{_fmt(p['area_overhead_percent'])}</td>"
+                            f"<td>{_fmt(p['power_overhead_percent'])}</td><td>{_fmt(n)}</td></tr>")
+    out += ["<h3>Mitigation plans under the fault model (upper end of the MCU FIT)</h3>", "<table>" + "".join(rows) + "</table>"]
+    return out
+
+
 def render_html(report: dict, density_figures: Mapping[str, str] | None = None) -> str:
     """A self-contained HTML page (inline SVG plots, no external resources).
 
@@ -455,6 +509,7 @@ def render_html(report: dict, density_figures: Mapping[str, str] | None = None) 
         "<h2>Mitigation plans (cheapest technique assignment per SIL target)</h2>",
         "<table>" + "".join(plan_rows) + "</table>",
     ]
+    body += mcu_html(report)
     for title, svg in _figures(report, density_figures or {}):
         body.append(f"<h2>{html.escape(title)}</h2><figure>{svg}</figure>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse;font-size:13px}"
