@@ -5,6 +5,8 @@ carries the version of the step that makes it (``cefsim.versions``)."""
 
 from __future__ import annotations
 
+import hashlib
+
 from cefsim.spec import CampaignSpec
 from cefsim.versions import versioned
 
@@ -33,7 +35,30 @@ def access_key(spec: CampaignSpec, motion_set_key: str) -> str:
 
 
 def phase1_key(spec: CampaignSpec, motion_set_key: str) -> str:
-    return versioned("phase1", f"{versioned('image', _variant(spec))}/{motion_set_key}")
+    """Single bit flips: shared by every campaign of the motion set and accelerator. An mcu
+    campaign (SPEC §15) has its own per fault model: its Phase 1 shards also run the event
+    engine (parts under :func:`mcu_phase1_key`)."""
+    key = versioned("phase1", f"{versioned('image', _variant(spec))}/{motion_set_key}")
+    if spec.fault_model.kind == "single":
+        return key
+    model = hashlib.sha256(spec.fault_model.model_dump_json().encode()).hexdigest()[:16]
+    return f"{key}/mcu-{model}"
+
+
+def mcu_phase1_key(spec: CampaignSpec, motion_set_key: str, start: int, stop: int) -> str:
+    """Event Phase 1 part (``cefsim.mcu.McuPart``) of motions ``[start, stop)``; its
+    summary under ``…/summary``."""
+    return versioned("events", f"{phase1_key(spec, motion_set_key)}/{int(start)}-{int(stop)}")
+
+
+def mcu_plan_key(spec: CampaignSpec, density: str, ms_key: str | None = None) -> str:
+    """One density's event sampling plan (``cefsim.mcu.McuPlan``)."""
+    return versioned("events", f"{plan_key(spec, density, ms_key)}/plan")
+
+
+def mcu_counts_key(spec: CampaignSpec, density: str, start: int, stop: int, ms_key: str | None = None) -> str:
+    """Event SDC-C counts (``cefsim.mcu.McuCounts``) of one density's motions ``[start, stop)``."""
+    return versioned("events", f"{plan_key(spec, density, ms_key)}/counts/{int(start)}-{int(stop)}")
 
 
 def _variant(spec: CampaignSpec) -> str:

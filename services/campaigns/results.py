@@ -95,3 +95,50 @@ def counts_parts(campaign_id: str, density: str, image, round: int | None = None
     ids = [row_id for row_id, _, _, _ in rows]
     return Phase2Parts([site_bounds(image, a, b) for _, _, a, b in rows],
                        lambda k: Phase2Counts.from_bytes(_result_of(ids[k])))
+
+
+# --- multi-cell upsets (SPEC §15): event parts and counts are artifacts beside the rows
+
+
+def mcu_parts(spec, ms_key: str):
+    """An mcu campaign's event Phase 1 as ``McuParts`` over its Phase 1 rows' ranges (each
+    part and its summary stored by the Phase 1 shard under ``mcu_phase1_key``)."""
+    from cefsim.mcu import McuPart, McuParts, McuSummary
+
+    from ..artifacts.keys import mcu_phase1_key, phase1_key
+
+    ranges = [(a, b) for _, a, b in _rows(phase1_scope(phase1_key(spec, ms_key)))]
+    keys = [mcu_phase1_key(spec, ms_key, a, b) for a, b in ranges]
+    summaries = [_need(f"{key}/summary", McuSummary) for key in keys]
+    return McuParts(ranges, summaries, lambda i: _need(keys[i], McuPart, cache=False))
+
+
+def mcu_counts_parts(spec, campaign_id: str, density: str):
+    """One density's event counts as ``McuCountsParts`` over its round-0 Phase 2 rows."""
+    from cefsim.mcu import McuCounts, McuCountsParts
+
+    from ..artifacts.keys import mcu_counts_key
+
+    ranges = [(a, b) for _, index, a, b in _density_rows(campaign_id, density) if index < ROUND_STRIDE]
+    keys = [mcu_counts_key(spec, density, a, b) for a, b in ranges]
+    return McuCountsParts(ranges, lambda i: _need(keys[i], McuCounts, cache=False))
+
+
+def mcu_results(spec, ms_key: str, campaign_id: str):
+    """What finalize needs of an mcu campaign (``cefsim.mcu.McuResults``), or None."""
+    from cefsim.mcu import McuPlan, McuResults, is_mcu
+
+    from ..artifacts.keys import mcu_plan_key
+
+    if not is_mcu(spec):
+        return None
+    labels = spec.density_labels()
+    return McuResults(mcu_parts(spec, ms_key), {d: _need(mcu_plan_key(spec, d), McuPlan) for d in labels},
+                      {d: mcu_counts_parts(spec, campaign_id, d) for d in labels})
+
+
+def _need(key: str, kind, cache: bool = True):
+    obj = artifacts.load(key, kind, cache=cache)
+    if obj is None:
+        raise LookupError(f"artifact {key} is missing")
+    return obj

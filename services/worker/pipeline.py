@@ -26,7 +26,16 @@ from cefsim.errors import CefsimError
 from cefsim.spec import CampaignSpec, parse_spec
 
 from ..artifacts import service as artifacts
-from ..artifacts.keys import image_key, motion_set_key, phase1_key, plan_key, roadmap_key
+from ..artifacts.keys import (
+    image_key,
+    mcu_counts_key,
+    mcu_phase1_key,
+    mcu_plan_key,
+    motion_set_key,
+    phase1_key,
+    plan_key,
+    roadmap_key,
+)
 from ..campaigns import files as bundle_files
 from ..campaigns import results
 from ..campaigns import service as campaigns
@@ -365,6 +374,13 @@ def phase1_shard(shard_id: int, redelivered: bool = False) -> Next:
     _delay()
     motion_set, image = _inputs(spec)
     part = cc.phase1_shard(image, motion_set, claimed.start, claimed.stop, progress=lease.check_cancelled)
+    if cc.is_mcu(spec):  # SPEC §15: the event engine on the same range, stored before the row is done
+        key = mcu_phase1_key(spec, motion_set_key(spec), claimed.start, claimed.stop)
+        if artifacts.load(f"{key}/summary", cc.McuSummary) is None:
+            events = cc.mcu_phase1_shard(spec, image, motion_set, claimed.start, claimed.stop)
+            artifacts.save(key, events)
+            artifacts.save(f"{key}/summary", cc.McuSummary.of(events))
+            del events
     return _phase1_landed(p1_key) if _wrote_last(shard_id, campaigns.phase1_scope(p1_key), part) else Next()
 
 
@@ -482,6 +498,9 @@ def plan_density(row_id: int, redelivered: bool = False) -> Next:
     STORE.get_or_create(
         plan_key(spec, density), lambda: cc.plan_density(spec, density, phase1, image, envs), cc.Phase2Plan
     )
+    if cc.is_mcu(spec):
+        STORE.get_or_create(mcu_plan_key(spec, density), lambda: cc.mcu_plan_density(
+            spec, density, results.mcu_parts(spec, motion_set_key(spec)), envs), cc.McuPlan)
     if not _write_shard(row_id, None):
         return Next()  # a concurrent duplicate wrote it and carries on
     return Next(phase2_shards=_pending(_rows_of(campaign_id, "phase2", density)))
@@ -498,6 +517,10 @@ def phase2_shard(shard_id: int, redelivered: bool = False) -> Next:
     round_plan = _load(plan_key(spec, density, round=claimed.index // campaigns.ROUND_STRIDE), cc.Phase2Plan)
     phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
     part = cc.phase2_shard(round_plan, image, motion_set, envs, claimed.start, claimed.stop, phase1)
+    if cc.is_mcu(spec) and claimed.index < campaigns.ROUND_STRIDE:  # events: one round, beside round 0
+        STORE.get_or_create(mcu_counts_key(spec, density, claimed.start, claimed.stop), lambda: cc.mcu_phase2_shard(
+            spec, _load(mcu_plan_key(spec, density), cc.McuPlan), image, motion_set, envs,
+            results.mcu_parts(spec, motion_set_key(spec)), claimed.start, claimed.stop), cc.McuCounts)
     if not _write_shard(shard_id, part.to_bytes()):
         return Next()
     return _density_landed(campaign_id, density, resend=False)
@@ -585,6 +608,10 @@ def _report_part(spec: CampaignSpec, campaign_id: str, density: str) -> dict:
     # access frequency is measured on the density's environments (density_access), so the
     # motion set's own reads are not needed: not computed, not cached (a word array each)
     section = cc.density_report(spec, image, phase1, density_plan, counts, envs, None, rounds=rounds)
+    if cc.is_mcu(spec):
+        section = cc.mcu_density_report(spec, image, section, results.mcu_parts(spec, motion_set_key(spec)),
+                                        _load(mcu_plan_key(spec, density), cc.McuPlan),
+                                        results.mcu_counts_parts(spec, campaign_id, density), envs)
     return {"section": section, "figure": cc.density_figure(density, section)}
 
 
@@ -627,13 +654,16 @@ def finalize(campaign_id: str) -> Next:
         counts={label: results.counts_parts(campaign_id, label, image) for label in labels},
         rounds=None if spec.mode == "exhaustive" else {
             label: results.phase2_rounds(campaign_id, label) for label in labels},
+        mcu=results.mcu_results(spec, motion_set_key(spec), campaign_id),
     )
     report = cc.assemble_report(spec, motion_set, image, phase1, {label: parts[label]["section"] for label in labels})
     digests: dict[str, str] = {}
     bits = _bits_file(campaign_id, finished, digests)  # first: its passes are the step's peak
+    if finished.mcu is not None:  # events-<A>.parquet (SPEC §15), as the bits export
+        bits = [bits, _bits_file(campaign_id, finished, digests, cc.events_name(spec), cc.write_events)]
     files = cc.bundle_files(finished, report, {label: parts[label]["figure"] for label in labels}, bits=False)
     rows = [CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=len(data),
-                         data=data) for name, data in files.items()] + [bits]
+                         data=data) for name, data in files.items()] + (bits if isinstance(bits, list) else [bits])
     digests.update({name: hashlib.sha256(data).hexdigest() for name, data in files.items()})
     lease.drop()  # before the row lock below, which the heartbeat's UPDATE would wait on
     with session_scope() as db_session:
@@ -648,13 +678,14 @@ def finalize(campaign_id: str) -> Next:
     return Next()
 
 
-def _bits_file(campaign_id: str, finished: cc.CampaignResults, digests: dict[str, str]) -> CampaignFile:
-    """``bits-<A>.parquet``, written part by part to the file store; kept in the row when
-    it is small (``CEF_INLINE_FILE_BYTES``)."""
-    name = cc.bits_name(finished.spec)
+def _bits_file(campaign_id: str, finished: cc.CampaignResults, digests: dict[str, str], name: str | None = None,
+               write=None) -> CampaignFile:
+    """``bits-<A>.parquet`` (or ``name`` written by ``write``), written part by part to the
+    file store; kept in the row when it is small (``CEF_INLINE_FILE_BYTES``)."""
+    name = name or cc.bits_name(finished.spec)
     path = bundle_files.scratch(campaign_id, name)
     try:
-        cc.write_bits(finished, path)
+        (write or cc.write_bits)(finished, path)
         size, digests[name] = path.stat().st_size, bundle_files.sha256_of(path)
         row = CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=size)
         if size <= get_settings().inline_file_bytes:
