@@ -1,0 +1,53 @@
+"""Multi-cell upset campaigns (SPEC §15) through the service: bad fault models are a 422
+naming the field; a real cef-worker gives the bundle of ``cefsim run``, byte for byte."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+
+from services.client import CefClient
+from services.launcher import LocalService
+
+from .conftest import SHARD_MOTIONS, TINY_SPEC
+from .test_api import only_error
+
+MCU_SPEC = {**copy.deepcopy(TINY_SPEC), "environments": {"densities": ["D1"], "count": 20, "seed": 2},
+            "fault_model": {"kind": "mcu", "sizes": {"1": 0.9, "2": 0.08, "3": 0.02}, "interleave": 2}}
+
+
+@pytest.mark.parametrize(
+    ("fault_model", "field", "words"),
+    [
+        ({"kind": "mcu", "sizes": {"1": 0.5, "2": 0.4}}, "fault_model.sizes", "sum to 0.9, not 1"),
+        ({"kind": "mcu", "sizes": {"9": 1.0}}, "fault_model.sizes", "outside 1-8"),
+        ({"kind": "mcu", "sizes": {"1": 1.0}, "interleave": 3}, "fault_model.interleave", "1, 2, 4, 8 or 16"),
+        ({"kind": "mcu", "sizes": {"1": 1.0}, "interleave": 32}, "fault_model.interleave", "1, 2, 4, 8 or 16"),
+        ({"kind": "single", "interleave": 2}, "fault_model", "need kind 'mcu'"),
+    ],
+)
+def test_bad_fault_models_are_a_422_naming_the_field(client, fault_model, field, words):
+    error = only_error(client.post("/v1/campaigns", json={**TINY_SPEC, "fault_model": fault_model}))
+    assert error["field"] == field
+    assert words in f"{error['message']} {error['allowed']}"
+
+
+@pytest.mark.integration
+def test_mcu_campaign_through_a_real_worker_is_the_in_process_bundle(tmp_path, monkeypatch):
+    from cefsim.campaign import bundle_files, run_campaign
+    from cefsim.spec import parse_spec
+
+    report, results = run_campaign(parse_spec(MCU_SPEC))
+    expected = bundle_files(results, report)
+    assert "events-A2.parquet" in expected and "mcu" in report["densities"]["D1"]
+    monkeypatch.setenv("CEF_DATA_DIR", str(tmp_path))  # the client reads the key the API issues there
+    monkeypatch.delenv("CEF_API_KEY", raising=False)
+    env = {"CEF_DATA_DIR": str(tmp_path), "CEF_DATABASE_URL": "", "CEF_BROKER_URL": "",
+           "CEF_SHARD_MOTIONS": SHARD_MOTIONS, "CEF_BROKER_POLL_INTERVAL": "0.1"}
+    with LocalService(env, workers=1, log_dir=tmp_path / "logs") as service, CefClient(service.url) as client:
+        status = client.wait(client.submit(MCU_SPEC)["id"], timeout=300)
+        assert status["status"] == "succeeded", status
+        assert set(status["files"]) == set(expected)
+        for name, data in expected.items():
+            assert client.download(status["id"], name, tmp_path / "out").read_bytes() == data, name
