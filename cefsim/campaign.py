@@ -283,11 +283,16 @@ def placement(
     heuristic: str,
     budget: float | int,
     envs: EnvironmentSet | None = None,
+    mcu: tuple[McuParts, McuPlan, McuCountsParts] | None = None,
 ) -> dict:
     """Placement map (SPEC §8) for one density: the structures, by motion and address,
     that go into protected memory for ``budget`` (a fraction of bits, or a bit count),
     with the FIT left — on the same FIT scale and orderings as the report's curves
-    (``envs``: the density's environments, on which access frequency is measured)."""
+    (``envs``: the density's environments, on which access frequency is measured).
+    ``mcu`` (an mcu campaign's event parts, the density's event plan and counts): on the
+    event-aware scores and FIT, as the report's ``mcu`` curves."""
+    if mcu is not None:
+        return _mcu.mcu_placement(spec, image, *mcu, heuristic, budget, envs)
     access = None
     if heuristic == "access_frequency" and envs is None:
         access = access_counts(image, motion_set)

@@ -414,13 +414,12 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
     density's counts (``counts()`` yields its :class:`McuCounts` in motion order; called
     a few times). ``single`` is the density's single-bit section (its FIT goes beside)."""
     from .accelerators import accelerator_of
-    from .analysis.report import applicable_heuristics, density_access, fit_scale, heuristic_ordering, plain
+    from .analysis.report import fit_scale, plain
 
     bits_cdm, reuse_n, fit_raw, _ = fit_scale(spec, image, single_fault_sites(image))
     shares_ = shares(spec)
     scale = bits_cdm / 2**20 * fit_raw * reuse_n
     summary, n_env, conf = parts.summary, plan.n_environments, spec.confidence
-    layout = layout_of(spec, image)
     t = _tally(counts(), plan)
     measured = {k: (v[0], v[1]) for k, v in t.items()}
     ecc_measured = {k: (v[2], v[3]) for k, v in t.items()}
@@ -436,42 +435,12 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
     require(all(c["passes"] == 0 for c in outcomes_i.values()), "fault_model.interleave",
             "an event puts several cells in a word at the interleaved layout", "interleave ≥ largest size")
     fi_runs = sum(v[0] + v[2] for v in t.values()) * n_env
-    # per-structure (word) and per-bit event-aware FIT from the measured events
+    model, word_fit, word_ecc, orderings = _event_model(spec, image, parts, plan, counts, envs, access, measured,
+                                                         ecc_measured)
     n_words, wb = int(image.indptr[-1]), int(image.word_bits)
-    word_fit, word_ecc = np.zeros(n_words), np.zeros(n_words)
-    cef_score, cs_score = np.zeros(n_words), np.zeros(n_words)
-    bit_site, bit_fit = [np.zeros(0, np.int64)], [np.zeros(0)]
-    for c in counts():
-        w = _event_weights(c.event, summary, summary.rows, measured, shares_) * c.sdc / max(n_env, 1)
-        site, amount = _spread(layout, c.event, w)
-        np.add.at(word_fit, site // wb, amount)
-        keep = amount > 0
-        bit_site.append(site[keep])
-        bit_fit.append(amount[keep])
-        w = _event_weights(c.ecc_event, summary, summary.ecc_rows, ecc_measured, shares_) * c.ecc_sdc / max(n_env, 1)
-        site, amount = _spread(layout, c.ecc_event, w, residual=True)
-        np.add.at(word_ecc, site // wb, amount)
-    for i in range(len(parts)):
-        p = parts.part(i).events
-        for arr, column in ((cef_score, p.cef), (cs_score, p.cs_volume)):
-            site, value = bit_cef(replace(p, cef=column), layout, shares_)
-            np.add.at(arr, site // wb, value)
-    site = np.concatenate(bit_site)
-    order = np.argsort(site, kind="stable")
-    site, amount = site[order], np.concatenate(bit_fit)[order]
-    uniq, start = np.unique(site, return_index=True)
-    model = BitProbabilities(0.0, uniq, np.add.reduceat(amount, start) if amount.size else amount, n_words * wb)
-    # curves: the SPEC §8 heuristics ranking structures on event-aware scores
     acc = accelerator_of(image)
-    if envs is not None:
-        access = density_access(image, envs)
     curves = {}
-    for name in applicable_heuristics(image.accelerator):
-        if name in ("cef", "cs_volume", "ideal"):
-            scores = {"cef": cef_score, "cs_volume": cs_score, "ideal": word_fit}[name]
-            ordering = make_ordering(name, phase1=None, image=image, seed=spec.seed, scores=scores)
-        else:
-            ordering = heuristic_ordering(name, spec=spec, image=image, phase1=None, access=access)
+    for name, ordering in orderings.items():
         profile = StreamedProfile(ordering, curve_budgets(ordering), scale, 0.0, n_words * wb)
         profile.add(model)
         curves[name] = fit_reduction_curve(profile, ordering)
@@ -533,6 +502,72 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
                        "scores": "event FIT split over the cells it flips (measured events, weighted by what they stand for)"},
     }
     return plain(entry)
+
+
+def _measured(parts: McuParts, plan: McuPlan, counts) -> tuple[dict, dict]:
+    t = _tally(counts(), plan)
+    return {k: (v[0], v[1]) for k, v in t.items()}, {k: (v[2], v[3]) for k, v in t.items()}
+
+
+def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, access, measured, ecc_measured):
+    """The event-aware per-bit model (``BitProbabilities`` in FIT / scale: each measured
+    event's weight split over the cells it flips), the per-word FIT sums unprotected and
+    under SEC-DED (split over the cells of words with ≥ 3 flips), and the orderings of
+    every applicable heuristic (``cef``/``cs_volume``: word sums of the bits' event-averaged
+    CEF / CS volume; ``ideal``: the word FIT)."""
+    from .analysis.report import applicable_heuristics, density_access, heuristic_ordering
+
+    summary, n_env = parts.summary, plan.n_environments
+    shares_ = shares(spec)
+    layout = layout_of(spec, image)
+    n_words, wb = int(image.indptr[-1]), int(image.word_bits)
+    word_fit, word_ecc = np.zeros(n_words), np.zeros(n_words)
+    cef_score, cs_score = np.zeros(n_words), np.zeros(n_words)
+    bit_site, bit_fit = [np.zeros(0, np.int64)], [np.zeros(0)]
+    for c in counts():
+        w = _event_weights(c.event, summary, summary.rows, measured, shares_) * c.sdc / max(n_env, 1)
+        site, amount = _spread(layout, c.event, w)
+        np.add.at(word_fit, site // wb, amount)
+        keep = amount > 0
+        bit_site.append(site[keep])
+        bit_fit.append(amount[keep])
+        w = _event_weights(c.ecc_event, summary, summary.ecc_rows, ecc_measured, shares_) * c.ecc_sdc / max(n_env, 1)
+        site, amount = _spread(layout, c.ecc_event, w, residual=True)
+        np.add.at(word_ecc, site // wb, amount)
+    for i in range(len(parts)):
+        p = parts.part(i).events
+        for arr, column in ((cef_score, p.cef), (cs_score, p.cs_volume)):
+            site, value = bit_cef(replace(p, cef=column), layout, shares_)
+            np.add.at(arr, site // wb, value)
+    site = np.concatenate(bit_site)
+    order = np.argsort(site, kind="stable")
+    site, amount = site[order], np.concatenate(bit_fit)[order]
+    uniq, start = np.unique(site, return_index=True)
+    model = BitProbabilities(0.0, uniq, np.add.reduceat(amount, start) if amount.size else amount, n_words * wb)
+    if envs is not None:
+        access = density_access(image, envs)
+    orderings = {}
+    for name in applicable_heuristics(image.accelerator):
+        if name in ("cef", "cs_volume", "ideal"):
+            scores = {"cef": cef_score, "cs_volume": cs_score, "ideal": word_fit}[name]
+            orderings[name] = make_ordering(name, phase1=None, image=image, seed=spec.seed, scores=scores)
+        else:
+            orderings[name] = heuristic_ordering(name, spec=spec, image=image, phase1=None, access=access)
+    return model, word_fit, word_ecc, orderings
+
+
+def mcu_placement(spec, image, parts: McuParts, plan: McuPlan, counts, heuristic: str, budget, envs=None) -> dict:
+    """Placement map (SPEC §8) of an mcu campaign's density: the structures a heuristic
+    protects for ``budget``, with the event FIT left — the report's ``mcu`` curves at that budget."""
+    from .analysis.mitigation import placement_map
+    from .analysis.report import applicable_heuristics, fit_scale
+
+    allowed = applicable_heuristics(image.accelerator)
+    require(heuristic in allowed, "heuristic", f"{heuristic!r} does not apply to {image.accelerator}", ", ".join(allowed))
+    bits_cdm, reuse_n, fit_raw, _ = fit_scale(spec, image, single_fault_sites(image))
+    measured, ecc_measured = _measured(parts, plan, counts)
+    model, _, _, orderings = _event_model(spec, image, parts, plan, counts, envs, None, measured, ecc_measured)
+    return placement_map(model, orderings[heuristic], image, bits_cdm / 2**20 * fit_raw * reuse_n, budget)
 
 
 def single_fault_sites(image):

@@ -73,7 +73,14 @@ def compute(campaign_id: str, spec: CampaignSpec, ms_key: str, density: str, heu
         need(plan_key(spec, density, ms_key), cc.Phase2Plan), counts_parts(campaign_id, density, image),
     )
     envs = cc.prepare_environments(spec, density, artifacts.DatabaseArtifactStore())  # access frequency's workload
-    return {"density": density, **cc.placement(*inputs, heuristic, budget, envs)}
+    mcu = None
+    if cc.is_mcu(spec):  # SPEC §15: on the event-aware scores, as the report's mcu curves
+        from ..artifacts.keys import mcu_plan_key
+        from .results import mcu_counts_parts, mcu_parts
+
+        mcu = (mcu_parts(spec, ms_key), need(mcu_plan_key(spec, density, ms_key), cc.McuPlan),
+               mcu_counts_parts(spec, campaign_id, density))
+    return {"density": density, **cc.placement(*inputs, heuristic, budget, envs, mcu=mcu)}
 
 
 def store(key: str, result: dict | None = None, error: ParameterError | Exception | None = None) -> None:

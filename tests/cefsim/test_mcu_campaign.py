@@ -90,6 +90,39 @@ def test_mcu_fit_by_size_recomputed_from_the_events_export(mcu_run):
     assert bits.column_names[-1] == "bit_cef" and float(np.asarray(bits.column("bit_cef")).max()) > 0
 
 
+@pytest.mark.parametrize("heuristic", ["cef", "bit_position", "ideal"])
+def test_mcu_placement_is_the_mcu_curve_at_its_budget(mcu_run, heuristic):
+    from cefsim.campaign import placement
+
+    _, report, r = mcu_run
+    curve = report["densities"]["D1"]["mcu"]["mitigation"]["curves"][heuristic]
+    i = 20  # f = 0.1
+    m = r.mcu
+    got = placement(r.spec, r.image, r.motion_set, r.phase1, r.plans["D1"], r.counts["D1"], heuristic,
+                    curve["fraction"][i], r.environments["D1"], mcu=(m.parts, m.plans["D1"], m.counts["D1"]))
+    assert got["protected_bits"] == curve["protected_bits"][i]
+    assert got["fit_left"] == pytest.approx(curve["fit_left"][i], rel=1e-12, abs=1e-15)
+    assert got["fit_total"] == pytest.approx(report["densities"]["D1"]["mcu"]["fit"]["estimate"], rel=1e-9)
+
+
+def test_word_scores_agree_with_word_fit_scores(mcu_run):
+    """The plans' per-word event FIT (the ideal curve's scores) is the library's
+    ``word_fit_scores`` of the measured events."""
+    from cefsim.analysis.ecc import word_fit_scores
+    from cefsim.mcu import _event_model, _event_weights, _measured
+
+    _, report, r = mcu_run
+    m, layout = r.mcu, event_layout(r.image, 2)
+    measured, ecc_measured = _measured(m.parts, m.plans["D1"], m.counts["D1"])
+    _, word_fit, word_ecc, _ = _event_model(r.spec, r.image, m.parts, m.plans["D1"], m.counts["D1"], None,
+                                            np.zeros(int(r.image.indptr[-1])), measured, ecc_measured)
+    c = next(iter(m.counts["D1"]))
+    s = m.parts.summary
+    w = _event_weights(c.event, s, s.rows, measured, {1: 0.9, 2: 0.08, 3: 0.02})
+    word, fit_u, _ = word_fit_scores(layout, c.event, c.sdc, np.zeros_like(c.sdc), 40, w, 1.0)
+    assert np.allclose(word_fit[word], fit_u, rtol=1e-12, atol=0) and np.isclose(word_fit.sum(), fit_u.sum(), rtol=1e-12)
+
+
 def test_single_bit_numbers_beside_are_the_single_campaigns(mcu_run):
     _, report, _ = mcu_run
     single, _ = run_campaign(parse_spec(BASE), None, n_shards=2)
