@@ -86,8 +86,9 @@ def load(key: str, kind: type[T], *, cache: bool = True) -> T | None:
     return obj
 
 
-def save(key: str, obj: object) -> None:
-    """Store ``obj.to_bytes()`` under ``key`` unless someone already did (same bytes)."""
+def save(key: str, obj: object, *, cache: bool = True) -> None:
+    """Store ``obj.to_bytes()`` under ``key`` unless someone already did (same bytes);
+    ``cache=False`` keeps it out of the process's cache (large parts read once each)."""
     data = obj.to_bytes()
     try:
         with session_scope() as db_session:
@@ -95,7 +96,8 @@ def save(key: str, obj: object) -> None:
                 db_session.add(Artifact(key=key, kind=type(obj).__name__, size=len(data), data=data))
     except IntegrityError:
         pass  # a concurrent worker stored the same content first
-    _remember(key, obj)
+    if cache:
+        _remember(key, obj)
 
 
 def get_or_create(key: str, build: Callable[[], T], kind: type[T]) -> T:

@@ -378,7 +378,7 @@ def phase1_shard(shard_id: int, redelivered: bool = False) -> Next:
         key = mcu_phase1_key(spec, motion_set_key(spec), claimed.start, claimed.stop)
         if artifacts.load(f"{key}/summary", cc.McuSummary) is None:
             events = cc.mcu_phase1_shard(spec, image, motion_set, claimed.start, claimed.stop)
-            artifacts.save(key, events)
+            artifacts.save(key, events, cache=False)  # read back part by part, never cached
             artifacts.save(f"{key}/summary", cc.McuSummary.of(events))
             del events
     return _phase1_landed(p1_key) if _wrote_last(shard_id, campaigns.phase1_scope(p1_key), part) else Next()

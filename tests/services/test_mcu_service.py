@@ -35,7 +35,7 @@ def test_bad_fault_models_are_a_422_naming_the_field(client, fault_model, field,
 
 @pytest.mark.integration
 def test_mcu_campaign_through_a_real_worker_is_the_in_process_bundle(tmp_path, monkeypatch):
-    from cefsim.campaign import bundle_files, run_campaign
+    from cefsim.campaign import bundle_files, placement, run_campaign
     from cefsim.spec import parse_spec
 
     report, results = run_campaign(parse_spec(MCU_SPEC))
@@ -51,3 +51,10 @@ def test_mcu_campaign_through_a_real_worker_is_the_in_process_bundle(tmp_path, m
         assert set(status["files"]) == set(expected)
         for name, data in expected.items():
             assert client.download(status["id"], name, tmp_path / "out").read_bytes() == data, name
+        # placement on the event-aware model, as in process
+        served = client.placement(status["id"], 0.1, "cef", density="D1")
+        m = results.mcu
+        mine = placement(results.spec, results.image, results.motion_set, results.phase1, results.plans["D1"],
+                         results.counts["D1"], "cef", 0.1, results.environments["D1"],
+                         mcu=(m.parts, m.plans["D1"], m.counts["D1"]))
+        assert served["rows"] == mine["rows"] and served["fit_left"] == mine["fit_left"]
