@@ -155,6 +155,11 @@ def _print_summary(report: dict, out: str) -> None:
             f"FIT {fit['estimate']:.4g} [{fit['ci_low']:.4g}, {fit['ci_high']:.4g}]  "
             f"SIL {d['sil']}  FI runs {d['fi_runs']:,}"
         )
+        if (m := d.get("mcu")) is not None:  # SPEC §15: the headline above is the MCU FIT
+            single, ecc = m["single_bit"]["fit"], m["ecc"]
+            print(f"       MCU I={m['fault_model']['interleave']}: single-bit FIT {single['estimate']:.4g}  "
+                  f"DUE FIT {m['due']['fit']:.4g}  SEC-DED SDC FIT {ecc['without_interleaving']['sdc_fit']['estimate']:.4g}"
+                  f" (I={ecc['with_interleaving']['interleave']}: {ecc['with_interleaving']['sdc_fit']['estimate']:.4g})")
     print(f"bundle written to {out}")
 
 
