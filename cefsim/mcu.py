@@ -537,7 +537,7 @@ def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, acce
     for i in range(len(parts)):
         p = parts.part(i).events
         for arr, column in ((cef_score, p.cef), (cs_score, p.cs_volume)):
-            site, value = bit_cef(replace(p, cef=column), layout, shares_)
+            site, value = chunked_bit_cef(replace(p, cef=column), layout, shares_)
             np.add.at(arr, site // wb, value)
     site = np.concatenate(bit_site)
     order = np.argsort(site, kind="stable")
@@ -662,4 +662,29 @@ def bit_cef_part(spec, image, parts: McuParts, start: int, stop: int) -> tuple[n
     """Bit CEF (the average over the events touching the bit, ``bit_cef``) of motions ``[start, stop)``."""
     layout = layout_of(spec, image)
     events, _ = parts.rows_in(layout, start, stop)
-    return bit_cef(events, layout, shares(spec))
+    return chunked_bit_cef(events, layout, shares(spec))
+
+
+BIT_CEF_ROWS = 1 << 18  # event rows whose cells are unpacked at once (~64 B per flipped word each)
+
+
+def chunked_bit_cef(p: EventPhase1Result, layout, shares_: dict) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~cefsim.events.bit_cef` over whole motions of at most ~``BIT_CEF_ROWS`` rows at a
+    time (events touch only their own motion's bits, so the pieces are exact and ascending)."""
+    start, stop = p.motions
+    if p.event.size <= BIT_CEF_ROWS:
+        return bit_cef(p, layout, shares_)
+    first = layout.row_indptr[start : stop + 1] * layout.columns * 8  # first event id of each motion
+    at = np.searchsorted(p.event, first)  # row offset of each motion
+    sites, values, lo = [], [], 0
+    while lo < p.event.size:
+        # the last motion boundary within BIT_CEF_ROWS rows of lo (at least one motion)
+        cut = int(at[np.searchsorted(at, lo + BIT_CEF_ROWS, side="right") - 1])
+        if cut <= lo:  # one motion above the limit: that motion alone (at[-1] = all rows > lo)
+            cut = int(at[np.searchsorted(at, lo, side="right")])
+        piece = replace(p, event=p.event[lo:cut], cef=p.cef[lo:cut], cs_volume=p.cs_volume[lo:cut])
+        a, b = bit_cef(piece, layout, shares_)
+        sites.append(a)
+        values.append(b)
+        lo = cut
+    return np.concatenate(sites), np.concatenate(values)

@@ -123,6 +123,19 @@ def test_word_scores_agree_with_word_fit_scores(mcu_run):
     assert np.allclose(word_fit[word], fit_u, rtol=1e-12, atol=0) and np.isclose(word_fit.sum(), fit_u.sum(), rtol=1e-12)
 
 
+def test_bit_cef_by_motion_chunks_is_the_whole(mcu_run, monkeypatch):
+    import cefsim.mcu as mcu
+    from cefsim.events import bit_cef
+
+    _, _, r = mcu_run
+    p, layout = r.mcu.parts.part(0).events, event_layout(r.image, 2)
+    whole = bit_cef(p, layout, {1: 0.9, 2: 0.08, 3: 0.02})
+    monkeypatch.setattr(mcu, "BIT_CEF_ROWS", 700)  # several motions per piece, some pieces one motion
+    site, value = mcu.chunked_bit_cef(p, layout, {1: 0.9, 2: 0.08, 3: 0.02})
+    assert p.event.size > 10 * 700
+    assert np.array_equal(site, whole[0]) and np.array_equal(value, whole[1])
+
+
 def test_single_bit_numbers_beside_are_the_single_campaigns(mcu_run):
     _, report, _ = mcu_run
     single, _ = run_campaign(parse_spec(BASE), None, n_shards=2)
