@@ -170,10 +170,11 @@ def phase2_shard(
     return run_phase2_shard(plan, image, motion_set, envs, start, stop, phase1)
 
 
-def mcu_phase1_shard(spec: CampaignSpec, image: Image, motion_set: MotionSet, start: int, stop: int) -> McuPart:
+def mcu_phase1_shard(spec: CampaignSpec, image: Image, motion_set: MotionSet, start: int, stop: int,
+                     progress: Progress = None) -> McuPart:
     """mcu campaigns (SPEC §15): event Phase 1 and SEC-DED residual Phase 1 of motions
     ``[start, stop)``, beside :func:`phase1_shard` of the same range."""
-    return _mcu.mcu_phase1_shard(spec, image, motion_set, start, stop)
+    return _mcu.mcu_phase1_shard(spec, image, motion_set, start, stop, progress)
 
 
 def mcu_plan_density(spec: CampaignSpec, label: str, parts: McuParts, envs: EnvironmentSet) -> McuPlan:

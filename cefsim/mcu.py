@@ -162,10 +162,11 @@ class McuSummary:
         return cls.from_dict(json.loads(data))
 
 
-def mcu_phase1_shard(spec, image, motion_set, start: int, stop: int) -> McuPart:
-    """Event Phase 1 (fast engine) and SEC-DED residual Phase 1 of motions ``[start, stop)``."""
+def mcu_phase1_shard(spec, image, motion_set, start: int, stop: int, progress=None) -> McuPart:
+    """Event Phase 1 (fast engine) and SEC-DED residual Phase 1 of motions ``[start, stop)``
+    (``progress(done, total)`` during the event engine, e.g. a cancellation check)."""
     layout = layout_of(spec, image)
-    return McuPart(run_event_phase1(image, motion_set, layout, sizes(spec), start, stop),
+    return McuPart(run_event_phase1(image, motion_set, layout, sizes(spec), start, stop, progress),
                    run_ecc_phase1(image, motion_set, layout, sizes(spec), start, stop))
 
 
@@ -535,10 +536,7 @@ def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, acce
         site, amount = _spread(layout, c.ecc_event, w, residual=True)
         np.add.at(word_ecc, site // wb, amount)
     for i in range(len(parts)):
-        p = parts.part(i).events
-        for arr, column in ((cef_score, p.cef), (cs_score, p.cs_volume)):
-            site, value = chunked_bit_cef(replace(p, cef=column), layout, shares_)
-            np.add.at(arr, site // wb, value)
+        _word_scores(parts.part(i).events, layout, shares_, cef_score, cs_score)
     site = np.concatenate(bit_site)
     order = np.argsort(site, kind="stable")
     site, amount = site[order], np.concatenate(bit_fit)[order]
@@ -668,23 +666,49 @@ def bit_cef_part(spec, image, parts: McuParts, start: int, stop: int) -> tuple[n
 BIT_CEF_ROWS = 1 << 18  # event rows whose cells are unpacked at once (~64 B per flipped word each)
 
 
-def chunked_bit_cef(p: EventPhase1Result, layout, shares_: dict) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`~cefsim.events.bit_cef` over whole motions of at most ~``BIT_CEF_ROWS`` rows at a
-    time (events touch only their own motion's bits, so the pieces are exact and ascending)."""
+def _motion_chunks(p: EventPhase1Result, layout):
+    """``p`` cut at motion boundaries into pieces of at most ~``BIT_CEF_ROWS`` rows (a
+    motion with more rows is one piece), in order."""
     start, stop = p.motions
     if p.event.size <= BIT_CEF_ROWS:
-        return bit_cef(p, layout, shares_)
-    first = layout.row_indptr[start : stop + 1] * layout.columns * 8  # first event id of each motion
-    at = np.searchsorted(p.event, first)  # row offset of each motion
-    sites, values, lo = [], [], 0
+        yield p
+        return
+    at = np.searchsorted(p.event, layout.row_indptr[start : stop + 1] * layout.columns * 8)  # rows before each motion
+    lo = 0
     while lo < p.event.size:
-        # the last motion boundary within BIT_CEF_ROWS rows of lo (at least one motion)
         cut = int(at[np.searchsorted(at, lo + BIT_CEF_ROWS, side="right") - 1])
         if cut <= lo:  # one motion above the limit: that motion alone (at[-1] = all rows > lo)
             cut = int(at[np.searchsorted(at, lo, side="right")])
-        piece = replace(p, event=p.event[lo:cut], cef=p.cef[lo:cut], cs_volume=p.cs_volume[lo:cut])
-        a, b = bit_cef(piece, layout, shares_)
-        sites.append(a)
-        values.append(b)
+        yield replace(p, event=p.event[lo:cut], cef=p.cef[lo:cut], cs_volume=p.cs_volume[lo:cut])
         lo = cut
-    return np.concatenate(sites), np.concatenate(values)
+
+
+def chunked_bit_cef(p: EventPhase1Result, layout, shares_: dict) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~cefsim.events.bit_cef` over whole motions of at most ~``BIT_CEF_ROWS`` rows at a
+    time (events touch only their own motion's bits, so the pieces are exact and ascending)."""
+    pieces = [bit_cef(piece, layout, shares_) for piece in _motion_chunks(p, layout)]
+    return np.concatenate([a for a, _ in pieces]), np.concatenate([b for _, b in pieces])
+
+
+def _word_scores(p: EventPhase1Result, layout, shares_: dict, cef_out: np.ndarray, cs_out: np.ndarray) -> None:
+    """Add each word's sums of its bits' event-averaged CEF and CS volume (the rules of
+    ``bit_cef``, both columns in one pass over the rows) to ``cef_out`` / ``cs_out``."""
+    from .events.engine import touching_counts
+
+    weight_of = np.array([shares_.get(k, 0.0) for k in range(9)])
+    for piece in _motion_chunks(p, layout):
+        rows = (piece.cef > 0) | (piece.cs_volume > 0)
+        event = piece.event[rows]
+        flip_ptr, flip_word, flip_mask = event_flips(layout, event)
+        ev = np.repeat(np.arange(event.size), np.diff(flip_ptr))
+        bits = np.unpackbits(flip_mask.astype("<u8").view(np.uint8).reshape(-1, 8), axis=1, bitorder="little")
+        entry, bit = np.nonzero(bits)
+        word, e = flip_word[entry], ev[entry]
+        size = event[e] % 8 + 1
+        n_touch = np.ones(word.size, dtype=np.int64)
+        for k in np.unique(size):
+            sel = size == k
+            n_touch[sel] = touching_counts(layout, int(k), word[sel], bit[sel])
+        w = weight_of[size] / n_touch
+        np.add.at(cef_out, word, w * piece.cef[rows][e])
+        np.add.at(cs_out, word, w * piece.cs_volume[rows][e])

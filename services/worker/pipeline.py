@@ -377,7 +377,8 @@ def phase1_shard(shard_id: int, redelivered: bool = False) -> Next:
     if cc.is_mcu(spec):  # SPEC §15: the event engine on the same range, stored before the row is done
         key = mcu_phase1_key(spec, motion_set_key(spec), claimed.start, claimed.stop)
         if artifacts.load(f"{key}/summary", cc.McuSummary) is None:
-            events = cc.mcu_phase1_shard(spec, image, motion_set, claimed.start, claimed.stop)
+            events = cc.mcu_phase1_shard(spec, image, motion_set, claimed.start, claimed.stop,
+                                         progress=lease.check_cancelled)
             artifacts.save(key, events, cache=False)  # read back part by part, never cached
             artifacts.save(f"{key}/summary", cc.McuSummary.of(events))
             del events

@@ -2,6 +2,7 @@
 from the exported events, single-bit equivalence, shard invariance, SEC-DED plans."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -134,6 +135,13 @@ def test_bit_cef_by_motion_chunks_is_the_whole(mcu_run, monkeypatch):
     site, value = mcu.chunked_bit_cef(p, layout, {1: 0.9, 2: 0.08, 3: 0.02})
     assert p.event.size > 10 * 700
     assert np.array_equal(site, whole[0]) and np.array_equal(value, whole[1])
+    # the plans' cef / cs_volume word scores: word sums of bit_cef of either column
+    n_words, wb = int(r.image.indptr[-1]), r.image.word_bits
+    cef, cs = np.zeros(n_words), np.zeros(n_words)
+    mcu._word_scores(p, layout, {1: 0.9, 2: 0.08, 3: 0.02}, cef, cs)
+    for got, column in ((cef, p.cef), (cs, p.cs_volume)):
+        a, b = bit_cef(replace(p, cef=column), layout, {1: 0.9, 2: 0.08, 3: 0.02})
+        assert np.allclose(got, np.bincount(a // wb, weights=b, minlength=n_words), rtol=1e-12, atol=1e-12)
 
 
 def test_single_bit_numbers_beside_are_the_single_campaigns(mcu_run):
