@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.random import SeedSequence
 
-from .analysis.ecc import PASSES, due_fit, ecc_event_counts, ecc_event_sdc, run_ecc_phase1
+from .analysis.ecc import due_fit, ecc_event_counts, ecc_event_sdc, run_ecc_phase1
 from .analysis.fit import SIL_BOUNDS, fit_rate, sil_level
 from .analysis.mitigation import (
     ECC_CHECK_BITS,
@@ -50,7 +50,6 @@ from .events import EventPhase1Result, bit_cef, event_flips, event_layout, event
 
 MCU_STREAM = 0x4D435032  # seed label of the event sampling hash ("MCP2")
 FULL = 1 << 53  # inclusion threshold meaning "every row"
-STEP_VERSION = 1  # of everything below (event Phase 1, plan, counts): in the service's keys
 
 
 def is_mcu(spec) -> bool:
