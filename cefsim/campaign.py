@@ -154,6 +154,16 @@ def round_tally(plan: Phase2Plan, phase1, counts, image: Image) -> Phase2Tally:
     return phase2_tally(plan, phase1, counts, image)
 
 
+def shard_tally(plan: Phase2Plan, phase1, counts: Phase2Counts, image: Image, start: int, stop: int) -> Phase2Tally | None:
+    """Integer tally of one Phase 2 shard's counts (motions ``[start, stop)``); a round's
+    shard tallies add up to :func:`round_tally` of the round, so the next round is decided
+    from small per-shard summaries. ``None`` for exhaustive plans (one round)."""
+    if plan.mode == "exhaustive":
+        return None
+    lo, hi = site_bounds(image, start, stop)
+    return Phase2Tally.of(plan, _phase1.as_parts(phase1, image).rows_between(lo, hi), counts)
+
+
 def next_density_round(spec: CampaignSpec, label: str, plans: Sequence[Phase2Plan], phase1, image: Image,
                        totals: Phase2Tally) -> Phase2Plan | None:
     """The plan of the round after ``plans`` (rounds 0…r of one density, whose tallies
@@ -431,9 +441,14 @@ def run_campaign(
         round_plans, names, all_bounds, totals = [], [], [], None
         while plan is not None:
             r, mine = len(round_plans), []
+            measured = None
             for i, (start, stop) in enumerate(shards):
                 mine.append(f"counts-{d}-r{r}-{i}.npz" if r else f"counts-{d}-{i}.npz")
-                spill.put(mine[-1], phase2_shard(plan, image, motion_set, envs, start, stop, phase1))
+                part = phase2_shard(plan, image, motion_set, envs, start, stop, phase1)
+                spill.put(mine[-1], part)
+                if (t := shard_tally(plan, phase1, part, image, start, stop)) is not None:
+                    measured = t if measured is None else measured + t
+                del part
                 # one stage over every round (more may follow): done only after the last
                 say(f"phase 2 {label}")(r * len(shards) + i + 1, (r + 1) * len(shards) + 1)
             round_plans.append(plan)
@@ -441,7 +456,6 @@ def run_campaign(
             all_bounds += bounds
             if plan.mode == "exhaustive":
                 break  # one round: everything is measured
-            measured = round_tally(plan, phase1, Phase2Parts(bounds, spill.loader(mine, Phase2Counts)), image)
             totals = measured if totals is None else totals + measured
             plan = next_density_round(spec, label, round_plans, phase1, image, totals)
         say(f"phase 2 {label}")(len(names), len(names))

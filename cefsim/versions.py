@@ -13,7 +13,7 @@ STEP_VERSIONS: dict[str, int] = {
     "image": 1,  # accelerator encoders (cefsim.accelerators)
     "access": 1,  # reads per word (cefsim.accelerators.access_counts)
     "phase1": 2,  # the Phase 1 engine (cefsim.phase1); 2: the key holds the index of the parts (Phase1Index)
-    "plan": 2,  # Phase 2 sampling (cefsim.analysis.phase2.plan_phase2); 2: exhaustive plans list no sites
+    "plan": 3,  # Phase 2 sampling (cefsim.analysis.phase2.plan_phase2); 2: exhaustive plans list no sites; 3: later rounds hold positions, mapped to sites by the shards
     "counts": 1,  # Phase 2 kernels (cefsim.analysis.kernels)
     "events": 1,  # mcu (SPEC §15): event Phase 1 parts, event sampling plans and counts (cefsim.mcu)
     "placement": 2,  # placement maps (cefsim.analysis.mitigation.placement_map); 2: access frequency on the density's environments

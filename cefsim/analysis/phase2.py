@@ -17,7 +17,7 @@ from __future__ import annotations
 import io
 import math
 import os
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, field, fields
 
 import numpy as np
 
@@ -57,6 +57,8 @@ def _from_npz(cls, data: bytes):
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
         values = {}
         for f in fields(cls):
+            if f.name not in z.files and f.default_factory is not MISSING:
+                continue  # a field added since (its default)
             a = z[f.name]
             values[f.name] = a.item() if a.ndim == 0 else a
         return cls(**values)
@@ -82,6 +84,11 @@ class Phase2Plan:
         Phase-1 row (each against every environment), or the site of each uniform pair.
     pair_env : int64 (S,) or (0,)
         Environment of each uniform pair (pairs ascending by ``site·E + env``).
+    positions : int64 (P,) or (0,)
+        cef-aware rounds after the first: the drawn member positions of each group
+        (group ``h``'s ``group_target[h]`` positions, groups in order, each ascending),
+        which each shard maps to its own sites (:func:`plan_sites`) — deciding a round
+        then reads no Phase-1 part; ``sites`` is empty.
     """
 
     mode: str
@@ -96,6 +103,7 @@ class Phase2Plan:
     group_target: np.ndarray
     sites: np.ndarray
     pair_env: np.ndarray
+    positions: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def to_bytes(self) -> bytes:
         return _to_npz(self)
@@ -103,6 +111,24 @@ class Phase2Plan:
     @classmethod
     def from_bytes(cls, data: bytes) -> "Phase2Plan":
         return _from_npz(cls, data)
+
+    @property
+    def deferred(self) -> bool:
+        """Sites left to the shards (``positions`` drawn, ``sites`` empty)."""
+        return self.positions.size > 0
+
+
+def plan_sites(plan: Phase2Plan, phase1, image, lo_site: int, hi_site: int) -> np.ndarray:
+    """The plan's measured sites in ``[lo_site, hi_site)``, ascending (a deferred plan's
+    positions mapped through the Phase-1 parts overlapping the range only)."""
+    if not plan.deferred:
+        sites = np.asarray(plan.sites, dtype=np.int64)
+        lo, hi = np.searchsorted(sites, [lo_site, hi_site])
+        return sites[lo:hi]
+    require(phase1 is not None, "phase1", "a deferred plan's sites are mapped from Phase 1", "the Phase 1 result")
+    split = np.cumsum(np.asarray(plan.group_target, dtype=np.int64))[:-1]
+    return _sites_at_positions(_as_parts(phase1, image), plan.group_cef, np.split(plan.positions, split),
+                               lo_site, hi_site)
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,8 +156,13 @@ class Phase2Counts:
         cat = lambda name: np.concatenate([getattr(p, name) for p in parts])[order] if parts else site.copy()
         return cls(site=site, n_eval=cat("n_eval"), sdc=cat("sdc"))
 
-    def to_bytes(self) -> bytes:
-        return _to_npz(self)
+    def to_bytes(self, tally: "Phase2Tally | None" = None) -> bytes:
+        """npz of the counts; with ``tally`` (:meth:`Phase2Tally.members`) beside them."""
+        if tally is None:
+            return _to_npz(self)
+        buf = io.BytesIO()
+        np.savez(buf, **{f.name: np.asarray(getattr(self, f.name)) for f in fields(self)}, **tally.members())
+        return buf.getvalue()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> "Phase2Counts":
@@ -233,9 +264,13 @@ def _as_parts(phase1, image):
     return as_parts(phase1, image)
 
 
-def _sites_at_positions(parts, cef: np.ndarray, positions: list[np.ndarray]) -> np.ndarray:
+def _sites_at_positions(parts, cef: np.ndarray, positions: list[np.ndarray], lo_site: int = 0,
+                        hi_site: int | None = None) -> np.ndarray:
     """Fault sites of the given member positions of each CEF group (group ``h``'s members:
-    its Phase-1 rows in site order), read part by part; ascending."""
+    its Phase-1 rows in site order), ascending; only those in ``[lo_site, hi_site)``,
+    reading only the parts that overlap it (where the others' members are is known from
+    the part summaries)."""
+    hi_site = parts.fault_sites if hi_site is None else int(hi_site)
     cef_index = {int(v): h for h, v in enumerate(cef.tolist())}
     seen = np.zeros(cef.size, dtype=np.int64)  # members of each group in earlier parts
     chosen = [np.zeros(0, np.int64)]
@@ -246,7 +281,8 @@ def _sites_at_positions(parts, cef: np.ndarray, positions: list[np.ndarray]) -> 
             here[cef_index[value]] = rows[value]
         lo = [int(np.searchsorted(pos, a)) for pos, a in zip(positions, seen)]
         hi = [int(np.searchsorted(pos, a)) for pos, a in zip(positions, seen + here)]
-        if any(b > a for a, b in zip(lo, hi)):
+        a_site, b_site = parts.bounds[i]
+        if a_site < hi_site and b_site > lo_site and any(b > a for a, b in zip(lo, hi)):
             part = parts.part(i)
             row_cef = np.asarray(part.cef)
             by_cef = np.argsort(row_cef, kind="stable")  # members of each group, site order
@@ -256,7 +292,8 @@ def _sites_at_positions(parts, cef: np.ndarray, positions: list[np.ndarray]) -> 
                     local = positions[h][a:b] - seen[h]
                     chosen.append(np.asarray(part.site, dtype=np.int64)[by_cef[starts[h] + local]])
         seen += here
-    return np.sort(np.concatenate(chosen))
+    sites = np.sort(np.concatenate(chosen))
+    return sites[(sites >= lo_site) & (sites < hi_site)]
 
 
 def _effect_csr(effects) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -315,7 +352,8 @@ def run_phase2_shard(
     start, stop : int
         Motion range of the shard.
     phase1 : Phase1Result or Phase1Parts
-        Exhaustive mode only: its rows in the range are the sites measured.
+        Exhaustive mode: its rows in the range are the sites measured; a deferred
+        cef-aware plan: the parts its positions are mapped through.
 
     Returns
     -------
@@ -335,7 +373,7 @@ def run_phase2_shard(
     else:
         sites = np.asarray(plan.sites, dtype=np.int64)
         lo, hi = np.searchsorted(sites, [lo_site, hi_site])
-        sites = sites[lo:hi]
+        sites = plan_sites(plan, phase1, image, lo_site, hi_site) if plan.deferred else sites[lo:hi]
     swept_indptr = np.asarray(motion_set.swept_indptr, dtype=np.int64)
     swept_voxels = np.asarray(motion_set.swept_voxels, dtype=np.int32)
     env_indptr = np.asarray(envs.obstacle_indptr, dtype=np.int64)
@@ -503,6 +541,19 @@ class Phase2Tally:
         return cls(sampled, runs, sdc, int(zero_rows.size), int(measured.sum()),
                    int(np.asarray(counts.sdc)[measured].sum()), int(np.asarray(counts.n_eval)[measured].sum()),
                    int(np.asarray(counts.n_eval).sum()), int(np.asarray(counts.sdc).sum()), sdc_sq)
+
+    def members(self) -> dict[str, np.ndarray]:
+        """Its fields as npz members ``tally_<field>`` (stored beside a shard's counts)."""
+        return {f"tally_{f.name}": np.asarray(getattr(self, f.name)) for f in fields(self)}
+
+    @classmethod
+    def from_members(cls, data: bytes) -> "Phase2Tally | None":
+        """The tally stored with :meth:`members` in an npz, or ``None`` if it has none."""
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            if f"tally_{fields(cls)[0].name}" not in z.files:
+                return None
+            values = {f.name: z[f"tally_{f.name}"] for f in fields(cls)}
+        return cls(**{k: (int(v) if v.ndim == 0 else v) for k, v in values.items()})
 
     def __add__(self, other: "Phase2Tally") -> "Phase2Tally":
         return Phase2Tally(*(a + b for a, b in zip(
@@ -798,9 +849,9 @@ def next_round_plan(plans: list[Phase2Plan], phase1, image, config, totals: Phas
     sizes = next_round(state)
     if sizes is None:
         return None
-    positions = round_positions(state, sizes)
-    sites = _sites_at_positions(parts, base.group_cef, positions)
-    return replace(base, group_target=np.asarray(sizes, dtype=np.int64), sites=sites, pair_env=empty)
+    positions = round_positions(state, sizes)  # mapped to sites by each shard (plan_sites)
+    return replace(base, group_target=np.asarray(sizes, dtype=np.int64), sites=empty, pair_env=empty,
+                   positions=np.concatenate([empty] + [np.asarray(p, dtype=np.int64) for p in positions]))
 
 
 def first_round_plan(plan: Phase2Plan, phase1, image, config) -> Phase2Plan:

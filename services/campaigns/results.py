@@ -142,3 +142,21 @@ def _need(key: str, kind, cache: bool = True):
     if obj is None:
         raise LookupError(f"artifact {key} is missing")
     return obj
+
+
+def phase2_totals(campaign_id: str, density: str, plans, phase1, image):
+    """Sum of the integer tallies of one density's Phase 2 rows over the rounds of
+    ``plans`` (round r's plan at ``plans[r]``): each row's tally is stored beside its
+    counts by its shard; a row written before tallies were stored is tallied here."""
+    from cefsim.analysis.phase2 import Phase2Counts, Phase2Tally
+    from cefsim.campaign import shard_tally
+
+    totals = None
+    for row_id, index, start, stop in _density_rows(campaign_id, density):
+        data = _result_of(row_id)
+        tally = Phase2Tally.from_members(data)
+        if tally is None:
+            plan = plans[index // ROUND_STRIDE]
+            tally = shard_tally(plan, phase1, Phase2Counts.from_bytes(data), image, start, stop)
+        totals = tally if totals is None else totals + tally
+    return totals

@@ -546,7 +546,9 @@ def phase2_shard(shard_id: int) -> Next | None:
         STORE.get_or_create(mcu_counts_key(spec, density, claimed.start, claimed.stop), lambda: cc.mcu_phase2_shard(
             spec, _load(mcu_plan_key(spec, density), cc.McuPlan), image, motion_set, envs,
             results.mcu_parts(spec, motion_set_key(spec)), claimed.start, claimed.stop), cc.McuCounts)
-    if not _write_shard(shard_id, part.to_bytes()):
+    # the shard's tally goes beside its counts: the next round is decided from these alone
+    tally = cc.shard_tally(round_plan, phase1, part, image, claimed.start, claimed.stop)
+    if not _write_shard(shard_id, part.to_bytes(tally)):
         return Next()
     return _density_landed(campaign_id, density, resend=False)
 
@@ -581,7 +583,8 @@ def _density_landed(campaign_id: str, density: str, *, resend: bool) -> Next:
 
 def _next_round(campaign_id: str, density: str) -> Next | None:
     """Every shard of a density's last round is done: decide the next round from the
-    rounds' integer tallies (read part by part), store its plan under the round's content
+    integer tallies its shards stored beside their counts (no Phase-1 part is read; a
+    round's sites are mapped by its shards), store its plan under the round's content
     key and create its shard rows — once: rows are unique by (scope, index), and a
     duplicate decides the same round (deterministic) and finds them. ``None`` when the
     rounds are over (or the mode has one round); ``Next()`` when the campaign left Phase 2."""
@@ -594,10 +597,7 @@ def _next_round(campaign_id: str, density: str) -> Next | None:
     motion_set, image = _inputs(spec)
     phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
     plans = [_load(plan_key(spec, density, round=r), cc.Phase2Plan) for r in range(rounds)]
-    totals = None
-    for r, round_plan in enumerate(plans):
-        t = cc.round_tally(round_plan, phase1, results.counts_parts(campaign_id, density, image, round=r), image)
-        totals = t if totals is None else totals + t
+    totals = results.phase2_totals(campaign_id, density, plans, phase1, image)
     decided = cc.next_density_round(spec, density, plans, phase1, image, totals)
     if decided is None:
         return None

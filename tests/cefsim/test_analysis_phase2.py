@@ -228,3 +228,31 @@ def test_density_figures_drawn_apart_are_the_same_page(report):
     section = json.loads(json.dumps(rep["densities"]["4"]))
     assert render_html(rep, {"4": density_figure("4", section)}) == render_html(rep)
     assert render_html(rep, {"4": "<svg>elsewhere</svg>"}).count("elsewhere") == 1
+
+
+def test_shard_tallies_travel_with_their_counts_and_add_up_to_the_round(built, motion_set, envs):
+    """A shard's tally is stored in its counts' npz (``Phase2Counts.to_bytes(tally)``): the
+    counts read back unchanged, the tally read back equal, and the shards' tallies of a
+    round add up to the round's tally computed from every count at once."""
+    from cefsim import campaign as cc
+    from cefsim.analysis.phase2 import Phase2Counts, Phase2Tally, tally
+
+    image, phase1 = built["A2"]
+    plan = plan_phase2("cef-aware", phase1, image, envs.n_environments, seed=1, label="D4", error_margin=0.1)
+    n = motion_set.n_motions
+    cuts = [(0, n // 3), (n // 3, n)]
+    parts = [run_phase2_shard(plan, image, motion_set, envs, a, b, phase1) for a, b in cuts]
+    tallies = [cc.shard_tally(plan, phase1, c, image, a, b) for c, (a, b) in zip(parts, cuts)]
+    for c, t in zip(parts, tallies):
+        data = c.to_bytes(t)
+        back = Phase2Counts.from_bytes(data)
+        assert all(np.array_equal(getattr(back, k), getattr(c, k)) for k in ("site", "n_eval", "sdc"))
+        got = Phase2Tally.from_members(data)
+        assert all(np.array_equal(np.asarray(getattr(got, k)), np.asarray(getattr(t, k))) for k in vars(t))
+    assert Phase2Tally.from_members(parts[0].to_bytes()) is None  # a row stored without its tally
+    whole = tally(plan, phase1, Phase2Counts.merge(parts), image)
+    summed = tallies[0] + tallies[1]
+    assert all(np.array_equal(np.asarray(getattr(summed, k)), np.asarray(getattr(whole, k))) for k in vars(whole))
+    assert int(summed.sdc.sum()) == int(sum(c.sdc.sum() for c in parts)) > 0
+    ex = plan_phase2("exhaustive", phase1, image, envs.n_environments, seed=1)
+    assert cc.shard_tally(ex, phase1, run_phase2_shard(ex, image, motion_set, envs, 0, n, phase1), image, 0, n) is None

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from cefsim import campaign as cc
-from cefsim.analysis.phase2 import Phase2Parts, estimate
+from cefsim.analysis.phase2 import Phase2Parts, estimate, plan_sites
 from cefsim.spec import parse_spec
 
 SEEDS = range(20)
@@ -108,7 +108,11 @@ def test_highest_cef_sizes_one_m_from_the_top_group_as_the_paper():
     M = math.ceil(leveugle_n(float(N[top]) * E, 0.95, 0.05 * p_top, p_top))
     expected = np.maximum(np.minimum(N, math.ceil(M / E)) - plan0.group_target, 0)
     assert plan1.group_target.tolist() == expected.tolist()
-    assert plan1.sites.size == int(expected.sum()) and not np.isin(plan1.sites, plan0.sites).any()
+    sites1 = plan_sites(plan1, phase1, image, 0, int(image.indptr[-1]) * image.word_bits)  # later rounds: positions, mapped by shards
+    assert plan1.deferred and plan1.sites.size == 0
+    assert sites1.size == int(expected.sum()) and not np.isin(sites1, plan0.sites).any()
+    halves = [plan_sites(plan1, phase1, image, *cc.site_bounds(image, a, b)) for a, b in ((0, n // 2), (n // 2, n))]
+    assert np.array_equal(np.concatenate(halves), sites1)  # any shard cut maps the same sites
     counts1 = cc.phase2_shard(plan1, image, motion_set, envs, 0, n, phase1)
     totals = t0 + cc.round_tally(plan1, phase1, counts1, image)
     assert cc.next_density_round(spec, "D4", [plan0, plan1], phase1, image, totals) is None  # one M, one round
