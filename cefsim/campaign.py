@@ -277,10 +277,11 @@ def finish_report(results: CampaignResults) -> dict:
                                     None, rounds=rounds.get(label, 1))
             sections[label] = mcu_density_report(spec, image, single, m.parts, m.plans[label], m.counts[label], envs)
         return assemble_report(spec, results.motion_set, image, results.phase1, sections)
-    access = access_counts(results.image, results.motion_set)
+    # access frequency is measured on each density's environments (density_section), so
+    # the motion set's own reads (a word array) are not computed
     return build_report(
         results.spec, results.motion_set, dict(results.environments), results.image, results.phase1,
-        dict(results.plans), dict(results.counts), access, dict(results.rounds or {}),
+        dict(results.plans), dict(results.counts), None, dict(results.rounds or {}),
     )
 
 

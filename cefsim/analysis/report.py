@@ -90,7 +90,7 @@ def mitigation_section(models, orderings, *, image, scale, accelerator, storage_
             profile.add(model)
     curves = {name: fit_reduction_curve(profiles[name], ordering) for name, ordering in orderings.items()}
     if plan_factor != 1.0:  # plans judged on the FIT that ``sil`` is judged on (SPEC §8)
-        per_structure = per_structure * plan_factor
+        per_structure *= plan_factor  # in place: a per-word float array less
     plans = [
         plan.summary
         for plan in mitigation_plans(
@@ -177,9 +177,10 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
         access = density_access(image, envs)
     if orderings is None:
         orderings = density_independent_orderings(spec, image, phase1, access)
-    elif envs is not None and "access_frequency" in orderings:
+    elif envs is not None and "access_frequency" in applicable_heuristics(image.accelerator):
         orderings = {**orderings, "access_frequency": heuristic_ordering(
             "access_frequency", spec=spec, image=image, phase1=phase1, access=access)}
+    del access  # reads per word (8 B/word): past its order, not needed while the curves are built
     totals = tally(plan, phase1, counts, image)
     sequential = None
     if plan.mode != "exhaustive":
@@ -222,11 +223,12 @@ def density_access(image, envs):
 
 
 def density_independent_orderings(spec, image, phase1, access) -> dict:
-    """Protection orders of every applicable heuristic but ``ideal`` (which needs a density's model)."""
+    """Protection orders of every applicable heuristic but ``ideal`` (which needs a density's
+    model) and — without ``access`` — ``access_frequency`` (each density measures its own)."""
     return {
         name: heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access)
         for name in applicable_heuristics(image.accelerator)
-        if name != "ideal"
+        if name != "ideal" and (name != "access_frequency" or access is not None)
     }
 
 
@@ -274,8 +276,9 @@ def build_report(spec, motion_set, envs_by_label, image, phase1, plans, counts, 
     phase1 : Phase1Result
     plans, counts : dict[str, Phase2Plan], dict[str, Phase2Counts]
         Keyed by density label, as ``envs_by_label``.
-    access : int64 (n_words,)
-        Reads per word per collision query (``access_counts``).
+    access : int64 (n_words,) or None
+        Reads per word per collision query (``access_counts``); unused when each density's
+        environments are given (access frequency is measured on them), so ``None`` then.
     rounds : dict[str, int], optional
         Phase-2 rounds measured per density (default 1); ``plans`` hold round 0 and
         ``counts`` the counts of every round.
