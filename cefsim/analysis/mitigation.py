@@ -259,6 +259,40 @@ class Ordering:
         total_granules = self.n_words * self.word_bits // self.granule
         return int(round(float(fraction) * total_granules)) * self.granule
 
+    def bins(self, site: np.ndarray, budgets: np.ndarray) -> np.ndarray:
+        """Budgets (ascending) at or below each site's position: its bin of the curve."""
+        return np.searchsorted(budgets, self.position(site), side="right")
+
+
+class CurveOrdering:
+    """A structure ordering kept as what the report's curves need only: the curve-budget
+    bin of each structure (uint8, 1 B/word instead of the rank's 4). Budgets of a
+    structure ordering are whole structures (``c_j · word_bits``), so a bit at position
+    ``r·word_bits + t`` (``t < word_bits``) is past budget ``j`` iff ``c_j ≤ r``: the bin
+    depends on the structure's rank alone, and :meth:`bins` equals :meth:`Ordering.bins`."""
+
+    def __init__(self, ordering: Ordering, points: int = CURVE_POINTS):
+        require(ordering.granule == ordering.word_bits, "ordering", "bit-granular orders keep their ranks",
+                "a structure ordering")
+        require(points < 255, "points", f"{points} curve points", "< 255 (uint8 bins)")
+        self.heuristic, self.word_bits, self.granule = ordering.heuristic, ordering.word_bits, ordering.granule
+        self.n_words = ordering.n_words
+        self.budgets = curve_budgets(ordering, points)
+        self.word_bin = np.searchsorted(self.budgets // self.word_bits, ordering.word_rank, side="right").astype(np.uint8)
+
+    protected_bits = Ordering.protected_bits
+
+    def bins(self, site: np.ndarray, budgets: np.ndarray) -> np.ndarray:
+        require(np.array_equal(budgets, self.budgets), "budgets", "not the budgets this ordering was binned for",
+                "its curve budgets")
+        return self.word_bin[np.asarray(site, dtype=np.int64) // self.word_bits]
+
+
+def curve_ordering(ordering: Ordering) -> "Ordering | CurveOrdering":
+    """``ordering`` as the curves need it: structure orders binned (:class:`CurveOrdering`),
+    bit-granular ones (bit_position) as they are."""
+    return CurveOrdering(ordering) if ordering.granule == ordering.word_bits else ordering
+
 
 def bit_position_ordering(fields, word_bits: int, seed, n_words: int) -> Ordering:
     """Ordering for ``bit_position``: level = distance from the field's MSB.
@@ -359,7 +393,7 @@ class StreamedProfile:
         # Bin each bit by the budgets at or below its position (no sort): the FIT left at
         # budget i is the sum of the bins above i.
         extra = model.p - model.base
-        above = np.searchsorted(self.budgets, self.ordering.position(model.site), side="right")
+        above = self.ordering.bins(model.site, self.budgets)
         bins = np.bincount(above, weights=extra, minlength=self.budgets.size + 1)
         self.rest += np.cumsum(bins[::-1])[::-1][1:]
         self.extra += float(np.sum(extra))

@@ -20,6 +20,7 @@ from .mitigation import (
     StreamedProfile,
     bit_probabilities,
     curve_budgets,
+    curve_ordering,
     fit_per_probability,
     fit_reduction_curve,
     make_ordering,
@@ -79,7 +80,7 @@ def mitigation_section(models, orderings, *, image, scale, accelerator, storage_
     per-structure FIT sums that builds it (``ideal``)."""
     n_words, wb = int(image.indptr[-1]), int(image.word_bits)
     per_structure = structure_extra(models(), n_words, wb)  # ideal's scores: FIT / scale
-    orderings = {name: o(per_structure) if callable(o) else o for name, o in orderings.items()}
+    orderings = {name: curve_ordering(o(per_structure)) if callable(o) else o for name, o in orderings.items()}
     per_structure *= scale
     profiles = None
     for model in models():
@@ -178,8 +179,8 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
     if orderings is None:
         orderings = density_independent_orderings(spec, image, phase1, access)
     elif envs is not None and "access_frequency" in applicable_heuristics(image.accelerator):
-        orderings = {**orderings, "access_frequency": heuristic_ordering(
-            "access_frequency", spec=spec, image=image, phase1=phase1, access=access)}
+        orderings = {**orderings, "access_frequency": curve_ordering(heuristic_ordering(
+            "access_frequency", spec=spec, image=image, phase1=phase1, access=access))}
     del access  # reads per word (8 B/word): past its order, not needed while the curves are built
     totals = tally(plan, phase1, counts, image)
     sequential = None
@@ -224,9 +225,10 @@ def density_access(image, envs):
 
 def density_independent_orderings(spec, image, phase1, access) -> dict:
     """Protection orders of every applicable heuristic but ``ideal`` (which needs a density's
-    model) and — without ``access`` — ``access_frequency`` (each density measures its own)."""
+    model) and — without ``access`` — ``access_frequency`` (each density measures its own);
+    each as the curves need it (:func:`curve_ordering`), built one at a time."""
     return {
-        name: heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access)
+        name: curve_ordering(heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access))
         for name in applicable_heuristics(image.accelerator)
         if name != "ideal" and (name != "access_frequency" or access is not None)
     }
