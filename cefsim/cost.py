@@ -24,9 +24,12 @@ importing the simulator. How each quantity is modelled:
   ``Σ_h min(N_h, n(N_h))·E`` over ``H = a·rows^b`` equal CEF groups (``a``, ``b`` per
   accelerator fitted to the measured plans, paper scale included; with a given ``M`` the
   non-empty groups); uniform Leveugle on ``sites·E`` pairs. A relative margin (SPEC §6)
-  samples in rounds after that pilot; it is modelled at the rounds' cap
-  (``pilot × SEQUENTIAL_GROWTH^(max_rounds−1)``, at most the population and
-  ``max_fi_runs``): an upper bound, since no pilot has run when admission decides.
+  samples in rounds after that pilot: ``fi_runs``/``cpu_seconds`` price the pilot times the
+  growth measured on paper-scale campaigns of the mode and accelerator
+  (``rounds_growth``; an accelerator not measured is priced at the cap), and
+  ``fi_runs_max``/``cpu_seconds_max`` the rounds' cap (``pilot ×
+  SEQUENTIAL_GROWTH^(max_rounds−1)``, at most the population and ``max_fi_runs``), the
+  bound no pilot can tighten before it has run.
 - CPU seconds: per step, a non-negative linear model in sizes (poses, swept voxels,
   obstacle voxels, fault sites, rows, FI runs, environment × motion and environment ×
   swept-voxel products), coefficients per robot (sweep), accelerator and mode where
@@ -95,6 +98,9 @@ class CostEstimate:
     swept_voxels: int = 0
     fi_runs_phase1: int = 0
     fi_runs_round0: int = 0
+    # a relative margin's rounds at their cap (max_rounds, growth per round, max_fi_runs)
+    fi_runs_max: int = 0
+    cpu_seconds_max: float = 0.0
     peak_layout: str = "sharded"
     peak_bytes_whole: int = 0
     voxel_model: str = "calibrated"
@@ -108,6 +114,7 @@ class CostEstimate:
         out["stored_by_part"] = dict(self.stored_by_part)
         out["peak_by_part"] = dict(self.peak_by_part)
         out["cpu_seconds"] = round(self.cpu_seconds, 3)
+        out["cpu_seconds_max"] = round(self.cpu_seconds_max, 3)
         out["model"] = {"calibrated_on": load_model().get("machine", {}), "error": load_model().get("error", {})}
         return out
 
@@ -243,6 +250,17 @@ def _rounds_cap(pilot: float, population: float, spec) -> float:
     return min(population, pilot * SEQUENTIAL_GROWTH ** max(rounds - 1, 0))
 
 
+def _rounds_expected(pilot: float, cap: float, spec, model: dict) -> float:
+    """Sample the rounds of a relative margin are expected to end at: the pilot times the
+    growth measured on paper-scale campaigns of this mode and accelerator
+    (``rounds_growth`` in the model, written by the benches), at most the cap; an
+    accelerator not measured is priced at the cap."""
+    if getattr(spec, "margin", "absolute") != "relative":
+        return pilot
+    growth = model.get("rounds_growth", {}).get(spec.mode, {}).get(spec.accelerator)
+    return cap if growth is None else min(cap, pilot * float(growth))
+
+
 def _groups(model: dict, acc: str, rows: float) -> float:
     """Effective CEF groups ``a·rows^b`` (fitted: more rows, more groups big enough to
     take a full Leveugle sample)."""
@@ -250,16 +268,20 @@ def _groups(model: dict, acc: str, rows: float) -> float:
     return float(g["scale"]) * max(rows, 1.0) ** float(g["exp"])
 
 
-def phase2_runs(spec, s: dict, model: dict | None = None) -> tuple[float, float]:
-    """``(modelled, round 0)`` Phase 2 (bit, environment) evaluations over all densities."""
+def phase2_runs(spec, s: dict, model: dict | None = None, *, bound: bool = False) -> tuple[float, float]:
+    """``(modelled, round 0)`` Phase 2 (bit, environment) evaluations over all densities;
+    a relative margin's rounds as expected (:func:`_rounds_expected`), or with ``bound``
+    at their cap."""
     model = model or load_model()
     E, D, rows = s["environments"], s["densities"], s["rows"]
+    rounds = _rounds_cap if bound else (lambda pilot, population, spec: _rounds_expected(
+        pilot, _rounds_cap(pilot, population, spec), spec, model))
     if spec.mode == "exhaustive":
         return rows * E * D, rows * E * D
     if spec.mode == "uniform":
         population = s["fault_sites"] * E
         pilot = _pilot(population, spec)
-        runs = _rounds_cap(pilot, population, spec)
+        runs = rounds(pilot, population, spec)
     else:
         if spec.M is not None:  # every non-empty group gives min(N_h, M) bits
             H = model.get("cef_groups_nonempty", {}).get(spec.accelerator)
@@ -269,7 +291,7 @@ def phase2_runs(spec, s: dict, model: dict | None = None) -> tuple[float, float]
             H = max(1.0, min(_groups(model, spec.accelerator, rows), rows))
             per_group = _pilot(rows / H, spec)
         pilot = H * per_group * E
-        runs = _rounds_cap(pilot, rows * E, spec)
+        runs = rounds(pilot, rows * E, spec)
     cap = getattr(spec, "max_fi_runs", None)
     if cap is not None:  # a cap on the campaign's Phase-2 runs per density
         runs, pilot = min(runs, float(cap)), min(pilot, float(cap))
@@ -393,6 +415,12 @@ RUNNING_LAYOUT = "sharded"
 REPORT_BLOCK_SITES = 1 << 22
 
 
+def _with_runs(s: dict, fi: float, mode: str) -> dict:
+    """Sizes ``s`` with the Phase-2 runs ``fi`` and what follows from them."""
+    plan_sites = fi / s["environments"] if mode != "uniform" else fi
+    return {**s, "fi_runs": fi, "plan_sites": plan_sites, "bitset_work": fi * s["voxels_per_motion"] / 64.0}
+
+
 def estimate(
     spec,
     *,
@@ -410,11 +438,11 @@ def estimate(
         raise ParameterError("layout", f"{layout!r} is unknown", "sharded | whole")
     model = model or load_model()
     s = sizes(spec, model)
+    fi_max, _ = phase2_runs(spec, s, model, bound=True)
+    cpu_max = sum(_cpu_by_step(spec, _with_runs(s, fi_max, spec.mode), model).values())
     fi, fi_pilot = phase2_runs(spec, s, model)
-    s["fi_runs"] = fi
-    plan_sites = fi / s["environments"] if spec.mode != "uniform" else fi
-    s["plan_sites"] = plan_sites
-    s["bitset_work"] = fi * s["voxels_per_motion"] / 64.0
+    s = _with_runs(s, fi, spec.mode)
+    plan_sites = s["plan_sites"]
     cpu = _cpu_by_step(spec, s, model)
     steps = sorted(cpu, key=cpu.get)
     dominant = _DRIVER[steps[-1]]
@@ -442,6 +470,8 @@ def estimate(
         swept_voxels=int(round(s["swept_voxels"])),
         fi_runs_phase1=int(round(s["fault_sites"])),
         fi_runs_round0=int(round(fi_pilot)),
+        fi_runs_max=int(round(fi_max)),
+        cpu_seconds_max=float(cpu_max),
         peak_layout=layout,
         peak_bytes_whole=int(mem["base"] + sum(v for _, v in whole_parts)),
         voxel_model=voxel_model,

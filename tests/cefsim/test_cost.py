@@ -230,19 +230,28 @@ def test_cli_estimate_prints_the_estimate_as_json(tmp_path, capsys):
     assert "motion_set.grid" in capsys.readouterr().err
 
 
-def test_relative_margin_is_modelled_at_the_rounds_cap():
+def test_relative_margin_is_modelled_as_measured_and_bounded_at_the_rounds_cap():
+    """A relative margin's rounds: ``fi_runs`` the pilot times the growth measured for the
+    mode and accelerator (``rounds_growth``), at most the cap; ``fi_runs_max`` the cap;
+    an accelerator without a measured growth priced at the cap."""
     absolute = spec(mode="cef-aware", margin="absolute")
-    assert spec(mode="cef-aware").margin == "relative"  # the default, modelled at its cap
+    assert spec(mode="cef-aware").margin == "relative"  # the default
     assert cost.estimate(spec(mode="cef-aware")).fi_runs > cost.estimate(absolute).fi_runs
     relative = absolute.model_copy(update={"margin": "relative", "max_rounds": 3})
     a, r = cost.estimate(absolute), cost.estimate(relative)
-    assert r.fi_runs_round0 == a.fi_runs == a.fi_runs_round0
-    assert r.fi_runs == pytest.approx(min(a.fi_runs * cost.SEQUENTIAL_GROWTH**2, r.phase1_rows * 1000), rel=1e-6)
-    assert r.cpu_seconds > a.cpu_seconds
+    assert r.fi_runs_round0 == a.fi_runs == a.fi_runs_round0 == a.fi_runs_max
+    cap = min(a.fi_runs * cost.SEQUENTIAL_GROWTH**2, r.phase1_rows * 1000)
+    assert r.fi_runs_max == pytest.approx(cap, rel=1e-6)
+    growth = cost.load_model()["rounds_growth"]["cef-aware"][relative.accelerator]
+    assert r.fi_runs == pytest.approx(min(cap, a.fi_runs * growth), rel=1e-6)
+    assert r.cpu_seconds_max >= r.cpu_seconds > a.cpu_seconds
     many = cost.estimate(absolute.model_copy(update={"margin": "relative", "max_rounds": 100}))
-    assert many.fi_runs == pytest.approx(many.phase1_rows * 1000, rel=1e-6)  # every row, every environment
+    assert many.fi_runs_max == pytest.approx(many.phase1_rows * 1000, rel=1e-6)  # every row, every environment
+    assert many.fi_runs == pytest.approx(a.fi_runs * growth, rel=1e-6) and many.fi_runs < many.fi_runs_max
     capped = cost.estimate(absolute.model_copy(update={"margin": "relative", "max_fi_runs": 12345}))
-    assert capped.fi_runs == 12345
+    assert capped.fi_runs == capped.fi_runs_max == 12345
+    unmeasured = cost.estimate(spec(mode="uniform"))  # no growth measured for uniform: the cap
+    assert unmeasured.fi_runs == unmeasured.fi_runs_max > unmeasured.fi_runs_round0
 
 
 def test_sequential_constants_match_the_rounds():
