@@ -210,7 +210,43 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
         entry["mitigation"]["curves_source"] = (
             "CEF-group model: measured bits their own P(SDC-C), the others their group's estimate; "
             "the 'ideal' curve ranks on that model, not on exhaustive results")
+    entry["mitigation"]["cef_over"] = cef_over_section(entry["mitigation"]["curves"])
     return plain(entry)
+
+
+def cef_over_section(curves: Mapping[str, dict]) -> dict:
+    """"cef over X" of one density (SPEC §8, paper §6.2): for every other curve X, the
+    ratio of FIT reductions at the fixed protected fractions, the geometric mean over
+    f = 0.01…0.99 with its count of finite points, and where each curve reaches FIT 0
+    (:func:`cefsim.analysis.compare.compare_curves`). ``ideal`` is among the X (the paper's
+    "lower FIT rate than ideal", < 1 where ideal does better)."""
+    from .compare import compare_curves
+
+    if "cef" not in curves:
+        return {}
+    return {name: compare_curves(curves["cef"], curve) for name, curve in curves.items() if name != "cef"}
+
+
+def cef_over_summary(densities: Mapping[str, dict]) -> dict:
+    """Campaign-level "cef over X": per X the geometric mean of the densities' means, as
+    :func:`cefsim.analysis.compare.per_accelerator` pools one accelerator (the paper's
+    per-accelerator figure; studies then pool across accelerators with
+    :func:`~cefsim.analysis.compare.pool`), with the densities it used."""
+    from .compare import geometric_mean
+
+    out: dict = {}
+    names = []
+    for d in densities.values():
+        for name in d.get("mitigation", {}).get("cef_over", {}):
+            if name not in names:
+                names.append(name)
+    for name in names:
+        used = {label: d["mitigation"]["cef_over"][name]["mean"] for label, d in densities.items()
+                if name in d.get("mitigation", {}).get("cef_over", {})}
+        finite = [label for label, v in used.items() if v is not None]
+        out[name] = {"mean": geometric_mean(used[label] for label in finite), "densities": finite,
+                     "how": "geometric mean of the densities' means (one accelerator's figure, paper §6.2)"}
+    return out
 
 
 def density_access(image, envs):
@@ -246,6 +282,7 @@ def assemble_report(spec, motion_set, image, phase1, densities: dict) -> dict:
         "fit_raw": fit_raw,
         "cef_distribution": {**cef_distribution(phase1), **octree_shares(image, phase1)},
         "densities": densities,
+        "cef_over": cef_over_summary(densities),
     })
 
 
@@ -389,6 +426,37 @@ def _fmt(x, digits=4) -> str:
     return f"{x:,}" if isinstance(x, int) else html.escape(str(x))
 
 
+def _cef_over_html(report: dict) -> list[str]:
+    """The "cef over X" table: per density and heuristic X the ratio of FIT reductions at
+    the fixed fractions, the geometric mean with its points, the f where each curve
+    reaches FIT 0; then the campaign's figure per X (geometric mean over densities)."""
+    summary = report.get("cef_over")
+    if not summary:
+        return []
+    fixed = None
+    rows = []
+    for label, d in report["densities"].items():
+        for name, c in d.get("mitigation", {}).get("cef_over", {}).items():
+            if fixed is None:
+                fixed = list(c["at"])
+            zero = c["zero_at"]
+            rows.append(
+                f"<tr><td>{html.escape(label)}</td><td>{html.escape(name)}</td>"
+                + "".join(f"<td>{_fmt(c['at'][f])}</td>" for f in fixed)
+                + f"<td>{_fmt(c['mean'])}</td><td>{c['points']} of {c['grid_points']}</td>"
+                f"<td>{_fmt(zero['cef'])}</td><td>{_fmt(zero['other'])}</td></tr>")
+    if not rows:
+        return []
+    head = ("<tr><th>density</th><th>X</th>" + "".join(f"<th>f = {html.escape(f)}</th>" for f in fixed)
+            + "<th>geometric mean</th><th>points</th><th>cef at FIT 0 from f</th><th>X at FIT 0 from f</th></tr>")
+    overall = " · ".join(f"{html.escape(name)} {_fmt(v['mean'])} ({len(v['densities'])} densities)"
+                         for name, v in summary.items())
+    return ["<h2>CEF over other heuristics (ratio of FIT reductions at the same protected fraction)</h2>",
+            "<p>Mean: geometric mean of the finite ratios over f = 0.01…0.99; campaign figure (geometric "
+            f"mean over densities): {overall}.</p>",
+            "<table>" + head + "".join(rows) + "</table>"]
+
+
 def render_html(report: dict, density_figures: Mapping[str, str] | None = None) -> str:
     """A self-contained HTML page (inline SVG plots, no external resources).
 
@@ -452,6 +520,7 @@ def render_html(report: dict, density_figures: Mapping[str, str] | None = None) 
         f"<p>CEF 0: {dist['fraction_cef_0']:.2%} of bits · CEF &gt; 6: {dist['fraction_cef_gt_6']:.2%} · "
         f"CEF &gt; 10: {dist['fraction_cef_gt_10']:.2%} · mean {dist['mean']:.3g} · max {dist['max']}</p>",
         *share_line,
+        *_cef_over_html(report),
         "<h2>Mitigation plans (cheapest technique assignment per SIL target)</h2>",
         "<table>" + "".join(plan_rows) + "</table>",
     ]

@@ -1,6 +1,7 @@
 """The in-process campaign: SPEC §11 bundle, determinism, shard invariance, CLI contract."""
 
 import io
+import math
 import json
 
 import numpy as np
@@ -173,3 +174,47 @@ def test_cli_phase1_by_parts_equals_the_whole_result(tmp_path, monkeypatch, acce
     expected = io.BytesIO()
     p1.write_bits_parquet(expected, whole, image)
     assert (out / f"bits-{accelerator}.parquet").read_bytes() == expected.getvalue()
+
+
+def _left_at(curve, f):
+    """FIT left at protected fraction f, linear between the curve's points (computed here)."""
+    xs, ys = curve["fraction"], curve["fit_left"]
+    for (x0, y0), (x1, y1) in zip(zip(xs, ys), zip(xs[1:], ys[1:])):
+        if x0 <= f <= x1:
+            return y0 if x1 == x0 else y0 + (y1 - y0) * (f - x0) / (x1 - x0)
+    return ys[-1]
+
+
+def test_report_carries_cef_over_x_per_density_and_per_campaign(small_run):
+    out, report, _ = small_run
+    per_density = {}
+    for label, d in report["densities"].items():
+        curves, over = d["mitigation"]["curves"], d["mitigation"]["cef_over"]
+        assert set(over) == set(curves) - {"cef"}
+        for other, c in over.items():
+            # ratio of FIT reductions = (left_X / total_X) / (left_cef / total_cef), by hand
+            tc, to = curves["cef"]["fit_left"][0], curves[other]["fit_left"][0]
+            ratios = []
+            for i in range(1, 100):
+                lc, lo = _left_at(curves["cef"], i / 100), _left_at(curves[other], i / 100)
+                if lc > 0 and lo > 0:
+                    ratios.append((lo / to) / (lc / tc))
+            assert c["points"] == len(ratios) and c["grid_points"] == 99
+            if ratios:
+                assert c["mean"] == pytest.approx(math.exp(sum(map(math.log, ratios)) / len(ratios)), rel=1e-9)
+            else:
+                assert c["mean"] is None
+            lc, lo = _left_at(curves["cef"], 0.1), _left_at(curves[other], 0.1)
+            assert c["at"]["0.1"] == (pytest.approx((lo / to) / (lc / tc)) if lc > 0 else None)
+            for key, curve in (("cef", curves["cef"]), ("other", curves[other])):
+                zero = [f for f, left in zip(curve["fraction"], curve["fit_left"]) if left <= 0]
+                assert c["zero_at"][key] == (zero[0] if zero else None)
+            per_density.setdefault(other, []).append(c["mean"])
+    assert "uniform" in per_density and "bit_position" in per_density
+    for other, means in per_density.items():
+        finite = [m for m in means if m is not None]
+        expect = math.exp(sum(map(math.log, finite)) / len(finite)) if finite else None
+        assert report["cef_over"][other]["mean"] == (pytest.approx(expect) if finite else None)
+        assert len(report["cef_over"][other]["densities"]) == len(finite)
+    page = (out / "report.html").read_text()
+    assert "CEF over other heuristics" in page and "geometric mean" in page

@@ -140,3 +140,28 @@ def test_uniform_is_the_seeded_permutation():
     order = make_ordering("uniform", phase1=PHASE1, image=IMAGE, seed=9)
     perm = stream_rng(9, "mitigation", "uniform").permutation(4).tolist()
     assert _word_order(order) == perm
+
+
+def test_box_volume_orders_by_voxels_the_box_covers():
+    # A2 box word on G = 8 (3 bits a coordinate): x0 y0 z0 x1 y1 z1 from bit 0 (SPEC §4)
+    def box(lo, hi):
+        return sum(int(v) << (3 * i) for i, v in enumerate((*lo, *hi)))
+
+    words = np.array([box((0, 0, 0), (3, 0, 0)),   # 4 voxels
+                      box((2, 2, 2), (2, 2, 2)),   # 1
+                      box((0, 0, 0), (1, 1, 1)),   # 8
+                      box((5, 0, 0), (4, 0, 0))],  # x1 < x0: no box, 0
+                     dtype=np.uint64)
+    image = SimpleNamespace(indptr=np.array([0, 4]), word_bits=18, words=words, accelerator="A2", grid=8)
+    order = make_ordering("box_volume", phase1=PHASE1, image=image, seed=3)
+    first = order.position(np.arange(4) * 18 + 17)
+    assert np.argsort(first).tolist() == [2, 0, 1, 3]
+
+
+def test_ideal_orders_by_the_structures_summed_probability():
+    from cefsim.analysis.mitigation import BitProbabilities
+
+    # bits 0 (word 0) 0.1; 4, 5 (word 1) 0.5 + 0.3; 9 (word 3) 0.2; word 2 none
+    model = BitProbabilities(0.0, np.array([0, 4, 5, 9]), np.array([0.1, 0.5, 0.3, 0.2]), 4 * WB)
+    order = make_ordering("ideal", phase1=PHASE1, image=IMAGE, seed=3, ideal=model)
+    assert _word_order(order) == [1, 3, 0, 2]
