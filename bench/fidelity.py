@@ -11,7 +11,8 @@ environments from the artifact cache). Prints, each beside the paper's figure:
   cef-aware Phase 2 runs, 10⁶ Phase 1);
 * the speedup-vs-error curve (paper Fig. "Error versus speedup"): an M sweep — Phase-2
   runs capped at ``max_fi_runs = M`` (a relative margin too small to be met, so the cap
-  decides) for M = exhaustive / s, s in ``--sweep``, on ``--sweep-density``;
+  decides) for M = exhaustive / s, s in ``--sweep`` (uniform: those under its cap, and the
+  absolute ``--uniform-sweep`` M), on ``--sweep-density``;
 * "cef over X" from the exhaustive campaigns' curves (the paper's curves are exhaustive FI
   based) at fixed f and as the paper's geometric mean, per accelerator and pooled as the
   paper pools (``cefsim.analysis.compare``), beside §1/§6.2's figures;
@@ -179,11 +180,10 @@ def sweep_accelerator(runner: Runner, args, acc: str, ex: dict | None) -> list[d
     exact = ex["densities"][label]["p_sdc"]["estimate"]
     total = int(ex["fault_sites"]) * int(ex["densities"][label]["environments"])
     for mode in ("cef-aware", "uniform"):
-        for s in args.sweep:
-            m = max(1, int(total / s))
-            if mode == "uniform" and m > args.uniform_max_fi_runs:
-                print(f"  {acc} uniform M={m:,}: skipped (above --uniform-max-fi-runs)", flush=True)
-                continue
+        ms = [max(1, int(total / s)) for s in args.sweep]
+        if mode == "uniform":  # the pair engine's cost: absolute M at and below the cap
+            ms = [m for m in ms if m <= args.uniform_max_fi_runs] + [int(m) for m in args.uniform_sweep]
+        for m in sorted(set(ms)):
             spec = base_spec(args, acc) | {"mode": mode, "max_fi_runs": m, "error_margin": args.sweep_margin,
                                            "max_rounds": 100}
             spec["environments"] = dict(spec["environments"], densities=[label])
@@ -313,6 +313,8 @@ def main() -> int:
     parser.add_argument("--sweep-margin", type=float, default=0.001)
     parser.add_argument("--uniform-max-fi-runs", type=int, default=10_000_000,
                         help="uniform Phase-2 cap (the pair engine runs ~1e5 pairs/s; paper Table 2: 7e6)")
+    parser.add_argument("--uniform-sweep", type=float, nargs="*", default=[1e5, 1e6, 1e7],
+                        help="uniform M sweep points (absolute Phase-2 runs), besides --sweep points under the cap")
     parser.add_argument("--cached-only", action="store_true", help="print from cached reports, run nothing")
     parser.add_argument("--shards", type=int)
     parser.add_argument("--cache", help="artifact + report cache (default: a temporary one)")
