@@ -269,32 +269,37 @@ def write_figure(points: list[dict], means: dict, args, out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(8, 5))
     series: dict[tuple, list] = {}
-    for p in points:
+    for p in points:  # errors floored at 0.01 % for the log axis
         if p["error"] is not None and p["speedup"]:
-            series.setdefault((p["accelerator"], p["mode"]), []).append((p["speedup"], 100 * p["error"]))
+            err = max(100 * p["error"], 0.01)
+            series.setdefault((p["accelerator"], p["mode"]), []).append((p["speedup"], err))
+            if p["mode"] == "cef-aware":
+                series.setdefault((p["accelerator"], "cef-aware, Phase 2 only"), []).append((p["speedup_phase2"], err))
     for (acc, mode), xy in sorted(series.items()):
         xy.sort()
-        ax.plot([x for x, _ in xy], [y for _, y in xy], marker="o" if mode == "cef-aware" else "s",
-                linestyle="-" if mode == "cef-aware" else "--", label=f"{acc} {mode}")
+        style = {"cef-aware": ("o", "-", "full"), "uniform": ("s", "--", "full")}.get(mode, ("o", ":", "none"))
+        ax.plot([x for x, _ in xy], [y for _, y in xy], marker=style[0], linestyle=style[1], fillstyle=style[2],
+                label=f"{acc} {mode}")
     ax.axhline(2.5, color="grey", linewidth=0.8)
     ax.axvline(PAPER_SPEEDUP, color="red", linewidth=0.8, label="paper 23,000x")
     ax.set_xscale("log")
-    ax.set_yscale("symlog", linthresh=1)
+    ax.set_yscale("log")
     ax.set_xlabel("speedup over exhaustive FI (FI runs, Phase 1 charged)")
     ax.set_ylabel("error of P(SDC-C) vs exhaustive (%)")
     ax.set_title(f"jaco2 {args.sweep_density}: error versus speedup (M sweep)")
     ax.legend(fontsize=7, ncol=2)
     buf = io.StringIO()
     fig.savefig(buf, format="svg", bbox_inches="tight")
+    fig.savefig(out.with_suffix(".png"), dpi=110, bbox_inches="tight")
     plt.close(fig)
     rows = "".join(f"<tr><td>{p['accelerator']}</td><td>{p['mode']}</td><td>{p['M']:,}</td><td>{fmt(p['speedup'])}"
                    f"</td><td>{fmt(p['speedup_phase2'])}</td><td>{fmt(p['error'])}</td></tr>" for p in points)
     out.write_text(f"<html><body><h1>bench/fidelity.py</h1><p>{json.dumps(vars(args))}</p>{buf.getvalue()}"
                    f"<table border=1><tr><th>acc</th><th>mode</th><th>M</th><th>speedup</th><th>Phase 2 only</th>"
                    f"<th>error</th></tr>{rows}</table></body></html>")
-    print(f"\nfigure: {out}")
+    print(f"\nfigure: {out} and {out.with_suffix('.png')}")
 
 
 def main() -> int:
