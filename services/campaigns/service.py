@@ -13,6 +13,7 @@ from sqlalchemy import delete as delete_rows
 from sqlalchemy.orm import Session
 
 from cefsim.spec import CampaignSpec
+from cefsim.versions import versioned
 
 from ..database import utcnow
 from .models import ACTIVE, Campaign, CampaignFile, Phase, Shard, ShardStatus, Status
@@ -296,6 +297,9 @@ def delete(*, db_session: Session, campaign: Campaign) -> dict:
         "shards": db_session.execute(delete_rows(Shard).where(Shard.campaign_id == campaign.id)).rowcount,
         "artifacts": db_session.execute(delete_rows(Artifact).where(Artifact.key.in_(sorted(mine)))).rowcount if mine else 0,
     }
+    for key in mine:  # an mcu campaign's event parts, plans and counts live under its Phase 1 / plan keys
+        removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
+            Artifact.key.startswith(versioned("events", f"{key}/"), autoescape=True))).rowcount
     for counts in (key for key in mine if key.startswith("counts.")):  # the placement maps made from them
         removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
             Artifact.key.startswith("placement.", autoescape=True), Artifact.key.contains(f"/{counts}/", autoescape=True))).rowcount

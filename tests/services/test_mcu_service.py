@@ -58,3 +58,28 @@ def test_mcu_campaign_through_a_real_worker_is_the_in_process_bundle(tmp_path, m
                          results.counts["D1"], "cef", 0.1, results.environments["D1"],
                          mcu=(m.parts, m.plans["D1"], m.counts["D1"]))
         assert served["rows"] == mine["rows"] and served["fit_left"] == mine["fit_left"]
+
+
+def test_deleting_an_mcu_campaign_removes_its_event_artifacts(client):
+    """Event Phase 1 parts and summaries, event plans and counts (``events.v<N>/…`` under
+    the campaign's Phase 1 and plan keys) go with the campaign that alone used them, and
+    no other campaign's event artifacts do."""
+    from sqlalchemy import select
+
+    from services.artifacts.models import Artifact
+    from services.database import session_scope
+
+    def events() -> set[str]:
+        with session_scope() as db_session:
+            return set(db_session.scalars(select(Artifact.key).where(Artifact.key.startswith("events."))))
+
+    spec = copy.deepcopy(MCU_SPEC)
+    spec["motion_set"]["seed"] = 31  # a Phase 1 of its own
+    others = events()
+    done = client.post("/v1/campaigns", json=spec).json()
+    assert done["status"] == "succeeded", done
+    mine = events() - others
+    assert any(k.endswith("/plan") for k in mine) and any("/counts/" in k for k in mine)
+    assert any(k.endswith("/summary") for k in mine)  # the event Phase 1 parts' summaries
+    assert client.delete(f"/v1/campaigns/{done['id']}").status_code == 204
+    assert events() == others
