@@ -431,6 +431,11 @@ def _fmt(x, digits=4) -> str:
     return f"{x:,}" if isinstance(x, int) else html.escape(str(x))
 
 
+def _ci(d: dict) -> str:
+    """An interval cell: ``[ci_low, ci_high]`` of an estimate dict."""
+    return f"[{_fmt(d['ci_low'])}, {_fmt(d['ci_high'])}]"
+
+
 def mcu_html(report: dict) -> list[str]:
     """The SPEC §15 sections of an mcu campaign (nothing for single bit flips)."""
     dens = {label: d["mcu"] for label, d in report["densities"].items() if "mcu" in d}
@@ -448,15 +453,15 @@ def mcu_html(report: dict) -> list[str]:
             f = m["fit_by_size"][k]
             rows.append(f"<tr><td>{html.escape(label)}</td><td>{k}</td><td>{_fmt(m['fault_model']['sizes'].get(k))}</td>"
                         f"<td>{_fmt(p['events'])}</td><td>{_fmt(p['rows'])}</td><td>{_fmt(p['measured'])}</td>"
-                        f"<td>{_fmt(p['estimate'])}</td><td>[{_fmt(p['ci_low'])}, {_fmt(p['ci_high'])}]</td>"
+                        f"<td>{_fmt(p['estimate'])}</td><td>{_ci(p)}</td>"
                         f"<td>{_fmt(f['estimate'])}</td></tr>")
     out += ["<h3>FIT by event size</h3>", "<table>" + "".join(rows) + "</table>"]
     rows = ["<tr><th>density</th><th>single-bit FIT</th><th>CI</th><th>SIL</th><th>MCU SDC FIT</th><th>CI</th><th>SIL</th>"
             "<th>DUE FIT (SEC-DED)</th></tr>"]
     for label, m in dens.items():
         s, f = m["single_bit"]["fit"], m["fit"]
-        rows.append(f"<tr><td>{html.escape(label)}</td><td>{_fmt(s['estimate'])}</td><td>[{_fmt(s['ci_low'])}, {_fmt(s['ci_high'])}]</td>"
-                    f"<td>{m['single_bit']['sil']}</td><td>{_fmt(f['estimate'])}</td><td>[{_fmt(f['ci_low'])}, {_fmt(f['ci_high'])}]</td>"
+        rows.append(f"<tr><td>{html.escape(label)}</td><td>{_fmt(s['estimate'])}</td><td>{_ci(s)}</td>"
+                    f"<td>{m['single_bit']['sil']}</td><td>{_fmt(f['estimate'])}</td><td>{_ci(f)}</td>"
                     f"<td>{m['sil']}</td><td>{_fmt(m['due']['fit'])}</td></tr>")
     out += ["<h3>Single-bit vs MCU FIT, DUE FIT</h3>", "<table>" + "".join(rows) + "</table>"]
     rows = ["<tr><th>density</th><th>ECC</th><th>interleave</th><th>SDC FIT</th><th>CI</th><th>DUE FIT</th>"
@@ -468,7 +473,7 @@ def mcu_html(report: dict) -> list[str]:
             tot = {o: sum(c[o] for c in e["outcomes"].values()) for o in ("corrected", "due", "passes")}
             f = e["sdc_fit"]
             rows.append(f"<tr><td>{html.escape(label)}</td><td>SEC-DED {html.escape(name.replace('_', ' '))}</td>"
-                        f"<td>{e['interleave']}</td><td>{_fmt(f['estimate'])}</td><td>[{_fmt(f['ci_low'])}, {_fmt(f['ci_high'])}]</td>"
+                        f"<td>{e['interleave']}</td><td>{_fmt(f['estimate'])}</td><td>{_ci(f)}</td>"
                         f"<td>{_fmt(e['due_fit'])}</td><td>{_fmt(tot['corrected'])} / {_fmt(tot['due'])} / {_fmt(tot['passes'])}</td></tr>")
     out += ["<h3>SEC-DED with and without interleaving (every word protected)</h3>",
             f"<p>{first['ecc']['check_bits']} check bits per word.</p>", "<table>" + "".join(rows) + "</table>"]
@@ -535,8 +540,8 @@ def render_html(report: dict, density_figures: Mapping[str, str] | None = None) 
         p, f = d["p_sdc"], d["fit"]
         rows.append(
             f"<tr><td>{html.escape(label)}</td><td>{_fmt(d['density_percent'])}</td><td>{_fmt(p['estimate'])}</td>"
-            f"<td>[{_fmt(p['ci_low'])}, {_fmt(p['ci_high'])}]</td><td>{_fmt(f['estimate'])}</td>"
-            f"<td>[{_fmt(f['ci_low'])}, {_fmt(f['ci_high'])}]</td><td>{d['sil']}</td><td>{d['sil_estimate']}</td>"
+            f"<td>{_ci(p)}</td><td>{_fmt(f['estimate'])}</td>"
+            f"<td>{_ci(f)}</td><td>{d['sil']}</td><td>{d['sil_estimate']}</td>"
             f"<td>{_fmt(d['fi_runs'])}</td><td>{_fmt(d['speedup'])}</td></tr>"
         )
     plan_rows = ["<tr><th>density</th><th>SIL target</th><th>FIT after</th><th>feasible</th><th>area %</th><th>power %</th>"
