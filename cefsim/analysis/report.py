@@ -179,8 +179,12 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
     if orderings is None:
         orderings = density_independent_orderings(spec, image, phase1, access)
     elif envs is not None and "access_frequency" in applicable_heuristics(image.accelerator):
-        orderings = {**orderings, "access_frequency": curve_ordering(heuristic_ordering(
-            "access_frequency", spec=spec, image=image, phase1=phase1, access=access))}
+        measured = curve_ordering(heuristic_ordering("access_frequency", spec=spec, image=image, phase1=phase1,
+                                                     access=access))
+        # in the heuristics' order, as density_independent_orderings builds them (report.html lists them so)
+        orderings = {name: measured if name == "access_frequency" else orderings[name]
+                     for name in applicable_heuristics(image.accelerator)
+                     if name in orderings or name == "access_frequency"}
     del access  # reads per word (8 B/word): past its order, not needed while the curves are built
     totals = tally(plan, phase1, counts, image)
     sequential = None
