@@ -249,8 +249,10 @@ def run(kind: str, ident: int | str, redelivered: bool = False) -> Next:
 def reconcile(campaign_id: str) -> Next:
     """Send again whatever an active campaign waits for: after a redelivery, at worker
     start (the SQLite broker does not redeliver the message of a worker that died) and
-    when it stalls. Light: heavy work is only ever sent, never done here. Duplicates it
-    causes are harmless (rows are claimed once, phases move by conditional UPDATEs)."""
+    when it stalls. Compute steps are only sent, never run here; what it may do itself
+    is land a finished Phase 1 (building its index reads every part once, if no step did)
+    or decide a round from the stored tallies. Duplicates it causes are harmless (rows
+    are claimed once, phases move by conditional UPDATEs)."""
     with session_scope() as db_session:
         campaign = campaigns.get(db_session=db_session, campaign_id=campaign_id)
         if campaign is None or campaign.status not in ACTIVE:
