@@ -36,7 +36,8 @@ class StepKind:
     pure control steps). ``makes``: the kind of versioned artifact it stores (a key of
     :data:`cefsim.versions.STEP_VERSIONS`) or ``None``. ``merge``: how its rows'
     results are combined — always small summaries, never all rows in one array.
-    ``next``: the kinds it may send.
+    ``next``: the kinds it may send. ``row``: for ``unit="row"`` kinds, the ``kind`` of
+    the shard rows it computes (``sweep``, ``phase1``, ``plan``, ``phase2``, ``report``).
     """
 
     name: str
@@ -48,6 +49,7 @@ class StepKind:
     makes: str | None
     merge: str | None
     next: tuple[str, ...]
+    row: str | None = None
 
     @property
     def version(self) -> int | None:
@@ -62,31 +64,32 @@ STEPS: tuple[StepKind, ...] = (
     StepKind("sweep_shard", "a motion-set shard", unit="row", waits="motion_set", shard="blocks",
              compute="sweep_shard", makes=None,  # the motion set is geometry (cefsim.store.GEOMETRY_VERSION)
              merge="assemble_motion_set: swept parts in motion order",
-             next=("start",)),
+             next=("start",), row="sweep"),
     StepKind("phase1_shard", "a phase 1 shard", unit="row", waits="phase1", shard="motions",
              compute="phase1_shard", makes="phase1",
              merge="Phase1Index: per-part CEF-group histograms and site bounds; the rows stay in their parts",
-             next=("plan",)),
+             next=("plan",), row="phase1"),
     StepKind("plan", "phase 2 planning", unit="campaign", waits="campaign", shard="one",
              compute=None, makes=None, merge=None,
              next=("plan_density", "phase2_shard", "report_density", "finalize")),
     StepKind("plan_density", "phase 2 planning", unit="row", waits="campaign", shard="density",
              compute="plan_density", makes="plan", merge=None,
-             next=("phase2_shard",)),
+             next=("phase2_shard",), row="plan"),
     StepKind("phase2_shard", "a phase 2 shard", unit="row", waits="campaign", shard="motions",
              compute="phase2_shard", makes="counts",
              merge="Phase2Tally: integer tallies per CEF group, which decide the next round",
-             next=("phase2_shard", "report_density")),
+             next=("phase2_shard", "report_density"), row="phase2"),
     StepKind("report_density", "the report", unit="row", waits="campaign", shard="density",
              compute="density_report", makes=None,
              merge="per-structure sums and curves over report blocks of the image",
-             next=("finalize",)),
+             next=("finalize",), row="report"),
     StepKind("finalize", "the report", unit="campaign", waits="campaign", shard="one",
              compute="assemble_report", makes=None, merge="density sections joined into report.json",
              next=()),
 )
 
 STEP: dict[str, StepKind] = {kind.name: kind for kind in STEPS}
+BY_ROW: dict[str, StepKind] = {kind.row: kind for kind in STEPS if kind.row}  # a shard row's kind → its step
 ORDER: tuple[str, ...] = tuple(kind.name for kind in STEPS)
 
 # Not a step of the graph: sends again whatever an active campaign waits for (after a
@@ -95,11 +98,17 @@ RECONCILE = "reconcile"
 
 
 def check_graph() -> None:
-    """Every ``next`` names a declared kind, and every kind is reachable from ``start``."""
+    """Every ``next`` names a declared kind, every row step names its row kind (once), and
+    every kind is reachable from ``start``."""
     for kind in STEPS:
+        if (kind.unit == "row") != (kind.row is not None):
+            raise ValueError(f"step {kind.name}: unit {kind.unit!r} and row kind {kind.row!r} disagree")
         unknown = set(kind.next) - set(STEP)
         if unknown:
             raise ValueError(f"step {kind.name} sends undeclared kinds {sorted(unknown)}")
+    rows = [kind.row for kind in STEPS if kind.row]
+    if len(set(rows)) != len(rows):
+        raise ValueError(f"two steps compute the same row kind: {sorted(rows)}")
     seen, todo = set(), ["start"]
     while todo:
         name = todo.pop()

@@ -36,6 +36,8 @@ from functools import lru_cache
 from types import SimpleNamespace
 from typing import Any
 
+from cefsim.steps import BY_ROW
+
 log = logging.getLogger("cef.steps")
 http_log = logging.getLogger("cef.http")
 
@@ -347,7 +349,7 @@ class ServiceCollector:
             yield campaigns
             family = GaugeMetricFamily("cef_shards", "Shard rows by kind and status", labels=["kind", "status"])
             counts = {(kind, status): n for kind, status, n in shards}
-            for kind in sorted({k for k, _ in counts} | {"sweep", "phase1", "plan", "phase2", "report"}):
+            for kind in sorted({k for k, _ in counts} | set(BY_ROW)):
                 for status in ShardStatus:
                     family.add_metric([kind, status.value], counts.get((kind, status.value), 0))
             yield family

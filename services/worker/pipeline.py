@@ -375,10 +375,6 @@ def _wanted(shard: Shard) -> bool:
     return bool(_dependents(shard.id))
 
 
-_ROW_STEP = {"sweep": "sweep_shard", "phase1": "phase1_shard", "plan": "plan_density", "phase2": "phase2_shard",
-             "report": "report_density"}  # a row's kind → the step kind that computes it
-
-
 def _dependents(row_id: int) -> list[str]:
     """Active campaigns that wait on a row, by its step's ``waits`` (cefsim.steps): every
     campaign waiting for its motion set, every campaign on its Phase 1 key, or its own."""
@@ -387,7 +383,7 @@ def _dependents(row_id: int) -> list[str]:
         creator = db_session.get(Campaign, row.campaign_id) if row is not None else None
         if creator is None:
             return []
-        waits = graph.STEP[_ROW_STEP[row.kind]].waits
+        waits = graph.BY_ROW[row.kind].waits
         if waits == "campaign":
             return [creator.id] if creator.status in ACTIVE else []
         ms_key, p1_key = creator.motion_set_key, creator.phase1_key
@@ -759,5 +755,5 @@ HANDLERS: dict[str, Callable[..., Next | None]] = {
     "plan_density": plan_density, "phase2_shard": phase2_shard, "report_density": report_density,
     "finalize": finalize,
 }
-if set(HANDLERS) != set(graph.STEP) or set(_ROW_STEP.values()) != {k.name for k in graph.STEPS if k.unit == "row"}:
+if set(HANDLERS) != set(graph.STEP):
     raise RuntimeError("services.worker.pipeline handles other step kinds than cefsim.steps declares")

@@ -42,3 +42,16 @@ def test_check_graph_refuses_unknown_and_unreachable_kinds(monkeypatch):
     monkeypatch.setattr(steps, "STEP", {k.name: k for k in cut})
     with pytest.raises(ValueError, match="unreachable from start: \\['report_density'\\]"):
         steps.check_graph()
+
+
+def test_row_steps_name_their_row_kind_once(monkeypatch):
+    assert set(steps.BY_ROW) == {"sweep", "phase1", "plan", "phase2", "report"}
+    assert all(steps.BY_ROW[k.row] is k for k in steps.STEPS if k.unit == "row")
+    twice = tuple(dataclasses.replace(k, row="phase2") if k.name == "report_density" else k for k in steps.STEPS)
+    monkeypatch.setattr(steps, "STEPS", twice)
+    with pytest.raises(ValueError, match="same row kind"):
+        steps.check_graph()
+    unnamed = tuple(dataclasses.replace(k, row=None) if k.name == "phase1_shard" else k for k in steps.STEPS)
+    monkeypatch.setattr(steps, "STEPS", unnamed)
+    with pytest.raises(ValueError, match="phase1_shard: unit 'row' and row kind None disagree"):
+        steps.check_graph()
