@@ -36,9 +36,12 @@ SHARD_DELAY = 0.4  # seconds per shard: Phase 1 of 12 shards takes ≥ 5 s on on
 
 
 def _spec(seed: int) -> dict:
+    """TINY_SPEC with a motion set and Phase 1 of its own; one density, one Phase 2 round
+    (every shard is slowed: Phase 2 only has to finish)."""
     spec = copy.deepcopy(TINY_SPEC)
-    spec["motion_set"]["seed"] = seed  # a motion set and Phase 1 of its own
-    return spec
+    spec["motion_set"]["seed"] = seed
+    spec["environments"]["densities"] = ["D1"]
+    return {**spec, "margin": "absolute"}
 
 
 def _issue_key(env: dict, name: str) -> str:

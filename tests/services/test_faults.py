@@ -1,8 +1,9 @@
 """Faults done for real to real processes, each on a small campaign with many shards
-(8 motions per shard: 2 sweep shards of the motion set, 12 shards in Phase 1, 24 in
-Phase 2), on PostgreSQL and a Redis of our own: SIGKILL of the worker while sweeping the
-motion set, in Phase 1, in Phase 2 and in a density's report section, the broker
-restarted empty, the API restarted, the database cut off for a few seconds.
+(8 motions per shard: 2 sweep shards of the motion set, 12 shards in Phase 1, 12 per
+Phase 2 round), on PostgreSQL and a Redis of our own: SIGKILL of the worker while
+sweeping the motion set, then in Phase 1, in Phase 2 and in the report (four deaths in
+one campaign), the broker restarted empty, the API restarted and then the database cut
+off for a few seconds.
 
 Every campaign must succeed with a report.json byte-identical to an undisturbed
 in-process run of the same spec, with one done row per shard (unique (scope, index))
@@ -11,6 +12,7 @@ and the redelivery visible in ``attempts``."""
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import signal
 import socket
@@ -152,24 +154,33 @@ def redis(tmp_path) -> Iterator[OwnRedis]:
 
 # --- helpers ----------------------------------------------------------------------------
 
-def spec_for(motion_seed: int) -> dict:
+def spec_for(motion_seed: int, **fields) -> dict:
+    """TINY_SPEC on one density (Phase 2 in rounds, the relative margin) with a Phase 1
+    of its own; ``fields`` replace top-level spec fields."""
     spec = copy.deepcopy(TINY_SPEC)
-    spec["motion_set"]["seed"] = motion_seed  # a Phase 1 of its own
-    return spec
+    spec["motion_set"]["seed"] = motion_seed
+    spec["environments"]["densities"] = ["D1"]
+    return {**spec, **fields}
 
 
-def reference(spec: dict) -> bytes:
+@functools.lru_cache(maxsize=None)
+def _reference(spec_json: str) -> bytes:
     from cefsim.campaign import report_json_bytes, run_campaign
     from cefsim.spec import parse_spec
 
-    report, _ = run_campaign(parse_spec(spec))
+    report, _ = run_campaign(parse_spec(json.loads(spec_json)))
     return report_json_bytes(report)
+
+
+def reference(spec: dict) -> bytes:
+    """report.json of an undisturbed in-process run of ``spec``."""
+    return _reference(json.dumps(spec, sort_keys=True))
 
 
 def env_for(db_url: str, broker_url: str, tmp_path, **extra) -> dict:
     return {"CEF_DATABASE_URL": db_url, "CEF_BROKER_URL": broker_url, "CEF_QUEUE": "cef-faults",
             "CEF_SHARD_MOTIONS": "8", "CEF_VISIBILITY_TIMEOUT": "2", "CEF_STALL_SECONDS": "3",
-            "CEF_SWEEP_INTERVAL": "1", "CEF_SHARD_DELAY": "0.2", "CEF_HEARTBEAT_SECONDS": "0.5",
+            "CEF_SWEEP_INTERVAL": "1", "CEF_SHARD_DELAY": "0.1", "CEF_HEARTBEAT_SECONDS": "0.5",
             "CEF_DATA_DIR": str(tmp_path), **extra}
 
 
@@ -197,11 +208,12 @@ class Db:
             time.sleep(0.02)
 
     def in_flight(self, campaign_id: str, kind: str, phase: str | None = None) -> bool:
-        """The campaign is in ``phase`` (default: ``kind``) with some rows of ``kind`` done and one running."""
+        """The campaign is in ``phase`` (default: ``kind``) with a row of ``kind`` running
+        and, where the step has several rows, some of them done (mid-step)."""
         if self.campaign(campaign_id)[1] != (phase or kind):
             return False
         states = [s for _, _, s, _ in self.shards(campaign_id, kind)]
-        return "done" in states and "running" in states
+        return "running" in states and ("done" in states or len(states) == 1)
 
 
 def check_outcome(client: CefClient, db: Db, campaign_id: str, spec: dict, tmp_path) -> dict:
@@ -210,7 +222,8 @@ def check_outcome(client: CefClient, db: Db, campaign_id: str, spec: dict, tmp_p
     assert client.download(campaign_id, "report.json", tmp_path / "out").read_bytes() == reference(spec)
     # Phase 2 in rounds (the relative margin, the default): SHARDS rows per density and round
     rounds = sum(d.get("margin", {}).get("rounds", 1) for d in json.loads(reference(spec))["densities"].values())
-    counts = {"sweep": SWEEPS, "phase1": SHARDS, "plan": 2, "phase2": rounds * SHARDS, "report": 2}
+    densities = len(spec["environments"]["densities"])
+    counts = {"sweep": SWEEPS, "phase1": SHARDS, "plan": densities, "phase2": rounds * SHARDS, "report": densities}
     rows = {kind: db.shards(campaign_id, kind) for kind in counts}
     for kind, n in counts.items():
         assert len(rows[kind]) == n and len({(scope, i) for scope, i, _, _ in rows[kind]}) == n  # each row once
@@ -218,29 +231,33 @@ def check_outcome(client: CefClient, db: Db, campaign_id: str, spec: dict, tmp_p
     assert status["progress"]["prepare"] == {"done": SWEEPS, "total": SWEEPS}
     assert status["progress"]["phase1"] == {"done": SHARDS, "total": SHARDS, "reused": False}
     assert status["progress"]["phase2"] == {"done": rounds * SHARDS, "total": rounds * SHARDS}
-    assert status["progress"]["report"] == {"done": 2, "total": 2}
+    assert status["progress"]["report"] == {"done": densities, "total": densities}
     return {kind: [a for *_, a in r] for kind, r in rows.items()}
 
 
 # --- the faults -------------------------------------------------------------------------
 
-@pytest.mark.parametrize("kind, phase, seed", [("sweep", "prepare", 38), ("phase1", "phase1", 31),
-                                               ("phase2", "phase2", 32), ("report", "phase2", 37)])
-def test_worker_sigkill(kind, phase, seed, pg_url, redis, tmp_path):
-    """kill -9 of the worker's process group while a row of ``kind`` is running (a motion
-    range of the motion set's sweep, of Phase 1 or 2, or a density's report section)."""
-    spec = spec_for(seed)
+KILLS = (("sweep", "prepare"), ("phase1", "phase1"), ("phase2", "phase2"), ("report", "phase2"))
+
+
+def test_worker_sigkill_in_every_step(pg_url, redis, tmp_path):
+    """kill -9 of the worker's process group while a row of each kind is running in turn
+    (a motion range of the motion set's sweep, of Phase 1, of Phase 2, the density's
+    report section); a new worker is started after each death."""
+    spec = spec_for(31)
     db = Db(pg_url)
     with LocalService(env_for(pg_url, redis.url, tmp_path), log_dir=tmp_path / "logs") as service, \
             CefClient(service.url) as client:
         campaign_id = client.submit(spec)["id"]
-        db.wait_for(lambda: db.in_flight(campaign_id, kind, phase))
-        LocalService.stop_process(service.workers[0], signal.SIGKILL)
-        assert db.campaign(campaign_id) == ("running", phase)
-        time.sleep(2.5)  # past the visibility timeout: the new worker restores the message at start
-        service.start_worker()
+        for kind, phase in KILLS:
+            db.wait_for(lambda: db.in_flight(campaign_id, kind, phase))
+            LocalService.stop_process(service.workers[-1], signal.SIGKILL)
+            assert db.campaign(campaign_id) == ("running", phase)
+            time.sleep(2.5)  # past the visibility timeout: the new worker restores the message at start
+            service.start_worker()
         attempts = check_outcome(client, db, campaign_id, spec, tmp_path)
-    assert max(attempts[kind]) >= 2  # the row that was running when the worker died ran again
+    for kind, _ in KILLS:  # the row that was running when the worker died ran again
+        assert max(attempts[kind]) >= 2, (kind, attempts[kind])
 
 
 def test_broker_restarted_empty(pg_url, redis, tmp_path):
@@ -262,12 +279,18 @@ def test_broker_restarted_empty(pg_url, redis, tmp_path):
     assert redis.restarts == 1
 
 
-def test_api_restarted(pg_url, redis, tmp_path):
-    """The API is killed mid Phase 1 and started again: the campaign goes on, and the new
-    API serves its status and results."""
+def test_api_restarted_then_database_briefly_unreachable(pg_url, redis, tmp_path):
+    """Every process reaches PostgreSQL through a proxy. The API is killed mid Phase 1 and
+    started again: the campaign goes on and the new API serves it. Then the proxy is cut
+    for 4 s mid Phase 2: the worker's steps retry with back-off and the campaign completes."""
+    from sqlalchemy.engine import make_url
+
+    url = make_url(pg_url)
+    proxy = Proxy((url.host, url.port or 5432))
+    proxied = url.set(host="127.0.0.1", port=proxy.port).render_as_string(hide_password=False)
     spec = spec_for(35)
-    db = Db(pg_url)
-    with LocalService(env_for(pg_url, redis.url, tmp_path), log_dir=tmp_path / "logs") as service, \
+    db = Db(pg_url)  # the test itself looks directly
+    with LocalService(env_for(proxied, redis.url, tmp_path), log_dir=tmp_path / "logs") as service, \
             CefClient(service.url) as client:
         campaign_id = client.submit(spec)["id"]
         db.wait_for(lambda: db.in_flight(campaign_id, "phase1"))
@@ -276,29 +299,13 @@ def test_api_restarted(pg_url, redis, tmp_path):
             client.status(campaign_id)
         service.start_api()
         assert client.status(campaign_id)["status"] in ("running", "succeeded")
-        attempts = check_outcome(client, db, campaign_id, spec, tmp_path)
-    assert attempts["phase1"] == [1] * SHARDS  # nothing had to be redone
-
-
-def test_database_briefly_unreachable(pg_url, redis, tmp_path):
-    """Every process reaches PostgreSQL through a proxy that is cut for 4 s mid Phase 2:
-    the worker's steps retry with back-off and the campaign completes."""
-    from sqlalchemy.engine import make_url
-
-    url = make_url(pg_url)
-    proxy = Proxy((url.host, url.port or 5432))
-    proxied = url.set(host="127.0.0.1", port=proxy.port).render_as_string(hide_password=False)
-    spec = spec_for(36)
-    db = Db(pg_url)  # the test itself looks directly
-    with LocalService(env_for(proxied, redis.url, tmp_path), log_dir=tmp_path / "logs") as service, \
-            CefClient(service.url) as client:
-        campaign_id = client.submit(spec)["id"]
         db.wait_for(lambda: db.in_flight(campaign_id, "phase2"))
         proxy.cut()
         time.sleep(4)
         assert db.campaign(campaign_id)[0] == "running"  # not failed while the database was away
         proxy.restore()
-        check_outcome(client, db, campaign_id, spec, tmp_path)
+        attempts = check_outcome(client, db, campaign_id, spec, tmp_path)
         log = (tmp_path / "logs" / "worker-0.log").read_text()
+    assert attempts["phase1"] == [1] * SHARDS  # the API's death made nothing be redone
     assert proxy.cuts == 1
     assert "Retry in" in log  # the worker did hit the outage and retried

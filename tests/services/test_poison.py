@@ -61,7 +61,7 @@ def test_step_killed_max_attempts_times_fails_its_campaign(pg_url, redis, tmp_pa
         assert _row(db, row_id)[:2] == ("failed", 2)  # never a third run
         # The worker is still there, and the next campaign runs.
         assert service.workers[0].poll() is None
-        second = client.submit(spec_for(42))["id"]
+        second = client.submit(spec_for(42, margin="absolute"))["id"]  # one Phase 2 round
         assert client.wait(second, timeout=180)["status"] == "succeeded"
 
 
