@@ -32,6 +32,7 @@ from ..errors import require
 from ..spec import HEURISTICS
 from .fit import MBIT, SIL_BOUNDS
 from .kernels import greedy_upgrade_counts
+from .knapsack import RELATIVE_TOLERANCE, SortedFit, cheapest_counts, techniques_from_counts
 from .sampling import stream_rng
 
 LATCH_ACCELERATORS = ("A1", "A2")
@@ -571,11 +572,13 @@ def mitigation_plan(
 ) -> MitigationPlan:
     """Cheapest technique assignment meeting the SIL target's FIT bound (SPEC §8).
 
-    Greedy multiple-choice knapsack: every upgrade of a structure to the next technique
-    (none → RCC → SEUT → TMR, or none → ECC) has a FIT gain and an area cost; upgrades are
-    taken in descending gain per area until the FIT left is within the bound. The
-    techniques' (area, residual FIT) points are convex, so this is the LP-relaxation
-    optimum up to the last structure's upgrade.
+    Exact: the least extra storage area ``Σ (area[t] − 1)`` over all assignments of
+    techniques (none → RCC → SEUT → TMR, or none → ECC) with FIT left ``Σ f·factor[t] ≤
+    bound·(1 + 1e-9)``, found and proven optimal by :mod:`cefsim.analysis.knapsack`
+    (the largest FIT get the strongest techniques; the counts come from a Lagrangian
+    core search around the LP optimum). Among equally cheap plans the one leaving the
+    least FIT; among equal FIT, lower structure index first. If even the strongest
+    technique everywhere misses the bound, every structure gets it (``feasible`` false).
 
     Overheads are in % of the CDM's total area / power: the storage share (area, power)
     times the extra storage area relative to the unprotected storage (power assumed to
@@ -584,7 +587,7 @@ def mitigation_plan(
     Parameters
     ----------
     fit_per_structure : float64 (n_words,)
-        FIT of each structure, e.g. :func:`structure_fit`.
+        FIT of each structure (≥ 0, finite), e.g. :func:`structure_fit`.
     accelerator : str
     word_bits : int
     storage_share : (area, power)
@@ -606,41 +609,35 @@ def mitigation_plans(
     storage_share: tuple[float, float],
     sil_targets=tuple(SIL_BOUNDS),
 ) -> list[MitigationPlan]:
-    """:func:`mitigation_plan` for several SIL targets, sharing one sort of the upgrades."""
+    """:func:`mitigation_plan` for several SIL targets, sharing one sort of the FIT
+    (a float64 copy and its prefix sums: 16 B per structure while the plans are solved)."""
     for level in sil_targets:
         require(level in SIL_BOUNDS, "sil_target", f"{level!r}", "1 | 2 | 3 | 4")
     names, area, factor = technique_table(accelerator, word_bits)
     f = np.asarray(fit_per_structure, dtype=np.float64)
     n = f.size
     total = float(f.sum())
-    gain_step = factor[:-1] - factor[1:]  # FIT removed per unit of structure FIT, per step
-    cost_step = area[1:] - area[:-1]
-    ratio = gain_step / cost_step
-    # Upgrades in descending gain per area: per step the structures by -f·ratio (stable),
-    # merged across steps by the kernel (the order of one stable argsort over all S·n).
-    index = np.int32 if n < 2**31 else np.int64
-    orders = np.empty((ratio.size, n), dtype=index)
-    for j, r in enumerate(ratio.tolist()):
-        key = f * r
-        np.negative(key, out=key)
-        orders[j] = np.argsort(key, kind="stable")
-        del key
+    require(np.isfinite(total) and (n == 0 or float(f.min()) >= 0.0), "fit_per_structure",
+            "FIT values must be finite and non-negative", "0 ≤ FIT < ∞ per structure")
     protect_all = {
         "technique": names[-1],
         "fit_after": total * float(factor[-1]),
         "area_overhead_percent": 100.0 * storage_share[0] * float(area[-1] - 1.0),
         "power_overhead_percent": 100.0 * storage_share[1] * float(area[-1] - 1.0),
     }
-    upgrading = [level for level in sil_targets if total > SIL_BOUNDS[level]]
-    targets = np.array([(total - SIL_BOUNDS[level]) * (1 - 1e-12) for level in upgrading], dtype=np.float64)
-    by_target = np.argsort(targets, kind="stable")
-    counts = greedy_upgrade_counts(f, ratio, gain_step, orders, targets[by_target]) if upgrading else None
-    del orders
-    techs = {upgrading[k]: counts[i] for i, k in enumerate(by_target.tolist())}
+    counts = {}
+    if any(total > SIL_BOUNDS[level] * (1 + RELATIVE_TOLERANCE) for level in sil_targets):
+        sf = SortedFit(f)
+        counts = {level: cheapest_counts(sf, area, factor, SIL_BOUNDS[level])[0] for level in sil_targets}
+        cuts = {level: [sf.threshold(k) if 0 < k < n else (0.0, 0) for k in c.tolist()] for level, c in counts.items()}
+        del sf  # the sort's 16 B per structure go before the per-plan arrays
     plans = []
     for level in sil_targets:
         bound = SIL_BOUNDS[level]
-        tech = techs.get(level, np.zeros(n, dtype=np.int8))
+        if level in counts and counts[level].any():
+            tech = techniques_from_counts(f, counts[level], cuts[level])
+        else:
+            tech = np.zeros(n, dtype=np.int8)
         left = float(np.sum(f * factor[tech]))
         extra = float(np.sum(area[tech] - 1.0)) / max(n, 1)
         summary = {
@@ -648,7 +645,7 @@ def mitigation_plans(
             "fit_bound": bound,
             "fit_before": total,
             "fit_after": left,
-            "feasible": bool(left <= bound * (1 + 1e-9)),
+            "feasible": bool(left <= bound * (1 + RELATIVE_TOLERANCE)),
             "area_overhead_percent": 100.0 * storage_share[0] * extra,
             "power_overhead_percent": 100.0 * storage_share[1] * extra,
             "structures": {name: int(np.count_nonzero(tech == i)) for i, name in enumerate(names) if i > 0},
@@ -656,3 +653,28 @@ def mitigation_plans(
         }
         plans.append(MitigationPlan(tech, names, summary))
     return plans
+
+
+def greedy_techniques(fit_per_structure: np.ndarray, *, accelerator: str, word_bits: int,
+                      sil_targets=tuple(SIL_BOUNDS)) -> list[np.ndarray]:
+    """The former plans' techniques (int8 (n,) per target): upgrades in descending FIT
+    gain per area until the bound is met — the LP optimum up to the last upgrade, not
+    always the cheapest. Kept as the baseline of ``bench/plans.py`` and its tests."""
+    names, area, factor = technique_table(accelerator, word_bits)
+    f = np.asarray(fit_per_structure, dtype=np.float64)
+    n, total = f.size, float(f.sum())
+    gain_step = factor[:-1] - factor[1:]
+    ratio = gain_step / (area[1:] - area[:-1])
+    index = np.int32 if n < 2**31 else np.int64
+    orders = np.empty((ratio.size, n), dtype=index)
+    for j, r in enumerate(ratio.tolist()):
+        key = f * r
+        np.negative(key, out=key)
+        orders[j] = np.argsort(key, kind="stable")
+        del key
+    upgrading = [level for level in sil_targets if total > SIL_BOUNDS[level]]
+    targets = np.array([(total - SIL_BOUNDS[level]) * (1 - 1e-12) for level in upgrading], dtype=np.float64)
+    by_target = np.argsort(targets, kind="stable")
+    counts = greedy_upgrade_counts(f, ratio, gain_step, orders, targets[by_target]) if upgrading else None
+    techs = {upgrading[k]: counts[i] for i, k in enumerate(by_target.tolist())}
+    return [techs.get(level, np.zeros(n, dtype=np.int8)) for level in sil_targets]

@@ -1,0 +1,354 @@
+"""Exact cheapest technique assignment under a FIT bound (SPEC §8 SIL plans).
+
+Problem: structures of FIT ``f ≥ 0`` (n,), techniques ``0..S`` with area factors
+``area[t]`` (``area[0] = 1``) and residual-FIT factors ``factor[t]`` (``factor[0] = 1``);
+minimise the extra area ``Σ (area[t_i] − 1)`` subject to ``Σ f_i·factor[t_i] ≤ B·(1+1e-9)``.
+
+Why thresholds suffice (rearrangement): for given numbers of structures per technique the
+FIT left is smallest when the larger ``f`` get the stronger techniques (``factor``
+decreasing), so some optimum is *monotone*: with ``s`` the FIT sorted descending and
+``k_j`` the number of structures at technique ``≥ j`` (``n ≥ k_1 ≥ … ≥ k_S ≥ 0``), cost
+``Σ_j w_j k_j`` (``w_j = area[j] − area[j−1]`` in integer units, e.g. 0.05 for the
+latches: 3, 17, 30) and FIT left ``total − Σ_j g_j P(k_j)`` (``g_j = factor[j−1] −
+factor[j]``, ``P(k)`` the sum of the ``k`` largest). Equal FIT values are ordered by
+structure index (lower first), which fixes the assignment.
+
+Proof of optimality (Lagrangian reduced costs). With ``λ = 1/ρ*`` at the LP break ratio
+``ρ*`` (upgrades by gain per area ``f·g_j/w_j``, the former greedy's order) and any
+anchors ``K_j``, the identity ``cost = L + λ·(gain − G) + Σ_j D_j(k_j)`` holds with
+``L = Σ w_j K_j − λ(Σ g_j P(K_j) − G)``, ``G = total − B(1+1e-9)`` and
+``D_j(k) = w_j(k − K_j) − λ g_j (P(k) − P(K_j))``; with ``K_j`` the LP counts each
+``D_j ≥ 0`` is convex with minimum 0 at ``K_j`` (the technique steps' gain per area
+decreases — the tables are convex — which the code checks). A feasible plan has
+``gain ≥ G``, so its cost is ``≥ L + Σ D_j(k_j)``: every plan outside the *core*
+``Σ D_j(k_j) ≤ γ`` costs more than ``L + γ``. The core is searched exhaustively — each
+step's window ``{k: D_j(k) ≤ γ}`` by binary search, all steps but the widest enumerated
+(combinations with ``Σ D ≤ γ``), the widest one's smallest feasible count found by binary
+search of ``P`` — and if its best plan costs ``≤ L + γ`` it is optimal; otherwise ``γ``
+grows ×4 (capped at ``best − L``, where the core then holds every cheaper plan).
+
+Floating point: ``P`` is built by 4096-structure blocks (block sums pairwise,
+accumulated compensated), so its error is ``≲ 4100·u·total``; the search judges a plan
+*surely* feasible when its FIT left is ``≤ B(1+1e-9) − E`` and *possibly* feasible
+within ``+E`` (``E`` twice that bound). Possibly-feasible plans cheaper than the best
+sure one are settled by summing their FIT left directly (pairwise slice sums, no
+cancellation), so the result is exact up to the rounding of those sums (~1e-15 relative),
+i.e. only plans whose FIT left lies within rounding of ``B(1+1e-9)`` may be judged
+either way — the same limit as any float test of the bound.
+
+Cost: one sort of ``f`` (a float64 copy) and ``P`` (n + 1 float64) shared by all
+targets — 16 B per structure besides the result, against the former greedy's per-step
+int32 sorts (12 B) and their sort temporaries; the core search is small unless many
+structures sit exactly at two break ratios at once (then it grows with the product of
+their numbers; still exact, enumerated in bounded chunks).
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import numpy as np
+
+from ..errors import require
+
+RELATIVE_TOLERANCE = 1e-9  # FIT bound tolerance of every plan (feasible iff left ≤ B·(1 + 1e-9))
+BLOCK = 4096  # structures per prefix-sum block (bounds its rounding, see module docstring)
+_U = np.finfo(np.float64).eps / 2  # unit roundoff
+_CHUNK = 1 << 20  # core combinations evaluated at a time (bounded memory)
+
+
+def integer_weights(steps: np.ndarray) -> tuple[np.ndarray, float]:
+    """Step costs as integers times a unit: ``(w int64 (S,), unit)``, ``w·unit ≈ steps``
+    (rational with denominator ≤ 10⁴, checked to 1e-9 relative)."""
+    fracs = [Fraction(float(x)).limit_denominator(10**4) for x in steps]
+    for x, q in zip(steps.tolist(), fracs):
+        require(q > 0 and abs(float(q) - x) <= 1e-9 * x, "area", f"step {x!r} is not a positive ratio of small integers",
+                "area factors increasing by multiples of a common unit (denominator ≤ 10⁴)")
+    den = math.lcm(*(q.denominator for q in fracs))
+    num = [q.numerator * (den // q.denominator) for q in fracs]
+    g = math.gcd(*num)
+    return np.array([x // g for x in num], dtype=np.int64), g / den
+
+
+class SortedFit:
+    """FIT of every structure sorted, with prefix sums of the largest: ``a`` (n,) float64
+    ascending, ``P`` (n + 1,) float64 with ``P[k]`` = sum of the ``k`` largest, ``total``
+    (compensated) and ``err`` (bound on the rounding of any ``P[k]``)."""
+
+    def __init__(self, f: np.ndarray):
+        n = f.size
+        self.n = n
+        self.a = np.sort(f)
+        top = self.a[::-1]
+        P = np.empty(n + 1)
+        P[0] = 0.0
+        hi = lo = 0.0  # running sum as an unevaluated pair (TwoSum), exact to ~u²
+        for start in range(0, n, BLOCK):
+            stop = min(start + BLOCK, n)
+            out = P[start + 1 : stop + 1]
+            np.cumsum(top[start:stop], out=out)
+            out += hi + lo
+            if out[0] < P[start]:  # keep P monotone across the block join despite rounding
+                np.maximum(out, P[start], out=out)
+            block = float(np.sum(top[start:stop]))
+            s = hi + block  # TwoSum: hi + block == s + error exactly
+            bb = s - hi
+            lo += (hi - (s - bb)) + (block - bb)
+            hi = s
+        self.P = P
+        self.total = hi + lo
+        self.err = (BLOCK + 8) * _U * self.total
+
+    def threshold(self, k: int) -> tuple[float, int]:
+        """``(v, m)`` for the ``k`` largest (0 < k < n): ``v`` the ``k``-th largest FIT, ``m``
+        how many structures of FIT exactly ``v`` are among them."""
+        v = float(self.a[self.n - k])
+        return v, k - (self.n - int(np.searchsorted(self.a, v, "right")))
+
+    def left_exact(self, k: np.ndarray, factor: np.ndarray) -> float:
+        """FIT left with ``k[j−1]`` structures at technique ≥ j, summed slice by slice
+        (pairwise, no cancellation)."""
+        n, S = self.n, k.size
+        bounds = [n] + [int(x) for x in k] + [0]  # top counts: technique t holds ranks [k_{t+1}, k_t)
+        left = 0.0
+        for t in range(S + 1):
+            lo, hi = n - bounds[t], n - bounds[t + 1]
+            if hi > lo:
+                left += float(factor[t]) * float(np.sum(self.a[lo:hi]))
+        return left
+
+
+def cheapest_counts(sf: SortedFit, area: np.ndarray, factor: np.ndarray, bound: float) -> tuple[np.ndarray, bool]:
+    """Optimal monotone plan for one bound: ``(k int64 (S,), feasible)`` with ``k[j−1]``
+    the number of structures (largest FIT first) at technique ≥ j. Infeasible bounds
+    (even the strongest technique everywhere is over) give every structure the strongest."""
+    S, n = area.size - 1, sf.n
+    btol = float(bound) * (1 + RELATIVE_TOLERANCE)
+    if sf.total <= btol:
+        return np.zeros(S, dtype=np.int64), True
+    if sf.left_exact(np.full(S, n), factor) > btol:
+        return np.full(S, n, dtype=np.int64), False
+    w, _ = integer_weights(area[1:] - area[:-1])
+    g = factor[:-1] - factor[1:]
+    require(bool(np.all(g > 0)), "factor", "residual FIT factors must decrease", "factor[t] > factor[t+1]")
+    ratio = g / w
+    require(bool(np.all(ratio[1:] < ratio[:-1])), "area", "technique steps are not convex",
+            "gain per area decreasing from step to step")
+    return _Search(sf, w, g, factor, btol).run(), True
+
+
+class _Search:
+    """One bound's core search (module docstring); all counts are ``k`` (top structures)."""
+
+    def __init__(self, sf: SortedFit, w: np.ndarray, g: np.ndarray, factor: np.ndarray, btol: float):
+        self.sf, self.w, self.g, self.factor, self.btol = sf, w, g, factor, btol
+        self.S, self.n = w.size, sf.n
+        self.G = sf.total - btol
+        self.E = 2.0 * (sf.err + 8 * _U * (sf.total + btol))  # bound on |computed − true| FIT left
+
+    # --- evaluation on P ---------------------------------------------------------
+    def left_hat(self, ks: np.ndarray) -> np.ndarray:
+        """FIT left of plans ``ks`` (m, S) from ``P`` (error ≤ E/2)."""
+        return self.sf.total - (self.sf.P[ks] * self.g).sum(axis=1)
+
+    def cost(self, ks: np.ndarray) -> np.ndarray:
+        return ks @ self.w
+
+    def counts_at(self, rho: float) -> np.ndarray:
+        """LP counts at break ratio ``rho``: structures whose step-j gain per area ≥ rho."""
+        a, n = self.sf.a, self.n
+        return np.array([n - int(np.searchsorted(a, rho / r, "left")) for r in (self.g / self.w).tolist()], dtype=np.int64)
+
+    def gain(self, ks: np.ndarray) -> float:
+        return float(np.dot(self.g, self.sf.P[ks]))
+
+    def break_ratio(self) -> float:
+        """Largest ``ρ`` whose upgrades (gain per area ≥ ρ) reach the gain ``G`` (bisection
+        in log space; any ``ρ`` gives a valid bound, this one the LP's)."""
+        a, ratio = self.sf.a, self.g / self.w
+        positive = a[np.searchsorted(a, 0.0, "right"):]
+        lo, hi = float(positive[0]) * float(ratio[-1]), float(positive[-1]) * float(ratio[0])
+        if self.gain(self.counts_at(hi)) >= self.G:
+            return hi
+        for _ in range(200):  # invariant: gain(lo) ≥ G > gain(hi)
+            mid = math.sqrt(lo * hi)
+            if not lo < mid < hi:
+                break
+            if self.gain(self.counts_at(mid)) >= self.G:
+                lo = mid
+            else:
+                hi = mid
+        return lo
+
+    def D(self, j: int, k: np.ndarray) -> np.ndarray:
+        """Reduced cost ``D_j(k)`` (units) of step j at count ``k`` against the anchor."""
+        P, K = self.sf.P, int(self.K[j])
+        return self.w[j] * (k - K) - self.lam * self.g[j] * (P[k] - P[K])
+
+    def window(self, j: int, limit: float) -> np.ndarray:
+        """Counts ``k`` of step j with ``D_j(k) ≤ limit`` (an interval around ``K_j``)."""
+        K, n = int(self.K[j]), self.n
+        lo, hi = K, n  # last k ≥ K with D ≤ limit
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            if self.D(j, np.array(mid)) <= limit:
+                lo = mid
+            else:
+                hi = mid - 1
+        top = lo
+        lo, hi = 0, K  # first k ≤ K with D ≤ limit
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if self.D(j, np.array(mid)) <= limit:
+                hi = mid
+            else:
+                lo = mid + 1
+        return np.arange(lo, top + 1, dtype=np.int64)
+
+    # --- the search ----------------------------------------------------------------
+    def run(self) -> np.ndarray:
+        S, n, w = self.S, self.n, self.w
+        if S == 1:  # one step: the smallest feasible count is the whole search
+            self.lam, self.slack, self.K = 0.0, 0.0, np.zeros(1, dtype=np.int64)
+            return self.core(math.inf, None)[2]
+        rho = self.break_ratio()
+        self.lam = 1.0 / rho
+        self.K = self.counts_at(rho)
+        L = float(self.cost(self.K[None, :])[0]) - self.lam * (self.gain(self.K) - self.G)
+        # rounding of L and D: λ·(FIT error) plus the float products (units)
+        self.slack = self.lam * 2 * self.E + 1e-9 * (1.0 + abs(L))
+        L_low = L - self.slack
+        best = None  # (cost, FIT left, ks)
+        gamma = float(max(1, int(w.min())))
+        cap = float(w.sum()) * n - L_low  # the core then holds the strongest technique everywhere
+        while True:
+            best = self.core(gamma, best)
+            require(best is not None or gamma < cap, "fit", "no plan found within the proven core", "a bug")
+            if best is not None:
+                cap = min(cap, best[0] - L_low)
+                if best[0] <= L_low + gamma:
+                    return best[2]
+            if gamma >= cap:
+                return best[2]
+            gamma = min(4 * gamma, cap)
+
+    def core(self, gamma: float, best):
+        """Best plan (cost, FIT left, counts) among the core ``Σ D ≤ gamma`` (and ``best``)."""
+        S, n = self.S, self.n
+        limit = gamma + S * self.slack
+        windows = [self.window(j, limit) for j in range(S)]
+        free = int(np.argmax([x.size for x in windows]))
+        enum = [j for j in range(S) if j != free]
+        uncertain = []
+        for ks, _ in self._combos(enum, windows, limit):
+            full = np.zeros((ks.shape[0], S), dtype=np.int64)
+            full[:, enum] = ks
+            lower = full[:, free + 1] if free + 1 < S else np.zeros(ks.shape[0], dtype=np.int64)
+            upper = full[:, free - 1] if free > 0 else np.full(ks.shape[0], n, dtype=np.int64)
+            ok = lower <= upper
+            if enum:  # counts of the enumerated steps must nest
+                order = np.all(full[:, [j for j in range(S - 1) if j != free and j + 1 != free]]
+                               >= full[:, [j + 1 for j in range(S - 1) if j != free and j + 1 != free]], axis=1)
+                ok &= order
+            full, lower, upper = full[ok], lower[ok], upper[ok]
+            if not full.size:
+                continue
+            rest = self.sf.total - (self.sf.P[full] * self.g).sum(axis=1) + self.g[free] * self.sf.P[full[:, free]]
+            k_opt = self._first(rest, self.btol + 2 * self.E, free, lower)
+            k_sure = self._first(rest, self.btol - 2 * self.E, free, lower)
+            # sure: checked on P with the error bound
+            k_sure = np.minimum(k_sure, upper + 1)
+            for _ in range(4):
+                probe = full.copy()
+                probe[:, free] = np.minimum(k_sure, upper)
+                bad = (k_sure <= upper) & (self.left_hat(probe) > self.btol - self.E)
+                if not bad.any():
+                    break
+                k_sure = np.where(bad, k_sure + 1, k_sure)
+            else:
+                k_sure = np.where(bad, upper + 1, k_sure)
+            has_sure = k_sure <= upper
+            if has_sure.any():
+                cand = full[has_sure]
+                cand[:, free] = k_sure[has_sure]
+                costs, lefts = self.cost(cand), self.left_hat(cand)
+                i = np.lexsort((lefts, costs))[0]
+                if best is None or (costs[i], lefts[i]) < best[:2]:
+                    best = (int(costs[i]), float(lefts[i]), cand[i].copy())
+            maybe = (k_opt <= upper) & (k_opt < k_sure)
+            if maybe.any():
+                cand = full[maybe]
+                cand[:, free] = k_opt[maybe]
+                cheaper = self.cost(cand) < (best[0] if best is not None else math.inf)
+                uncertain.append((cand[cheaper], np.minimum(k_sure[maybe], upper[maybe] + 1)[cheaper]))
+        for cand, stop in uncertain:  # settle plans only within float error of the bound
+            for row, k_end in zip(cand, stop.tolist()):
+                ks = row.copy()
+                while ks[free] < k_end and (best is None or int(self.cost(ks[None, :])[0]) < best[0]):
+                    left = self.sf.left_exact(ks, self.factor)
+                    if left <= self.btol:
+                        best = (int(self.cost(ks[None, :])[0]), left, ks.copy())
+                        break
+                    ks[free] += 1
+        return best
+
+    def _first(self, rest: np.ndarray, target: float, free: int, lower: np.ndarray) -> np.ndarray:
+        """Smallest count of the free step (≥ ``lower``) with ``rest − g·P[k] ≤ target``."""
+        need = (rest - target) / self.g[free]
+        k = np.searchsorted(self.sf.P, need, "left")
+        return np.maximum(k, lower)
+
+    def _combos(self, enum: list[int], windows: list[np.ndarray], limit: float):
+        """Counts of the enumerated steps (m, len(enum)) with ``Σ D ≤ limit``, in chunks."""
+        ks, ds = np.zeros((1, 0), dtype=np.int64), np.zeros(1)
+        yield from self._extend(ks, ds, enum, windows, limit)
+
+    def _extend(self, ks, ds, enum, windows, limit):
+        if not enum:
+            yield ks, ds
+            return
+        j, rest = enum[0], enum[1:]
+        kv = windows[j]
+        dv = self.D(j, kv)
+        step = max(1, _CHUNK // max(kv.size, 1))
+        for start in range(0, ds.size, step):
+            tot = ds[start : start + step, None] + dv[None, :]
+            rows, cols = np.nonzero(tot <= limit)
+            if rows.size:
+                yield from self._extend(np.column_stack([ks[start + rows], kv[cols]]), tot[rows, cols], rest, windows, limit)
+
+
+def techniques_from_counts(f: np.ndarray, k: np.ndarray, thresholds: list[tuple[float, int]]) -> np.ndarray:
+    """Technique per structure (int8 (n,)) of a monotone plan: a structure is at technique
+    ≥ j when it is among the ``k[j−1]`` first in the order (FIT descending, lower index
+    first among equal FIT); ``thresholds[j−1]`` is :meth:`SortedFit.threshold` of that
+    count (so the sorted copy can be freed before these per-structure passes)."""
+    n = f.size
+    tech = np.zeros(n, dtype=np.int8)
+    for kj, (v, ties) in zip(k.tolist(), thresholds):
+        if kj <= 0:
+            continue
+        if kj >= n:
+            tech += 1
+            continue
+        tech += f > v
+        _add_first_equal(tech, f, v, ties)
+    return tech
+
+
+def _add_first_equal(tech: np.ndarray, f: np.ndarray, v: float, m: int, block: int = 1 << 20) -> None:
+    """``tech += 1`` on the ``m`` lowest-index structures with ``f == v`` (block by block,
+    so no index array of all ties is built)."""
+    for start in range(0, f.size, block):
+        if m <= 0:
+            return
+        eq = f[start : start + block] == v
+        c = int(np.count_nonzero(eq))
+        if c <= m:
+            tech[start : start + block] += eq
+        else:
+            idx = np.flatnonzero(eq)[:m]
+            tech[start + idx] += 1
+            c = m
+        m -= c
