@@ -695,3 +695,23 @@ def greedy_upgrade_counts(f, ratio, gain, orders, targets):
         out[level, :] = tech
         level += 1
     return out
+
+
+@nb.njit(cache=True)
+def compensated_prefix_sums(x, out):
+    """``out[k] = Σ_{i<k} x[i]`` (``out`` (n + 1,) float64) by Neumaier-compensated
+    summation: each entry within ``~2u·out[k]`` of the exact sum (``u`` the unit
+    roundoff) for any ``n``, and made non-decreasing for non-negative ``x``."""
+    s = 0.0
+    c = 0.0
+    out[0] = 0.0
+    for i in range(x.size):
+        v = x[i]
+        t = s + v
+        if abs(s) >= abs(v):
+            c += (s - t) + v
+        else:
+            c += (v - t) + s
+        s = t
+        r = s + c
+        out[i + 1] = r if r > out[i] else out[i]

@@ -51,11 +51,11 @@ from fractions import Fraction
 import numpy as np
 
 from ..errors import require
+from .kernels import compensated_prefix_sums
 
 RELATIVE_TOLERANCE = 1e-9  # FIT bound tolerance of every plan (feasible iff left ≤ B·(1 + 1e-9))
-BLOCK = 4096  # structures per prefix-sum block (bounds its rounding, see module docstring)
 _U = np.finfo(np.float64).eps / 2  # unit roundoff
-_CHUNK = 1 << 20  # core combinations evaluated at a time (bounded memory)
+_CHUNK = 1 << 18  # core combinations evaluated at a time (bounded memory)
 
 
 def integer_weights(steps: np.ndarray) -> tuple[np.ndarray, float]:
@@ -73,38 +73,28 @@ def integer_weights(steps: np.ndarray) -> tuple[np.ndarray, float]:
 
 class SortedFit:
     """FIT of every structure sorted, with prefix sums of the largest: ``a`` (n,) float64
-    ascending, ``P`` (n + 1,) float64 with ``P[k]`` = sum of the ``k`` largest, ``total``
-    (compensated) and ``err`` (bound on the rounding of any ``P[k]``)."""
+    ascending, ``P`` (n + 1,) float64 with ``P[k]`` = sum of the ``k`` largest
+    (compensated, :func:`compensated_prefix_sums`), ``total = P[n]`` and ``err`` (bound
+    on the rounding of any ``P[k]``)."""
 
     def __init__(self, f: np.ndarray):
         n = f.size
         self.n = n
         self.a = np.sort(f)
-        top = self.a[::-1]
-        P = np.empty(n + 1)
-        P[0] = 0.0
-        hi = lo = 0.0  # running sum as an unevaluated pair (TwoSum), exact to ~u²
-        for start in range(0, n, BLOCK):
-            stop = min(start + BLOCK, n)
-            out = P[start + 1 : stop + 1]
-            np.cumsum(top[start:stop], out=out)
-            out += hi + lo
-            if out[0] < P[start]:  # keep P monotone across the block join despite rounding
-                np.maximum(out, P[start], out=out)
-            block = float(np.sum(top[start:stop]))
-            s = hi + block  # TwoSum: hi + block == s + error exactly
-            bb = s - hi
-            lo += (hi - (s - bb)) + (block - bb)
-            hi = s
-        self.P = P
-        self.total = hi + lo
-        self.err = (BLOCK + 8) * _U * self.total
+        self.P = np.empty(n + 1)
+        compensated_prefix_sums(self.a[::-1], self.P)
+        self.total = float(self.P[n])
+        self.err = 4 * _U * self.total + 2 * n * _U * _U * self.total
 
     def threshold(self, k: int) -> tuple[float, int]:
         """``(v, m)`` for the ``k`` largest (0 < k < n): ``v`` the ``k``-th largest FIT, ``m``
         how many structures of FIT exactly ``v`` are among them."""
         v = float(self.a[self.n - k])
         return v, k - (self.n - int(np.searchsorted(self.a, v, "right")))
+
+    def segment(self, k0: int, k1: int) -> float:
+        """Sum of the structures ranked ``k0 … k1 − 1`` (largest first), pairwise."""
+        return float(np.sum(self.a[self.n - k1 : self.n - k0])) if k1 > k0 else 0.0
 
     def left_exact(self, k: np.ndarray, factor: np.ndarray) -> float:
         """FIT left with ``k[j−1]`` structures at technique ≥ j, summed slice by slice
@@ -144,6 +134,7 @@ class _Search:
     def __init__(self, sf: SortedFit, w: np.ndarray, g: np.ndarray, factor: np.ndarray, btol: float):
         self.sf, self.w, self.g, self.factor, self.btol = sf, w, g, factor, btol
         self.S, self.n = w.size, sf.n
+        self.left_K = None
         self.G = sf.total - btol
         self.E = 2.0 * (sf.err + 8 * _U * (sf.total + btol))  # bound on |computed − true| FIT left
 
@@ -206,6 +197,18 @@ class _Search:
                 lo = mid + 1
         return np.arange(lo, top + 1, dtype=np.int64)
 
+    def left_near(self, ks: np.ndarray) -> float:
+        """FIT left of plan ``ks`` summed directly, from the anchor plan ``K`` (summed once
+        over all structures) and the slices between ``K_j`` and ``k_j`` (cost ~|k − K|)."""
+        if int(np.abs(ks - self.K).sum()) > self.n // 8:  # far from the anchor: no cancellation
+            return self.sf.left_exact(ks, self.factor)
+        if self.left_K is None:
+            self.left_K = self.sf.left_exact(self.K, self.factor)
+        left = self.left_K
+        for j, (k, K) in enumerate(zip(ks.tolist(), self.K.tolist())):
+            left += -self.g[j] * self.sf.segment(K, k) if k >= K else self.g[j] * self.sf.segment(k, K)
+        return left
+
     # --- the search ----------------------------------------------------------------
     def run(self) -> np.ndarray:
         S, n, w = self.S, self.n, self.w
@@ -220,7 +223,7 @@ class _Search:
         self.slack = self.lam * 2 * self.E + 1e-9 * (1.0 + abs(L))
         L_low = L - self.slack
         best = None  # (cost, FIT left, ks)
-        gamma = float(max(1, int(w.min())))
+        gamma = 1.0  # one unit: closes when the best plan is the first integer cost above L
         cap = float(w.sum()) * n - L_low  # the core then holds the strongest technique everywhere
         while True:
             best = self.core(gamma, best)
@@ -273,7 +276,8 @@ class _Search:
                 cand = full[has_sure]
                 cand[:, free] = k_sure[has_sure]
                 costs, lefts = self.cost(cand), self.left_hat(cand)
-                i = np.lexsort((lefts, costs))[0]
+                cheapest = np.flatnonzero(costs == costs.min())
+                i = int(cheapest[np.argmin(lefts[cheapest])])  # then the least FIT left, then the first
                 if best is None or (costs[i], lefts[i]) < best[:2]:
                     best = (int(costs[i]), float(lefts[i]), cand[i].copy())
             maybe = (k_opt <= upper) & (k_opt < k_sure)
@@ -286,7 +290,7 @@ class _Search:
             for row, k_end in zip(cand, stop.tolist()):
                 ks = row.copy()
                 while ks[free] < k_end and (best is None or int(self.cost(ks[None, :])[0]) < best[0]):
-                    left = self.sf.left_exact(ks, self.factor)
+                    left = self.left_near(ks)
                     if left <= self.btol:
                         best = (int(self.cost(ks[None, :])[0]), left, ks.copy())
                         break
@@ -296,7 +300,11 @@ class _Search:
     def _first(self, rest: np.ndarray, target: float, free: int, lower: np.ndarray) -> np.ndarray:
         """Smallest count of the free step (≥ ``lower``) with ``rest − g·P[k] ≤ target``."""
         need = (rest - target) / self.g[free]
-        k = np.searchsorted(self.sf.P, need, "left")
+        P = self.sf.P
+        # search only the stretch of P the chunk's needs span (it stays in cache)
+        lo = int(np.searchsorted(P, need.min(), "left"))
+        hi = int(np.searchsorted(P, need.max(), "left"))
+        k = lo + np.searchsorted(P[lo : hi + 1], need, "left")
         return np.maximum(k, lower)
 
     def _combos(self, enum: list[int], windows: list[np.ndarray], limit: float):
