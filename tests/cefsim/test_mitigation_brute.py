@@ -1,4 +1,5 @@
-"""SIL plans (SPEC §8) against brute force over every technique assignment of small cases."""
+"""SIL plans (SPEC §8) are the cheapest: against brute force over every technique assignment
+of small cases (and dynamic programming over the extra area for larger ones)."""
 
 import itertools
 
@@ -24,11 +25,75 @@ def _cheapest(f, area, factor, bound):
     return float((area[combos] - 1.0).sum(axis=1)[ok].min()) if ok.any() else None
 
 
+def _cheapest_dp(f, units, factor, bound):
+    """The same optimum by dynamic programming over the extra area in units of 0.05 (the
+    latch steps are 3, 17, 30 units): least FIT left per total cost, for 10–40 structures."""
+    top = int(units[-1]) * f.size
+    best = np.full(top + 1, np.inf)
+    best[0] = 0.0
+    for x in f:
+        new = np.full(top + 1, np.inf)
+        for u, r in zip(units.tolist(), factor.tolist()):
+            np.minimum(new[u:], best[: top + 1 - u] + x * r, out=new[u:])
+        best = new
+    ok = np.flatnonzero(np.minimum.accumulate(best) <= bound * (1 + 1e-9))
+    return ok[0] * 0.05 if ok.size else None
+
+
 def _cases(n_cases=120):
     for seed in range(n_cases):
         rng = np.random.default_rng(seed)
         n = int(rng.integers(2, 6))
         yield seed, rng.choice([1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 5000.0], n) * rng.uniform(0.5, 2.0, n)
+
+
+def _hard_cases(accelerator):
+    """Ties and degenerate inputs: equal FIT, zeros, one structure, a bound met exactly by
+    some assignment (rescaled so), and 6–8 structures."""
+    _, _, factor = TECHNIQUES[accelerator]
+    for seed in range(100):
+        rng = np.random.default_rng(10_000 + seed)
+        kind = seed % 5
+        n = int(rng.integers(6, 9)) if kind == 4 else int(rng.integers(1, 6))
+        if kind == 0:  # all equal
+            f = np.full(n, float(rng.choice([1.0, 10.0, 100.0, 1000.0, 3000.0]))) * rng.uniform(0.5, 2.0)
+        elif kind == 1:  # zeros among repeated values
+            f = rng.choice([0.0, 0.0, 5.0, 50.0, 500.0, 5000.0], n)
+        elif kind == 2:  # one random assignment leaves exactly a SIL bound
+            f = rng.choice([1.0, 10.0, 100.0, 1000.0], n) * rng.uniform(0.5, 2.0, n)
+            tech = rng.integers(0, factor.size, n)
+            f *= SIL_BOUNDS[int(rng.integers(1, 5))] / max(float(np.sum(f * factor[tech])), 1e-300)
+        elif kind == 3:  # few distinct values, heavy tail
+            f = rng.choice(rng.lognormal(5.0, 2.0, 2), n)
+        else:
+            f = rng.lognormal(4.0, 2.0, n)
+        yield seed, f
+    yield "single", np.array([20_000.0])
+    yield "nothing", np.array([0.0, 0.0, 0.0])
+    yield "just below", np.array([SIL_BOUNDS[4] * (1 + 5e-10), 0.0])
+
+
+def _check(accelerator, cases):
+    """Every plan is feasible exactly when some assignment is, meets the bound, reports its
+    own numbers and costs what brute force's cheapest does."""
+    wb, area, factor = TECHNIQUES[accelerator]
+    plans = 0
+    for seed, f in cases:
+        for plan in mitigation_plans(f, accelerator=accelerator, word_bits=wb, storage_share=(1.0, 1.0)):
+            bound = SIL_BOUNDS[plan.summary["sil_target"]]
+            best = _cheapest(f, area, factor, bound)
+            s = plan.summary
+            assert s["feasible"] == (best is not None), (seed, s)
+            plans += 1
+            if best is None:
+                assert np.all(plan.technique == area.size - 1)  # the strongest everywhere
+                continue
+            cost = float(np.sum(area[plan.technique] - 1.0))
+            left = float(np.sum(f * factor[plan.technique]))
+            assert left <= bound * (1 + 1e-9) and s["fit_after"] == pytest.approx(left)
+            assert s["area_overhead_percent"] == pytest.approx(100.0 * cost / f.size)
+            assert cost == pytest.approx(best, abs=1e-9), (seed, list(f), s["sil_target"], cost, best)
+    return plans
 
 
 def test_latch_table_is_the_papers():
@@ -37,30 +102,27 @@ def test_latch_table_is_the_papers():
 
 
 @pytest.mark.parametrize("accelerator", sorted(TECHNIQUES))
-def test_plans_are_cheapest_within_one_upgrade_of_brute_force(accelerator):
-    wb, area, factor = TECHNIQUES[accelerator]
-    step = float(np.max(np.diff(area)))
-    worse = exact = 0
-    for seed, f in _cases():
-        for plan in mitigation_plans(f, accelerator=accelerator, word_bits=wb, storage_share=(1.0, 1.0)):
-            bound = SIL_BOUNDS[plan.summary["sil_target"]]
-            best = _cheapest(f, area, factor, bound)
-            s = plan.summary
-            assert s["feasible"] == (best is not None), (seed, s)
-            if best is None:
-                continue
-            cost = float(np.sum(area[plan.technique] - 1.0))
-            left = float(np.sum(f * factor[plan.technique]))
-            assert left <= bound * (1 + 1e-9) and s["fit_after"] == pytest.approx(left)
-            assert s["area_overhead_percent"] == pytest.approx(100.0 * cost / f.size)
-            assert cost >= best - 1e-9, (seed, cost, best)  # brute force is the floor
-            # greedy by gain per area: the LP optimum up to the last upgrade (docstring)
-            assert cost <= best + step + 1e-9, (seed, cost, best)
-            exact += cost <= best + 1e-9
-            worse += cost > best + 1e-9
-    if accelerator == "A4":
-        assert worse == 0  # one technique, equal costs: the largest FIT first is optimal
-    else:
-        # not always the optimum: 408 of 480 plans here are, the rest cost at most 0.57 of
-        # one step more (measured; DECISIONS issue 11 "SIL plans against brute force")
-        assert exact >= 4 * worse
+def test_plans_are_the_cheapest_by_brute_force(accelerator):
+    # formerly (greedy by gain per area) 72 of the 480 latch plans cost more than this
+    assert _check(accelerator, _cases()) == 480
+
+
+@pytest.mark.parametrize("accelerator", sorted(TECHNIQUES))
+def test_plans_are_the_cheapest_on_ties_and_degenerate_inputs(accelerator):
+    assert _check(accelerator, _hard_cases(accelerator)) == 4 * 103
+
+
+def test_latch_plans_of_more_structures_match_dynamic_programming():
+    wb, area, factor = TECHNIQUES["A1"]
+    units = np.round((area - 1.0) / 0.05).astype(int)
+    assert np.allclose(units * 0.05, area - 1.0)
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        n = int(rng.integers(10, 41))
+        f = rng.lognormal(3.0, 2.0, n) if seed % 2 else rng.choice([7.0, 70.0, 700.0], n)
+        f *= 10.0 ** rng.uniform(-0.5, 2.5)
+        for plan in mitigation_plans(f, accelerator="A1", word_bits=wb, storage_share=(1.0, 1.0)):
+            best = _cheapest_dp(f, units, factor, SIL_BOUNDS[plan.summary["sil_target"]])
+            assert plan.summary["feasible"] == (best is not None)
+            if best is not None:
+                assert float(np.sum(area[plan.technique] - 1.0)) == pytest.approx(best, abs=1e-9), (seed, plan.summary)

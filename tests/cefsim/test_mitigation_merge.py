@@ -1,5 +1,7 @@
-"""The SIL plans' greedy walk (a per-step sort merged by a kernel, bounded memory) equals
-the plain global sort it replaced, technique for technique, on ties and zeros too."""
+"""The former SIL plans' greedy walk (a per-step sort merged by a kernel, bounded memory;
+now the baseline ``greedy_techniques`` of bench/plans.py) equals the plain global sort it
+replaced, technique for technique, on ties and zeros too; the exact plans never cost more
+than it and are feasible exactly when it is."""
 
 from __future__ import annotations
 
@@ -7,7 +9,7 @@ import numpy as np
 import pytest
 
 from cefsim.analysis.fit import SIL_BOUNDS
-from cefsim.analysis.mitigation import mitigation_plans, technique_table
+from cefsim.analysis.mitigation import greedy_techniques, mitigation_plans, technique_table
 
 
 def _reference(f, accelerator, word_bits):
@@ -37,9 +39,15 @@ def test_merge_equals_global_sort(accelerator, word_bits, seed):
     # repeated values (ties), zeros, and totals around every SIL bound
     f = rng.choice(rng.exponential(20.0, size=max(1, n // 7)), size=n) * rng.choice([0, 1, 1, 1], size=n)
     f *= 10.0 ** rng.uniform(-1, 3) / max(f.sum(), 1e-300) * 1e3
+    greedy = greedy_techniques(f, accelerator=accelerator, word_bits=word_bits)
+    for level, old, tech in zip(SIL_BOUNDS, greedy, _reference(f, accelerator, word_bits)):
+        assert np.array_equal(old, tech), level
+    _, area, factor = technique_table(accelerator, word_bits)
     plans = mitigation_plans(f, accelerator=accelerator, word_bits=word_bits, storage_share=(0.3, 0.4))
-    for plan, tech in zip(plans, _reference(f, accelerator, word_bits)):
-        assert np.array_equal(plan.technique, tech), plan.summary["sil_target"]
+    for plan, old in zip(plans, greedy):
+        bound = plan.summary["fit_bound"]
+        assert plan.summary["feasible"] == (float(np.sum(f * factor[old])) <= bound * (1 + 1e-9))
+        assert float(np.sum(area[plan.technique] - 1.0)) <= float(np.sum(area[old] - 1.0)) + 1e-9
 
 
 def test_curve_ordering_bins_every_bit_as_the_full_ordering():
