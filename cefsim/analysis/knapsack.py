@@ -27,20 +27,21 @@ step's window ``{k: D_j(k) ≤ γ}`` by binary search, all steps but the widest 
 search of ``P`` — and if its best plan costs ``≤ L + γ`` it is optimal; otherwise ``γ``
 grows ×4 (capped at ``best − L``, where the core then holds every cheaper plan).
 
-Floating point: ``P`` is built by 4096-structure blocks (block sums pairwise,
-accumulated compensated), so its error is ``≲ 4100·u·total``; the search judges a plan
-*surely* feasible when its FIT left is ``≤ B(1+1e-9) − E`` and *possibly* feasible
-within ``+E`` (``E`` twice that bound). Possibly-feasible plans cheaper than the best
-sure one are settled by summing their FIT left directly (pairwise slice sums, no
-cancellation), so the result is exact up to the rounding of those sums (~1e-15 relative),
-i.e. only plans whose FIT left lies within rounding of ``B(1+1e-9)`` may be judged
-either way — the same limit as any float test of the bound.
+Floating point: ``P`` is a compensated prefix sum (error ``≲ 2u·P``, ``u`` the unit
+roundoff, for any n); the search judges a plan *surely* feasible when its FIT left from
+``P`` is ``≤ B(1+1e-9) − E`` and *possibly* feasible within ``+E`` (``E`` a bound on that
+rounding, ~1e-15 of the total FIT). Possibly-feasible plans cheaper than the best sure one
+are settled by summing their FIT left directly (from the LP plan's direct sum and the
+slices between its counts and theirs, pairwise), so the result is exact up to the rounding
+of those sums (~1e-15 relative): only plans whose FIT left lies within rounding of
+``B(1+1e-9)`` may be judged either way — the limit of any float test of the bound.
 
 Cost: one sort of ``f`` (a float64 copy) and ``P`` (n + 1 float64) shared by all
-targets — 16 B per structure besides the result, against the former greedy's per-step
-int32 sorts (12 B) and their sort temporaries; the core search is small unless many
-structures sit exactly at two break ratios at once (then it grows with the product of
-their numbers; still exact, enumerated in bounded chunks).
+targets — 16 B per structure besides the result, below the former greedy's per-step
+int32 sorts (12 B) plus their sort temporaries; the core is small (10³ counts per step at
+10⁷ lognormal structures) unless many structures sit exactly at two break ratios at once
+(then it grows with the product of their numbers; still exact, enumerated in bounded
+chunks).
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ from .kernels import compensated_prefix_sums
 
 RELATIVE_TOLERANCE = 1e-9  # FIT bound tolerance of every plan (feasible iff left ≤ B·(1 + 1e-9))
 _U = np.finfo(np.float64).eps / 2  # unit roundoff
-_CHUNK = 1 << 18  # core combinations evaluated at a time (bounded memory)
+_CHUNK = 1 << 16  # core combinations evaluated at a time (bounded memory)
 
 
 def integer_weights(steps: np.ndarray) -> tuple[np.ndarray, float]:
