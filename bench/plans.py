@@ -9,6 +9,8 @@ every SIL bound (10⁴ … 10 FIT) needs upgrades. Each solver runs in its own f
 of this process (same input array, inherited copy-on-write): wall time, peak RSS
 (``resource.getrusage`` of the child) and its growth over the child's start. Printed per
 plan: extra area (Σ(area − 1) / n, in % of storage) of both, and the exact plan's saving.
+The exact child's peak includes ``mitigation_plans``' own summaries (``f·factor[t]``, 16 B
+per structure at a time, as before this solver).
 """
 
 from __future__ import annotations
@@ -64,8 +66,9 @@ def main() -> None:
     args = ap.parse_args()
     _, area, factor = technique_table(ACCELERATOR, WORD_BITS)
     levels = tuple(SIL_BOUNDS)
-    # compile (or load) the greedy's numba kernel before forking, so no child times it
+    # compile (or load) both solvers' numba kernels before forking, so no child times it
     greedy_techniques(np.array([3e4, 1.0]), accelerator=ACCELERATOR, word_bits=WORD_BITS)
+    mitigation_plans(np.array([3e4, 1.0]), accelerator=ACCELERATOR, word_bits=WORD_BITS, storage_share=(1.0, 1.0))
     cheaper = plans = 0
     savings = []
     for n in args.sizes:
