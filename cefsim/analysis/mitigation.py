@@ -626,9 +626,11 @@ def mitigation_plans(
         "power_overhead_percent": 100.0 * storage_share[1] * float(area[-1] - 1.0),
     }
     counts = {}
-    if any(total > SIL_BOUNDS[level] * (1 + RELATIVE_TOLERANCE) for level in sil_targets):
+    # judged on the summary's own total, so "no upgrade needed" agrees with ``feasible``
+    upgrading = [level for level in sil_targets if total > SIL_BOUNDS[level] * (1 + RELATIVE_TOLERANCE)]
+    if upgrading:
         sf = SortedFit(f)
-        counts = {level: cheapest_counts(sf, area, factor, SIL_BOUNDS[level])[0] for level in sil_targets}
+        counts = {level: cheapest_counts(sf, area, factor, SIL_BOUNDS[level])[0] for level in upgrading}
         cuts = {level: [sf.threshold(k) if 0 < k < n else (0.0, 0) for k in c.tolist()] for level, c in counts.items()}
         del sf  # the sort's 16 B per structure go before the per-plan arrays
     plans = []

@@ -126,3 +126,11 @@ def test_latch_plans_of_more_structures_match_dynamic_programming():
             assert plan.summary["feasible"] == (best is not None)
             if best is not None:
                 assert float(np.sum(area[plan.technique] - 1.0)) == pytest.approx(best, abs=1e-9), (seed, plan.summary)
+
+
+@pytest.mark.parametrize("bad", [[1.0, -0.5], [np.nan, 1.0], [np.inf, 1.0]])
+def test_bad_fit_is_refused_naming_the_field(bad):
+    from cefsim.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="fit_per_structure"):
+        mitigation_plans(np.array(bad), accelerator="A1", word_bits=15, storage_share=(1.0, 1.0))
