@@ -27,7 +27,7 @@ def _cheapest(f, area, factor, bound):
 
 def _cheapest_dp(f, units, factor, bound):
     """The same optimum by dynamic programming over the extra area in units of 0.05 (the
-    latch steps are 3, 17, 30 units): least FIT left per total cost, for 10–40 structures."""
+    latch steps are 3, 17, 30 units): least FIT left per total cost, for 10–300 structures."""
     top = int(units[-1]) * f.size
     best = np.full(top + 1, np.inf)
     best[0] = 0.0
@@ -116,9 +116,9 @@ def test_latch_plans_of_more_structures_match_dynamic_programming():
     wb, area, factor = TECHNIQUES["A1"]
     units = np.round((area - 1.0) / 0.05).astype(int)
     assert np.allclose(units * 0.05, area - 1.0)
-    for seed in range(30):
+    for seed in range(34):
         rng = np.random.default_rng(seed)
-        n = int(rng.integers(10, 41))
+        n = int(rng.integers(10, 41)) if seed < 30 else 300  # the last: wide cores, many ties
         f = rng.lognormal(3.0, 2.0, n) if seed % 2 else rng.choice([7.0, 70.0, 700.0], n)
         f *= 10.0 ** rng.uniform(-0.5, 2.5)
         for plan in mitigation_plans(f, accelerator="A1", word_bits=wb, storage_share=(1.0, 1.0)):
