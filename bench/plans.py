@@ -3,6 +3,7 @@ the exact solver (`mitigation_plans`, cefsim.analysis.knapsack) on the same latc
 
     PYTHONPATH=$PWD .venv/bin/python bench/plans.py                      # 10^6 and 10^7 structures
     PYTHONPATH=$PWD .venv/bin/python bench/plans.py --sizes 1000000 --sigmas 2
+    PYTHONPATH=$PWD .venv/bin/python bench/plans.py --sizes 100000000 --sigmas 2.5 --exact-only   # paper scale
 
 FIT per structure is lognormal (heavy-tailed, ``--sigmas``) scaled to ``--total`` FIT, so
 every SIL bound (10⁴ … 10 FIT) needs upgrades. Each solver runs in its own forked child
@@ -63,6 +64,7 @@ def main() -> None:
     ap.add_argument("--sigmas", type=float, nargs="+", default=[1.5, 2.5], help="lognormal σ of FIT per structure")
     ap.add_argument("--total", type=float, default=2e4, help="total FIT of the structures")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--exact-only", action="store_true", help="skip the greedy (paper scale: its sorts need ~28 B/structure)")
     args = ap.parse_args()
     _, area, factor = technique_table(ACCELERATOR, WORD_BITS)
     levels = tuple(SIL_BOUNDS)
@@ -75,13 +77,20 @@ def main() -> None:
         for sigma in args.sigmas:
             f = np.random.default_rng(args.seed).lognormal(0.0, sigma, n)
             f *= args.total / f.sum()
-            old = _in_child(lambda: _summaries(greedy_techniques(f, accelerator=ACCELERATOR, word_bits=WORD_BITS),
-                                               f, area, factor))
+            old = None if args.exact_only else _in_child(lambda: _summaries(
+                greedy_techniques(f, accelerator=ACCELERATOR, word_bits=WORD_BITS), f, area, factor))
             new = _in_child(lambda: _summaries([p.technique for p in mitigation_plans(
                 f, accelerator=ACCELERATOR, word_bits=WORD_BITS, storage_share=(1.0, 1.0))], f, area, factor))
             print(f"n={n:.0e} sigma={sigma}: total {f.sum():.6g} FIT, max {f.max():.4g}")
-            for name, (_, sec, peak, start) in (("greedy", old), ("exact", new)):
-                print(f"  {name:6s} {sec:8.2f} s   peak RSS {peak:8.1f} MiB (+{peak - start:7.1f} over the child's start)")
+            for name, run in (("greedy", old), ("exact", new)):
+                if run is not None:
+                    _, sec, peak, start = run
+                    print(f"  {name:6s} {sec:8.2f} s   peak RSS {peak:8.1f} MiB (+{peak - start:7.1f} over the child's start)")
+            if old is None:
+                for level, (cb, lb) in zip(levels, new[0]):
+                    assert lb <= SIL_BOUNDS[level] * (1 + 1e-9)
+                    print(f"  SIL {level}: exact {100 * cb / n:.9f} % ({cb:.2f} area, left {lb:.6g})")
+                continue
             for level, (ca, la), (cb, lb) in zip(levels, old[0], new[0]):
                 bound = SIL_BOUNDS[level]
                 assert lb <= bound * (1 + 1e-9) and cb <= ca + 1e-9, (level, ca, cb)

@@ -715,3 +715,94 @@ def compensated_prefix_sums(x, out):
         s = t
         r = s + c
         out[i + 1] = r if r > out[i] else out[i]
+
+
+@nb.njit(cache=True, inline="always")
+def _plan_left(total, P, g, row, free, k):
+    """FIT left from prefix sums of a plan (counts ``row`` with the free step at ``k``)."""
+    s = 0.0
+    for j in range(row.size):
+        s += P[k if j == free else row[j]] * g[j]
+    return total - s
+
+
+@nb.njit(cache=True)
+def _first_within(total, P, g, row, free, lo, hi, target, hint):
+    """Smallest ``k`` in ``[lo, hi]`` with FIT left ``≤ target`` (non-increasing in
+    ``k``), else ``hi + 1``; galloping from ``hint`` (neighbouring plans' counts are close)."""
+    if lo > hi:
+        return hi + 1
+    h = min(max(hint, lo), hi)
+    if _plan_left(total, P, g, row, free, h) <= target:  # first true is in [lo, h]
+        top, step = h, 1  # top: known true
+        while True:
+            probe = top - step
+            if probe < lo:
+                bottom = lo - 1
+                break
+            if _plan_left(total, P, g, row, free, probe) <= target:
+                top, step = probe, step * 2
+            else:
+                bottom = probe
+                break
+    else:  # first true is in (h, hi + 1]
+        bottom, step = h, 1  # bottom: known false
+        while True:
+            probe = bottom + step
+            if probe > hi:
+                top = hi + 1
+                break
+            if _plan_left(total, P, g, row, free, probe) <= target:
+                top = probe
+                break
+            bottom, step = probe, step * 2
+    while top - bottom > 1:  # bottom false (or lo − 1), top true (or hi + 1)
+        mid = (bottom + top) // 2
+        if _plan_left(total, P, g, row, free, mid) <= target:
+            top = mid
+        else:
+            bottom = mid
+    return top
+
+
+@nb.njit(cache=True)
+def core_plans(rows, free, lower, upper, P, g, w, total, target_maybe, target_sure, best_cost, best_left):
+    """The SIL core search's evaluation of enumerated plans (``cefsim.analysis.knapsack``).
+
+    ``rows`` (m, S) int64 counts per step (the free step's column ignored), the free
+    step's bounds ``lower``/``upper`` (m,). Per row the least free count whose FIT left
+    (from ``P``) is ``≤ target_maybe`` (possibly feasible) and ``≤ target_sure`` (surely
+    feasible), ``upper + 1`` if none. Returns ``(k_maybe, k_sure, best, best_cost,
+    best_left, uncertain)``: ``best`` the row of least cost, then least FIT left, then
+    first, among sure plans beating ``(best_cost, best_left)`` (−1: none);
+    ``uncertain`` (bool (m,)) the rows whose possibly-feasible plan costs less than the
+    best sure one (and than ``best_cost``) without being sure.
+    """
+    m = rows.shape[0]
+    k_maybe = np.empty(m, dtype=np.int64)
+    k_sure = np.empty(m, dtype=np.int64)
+    best = -1
+    hint_m, hint_s = lower[0] if m else 0, lower[0] if m else 0
+    for i in range(m):
+        row = rows[i]
+        km = _first_within(total, P, g, row, free, lower[i], upper[i], target_maybe, hint_m)
+        ks = _first_within(total, P, g, row, free, max(km, lower[i]), upper[i], target_sure, max(hint_s, km))
+        k_maybe[i], k_sure[i] = km, ks
+        if km <= upper[i]:
+            hint_m = km
+        if ks <= upper[i]:
+            hint_s = ks
+            c = 0
+            for j in range(row.size):
+                c += w[j] * (ks if j == free else row[j])
+            left = _plan_left(total, P, g, row, free, ks)
+            if c < best_cost or (c == best_cost and left < best_left):
+                best, best_cost, best_left = i, c, left
+    uncertain = np.zeros(m, dtype=np.bool_)
+    for i in range(m):
+        if k_maybe[i] <= upper[i] and k_maybe[i] < k_sure[i]:
+            c = 0
+            for j in range(rows.shape[1]):
+                c += w[j] * (k_maybe[i] if j == free else rows[i, j])
+            uncertain[i] = c < best_cost
+    return k_maybe, k_sure, best, best_cost, best_left, uncertain

@@ -52,7 +52,7 @@ from fractions import Fraction
 import numpy as np
 
 from ..errors import require
-from .kernels import compensated_prefix_sums
+from .kernels import compensated_prefix_sums, core_plans
 
 RELATIVE_TOLERANCE = 1e-9  # FIT bound tolerance of every plan (feasible iff left ≤ B·(1 + 1e-9))
 _U = np.finfo(np.float64).eps / 2  # unit roundoff
@@ -140,10 +140,6 @@ class _Search:
         self.E = 2.0 * (sf.err + 8 * _U * (sf.total + btol))  # bound on |computed − true| FIT left
 
     # --- evaluation on P ---------------------------------------------------------
-    def left_hat(self, ks: np.ndarray) -> np.ndarray:
-        """FIT left of plans ``ks`` (m, S) from ``P`` (error ≤ E/2)."""
-        return self.sf.total - (self.sf.P[ks] * self.g).sum(axis=1)
-
     def cost(self, ks: np.ndarray) -> np.ndarray:
         return ks @ self.w
 
@@ -220,11 +216,14 @@ class _Search:
         self.lam = 1.0 / rho
         self.K = self.counts_at(rho)
         L = float(self.cost(self.K[None, :])[0]) - self.lam * (self.gain(self.K) - self.G)
+        sf_total = self.sf.total
         # rounding of L and D: λ·(FIT error) plus the float products (units)
-        self.slack = self.lam * 2 * self.E + 1e-9 * (1.0 + abs(L))
+        # rounding of L and of every D_j (units): λ·(FIT error of P) plus a few ulps of the
+        # magnitudes involved (integer costs ≤ Σw·n, λ·FIT ≤ λ·total)
+        self.slack = self.lam * 2 * self.E + 16 * _U * (1.0 + abs(L) + float(w.sum()) * n + self.lam * sf_total)
         L_low = L - self.slack
         best = None  # (cost, FIT left, ks)
-        gamma = 1.0  # one unit: closes when the best plan is the first integer cost above L
+        gamma = 0.25  # a small core first: its best plan usually is the optimum, so the next pass is the closing one
         cap = float(w.sum()) * n - L_low  # the core then holds the strongest technique everywhere
         while True:
             best = self.core(gamma, best)
@@ -245,48 +244,32 @@ class _Search:
         free = int(np.argmax([x.size for x in windows]))
         enum = [j for j in range(S) if j != free]
         uncertain = []
+        big = np.iinfo(np.int64).max
         for ks, _ in self._combos(enum, windows, limit):
             full = np.zeros((ks.shape[0], S), dtype=np.int64)
             full[:, enum] = ks
+            ok = np.ones(ks.shape[0], dtype=bool)
+            for j in range(S - 1):  # counts nest: k_1 ≥ k_2 ≥ … (the free step's bounds below)
+                if j != free and j + 1 != free:
+                    ok &= full[:, j] >= full[:, j + 1]
             lower = full[:, free + 1] if free + 1 < S else np.zeros(ks.shape[0], dtype=np.int64)
             upper = full[:, free - 1] if free > 0 else np.full(ks.shape[0], n, dtype=np.int64)
-            ok = lower <= upper
-            if enum:  # counts of the enumerated steps must nest
-                order = np.all(full[:, [j for j in range(S - 1) if j != free and j + 1 != free]]
-                               >= full[:, [j + 1 for j in range(S - 1) if j != free and j + 1 != free]], axis=1)
-                ok &= order
+            ok &= lower <= upper
             full, lower, upper = full[ok], lower[ok], upper[ok]
             if not full.size:
                 continue
-            rest = self.sf.total - (self.sf.P[full] * self.g).sum(axis=1) + self.g[free] * self.sf.P[full[:, free]]
-            k_opt = self._first(rest, self.btol + 2 * self.E, free, lower)
-            k_sure = self._first(rest, self.btol - 2 * self.E, free, lower)
-            # sure: checked on P with the error bound
-            k_sure = np.minimum(k_sure, upper + 1)
-            for _ in range(4):
-                probe = full.copy()
-                probe[:, free] = np.minimum(k_sure, upper)
-                bad = (k_sure <= upper) & (self.left_hat(probe) > self.btol - self.E)
-                if not bad.any():
-                    break
-                k_sure = np.where(bad, k_sure + 1, k_sure)
-            else:
-                k_sure = np.where(bad, upper + 1, k_sure)
-            has_sure = k_sure <= upper
-            if has_sure.any():
-                cand = full[has_sure]
-                cand[:, free] = k_sure[has_sure]
-                costs, lefts = self.cost(cand), self.left_hat(cand)
-                cheapest = np.flatnonzero(costs == costs.min())
-                i = int(cheapest[np.argmin(lefts[cheapest])])  # then the least FIT left, then the first
-                if best is None or (costs[i], lefts[i]) < best[:2]:
-                    best = (int(costs[i]), float(lefts[i]), cand[i].copy())
-            maybe = (k_opt <= upper) & (k_opt < k_sure)
+            k_maybe, k_sure, row, cost, left, maybe = core_plans(
+                full, free, lower, upper, self.sf.P, self.g, self.w, self.sf.total,
+                self.btol + self.E, self.btol - self.E,
+                best[0] if best is not None else big, best[1] if best is not None else math.inf)
+            if row >= 0:
+                ks_best = full[row].copy()
+                ks_best[free] = k_sure[row]
+                best = (int(cost), float(left), ks_best)
             if maybe.any():
                 cand = full[maybe]
-                cand[:, free] = k_opt[maybe]
-                cheaper = self.cost(cand) < (best[0] if best is not None else math.inf)
-                uncertain.append((cand[cheaper], np.minimum(k_sure[maybe], upper[maybe] + 1)[cheaper]))
+                cand[:, free] = k_maybe[maybe]
+                uncertain.append((cand, np.minimum(k_sure[maybe], upper[maybe] + 1)))
         for cand, stop in uncertain:  # settle plans only within float error of the bound
             for row, k_end in zip(cand, stop.tolist()):
                 ks = row.copy()
@@ -297,16 +280,6 @@ class _Search:
                         break
                     ks[free] += 1
         return best
-
-    def _first(self, rest: np.ndarray, target: float, free: int, lower: np.ndarray) -> np.ndarray:
-        """Smallest count of the free step (≥ ``lower``) with ``rest − g·P[k] ≤ target``."""
-        need = (rest - target) / self.g[free]
-        P = self.sf.P
-        # search only the stretch of P the chunk's needs span (it stays in cache)
-        lo = int(np.searchsorted(P, need.min(), "left"))
-        hi = int(np.searchsorted(P, need.max(), "left"))
-        k = lo + np.searchsorted(P[lo : hi + 1], need, "left")
-        return np.maximum(k, lower)
 
     def _combos(self, enum: list[int], windows: list[np.ndarray], limit: float):
         """Counts of the enumerated steps (m, len(enum)) with ``Σ D ≤ limit``, in chunks."""

@@ -134,3 +134,24 @@ def test_bad_fit_is_refused_naming_the_field(bad):
 
     with pytest.raises(ParameterError, match="fit_per_structure"):
         mitigation_plans(np.array(bad), accelerator="A1", word_bits=15, storage_share=(1.0, 1.0))
+
+
+def test_plans_within_rounding_of_the_bound_are_the_cheapest():
+    """FIT ~10⁶ × SIL 4's bound (everything large needs TMR) plus structures so small that
+    whether they are protected moves the FIT left by less than the prefix sums' rounding
+    of the total (~1e-15 · 10⁷ FIT): such plans are decided by summing their FIT left
+    directly, and still equal brute force (whose sums are of small terms, so accurate)."""
+    wb, area, factor = TECHNIQUES["A1"]
+    bound = SIL_BOUNDS[4]
+    for seed in range(150):
+        rng = np.random.default_rng(seed)
+        tiny = rng.choice([1e-8, 3e-8, 1e-7, 3e-7], int(rng.integers(1, 3))) * rng.uniform(0.5, 2.0)
+        spare = float(np.sum(tiny * factor[rng.integers(0, factor.size, tiny.size)])) * rng.uniform(0.5, 1.5)
+        big = rng.uniform(0.5, 1.5, int(rng.integers(1, 5)))
+        big *= (bound * (1 + 1e-9) - spare) / factor[-1] / big.sum()
+        f = rng.permutation(np.r_[big, tiny])
+        (plan,) = mitigation_plans(f, accelerator="A1", word_bits=wb, storage_share=(1.0, 1.0), sil_targets=(4,))
+        best = _cheapest(f, area, factor, bound)
+        assert plan.summary["feasible"] == (best is not None), seed
+        if best is not None:
+            assert float(np.sum(area[plan.technique] - 1.0)) == pytest.approx(best, abs=1e-9), (seed, list(f))
