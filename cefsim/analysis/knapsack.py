@@ -23,9 +23,10 @@ decreases — the tables are convex — which the code checks). A feasible plan 
 ``gain ≥ G``, so its cost is ``≥ L + Σ D_j(k_j)``: every plan outside the *core*
 ``Σ D_j(k_j) ≤ γ`` costs more than ``L + γ``. The core is searched exhaustively — each
 step's window ``{k: D_j(k) ≤ γ}`` by binary search, all steps but the widest enumerated
-(combinations with ``Σ D ≤ γ``), the widest one's smallest feasible count found by binary
-search of ``P`` — and if its best plan costs ``≤ L + γ`` it is optimal; otherwise ``γ``
-grows ×4 (capped at ``best − L``, where the core then holds every cheaper plan).
+(combinations with ``Σ D ≤ γ``), the widest one's smallest feasible count found per
+combination by :func:`kernels.core_plans` — and if its best plan costs ``≤ L + γ`` it is
+optimal; otherwise ``γ`` grows ×4 (capped at ``best − L``, where the core then holds
+every cheaper plan). ``L`` and ``D`` are computed with a slack for their rounding.
 
 Floating point: ``P`` is a compensated prefix sum (error ``≲ 2u·P``, ``u`` the unit
 roundoff, for any n); the search judges a plan *surely* feasible when its FIT left from
@@ -38,8 +39,8 @@ of those sums (~1e-15 relative): only plans whose FIT left lies within rounding 
 
 Cost: one sort of ``f`` (a float64 copy) and ``P`` (n + 1 float64) shared by all
 targets — 16 B per structure besides the result, below the former greedy's per-step
-int32 sorts (12 B) plus their sort temporaries; the core is small (10³ counts per step at
-10⁷ lognormal structures) unless many structures sit exactly at two break ratios at once
+int32 sorts (12 B) plus their sort temporaries; the core is small (10³–4·10³ counts per
+step at 10⁸ lognormal structures, < 1 s) unless many structures sit exactly at two break ratios at once
 (then it grows with the product of their numbers; still exact, enumerated in bounded
 chunks).
 """
@@ -196,15 +197,17 @@ class _Search:
 
     def left_near(self, ks: np.ndarray) -> float:
         """FIT left of plan ``ks`` summed directly, from the anchor plan ``K`` (summed once
-        over all structures) and the slices between ``K_j`` and ``k_j`` (cost ~|k − K|)."""
-        if int(np.abs(ks - self.K).sum()) > self.n // 8:  # far from the anchor: no cancellation
+        over all structures) and the slices between ``K_j`` and ``k_j`` (cost ~|k − K|);
+        over all structures when those slices are far or heavy (no cancellation)."""
+        if self.S == 1 or int(np.abs(ks - self.K).sum()) > self.n // 8:  # far from the anchor
             return self.sf.left_exact(ks, self.factor)
         if self.left_K is None:
             self.left_K = self.sf.left_exact(self.K, self.factor)
-        left = self.left_K
-        for j, (k, K) in enumerate(zip(ks.tolist(), self.K.tolist())):
-            left += -self.g[j] * self.sf.segment(K, k) if k >= K else self.g[j] * self.sf.segment(k, K)
-        return left
+        moved = [(-1.0 if k >= K else 1.0) * self.g[j] * self.sf.segment(min(k, K), max(k, K))
+                 for j, (k, K) in enumerate(zip(ks.tolist(), self.K.tolist()))]
+        if sum(abs(x) for x in moved) > 1e3 * (self.left_K + self.btol):  # would cancel: sum it all
+            return self.sf.left_exact(ks, self.factor)
+        return self.left_K + sum(moved)
 
     # --- the search ----------------------------------------------------------------
     def run(self) -> np.ndarray:
@@ -217,7 +220,6 @@ class _Search:
         self.K = self.counts_at(rho)
         L = float(self.cost(self.K[None, :])[0]) - self.lam * (self.gain(self.K) - self.G)
         sf_total = self.sf.total
-        # rounding of L and D: λ·(FIT error) plus the float products (units)
         # rounding of L and of every D_j (units): λ·(FIT error of P) plus a few ulps of the
         # magnitudes involved (integer costs ≤ Σw·n, λ·FIT ≤ λ·total)
         self.slack = self.lam * 2 * self.E + 16 * _U * (1.0 + abs(L) + float(w.sum()) * n + self.lam * sf_total)
@@ -227,7 +229,8 @@ class _Search:
         cap = float(w.sum()) * n - L_low  # the core then holds the strongest technique everywhere
         while True:
             best = self.core(gamma, best)
-            require(best is not None or gamma < cap, "fit", "no plan found within the proven core", "a bug")
+            if best is None and gamma >= cap:  # the all-strongest plan is feasible and in this core
+                raise RuntimeError("SIL plan search: no feasible plan in the complete core")
             if best is not None:
                 cap = min(cap, best[0] - L_low)
                 if best[0] <= L_low + gamma:
