@@ -50,21 +50,29 @@ SPEC = {
     "margin": "relative",
     "error_margin": 0.2,
 }
-# cef-aware: the single-shot plan (its pilot, 1-3 % of the bits, reported with the
-# relative margin's design-effect interval); a later round costs ~60 ms of Neyman search
-# each, so the cef-aware rounds are covered at 20 seeds in test_campaign_rounds.py.
-# uniform: five rounds (24 → 6,144 pairs, 3 % of them; the margin is not met at 20 %),
-# which exercises the rounds' pair draws and the re-tally of overlapping rounds.
-MODES = {"cef-aware": {"max_rounds": 1}, "uniform": {"max_rounds": 5}}
+# Spec fields of each variant. cef-aware: the single-shot plan (its pilot, 1-12 % of the
+# bits, reported with the relative margin's design-effect interval); a later round costs
+# ~60 ms of Neyman search each, so the cef-aware rounds are covered at 20 seeds in
+# test_campaign_rounds.py. uniform: five rounds (24 → 6,144 pairs, 3-12 % of them; the
+# margin is not met at 20 %), which exercises the rounds' pair draws and the re-tally of
+# overlapping rounds. Not here: the absolute margin, whose bits-as-units interval at this
+# pilot spans 20x the exact value (uninformative; the library's coverage of it is in
+# test_sequential.py).
+VARIANTS = {
+    "cef-aware": {"mode": "cef-aware", "max_rounds": 1},
+    "uniform": {"mode": "uniform", "max_rounds": 5},
+}
 A1_LOWER_END = (
-    "known defect (reported): the relative margin's design-effect Wilson + MOVER interval puts its lower "
-    "end above the exact value in 22/200 seeds (nominal 2.5 % = 5) when the pilot sees few faulting bits "
-    "(~10 over 5 groups): coverage 178/200 < 180.8"
+    "known defect (docs/DECISIONS.md, 'coverage of the wired campaign'): the relative margin's design-effect "
+    "Wilson + MOVER lower end is too high when the pilot sees few faulting bits; exact < ci_low in 22/200 "
+    "seeds (nominal 5), coverage 178 < 180.8 (1,000 seeds: 930, 70 lower misses vs 25)"
 )
 
 
-def spec(name: str, mode: str, seed: int, **extra):
-    return parse_spec({**SPEC, "accelerator": name, "mode": mode, "seed": seed, **MODES.get(mode, {}), **extra})
+def spec(name: str, variant: str, seed: int):
+    """The spec of ``variant`` (a key of VARIANTS, or "exhaustive") with ``seed``."""
+    fields = VARIANTS.get(variant, {"mode": variant})
+    return parse_spec({**SPEC, "accelerator": name, "seed": seed, **fields})
 
 
 def slack(n: int, level: float) -> float:
@@ -120,9 +128,9 @@ class Case:
         self.envs = cc.prepare_environments(spec(name, "cef-aware", 0), LABEL, store)  # as the campaign gets them
         self.golden = Golden(self.image, self.motion_set, self.envs)
 
-    def density(self, s) -> dict:
-        """The density entry the report gives for spec ``s`` (its p_sdc, margin, fi_runs,
-        cef_groups), by run_campaign's steps."""
+    def rounds(self, s) -> tuple[list, Phase2Parts]:
+        """Phase 2 of spec ``s`` by run_campaign's steps: the plans of its rounds and
+        every round's counts."""
         image, phase1, envs = self.image, self.phase1, self.envs
         shards = phase1.ranges
         bounds = [cc.site_bounds(image, a, b) for a, b in shards]
@@ -139,14 +147,19 @@ class Case:
             if plan.mode == "exhaustive":
                 break
             plan = cc.next_density_round(s, LABEL, plans, phase1, image, totals)
-        counts = Phase2Parts.of(parts, all_bounds)
-        # density_section: every round's counts re-tallied, the spec's round configuration
-        bits_cdm, reuse_n, fit_raw, _ = fit_scale(s, image, phase1)
+        return plans, Phase2Parts.of(parts, all_bounds)
+
+    def density(self, s, run: tuple | None = None) -> dict:
+        """The density entry the report gives for spec ``s`` (its p_sdc, margin, fi_runs,
+        cef_groups), as density_section computes it: every round's counts re-tallied,
+        the spec's round configuration. ``run``: :meth:`rounds` of ``s``, if at hand."""
+        plans, counts = run or self.rounds(s)
+        bits_cdm, reuse_n, fit_raw, _ = fit_scale(s, self.image, self.phase1)
         rounds = None
         if plans[0].mode != "exhaustive":
-            rounds = (spec_round_config(s), len(plans), int(phase1.summary.cef_rows[0]))
+            rounds = (spec_round_config(s), len(plans), int(self.phase1.summary.cef_rows[0]))
         return estimate(plans[0], None, None, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n,
-                        totals=tally(plans[0], phase1, counts, image), rounds=rounds)
+                        totals=tally(plans[0], self.phase1, counts, self.image), rounds=rounds)
 
 
 @pytest.fixture(scope="module")
@@ -179,39 +192,39 @@ def test_golden_cases_are_informative_and_the_engine_agrees(cases):
     assert cases["A4"].golden.exact < cases["A1"].golden.exact / 5  # A4: rare SDC-C
 
 
-@pytest.mark.parametrize("mode", sorted(MODES))
+@pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("name", ACCELERATORS)
-def test_the_steps_here_are_run_campaigns(cases, name, mode):
+def test_the_steps_here_are_run_campaigns(cases, name, variant):
     case = cases[name]
-    seeds = (0, 3) if mode == "uniform" else (0,)
+    seeds = (0, 3) if variant == "uniform" else (0,)
     for seed in seeds:
-        s = spec(name, mode, seed)
+        s = spec(name, variant, seed)
         report, _ = cc.run_campaign(s, reuse=case.results)
         wired = report["densities"][LABEL]
         mine = case.density(s)
-        assert wired["p_sdc"] == mine["p_sdc"], (name, mode, seed)
         for key in ("margin", "fi_runs", "fi_runs_exhaustive", "interval_method"):
-            assert wired[key] == mine[key], (name, mode, seed, key)
-    if mode == "cef-aware":  # the campaign that built Phase 1 reported the same
-        assert case.first_report["densities"][LABEL]["p_sdc"] == case.density(spec(name, mode, 0))["p_sdc"]
+            assert wired[key] == mine[key], (name, variant, seed, key)
+        assert wired["p_sdc"] == mine["p_sdc"], (name, variant, seed)
+    if variant == "cef-aware":  # the campaign that built Phase 1 reported the same
+        assert case.first_report["densities"][LABEL]["p_sdc"] == case.density(spec(name, variant, 0))["p_sdc"]
 
 
-CASES = [pytest.param(name, mode, marks=pytest.mark.xfail(strict=True, reason=A1_LOWER_END))
-         if (name, mode) == ("A1", "cef-aware") else (name, mode)
-         for name in ACCELERATORS for mode in MODES]
+CASES = [pytest.param(name, variant, marks=pytest.mark.xfail(strict=True, reason=A1_LOWER_END))
+         if (name, variant) == ("A1", "cef-aware") else (name, variant)
+         for name in ACCELERATORS for variant in VARIANTS]
 
 
-@pytest.mark.parametrize(("name", "mode"), CASES)
-def test_reported_interval_covers_the_golden_value_over_200_seeds(cases, name, mode):
+@pytest.mark.parametrize(("name", "variant"), CASES)
+def test_reported_interval_covers_the_golden_value_over_200_seeds(cases, name, variant):
     case = cases[name]
     exact = case.golden.exact
-    entries = [case.density(spec(name, mode, seed)) for seed in range(SEEDS)]
+    entries = [case.density(spec(name, variant, seed)) for seed in range(SEEDS)]
     low = np.array([e["p_sdc"]["ci_low"] for e in entries])
     high = np.array([e["p_sdc"]["ci_high"] for e in entries])
     est = np.array([e["p_sdc"]["estimate"] for e in entries])
     above, below = int(np.sum(low > exact)), int(np.sum(high < exact))
     covered = SEEDS - above - below
-    print(f"\n{name} {mode}: covered {covered}/{SEEDS} (exact below ci_low {above}, above ci_high {below}); "
+    print(f"\n{name} {variant}: covered {covered}/{SEEDS} (exact below ci_low {above}, above ci_high {below}); "
           f"exact {exact:.4g}, median estimate {np.median(est):.4g}, median ci [{np.median(low):.3g}, "
           f"{np.median(high):.3g}], FI runs {entries[0]['fi_runs']}/{entries[0]['fi_runs_exhaustive']}")
     # informative: a sample, not an enumeration; intervals that constrain P(SDC-C)
