@@ -69,9 +69,14 @@ A1_LOWER_END = (
 )
 
 
+# cef-aware with the default rounds (max_rounds 10): the loop below checked against
+# run_campaign on it too (bench/coverage_wired.py runs it at 200 seeds).
+ROUNDS = {"cef-aware rounds": {"mode": "cef-aware"}}
+
+
 def spec(name: str, variant: str, seed: int):
-    """The spec of ``variant`` (a key of VARIANTS, or "exhaustive") with ``seed``."""
-    fields = VARIANTS.get(variant, {"mode": variant})
+    """The spec of ``variant`` (a key of VARIANTS or ROUNDS, or "exhaustive") with ``seed``."""
+    fields = {**VARIANTS, **ROUNDS}.get(variant, {"mode": variant})
     return parse_spec({**SPEC, "accelerator": name, "seed": seed, **fields})
 
 
@@ -192,7 +197,7 @@ def test_golden_cases_are_informative_and_the_engine_agrees(cases):
     assert cases["A4"].golden.exact < cases["A1"].golden.exact / 5  # A4: rare SDC-C
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("variant", [*VARIANTS, *ROUNDS])
 @pytest.mark.parametrize("name", ACCELERATORS)
 def test_the_steps_here_are_run_campaigns(cases, name, variant):
     case = cases[name]
@@ -205,6 +210,8 @@ def test_the_steps_here_are_run_campaigns(cases, name, variant):
         for key in ("margin", "fi_runs", "fi_runs_exhaustive", "interval_method"):
             assert wired[key] == mine[key], (name, variant, seed, key)
         assert wired["p_sdc"] == mine["p_sdc"], (name, variant, seed)
+        assert wired["cef_groups"] == mine["cef_groups"], (name, variant, seed)
+        assert (wired["margin"]["rounds"] > 1) == (variant != "cef-aware"), wired["margin"]  # rounds ran
     if variant == "cef-aware":  # the campaign that built Phase 1 reported the same
         assert case.first_report["densities"][LABEL]["p_sdc"] == case.density(spec(name, variant, 0))["p_sdc"]
 
