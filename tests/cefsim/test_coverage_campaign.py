@@ -9,7 +9,7 @@ report's estimate (``density_section``: the counts of every round re-tallied,
 seed is built once per accelerator, as ``run_campaign(reuse=...)`` does: motion set,
 image, Phase 1, environments (from an :class:`ArtifactStore`). That the loop here *is*
 the campaign's is checked against ``run_campaign``'s ``report.json`` on some seeds;
-the report's curves and plans (70 % of a campaign's time here) are left out of the
+the report's curves and plans (~75 % of a campaign's time here) are left out of the
 other seeds.
 
 The exact value is computed here, independently of Phase 1 and Phase 2: every bit of
@@ -62,16 +62,14 @@ VARIANTS = {
     "cef-aware": {"mode": "cef-aware", "max_rounds": 1},
     "uniform": {"mode": "uniform", "max_rounds": 5},
 }
+# cef-aware with the default rounds (max_rounds 10): the loop below is checked against
+# run_campaign on it too (bench/coverage_wired.py runs it at 200 seeds).
+ROUNDS = {"cef-aware rounds": {"mode": "cef-aware"}}
 A1_LOWER_END = (
     "known defect (docs/DECISIONS.md, 'coverage of the wired campaign'): the relative margin's design-effect "
     "Wilson + MOVER lower end is too high when the pilot sees few faulting bits; exact < ci_low in 22/200 "
     "seeds (nominal 5), coverage 178 < 180.8 (1,000 seeds: 930, 70 lower misses vs 25)"
 )
-
-
-# cef-aware with the default rounds (max_rounds 10): the loop below checked against
-# run_campaign on it too (bench/coverage_wired.py runs it at 200 seeds).
-ROUNDS = {"cef-aware rounds": {"mode": "cef-aware"}}
 
 
 def spec(name: str, variant: str, seed: int):
