@@ -45,6 +45,7 @@ from .stats import (
     design_effective_size,
     effective_size,
     interval_margin,
+    stratified_lower_bound,
     mover_interval,
     require_margin,
     wilson_interval,
@@ -251,32 +252,47 @@ def record(state: CefRounds, sizes: np.ndarray, measured: GroupTally) -> CefRoun
     return replace(state, sizes=state.sizes + (sizes,), tally=state.tally + measured)
 
 
-def group_intervals(groups: CefGroups, tally: GroupTally, confidence: float, margin: str):
-    """Per-group ``(p̂, low, high)`` float arrays (H,): Wilson on the bits' effective size
-    (``absolute``) or on the design-effective size (``relative``); groups with nothing
-    sampled (or nothing to sample) get ``0, 0, 0`` when empty and ``0, 0, 1`` otherwise."""
+def _group_sizes(groups: CefGroups, tally: GroupTally, margin: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per-group ``(p̂, n_eff)`` float arrays (H,): the mean per-bit SDC-C fraction and
+    the effective number of trials behind it — the bits' finite-population size
+    (``absolute``) or the design-effective size (``relative``)."""
     m = tally.sampled
     with np.errstate(invalid="ignore", divide="ignore"):
         p = np.where(tally.n_eval > 0, tally.sdc / np.maximum(tally.n_eval, 1), 0.0)
         env = np.where(m > 0, tally.n_eval / np.maximum(m, 1), 1.0)
         mean_sq = np.where(m > 0, tally.sdc_sq / np.maximum(env, 1.0) ** 2 / np.maximum(m, 1), 0.0)
     if margin == "relative":
-        n_eff = design_effective_size(p, mean_sq, m, groups.population, env)
-    else:
-        n_eff = effective_size(np.maximum(m, 1), np.maximum(groups.population, 1))
+        return p, design_effective_size(p, mean_sq, m, groups.population, env)
+    return p, effective_size(np.maximum(m, 1), np.maximum(groups.population, 1))
+
+
+def group_intervals(groups: CefGroups, tally: GroupTally, confidence: float, margin: str):
+    """Per-group ``(p̂, low, high)`` float arrays (H,): Wilson on the bits' effective size
+    (``absolute``) or on the design-effective size (``relative``); groups with nothing
+    sampled (or nothing to sample) get ``0, 0, 0`` when empty and ``0, 0, 1`` otherwise."""
+    p, n_eff = _group_sizes(groups, tally, margin)
     low, high = wilson_interval(p, n_eff, confidence)
     empty = groups.population == 0
-    unsampled = (m == 0) & ~empty
+    unsampled = (tally.sampled == 0) & ~empty
     low = np.where(empty | unsampled, 0.0, low)
     high = np.where(empty, 0.0, np.where(unsampled, 1.0, high))
     return np.where(empty, 0.0, p), low, high
 
 
 def cef_interval(state: CefRounds) -> dict:
-    """``{estimate, ci_low, ci_high, interval_method}`` of ``P(SDC-C_CDM)`` (Eq. 1, MOVER)."""
+    """``{estimate, ci_low, ci_high, interval_method}`` of ``P(SDC-C_CDM)`` (Eq. 1).
+
+    ``absolute``: MOVER over the groups' Wilson intervals. ``relative``: the upper end
+    by MOVER; the lower end Clopper–Pearson on the design-effective size of the whole
+    stratified estimate (Korn & Graubard 1998, :func:`stratified_lower_bound`) — MOVER's
+    lower end adds the groups' Wilson lower distances, which at the few SDC-C of a pilot
+    sit too close to the estimate (covered 178 of 200 seeds on A1, 93 % over 1,000;
+    DECISIONS "The relative interval's lower end")."""
     g, c = state.groups, state.config
     p, low, high = group_intervals(g, state.tally, c.confidence, c.margin)
     est, lo, hi = mover_interval(g.weights, p, low, high)
+    if c.margin == "relative":
+        lo = stratified_lower_bound(g.weights, p, _group_sizes(g, state.tally, c.margin)[1], c.confidence)
     method = DESIGN_INTERVAL_METHOD if c.margin == "relative" else INTERVAL_METHOD
     return {"estimate": est, "ci_low": lo, "ci_high": hi, "interval_method": method}
 

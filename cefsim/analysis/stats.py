@@ -119,8 +119,37 @@ DESIGN_INTERVAL_METHOD = (
     "sample variance of the per-bit SDC-C fractions over the bits sampled times the "
     "finite-population factor (1-n/N)/n, the size kept between the bits' and the "
     "(bit, environment) pairs' effective sizes; exact one-sided Clopper-Pearson upper bound "
-    "on the bits when no SDC-C was seen; overall: MOVER combination with weights N_h/N"
+    "on the bits when no SDC-C was seen; overall: upper end by MOVER combination with weights "
+    "N_h/N, lower end Clopper-Pearson on the design-effective size of the stratified estimate "
+    "p(1-p)/sum(W_h^2 p_h(1-p_h)/n_h) (Korn-Graubard)"
 )
+
+
+def stratified_lower_bound(weights: np.ndarray, p_hat: np.ndarray, n_eff: np.ndarray, confidence: float) -> float:
+    """Korn–Graubard lower end of a stratified proportion ``p̂ = Σ W_h p̂_h``: Clopper–Pearson
+    at ``p̂ n*`` successes in ``n*`` trials, ``n* = p̂(1−p̂) / Σ W_h² p̂_h(1−p̂_h)/n_h``
+    the design-effective size of the whole estimate (Korn & Graubard 1998).
+
+    Parameters
+    ----------
+    weights, p_hat : float (H,)  stratum weights ``W_h`` and estimates
+    n_eff : float (H,)  the strata's effective sizes (``inf``: enumerated, no variance)
+    confidence : float  two-sided level (the bound is one-sided at ``(1 + confidence)/2``)
+
+    Returns
+    -------
+    float in ``[0, p̂]``; ``p̂`` itself when the estimate has no variance.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    p = np.asarray(p_hat, dtype=np.float64)
+    n = np.asarray(n_eff, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var_h = np.where(np.isfinite(n) & (n > 0), p * (1.0 - p) / n, 0.0)
+    est, var = float(np.dot(w, p)), float(np.sum(w**2 * var_h))
+    if est <= 0.0 or var <= 0.0:
+        return max(est, 0.0)
+    trials = est * (1.0 - est) / var
+    return min(float(clopper_pearson(np.array([est * trials]), np.array([trials]), confidence)[0][0]), est)
 
 
 def design_effective_size(

@@ -65,13 +65,6 @@ VARIANTS = {
 # cef-aware with the default rounds (max_rounds 10): the loop below is checked against
 # run_campaign on it too (bench/coverage_wired.py runs it at 200 seeds).
 ROUNDS = {"cef-aware rounds": {"mode": "cef-aware"}}
-A1_LOWER_END = (
-    "known defect (docs/DECISIONS.md, 'coverage of the wired campaign'): the relative margin's design-effect "
-    "Wilson + MOVER lower end is too high when the pilot sees few faulting bits; exact < ci_low in 22/200 "
-    "seeds (nominal 5), coverage 178 < 180.8 (1,000 seeds: 930, 70 lower misses vs 25)"
-)
-
-
 def spec(name: str, variant: str, seed: int):
     """The spec of ``variant`` (a key of VARIANTS or ROUNDS, or "exhaustive") with ``seed``."""
     fields = {**VARIANTS, **ROUNDS}.get(variant, {"mode": variant})
@@ -214,9 +207,7 @@ def test_the_steps_here_are_run_campaigns(cases, name, variant):
         assert case.first_report["densities"][LABEL]["p_sdc"] == case.density(spec(name, variant, 0))["p_sdc"]
 
 
-CASES = [pytest.param(name, variant, marks=pytest.mark.xfail(strict=True, reason=A1_LOWER_END))
-         if (name, variant) == ("A1", "cef-aware") else (name, variant)
-         for name in ACCELERATORS for variant in VARIANTS]
+CASES = [(name, variant) for name in ACCELERATORS for variant in VARIANTS]
 
 
 @pytest.mark.parametrize(("name", "variant"), CASES)
@@ -238,3 +229,7 @@ def test_reported_interval_covers_the_golden_value_over_200_seeds(cases, name, v
     assert np.all(high < 0.5) and np.median(high) < 20 * exact
     assert np.mean(est > 0) >= 0.5
     assert covered >= slack(SEEDS, 0.95), (covered, above, below)
+    # and neither end alone misses more than its one-sided share allows (the relative
+    # interval's lower end once sat too close: 22 of 200 on A1, DECISIONS)
+    tail = SEEDS * 0.025 + 3.0 * math.sqrt(SEEDS * 0.025 * 0.975)
+    assert above <= tail and below <= tail, (above, below, tail)
