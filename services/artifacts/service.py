@@ -104,11 +104,23 @@ def exists(*, db_session: Session, key: str) -> bool:
 
 def load(key: str, kind: type[T], *, cache: bool = True) -> T | None:
     """The artifact under ``key`` decoded with ``kind.from_bytes``, or None; ``cache=False``
-    neither reads nor fills the process's cache (documents served once, e.g. by the API)."""
+    neither reads nor fills the process's cache (documents served once, e.g. by the API).
+
+    A cached artifact is returned only while its row exists (one primary-key lookup):
+    deleting a campaign removes artifacts in another process, and a worker that kept
+    using its cached copy would never store it again for the campaigns that follow."""
     with _cache_lock:
-        if cache and key in _cache:
-            _cache.move_to_end(key)
-            return _cache[key][0]  # type: ignore[return-value]
+        hit = _cache[key][0] if cache and key in _cache else None
+    if hit is not None:
+        with session_scope() as db_session:
+            alive = exists(db_session=db_session, key=key)
+        with _cache_lock:
+            if alive:
+                if key in _cache:
+                    _cache.move_to_end(key)
+                return hit  # type: ignore[return-value]
+            _cache.pop(key, None)
+        return None
     with session_scope() as db_session:
         data = db_session.scalar(select(Artifact.data).where(Artifact.key == key))
     if data is None:

@@ -33,8 +33,22 @@ def _rows(scope: str) -> list[tuple[int, int, int]]:
             select(Shard.index, Shard.start, Shard.stop).where(Shard.scope == scope).order_by(Shard.index))]
 
 
+def part_summary_key(p1_key: str, index: int) -> str:
+    """Artifact key of the summary of Phase 1 part ``index`` (stored beside its row)."""
+    return f"{p1_key}/summary/{index}"
+
+
+def save_part_summary(p1_key: str, index: int, start: int, stop: int, part) -> None:
+    """Store the summary of a Phase 1 part as its shard computes it (a few KB), so that
+    indexing the Phase 1 reads the summaries, not the parts (GBs at paper scale)."""
+    from cefsim.phase1 import Phase1Index, Phase1Summary
+
+    artifacts.save(part_summary_key(p1_key, index), Phase1Index([(start, stop)], [Phase1Summary.of(part)]), cache=False)
+
+
 def index_phase1(p1_key: str) -> None:
-    """Store the Phase 1 index under ``p1_key`` (once), reading the parts one at a time."""
+    """Store the Phase 1 index under ``p1_key`` (once) from the parts' stored summaries;
+    a part without one (written before summaries were stored) is read and summarized."""
     from cefsim.phase1 import Phase1Index, Phase1Result, Phase1Summary
 
     with session_scope() as db_session:
@@ -42,7 +56,11 @@ def index_phase1(p1_key: str) -> None:
             return
     scope = phase1_scope(p1_key)
     rows = _rows(scope)
-    summaries = [Phase1Summary.of(Phase1Result.from_bytes(_result(scope, i))) for i, _, _ in rows]
+    summaries = []
+    for i, _, _ in rows:
+        stored = artifacts.load(part_summary_key(p1_key, i), Phase1Index, cache=False)
+        summaries.append(stored.summaries[0] if stored is not None
+                         else Phase1Summary.of(Phase1Result.from_bytes(_result(scope, i))))
     artifacts.save(p1_key, Phase1Index([(a, b) for _, a, b in rows], summaries))
 
 

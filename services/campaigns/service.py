@@ -300,6 +300,9 @@ def delete(*, db_session: Session, campaign: Campaign) -> dict:
     for key in mine:  # an mcu campaign's event parts, plans and counts live under its Phase 1 / plan keys
         removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
             Artifact.key.startswith(versioned("events", f"{key}/"), autoescape=True))).rowcount
+    if campaign.phase1_key in mine:  # its parts' summaries (results.part_summary_key)
+        removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
+            Artifact.key.startswith(f"{campaign.phase1_key}/summary/", autoescape=True))).rowcount
     for counts in (key for key in mine if key.startswith("counts.")):  # the placement maps made from them
         removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
             Artifact.key.startswith("placement.", autoescape=True), Artifact.key.contains(f"/{counts}/", autoescape=True))).rowcount

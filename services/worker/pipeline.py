@@ -424,6 +424,7 @@ def phase1_shard(shard_id: int) -> Next | None:
             artifacts.save(key, events, cache=False)  # read back part by part, never cached
             artifacts.save(f"{key}/summary", cc.McuSummary.of(events))
             del events
+    results.save_part_summary(p1_key, claimed.index, claimed.start, claimed.stop, part)  # before the row is done
     return _phase1_landed(p1_key) if _wrote_last(shard_id, campaigns.phase1_scope(p1_key), part) else Next()
 
 

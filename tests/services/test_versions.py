@@ -78,3 +78,25 @@ def test_artifact_cache_keeps_at_most_its_byte_budget(unit_env, monkeypatch):
     artifacts.save("test/cache-big", artifacts.Array(np.zeros(2**20, dtype=np.int64)))  # 8 MiB
     assert list(artifacts._cache) == ["test/cache-3", "test/cache-4", "test/cache-0"]
     assert artifacts.footprint(artifacts.Array(np.zeros(10, np.int32)), stored=7) == 40
+
+
+def test_cached_artifact_deleted_elsewhere_is_gone_here_too(unit_env):
+    """Another process (the API deleting a campaign) removed the row: the cached copy is
+    not served, so the next campaign computes and stores the artifact again."""
+    import numpy as np
+    from sqlalchemy import delete
+
+    from services.artifacts import service as artifacts
+    from services.artifacts.models import Artifact
+    from services.database import session_scope
+
+    artifacts.save("test/deleted-elsewhere", artifacts.Array(np.arange(4)))
+    assert "test/deleted-elsewhere" in artifacts._cache
+    assert artifacts.load("test/deleted-elsewhere", artifacts.Array) is not None
+    with session_scope() as db_session:
+        db_session.execute(delete(Artifact).where(Artifact.key == "test/deleted-elsewhere"))
+    assert artifacts.load("test/deleted-elsewhere", artifacts.Array) is None
+    assert "test/deleted-elsewhere" not in artifacts._cache
+    artifacts.save("test/deleted-elsewhere", artifacts.Array(np.arange(4)))  # stored again
+    with session_scope() as db_session:
+        assert artifacts.exists(db_session=db_session, key="test/deleted-elsewhere")

@@ -1,0 +1,47 @@
+"""The Phase 1 index is built from the summaries each Phase 1 shard stores beside its
+part, never by reading the parts back (GBs at paper scale); deleting the campaign
+removes the summaries with the Phase 1."""
+
+from __future__ import annotations
+
+import copy
+
+from sqlalchemy import select, update
+
+from .conftest import TINY_SPEC
+
+
+def test_index_from_stored_summaries_and_deleted_with_the_phase1(client):
+    from cefsim.phase1 import Phase1Index
+    from services.artifacts import service as artifacts
+    from services.artifacts.models import Artifact
+    from services.campaigns import results
+    from services.campaigns.models import Campaign, Shard
+    from services.campaigns.service import phase1_scope
+    from services.database import session_scope
+
+    spec = copy.deepcopy(TINY_SPEC)
+    spec["motion_set"]["seed"] = 61  # a Phase 1 of its own
+    spec["environments"]["densities"] = ["D1"]
+    done = client.post("/v1/campaigns", json=spec).json()
+    assert done["status"] == "succeeded", done
+    with session_scope() as db_session:
+        p1_key = db_session.get(Campaign, done["id"]).phase1_key
+        rows = db_session.scalars(select(Shard.index).where(Shard.scope == phase1_scope(p1_key))).all()
+        index_bytes = db_session.get(Artifact, p1_key).data
+    assert len(rows) == 3  # SHARD_MOTIONS 32: 96 motions in three parts
+    assert all(artifacts.load(results.part_summary_key(p1_key, i), Phase1Index, cache=False) is not None for i in rows)
+
+    # Rebuild the index with every part made unreadable: the summaries alone suffice.
+    with session_scope() as db_session:
+        db_session.execute(update(Shard).where(Shard.scope == phase1_scope(p1_key)).values(result=b"not a part"))
+        db_session.delete(db_session.get(Artifact, p1_key))
+    results.index_phase1(p1_key)
+    with session_scope() as db_session:
+        assert db_session.get(Artifact, p1_key).data == index_bytes
+
+    assert client.delete(f"/v1/campaigns/{done['id']}").status_code == 204
+    with session_scope() as db_session:
+        left = db_session.scalars(select(Artifact.key).where(Artifact.key.startswith(f"{p1_key}/"))).all()
+    assert left == []
+
