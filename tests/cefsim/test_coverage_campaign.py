@@ -30,12 +30,13 @@ import numpy as np
 import pytest
 
 from cefsim import campaign as cc
-from cefsim.accelerators import get_accelerator
 from cefsim.analysis.phase2 import Phase2Parts, estimate, tally
 from cefsim.analysis.report import fit_scale, spec_round_config
 from cefsim.phase1 import Phase1Parts
 from cefsim.spec import parse_spec
 from cefsim.store import ArtifactStore
+
+from .golden_sdc import golden_verdicts
 
 SEEDS = 200
 LABEL = "D4"
@@ -80,31 +81,9 @@ class Golden:
     """Per-bit SDC-C counts of one image from the golden CDM model (every bit, every voxel)."""
 
     def __init__(self, image, motion_set, envs):
-        grid, E = int(motion_set.grid), int(envs.n_environments)
-        acc, every_voxel = get_accelerator(image.accelerator), np.arange(grid**3, dtype=np.int64)
-        obstacle = np.zeros((E, grid**3), dtype=np.int32)
-        ip = np.asarray(envs.obstacle_indptr)
-        obstacle[np.repeat(np.arange(E), np.diff(ip)), envs.obstacle_voxels] = 1
-        sites, sdc, wb = [], [], image.word_bits
-        for m in range(image.n_motions):
-            clean = image.motion_words(m)
-            swept = acc.collision_vector(clean, grid, every_voxel)
-            hits_clean = obstacle[:, swept].sum(axis=1)
-            for address in range(clean.size):
-                for bit in range(wb):
-                    faulty = clean.copy()
-                    faulty[address] ^= np.uint64(1) << np.uint64(bit)
-                    seen = acc.collision_vector(faulty, grid, every_voxel)
-                    lost = swept & ~seen
-                    if not lost.any():
-                        continue  # S'_b ⊇ S_m: no environment can give SDC-C
-                    hits = hits_clean - obstacle[:, lost].sum(axis=1) + obstacle[:, seen & ~swept].sum(axis=1)
-                    k = int(np.count_nonzero((hits_clean > 0) & (hits == 0)))
-                    if k:
-                        sites.append((int(image.indptr[m]) + address) * wb + bit)
-                        sdc.append(k)
-        self.sites = np.asarray(sites, dtype=np.int64)
-        self.sdc = np.asarray(sdc, dtype=np.int64)
+        self.sites, verdicts = golden_verdicts(image, int(motion_set.grid), envs)
+        self.sdc = verdicts.sum(axis=1).astype(np.int64)
+        E = int(envs.n_environments)
         self.exact = float(self.sdc.sum()) / (image.fault_sites * E)
 
 

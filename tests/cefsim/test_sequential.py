@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from cefsim.accelerators import encode_image, get_accelerator
+from cefsim.accelerators import encode_image
 from cefsim.analysis.sequential import (
     CefGroups,
     CefRounds,
@@ -36,6 +36,8 @@ from cefsim.environments import generate_environments
 from cefsim.phase1 import run_phase1
 from cefsim.synthetic import synthetic_motion_set
 
+from .golden_sdc import golden_verdicts
+
 ENVIRONMENTS = 300
 CASES = {"A1": (16, 20), "A2": (16, 12), "A4": (8, 24)}  # accelerator: (grid, motions)
 
@@ -48,33 +50,7 @@ class Golden:
         self.motion_set = synthetic_motion_set(motions, grid, 5)
         self.envs = generate_environments("jaco2", grid, 4.0, ENVIRONMENTS, 2)
         self.image = encode_image(name, self.motion_set)
-        acc, n_vox = get_accelerator(name), grid**3
-        every_voxel = np.arange(n_vox, dtype=np.int64)
-        env = np.zeros((ENVIRONMENTS, n_vox), dtype=bool)
-        ip = self.envs.obstacle_indptr
-        env[np.repeat(np.arange(ENVIRONMENTS), np.diff(ip)), self.envs.obstacle_voxels] = True
-        env_i = env.astype(np.int32)
-        sites, verdicts = [], []
-        wb = self.image.word_bits
-        for m in range(self.image.n_motions):
-            clean = self.image.motion_words(m)
-            swept = acc.collision_vector(clean, grid, every_voxel)
-            hits_clean = env_i[:, swept].sum(axis=1)
-            for address in range(clean.size):
-                for bit in range(wb):
-                    faulty = clean.copy()
-                    faulty[address] ^= np.uint64(1) << np.uint64(bit)
-                    seen = acc.collision_vector(faulty, grid, every_voxel)
-                    lost, added = swept & ~seen, seen & ~swept
-                    if not lost.any():
-                        continue  # S'_b ⊇ S_m: no environment can give SDC-C
-                    hits = hits_clean - env_i[:, lost].sum(axis=1) + env_i[:, added].sum(axis=1)
-                    verdict = (hits_clean > 0) & (hits == 0)
-                    if verdict.any():
-                        sites.append((int(self.image.indptr[m]) + address) * wb + bit)
-                        verdicts.append(verdict)
-        self.sites = np.asarray(sites, dtype=np.int64)  # ascending: motion, address, bit order
-        self.verdicts = np.asarray(verdicts, dtype=bool).reshape(-1, ENVIRONMENTS)
+        self.sites, self.verdicts = golden_verdicts(self.image, grid, self.envs)  # ascending: motion, address, bit
         self.sdc = self.verdicts.sum(axis=1)
         self.fault_sites = self.image.fault_sites
         self.exact = float(self.sdc.sum()) / (self.fault_sites * ENVIRONMENTS)
