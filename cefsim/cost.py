@@ -39,9 +39,11 @@ importing the simulator. How each quantity is modelled:
   voxels, obstacle voxels, words, rows, sampled sites). ``layout="sharded"`` (SPEC §13,
   how the steps run, what admission uses): the larger of a shard process (whole motion
   set and image, the biggest shard's voxels and rows — :data:`SHARD_SKEW` × the mean
-  shard —, one density's environments) and a report process (motion set, per-word
-  arrays, one report block's rows); coefficients ``memory.per_item_sharded``, the
-  per-word one measured at paper scale (PUMA 761 × A1, docs/DECISIONS.md);
+  shard —, one density's environments), a report process (motion set, per-word
+  arrays, one report block's rows) and the bundle's (motion set, image, the bits
+  export's working set per report block); coefficients ``memory.per_item_sharded``, the
+  per-word one measured at paper scale (PUMA 761 × A1, docs/DECISIONS.md), the bits
+  export's per row at jaco2 × A2 paper scale (256 B/row, same document);
   ``layout="whole"``: every row in one process, the former layout.
 - Stored bytes: motion set, environments, image, Phase-1 rows (16 B/row), plans,
   counts and the bundle, bytes per item fitted to what the artifacts serialize to.
@@ -384,11 +386,12 @@ def _resident(s: dict, share: float, envs_share: float, plan_sites: float) -> di
 
 
 def _sharded_steps(s: dict, share: float, envs_share: float, plan_sites: float, mode: str) -> dict[str, dict[str, float]]:
-    """Items resident in the two heaviest processes of the sharded data path (SPEC §13):
+    """Items resident in the three heaviest processes of the sharded data path (SPEC §13):
     a Phase 1/2 shard (the whole motion set and image, the shard's swept voxels and
-    Phase-1 rows, one density's environments, the plan's sites) and a report step (motion
+    Phase-1 rows, one density's environments, the plan's sites), a report step (motion
     set, per-word arrays — image, access counts, orderings, per-structure sums, the SIL
-    plans' sort —, one report block's rows). The peak is the larger of the two. An
+    plans' sort —, one report block's rows) and the bundle (motion set, image, the bits
+    export's working set for one report block). The peak is the largest of them. An
     exhaustive plan lists no sites: its shards measure their own Phase-1 rows."""
     block_rows = min(s["rows"], s["rows"] / max(s["fault_sites"], 1.0) * REPORT_BLOCK_SITES)
     return {
@@ -399,6 +402,9 @@ def _sharded_steps(s: dict, share: float, envs_share: float, plan_sites: float, 
                   # site list itself is 16 B/site; exhaustive plans list none)
                   "plan_sites": 0.0 if mode == "exhaustive" else plan_sites * share},
         "report": {"motion_set_voxels": s["swept_voxels"], "words": s["words"], "rows": block_rows},
+        # finalize writes the bits export one report block at a time (numpy columns, the
+        # Arrow tables of the pending row groups and their concatenation)
+        "bundle": {"motion_set_voxels": s["swept_voxels"], "image_words": s["words"], "bits_rows": block_rows},
     }
 
 
