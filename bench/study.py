@@ -9,9 +9,12 @@ Prints per campaign: wall and CPU seconds, peak RSS of this process so far, the 
 model's predicted CPU seconds beside the measured; then totals, the paper's reported time
 for the same work (~300,000 CPU hours, mostly exhaustive FI) and the study's ``paper``
 table. The machine is shared: ``os.getloadavg()`` is printed beside the timings.
-Paper scale does not fit 4 GiB today (PUMA × A1 needs the bounded-memory issue); nor
-does 1,024 poses / 2,048 motions: PUMA × A1 exhaustive peaked at 6.9 GiB there (measured
-2026-12-14), so ``--quick`` is 768 motions (peak 3.0 GiB).
+Memory: since the sharded data path every paper-scale campaign fits 4 GiB per process
+(PUMA 761 × A1 cef-aware through one worker peaked at 3.79 GiB, 2026-12-15); before it,
+PUMA × A1 exhaustive peaked at 6.9 GiB at 1,024 poses / 2,048 motions, which is why
+``--quick`` is 768 motions. Time: the cost model prices the whole preset at ~110,000 CPU s
+at 10,000 environments and ~27,000 CPU s even at 100 (motion sets, Phase 1 and reports
+of 45 paper-scale campaigns), i.e. hours on a 2-core machine.
 """
 
 from __future__ import annotations

@@ -35,8 +35,35 @@ def test_sqlite_upgrade_and_downgrade(tmp_path):
 
 
 @pytest.mark.integration
-def test_postgresql_upgrade_and_downgrade(pg_url):
-    _roundtrip(pg_url)
+def test_postgresql_upgrade_and_downgrade():
+    from .conftest import fresh_database
+
+    with fresh_database("cef_test_migrate") as url:  # no other test's rows
+        _roundtrip(url)
+
+
+def test_downgrade_below_the_file_store_refuses_while_files_live_there(tmp_path):
+    """A bundle file in the file store (files.data NULL) would be lost below 0008: the
+    downgrade stops, naming it, and leaves the schema as it was."""
+    from sqlalchemy import text
+
+    url = f"sqlite:///{tmp_path / 'm3.sqlite'}"
+    migrate.upgrade(url)
+    engine = create_engine(url)
+    try:
+        with engine.begin() as conn:
+            conn.execute(text(
+                "INSERT INTO campaigns (id, spec, spec_digest, status, phase, phase1_reused, created_at, updated_at) "
+                "VALUES ('c1', '{}', 'd', 'succeeded', 'done', 0, '2026-01-01', '2026-01-01')"))
+            conn.execute(text("INSERT INTO files (campaign_id, name, media_type, size, path) "
+                              "VALUES ('c1', 'bits-A2.parquet', 'application/octet-stream', 3, 'c1/bits-A2.parquet')"))
+        with pytest.raises(RuntimeError, match="1 bundle file.*c1/bits-A2.parquet"):
+            migrate.downgrade(url, "0007_studies")
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0008_file_store"
+            assert conn.execute(text("SELECT path FROM files")).scalar() == "c1/bits-A2.parquet"
+    finally:
+        engine.dispose()
 
 
 def _compression(engine) -> dict[str, str]:
