@@ -20,21 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from .compare import FIXED_FRACTIONS, MEAN_GRID, PAPER_POOLS, compare_curves, geometric_mean
 from .fit import SIL_BOUNDS
 from .report import _label_axes, _pyplot, _svg, plain
 
-FIXED_FRACTIONS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
-# The documented f grid of the geometric means: 1 % to 99 % in steps of 1 %.
-GEOMEAN_FRACTIONS = tuple(round(0.01 * i, 2) for i in range(1, 100))
-# SPEC §8: how the paper pools "cef over X" across accelerators.
-POOLS = {"uniform": ("A1", "A2", "A3_scaled", "A4"), "bit_position": ("A1", "A2"),
-         "access_frequency": ("A3_scaled", "A4")}
 MODE_PREFERENCE = ("exhaustive", "cef-aware", "uniform")  # whose curves and FIT stand for a design point
-
-
-def _geomean(values: Sequence[float]) -> float | None:
-    finite = [v for v in values if v is not None and math.isfinite(v) and v > 0]
-    return float(math.exp(sum(math.log(v) for v in finite) / len(finite))) if finite else None
 
 
 # ---------------------------------------------------------------------------------------
@@ -66,31 +56,14 @@ def relative_error(estimate: float, exact: float) -> float | None:
     return abs(estimate - exact) / exact if exact > 0 else None
 
 
-def _fit_left_at(curve: dict, f: float) -> float:
-    return float(np.interp(f, curve["fraction"], curve["fit_left"]))
-
-
 def cef_over(curves: Mapping[str, dict], other: str) -> dict[str, Any]:
-    """"cef over X" on one density's curves: FIT left by X / FIT left by cef at the same
-    protected fraction (linear interpolation between curve points), at the fixed
-    fractions and as a geometric mean over :data:`GEOMEAN_FRACTIONS` where both are
-    finite and non-zero, with the number of points used and the fraction at which each
-    curve's remaining FIT reaches 0."""
-    cef, x = curves["cef"], curves[other]
-
-    def ratio(f: float) -> float | None:
-        a, b = _fit_left_at(x, f), _fit_left_at(cef, f)
-        return a / b if a > 0 and b > 0 else None
-
-    ratios = [ratio(f) for f in GEOMEAN_FRACTIONS]
-    zero = lambda c: next((fr for fr, left in zip(c["fraction"], c["fit_left"]) if left <= 0), None)
-    return {
-        "at": {f"{f:g}": ratio(f) for f in FIXED_FRACTIONS},
-        "geomean": _geomean(ratios),
-        "points": sum(r is not None for r in ratios),
-        "f_zero_cef": zero(cef),
-        "f_zero_other": zero(x),
-    }
+    """"cef over X" on one density's curves (:func:`~cefsim.analysis.compare.compare_curves`):
+    the ratios at the fixed fractions, their geometric mean over :data:`MEAN_GRID`
+    where finite and non-zero with the number of points used, and the fraction at which
+    each curve's remaining FIT reaches 0."""
+    c = compare_curves(curves["cef"], curves[other], grid=MEAN_GRID, fixed=FIXED_FRACTIONS)
+    return {"at": c["at"], "geomean": c["mean"], "points": c["points"],
+            "f_zero_cef": c["zero_at"]["cef"], "f_zero_other": c["zero_at"]["other"]}
 
 
 # ---------------------------------------------------------------------------------------
@@ -225,8 +198,8 @@ def heuristics_section(study, reports: Mapping[str, dict]) -> dict:
         names = sorted({h for p in mine for h in p["cef_over"]})
         per_accelerator[acc] = {
             h: {
-                "geomean": _geomean([p["cef_over"][h]["geomean"] for p in mine if h in p["cef_over"]]),
-                "at": {f: _geomean([p["cef_over"][h]["at"][f] for p in mine if h in p["cef_over"]])
+                "geomean": geometric_mean([p["cef_over"][h]["geomean"] for p in mine if h in p["cef_over"]]),
+                "at": {f: geometric_mean([p["cef_over"][h]["at"][f] for p in mine if h in p["cef_over"]])
                        for f in (f"{x:g}" for x in FIXED_FRACTIONS)},
                 "design_points": sum(h in p["cef_over"] for p in mine),
             }
@@ -237,11 +210,11 @@ def heuristics_section(study, reports: Mapping[str, dict]) -> dict:
     from .compare import pool
 
     figures = {h: {a: per_accelerator[a][h]["geomean"] for a in per_accelerator if h in per_accelerator[a]}
-               for h in POOLS}
+               for h in PAPER_POOLS}
     pooled = {h: {"accelerators": p["accelerators"], "geomean": p["value"], "missing": p["missing"]}
-              for h, p in pool(figures, POOLS).items()}
-    return {"fractions": list(FIXED_FRACTIONS), "geomean_fractions": f"{GEOMEAN_FRACTIONS[0]:g} to "
-            f"{GEOMEAN_FRACTIONS[-1]:g} step 0.01", "points": points, "per_accelerator": per_accelerator,
+              for h, p in pool(figures, PAPER_POOLS).items()}
+    return {"fractions": list(FIXED_FRACTIONS), "geomean_fractions": f"{MEAN_GRID[0]:g} to "
+            f"{MEAN_GRID[-1]:g} step 0.01", "points": points, "per_accelerator": per_accelerator,
             "pooled": pooled}
 
 
@@ -343,7 +316,7 @@ def paper_section(study, reports: Mapping[str, dict], table: list[dict], heurist
             if r["error_vs_exhaustive"] and r["error_vs_exhaustive"]["rel_error"] is not None]
     rows.append(_paper_row(
         "speedup_cef_aware", "CEF-aware FI: fewer FI runs than exhaustive (geometric mean) at 2.5 % error", 23_000.0,
-        _geomean(speedups),
+        geometric_mean(speedups),
         f"geometric mean over {len(cef_rows)} cef-aware campaign × density rows of exhaustive runs / (Phase 1 + "
         f"Phase 2 runs); measured relative error vs exhaustive: max {max(errs):.3g} over {len(errs)} rows" if errs else
         f"geometric mean over {len(cef_rows)} cef-aware campaign × density rows of exhaustive runs / (Phase 1 + Phase 2 runs)",
@@ -353,7 +326,7 @@ def paper_section(study, reports: Mapping[str, dict], table: list[dict], heurist
     uni_rows = _rows_of(table, mode="uniform")
     rows.append(_paper_row(
         "speedup_uniform", "Uniform statistical FI: a similar speedup as CEF-aware FI", None,
-        _geomean([r["speedup"] for r in uni_rows]),
+        geometric_mean([r["speedup"] for r in uni_rows]),
         f"geometric mean over {len(uni_rows)} uniform campaign × density rows",
         "The paper gives no number; uniform FI needs no Phase 1, so its ratio counts Phase 2 runs only."))
     for phase, mode, paper, words in (
@@ -401,7 +374,7 @@ def paper_section(study, reports: Mapping[str, dict], table: list[dict], heurist
     for acc, others, papers, claim in figures:
         mine = per_acc.get(acc, {})
         if len(papers) == 1:
-            value = _geomean([mine[h]["geomean"] for h in others if h in mine]) if mine else None
+            value = geometric_mean([mine[h]["geomean"] for h in others if h in mine]) if mine else None
             rows.append(_paper_row(f"cef_over_{acc}", claim, papers[0], value,
                                    f"geometric mean over {', '.join(others)} of the {acc} cef-over-X geometric means",
                                    "The paper pools three heuristics into one figure; we give the same pooling."))
@@ -426,7 +399,7 @@ def paper_section(study, reports: Mapping[str, dict], table: list[dict], heurist
     a3_pref = [r for r in a3 if r["mode"] == "exhaustive"] or [r for r in a3 if r["mode"] == "cef-aware"] or a3
     rows.append(_paper_row(
         "fit_A3", "A3: FIT well below the highest SIL requirement (0.1 FIT)", 0.1,
-        _geomean([r["fit"]["estimate"] for r in a3_pref]) if a3_pref else None,
+        geometric_mean([r["fit"]["estimate"] for r in a3_pref]) if a3_pref else None,
         f"geometric mean of the FIT estimate over {len(a3_pref)} A3 {a3_pref[0]['mode'] if a3_pref else ''} rows "
         "(robots × densities), N = 1",
         "A3 keeps 128 CDCs of 2^a entries each and reloads every query (N = 1), so its FIT is tiny whatever the robot."))
