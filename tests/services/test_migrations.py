@@ -30,6 +30,15 @@ def _roundtrip(url: str) -> None:
         engine.dispose()
 
 
+def _insert_campaign(conn, campaign_id: str = "c1") -> None:
+    """A finished campaign row with the columns every revision has."""
+    from sqlalchemy import text
+
+    conn.execute(text(
+        "INSERT INTO campaigns (id, spec, spec_digest, status, phase, phase1_reused, created_at, updated_at) "
+        "VALUES (:c, '{}', 'd', 'succeeded', 'done', 0, '2026-01-01', '2026-01-01')"), {"c": campaign_id})
+
+
 def test_sqlite_upgrade_and_downgrade(tmp_path):
     _roundtrip(f"sqlite:///{tmp_path / 'm.sqlite'}")
 
@@ -52,9 +61,7 @@ def test_downgrade_below_the_file_store_refuses_while_files_live_there(tmp_path)
     engine = create_engine(url)
     try:
         with engine.begin() as conn:
-            conn.execute(text(
-                "INSERT INTO campaigns (id, spec, spec_digest, status, phase, phase1_reused, created_at, updated_at) "
-                "VALUES ('c1', '{}', 'd', 'succeeded', 'done', 0, '2026-01-01', '2026-01-01')"))
+            _insert_campaign(conn)
             conn.execute(text("INSERT INTO files (campaign_id, name, media_type, size, path) "
                               "VALUES ('c1', 'bits-A2.parquet', 'application/octet-stream', 3, 'c1/bits-A2.parquet')"))
         with pytest.raises(RuntimeError, match="1 bundle file.*c1/bits-A2.parquet"):
@@ -109,9 +116,7 @@ def test_0002_keeps_rows_across_upgrade_and_downgrade(tmp_path):
     engine = create_engine(url)
     try:
         with engine.begin() as conn:
-            conn.execute(text(
-                "INSERT INTO campaigns (id, spec, spec_digest, status, phase, phase1_reused, created_at, updated_at) "
-                "VALUES ('c1', '{}', 'd', 'succeeded', 'done', 0, '2026-01-01', '2026-01-01')"))
+            _insert_campaign(conn)
         migrate.upgrade(url)
         with engine.connect() as conn:
             assert conn.execute(text("SELECT id, checksum FROM campaigns")).all() == [("c1", None)]
