@@ -27,10 +27,20 @@ from ..errors import require
 from ..grid import check_grid, exposed_faces, to_mask
 from ..phase1 import FaultEffect, FaultEffects, _check_pair, _csr, _sorted_unique, swept_space
 from . import kernels
-from .layout import EventLayout, all_events, check_sizes, event_counts, event_flips, events_touching, valid_events
+from .layout import (
+    EventLayout,
+    all_events,
+    check_sizes,
+    event_counts,
+    event_flips,
+    events_per_row,
+    events_touching,
+    valid_events,
+)
 
-EVENT_BATCH = 256  # motions per kernel call: an A2 batch holds ~10⁶–10⁷ events
+EVENT_BATCH = 256  # motions per kernel call with event lists: a batch holds ~10⁶–10⁷ events
 A4_BATCH = 1024  # A4 lists no events: its rows (~1 kB a motion) bound a batch, as in single-bit Phase 1
+BOX_BATCH = 1024  # A2 lists no events either: its slots (16 B per event site, ~30 kB a motion) bound a batch
 
 
 # --- golden path ---------------------------------------------------------------------
@@ -302,6 +312,30 @@ class EventPhase1Result:
             )
 
 
+def motion_event_counts(layout: EventLayout, sizes: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """Event sites of all ``sizes`` of each motion ``[start, stop)`` (int64)."""
+    n_words = np.diff(layout.word_indptr[start : stop + 1])
+    I = layout.interleave
+    full, last = n_words // I, n_words % I
+    out = np.zeros(n_words.size, dtype=np.int64)
+    for k in sizes.tolist():
+        out += full * int(events_per_row(np.array([I]), layout.word_bits, I, k)[0])
+        out += np.where(last > 0, events_per_row(last, layout.word_bits, I, k), 0)
+    return out
+
+
+def box_levels(sizes: np.ndarray, interleave: int) -> tuple[int, int]:
+    """Cover levels of A2's Phase 1 tables ``(counts and faces, exposed directions)``.
+
+    An event touches at most ``min(size, I)`` boxes, so no critical voxel lies deeper;
+    direction tables (needed only beside a growing box) one level less: a level-c voxel
+    next to a grown box needs ``c`` losing boxes and another, growing one, unless a word
+    takes several flips (both at once). Events beyond the tables are visited (exact).
+    """
+    levels = min(int(sizes[-1]), interleave, kernels.BOX_LEVELS)
+    return levels, max(1, levels - 1)
+
+
 def _phase1_rows(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray, lo: int, hi: int):
     """``(event, cef, cs_volume)`` of the events of motions ``[lo, hi)`` with an effect."""
     if image.accelerator == "A4":  # events enumerated in the kernel from the swept voxels
@@ -325,6 +359,32 @@ def _phase1_rows(image: Image, motion_set, layout: EventLayout, sizes: np.ndarra
     return events[keep], cef[keep], cs[keep]
 
 
+def _box_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray, start: int, stop: int, progress):
+    """``(event, cef, cs_volume)`` of A2's events of motions ``[start, stop)`` with an
+    effect: events enumerated in the kernel, each from per-level tables
+    (``kernels.box_register_phase1``), in batches of motions written into one scratch
+    slot array and compacted into the result (sized for every event site; only the rows'
+    pages are ever touched, and the result is a view of its first rows)."""
+    bound = motion_event_counts(layout, sizes, start, stop)
+    cuts = list(range(start, stop, BOX_BATCH)) + [stop]
+    per_batch = [int(bound[a - start : b - start].sum()) for a, b in zip(cuts, cuts[1:])]
+    scratch = [np.empty(max(per_batch, default=0), dtype) for dtype in (np.int64, np.int32, np.int32)]
+    out = [np.empty(int(bound.sum()), dtype) for dtype in (np.int64, np.int32, np.int32)]
+    levels, e_levels = box_levels(sizes, layout.interleave)
+    pos = 0
+    for lo, hi in zip(cuts, cuts[1:]):
+        part = motion_slice(image, motion_set, lo, hi)
+        out_ptr = np.concatenate([[0], np.cumsum(bound[lo - start : hi - start])]).astype(np.int64)
+        n_rows = kernels.box_register_phase1(
+            part.words, part.word_indptr, part.voxels, part.voxel_indptr, part.grid, check_grid(part.grid),
+            layout.row_indptr[lo : hi + 1], layout.interleave, sizes, levels, e_levels, out_ptr, *scratch,
+        )  # fmt: skip
+        pos = kernels.compact_rows_into(out_ptr, n_rows, *scratch, *out, pos)
+        if progress is not None:
+            progress(hi - start, stop - start)
+    return tuple(a[:pos] for a in out)
+
+
 def run_event_phase1(
     image: Image, motion_set, layout: EventLayout, sizes, start: int = 0, stop: int | None = None, progress: Progress = None
 ) -> EventPhase1Result:
@@ -337,6 +397,10 @@ def run_event_phase1(
     sizes = check_sizes(sizes)
     stop = image.n_motions if stop is None else stop
     require(0 <= start <= stop <= image.n_motions, "stop", f"motion range [{start}, {stop})", f"0 ≤ start ≤ stop ≤ {image.n_motions}")
+    if image.accelerator == "A2":
+        event, cef, cs = _box_phase1(image, motion_set, layout, sizes, start, stop, progress)
+        return EventPhase1Result(image.accelerator, image.word_bits, layout.interleave, sizes,
+                                 event_counts(layout, sizes, start, stop), (start, stop), event, cef, cs)
     ids, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]
     batch = A4_BATCH if image.accelerator == "A4" else EVENT_BATCH
     for lo in range(start, stop, batch):

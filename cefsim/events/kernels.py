@@ -245,6 +245,18 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, 
 
 
 @njit(cache=True)
+def compact_rows_into(out_ptr, n_rows, ids, cef, cs, dst_id, dst_cef, dst_cs, pos):
+    """:func:`compact_rows` written to ``dst_*[pos:]``; returns the position after them."""
+    for m in range(n_rows.size):
+        for i in range(n_rows[m]):
+            dst_id[pos] = ids[out_ptr[m] + i]
+            dst_cef[pos] = cef[out_ptr[m] + i]
+            dst_cs[pos] = cs[out_ptr[m] + i]
+            pos += 1
+    return pos
+
+
+@njit(cache=True)
 def compact_rows(out_ptr, n_rows, ids, cef, cs):
     """The first ``n_rows[m]`` rows of each motion's slot ``out_ptr[m]:out_ptr[m+1]``,
     concatenated: ``(id, cef, cs)``."""
@@ -277,7 +289,7 @@ def _boxes_meet(a, b):
     )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _box_difference(o, n, n_valid, out, scratch):
     """Box ``o`` minus box ``n`` (ignored unless ``n_valid``) as at most 6 disjoint boxes
     written to ``out`` (rows of x1, y1, z1, x2, y2, z2); returns how many. ``scratch``:
@@ -368,6 +380,95 @@ def _box_sum(sums, t, b, x0, y0, z0, nx, ny):
     )  # fmt: skip
 
 
+@njit(cache=True)
+def _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, exposed, faces, off, size, k, parts, scratch,
+                 others, keepers, grown, crit):  # fmt: skip
+    """``(cef, cs_volume)`` of one A2 event by visiting the lost voxels of its boxes
+    (``old``/``new``/``valid`` rows ``[:nb]``; ``cover``/``exposed``/``faces`` at
+    ``off + where[v]``); writes ``C`` unsorted to ``crit[:cs_volume]``. ``stamp`` marks
+    voxels seen in this event (``current``)."""
+    nc = 0
+    c = 0
+    n_grown = 0  # new boxes reaching outside their old box: the only ones holding A
+    for j in range(nb):
+        if valid[j] and not (
+            new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
+            and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
+        ):  # fmt: skip
+            grown[n_grown] = j
+            n_grown += 1
+    for j in range(nb):
+        n_parts = _box_difference(old[j], new[j], valid[j], parts, scratch)
+        for q in range(n_parts):
+            # a part lies in old box j, outside new box j: only the other boxes
+            # meeting it can hold its voxels (and only then may another box's
+            # lost part reach them, so only then are voxels stamped)
+            n_old = 0
+            n_new = 0
+            for jj in range(nb):
+                if jj != j and _boxes_meet(parts[q], old[jj]):
+                    others[n_old] = jj
+                    n_old += 1
+                if jj != j and valid[jj] and _boxes_meet(parts[q], new[jj]):
+                    keepers[n_new] = jj
+                    n_new += 1
+            for z in range(parts[q, 2], parts[q, 5] + 1):
+                for y in range(parts[q, 1], parts[q, 4] + 1):
+                    for x in range(parts[q, 0], parts[q, 3] + 1):
+                        v = x + size * (y + size * z)
+                        i = where[v]
+                        if n_old == 0:
+                            if cover[off + i] > 1:
+                                continue
+                        else:
+                            if stamp[v] == current:
+                                continue
+                            stamp[v] = current
+                            left = cover[off + i] - 1
+                            for t in range(n_old):
+                                if _box_has(old[others[t]], x, y, z):
+                                    left -= 1
+                            if left > 0:
+                                continue
+                        kept = False
+                        for t in range(n_new):
+                            if _box_has(new[keepers[t]], x, y, z):
+                                kept = True
+                        if kept:
+                            continue
+                        crit[nc] = v
+                        nc += 1
+                        if no_added:  # A = ∅: the voxel's own exposed faces
+                            c += faces[off + i]
+                            continue
+                        # its exposed faces (toward S_m they are covered) less those
+                        # into a grown box: u is outside S_m, so in A iff one holds it
+                        c += faces[off + i]
+                        near = False
+                        for t in range(n_grown):
+                            g = grown[t]
+                            if (
+                                new[g, 0] - 1 <= x <= new[g, 3] + 1 and new[g, 1] - 1 <= y <= new[g, 4] + 1
+                                and new[g, 2] - 1 <= z <= new[g, 5] + 1
+                            ):  # fmt: skip
+                                near = True
+                        if not near:
+                            continue
+                        ex = exposed[off + i]
+                        for d in range(6):
+                            if not (ex >> d) & 1:
+                                continue
+                            u = neighbour(v, d, k)
+                            if u < 0:
+                                continue
+                            ux, uy, uz = u & (size - 1), (u >> k) & (size - 1), u >> 2 * k
+                            for t in range(n_grown):
+                                if _box_has(new[grown[t]], ux, uy, uz):
+                                    c -= 1
+                                    break
+    return c, nc
+
+
 @njit(cache=True, parallel=True)
 def box_register_events(
     words, word_indptr, voxels, voxel_indptr, exposed, faces, cover, size, k, ev_ptr, flip_word, flip_mask, motion_ptr,
@@ -445,83 +546,8 @@ def box_register_events(
                         continue
                     nc = 0
                     c = 0
-                n_grown = 0  # new boxes reaching outside their old box: the only ones holding A
-                for j in range(nb):
-                    if valid[j] and not (
-                        new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
-                        and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
-                    ):  # fmt: skip
-                        grown[n_grown] = j
-                        n_grown += 1
-                for j in range(nb):
-                    n_parts = _box_difference(old[j], new[j], valid[j], parts, scratch)
-                    for q in range(n_parts):
-                        # a part lies in old box j, outside new box j: only the other boxes
-                        # meeting it can hold its voxels (and only then may another box's
-                        # lost part reach them, so only then are voxels stamped)
-                        n_old = 0
-                        n_new = 0
-                        for jj in range(nb):
-                            if jj != j and _boxes_meet(parts[q], old[jj]):
-                                others[n_old] = jj
-                                n_old += 1
-                            if jj != j and valid[jj] and _boxes_meet(parts[q], new[jj]):
-                                keepers[n_new] = jj
-                                n_new += 1
-                        for z in range(parts[q, 2], parts[q, 5] + 1):
-                            for y in range(parts[q, 1], parts[q, 4] + 1):
-                                for x in range(parts[q, 0], parts[q, 3] + 1):
-                                    v = x + size * (y + size * z)
-                                    i = where[v]
-                                    if n_old == 0:
-                                        if cover[off + i] > 1:
-                                            continue
-                                    else:
-                                        if stamp[v] == current:
-                                            continue
-                                        stamp[v] = current
-                                        left = cover[off + i] - 1
-                                        for t in range(n_old):
-                                            if _box_has(old[others[t]], x, y, z):
-                                                left -= 1
-                                        if left > 0:
-                                            continue
-                                    kept = False
-                                    for t in range(n_new):
-                                        if _box_has(new[keepers[t]], x, y, z):
-                                            kept = True
-                                    if kept:
-                                        continue
-                                    crit[nc] = v
-                                    nc += 1
-                                    if no_added:  # A = ∅: the voxel's own exposed faces
-                                        c += faces[off + i]
-                                        continue
-                                    # its exposed faces (toward S_m they are covered) less those
-                                    # into a grown box: u is outside S_m, so in A iff one holds it
-                                    c += faces[off + i]
-                                    near = False
-                                    for t in range(n_grown):
-                                        g = grown[t]
-                                        if (
-                                            new[g, 0] - 1 <= x <= new[g, 3] + 1 and new[g, 1] - 1 <= y <= new[g, 4] + 1
-                                            and new[g, 2] - 1 <= z <= new[g, 5] + 1
-                                        ):  # fmt: skip
-                                            near = True
-                                    if not near:
-                                        continue
-                                    ex = exposed[off + i]
-                                    for d in range(6):
-                                        if not (ex >> d) & 1:
-                                            continue
-                                        u = neighbour(v, d, k)
-                                        if u < 0:
-                                            continue
-                                        ux, uy, uz = u & (size - 1), (u >> k) & (size - 1), u >> 2 * k
-                                        for t in range(n_grown):
-                                            if _box_has(new[grown[t]], ux, uy, uz):
-                                                c -= 1
-                                                break
+                c, nc = _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, exposed, faces, off, size, k,
+                                     parts, scratch, others, keepers, grown, crit)  # fmt: skip
                 cef[e], cs[e] = c, nc
                 if fill:
                     crit[:nc].sort()
@@ -549,6 +575,389 @@ def box_register_events(
                         avox[aip[e] : aip[e] + na].sort()
             clear_voxels(where, swept)
     return cef, cs, n_added
+
+
+# A2 Phase 1 without a list of events: tables per cover level -----------------------
+
+BOX_LEVELS = 4  # cover levels with summed-area tables (events with more lost boxes meeting: visited)
+_MAX_PIECES = 64  # boxes of a lost intersection or of the grown union (more: visited)
+
+
+@njit(cache=True, inline="always")
+def _intersect(a, b, out):
+    """``a ∩ b`` (box rows x1, y1, z1, x2, y2, z2) into ``out``; False when empty."""
+    for i in range(3):
+        lo = max(a[i], b[i])
+        hi = min(a[i + 3], b[i + 3])
+        if lo > hi:
+            return False
+        out[i] = lo
+        out[i + 3] = hi
+    return True
+
+
+@njit(cache=True, inline="always")
+def _tab_sum(tab, nt, t, b, x0, y0, z0, nx, ny):
+    """Sum of table ``t`` (of ``nt`` interleaved per cell) over box ``b`` inside the bounding box."""
+    xa, ya, za = b[0] - x0, b[1] - y0, b[2] - z0
+    xb, yb, zb = b[3] - x0 + 1, b[4] - y0 + 1, b[5] - z0 + 1
+    s = nx * ny
+    return (
+        tab[(xb + nx * yb + s * zb) * nt + t] - tab[(xa + nx * yb + s * zb) * nt + t]
+        - tab[(xb + nx * ya + s * zb) * nt + t] - tab[(xb + nx * yb + s * za) * nt + t]
+        + tab[(xa + nx * ya + s * zb) * nt + t] + tab[(xa + nx * yb + s * za) * nt + t]
+        + tab[(xb + nx * ya + s * za) * nt + t] - tab[(xa + nx * ya + s * za) * nt + t]
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _bbox_cells(voxels, voxel_indptr, size, k):
+    """Largest ``(nx)(ny)(nz)`` of a motion's swept bounding box plus one zero layer."""
+    best = 1
+    for m in range(voxel_indptr.size - 1):
+        x0 = y0 = z0 = size
+        x1 = y1 = z1 = -1
+        for i in range(voxel_indptr[m], voxel_indptr[m + 1]):
+            v = voxels[i]
+            x, y, z = v & (size - 1), (v >> k) & (size - 1), v >> 2 * k
+            x0, y0, z0 = min(x0, x), min(y0, y), min(z0, z)
+            x1, y1, z1 = max(x1, x), max(y1, y), max(z1, z)
+        if x1 >= 0:
+            best = max(best, (x1 - x0 + 2) * (y1 - y0 + 2) * (z1 - z0 + 2))
+    return best
+
+
+@njit(cache=True)
+def _build_level_tables(tab, nt, levels, e_levels, swept, cover, exposed, faces, size, k):
+    """Summed-area tables over one motion's bounding box, per cover level ``c`` ≤
+    ``levels`` (swept voxels covered by exactly ``c`` boxes): table ``2(c−1)`` counts
+    them, ``2(c−1)+1`` sums their exposed faces, and for ``c ≤ e_levels`` table
+    ``2·levels + 6(c−1) + d`` counts those exposed in direction ``d``. Returns
+    ``(x0, y0, z0, nx, ny)``."""
+    x0 = y0 = z0 = size
+    x1 = y1 = z1 = -1
+    for v in swept:
+        x, y, z = v & (size - 1), (v >> k) & (size - 1), v >> 2 * k
+        x0, y0, z0 = min(x0, x), min(y0, y), min(z0, z)
+        x1, y1, z1 = max(x1, x), max(y1, y), max(z1, z)
+    nx, ny, nz = x1 - x0 + 2, y1 - y0 + 2, z1 - z0 + 2  # one zero layer in front
+    tab[: nx * ny * nz * nt] = 0
+    for i in range(swept.size):
+        c = cover[i]
+        if c < 1 or c > levels:
+            continue
+        v = swept[i]
+        x, y, z = (v & (size - 1)) - x0 + 1, ((v >> k) & (size - 1)) - y0 + 1, (v >> 2 * k) - z0 + 1
+        base = (x + nx * (y + ny * z)) * nt
+        tab[base + 2 * (c - 1)] += 1
+        tab[base + 2 * (c - 1) + 1] += faces[i]
+        if c <= e_levels:
+            ex = exposed[i]
+            for d in range(6):
+                if (ex >> d) & 1:
+                    tab[base + 2 * levels + 6 * (c - 1) + d] += 1
+    for z in range(1, nz):
+        for y in range(1, ny):
+            for x in range(2, nx):
+                a = (x + nx * (y + ny * z)) * nt
+                for t in range(nt):
+                    tab[a + t] += tab[a - nt + t]
+    for z in range(1, nz):
+        for y in range(2, ny):
+            for x in range(1, nx):
+                a = (x + nx * (y + ny * z)) * nt
+                for t in range(nt):
+                    tab[a + t] += tab[a - nx * nt + t]
+    for z in range(2, nz):
+        for y in range(1, ny):
+            for x in range(1, nx):
+                a = (x + nx * (y + ny * z)) * nt
+                for t in range(nt):
+                    tab[a + t] += tab[a - nx * ny * nt + t]
+    return x0, y0, z0, nx, ny
+
+
+@njit(cache=True, inline="always")
+def _meets_dilated(a, b):
+    """Whether box ``a`` meets box ``b`` grown by one voxel on every side."""
+    return (
+        a[0] <= b[3] + 1 and b[0] - 1 <= a[3] and a[1] <= b[4] + 1 and b[1] - 1 <= a[4]
+        and a[2] <= b[5] + 1 and b[2] - 1 <= a[5]
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _level_region(r, lvl, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union, nu, box, shifted, box3):
+    """``(cs_volume, cef, exact)`` of the voxels of box ``r`` at cover level ``lvl``
+    outside ``U`` (``union[:nu]``, disjoint boxes): their count, their exposed faces less
+    those whose neighbour lies in ``U``; not ``exact`` when that needs a direction table
+    above ``e_levels``."""
+    t_n = 2 * (lvl - 1)
+    t_e = 2 * levels + 6 * (lvl - 1)
+    nc = _tab_sum(tab, nt, t_n, r, x0, y0, z0, nx, ny)
+    c = _tab_sum(tab, nt, t_n + 1, r, x0, y0, z0, nx, ny)
+    for u in range(nu):
+        if not _meets_dilated(r, union[u]):
+            continue
+        if _intersect(r, union[u], box):
+            nc -= _tab_sum(tab, nt, t_n, box, x0, y0, z0, nx, ny)
+            c -= _tab_sum(tab, nt, t_n + 1, box, x0, y0, z0, nx, ny)
+        for d in range(6):
+            if lvl > e_levels:
+                return 0, 0, False
+            axis = d >> 1
+            step = -1 if d & 1 else 1  # v + d ∈ u  ⇔  v ∈ u shifted by −d
+            for b in range(6):
+                shifted[b] = union[u, b]
+            shifted[axis] += step
+            shifted[axis + 3] += step
+            if not _intersect(r, shifted, box):
+                continue
+            c -= _tab_sum(tab, nt, t_e + d, box, x0, y0, z0, nx, ny)
+            for u2 in range(nu):  # ... and not itself in U
+                if _intersect(box, union[u2], box3):
+                    c += _tab_sum(tab, nt, t_e + d, box3, x0, y0, z0, nx, ny)
+    return nc, c, True
+
+
+@njit(cache=True, inline="always")
+def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, lparts, n_lost, losers, grow, union,
+                 pieces, spare, r_a, r_b, box, box2, scratch):  # fmt: skip
+    """``(cef, cs_volume, exact)`` of one A2 event from the level tables, or ``exact``
+    False when it needs more levels or pieces than the buffers hold (then visit).
+
+    A swept voxel ``v`` is critical iff the boxes covering it are a set ``T`` of the
+    event's boxes that all lose it (``v ∈ ∩_T L_j``, ``L_j = old_j \\ new_j``) and no new
+    box gains it (``v ∉ U``, ``U = ∪_j new_j \\ old_j``): ``C`` is the disjoint union over
+    ``T`` of ``∩_T L_j \\ U`` restricted to cover count ``|T|``. Its faces are its voxels'
+    exposed faces less those toward ``U`` (outside ``S_m``, ``A = U \\ S_m``): per direction
+    ``d``, voxels of ``∩_T L_j \\ U`` exposed in ``d`` whose neighbour lies in ``U``. Only
+    the pieces of ``U`` next to a lost part can matter, so the others are dropped."""
+    n_s = 0
+    for j in range(nb):
+        n_lost[j] = _box_difference(old[j], new[j], valid[j], lparts[j], scratch)
+        if n_lost[j] > 0:
+            losers[n_s] = j
+            n_s += 1
+    if n_s == 0:
+        return 0, 0, True
+    nu = 0  # U as disjoint boxes
+    for j in range(nb):
+        if not valid[j] or (
+            new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
+            and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
+        ):  # fmt: skip
+            continue
+        ng = _box_difference(new[j], old[j], True, grow, scratch)
+        for q in range(ng):
+            near = False
+            for i in range(n_s):
+                a = losers[i]
+                for p in range(n_lost[a]):
+                    if _meets_dilated(grow[q], lparts[a, p]):
+                        near = True
+            if not near:
+                continue
+            # grow[q] minus every box of U so far, as disjoint pieces
+            n_p = 1
+            for b in range(6):
+                pieces[0, b] = grow[q, b]
+            for u in range(nu):
+                n_next = 0
+                for p in range(n_p):
+                    cnt = _box_difference(pieces[p], union[u], True, box2, scratch)
+                    if n_next + cnt > _MAX_PIECES:
+                        return 0, 0, False
+                    for i in range(cnt):
+                        for b in range(6):
+                            spare[n_next + i, b] = box2[i, b]
+                    n_next += cnt
+                for p in range(n_next):
+                    for b in range(6):
+                        pieces[p, b] = spare[p, b]
+                n_p = n_next
+                if n_p == 0:
+                    break
+            if nu + n_p > _MAX_PIECES:
+                return 0, 0, False
+            for p in range(n_p):
+                for b in range(6):
+                    union[nu + p, b] = pieces[p, b]
+            nu += n_p
+    c = 0
+    nc = 0
+    for i in range(n_s):  # T = {a}: voxels only box a covers
+        a = losers[i]
+        for p in range(n_lost[a]):
+            dn, dc, exact = _level_region(lparts[a, p], 1, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union, nu, box,
+                                          box2[0], box2[1])  # fmt: skip
+            if not exact:
+                return 0, 0, False
+            nc += dn
+            c += dc
+    for subset in range(1, 1 << n_s):  # |T| ≥ 2: R = ∩_T L_j as disjoint boxes
+        lvl = 0
+        for i in range(n_s):
+            lvl += (subset >> i) & 1
+        if lvl < 2:
+            continue
+        nr = -1
+        for i in range(n_s):
+            if not (subset >> i) & 1:
+                continue
+            a = losers[i]
+            if nr < 0:
+                for q in range(n_lost[a]):
+                    for b in range(6):
+                        r_a[q, b] = lparts[a, q, b]
+                nr = n_lost[a]
+                continue
+            n_next = 0
+            for p in range(nr):
+                for q in range(n_lost[a]):
+                    if _intersect(r_a[p], lparts[a, q], box):
+                        if n_next >= _MAX_PIECES:
+                            return 0, 0, False
+                        for b in range(6):
+                            r_b[n_next, b] = box[b]
+                        n_next += 1
+            for p in range(n_next):
+                for b in range(6):
+                    r_a[p, b] = r_b[p, b]
+            nr = n_next
+            if nr == 0:
+                break
+        if nr <= 0:
+            continue
+        if lvl > levels:
+            return 0, 0, False
+        for p in range(nr):
+            dn, dc, exact = _level_region(r_a[p], lvl, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union, nu, box,
+                                          box2[0], box2[1])  # fmt: skip
+            if not exact:
+                return 0, 0, False
+            nc += dn
+            c += dc
+    return c, nc, True
+
+
+@njit(cache=True, parallel=True)
+def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first_rows, interleave, sizes, levels, e_levels,
+                        out_ptr, ids, cef, cs):  # fmt: skip
+    """Phase 1 of A2 without a list of events: every event site of ``sizes`` in id order
+    with ``cs_volume > 0`` (``cef`` is 0 whenever ``C`` is), its CEF and CS volume —
+    ``box_register_events``'s result. Per motion: cover counts, exposed directions and
+    :func:`_build_level_tables` for cover levels 1…``levels``; each event from the tables
+    (:func:`_table_event`), or by visiting its lost voxels when it needs a deeper level.
+
+    ``first_rows`` (n_motions + 1): global row of each motion's first row; ``out_ptr``
+    (n_motions + 1): motion ``m`` writes at most ``out_ptr[m+1] − out_ptr[m]`` rows (its
+    event sites) from ``out_ptr[m]`` into ``ids`` (int64), ``cef``, ``cs`` (int32), at
+    least ``out_ptr[-1]`` long. Returns ``n_rows`` (int64 per motion).
+    """
+    n_motions = word_indptr.size - 1
+    columns = 6 * k * interleave
+    nt = 2 * levels + 6 * e_levels
+    cells = _bbox_cells(voxels, voxel_indptr, size, k)
+    max_voxels = 1
+    for m in range(n_motions):
+        max_voxels = max(max_voxels, voxel_indptr[m + 1] - voxel_indptr[m])
+    n_rows = np.zeros(n_motions, dtype=np.int64)
+    for chunk in prange(CHUNKS):
+        where = np.full(size**3, -1, dtype=np.int32)
+        stamp = np.zeros(size**3, dtype=np.int64)
+        current = 0
+        tab = np.empty(cells * nt, dtype=np.int32)
+        cover = np.zeros(max_voxels, dtype=np.int32)
+        exposed = np.zeros(max_voxels, dtype=np.uint8)
+        faces = np.zeros(max_voxels, dtype=np.int8)
+        crit = np.empty(max_voxels, dtype=np.int64)
+        old = np.empty((MAX_WORDS, 6), dtype=np.int64)
+        new = np.empty((MAX_WORDS, 6), dtype=np.int64)
+        valid = np.empty(MAX_WORDS, dtype=np.bool_)
+        lparts = np.empty((MAX_WORDS, 6, 6), dtype=np.int64)
+        n_lost = np.empty(MAX_WORDS, dtype=np.int64)
+        losers = np.empty(MAX_WORDS, dtype=np.int64)
+        grow = np.empty((6, 6), dtype=np.int64)
+        union = np.empty((_MAX_PIECES, 6), dtype=np.int64)
+        pieces = np.empty((_MAX_PIECES, 6), dtype=np.int64)
+        spare = np.empty((_MAX_PIECES, 6), dtype=np.int64)
+        r_a = np.empty((_MAX_PIECES, 6), dtype=np.int64)
+        r_b = np.empty((_MAX_PIECES, 6), dtype=np.int64)
+        box = np.empty(6, dtype=np.int64)
+        box2 = np.empty((6, 6), dtype=np.int64)
+        parts = np.empty((6, 6), dtype=np.int64)
+        scratch = np.empty((4, 3), dtype=np.int64)
+        others = np.empty(MAX_WORDS, dtype=np.int64)
+        keepers = np.empty(MAX_WORDS, dtype=np.int64)
+        grown = np.empty(MAX_WORDS, dtype=np.int64)
+        row_words = np.empty(interleave, dtype=np.int64)
+        masks = np.zeros(interleave, dtype=np.int64)
+        first, stop = chunk_range(n_motions, chunk)
+        for m in range(first, stop):
+            swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
+            n = out_ptr[m]
+            if swept.size == 0:
+                continue
+            index_voxels(where, swept)
+            cover[: swept.size] = 0
+            for j in range(word_indptr[m], word_indptr[m + 1]):
+                _set_corners(old[0], np.int64(words[j]), k)
+                for z in range(old[0, 2], old[0, 5] + 1):
+                    for y in range(old[0, 1], old[0, 4] + 1):
+                        for x in range(old[0, 0], old[0, 3] + 1):
+                            cover[where[x + size * (y + size * z)]] += 1
+            for i in range(swept.size):
+                e = 0
+                f = 0
+                for d in range(6):
+                    u = neighbour(swept[i], d, k)
+                    if u < 0 or where[u] < 0:
+                        e |= 1 << d
+                        f += 1
+                exposed[i] = e
+                faces[i] = f
+            x0, y0, z0, nx, ny = _build_level_tables(tab, nt, levels, e_levels, swept, cover, exposed, faces, size, k)
+            n_words = word_indptr[m + 1] - word_indptr[m]
+            for r in range((n_words + interleave - 1) // interleave):
+                width = min(interleave, n_words - r * interleave)
+                for i in range(width):
+                    row_words[i] = np.int64(words[word_indptr[m] + r * interleave + i])
+                for col in range(columns):
+                    for s in sizes:
+                        if not _valid(col, s, width, columns, interleave):
+                            continue
+                        for t in range(col, col + s):
+                            masks[t % interleave] |= np.int64(1) << (t // interleave)
+                        nb = 0
+                        for i in range(width):
+                            if masks[i] != 0:
+                                _set_corners(old[nb], row_words[i], k)
+                                _set_corners(new[nb], row_words[i] ^ masks[i], k)
+                                valid[nb] = new[nb, 0] <= new[nb, 3] and new[nb, 1] <= new[nb, 4] and new[nb, 2] <= new[nb, 5]
+                                masks[i] = 0
+                                nb += 1
+                        c, nc, exact = _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, lparts,
+                                                    n_lost, losers, grow, union, pieces, spare, r_a, r_b, box, box2,
+                                                    scratch)  # fmt: skip
+                        if not exact:
+                            current += 1
+                            no_added = True
+                            for j in range(nb):
+                                if valid[j] and not (
+                                    new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
+                                    and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
+                                ):  # fmt: skip
+                                    no_added = False
+                            c, nc = _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, exposed,
+                                                 faces, 0, size, k, parts, scratch, others, keepers, grown, crit)
+                        if nc > 0:
+                            ids[n] = ((first_rows[m] + r) * columns + col) * 8 + s - 1
+                            cef[n], cs[n] = c, nc
+                            n += 1
+            n_rows[m] = n - out_ptr[m]
+            clear_voxels(where, swept)
+    return n_rows
 
 
 # --- A3: octree ----------------------------------------------------------------------

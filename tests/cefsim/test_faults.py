@@ -234,6 +234,29 @@ def test_a2_a4_phase1_rows_equal_the_event_list_path(interleave, jaco_small):
             assert p.events.tolist() == event_counts(layout, sizes, 0, n).tolist()
 
 
+@pytest.mark.parametrize("interleave", [1, 2, 4])
+def test_a2_phase1_shallow_tables_visit_and_agree(interleave, jaco_small, monkeypatch):
+    """A2's Phase 1 with cover-level tables for level 1 only (events whose critical voxels
+    lie deeper, ~60 % of swept voxels being covered twice or more, are visited instead)
+    equals the full tables and the event-list path."""
+    from cefsim.events import kernels
+    from cefsim.events.engine import flip_cef
+
+    sizes = (1, 2, 3)
+    image = encode_image("A2", jaco_small)
+    layout = event_layout(image, interleave)
+    full = run_event_phase1(image, jaco_small, layout, sizes, 0, 16)
+    monkeypatch.setattr(kernels, "BOX_LEVELS", 1)
+    shallow = run_event_phase1(image, jaco_small, layout, sizes, 0, 16)
+    ids = candidate_events(image, jaco_small, layout, sizes, 0, 16)
+    cef, cs = flip_cef(image, jaco_small, *event_flips(layout, ids))
+    keep = (cef > 0) | (cs > 0)
+    assert full.event.size > 1000
+    for p in (full, shallow):
+        assert np.array_equal(p.event, ids[keep])
+        assert np.array_equal(p.cef, cef[keep]) and np.array_equal(p.cs_volume, cs[keep])
+
+
 def test_size_1_at_interleave_1_is_the_single_bit_phase1():
     ms = synthetic_motion_set(3, 16, seed=3)
     for name in ("A2", "A3", "A4"):
