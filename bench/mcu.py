@@ -11,6 +11,8 @@ own process; in it, after a numba warm-up on 64 motions:
   (``run_event_phase1``) at every interleave: wall, CPU and peak RSS of each step (RSS
   sampled every 20 ms, so each step's own peak) and the wall and CPU ratios to the
   baseline (on a loaded machine the CPU ratio is the steadier one);
+* the report's passes over the event rows: word scores (``_word_scores``, once per
+  density in a campaign) and the bits export's ``bit_cef`` (``chunked_bit_cef``);
 * Phase 2 on D2 (``--count`` environments): ``--sample`` Phase 1 rows per event size,
   SDC-C against every environment, ``P(SDC | k)`` and the SPEC §15 FIT beside the
   single-bit FIT (size 1 at I = 1 is the single-bit model, exactly);
@@ -74,6 +76,8 @@ class Meter:
 
 
 def worker(name: str, args) -> dict:
+    import numpy as np
+
     from cefsim.accelerators import encode_image, get_accelerator
     from cefsim.analysis.ecc import (
         due_fit,
@@ -93,6 +97,7 @@ def worker(name: str, args) -> dict:
         run_event_phase1,
         sample_event_rows,
     )
+    from cefsim.mcu import _word_scores, chunked_bit_cef
     from cefsim.phase1 import run_phase1
     from cefsim.spec import parse_spec
     from cefsim.store import ArtifactStore
@@ -130,6 +135,15 @@ def worker(name: str, args) -> dict:
             "cpu_ratio_to_single": round(m.cpu / base_cpu, 2),
             "load": os.getloadavg(),
         }  # fmt: skip
+        # the report's passes over the event rows (per density: word scores; the bits
+        # export once: bit_cef), priced per event row by the cost model
+        with Meter() as m:
+            cef_score, cs_score = np.zeros(int(image.indptr[-1])), np.zeros(int(image.indptr[-1]))
+            _word_scores(p1, lay, SHARES, cef_score, cs_score)
+        entry["report"] = {"word_scores": m.row()}
+        with Meter() as m:
+            chunked_bit_cef(p1, lay, SHARES)
+        entry["report"]["bit_cef"] = m.row()
         sample = sample_event_rows(p1, args.sample, seed=7)
         with Meter() as m:
             counts = event_sdc_counts(image, ms, lay, sample, envs)

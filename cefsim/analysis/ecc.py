@@ -121,11 +121,15 @@ def run_ecc_phase1(image, motion_set, layout, sizes, start: int = 0, stop: int |
     are the ``PASSES`` events whose residual has an effect, with the residual's CEF and
     CS volume (``events`` still counts all event sites, so ``p_sdc_by_size`` on it and
     on residual SDC-C counts gives ``P(SDC | k)`` under ECC)."""
-    from ..events.engine import EVENT_BATCH, EventPhase1Result, candidate_events, flip_cef
+    from ..events.engine import EVENT_BATCH, EventPhase1Result, box_phase1, candidate_events, flip_cef
     from ..events.layout import check_sizes, event_counts, event_flips
 
     sizes = check_sizes(sizes)
     stop = image.n_motions if stop is None else stop
+    if image.accelerator == "A2":  # the A2 event kernel applies SEC-DED itself (no event lists)
+        event, cef, cs = box_phase1(image, motion_set, layout, sizes, start, stop, secded=True)
+        return EventPhase1Result(image.accelerator, image.word_bits, layout.interleave, sizes,
+                                 event_counts(layout, sizes, start, stop), (start, stop), event, cef, cs)
     ids, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]
     for lo in range(start, stop, EVENT_BATCH):
         hi = min(stop, lo + EVENT_BATCH)

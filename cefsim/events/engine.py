@@ -359,9 +359,10 @@ def _phase1_rows(image: Image, motion_set, layout: EventLayout, sizes: np.ndarra
     return events[keep], cef[keep], cs[keep]
 
 
-def _box_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray, start: int, stop: int, progress):
+def box_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray, start: int, stop: int, progress=None,
+               secded: bool = False):  # fmt: skip
     """``(event, cef, cs_volume)`` of A2's events of motions ``[start, stop)`` with an
-    effect: events enumerated in the kernel, each from per-level tables
+    effect (with ``secded``: of what SEC-DED on every word lets through): events enumerated in the kernel, each from per-level tables
     (``kernels.box_register_phase1``), in batches of motions written into one scratch
     slot array and compacted into the result (sized for every event site; only the rows'
     pages are ever touched, and the result is a view of its first rows)."""
@@ -377,7 +378,7 @@ def _box_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray
         out_ptr = np.concatenate([[0], np.cumsum(bound[lo - start : hi - start])]).astype(np.int64)
         n_rows = kernels.box_register_phase1(
             part.words, part.word_indptr, part.voxels, part.voxel_indptr, part.grid, check_grid(part.grid),
-            layout.row_indptr[lo : hi + 1], layout.interleave, sizes, levels, e_levels, out_ptr, *scratch,
+            layout.row_indptr[lo : hi + 1], layout.interleave, sizes, levels, e_levels, secded, out_ptr, *scratch,
         )  # fmt: skip
         pos = kernels.compact_rows_into(out_ptr, n_rows, *scratch, *out, pos)
         if progress is not None:
@@ -398,7 +399,7 @@ def run_event_phase1(
     stop = image.n_motions if stop is None else stop
     require(0 <= start <= stop <= image.n_motions, "stop", f"motion range [{start}, {stop})", f"0 ≤ start ≤ stop ≤ {image.n_motions}")
     if image.accelerator == "A2":
-        event, cef, cs = _box_phase1(image, motion_set, layout, sizes, start, stop, progress)
+        event, cef, cs = box_phase1(image, motion_set, layout, sizes, start, stop, progress)
         return EventPhase1Result(image.accelerator, image.word_bits, layout.interleave, sizes,
                                  event_counts(layout, sizes, start, stop), (start, stop), event, cef, cs)
     ids, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]

@@ -699,24 +699,38 @@ def _level_region(r, lvl, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union, 
     for u in range(nu):
         if not _meets_dilated(r, union[u]):
             continue
-        if _intersect(r, union[u], box):
+        inside = True  # r and u overlap on every axis: r ∩ u is not in C
+        for a in range(3):
+            box[a] = max(r[a], union[u, a])
+            box[a + 3] = min(r[a + 3], union[u, a + 3])
+            if box[a] > box[a + 3]:
+                inside = False
+        if inside:
             nc -= _tab_sum(tab, nt, t_n, box, x0, y0, z0, nx, ny)
             c -= _tab_sum(tab, nt, t_n + 1, box, x0, y0, z0, nx, ny)
-        for d in range(6):
+        for axis in range(3):
+            # faces along ``axis``: the other two axes overlap as they are, this one shifted
+            other = True
+            for a in range(3):
+                if a != axis:
+                    shifted[a] = max(r[a], union[u, a])
+                    shifted[a + 3] = min(r[a + 3], union[u, a + 3])
+                    if shifted[a] > shifted[a + 3]:
+                        other = False
+            if not other:
+                continue
             if lvl > e_levels:
                 return 0, 0, False
-            axis = d >> 1
-            step = -1 if d & 1 else 1  # v + d ∈ u  ⇔  v ∈ u shifted by −d
-            for b in range(6):
-                shifted[b] = union[u, b]
-            shifted[axis] += step
-            shifted[axis + 3] += step
-            if not _intersect(r, shifted, box):
-                continue
-            c -= _tab_sum(tab, nt, t_e + d, box, x0, y0, z0, nx, ny)
-            for u2 in range(nu):  # ... and not itself in U
-                if _intersect(box, union[u2], box3):
-                    c += _tab_sum(tab, nt, t_e + d, box3, x0, y0, z0, nx, ny)
+            for d in (2 * axis, 2 * axis + 1):
+                step = -1 if d & 1 else 1  # v + d ∈ u  ⇔  v ∈ u shifted by −d
+                shifted[axis] = max(r[axis], union[u, axis] + step)
+                shifted[axis + 3] = min(r[axis + 3], union[u, axis + 3] + step)
+                if shifted[axis] > shifted[axis + 3]:
+                    continue
+                c -= _tab_sum(tab, nt, t_e + d, shifted, x0, y0, z0, nx, ny)
+                for u2 in range(nu):  # ... and not itself in U
+                    if _intersect(shifted, union[u2], box3):
+                        c += _tab_sum(tab, nt, t_e + d, box3, x0, y0, z0, nx, ny)
     return nc, c, True
 
 
@@ -735,6 +749,12 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
     the pieces of ``U`` next to a lost part can matter, so the others are dropped."""
     n_s = 0
     for j in range(nb):
+        n_lost[j] = 0
+        if valid[j] and (  # new ⊇ old: nothing lost (a box that only grows, the common case)
+            new[j, 0] <= old[j, 0] and new[j, 1] <= old[j, 1] and new[j, 2] <= old[j, 2]
+            and new[j, 3] >= old[j, 3] and new[j, 4] >= old[j, 4] and new[j, 5] >= old[j, 5]
+        ):  # fmt: skip
+            continue
         n_lost[j] = _box_difference(old[j], new[j], valid[j], lparts[j], scratch)
         if n_lost[j] > 0:
             losers[n_s] = j
@@ -843,12 +863,15 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
 
 @njit(cache=True, parallel=True)
 def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first_rows, interleave, sizes, levels, e_levels,
-                        out_ptr, ids, cef, cs):  # fmt: skip
+                        secded, out_ptr, ids, cef, cs):  # fmt: skip
     """Phase 1 of A2 without a list of events: every event site of ``sizes`` in id order
     with ``cs_volume > 0`` (``cef`` is 0 whenever ``C`` is), its CEF and CS volume —
     ``box_register_events``'s result. Per motion: cover counts, exposed directions and
     :func:`_build_level_tables` for cover levels 1…``levels``; each event from the tables
     (:func:`_table_event`), or by visiting its lost voxels when it needs a deeper level.
+    With ``secded``, SEC-DED on every word first (``cefsim.analysis.ecc``): an event with a
+    2-flip word is a DUE (no row), 1-flip words are corrected, the rest (≥ 3 flips) is
+    evaluated — ``run_ecc_phase1``'s rows.
 
     ``first_rows`` (n_motions + 1): global row of each motion's first row; ``out_ptr``
     (n_motions + 1): motion ``m`` writes at most ``out_ptr[m+1] − out_ptr[m]`` rows (its
@@ -930,13 +953,26 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
                         for t in range(col, col + s):
                             masks[t % interleave] |= np.int64(1) << (t // interleave)
                         nb = 0
+                        due = False
                         for i in range(width):
+                            if masks[i] != 0 and secded:
+                                flips = 0
+                                x = masks[i]
+                                while x:
+                                    flips += x & 1
+                                    x >>= 1
+                                if flips == 2:
+                                    due = True
+                                if flips < 3:  # corrected (1) or detected (2): not a flip of the residual
+                                    masks[i] = 0
                             if masks[i] != 0:
                                 _set_corners(old[nb], row_words[i], k)
                                 _set_corners(new[nb], row_words[i] ^ masks[i], k)
                                 valid[nb] = new[nb, 0] <= new[nb, 3] and new[nb, 1] <= new[nb, 4] and new[nb, 2] <= new[nb, 5]
                                 masks[i] = 0
                                 nb += 1
+                        if due or nb == 0:
+                            continue
                         c, nc, exact = _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, lparts,
                                                     n_lost, losers, grow, union, pieces, spare, r_a, r_b, box, box2,
                                                     scratch)  # fmt: skip

@@ -135,3 +135,28 @@ def test_ecc_phase1_and_sdc_on_residuals_equal_golden(name):
     size = ids % 8 + 1
     for i, k in enumerate(sizes):
         assert p[k]["estimate"] == pytest.approx(sdc_ecc[size == k].sum() / (30 * ecc.events[i]))
+
+
+@pytest.mark.parametrize("interleave", [1, 2])
+def test_a2_ecc_phase1_in_the_kernel_equals_the_residual_flip_sets(interleave):
+    """A2's SEC-DED Phase 1 applies SEC-DED inside its event kernel: the same rows as the
+    residual flip sets of every event through the event-list engine (``flip_cef``)."""
+    from cefsim.events.engine import flip_cef
+    from cefsim.motion_set import generate_motion_set
+
+    ms = generate_motion_set("jaco2", 32, 48, 32, 5)
+    image = encode_image("A2", ms)
+    layout = event_layout(image, interleave)
+    sizes = (1, 2, 3, 5, 7)  # at I = 2 sizes 5 and 7 put 3 and 4 flips in a word
+    ecc = run_ecc_phase1(image, ms, layout, sizes, 0, 16)
+    ids = all_events(layout, sizes, 0, 16)
+    outcome, res_ptr, res_word, res_mask = ecc_residual(*event_flips(layout, ids))
+    passing = np.flatnonzero(outcome == PASSES)
+    starts, stops = res_ptr[passing], res_ptr[passing + 1]
+    ptr = np.concatenate([[0], np.cumsum(stops - starts)]).astype(np.int64)
+    take = np.repeat(starts - ptr[:-1], stops - starts) + np.arange(ptr[-1])
+    cef, cs = flip_cef(image, ms, ptr, res_word[take], res_mask[take])
+    keep = (cef > 0) | (cs > 0)
+    assert keep.sum() > 50
+    assert np.array_equal(ecc.event, ids[passing][keep])
+    assert np.array_equal(ecc.cef, cef[keep]) and np.array_equal(ecc.cs_volume, cs[keep])
