@@ -2,6 +2,7 @@
 // (#/campaigns/ID) and a study's page (#/studies/ID). Every datum comes from /v1.
 
 import { ApiError, apiKey, call, download, getJSON, postJSON } from "./api.js";
+import { mcuTables } from "./mcu.js";
 import {
   ACTIVE, badge, bar, cell, duration, errorTable, figureGrid, figuresOf, h, interval, num, replace, section, timeAgo,
 } from "./ui.js";
@@ -379,8 +380,10 @@ async function renderReport(body, c) {
   const files = section("Bundle files", { id: "files" }, fileList((name) => `${base}/files/${encodeURIComponent(name)}`, c.files));
   const spec = section("Spec", { id: "spec-card" },
     h("details", {}, h("summary", {}, "the full spec, defaults filled in"), h("pre", {}, JSON.stringify(c.spec, null, 2))));
+  const isMcu = c.spec.fault_model && c.spec.fault_model.kind === "mcu";
+  const mcu = isMcu ? section("Multi-cell upsets", { id: "mcu" }, h("p", { class: "muted" }, "Loading…")) : null;
   replace(body, h("div", { class: "layout" },
-    h("div", { class: "col-main" }, summary, figures, plans),
+    h("div", { class: "col-main" }, summary, mcu, figures, plans),
     h("aside", { class: "col-side" }, placement, files, spec)));
 
   const show = (card, promise) => promise.catch((err) =>
@@ -396,12 +399,33 @@ async function renderReport(body, c) {
           h("td", { class: "fit" }, interval(fit.densities[label])),
           h("td", { class: "sil-cell" }, h("span", { class: `sil sil-${sil.densities[label]}` }, `SIL ${sil.densities[label]}`)),
           h("td", {}, num(sdc.densities[label].fi_runs)))))))));
+  if (isMcu) {
+    show(mcu, getJSON(`${base}/files/report.json`).then((report) => replace(mcu, mcu.firstChild, mcuSection(mcuTables(report)))));
+  }
   show(figures, call(`${base}/report.html`).then((r) => r.text()).then((html) =>
     replace(figures, figures.firstChild, figureGrid(figuresOf(html)))));
   show(plans, getJSON(`${base}/mitigation`).then((m) => {
     replace(plans, plans.firstChild, plansTable(m));
     replace(placement, placement.firstChild, placementForm(base, m));
   }));
+}
+
+/** The SPEC §15 section of an mcu campaign (mcu.js's tables; the headline summary above
+ * holds the MCU figures already, this one puts them beside the single-bit ones). */
+function mcuSection(tables) {
+  if (!tables) return h("p", { class: "muted" }, "The report has no multi-cell upset section.");
+  const table = (id, t) => h("div", { class: "table-wrap" }, h("table", { class: "report", id },
+    h("thead", {}, h("tr", {}, t.head.map((name) => h("th", {}, name)))),
+    h("tbody", {}, t.rows.map((row) => h("tr", { dataset: { density: row[0] } },
+      h("th", {}, row[0]), row.slice(1).map((v) => h("td", {}, cell(v))))))));
+  return [
+    h("p", { class: "muted small", id: "mcu-fault-model" }, `Fault model: multi-cell upsets, ${tables.faultModel.text}. `
+      + "FIT single bit vs MCU (SPEC §15: Σ_k share_k · P(SDC | k)), DUE FIT of SEC-DED on every word at this interleave, "
+      + `and SEC-DED with the rows interleaved to ${tables.comparison.interleaved} (every event corrected).`),
+    table("mcu-comparison", tables.comparison),
+    h("h3", {}, "FIT by event size"),
+    table("mcu-by-size", tables.bySize),
+  ];
 }
 
 function plansTable(mitigation) {
