@@ -126,10 +126,15 @@ def run_ecc_phase1(image, motion_set, layout, sizes, start: int = 0, stop: int |
 
     sizes = check_sizes(sizes)
     stop = image.n_motions if stop is None else stop
+    counts = event_counts(layout, sizes, start, stop)
+    if int(sizes[-1]) <= 2 * layout.interleave:  # no word takes ≥ 3 cells (⌈k / I⌉ ≤ 2): nothing passes
+        none = np.zeros(0, np.int32)
+        return EventPhase1Result(image.accelerator, image.word_bits, layout.interleave, sizes, counts, (start, stop),
+                                 np.zeros(0, np.int64), none, none)
     if image.accelerator == "A2":  # the A2 event kernel applies SEC-DED itself (no event lists)
         event, cef, cs = box_phase1(image, motion_set, layout, sizes, start, stop, secded=True)
-        return EventPhase1Result(image.accelerator, image.word_bits, layout.interleave, sizes,
-                                 event_counts(layout, sizes, start, stop), (start, stop), event, cef, cs)
+        return EventPhase1Result(image.accelerator, image.word_bits, layout.interleave, sizes, counts, (start, stop),
+                                 event, cef, cs)
     ids, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]
     for lo in range(start, stop, EVENT_BATCH):
         hi = min(stop, lo + EVENT_BATCH)
@@ -148,7 +153,7 @@ def run_ecc_phase1(image, motion_set, layout, sizes, start: int = 0, stop: int |
         volumes.append(cs[keep])
     return EventPhase1Result(
         accelerator=image.accelerator, word_bits=image.word_bits, interleave=layout.interleave, sizes=sizes,
-        events=event_counts(layout, sizes, start, stop), motions=(start, stop),
+        events=counts, motions=(start, stop),
         event=np.concatenate(ids), cef=np.concatenate(cefs), cs_volume=np.concatenate(volumes),
     )  # fmt: skip
 

@@ -160,3 +160,17 @@ def test_a2_ecc_phase1_in_the_kernel_equals_the_residual_flip_sets(interleave):
     assert keep.sum() > 50
     assert np.array_equal(ecc.event, ids[passing][keep])
     assert np.array_equal(ecc.cef, cef[keep]) and np.array_equal(ecc.cs_volume, cs[keep])
+
+
+@pytest.mark.parametrize("interleave, sizes", [(1, (1, 2)), (2, (1, 2, 3, 4)), (4, (1, 3, 5, 8))])
+def test_ecc_phase1_without_a_passing_size_has_no_rows(interleave, sizes):
+    """Sizes up to 2·I put at most two cells in a word: no event passes SEC-DED, so the
+    residual Phase 1 has no rows (taken without enumerating) — as the enumeration says."""
+    ms = synthetic_motion_set(2, 8, seed=8)
+    for name in ("A2", "A4"):
+        image = encode_image(name, ms)
+        layout = event_layout(image, interleave)
+        ecc = run_ecc_phase1(image, ms, layout, sizes)
+        outcome = ecc_outcome(*event_flips(layout, all_events(layout, sizes))[::2])
+        assert not np.any(outcome == PASSES) and ecc.event.size == 0
+        assert ecc.events.sum() == outcome.size
