@@ -296,3 +296,36 @@ def test_study_in_chromium(service, browser, downloads):
         _screenshot(browser, "dashboard-study.png")
     errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "status of 4" not in e["message"]]
     assert not errors, errors
+
+
+def test_mcu_campaign_page_in_chromium(service, browser):
+    """An mcu campaign's page (SPEC §15): its fault model and the multi-cell upset section,
+    a row per density with the report's single-bit and MCU SIL, a row per density × size."""
+    api = httpx.Client(base_url=service.url, headers={"Authorization": f"Bearer {service.key}"}, timeout=30)
+    spec = {**copy.deepcopy(TINY_SPEC), "seed": 9,
+            "fault_model": {"kind": "mcu", "sizes": {"1": 0.9, "2": 0.08, "3": 0.02}, "interleave": 2}}
+    created = api.post("/v1/campaigns", json=spec)
+    assert created.status_code == 202, created.text
+    campaign = created.json()["id"]
+    deadline = time.monotonic() + CAMPAIGN_TIMEOUT
+    while (status := api.get(f"/v1/campaigns/{campaign}").json()["status"]) != "succeeded":
+        assert status in ("queued", "running") and time.monotonic() < deadline, status
+        time.sleep(0.5)
+    browser.get(service.url + "/")
+    if browser.execute_script("return localStorage.getItem('cef-api-key')") is None:
+        browser.find_element(By.ID, "api-key").send_keys(service.key)
+        browser.find_element(By.ID, "save-key").click()
+    browser.get(f"{service.url}/#/campaigns/{campaign}")
+    rows = WebDriverWait(browser, 30).until(lambda d: d.find_elements(By.CSS_SELECTOR, "#mcu-comparison tbody tr"))
+    report = api.get(f"/v1/campaigns/{campaign}/files/report.json").json()
+    assert "sizes 1: 90 %, 2: 8 %, 3: 2 % · interleave 2" in browser.find_element(By.ID, "mcu-fault-model").text
+    assert [r.get_attribute("data-density") for r in rows] == TINY_SPEC["environments"]["densities"]
+    for r in rows:
+        m = report["densities"][r.get_attribute("data-density")]["mcu"]
+        cells = r.find_elements(By.TAG_NAME, "td")
+        assert (cells[2].text, cells[3].text) == (f"{m['single_bit']['sil']:,}", f"{m['sil']:,}")
+        assert cells[9].text == f"{m['fi_runs_phase1']:,}"
+    sizes = browser.find_elements(By.CSS_SELECTOR, "#mcu-by-size tbody tr")
+    assert len(sizes) == 3 * len(rows)
+    errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "status of 4" not in e["message"]]
+    assert not errors, errors
