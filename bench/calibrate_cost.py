@@ -534,6 +534,13 @@ def main() -> int:
     model = fit_model(raw)
     table, error = validation(raw, model)
     model["error"] = error
+    # sections other benches measure (bench/fidelity.py, bench/scale.py: rounds_growth;
+    # bench/mcu.py: mcu) are carried over from the file being replaced
+    if Path(args.out).exists():
+        previous = json.loads(Path(args.out).read_text())
+        for key in ("rounds_growth", "mcu"):
+            if key in previous and key not in model:
+                model[key] = previous[key]
     Path(args.out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
     print(table)
     print("error (predicted / measured, from the spec alone): "

@@ -45,6 +45,14 @@ importing the simulator. How each quantity is modelled:
   ``layout="whole"``: every row in one process, the former layout.
 - Stored bytes: motion set, environments, image, Phase-1 rows (16 B/row), plans,
   counts and the bundle, bytes per item fitted to what the artifacts serialize to.
+- Multi-cell upsets (SPEC §15, ``fault_model: mcu``): the whole single-bit campaign plus
+  event sites counted from the layout (:func:`event_sites`), event rows a measured share
+  of them, event Phase 2 runs as ``cefsim.mcu`` sizes them; CPU of the event + SEC-DED
+  Phase 1 as the single-bit Phase 1 per fault site times the per-event ratio measured by
+  ``bench/mcu.py`` per accelerator and interleave (``mcu`` in the model file), event
+  Phase 2 and the report's event passes per run / per row, peak and stored bytes per
+  event row. An accelerator not measured takes the largest measured value
+  (``mcu_model: "fallback"``).
 """
 
 from __future__ import annotations
@@ -85,7 +93,8 @@ _GIB = 2**30
 class CostEstimate:
     """Predicted cost of one campaign (SPEC §13). ``dominant`` names the factor that
     dominates its CPU time (``"fi_runs"``, ``"fault_sites"``, ``"swept_voxels"``,
-    ``"environments"`` or ``"phase1_rows"``)."""
+    ``"environments"``, ``"phase1_rows"``, and for mcu campaigns ``"event_sites"``,
+    ``"mcu_fi_runs"`` or ``"event_rows"``)."""
 
     fault_sites: int
     phase1_rows: int
@@ -104,6 +113,12 @@ class CostEstimate:
     peak_layout: str = "sharded"
     peak_bytes_whole: int = 0
     voxel_model: str = "calibrated"
+    # SPEC §15 mcu campaigns: event sites (their Phase 1 runs), event rows (C ≠ ∅), the
+    # event Phase 2 runs (unprotected + SEC-DED, all densities); 0 for single bit flips
+    event_sites: int = 0
+    event_rows: int = 0
+    mcu_fi_runs: int = 0
+    mcu_model: str = ""
     cpu_by_step: tuple[tuple[str, float], ...] = field(default=())
     stored_by_part: tuple[tuple[str, int], ...] = field(default=())
     peak_by_part: tuple[tuple[str, int], ...] = field(default=())
@@ -298,6 +313,101 @@ def phase2_runs(spec, s: dict, model: dict | None = None, *, bound: bool = False
     return runs * D, pilot * D
 
 
+# --- multi-cell upsets (SPEC §15) ---------------------------------------------------
+
+
+def fault_shares(spec) -> dict[int, float]:
+    """``{size: share}`` of the spec's fault model (``{1: 1.0}`` for single bit flips)."""
+    fm = getattr(spec, "fault_model", None)
+    if fm is None or getattr(fm, "kind", "single") != "mcu":
+        return {1: 1.0}
+    return {int(k): float(v) for k, v in fm.shares().items()}
+
+
+def interleave_of(spec) -> int:
+    fm = getattr(spec, "fault_model", None)
+    return int(getattr(fm, "interleave", 1) or 1)
+
+
+def event_sites(spec, s: dict) -> float:
+    """Event sites of an mcu spec (SPEC §15 layout, as ``cefsim.events.event_counts``
+    enumerates them): a full row of ``I`` words has ``B·I − k + 1`` starts of size ``k``,
+    so per size ``fault_sites · (1 − (k−1)/(B·I))``; short last rows (``W mod I`` words,
+    A1/A2) are counted as full ones (an upper bound: at most ``I − 1`` words a motion)."""
+    B, I = float(s["word_bits"]), float(interleave_of(spec))
+    return sum(s["fault_sites"] * max(0.0, 1.0 - (k - 1) / (B * I)) for k in fault_shares(spec))
+
+
+def _by_interleave(table: dict, acc: str, interleave: int) -> tuple[float, bool]:
+    """A calibrated per-accelerator, per-interleave value: the measured interleave at or
+    below ``interleave`` closest to it (the largest measured one above all); an
+    accelerator not measured takes the largest measured value (``False``: fallback)."""
+    def pick(per_i: dict) -> float:
+        keys = sorted(int(k) for k in per_i)
+        below = [k for k in keys if k <= interleave]
+        return float(per_i[str(below[-1] if below else keys[0])])
+
+    measured = {a: v for a, v in table.items() if not a.startswith("_")}
+    if acc in measured:
+        return pick(measured[acc]), True
+    return max(pick(v) for v in measured.values()), False
+
+
+def _mcu_target(spec, rows: float) -> float:
+    """Rows of one size measured by event Phase 2 (``cefsim.mcu._target``: all for
+    exhaustive, else ``M`` or Leveugle's n with the margin read as absolute)."""
+    if rows <= 0 or spec.mode == "exhaustive":
+        return max(rows, 0.0)
+    if spec.M is not None:
+        return min(rows, float(spec.M))
+    p = 0.5 if spec.expected_p is None else float(spec.expected_p)
+    return float(min(rows, math.ceil(_leveugle(rows, spec.confidence, spec.error_margin, p))))
+
+
+def mcu_sizes(spec, s: dict, model: dict) -> dict[str, float]:
+    """Event sites, event rows and event Phase 2 runs of an mcu spec (zeros for single).
+
+    Rows (events with an effect) per event site are the single-bit Phase-1 rows per fault
+    site times the measured ratio (``mcu.row_ratio``; at most every event); SEC-DED rows
+    exist only for a size ``k ≥ 2I + 1`` (a word taking ≥ 3 of its cells) and are taken
+    as many as the unprotected ones (an upper bound)."""
+    if getattr(getattr(spec, "fault_model", None), "kind", "single") != "mcu":
+        return {"event_sites": 0.0, "event_rows": 0.0, "mcu_fi_runs": 0.0, "calibrated": True}
+    mcu = model["mcu"]
+    I = interleave_of(spec)
+    ratio, ok = _by_interleave(mcu["row_ratio"], spec.accelerator, I)
+    share = min(1.0, ratio * s["rows"] / max(s["fault_sites"], 1.0))
+    runs = 0.0
+    B = float(s["word_bits"])
+    for k in fault_shares(spec):
+        sites_k = s["fault_sites"] * max(0.0, 1.0 - (k - 1) / (B * I))
+        target = _mcu_target(spec, sites_k * share)
+        runs += target * (2.0 if k >= 2 * I + 1 else 1.0)
+    sites = event_sites(spec, s)
+    return {"event_sites": sites, "event_rows": sites * share, "mcu_fi_runs": runs * s["environments"] * s["densities"],
+            "calibrated": ok}
+
+
+def _mcu_cpu(spec, s: dict, m: dict, single_phase1: float, model: dict) -> dict[str, float]:
+    """CPU of what an mcu campaign adds: event Phase 1 (the single-bit Phase 1 per fault
+    site times the measured per-event ratio, per event site) and, when a size can put
+    ≥ 3 cells in a word (``k > 2I``), the SEC-DED residual Phase 1 likewise; event Phase 2
+    (measured CPU per event × environment run) and the report's passes over the event
+    rows (word scores per density, the bits export's ``bit_cef`` once)."""
+    mcu, acc, I = model["mcu"], spec.accelerator, interleave_of(spec)
+    ratio, _ = _by_interleave(mcu["phase1_ratio"], acc, I)
+    if max(fault_shares(spec)) > 2 * I:
+        ratio += _by_interleave(mcu["secded_ratio"], acc, I)[0]
+    per_run, _ = _by_interleave(mcu["phase2_per_run"], acc, I)
+    scores, _ = _by_interleave(mcu["report_per_row"]["word_scores"], acc, I)
+    bits, _ = _by_interleave(mcu["report_per_row"]["bit_cef"], acc, I)
+    return {
+        "mcu_phase1": single_phase1 * ratio * m["event_sites"] / max(s["fault_sites"], 1.0),
+        "mcu_phase2": per_run * m["mcu_fi_runs"],
+        "mcu_report": m["event_rows"] * (scores * s["densities"] + bits),
+    }
+
+
 # --- the estimate -------------------------------------------------------------------
 
 
@@ -366,6 +476,7 @@ _DRIVER = {  # which size drives each step's CPU time
     "motion_set": "swept_voxels", "environments": "environments", "image": "fault_sites",
     "phase1": "fault_sites", "plan": "phase1_rows", "phase2": "fi_runs",
     "report": "phase1_rows", "bundle": "phase1_rows",
+    "mcu_phase1": "event_sites", "mcu_phase2": "mcu_fi_runs", "mcu_report": "event_rows",
 }
 
 
@@ -444,6 +555,11 @@ def estimate(
     s = _with_runs(s, fi, spec.mode)
     plan_sites = s["plan_sites"]
     cpu = _cpu_by_step(spec, s, model)
+    m = mcu_sizes(spec, s, model)
+    if m["event_sites"]:
+        extra = _mcu_cpu(spec, s, m, cpu["phase1"], model)
+        cpu.update(extra)
+        cpu_max += sum(extra.values())
     steps = sorted(cpu, key=cpu.get)
     dominant = _DRIVER[steps[-1]]
 
@@ -455,9 +571,15 @@ def estimate(
     shard_parts = max((_parts(mem["per_item_sharded"], items) for items in
                        _sharded_steps(s, share, one_density, plan_sites, spec.mode).values()),
                       key=lambda parts: sum(v for _, v in parts))
+    if m["event_sites"]:  # event rows beside the single-bit ones, in a shard and in one process
+        per_row, _ = _by_interleave(model["mcu"]["peak_bytes_per_row"], spec.accelerator, interleave_of(spec))
+        shard_parts = shard_parts + (("event_rows", int(m["event_rows"] * share * per_row)),)
+        whole_parts = whole_parts + (("event_rows", int(m["event_rows"] * per_row)),)
     peak_parts = shard_parts if layout == "sharded" else whole_parts
     peak = mem["base"] + sum(v for _, v in peak_parts)
     stored_parts = _parts(model["stored"], s)
+    if m["event_sites"]:  # event parts (16 B a row) and events-<A>.parquet, as Phase-1 rows
+        stored_parts = stored_parts + (("event_rows", int(m["event_rows"] * 2 * model["stored"]["rows"])),)
     _, voxel_model = robot_coefficients(spec.robot, model)
     return CostEstimate(
         fault_sites=int(round(s["fault_sites"])),
@@ -475,6 +597,10 @@ def estimate(
         peak_layout=layout,
         peak_bytes_whole=int(mem["base"] + sum(v for _, v in whole_parts)),
         voxel_model=voxel_model,
+        event_sites=int(round(m["event_sites"])),
+        event_rows=int(round(m["event_rows"])),
+        mcu_fi_runs=int(round(m["mcu_fi_runs"])),
+        mcu_model="" if not m["event_sites"] else ("calibrated" if m["calibrated"] else "fallback"),
         cpu_by_step=tuple((k, float(v)) for k, v in cpu.items()),
         stored_by_part=stored_parts,
         peak_by_part=(("process_base", int(mem["base"])),) + peak_parts,

@@ -27,7 +27,7 @@ def spec(**fields):
             "environments": {"densities": ["D1"], "count": 1000, "seed": 2}}
     for key, value in fields.items():
         if isinstance(value, dict):
-            data[key] = {**data[key], **value}
+            data[key] = {**data.get(key, {}), **value}
         else:
             data[key] = value
     return parse_spec(data)
@@ -258,3 +258,75 @@ def test_sequential_constants_match_the_rounds():
     sequential = pytest.importorskip("cefsim.analysis.sequential")
     assert cost.SEQUENTIAL_GROWTH == sequential.DEFAULT_GROWTH
     assert cost.DEFAULT_MAX_ROUNDS == sequential.DEFAULT_MAX_ROUNDS
+
+
+MCU = {"kind": "mcu", "sizes": {"1": 0.9, "2": 0.08, "3": 0.02}}
+
+
+@pytest.mark.parametrize("acc", cost.ACCELERATORS)
+@pytest.mark.parametrize("interleave", [1, 2, 4])
+def test_mcu_spec_is_priced_above_single_by_the_calibrated_factor(acc, interleave):
+    """An mcu spec costs the single-bit campaign plus event Phase 1 (the single-bit Phase 1
+    per fault site × the calibrated per-event ratio, per event site), event Phase 2 and
+    the report's event passes; event sites follow SPEC §15's layout."""
+    single = cost.estimate(spec(accelerator=acc))
+    mcu_spec = spec(accelerator=acc, fault_model={**MCU, "interleave": interleave})
+    mcu = cost.estimate(mcu_spec)
+    model = cost.load_model()
+    s = cost.sizes(mcu_spec)
+    B = s["word_bits"]
+    assert mcu.event_sites == pytest.approx(sum(s["fault_sites"] * (1 - (k - 1) / (B * interleave)) for k in (1, 2, 3)),
+                                            abs=1.0)
+    assert 2.5 * mcu.fault_sites < mcu.event_sites <= 3 * mcu.fault_sites  # ~3 sizes, a few starts fewer per row
+    ratio, calibrated = cost._by_interleave(model["mcu"]["phase1_ratio"], acc, interleave)
+    assert calibrated == (acc in model["mcu"]["phase1_ratio"]) and mcu.mcu_model == ("calibrated" if calibrated else "fallback")
+    if interleave == 1:  # size 3 puts 3 cells in a word: the SEC-DED residual Phase 1 runs too
+        ratio += cost._by_interleave(model["mcu"]["secded_ratio"], acc, interleave)[0]
+    steps, base = dict(mcu.cpu_by_step), dict(single.cpu_by_step)
+    assert steps["mcu_phase1"] == pytest.approx(base["phase1"] * ratio * mcu.event_sites / mcu.fault_sites, rel=1e-6)
+    assert steps["mcu_phase1"] > base["phase1"]
+    assert {k: steps[k] for k in base} == pytest.approx(base)  # the single-bit campaign runs in full
+    assert mcu.cpu_seconds == pytest.approx(single.cpu_seconds + sum(steps[k] for k in ("mcu_phase1", "mcu_phase2", "mcu_report")))
+    assert mcu.cpu_seconds > single.cpu_seconds and mcu.peak_bytes > single.peak_bytes
+    assert mcu.stored_bytes > single.stored_bytes and mcu.mcu_fi_runs > 0
+    assert (single.event_sites, single.event_rows, single.mcu_fi_runs, single.mcu_model) == (0, 0, 0, "")
+
+
+def test_mcu_event_sites_match_the_layout_enumeration():
+    """``cost.event_sites`` from a fault-site count equals ``event_counts`` of the layout
+    (A4 and A3: rows always full; A2: short last rows make the model an upper bound)."""
+    pytest.importorskip("numba")
+    from cefsim.accelerators import encode_image
+    from cefsim.events import event_counts, event_layout
+    from cefsim.synthetic import synthetic_motion_set
+
+    ms = synthetic_motion_set(6, 16, seed=3)
+    for acc in ("A2", "A3", "A4"):
+        image = encode_image(acc, ms)
+        for interleave in (1, 2, 4):
+            s = spec(accelerator=acc, fault_model={**MCU, "interleave": interleave})
+            model = cost.event_sites(s, {"fault_sites": float(image.fault_sites), "word_bits": image.word_bits})
+            exact = int(event_counts(event_layout(image, interleave), (1, 2, 3)).sum())
+            if acc == "A2":  # each motion's short last row counted as a full one: at most I·B starts per size more
+                assert exact <= model <= exact + ms.n_motions * interleave * image.word_bits * 3
+            else:
+                assert model == pytest.approx(exact, rel=1e-12)
+
+
+def test_small_real_mcu_campaign_is_predicted_within_2x():
+    """A real mcu campaign in process: its event sites, event rows and event Phase 2 runs
+    (report.json's ``mcu`` sections) vs the estimate; CPU loosely, as the single-bit test."""
+    from cefsim.campaign import run_campaign
+
+    s = spec(motion_set={"poses": 128, "motions": 256, "grid": 16}, environments={"count": 50},
+             fault_model={**MCU, "interleave": 2})
+    est = cost.estimate(s, layout="whole")
+    t = time.process_time()
+    report, _ = run_campaign(s)
+    cpu = time.process_time() - t
+    sections = [d["mcu"] for d in report["densities"].values()]
+    measured = {"event_sites": sections[0]["fi_runs_phase1"], "event_rows": sections[0]["phase1_rows"],
+                "mcu_fi_runs": sum(m["fi_runs"] for m in sections)}
+    for q, value in measured.items():
+        assert 0.5 <= getattr(est, q) / value <= 2.0, (q, getattr(est, q), value)
+    assert 0.1 <= est.cpu_seconds / cpu <= 10.0, (est.cpu_seconds, cpu)
