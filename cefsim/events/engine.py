@@ -362,10 +362,11 @@ def _phase1_rows(image: Image, motion_set, layout: EventLayout, sizes: np.ndarra
 def box_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray, start: int, stop: int, progress=None,
                secded: bool = False):  # fmt: skip
     """``(event, cef, cs_volume)`` of A2's events of motions ``[start, stop)`` with an
-    effect (with ``secded``: of what SEC-DED on every word lets through): events enumerated in the kernel, each from per-level tables
-    (``kernels.box_register_phase1``), in batches of motions written into one scratch
-    slot array and compacted into the result (sized for every event site; only the rows'
-    pages are ever touched, and the result is a view of its first rows)."""
+    effect (with ``secded``: of what SEC-DED on every word lets through). Events are
+    enumerated in the kernel, each from per-level tables (``kernels.box_register_phase1``),
+    in batches of motions written into one scratch slot array and compacted into the
+    result (sized for every event site; only the rows' pages are ever touched, and the
+    result is a view of its first rows)."""
     bound = motion_event_counts(layout, sizes, start, stop)
     cuts = list(range(start, stop, BOX_BATCH)) + [stop]
     per_batch = [int(bound[a - start : b - start].sum()) for a, b in zip(cuts, cuts[1:])]
