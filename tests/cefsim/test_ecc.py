@@ -135,3 +135,42 @@ def test_ecc_phase1_and_sdc_on_residuals_equal_golden(name):
     size = ids % 8 + 1
     for i, k in enumerate(sizes):
         assert p[k]["estimate"] == pytest.approx(sdc_ecc[size == k].sum() / (30 * ecc.events[i]))
+
+
+@pytest.mark.parametrize("interleave", [1, 2])
+def test_a2_ecc_phase1_in_the_kernel_equals_the_residual_flip_sets(interleave):
+    """A2's SEC-DED Phase 1 applies SEC-DED inside its event kernel: the same rows as the
+    residual flip sets of every event through the event-list engine (``flip_cef``)."""
+    from cefsim.events.engine import flip_cef
+    from cefsim.motion_set import generate_motion_set
+
+    ms = generate_motion_set("jaco2", 32, 48, 32, 5)
+    image = encode_image("A2", ms)
+    layout = event_layout(image, interleave)
+    sizes = (1, 2, 3, 5, 7)  # at I = 2 sizes 5 and 7 put 3 and 4 flips in a word
+    ecc = run_ecc_phase1(image, ms, layout, sizes, 0, 16)
+    ids = all_events(layout, sizes, 0, 16)
+    outcome, res_ptr, res_word, res_mask = ecc_residual(*event_flips(layout, ids))
+    passing = np.flatnonzero(outcome == PASSES)
+    starts, stops = res_ptr[passing], res_ptr[passing + 1]
+    ptr = np.concatenate([[0], np.cumsum(stops - starts)]).astype(np.int64)
+    take = np.repeat(starts - ptr[:-1], stops - starts) + np.arange(ptr[-1])
+    cef, cs = flip_cef(image, ms, ptr, res_word[take], res_mask[take])
+    keep = (cef > 0) | (cs > 0)
+    assert keep.sum() > 50
+    assert np.array_equal(ecc.event, ids[passing][keep])
+    assert np.array_equal(ecc.cef, cef[keep]) and np.array_equal(ecc.cs_volume, cs[keep])
+
+
+@pytest.mark.parametrize("interleave, sizes", [(1, (1, 2)), (2, (1, 2, 3, 4)), (4, (1, 3, 5, 8))])
+def test_ecc_phase1_without_a_passing_size_has_no_rows(interleave, sizes):
+    """Sizes up to 2·I put at most two cells in a word: no event passes SEC-DED, so the
+    residual Phase 1 has no rows (taken without enumerating) — as the enumeration says."""
+    ms = synthetic_motion_set(2, 8, seed=8)
+    for name in ("A2", "A4"):
+        image = encode_image(name, ms)
+        layout = event_layout(image, interleave)
+        ecc = run_ecc_phase1(image, ms, layout, sizes)
+        outcome = ecc_outcome(*event_flips(layout, all_events(layout, sizes))[::2])
+        assert not np.any(outcome == PASSES) and ecc.event.size == 0
+        assert ecc.events.sum() == outcome.size
