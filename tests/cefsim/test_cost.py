@@ -193,6 +193,7 @@ def test_small_real_campaign_is_predicted_within_2x():
 
     s = spec(motion_set={"poses": 128, "motions": 256, "grid": 16}, environments={"count": 50})
     est = cost.estimate(s, layout="whole")
+    run_campaign(s)  # compiles the kernels (minutes on a fresh checkout), not priced
     t = time.process_time()
     report, r = run_campaign(s)
     cpu = time.process_time() - t
@@ -321,6 +322,7 @@ def test_small_real_mcu_campaign_is_predicted_within_2x():
     s = spec(motion_set={"poses": 128, "motions": 256, "grid": 16}, environments={"count": 50},
              fault_model={**MCU, "interleave": 2})
     est = cost.estimate(s, layout="whole")
+    run_campaign(s)  # compiles the event kernels (minutes on a fresh checkout), not priced
     t = time.process_time()
     report, _ = run_campaign(s)
     cpu = time.process_time() - t
