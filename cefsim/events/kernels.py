@@ -328,18 +328,26 @@ def _set_corners(row, w, k):
         row[i] = (w >> (i * k)) & m
 
 
-@njit(cache=True)
-def _build_sums(sums, swept, off, cover, faces, size, k):
-    """3D summed-area tables over the bounding box of one motion's swept voxels:
-    ``sums[0]`` counts voxels covered by exactly one box, ``sums[1]`` sums their
-    exposed faces. Returns the box origin and extents ``(x0, y0, z0, nx, ny)``."""
+@njit(cache=True, inline="always")
+def _swept_box(swept, size, k):
+    """Origin and extents ``(x0, y0, z0, nx, ny, nz)`` of the bounding box of voxels
+    ``swept`` (ids on a ``size``³ grid, ``k = log2 size``) plus one zero layer in front
+    (``nx = 1`` when ``swept`` is empty)."""
     x0 = y0 = z0 = size
     x1 = y1 = z1 = -1
     for v in swept:
         x, y, z = v & (size - 1), (v >> k) & (size - 1), v >> 2 * k
         x0, y0, z0 = min(x0, x), min(y0, y), min(z0, z)
         x1, y1, z1 = max(x1, x), max(y1, y), max(z1, z)
-    nx, ny, nz = x1 - x0 + 2, y1 - y0 + 2, z1 - z0 + 2  # one zero layer in front
+    return x0, y0, z0, x1 - x0 + 2, y1 - y0 + 2, z1 - z0 + 2
+
+
+@njit(cache=True)
+def _build_sums(sums, swept, off, cover, faces, size, k):
+    """3D summed-area tables over the bounding box of one motion's swept voxels:
+    ``sums[0]`` counts voxels covered by exactly one box, ``sums[1]`` sums their
+    exposed faces. Returns the box origin and extents ``(x0, y0, z0, nx, ny)``."""
+    x0, y0, z0, nx, ny, nz = _swept_box(swept, size, k)
     sums[:, : nx * ny * nz] = 0
     for i in range(swept.size):
         if cover[off + i] == 1:
@@ -615,15 +623,9 @@ def _bbox_cells(voxels, voxel_indptr, size, k):
     """Largest ``(nx)(ny)(nz)`` of a motion's swept bounding box plus one zero layer."""
     best = 1
     for m in range(voxel_indptr.size - 1):
-        x0 = y0 = z0 = size
-        x1 = y1 = z1 = -1
-        for i in range(voxel_indptr[m], voxel_indptr[m + 1]):
-            v = voxels[i]
-            x, y, z = v & (size - 1), (v >> k) & (size - 1), v >> 2 * k
-            x0, y0, z0 = min(x0, x), min(y0, y), min(z0, z)
-            x1, y1, z1 = max(x1, x), max(y1, y), max(z1, z)
-        if x1 >= 0:
-            best = max(best, (x1 - x0 + 2) * (y1 - y0 + 2) * (z1 - z0 + 2))
+        if voxel_indptr[m + 1] > voxel_indptr[m]:
+            _, _, _, nx, ny, nz = _swept_box(voxels[voxel_indptr[m] : voxel_indptr[m + 1]], size, k)
+            best = max(best, nx * ny * nz)
     return best
 
 
@@ -634,13 +636,7 @@ def _build_level_tables(tab, nt, levels, e_levels, swept, cover, exposed, faces,
     them, ``2(c−1)+1`` sums their exposed faces, and for ``c ≤ e_levels`` table
     ``2·levels + 6(c−1) + d`` counts those exposed in direction ``d``. Returns
     ``(x0, y0, z0, nx, ny)``."""
-    x0 = y0 = z0 = size
-    x1 = y1 = z1 = -1
-    for v in swept:
-        x, y, z = v & (size - 1), (v >> k) & (size - 1), v >> 2 * k
-        x0, y0, z0 = min(x0, x), min(y0, y), min(z0, z)
-        x1, y1, z1 = max(x1, x), max(y1, y), max(z1, z)
-    nx, ny, nz = x1 - x0 + 2, y1 - y0 + 2, z1 - z0 + 2  # one zero layer in front
+    x0, y0, z0, nx, ny, nz = _swept_box(swept, size, k)
     tab[: nx * ny * nz * nt] = 0
     for i in range(swept.size):
         c = cover[i]
