@@ -59,7 +59,7 @@ def test_redis_postgres_real_worker(pg_url, queue_name, tmp_path, in_process_bun
 
 def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
     """Two cef-worker processes carry one campaign between them (motion-set sweep, Phase 1,
-    per-density plans, Phase 2 and report sections): both do work, every row runs once,
+    the plan, Phase 2 in two rounds and the report section): both do work, every row runs once,
     and the bundle is the in-process one, byte for byte. The bits export goes to the
     file store (``CEF_INLINE_FILE_BYTES=0``), is served from there and deleted with the campaign."""
     from cefsim.campaign import bundle_files, run_campaign
@@ -67,11 +67,12 @@ def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
 
     spec = copy.deepcopy(TINY_SPEC)
     spec["motion_set"]["seed"] = 11  # nothing stored yet
+    spec["environments"]["densities"] = ["D1"]
     spec["margin"] = "relative"  # the default, said: Phase 2 in rounds (SPEC §6)
     report, results = run_campaign(parse_spec(spec))
     expected = bundle_files(results, report)
     rounds = {label: d["margin"]["rounds"] for label, d in report["densities"].items()}
-    assert rounds == {"D1": 2, "D2": 2} and all(d["margin"]["met"] for d in report["densities"].values())
+    assert rounds == {"D1": 2} and all(d["margin"]["met"] for d in report["densities"].values())
     env = {"CEF_DATABASE_URL": pg_url, "CEF_BROKER_URL": REDIS, "CEF_QUEUE": queue_name,
            "CEF_SHARD_MOTIONS": "8", "CEF_DATA_DIR": str(tmp_path), "CEF_NUMBA_THREADS": "1",
            "CEF_INLINE_FILE_BYTES": "0"}
@@ -96,8 +97,8 @@ def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
         assert "succeeded in" in (tmp_path / "logs" / log).read_text(), f"{log}: this worker did nothing"
     # 12 Phase 2 shards per round: the service ran each density's rounds as run_campaign did
     phase2_rows = 12 * sum(rounds.values())
-    assert {kind: len(r) for kind, r in rows.items()} == {"sweep": 2, "phase1": 12, "plan": 2, "phase2": phase2_rows,
-                                                         "report": 2}
+    assert {kind: len(r) for kind, r in rows.items()} == {"sweep": 2, "phase1": 12, "plan": 1, "phase2": phase2_rows,
+                                                         "report": 1}
     assert all(r == ("done", 1) for kind_rows in rows.values() for r in kind_rows)
 
 

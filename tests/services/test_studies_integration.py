@@ -95,12 +95,15 @@ def test_cancel_stops_every_campaign_of_the_study(pg_url, queue_name, tmp_path, 
         assert status["status"] == "cancelled"
         assert {c["status"] for c in status["campaigns"]} == {"cancelled"}
         assert client.study_status(submitted["id"])["files"] == []
-        rows = lambda: _query(pg_url, "SELECT count(*) FROM shards WHERE campaign_id = ANY(:ids) AND status = 'done'",
-                              ids=list(ids))[0][0]
-        time.sleep(3)  # a shard in flight at the cancel may still finish
-        settled = rows()
-        time.sleep(5)
-        assert rows() == settled, "work went on after the study was cancelled"
+        rows = lambda status: _query(pg_url, "SELECT count(*) FROM shards WHERE campaign_id = ANY(:ids) "
+                                     "AND status = :s", ids=list(ids), s=status)[0][0]
+        deadline = time.monotonic() + 30
+        while rows("running"):  # a shard in flight at the cancel may still finish
+            assert time.monotonic() < deadline, "a shard kept running after the cancel"
+            time.sleep(0.1)
+        settled = rows("done")
+        time.sleep(3)  # three shard delays: a worker ignoring the cancel would have run more
+        assert rows("done") == settled and rows("running") == 0, "work went on after the study was cancelled"
         for campaign_id in ids:
             assert client.status(campaign_id)["status"] == "cancelled"
         response = client._http.get(f"/studies/{submitted['id']}/report.json")
