@@ -45,9 +45,9 @@ from .stats import (
     design_effective_size,
     effective_size,
     interval_margin,
-    stratified_lower_bound,
     mover_interval,
     require_margin,
+    stratified_lower_bound,
     wilson_interval,
 )
 
@@ -270,7 +270,11 @@ def group_intervals(groups: CefGroups, tally: GroupTally, confidence: float, mar
     """Per-group ``(p̂, low, high)`` float arrays (H,): Wilson on the bits' effective size
     (``absolute``) or on the design-effective size (``relative``); groups with nothing
     sampled (or nothing to sample) get ``0, 0, 0`` when empty and ``0, 0, 1`` otherwise."""
-    p, n_eff = _group_sizes(groups, tally, margin)
+    return _wilson_groups(groups, tally, *_group_sizes(groups, tally, margin), confidence)
+
+
+def _wilson_groups(groups: CefGroups, tally: GroupTally, p: np.ndarray, n_eff: np.ndarray, confidence: float):
+    """:func:`group_intervals` from the groups' ``(p̂, n_eff)`` (:func:`_group_sizes`)."""
     low, high = wilson_interval(p, n_eff, confidence)
     empty = groups.population == 0
     unsampled = (tally.sampled == 0) & ~empty
@@ -289,10 +293,11 @@ def cef_interval(state: CefRounds) -> dict:
     sit too close to the estimate (covered 178 of 200 seeds on A1, 93 % over 1,000;
     DECISIONS "The relative interval's lower end")."""
     g, c = state.groups, state.config
-    p, low, high = group_intervals(g, state.tally, c.confidence, c.margin)
+    p, n_eff = _group_sizes(g, state.tally, c.margin)
+    p, low, high = _wilson_groups(g, state.tally, p, n_eff, c.confidence)
     est, lo, hi = mover_interval(g.weights, p, low, high)
     if c.margin == "relative":
-        lo = stratified_lower_bound(g.weights, p, _group_sizes(g, state.tally, c.margin)[1], c.confidence)
+        lo = stratified_lower_bound(g.weights, p, n_eff, c.confidence)
     method = DESIGN_INTERVAL_METHOD if c.margin == "relative" else INTERVAL_METHOD
     return {"estimate": est, "ci_low": lo, "ci_high": hi, "interval_method": method}
 
