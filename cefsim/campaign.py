@@ -45,7 +45,7 @@ from .motion_set import (
     sweep_ranges,
     sweep_roadmap,
 )
-from .analysis.phase2 import Phase2Parts, Phase2Tally, first_round_plan, next_round_plan
+from .analysis.phase2 import Phase2Parts, Phase2Tally, density_tally, first_round_plan, next_round_plan
 from .analysis.phase2 import tally as phase2_tally
 from .analysis.report import spec_round_config
 from .phase1 import BitsParquetWriter, Phase1Parts, Phase1Result, Phase1Summary, run_phase1
@@ -258,12 +258,15 @@ def density_report(
     envs: EnvironmentSet,
     access: np.ndarray,
     rounds: int = 1,
+    totals: Phase2Tally | None = None,
 ) -> dict:
     """One density's section of report.json; ``access`` from :func:`access_counts`;
-    ``plan`` round 0, ``counts`` of all ``rounds``.
+    ``plan`` round 0, ``counts`` of all ``rounds``; ``totals`` their tally if known
+    (:func:`cefsim.analysis.phase2.density_tally`), else read from the parts.
     Densities are independent: the service builds them in parallel, then
     :func:`assemble_report` joins them in the spec's order."""
-    return density_section(spec, image, phase1, plan, counts, envs.density_percent, access, rounds=rounds, envs=envs)
+    return density_section(spec, image, phase1, plan, counts, envs.density_percent, access, rounds=rounds, envs=envs,
+                           totals=totals)
 
 
 def finish_report(results: CampaignResults) -> dict:

@@ -24,7 +24,10 @@ bits come first.
 
 from __future__ import annotations
 
+import tempfile
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -41,6 +44,7 @@ ECC_CHECK_BITS = {"A3": 7, "A3_scaled": 7, "A4": 8}
 # (name, area factor, FIT reduction factor) of the latch-hardening techniques (paper Table).
 LATCHES = (("none", 1.0, 1.0), ("RCC", 1.15, 6.3), ("SEUT", 2.0, 37.0), ("TMR", 3.5, 1e6))
 CURVE_POINTS = 201
+SPILL_MEMORY_BYTES = 64 << 20  # models a second pass keeps in memory; the rest go to local disk
 
 
 @dataclass(frozen=True)
@@ -117,6 +121,58 @@ def bit_probabilities(plan, phase1, counts, groups, totals=None) -> BitProbabili
     return BitProbabilities(base, site[keep], p[keep], plan.fault_sites)
 
 
+class ModelSpill:
+    """Per-bit models of consecutive site ranges kept for a second pass, so that pass reads
+    neither the Phase-1 parts nor the counts again (from a database they cost a fetch and
+    a decode each): the first ``memory_bytes`` in memory, the rest as ``.npy`` files in a
+    temporary directory on local disk (``dir``, default the system's), removed by
+    :meth:`close` or when the spill is collected."""
+
+    def __init__(self, memory_bytes: int | None = None, dir: str | None = None):
+        self.memory_bytes = int(SPILL_MEMORY_BYTES if memory_bytes is None else memory_bytes)
+        self.dir = dir
+        self._items: list = []
+        self._held = 0
+        self._tmp: tempfile.TemporaryDirectory | None = None
+
+    def keep(self, models: Iterable[BitProbabilities]) -> Iterator[BitProbabilities]:
+        """``models`` passed through, each kept on the way."""
+        for model in models:
+            self.add(model)
+            yield model
+
+    def add(self, model: BitProbabilities) -> None:
+        size = model.site.nbytes + model.p.nbytes
+        if self._held + size <= self.memory_bytes:
+            self._items.append(model)
+            self._held += size
+            return
+        if self._tmp is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="cefsim-models-", dir=self.dir)
+        path = Path(self._tmp.name) / f"{len(self._items)}.npy"
+        with open(path, "wb") as f:
+            np.save(f, model.site)
+            np.save(f, model.p)
+        self._items.append((path, model.base, model.fault_sites))
+
+    def __iter__(self) -> Iterator[BitProbabilities]:
+        for item in self._items:
+            if isinstance(item, BitProbabilities):
+                yield item
+                continue
+            path, base, fault_sites = item
+            with open(path, "rb") as f:
+                site = np.load(f)
+                p = np.load(f)
+            yield BitProbabilities(base, site, p, fault_sites)
+
+    def close(self) -> None:
+        self._items, self._held = [], 0
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+
 def fit_per_probability(bits_cdm: int, fault_sites: int, fit_raw: float, reuse_n: int) -> float:
     """FIT contributed by one fault site of ``P(SDC-C) = 1`` (Eq. 2 divided over the sites)."""
     return float(bits_cdm) / MBIT * float(fit_raw) * float(reuse_n) / float(fault_sites)
@@ -128,11 +184,31 @@ def structure_fit(model: BitProbabilities, n_words: int, word_bits: int, scale: 
     return scale * (model.base * word_bits + extra)
 
 
+def word_sum_arrays(image) -> dict[str, np.ndarray]:
+    """Zeroed per-structure sums of the Phase-1 columns ``cef`` and ``cs_volume``, shape
+    ``(n_words,)``: int32 where no word's sum can reach 2³¹ (a bit's CEF is at most the
+    6·G³ faces of the grid, its CS volume at most G³), int64 otherwise. Exact integers, so
+    their orderings equal those of float sums, at half the memory of one float array for
+    the pair."""
+    bound = int(image.word_bits) * 6 * int(image.grid) ** 3
+    dtype = np.int32 if bound < 2**31 else np.int64
+    return {name: np.zeros(int(image.indptr[-1]), dtype=dtype) for name in ("cef", "cs_volume")}
+
+
+def add_word_sums(sums: dict[str, np.ndarray], rows, lo_site: int, hi_site: int, word_bits: int) -> None:
+    """Add the rows of sites ``[lo_site, hi_site)`` (on word boundaries, every row of the
+    range) to :func:`word_sum_arrays`."""
+    w0, w1 = lo_site // word_bits, hi_site // word_bits
+    word = np.asarray(rows.site, dtype=np.int64) // word_bits - w0
+    for name, values in sums.items():
+        values[w0:w1] = np.bincount(word, weights=getattr(rows, name), minlength=w1 - w0)
+
+
 def word_sums(phase1, image, column: str) -> np.ndarray:
     """``Σ`` of a Phase-1 column (``"cef"``, ``"cs_volume"``) over each structure's bits
-    (float64, ``(n_words,)``), part by part (a word's bits are in one part, so the sums
-    do not depend on the parts); both columns come from one pass and are kept on the
-    parts object."""
+    (``(n_words,)``, exact integers), part by part (a word's bits are in one part, so the
+    sums do not depend on the parts); both columns come from one pass and are kept on
+    the parts object."""
     from ..phase1 import Phase1Parts
 
     wb = int(image.word_bits)
@@ -142,12 +218,9 @@ def word_sums(phase1, image, column: str) -> np.ndarray:
     memo = phase1.__dict__.setdefault("_word_sums", {})
     if column not in memo:
         memo.clear()  # at most one pass's pair is kept
-        out = {name: np.zeros(int(image.indptr[-1])) for name in ("cef", "cs_volume")}
+        out = word_sum_arrays(image)
         for (lo, hi), part in zip(phase1.bounds, phase1):
-            w0, w1 = lo // wb, hi // wb
-            word = np.asarray(part.site, dtype=np.int64) // wb - w0
-            for name, values in out.items():
-                values[w0:w1] = np.bincount(word, weights=getattr(part, name), minlength=w1 - w0)
+            add_word_sums(out, part, lo, hi, wb)
         memo.update(out)
     return memo.pop(column)
 
@@ -170,7 +243,8 @@ def structure_scores(
     access: np.ndarray | None = None,
     ideal: BitProbabilities | None = None,
 ) -> np.ndarray:
-    """Score of every structure for a structure-ranking heuristic (float64, ``(n_words,)``).
+    """Score of every structure for a structure-ranking heuristic (float64, ``(n_words,)``;
+    ``cef``/``cs_volume`` of Phase-1 parts: exact integers, :func:`word_sums`).
 
     ``ideal`` is the per-bit model whose structure sums rank ``ideal`` (exhaustive when
     available). ``uniform`` scores all structures equal (order = seeded permutation).

@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import math
 import os
+from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
 
 import numpy as np
@@ -558,6 +559,25 @@ class Phase2Tally:
     def __add__(self, other: "Phase2Tally") -> "Phase2Tally":
         return Phase2Tally(*(a + b for a, b in zip(
             (getattr(self, f.name) for f in fields(self)), (getattr(other, f.name) for f in fields(other)))))
+
+
+def density_tally(plan: Phase2Plan, summed: Callable[[], "Phase2Tally | None"], phase1, image,
+                  rounds: int) -> "Phase2Tally | None":
+    """:func:`tally` of a whole density from ``summed()``, the sum of its shards' tallies
+    over every round (each stored beside its counts), without reading the parts — where
+    that sum is the tally: cef-aware rounds measure disjoint sites (each continues its groups'
+    permutations) and a single round is disjoint by its shards, so every field adds up
+    but ``zero_rows``, which each round counts again and is the Phase-1 summary's. Uniform
+    rounds may measure a site twice (its pairs with other environments), which the tally
+    counts as one row: ``None`` then (and for exhaustive plans, which store no tallies)."""
+    if plan.mode == "exhaustive" or (plan.mode == "uniform" and rounds > 1):
+        return None
+    total = summed()
+    if total is None:
+        return None
+    from dataclasses import replace
+
+    return replace(total, zero_rows=int(_as_parts(phase1, image).summary.cef_rows[0]))
 
 
 def tally(plan: Phase2Plan, phase1, counts, image) -> Phase2Tally:

@@ -17,7 +17,9 @@ import numpy as np
 from .fit import SIL_BOUNDS
 from .mitigation import (
     HEURISTICS,
+    ModelSpill,
     StreamedProfile,
+    add_word_sums,
     bit_probabilities,
     curve_budgets,
     curve_ordering,
@@ -27,6 +29,7 @@ from .mitigation import (
     mitigation_plans,
     placement_map,
     structure_extra,
+    word_sum_arrays,
 )
 from ..errors import require
 from .phase2 import as_counts_parts, estimate, group_estimates, tally
@@ -75,20 +78,25 @@ def applicable_heuristics(accelerator: str) -> tuple[str, ...]:
 def mitigation_section(models, orderings, *, image, scale, accelerator, storage_share, plan_factor: float = 1.0) -> dict:
     """Curves of every heuristic and SIL 1–4 plans for one density's per-bit model.
 
-    ``models()`` yields the model's :class:`BitProbabilities` range by range (one pass
-    per call); ``orderings`` maps a heuristic to its ordering, or to a function of the
-    per-structure FIT sums that builds it (``ideal``)."""
+    ``models()`` yields the model's :class:`BitProbabilities` range by range; it is called
+    once, and its models are kept (:class:`ModelSpill`) for the curves' pass. ``orderings``
+    maps a heuristic to its ordering, or to a function of the per-structure FIT sums that
+    builds it (``ideal``; any order whose scores the models' pass computes)."""
     n_words, wb = int(image.indptr[-1]), int(image.word_bits)
-    per_structure = structure_extra(models(), n_words, wb)  # ideal's scores: FIT / scale
-    orderings = {name: curve_ordering(o(per_structure)) if callable(o) else o for name, o in orderings.items()}
-    per_structure *= scale
-    profiles = None
-    for model in models():
-        if profiles is None:
-            profiles = {name: StreamedProfile(o, curve_budgets(o), scale, model.base, o.n_words * o.word_bits)
-                        for name, o in orderings.items()}
-        for profile in profiles.values():
-            profile.add(model)
+    spill = ModelSpill()
+    try:
+        per_structure = structure_extra(spill.keep(models()), n_words, wb)  # ideal's scores: FIT / scale
+        orderings = {name: curve_ordering(o(per_structure)) if callable(o) else o for name, o in orderings.items()}
+        per_structure *= scale
+        profiles = None
+        for model in spill:
+            if profiles is None:
+                profiles = {name: StreamedProfile(o, curve_budgets(o), scale, model.base, o.n_words * o.word_bits)
+                            for name, o in orderings.items()}
+            for profile in profiles.values():
+                profile.add(model)
+    finally:
+        spill.close()
     curves = {name: fit_reduction_curve(profiles[name], ordering) for name, ordering in orderings.items()}
     if plan_factor != 1.0:  # plans judged on the FIT that ``sil`` is judged on (SPEC §8)
         per_structure *= plan_factor  # in place: a per-word float array less
@@ -101,17 +109,23 @@ def mitigation_section(models, orderings, *, image, scale, accelerator, storage_
     return {"curves": curves, "plans": plans}
 
 
-def density_models(plan, phase1, counts, image, groups, totals):
+def density_models(plan, phase1, counts, image, groups, totals, sums: dict | None = None):
     """A function yielding one density's per-bit models over :func:`report_blocks` (one
-    pass per call; each block's Phase-1 rows and counts read from their parts)."""
+    pass per call; each block's Phase-1 rows and counts read from their parts).
+    ``sums`` (:func:`word_sum_arrays`): filled from the same rows during a pass, so the
+    ``cef``/``cs_volume`` orders need no pass of their own."""
     from ..phase1 import as_parts, report_blocks
 
     parts, counts = as_parts(phase1, image), as_counts_parts(counts, plan.fault_sites)
     blocks = report_blocks(image)
+    wb = int(image.word_bits)
 
     def models():
         for lo, hi in blocks:
-            yield bit_probabilities(plan, parts.rows_between(lo, hi), counts.rows_between(lo, hi), groups, totals)
+            rows = parts.rows_between(lo, hi)
+            if sums is not None:
+                add_word_sums(sums, rows, lo, hi, wb)
+            yield bit_probabilities(plan, rows, counts.rows_between(lo, hi), groups, totals)
 
     return models
 
@@ -164,20 +178,25 @@ def spec_round_config(spec, seed=0, label: str = ""):
 
 
 def density_section(spec, image, phase1, plan, counts, density_percent: float, access, orderings=None,
-                    rounds: int = 1, envs=None) -> dict:
+                    rounds: int = 1, envs=None, totals=None) -> dict:
     """One density's entry of ``report.json["densities"]`` (JSON types): estimates, CEF
     groups, FIT and SIL, and the mitigation curves and plans. Densities are independent,
     so the service computes them in parallel; ``orderings`` (the non-ideal heuristics'
     orders, shared by all densities) are built here when not given. ``phase1`` and
-    ``counts`` are merged results or parts (Phase1Parts, Phase2Parts): every pass over
-    the bits goes block by block."""
+    ``counts`` are merged results or parts (Phase1Parts, Phase2Parts): the bits are read
+    once, block by block (the per-bit models, the per-structure sums and the
+    ``cef``/``cs_volume`` scores in one pass; the curves from the models kept on local
+    disk). ``totals``: the density's :func:`tally` if known (the service sums its
+    shards' stored tallies, :func:`~cefsim.analysis.phase2.density_tally`), else read."""
     from ..accelerators import accelerator_of
 
     bits_cdm, reuse_n, fit_raw, scale = fit_scale(spec, image, phase1)
     if envs is not None:  # access frequency measured on this density's environments (SPEC §8)
         access = density_access(image, envs)
+    sums = None
     if orderings is None:
-        orderings = density_independent_orderings(spec, image, phase1, access)
+        sums = word_sum_arrays(image)
+        orderings = density_independent_orderings(spec, image, phase1, access, sums=sums)
     elif envs is not None and "access_frequency" in applicable_heuristics(image.accelerator):
         measured = curve_ordering(heuristic_ordering("access_frequency", spec=spec, image=image, phase1=phase1,
                                                      access=access))
@@ -186,7 +205,8 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
                      for name in applicable_heuristics(image.accelerator)
                      if name in orderings or name == "access_frequency"}
     del access  # reads per word (8 B/word): past its order, not needed while the curves are built
-    totals = tally(plan, phase1, counts, image)
+    if totals is None:
+        totals = tally(plan, phase1, counts, image)
     sequential = None
     if plan.mode != "exhaustive":
         from ..phase1 import as_parts
@@ -195,7 +215,7 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
         sequential = (spec_round_config(spec), int(rounds), zero_rows)
     entry = estimate(plan, None, None, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n, totals=totals,
                      rounds=sequential)
-    models = density_models(plan, phase1, counts, image, group_estimates(plan, totals=totals), totals)
+    models = density_models(plan, phase1, counts, image, group_estimates(plan, totals=totals), totals, sums)
     ideal = lambda scores: make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, scores=scores)
     entry["density_percent"] = float(density_percent)
     # Plans on the FIT ``sil`` is judged on, the interval's upper end (SPEC §8): every
@@ -263,12 +283,22 @@ def density_access(image, envs):
     return environment_access_counts(image, envs)
 
 
-def density_independent_orderings(spec, image, phase1, access) -> dict:
+def density_independent_orderings(spec, image, phase1, access, sums: dict | None = None) -> dict:
     """Protection orders of every applicable heuristic but ``ideal`` (which needs a density's
     model) and — without ``access`` — ``access_frequency`` (each density measures its own);
-    each as the curves need it (:func:`curve_ordering`), built one at a time."""
+    each as the curves need it (:func:`curve_ordering`), built one at a time. With
+    ``sums`` (:func:`word_sum_arrays`, filled by a density's models pass) the ``cef`` and
+    ``cs_volume`` orders are functions building them from the sums after that pass (as
+    ``ideal`` for :func:`mitigation_section`) instead of a pass of their own."""
+
+    def order(name: str):
+        if sums is not None and name in sums:
+            return lambda _per_structure: make_ordering(name, phase1=phase1, image=image, seed=spec.seed,
+                                                        scores=sums.pop(name))
+        return curve_ordering(heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access))
+
     return {
-        name: curve_ordering(heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access))
+        name: order(name)
         for name in applicable_heuristics(image.accelerator)
         if name != "ideal" and (name != "access_frequency" or access is not None)
     }

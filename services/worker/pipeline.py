@@ -629,14 +629,28 @@ def _report_part(spec: CampaignSpec, campaign_id: str, density: str) -> dict:
     density_plan = _load(plan_key(spec, density), cc.Phase2Plan)
     counts = results.counts_parts(campaign_id, density, image)
     rounds = results.phase2_rounds(campaign_id, density)
+    # the tally from the tallies the shards stored beside their counts (no pass over the parts)
+    plans = _RoundPlans(spec, density)
+    totals = cc.density_tally(density_plan, lambda: results.phase2_totals(campaign_id, density, plans, phase1, image),
+                              phase1, image, rounds)
     # access frequency is measured on the density's environments (density_access), so the
     # motion set's own reads are not needed: not computed, not cached (a word array each)
-    section = cc.density_report(spec, image, phase1, density_plan, counts, envs, None, rounds=rounds)
+    section = cc.density_report(spec, image, phase1, density_plan, counts, envs, None, rounds=rounds, totals=totals)
     if cc.is_mcu(spec):
         section = cc.mcu_density_report(spec, image, section, results.mcu_parts(spec, motion_set_key(spec)),
                                         _load(mcu_plan_key(spec, density), cc.McuPlan),
                                         results.mcu_counts_parts(spec, campaign_id, density), envs)
     return {"section": section, "figure": cc.density_figure(density, section)}
+
+
+class _RoundPlans:
+    """A density's round plans, each loaded when asked for (``plans[r]``)."""
+
+    def __init__(self, spec: CampaignSpec, density: str):
+        self.spec, self.density = spec, density
+
+    def __getitem__(self, r: int) -> cc.Phase2Plan:
+        return _load(plan_key(self.spec, self.density, round=r), cc.Phase2Plan)
 
 
 def _reports_landed(campaign_id: str, n_densities: int) -> Next:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,3 +88,73 @@ def test_plan_from_parts_equals_plan_from_merged_result():
     keep = (merged.site >= lo) & (merged.site < hi)
     assert np.array_equal(rows.site, merged.site[keep]) and np.array_equal(rows.cef, merged.cef[keep])
     assert rows.fault_sites == hi - lo
+
+
+def _counting(parts: Phase1Parts) -> tuple[Phase1Parts, list[int]]:
+    """``parts`` with a loader that records every part it reads."""
+    loads: list[int] = []
+
+    def load(i):
+        loads.append(i)
+        return parts.part(i)
+
+    return Phase1Parts(parts.ranges, parts.summaries, load, parts.indptr), loads
+
+
+@pytest.mark.parametrize("mode", ["cef-aware", "uniform"])
+def test_report_reads_each_part_once_from_the_shards_tallies(monkeypatch, mode):
+    """A density's report section reads every Phase-1 part once (models, per-structure sums
+    and the cef / cs_volume scores in one pass; the curves from the kept models) when its
+    tally comes from the shards' stored tallies (``density_tally``): cef-aware rounds and a
+    single round add up to the tally, uniform rounds (a site measured in two rounds is one
+    row of the tally) do not and are read. Same section either way."""
+    from cefsim.analysis import mitigation
+    from cefsim.analysis.phase2 import Phase2Tally, density_tally, tally
+    from cefsim.analysis.report import density_section
+
+    spec = parse_spec(_spec("A2", mode, "relative"))
+    _, results = run_campaign(spec, n_shards=3)
+    phase1 = phase1_module.as_parts(results.phase1, results.image)
+    monkeypatch.setattr(phase1_module, "REPORT_BLOCK_SITES", 5000)  # blocks cross parts
+    monkeypatch.setattr(mitigation, "SPILL_MEMORY_BYTES", 2000)  # most kept models go to disk
+    image = results.image
+    for label, counts in results.counts.items():
+        plan, rounds, envs = results.plans[label], results.rounds[label], results.environments[label]
+        assert rounds > 1
+        summed = None
+        for i, (lo, hi) in enumerate(counts.bounds):  # each shard's tally, as stored beside its counts
+            t = Phase2Tally.of(plan, phase1.rows_between(lo, hi), counts.part(i))
+            summed = t if summed is None else summed + t
+        whole = tally(plan, phase1, counts, image)
+        got = density_tally(plan, lambda: summed, phase1, image, rounds)
+        if mode == "uniform":
+            assert got is None
+            assert not all(np.array_equal(getattr(summed, k), getattr(whole, k)) for k in vars(whole))
+            continue
+        assert all(np.array_equal(getattr(got, k), getattr(whole, k)) for k in vars(whole))
+        assert summed.zero_rows == rounds * whole.zero_rows  # what density_tally corrects
+        counted, loads = _counting(phase1)
+        section = density_section(spec, image, counted, plan, counts, envs.density_percent, None, rounds=rounds,
+                                  envs=envs, totals=got)
+        assert sorted(loads) == list(range(len(phase1)))  # each part once, in one pass
+        assert section == density_section(spec, image, phase1, plan, counts, envs.density_percent, None,
+                                          rounds=rounds, envs=envs)
+
+
+def test_model_spill_keeps_models_in_memory_then_on_disk():
+    from cefsim.analysis.mitigation import BitProbabilities, ModelSpill
+
+    rng = np.random.default_rng(0)
+    models = [BitProbabilities(0.1 * i, np.sort(rng.choice(10**6, 50 + i, replace=False)).astype(np.int64),
+                               rng.random(50 + i), 10**6) for i in range(6)]
+    spill = ModelSpill(memory_bytes=2 * 16 * 52)  # the first two models fit
+    assert list(spill.keep(models)) == models  # passed through unchanged
+    assert spill._tmp is not None and len(list(Path(spill._tmp.name).iterdir())) == 4
+    for _ in range(2):  # any number of passes
+        back = list(spill)
+        assert [m.base for m in back] == [m.base for m in models]
+        assert all(np.array_equal(a.site, b.site) and np.array_equal(a.p, b.p) and a.fault_sites == b.fault_sites
+                   for a, b in zip(back, models))
+    folder = Path(spill._tmp.name)
+    spill.close()
+    assert not folder.exists() and list(spill) == []
