@@ -85,6 +85,12 @@ SHARD_SKEW = 1.25  # measured at paper scale: last 1/64 of the motions 1.03-1.04
 # Service defaults (services.config.Settings.shard_motions / max_shards).
 SHARD_MOTIONS = 512
 MAX_SHARDS = 64
+# A worker process keeps a Phase 1 whose decoded parts (16 B a row) all fit in this
+# (services.config.Settings.part_cache_bytes); the report keeps its first models in
+# memory for the curves' pass (cefsim.analysis.mitigation.SPILL_MEMORY_BYTES).
+PART_CACHE_BYTES = 256 << 20
+ROW_BYTES = 16
+SPILL_MEMORY_BYTES = 64 << 20
 
 STEPS = ("motion_set", "environments", "image", "phase1", "plan", "phase2", "report", "bundle")
 _PRESET_PERCENT = {"D1": 1.0, "D2": 2.0, "D3": 3.0, "D4": 4.0}
@@ -505,17 +511,21 @@ def _sharded_steps(s: dict, share: float, envs_share: float, plan_sites: float, 
     export's working set for one report block). The peak is the largest of them. An
     exhaustive plan lists no sites: its shards measure their own Phase-1 rows."""
     block_rows = min(s["rows"], s["rows"] / max(s["fault_sites"], 1.0) * REPORT_BLOCK_SITES)
+    # a worker keeps a Phase 1 that fits its part cache, whatever step it runs
+    cached = s["rows"] * ROW_BYTES if s["rows"] * ROW_BYTES <= PART_CACHE_BYTES else 0.0
     return {
         "shard": {"motion_set_voxels": s["swept_voxels"], "image_words": s["words"],
                   "swept_voxels": s["swept_voxels"] * share, "rows": s["rows"] * share,
                   "obstacle_voxels": s["obstacle_voxels"] * envs_share,
                   # the kernels' per-site working set of the shard's own sites (the plan's
                   # site list itself is 16 B/site; exhaustive plans list none)
-                  "plan_sites": 0.0 if mode == "exhaustive" else plan_sites * share},
-        "report": {"motion_set_voxels": s["swept_voxels"], "words": s["words"], "rows": block_rows},
+                  "plan_sites": 0.0 if mode == "exhaustive" else plan_sites * share, "part_cache_bytes": cached},
+        "report": {"motion_set_voxels": s["swept_voxels"], "words": s["words"], "rows": block_rows,
+                   "part_cache_bytes": cached, "kept_model_bytes": min(s["rows"] * ROW_BYTES, SPILL_MEMORY_BYTES)},
         # finalize writes the bits export one report block at a time (numpy columns, the
         # Arrow tables of the pending row groups and their concatenation)
-        "bundle": {"motion_set_voxels": s["swept_voxels"], "image_words": s["words"], "bits_rows": block_rows},
+        "bundle": {"motion_set_voxels": s["swept_voxels"], "image_words": s["words"], "bits_rows": block_rows,
+                   "part_cache_bytes": cached},
     }
 
 

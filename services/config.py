@@ -16,7 +16,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from cefsim.cost import DEFAULT_BUDGETS, Budgets
+from cefsim.cost import DEFAULT_BUDGETS, PART_CACHE_BYTES, Budgets
 
 
 class Settings(BaseSettings):
@@ -45,6 +45,9 @@ class Settings(BaseSettings):
     # A paper-scale motion set and image are a few hundred MB each: kept, so the shards of
     # a phase do not decode them again; rounds' plans and environments beyond it are not.
     artifact_cache_bytes: int = Field(1 << 30, ge=0, description="bytes of decoded artifacts kept per worker process (their numpy arrays); a larger artifact is not kept")
+    # A Phase 1 that fits is kept whole: the plan, every Phase 2 shard's tally, each
+    # density's report and finalize read its parts again (a fetch and a decode each).
+    part_cache_bytes: int = Field(PART_CACHE_BYTES, ge=0, description="bytes of decoded Phase-1 parts kept per worker process, only for a Phase 1 whose parts all fit")
     # Limits (docs/security.md).
     max_body_bytes: int = Field(64 * 1024, ge=1024, description="largest request body; larger → 413")
     max_active_campaigns: int = Field(4, ge=1, description="queued + running campaigns per API key; more → 429")

@@ -10,9 +10,13 @@ Worker side only (imports the simulator lazily, so the API can import this packa
 
 from __future__ import annotations
 
+from collections import OrderedDict
+from threading import Lock
+
 from sqlalchemy import func, select
 
 from ..artifacts import service as artifacts
+from ..config import get_settings
 from ..database import session_scope
 from .models import Shard
 from .service import ROUND_STRIDE, phase1_scope
@@ -64,15 +68,78 @@ def index_phase1(p1_key: str) -> None:
     artifacts.save(p1_key, Phase1Index([(a, b) for _, a, b in rows], summaries))
 
 
+ROW_BYTES = 16  # a decoded Phase-1 row: site int64, cef int32, cs_volume int32
+
+
+class _PartCache:
+    """Decoded Phase-1 parts kept per process, least recently used first out, within
+    ``CEF_PART_CACHE_BYTES``. Only a Phase 1 whose parts all fit is kept: the steps read a
+    Phase 1 in passes, which an LRU smaller than it would only churn. A part is keyed by
+    its scope, index and motion range; its content follows from them (the Phase 1 key
+    holds every input and the code's version), so an entry never goes stale — a Phase 1
+    deleted and computed again has the same bytes."""
+
+    def __init__(self):
+        self._parts: OrderedDict[tuple, object] = OrderedDict()
+        self._bytes = 0
+        self._lock = Lock()
+
+    def fits(self, rows: int) -> bool:
+        return rows * ROW_BYTES <= get_settings().part_cache_bytes
+
+    def get(self, key: tuple):
+        with self._lock:
+            part = self._parts.get(key)
+            if part is not None:
+                self._parts.move_to_end(key)
+            return part
+
+    def put(self, key: tuple, part) -> None:
+        size = int(part.site.nbytes + part.cef.nbytes + part.cs_volume.nbytes)
+        budget = get_settings().part_cache_bytes
+        with self._lock:
+            if key in self._parts or size > budget:
+                return
+            self._parts[key] = part
+            self._bytes += size
+            while self._bytes > budget:
+                _, old = self._parts.popitem(last=False)
+                self._bytes -= int(old.site.nbytes + old.cef.nbytes + old.cs_volume.nbytes)
+
+    def held_bytes(self) -> int:
+        with self._lock:
+            return self._bytes
+
+    def clear(self) -> None:
+        with self._lock:
+            self._parts.clear()
+            self._bytes = 0
+
+
+PART_CACHE = _PartCache()
+
+
 def phase1_parts(p1_key: str, image):
-    """The Phase 1 of ``p1_key`` as ``Phase1Parts`` over its shard rows."""
+    """The Phase 1 of ``p1_key`` as ``Phase1Parts`` over its shard rows (decoded parts
+    kept in :data:`PART_CACHE` when the whole Phase 1 fits it)."""
     from cefsim.phase1 import Phase1Index, Phase1Parts, Phase1Result
 
     index = artifacts.load(p1_key, Phase1Index)
     if index is None:
         raise LookupError(f"artifact {p1_key} is missing")
     scope = phase1_scope(p1_key)
-    return Phase1Parts(index.ranges, index.summaries, lambda i: Phase1Result.from_bytes(_result(scope, i)), image.indptr)
+    keep = PART_CACHE.fits(sum(int(s.rows) for s in index.summaries))
+
+    def load(i: int):
+        key = (scope, i, *index.ranges[i])
+        part = PART_CACHE.get(key) if keep else None
+        if part is None:
+            part = Phase1Result.from_bytes(_result(scope, i))
+            if keep:
+                PART_CACHE.put(key, part)
+        return part
+
+    return Phase1Parts(index.ranges, index.summaries, load, image.indptr)
 
 
 def _density_rows(campaign_id: str, density: str) -> list[tuple[int, int, int, int]]:

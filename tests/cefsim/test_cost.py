@@ -137,9 +137,14 @@ def test_every_campaign_of_the_paper_is_admitted():
 
 
 def test_report_block_size_mirrors_the_data_path():
+    import cefsim.analysis.mitigation
     import cefsim.phase1
+    from services.campaigns import results
+    from services.config import Settings
 
     assert cost.REPORT_BLOCK_SITES == cefsim.phase1.REPORT_BLOCK_SITES
+    assert cost.SPILL_MEMORY_BYTES == cefsim.analysis.mitigation.SPILL_MEMORY_BYTES
+    assert cost.PART_CACHE_BYTES == Settings().part_cache_bytes and cost.ROW_BYTES == results.ROW_BYTES
 
 
 def test_puma_a1_exhaustive_is_the_paper_heavyweight():

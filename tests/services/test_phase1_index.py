@@ -45,3 +45,45 @@ def test_index_from_stored_summaries_and_deleted_with_the_phase1(client):
         left = db_session.scalars(select(Artifact.key).where(Artifact.key.startswith(f"{p1_key}/"))).all()
     assert left == []
 
+
+
+def test_parts_of_a_phase1_that_fits_are_decoded_once_per_process(client, monkeypatch):
+    """A Phase 1 whose parts all fit ``CEF_PART_CACHE_BYTES`` is read from the database once
+    per process (the plan, each Phase 2 shard's tally, each density's report and finalize
+    read it again); a larger one is not kept at all (passes would only churn an LRU)."""
+    import numpy as np
+
+    from services.campaigns import results
+    from services.campaigns.models import Campaign
+    from services.config import get_settings
+    from services.database import session_scope
+    from services.worker.pipeline import _inputs
+
+    from cefsim.spec import parse_spec
+
+    spec = copy.deepcopy(TINY_SPEC)
+    spec["motion_set"]["seed"] = 62  # a Phase 1 of its own
+    spec["environments"]["densities"] = ["D1"]
+    done = client.post("/v1/campaigns", json=spec).json()
+    assert done["status"] == "succeeded", done
+    with session_scope() as db_session:
+        p1_key = db_session.get(Campaign, done["id"]).phase1_key
+    image = _inputs(parse_spec(spec))[1]
+    fetched: list[int] = []
+    real = results._result
+    monkeypatch.setattr(results, "_result", lambda scope, i: fetched.append(i) or real(scope, i))
+
+    results.PART_CACHE.clear()
+    first = [(p.site.copy(), p.cef.copy()) for p in results.phase1_parts(p1_key, image)]
+    assert fetched == [0, 1, 2] and results.PART_CACHE.held_bytes() > 0
+    again = list(results.phase1_parts(p1_key, image))  # a later step of the same process
+    assert fetched == [0, 1, 2]
+    assert all(np.array_equal(a, p.site) and np.array_equal(c, p.cef) for (a, c), p in zip(first, again))
+
+    whole = results.PART_CACHE.held_bytes()
+    results.PART_CACHE.clear()
+    monkeypatch.setattr(get_settings(), "part_cache_bytes", whole - 16)  # the parts do not all fit
+    fetched.clear()
+    for _ in range(2):
+        list(results.phase1_parts(p1_key, image))
+    assert fetched == [0, 1, 2, 0, 1, 2] and results.PART_CACHE.held_bytes() == 0
