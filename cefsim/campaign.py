@@ -77,12 +77,13 @@ def prepare_motion_set(spec: CampaignSpec, store: ArtifactStore | None = None, p
     return store.get_or_create(key, build, MotionSet)
 
 
-def prepare_roadmap(spec: CampaignSpec) -> Roadmap:
+def prepare_roadmap(spec: CampaignSpec, progress: Progress = None) -> Roadmap:
     """Poses and edges of the spec's motion set; :func:`sweep_shard` over
     :func:`sweep_ranges` and :func:`assemble_motion_set` give what
-    :func:`prepare_motion_set` builds in one go, byte for byte."""
+    :func:`prepare_motion_set` builds in one go, byte for byte. ``progress(done, poses)``
+    counts the poses sampled."""
     ms = spec.motion_set
-    return generate_roadmap(spec.robot, ms.poses, ms.motions, ms.grid, ms.seed)
+    return generate_roadmap(spec.robot, ms.poses, ms.motions, ms.grid, ms.seed, progress)
 
 
 def sweep_shard(roadmap: Roadmap, start: int, stop: int, progress: Progress = None) -> SweptPart:
@@ -395,90 +396,10 @@ def run_campaign(
     never changes a result. ``reuse``: results of an earlier campaign; if it has the
     same Phase 1 (:func:`phase1_identity`), its motion set, image and Phase 1 are taken.
     """
-    from .cost import shard_count
+    from .local_executor import run
 
     check_spec(spec)
-
-    def say(stage: str) -> Callable[[int, int], None]:
-        return (lambda done, total: progress(stage, done, total)) if progress else (lambda done, total: None)
-
-    spill = SpillDir() if spill is None else spill
-    if reuse is not None and phase1_identity(reuse.spec) == phase1_identity(spec):
-        motion_set, image, phase1 = reuse.motion_set, reuse.image, _phase1.as_parts(reuse.phase1, reuse.image)
-        shards = phase1.ranges
-        say("phase 1")(len(shards), len(shards))
-    else:
-        motion_set = prepare_motion_set(spec, store, say("motion set"))
-        image = prepare_image(spec, motion_set, say("image"))
-        shards = motion_shards(motion_set.n_motions, n_shards or shard_count(motion_set.n_motions))
-        summaries, names = [], []
-        for i, (start, stop) in enumerate(shards):
-            part = phase1_shard(image, motion_set, start, stop)
-            summaries.append(Phase1Summary.of(part))
-            names.append(f"phase1-{i}.npz")
-            spill.put(names[-1], part)
-            del part
-            say("phase 1")(i + 1, len(shards))
-        phase1 = Phase1Parts(shards, summaries, spill.loader(names, Phase1Result), image.indptr)
-    mcu_parts = None
-    if is_mcu(spec):  # event Phase 1 on the same motion ranges (SPEC §15)
-        msummaries, mnames = [], []
-        for i, (start, stop) in enumerate(shards):
-            part = mcu_phase1_shard(spec, image, motion_set, start, stop)
-            msummaries.append(McuSummary.of(part))
-            mnames.append(f"mcu-phase1-{i}.npz")
-            spill.put(mnames[-1], part)
-            del part
-            say("event phase 1")(i + 1, len(shards))
-        mcu_parts = McuParts(shards, msummaries, spill.loader(mnames, McuPart))
-    mcu_plans, mcu_counts = {}, {}
-    environments, plans, counts, rounds = {}, {}, {}, {}
-    bounds = [site_bounds(image, a, b) for a, b in shards]
-    for d, label in enumerate(spec.density_labels()):
-        envs = prepare_environments(spec, label, store, say(f"environments {label}"))
-        plan = plan_density(spec, label, phase1, image, envs)
-        # Phase 2 in rounds (SPEC §6): each round's shards measure its plan; the next round
-        # is decided from the integer tallies of the rounds so far.
-        round_plans, names, all_bounds, totals = [], [], [], None
-        while plan is not None:
-            r, mine = len(round_plans), []
-            measured = None
-            for i, (start, stop) in enumerate(shards):
-                mine.append(f"counts-{d}-r{r}-{i}.npz" if r else f"counts-{d}-{i}.npz")
-                part = phase2_shard(plan, image, motion_set, envs, start, stop, phase1)
-                spill.put(mine[-1], part)
-                if (t := shard_tally(plan, phase1, part, image, start, stop)) is not None:
-                    measured = t if measured is None else measured + t
-                del part
-                # one stage over every round (more may follow): done only after the last
-                say(f"phase 2 {label}")(r * len(shards) + i + 1, (r + 1) * len(shards) + 1)
-            round_plans.append(plan)
-            names += mine
-            all_bounds += bounds
-            if plan.mode == "exhaustive":
-                break  # one round: everything is measured
-            totals = measured if totals is None else totals + measured
-            plan = next_density_round(spec, label, round_plans, phase1, image, totals)
-        say(f"phase 2 {label}")(len(names), len(names))
-        environments[label], plans[label], rounds[label] = envs, round_plans[0], len(round_plans)
-        counts[label] = Phase2Parts(all_bounds, spill.loader(names, Phase2Counts))
-        if mcu_parts is not None:
-            mcu_plans[label] = mplan = mcu_plan_density(spec, label, mcu_parts, envs)
-            mnames = []
-            for i, (start, stop) in enumerate(shards):
-                mnames.append(f"mcu-counts-{d}-{i}.npz")
-                spill.put(mnames[-1], mcu_phase2_shard(spec, mplan, image, motion_set, envs, mcu_parts, start, stop))
-                say(f"event phase 2 {label}")(i + 1, len(shards))
-            mcu_counts[label] = McuCountsParts(shards, spill.loader(mnames, McuCounts))
-    results = CampaignResults(spec, motion_set, image, phase1, environments, plans, counts,
-                              rounds if spec.mode != "exhaustive" else None,
-                              McuResults(mcu_parts, mcu_plans, mcu_counts) if mcu_parts is not None else None)
-    report = finish_report(results)
-    if out_dir is not None:
-        out = write_bundle(out_dir, bundle_files(results, report, bits=False))
-        write_bits(results, out / bits_name(spec))
-        if results.mcu is not None:
-            write_events(results, out / events_name(spec))
+    report, results, _ = run(spec, out_dir, store=store, n_shards=n_shards, progress=progress, spill=spill, reuse=reuse)
     return report, results
 
 
