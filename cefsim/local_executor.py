@@ -47,6 +47,14 @@ class GraphError(RuntimeError):
     """The walk met a kind or a transition :mod:`cefsim.steps` does not declare."""
 
 
+def _kind(name: str):
+    """The step kind ``name`` as :mod:`cefsim.steps` declares it now."""
+    step = steps.STEP.get(name)
+    if step is None:
+        raise GraphError(f"step kind {name!r} is not declared in cefsim.steps")
+    return step
+
+
 @dataclass(frozen=True)
 class Row:
     """One row of a row kind: its ``index`` among the rows its shard rule cuts, motions
@@ -121,9 +129,7 @@ class Walk:
     @staticmethod
     def declared(sender: str | None, kind: str):
         """The declared step ``kind``, if ``sender`` may send it (``None``: the walk's start)."""
-        step = steps.STEP.get(kind)
-        if step is None:
-            raise GraphError(f"step kind {kind!r} is not declared in cefsim.steps")
+        step = _kind(kind)
         if sender is None and kind != START:
             raise GraphError(f"the walk starts at {START!r}, not {kind!r}")
         if sender is not None and kind not in steps.STEP[sender].next:
@@ -163,7 +169,7 @@ class Walk:
 
     def rows(self, kind: str, density: str | None = None, round: int = 0) -> list[Row]:
         """The rows of ``kind`` its declared shard rule cuts (for ``density``, ``round``)."""
-        rule = steps.STEP[kind].shard
+        rule = _kind(kind).shard
         if rule == "blocks":
             ranges = cc.sweep_ranges(self.roadmap.n_motions, self.roadmap.grid, SWEEP_RANGES)
         elif rule == "motions":
@@ -177,10 +183,11 @@ class Walk:
     def send(self, kind: str, density: str | None = None, round: int = 0) -> list[Message]:
         """Messages for ``kind``: the campaign (``one``), the row of ``density``
         (``density`` rule, when given), or every row its rule cuts."""
-        if steps.STEP[kind].shard == "one":
+        rule = _kind(kind).shard
+        if rule == "one":
             return [(kind, None)]
         rows = self.rows(kind, density, round)
-        if steps.STEP[kind].shard == "density" and density is not None:
+        if rule == "density" and density is not None:
             rows = [r for r in rows if r.density == density]
         return [(kind, r) for r in rows]
 
@@ -399,10 +406,12 @@ MERGES: dict[str, Callable] = {
 def check_handlers() -> None:
     """Every declared kind has a handler here, every row kind with a merge a merge."""
     if set(HANDLERS) != set(steps.STEP):
-        raise GraphError(f"cefsim.local_executor handles {sorted(HANDLERS)}, cefsim.steps declares {sorted(steps.STEP)}")
+        raise GraphError(f"cefsim.local_executor handles {sorted(HANDLERS)}, "
+                         f"cefsim.steps declares {sorted(steps.STEP)}")
     merged = {kind.name for kind in steps.STEPS if kind.unit == "row" and kind.merge is not None}
     if set(MERGES) != merged:
-        raise GraphError(f"cefsim.local_executor merges {sorted(MERGES)}, cefsim.steps declares merges of {sorted(merged)}")
+        raise GraphError(f"cefsim.local_executor merges {sorted(MERGES)}, "
+                         f"cefsim.steps declares merges of {sorted(merged)}")
 
 
 check_handlers()
