@@ -395,6 +395,9 @@ def run_campaign(
     directory that lives as long as ``results`` read from it); the number of shards
     never changes a result. ``reuse``: results of an earlier campaign; if it has the
     same Phase 1 (:func:`phase1_identity`), its motion set, image and Phase 1 are taken.
+
+    The campaign is run by walking :mod:`cefsim.steps` (:mod:`cefsim.local_executor`):
+    the same kinds, compute functions and transitions the service's executor runs.
     """
     from .local_executor import run
 
