@@ -366,7 +366,10 @@ def _report_density(w: Walk, step, row: Row) -> None:
     """The density's report section (mcu: with the SPEC §15 numbers, as the service's)."""
     spec, label = w.spec, row.density
     d = w.densities[label]
-    section = w.compute(step)(spec, w.image, w.phase1, d.plans[0], d.counts, d.envs, None, rounds=len(d.plans))
+    # the tally from the shards' tallies, as the service's report step (no pass over the parts)
+    totals = cc.density_tally(d.plans[0], lambda: d.totals, w.phase1, w.image, len(d.plans))
+    section = w.compute(step)(spec, w.image, w.phase1, d.plans[0], d.counts, d.envs, None, rounds=len(d.plans),
+                              totals=totals)
     if w.mcu:
         section = cc.mcu_density_report(spec, w.image, section, w.mcu_parts, d.mcu_plan, w.mcu_counts(label), d.envs)
     d.section = section
