@@ -272,15 +272,15 @@ def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
     """
     n = scores.size
     stream = "uniform" if heuristic == "uniform" else "ties"
-    perm = stream_rng(seed, "mitigation", stream).permutation(n)
     index = np.int32 if n < 2**31 else np.int64  # int32 halves A1's ~10⁸ words
-    if heuristic != "uniform":  # one temporary at a time: each is 0.3 GB for PUMA 761 × A1
+    perm = stream_rng(seed, "mitigation", stream).permutation(n).astype(index, copy=False)
+    if heuristic != "uniform":  # one temporary at a time: each is 0.15-0.3 GB for PUMA 761 × A1
         key = scores[perm]
         np.negative(key, out=key)
         by_score = np.argsort(key, kind="stable")
         del key
-        np.take(perm, by_score, out=by_score)
-        perm = by_score
+        perm = perm[by_score]
+        del by_score
     rank = np.empty(n, dtype=index)
     rank[perm] = np.arange(n, dtype=index)
     return rank
