@@ -201,9 +201,12 @@ def _phase1_fault_sites(shard_id: int) -> int:
     from .campaigns.models import Shard, ShardStatus
     from .database import session_scope
 
+    from .campaigns.files import shard_result
+
     with session_scope() as db_session:
-        blob = db_session.scalar(select(Shard.result).where(
-            Shard.id == shard_id, Shard.kind == "phase1", Shard.status == ShardStatus.done.value))
+        row = db_session.execute(select(Shard.result, Shard.result_path).where(
+            Shard.id == shard_id, Shard.kind == "phase1", Shard.status == ShardStatus.done.value)).first()
+    blob = None if row is None else shard_result(*row)
     if not blob:
         return 0
     with np.load(io.BytesIO(blob), allow_pickle=False) as npz:

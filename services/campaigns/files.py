@@ -1,10 +1,13 @@
-"""Bundle files of finished campaigns: small ones in the ``files`` rows, large ones (the
-bits export: GBs at paper scale) in the file store, a directory the API and every worker
-share (``CEF_FILE_DIR``, default ``<data_dir>/files``; a volume in docker-compose).
+"""Bundle files of finished campaigns and large shard results: small ones in their rows
+(``files.data``, ``shards.result``), large ones (the bits export: GBs at paper scale; a
+paper-scale Phase-1 part: ~140 MB) in the file store, a directory the API and every
+worker share (``CEF_FILE_DIR``, default ``<data_dir>/files``; a volume in docker-compose).
 
-A stored file is ``<root>/<campaign id>/<name>``, written to a temporary name and
-renamed, so a reader never sees half a file and two finalizing workers write the same
-bytes. The row records the relative path and the size.
+A stored bundle file is ``<root>/<campaign id>/<name>``, a shard result
+``<root>/shards/<row id>.bin`` (Phase-1 rows pass between campaigns, so not under one);
+each is written to a temporary name and renamed, so a reader never sees half a file and
+two workers writing the same row write the same bytes. The row records the relative
+path and the size.
 """
 
 from __future__ import annotations
@@ -68,3 +71,32 @@ def read(stored: CampaignFile) -> bytes:
 def remove(campaign_id: str) -> None:
     """Delete a campaign's stored files (its rows go with the campaign)."""
     shutil.rmtree(campaign_dir(campaign_id), ignore_errors=True)
+
+
+SHARDS = "shards"
+
+
+def store_shard_result(shard_id: int, data: bytes) -> str:
+    """Write a shard's result into the store (temporary name, then renamed); returns its
+    relative path."""
+    folder = get_settings().files_root / SHARDS
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".{shard_id}.{os.getpid()}.tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, folder / f"{shard_id}.bin")
+    return f"{SHARDS}/{shard_id}.bin"
+
+
+def shard_result(result: bytes | None, path: str | None) -> bytes | None:
+    """A shard's result bytes, from its row or from the store."""
+    if path is None:
+        return result
+    return (get_settings().files_root / path).read_bytes()
+
+
+def remove_shard_results(paths) -> None:
+    """Delete stored shard results (their rows are gone)."""
+    root = get_settings().files_root
+    for path in paths:
+        (root / path).unlink(missing_ok=True)

@@ -67,7 +67,8 @@ class Campaign(Base):
 class Shard(Base):
     """One unit of campaign work, by ``kind``: a motion range of Phase 1 (scope
     ``phase1/<phase1 key>``) or of one density's Phase 2 (``phase2/<campaign>/<density>``),
-    with the part's ``to_bytes()`` as ``result``; or one density's Phase 2 plan
+    with the part's ``to_bytes()`` as ``result`` (or in the file store, ``result_path``;
+    read it with ``files.shard_result``); or one density's Phase 2 plan
     (``plan/<campaign>``, no result) or report section (``report/<campaign>``, its JSON
     section and SVG figure as ``result``), indexed by the density's position."""
 
@@ -86,6 +87,10 @@ class Shard(Base):
     status: Mapped[str] = mapped_column(String(8), default=ShardStatus.queued.value)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     result: Mapped[bytes | None] = mapped_column(LargeBinary)
+    # A result above CEF_INLINE_FILE_BYTES (a paper-scale Phase-1 part: ~140 MB) lives in
+    # the file store at ``result_path`` (``result`` NULL), ``result_size`` bytes long.
+    result_path: Mapped[str | None] = mapped_column(String(500))
+    result_size: Mapped[int | None] = mapped_column(BigInteger)
     # Refreshed every CEF_HEARTBEAT_SECONDS while a worker runs the row: a fresh one
     # means the row is live (not redone by a duplicate message nor by stall recovery).
     heartbeat_at: Mapped[datetime | None]

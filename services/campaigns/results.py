@@ -18,13 +18,16 @@ from sqlalchemy import func, select
 from ..artifacts import service as artifacts
 from ..config import get_settings
 from ..database import session_scope
+from .files import shard_result
 from .models import Shard
 from .service import ROUND_STRIDE, phase1_scope
 
 
 def _result(scope: str, index: int) -> bytes:
     with session_scope() as db_session:
-        data = db_session.scalar(select(Shard.result).where(Shard.scope == scope, Shard.index == index))
+        row = db_session.execute(select(Shard.result, Shard.result_path)
+                                 .where(Shard.scope == scope, Shard.index == index)).first()
+    data = None if row is None else shard_result(*row)
     if data is None:
         raise LookupError(f"shard {scope}#{index} has no result")
     return data
@@ -154,7 +157,8 @@ def _density_rows(campaign_id: str, density: str) -> list[tuple[int, int, int, i
 
 def _result_of(row_id: int) -> bytes:
     with session_scope() as db_session:
-        data = db_session.scalar(select(Shard.result).where(Shard.id == row_id))
+        row = db_session.execute(select(Shard.result, Shard.result_path).where(Shard.id == row_id)).first()
+    data = None if row is None else shard_result(*row)
     if data is None:
         raise LookupError(f"shard {row_id} has no result")
     return data

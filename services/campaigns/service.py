@@ -245,7 +245,8 @@ def stored_bytes(*, db_session: Session, owner_id: int | None | _Any) -> int:
     campaigns and not charged to anyone."""
     owned = _owned(select(Campaign.id), owner_id)
     files = db_session.scalar(select(func.coalesce(func.sum(CampaignFile.size), 0)).where(CampaignFile.campaign_id.in_(owned)))
-    shards = db_session.scalar(select(func.coalesce(func.sum(func.length(Shard.result)), 0)).where(Shard.campaign_id.in_(owned)))
+    shards = db_session.scalar(select(func.coalesce(func.sum(func.coalesce(func.length(Shard.result), Shard.result_size)), 0))
+                               .where(Shard.campaign_id.in_(owned)))
     return int(files or 0) + int(shards or 0)
 
 
@@ -292,6 +293,8 @@ def delete(*, db_session: Session, campaign: Campaign) -> dict:
         if heir is not None:
             db_session.execute(update(Shard).where(Shard.campaign_id == campaign.id, Shard.scope == scope_of(key))
                                .values(campaign_id=heir))
+    stored_results = db_session.scalars(select(Shard.result_path).where(
+        Shard.campaign_id == campaign.id, Shard.result_path.is_not(None))).all()
     removed = {
         "files": db_session.execute(delete_rows(CampaignFile).where(CampaignFile.campaign_id == campaign.id)).rowcount,
         "shards": db_session.execute(delete_rows(Shard).where(Shard.campaign_id == campaign.id)).rowcount,
@@ -307,7 +310,8 @@ def delete(*, db_session: Session, campaign: Campaign) -> dict:
         removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
             Artifact.key.startswith("placement.", autoescape=True), Artifact.key.contains(f"/{counts}/", autoescape=True))).rowcount
     db_session.execute(delete_rows(Campaign).where(Campaign.id == campaign.id))
-    from .files import remove
+    from .files import remove, remove_shard_results
 
     remove(campaign.id)
+    remove_shard_results(stored_results)
     return removed

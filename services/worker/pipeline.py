@@ -220,8 +220,9 @@ def _merge_scope(key: str, scope: str, merge: Callable[[list[bytes]], object]) -
     with session_scope() as db_session:
         if artifacts.exists(db_session=db_session, key=key):
             return
-        blobs = list(db_session.scalars(select(Shard.result).where(Shard.scope == scope).order_by(Shard.index)))
-    artifacts.save(key, merge(blobs))
+        rows = db_session.execute(select(Shard.result, Shard.result_path).where(Shard.scope == scope)
+                                  .order_by(Shard.index)).all()
+    artifacts.save(key, merge([bundle_files.shard_result(result, path) for result, path in rows]))
 
 
 def run(kind: str, ident: int | str, redelivered: bool = False) -> Next:
@@ -314,13 +315,17 @@ def running_campaigns() -> list[str]:
 
 def _write_shard(shard_id: int, result: bytes | None) -> bool:
     """Store a claimed row's result and mark it done (ends its lease); False if a
-    concurrent duplicate did first."""
+    concurrent duplicate did first. A result above ``CEF_INLINE_FILE_BYTES`` goes to the
+    file store first (a duplicate writes the same bytes under the same name)."""
+    stored = {"result": result, "result_path": None, "result_size": None}
+    if result is not None and len(result) > get_settings().inline_file_bytes:
+        stored = {"result": None, "result_path": bundle_files.store_shard_result(shard_id, result), "result_size": len(result)}
     lease.drop()
     with session_scope() as db_session:
         written = db_session.execute(
             update(Shard)
             .where(Shard.id == shard_id, Shard.status != ShardStatus.done.value)
-            .values(status=ShardStatus.done.value, result=result, heartbeat_at=None, error=None)
+            .values(status=ShardStatus.done.value, heartbeat_at=None, error=None, **stored)
         )
         return written.rowcount == 1
 
@@ -673,8 +678,9 @@ def finalize(campaign_id: str) -> Next:
     motion_set, image = _inputs(spec)
     phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
     with session_scope() as db_session:
-        parts = {density: json.loads(result) for density, result in db_session.execute(
-            select(Shard.density, Shard.result).where(_rows_of(campaign_id, "report"), Shard.result.is_not(None)))}
+        parts = {density: json.loads(bundle_files.shard_result(result, path)) for density, result, path in db_session.execute(
+            select(Shard.density, Shard.result, Shard.result_path).where(
+                _rows_of(campaign_id, "report"), Shard.status == ShardStatus.done.value))}
     labels = spec.density_labels()
     for label in set(labels) - set(parts):  # in the report phase since before report sections existed
         parts[label] = _report_part(spec, campaign_id, label)

@@ -243,10 +243,13 @@ KILLS = (("sweep", "prepare"), ("phase1", "phase1"), ("phase2", "phase2"), ("rep
 def test_worker_sigkill_in_every_step(pg_url, redis, tmp_path):
     """kill -9 of the worker's process group while a row of each kind is running in turn
     (a motion range of the motion set's sweep, of Phase 1, of Phase 2, the density's
-    report section); a new worker is started after each death."""
+    report section); a new worker is started after each death. Shard results above 2 KB
+    live in the file store here (``CEF_INLINE_FILE_BYTES``), so a death mid-write and
+    every read of a part go through it."""
     spec = spec_for(31)
     db = Db(pg_url)
-    with LocalService(env_for(pg_url, redis.url, tmp_path), log_dir=tmp_path / "logs") as service, \
+    env = env_for(pg_url, redis.url, tmp_path, CEF_INLINE_FILE_BYTES="2048")
+    with LocalService(env, log_dir=tmp_path / "logs") as service, \
             CefClient(service.url) as client:
         campaign_id = client.submit(spec)["id"]
         for kind, phase in KILLS:
@@ -256,6 +259,10 @@ def test_worker_sigkill_in_every_step(pg_url, redis, tmp_path):
             time.sleep(2.5)  # past the visibility timeout: the new worker restores the message at start
             service.start_worker()
         attempts = check_outcome(client, db, campaign_id, spec, tmp_path)
+    with db.engine.connect() as conn:
+        in_store = conn.execute(text("SELECT kind, count(*) FROM shards WHERE result_path IS NOT NULL "
+                                     "AND result IS NULL GROUP BY kind")).all()
+    assert {kind for kind, n in in_store if n} >= {"sweep", "phase1"}, in_store
     for kind, _ in KILLS:  # the row that was running when the worker died ran again
         assert max(attempts[kind]) >= 2, (kind, attempts[kind])
 

@@ -73,6 +73,30 @@ def test_downgrade_below_the_file_store_refuses_while_files_live_there(tmp_path)
         engine.dispose()
 
 
+def test_downgrade_below_the_shard_file_store_refuses_while_results_live_there(tmp_path):
+    """A shard result in the file store (shards.result NULL, result_path set) would be lost
+    below 0009: the downgrade stops, naming the row, and leaves the schema as it was."""
+    from sqlalchemy import text
+
+    url = f"sqlite:///{tmp_path / 'm4.sqlite'}"
+    migrate.upgrade(url)
+    engine = create_engine(url)
+    try:
+        with engine.begin() as conn:
+            _insert_campaign(conn)
+            conn.execute(text(
+                "INSERT INTO shards (scope, \"index\", kind, campaign_id, start, stop, status, attempts, result_path, "
+                "result_size, updated_at) VALUES ('phase1/k', 3, 'phase1', 'c1', 0, 9, 'done', 1, 'shards/7.bin', 5, "
+                "'2026-01-01')"))
+        with pytest.raises(RuntimeError, match=r"1 shard result.*c1 phase1/k#3"):
+            migrate.downgrade(url, "0008_file_store")
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0009_shard_file_store"
+            assert conn.execute(text("SELECT result_path FROM shards")).scalar() == "shards/7.bin"
+    finally:
+        engine.dispose()
+
+
 def _compression(engine) -> dict[str, str]:
     from sqlalchemy import text
 

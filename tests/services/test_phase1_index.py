@@ -87,3 +87,41 @@ def test_parts_of_a_phase1_that_fits_are_decoded_once_per_process(client, monkey
     for _ in range(2):
         list(results.phase1_parts(p1_key, image))
     assert fetched == [0, 1, 2, 0, 1, 2] and results.PART_CACHE.held_bytes() == 0
+
+
+def test_large_shard_results_live_in_the_file_store_and_go_with_the_campaign(client, monkeypatch):
+    """A shard result above ``CEF_INLINE_FILE_BYTES`` is written to the file store (row:
+    ``result`` NULL, ``result_path``, ``result_size``) and read from there by every later
+    step — the report is the in-process one, byte for byte; the owner's stored bytes count
+    it; deleting the campaign removes the files with the rows."""
+    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.spec import parse_spec
+    from services.campaigns import results
+    from services.campaigns.models import Campaign, Shard
+    from services.campaigns.service import phase1_scope, stored_bytes
+    from services.config import get_settings
+    from services.database import session_scope
+
+    monkeypatch.setattr(get_settings(), "inline_file_bytes", 2048)
+    results.PART_CACHE.clear()
+    spec = copy.deepcopy(TINY_SPEC)
+    spec["motion_set"]["seed"] = 63  # a Phase 1 of its own
+    done = client.post("/v1/campaigns", json=spec).json()
+    assert done["status"] == "succeeded", done
+    assert client.get(f"/v1/campaigns/{done['id']}/files/report.json").content == report_json_bytes(
+        run_campaign(parse_spec(spec))[0])
+    root = get_settings().files_root
+    with session_scope() as db_session:
+        p1_key = db_session.get(Campaign, done["id"]).phase1_key
+        rows = db_session.execute(select(Shard.kind, Shard.result, Shard.result_path, Shard.result_size).where(
+            (Shard.campaign_id == done["id"]) | (Shard.scope == phase1_scope(p1_key)))).all()
+        owner = db_session.get(Campaign, done["id"]).owner_id
+        charged = stored_bytes(db_session=db_session, owner_id=owner)
+    stored = [(kind, path, size) for kind, result, path, size in rows if path is not None]
+    assert {kind for kind, _, _ in stored} >= {"phase1"}
+    assert all(result is None for _, result, path, _ in rows if path is not None)
+    assert all((root / path).stat().st_size == size > 2048 for _, path, size in stored)
+    assert charged >= sum(size for _, _, size in stored)
+
+    assert client.delete(f"/v1/campaigns/{done['id']}").status_code == 204
+    assert not any((root / path).exists() for _, path, _ in stored)
