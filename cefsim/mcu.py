@@ -30,6 +30,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 from numpy.random import SeedSequence
 
 from .analysis.ecc import due_fit, ecc_event_counts, ecc_event_sdc, run_ecc_phase1
@@ -365,30 +366,6 @@ def _fit(bits_cdm, p_by_size, shares_, fit_raw, reuse_n) -> tuple[dict, dict]:
     return {key: fit_rate(bits_cdm, p[key], fit_raw, reuse_n) for key in keys}, {"by_size": by_size, "p_sdc": p}
 
 
-def _event_weights(event: np.ndarray, summary: McuSummary, rows: np.ndarray, measured: dict, shares_: dict) -> np.ndarray:
-    """``share_k / N_k · R_k / n_k`` of each measured event (what it stands for)."""
-    w = np.zeros(9)
-    for i, k in enumerate(summary.sizes.tolist()):
-        n = measured[k][0]
-        if n and summary.events[i]:
-            w[k] = shares_.get(k, 0.0) / float(summary.events[i]) * float(rows[i]) / n
-    return w[event % 8 + 1]
-
-
-def _spread(layout, ids: np.ndarray, value: np.ndarray, residual: bool = False):
-    """Each event's ``value`` split over its cells (bits): ``(site, amount)`` unsorted.
-    ``residual``: only over the cells of words with ≥ 3 flips (what SEC-DED lets through)."""
-    flip_ptr, word, mask = event_flips(layout, ids)
-    ev = np.repeat(np.arange(ids.size), np.diff(flip_ptr))
-    bits = np.unpackbits(mask.astype("<u8").view(np.uint8).reshape(-1, 8), axis=1, bitorder="little")
-    if residual:
-        bits[bits.sum(axis=1) < 3] = 0
-    entry, bit = np.nonzero(bits)
-    e = ev[entry]
-    cells = np.bincount(e, minlength=ids.size)
-    return word[entry] * layout.word_bits + bit, value[e] / np.maximum(cells[e], 1)
-
-
 def _greedy(fit: np.ndarray, residual: np.ndarray, area: float, share: tuple, name: str, level: int,
             total_scale: float) -> dict:
     """Cheapest set of structures to give one technique (uniform area, residual FIT per
@@ -407,6 +384,263 @@ def _greedy(fit: np.ndarray, residual: np.ndarray, area: float, share: tuple, na
     return {"technique": name, "sil_target": level, "fit_bound": bound, "fit_before": total, "fit_after": after,
             "feasible": bool(after <= bound * (1 + 1e-9)), "structures": count,
             "area_overhead_percent": 100.0 * share[0] * extra, "power_overhead_percent": 100.0 * share[1] * extra}
+
+
+# --- the event-aware per-structure model ---------------------------------------------
+#
+# Every Phase-1 event row with C ≠ ∅ (cs_volume > 0) gets a P(SDC-C): its own measurement
+# if it was measured, else its (size, CEF group) estimate from the integer tallies,
+# calibrated so that each size's rows sum to the headline's R_k · P̂_k (SPEC §15), hence
+# the model's total FIT is the headline FIT; rows with C = ∅ and events without a row
+# are 0. An event's FIT (share_k / N_k · P) is split over the cells it flips (under
+# SEC-DED over the cells of its words with ≥ 3 flips). Passes go report block by report
+# block (cut from the image alone), each block's rows read from the parts it lies in.
+
+GROUP_SHIFT = 32  # key of a (size, group): size << 32 | group
+
+
+def event_group(cef: np.ndarray) -> np.ndarray:
+    """CEF group of event rows (int64): 0 for CEF 0, else ``⌊log2 CEF⌋ + 1`` (1; 2–3; 4–7; …).
+    Binned, not the single-bit groups' CEF values: events are sampled uniformly per size,
+    not per group, so most CEF values get no or one measured row (DECISIONS)."""
+    cef = np.asarray(cef, dtype=np.int64)
+    group = np.zeros(cef.shape, dtype=np.int64)
+    pos = cef > 0
+    group[pos] = np.frexp(cef[pos].astype(np.float64))[1]  # 2^(e-1) ≤ cef < 2^e: e = ⌊log2 cef⌋ + 1
+    return group
+
+
+def _group_keys(ids: np.ndarray, cef: np.ndarray) -> np.ndarray:
+    return ((ids % 8 + 1) << GROUP_SHIFT) | event_group(cef)
+
+
+@dataclass(frozen=True, eq=False)
+class GroupTable:
+    """One kind's (unprotected or SEC-DED) estimates per (size, CEF group) of the rows with
+    C ≠ ∅: ``key`` (size << 32 | group, ascending), their rows ``rows`` (R_kg), measured
+    rows ``measured`` (n_kg), SDC-C sum ``sdc`` (s_kg), the P(SDC-C) an unmeasured row of
+    the group gets (``p``), and per size (index k) ``weight`` = share_k / N_k and the
+    calibration ``factor`` c_k (1.0 where nothing needed it)."""
+
+    key: np.ndarray
+    rows: np.ndarray
+    measured: np.ndarray
+    sdc: np.ndarray
+    p: np.ndarray
+    weight: np.ndarray
+    factor: np.ndarray
+    n_environments: int
+
+    def size(self) -> np.ndarray:
+        return self.key >> GROUP_SHIFT
+
+    def describe(self) -> dict:
+        out = {}
+        for k in np.unique(self.size()).tolist():
+            sel = self.size() == k
+            out[str(k)] = {"groups": int(np.count_nonzero(sel)), "groups_measured": int(np.count_nonzero(self.measured[sel])),
+                           "calibration": float(self.factor[k])}
+        return out
+
+
+def group_table(key, rows, measured, sdc, summary: McuSummary, shares_: dict, n_env: int) -> GroupTable:
+    """The estimates of :class:`GroupTable` from integer tallies per (size, group).
+
+    Per group ``p̂_kg = s_kg / (n_kg·E)``, the size's ``P̂_k = s_k / (n_k·E)`` for groups
+    nothing was measured in (0 if nothing of the size was). The unmeasured rows of size k
+    must carry ``U_k = (R_k − n_k)·P̂_k`` (what the headline estimate gives them); the
+    groups give them ``M_k = Σ_g (R_kg − n_kg)·p̂_kg``, so each unmeasured row gets
+    ``c_k·p̂_kg`` with ``c_k = U_k / M_k``; if ``M_k = 0 < U_k`` (only groups measured at
+    0 have unmeasured rows) each gets ``P̂_k``. Then ``Σ_rows P = R_k·P̂_k`` per size."""
+    key, rows, measured, sdc = (np.asarray(a, dtype=np.int64) for a in (key, rows, measured, sdc))
+    e = float(max(n_env, 1))
+    size = key >> GROUP_SHIFT
+    p = np.zeros(key.size)
+    weight, factor = np.zeros(9), np.ones(9)
+    for i, k in enumerate(summary.sizes.tolist()):
+        if summary.events[i]:
+            weight[k] = shares_.get(k, 0.0) / float(summary.events[i])
+        sel = size == k
+        r_k, n_k, s_k = int(rows[sel].sum()), int(measured[sel].sum()), int(sdc[sel].sum())
+        if n_k == 0:
+            continue
+        p_k = s_k / (n_k * e)
+        raw = np.where(measured[sel] > 0, sdc[sel] / (np.maximum(measured[sel], 1) * e), p_k)
+        wanted = (r_k - n_k) * p_k
+        given = float(np.sum((rows[sel] - measured[sel]) * raw))
+        if given > 0:
+            factor[k] = wanted / given
+            p[sel] = raw * factor[k]
+        elif wanted > 0:
+            p[sel] = p_k
+            factor[k] = 0.0  # marks the fallback: every unmeasured row the size's estimate
+    return GroupTable(key, rows, measured, sdc, p, weight, factor, int(n_env))
+
+
+@njit(cache=True)
+def _spread_rows(ids, value, row_indptr, word_indptr, columns, interleave, word_bits, residual, word_out, bit_out,
+                 bit_lo):  # fmt: skip
+    """Add each event's ``value`` split over its cells (``residual``: over the cells of
+    its words with ≥ 3 of them) to ``word_out[word]`` (if not empty) and ``bit_out[site − bit_lo]`` (if not empty;
+    cells in column order, events in the given order)."""
+    cw = np.empty(8, np.int64)
+    cb = np.empty(8, np.int64)
+    ok = np.empty(8, np.bool_)
+    motion = 0
+    with_words, with_bits = word_out.size > 0, bit_out.size > 0
+    for e in range(ids.size):
+        v = value[e]
+        if v == 0.0:
+            continue
+        size = ids[e] % 8 + 1
+        cell = ids[e] // 8
+        g, column = cell // columns, cell % columns
+        if not (row_indptr[motion] <= g < row_indptr[motion + 1]):
+            motion = np.searchsorted(row_indptr, g, side="right") - 1
+        base = word_indptr[motion] + (g - row_indptr[motion]) * interleave
+        for t in range(size):
+            c = column + t
+            cw[t] = base + c % interleave
+            cb[t] = c // interleave
+            ok[t] = True
+        n = size
+        if residual:
+            n = 0
+            for t in range(size):
+                m = 0
+                for u in range(size):
+                    if cw[u] == cw[t]:
+                        m += 1
+                ok[t] = m >= 3
+                if ok[t]:
+                    n += 1
+            if n == 0:
+                continue
+        amount = v / n
+        for t in range(size):
+            if ok[t]:
+                if with_words:
+                    word_out[cw[t]] += amount
+                if with_bits:
+                    bit_out[cw[t] * word_bits + cb[t] - bit_lo] += amount
+
+
+def _counts_stream(counts):
+    """``take(hi)`` → the measured ``(event, sdc, ecc_event, ecc_sdc)`` with ids below
+    ``hi`` not taken before, read forward from ``counts()`` (motion order)."""
+    it = iter(counts())
+    buf = [np.zeros(0, np.int64) for _ in range(4)]
+    done = [False]
+
+    def take(hi: int):
+        while not done[0] and all(b.size == 0 or b[-1] < hi for b in (buf[0], buf[2])):
+            c = next(it, None)
+            if c is None:
+                done[0] = True
+                break
+            buf[:] = [np.concatenate([b, np.asarray(x, np.int64)]) for b, x in
+                      zip(buf, (c.event, c.sdc, c.ecc_event, c.ecc_sdc))]
+        cut, ecc_cut = int(np.searchsorted(buf[0], hi)), int(np.searchsorted(buf[2], hi))
+        out = (buf[0][:cut], buf[1][:cut], buf[2][:ecc_cut], buf[3][:ecc_cut])
+        buf[:] = [buf[0][cut:], buf[1][cut:], buf[2][ecc_cut:], buf[3][ecc_cut:]]
+        return out
+
+    return take
+
+
+def _blocks(spec, image, parts: McuParts, counts):
+    """Per report block (motions ``[a, b)``, :func:`~cefsim.phase1.report_block_motions`):
+    ``(a, b, (ids, cef, m_ids, m_sdc), (ecc ids, ecc cef, ecc m_ids, ecc m_sdc))``, the rows with
+    C ≠ ∅ and the measurements among them, unprotected and under SEC-DED."""
+    from .phase1 import report_block_motions
+
+    layout = layout_of(spec, image)
+    take = _counts_stream(counts)
+    for a, b in report_block_motions(image):
+        rows = parts.rows_in(layout, a, b)
+        m = take(layout.id_range(a, b)[1])
+        out = []
+        for p, ids, sdc in zip(rows, m[0::2], m[1::2]):
+            keep = p.cs_volume > 0
+            out.append((p.event[keep], p.cef[keep], ids, sdc))
+        yield a, b, out[0], out[1]
+
+
+def _tally_groups(blocks) -> tuple[tuple, tuple]:
+    """Integer tallies ``(key, R, n, s)`` per (size, group), unprotected and under SEC-DED."""
+    acc = [{}, {}]
+    for _, _, *kinds in blocks:
+        for table, (ids, cef, m_ids, m_sdc) in zip(acc, kinds):
+            key = _group_keys(ids, cef)
+            at = np.searchsorted(ids, m_ids)
+            require(bool(np.all(at < ids.size) and np.array_equal(ids[np.minimum(at, max(ids.size - 1, 0))], m_ids)),
+                    "counts", "a measured event is no Phase-1 row with C ≠ ∅", "events sampled from the rows")
+            uniq, inverse = np.unique(key, return_inverse=True)
+            r = np.bincount(inverse, minlength=uniq.size)
+            n = np.bincount(inverse[at], minlength=uniq.size)
+            s = np.bincount(inverse[at], weights=m_sdc, minlength=uniq.size)  # exact: integers < 2^53
+            for j, g in enumerate(uniq.tolist()):
+                t = table.setdefault(g, [0, 0, 0])
+                t[0] += int(r[j])
+                t[1] += int(n[j])
+                t[2] += int(s[j])
+    out = []
+    for table in acc:
+        keys = sorted(table)
+        out.append((np.array(keys, np.int64), *(np.array([table[g][i] for g in keys], np.int64) for i in range(3))))
+    return out[0], out[1]
+
+
+def _row_values(ids, cef, m_ids, m_sdc, table: GroupTable) -> np.ndarray:
+    """``share_k / N_k · P`` of each row: its measurement, else its group's estimate."""
+    size = ids % 8 + 1
+    p = table.p[np.searchsorted(table.key, _group_keys(ids, cef))] if table.key.size else np.zeros(ids.size)
+    value = table.weight[size] * p
+    at = np.searchsorted(ids, m_ids)
+    value[at] = table.weight[size[at]] * m_sdc / max(table.n_environments, 1)
+    return value
+
+
+class EventModel:
+    """One density's event-aware model: the group tables (``table``, ``ecc_table``), the
+    per-word FIT / scale unprotected (``word_fit``) and under SEC-DED (``word_ecc``), and
+    :meth:`models` (the per-bit model, report block by block)."""
+
+    def __init__(self, spec, image, parts: McuParts, plan: McuPlan, counts):
+        self._args = (spec, image, parts, counts)
+        summary, shares_ = parts.summary, shares(spec)
+        t, t_ecc = _tally_groups(_blocks(spec, image, parts, counts))
+        self.table = group_table(*t, summary, shares_, plan.n_environments)
+        self.ecc_table = group_table(*t_ecc, summary, shares_, plan.n_environments)
+        for table, rows in ((self.table, summary.rows), (self.ecc_table, summary.ecc_rows)):
+            by_size = [int(table.rows[table.size() == k].sum()) for k in summary.sizes.tolist()]
+            require(by_size == [int(r) for r in rows], "parts", "event rows differ from the summaries", "the parts' rows")
+        n_words = int(image.indptr[-1])
+        self.word_fit, self.word_ecc = np.zeros(n_words), np.zeros(n_words)
+        none = np.zeros(0)
+        for _, _, rows, ecc in _blocks(spec, image, parts, counts):
+            self._spread(rows, self.table, False, self.word_fit, none, 0)
+            self._spread(ecc, self.ecc_table, True, self.word_ecc, none, 0)
+
+    def _spread(self, rows, table, residual, word_out, bit_out, bit_lo) -> None:
+        spec, image = self._args[:2]
+        layout = layout_of(spec, image)
+        ids = rows[0]
+        if ids.size:
+            _spread_rows(ids, _row_values(*rows, table), layout.row_indptr, layout.word_indptr, layout.columns,
+                         layout.interleave, layout.word_bits, residual, word_out, bit_out, bit_lo)
+
+    def models(self):
+        """The unprotected per-bit model (``BitProbabilities`` in FIT / scale), one per
+        report block in order (sites ascending, blocks on word boundaries)."""
+        spec, image, parts, counts = self._args
+        wb, total = int(image.word_bits), int(image.indptr[-1]) * int(image.word_bits)
+        for a, b, rows, _ in _blocks(spec, image, parts, counts):
+            lo, hi = int(image.indptr[a]) * wb, int(image.indptr[b]) * wb
+            bits = np.zeros(hi - lo)
+            self._spread(rows, self.table, False, np.zeros(0), bits, lo)
+            site = np.flatnonzero(bits)
+            yield BitProbabilities(0.0, site + lo, bits[site], total)
 
 
 def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, single: dict, access=None) -> dict:
@@ -435,15 +669,15 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
     require(all(c["passes"] == 0 for c in outcomes_i.values()), "fault_model.interleave",
             "an event puts several cells in a word at the interleaved layout", "interleave ≥ largest size")
     fi_runs = sum(v[0] + v[2] for v in t.values()) * n_env
-    model, word_fit, word_ecc, orderings = _event_model(spec, image, parts, plan, counts, envs, access, measured,
-                                                         ecc_measured)
+    model, orderings = _event_model(spec, image, parts, plan, counts, envs, access)
+    word_fit, word_ecc = model.word_fit, model.word_ecc
     n_words, wb = int(image.indptr[-1]), int(image.word_bits)
     acc = accelerator_of(image)
-    curves = {}
-    for name, ordering in orderings.items():
-        profile = StreamedProfile(ordering, curve_budgets(ordering), scale, 0.0, n_words * wb)
-        profile.add(model)
-        curves[name] = fit_reduction_curve(profile, ordering)
+    profiles = {name: StreamedProfile(o, curve_budgets(o), scale, 0.0, n_words * wb) for name, o in orderings.items()}
+    for bits in model.models():
+        for profile in profiles.values():
+            profile.add(bits)
+    curves = {name: fit_reduction_curve(profiles[name], o) for name, o in orderings.items()}
     # plans on the FIT's upper end (as sil), per technique family
     factor = fit["ci_high"] / fit["estimate"] if fit["estimate"] > 0 else 1.0
     ecc_factor = fit_ecc["ci_high"] / fit_ecc["estimate"] if fit_ecc["estimate"] > 0 else 1.0
@@ -499,7 +733,10 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
         "phase1_rows": summary.phase1_rows,
         "mitigation": {"curves": curves, "plans": families, "best": best, "protect_all": protect_all,
                        "plans_fit": "upper end of the FIT interval, as sil",
-                       "scores": "event FIT split over the cells it flips (measured events, weighted by what they stand for)"},
+                       "scores": ("event FIT split over the cells it flips: every Phase-1 row with C ≠ ∅ its measured "
+                                  "P(SDC-C), else its (size, CEF) group's estimate calibrated to the size's P(SDC | k) "
+                                  "(the model's FIT is the headline FIT)"),
+                       "model": {"unprotected": model.table.describe(), "secded": model.ecc_table.describe()}},
     }
     return plain(entry)
 
@@ -509,48 +746,29 @@ def _measured(parts: McuParts, plan: McuPlan, counts) -> tuple[dict, dict]:
     return {k: (v[0], v[1]) for k, v in t.items()}, {k: (v[2], v[3]) for k, v in t.items()}
 
 
-def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, access, measured, ecc_measured):
-    """The event-aware per-bit model (``BitProbabilities`` in FIT / scale: each measured
-    event's weight split over the cells it flips), the per-word FIT sums unprotected and
-    under SEC-DED (split over the cells of words with ≥ 3 flips), and the orderings of
-    every applicable heuristic (``cef``/``cs_volume``: word sums of the bits' event-averaged
-    CEF / CS volume; ``ideal``: the word FIT)."""
+def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, access):
+    """The :class:`EventModel` of one density and the orderings of every applicable
+    heuristic (``cef``/``cs_volume``: word sums of the bits' event-averaged CEF / CS
+    volume; ``ideal``: the model's word FIT)."""
     from .analysis.report import applicable_heuristics, density_access, heuristic_ordering
 
-    summary, n_env = parts.summary, plan.n_environments
     shares_ = shares(spec)
     layout = layout_of(spec, image)
-    n_words, wb = int(image.indptr[-1]), int(image.word_bits)
-    word_fit, word_ecc = np.zeros(n_words), np.zeros(n_words)
+    n_words = int(image.indptr[-1])
+    model = EventModel(spec, image, parts, plan, counts)
     cef_score, cs_score = np.zeros(n_words), np.zeros(n_words)
-    bit_site, bit_fit = [np.zeros(0, np.int64)], [np.zeros(0)]
-    for c in counts():
-        w = _event_weights(c.event, summary, summary.rows, measured, shares_) * c.sdc / max(n_env, 1)
-        site, amount = _spread(layout, c.event, w)
-        np.add.at(word_fit, site // wb, amount)
-        keep = amount > 0
-        bit_site.append(site[keep])
-        bit_fit.append(amount[keep])
-        w = _event_weights(c.ecc_event, summary, summary.ecc_rows, ecc_measured, shares_) * c.ecc_sdc / max(n_env, 1)
-        site, amount = _spread(layout, c.ecc_event, w, residual=True)
-        np.add.at(word_ecc, site // wb, amount)
     for i in range(len(parts)):
         _word_scores(parts.part(i).events, layout, shares_, cef_score, cs_score)
-    site = np.concatenate(bit_site)
-    order = np.argsort(site, kind="stable")
-    site, amount = site[order], np.concatenate(bit_fit)[order]
-    uniq, start = np.unique(site, return_index=True)
-    model = BitProbabilities(0.0, uniq, np.add.reduceat(amount, start) if amount.size else amount, n_words * wb)
     if envs is not None:
         access = density_access(image, envs)
     orderings = {}
     for name in applicable_heuristics(image.accelerator):
         if name in ("cef", "cs_volume", "ideal"):
-            scores = {"cef": cef_score, "cs_volume": cs_score, "ideal": word_fit}[name]
+            scores = {"cef": cef_score, "cs_volume": cs_score, "ideal": model.word_fit}[name]
             orderings[name] = make_ordering(name, phase1=None, image=image, seed=spec.seed, scores=scores)
         else:
             orderings[name] = heuristic_ordering(name, spec=spec, image=image, phase1=None, access=access)
-    return model, word_fit, word_ecc, orderings
+    return model, orderings
 
 
 def mcu_placement(spec, image, parts: McuParts, plan: McuPlan, counts, heuristic: str, budget, envs=None) -> dict:
@@ -562,9 +780,8 @@ def mcu_placement(spec, image, parts: McuParts, plan: McuPlan, counts, heuristic
     allowed = applicable_heuristics(image.accelerator)
     require(heuristic in allowed, "heuristic", f"{heuristic!r} does not apply to {image.accelerator}", ", ".join(allowed))
     bits_cdm, reuse_n, fit_raw, _ = fit_scale(spec, image, single_fault_sites(image))
-    measured, ecc_measured = _measured(parts, plan, counts)
-    model, _, _, orderings = _event_model(spec, image, parts, plan, counts, envs, None, measured, ecc_measured)
-    return placement_map(model, orderings[heuristic], image, bits_cdm / 2**20 * fit_raw * reuse_n, budget)
+    model, orderings = _event_model(spec, image, parts, plan, counts, envs, None)
+    return placement_map(model.models(), orderings[heuristic], image, bits_cdm / 2**20 * fit_raw * reuse_n, budget)
 
 
 def single_fault_sites(image):

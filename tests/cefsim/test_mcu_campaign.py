@@ -108,20 +108,23 @@ def test_mcu_placement_is_the_mcu_curve_at_its_budget(mcu_run, heuristic):
 
 def test_word_scores_agree_with_word_fit_scores(mcu_run):
     """The plans' per-word event FIT (the ideal curve's scores) is the library's
-    ``word_fit_scores`` of the measured events."""
+    ``word_fit_scores`` of every row with C ≠ ∅ at its model value (measured or its
+    group's estimate)."""
     from cefsim.analysis.ecc import word_fit_scores
-    from cefsim.mcu import _event_model, _event_weights, _measured
+    from cefsim.mcu import EventModel, _row_values
 
     _, report, r = mcu_run
     m, layout = r.mcu, event_layout(r.image, 2)
-    measured, ecc_measured = _measured(m.parts, m.plans["D1"], m.counts["D1"])
-    _, word_fit, word_ecc, _ = _event_model(r.spec, r.image, m.parts, m.plans["D1"], m.counts["D1"], None,
-                                            np.zeros(int(r.image.indptr[-1])), measured, ecc_measured)
+    model = EventModel(r.spec, r.image, m.parts, m.plans["D1"], m.counts["D1"])
+    events, _ = m.parts.rows_in(layout, 0, r.image.n_motions)
+    keep = events.cs_volume > 0
+    ids, cef = events.event[keep], events.cef[keep]
     c = next(iter(m.counts["D1"]))
-    s = m.parts.summary
-    w = _event_weights(c.event, s, s.rows, measured, {1: 0.9, 2: 0.08, 3: 0.02})
-    word, fit_u, _ = word_fit_scores(layout, c.event, c.sdc, np.zeros_like(c.sdc), 40, w, 1.0)
-    assert np.allclose(word_fit[word], fit_u, rtol=1e-12, atol=0) and np.isclose(word_fit.sum(), fit_u.sum(), rtol=1e-12)
+    assert len(m.parts) == 1 and 0 < c.event.size < ids.size  # sampled: most rows take their group's estimate
+    value = _row_values(ids, cef, c.event, c.sdc, model.table)
+    word, fit_u, _ = word_fit_scores(layout, ids, value, np.zeros(ids.size), 1, np.ones(ids.size), 1.0)
+    assert np.allclose(model.word_fit[word], fit_u, rtol=1e-12, atol=0) and np.isclose(model.word_fit.sum(), fit_u.sum(), rtol=1e-12)
+    assert np.count_nonzero(model.word_fit) == np.count_nonzero(fit_u)
 
 
 def test_bit_cef_by_motion_chunks_is_the_whole(mcu_run, monkeypatch):
