@@ -196,21 +196,21 @@ class McuParts:
         return self._last[1]
 
     def rows_in(self, layout, start: int, stop: int) -> tuple[EventPhase1Result, EventPhase1Result]:
-        """Rows (unprotected, under SEC-DED) of motions ``[start, stop)``, from the parts they lie in."""
+        """Rows (unprotected, under SEC-DED) of motions ``[start, stop)``, from the parts they
+        lie in (each read once; views of the part when the range lies in one)."""
         lo, hi = layout.id_range(start, stop)
+        pieces, heads = ([], []), [None, None]
+        for i, (a, b) in enumerate(self.ranges):
+            if a < stop and b > start:
+                part = self.part(i)
+                for j, p in enumerate((part.events, part.ecc)):
+                    heads[j] = p if heads[j] is None else heads[j]
+                    first, last = np.searchsorted(p.event, [lo, hi])  # ids ascending: the range is a slice
+                    pieces[j].append((p.event[first:last], p.cef[first:last], p.cs_volume[first:last]))
         out = []
-        for which in ("events", "ecc"):
-            pieces = []
-            for i, (a, b) in enumerate(self.ranges):
-                if a < stop and b > start:
-                    p = getattr(self.part(i), which)
-                    keep = (p.event >= lo) & (p.event < hi)
-                    pieces.append(replace(p, event=p.event[keep], cef=p.cef[keep], cs_volume=p.cs_volume[keep]))
-            first = pieces[0]
-            out.append(replace(first, motions=(start, stop),
-                               event=np.concatenate([p.event for p in pieces]),
-                               cef=np.concatenate([p.cef for p in pieces]),
-                               cs_volume=np.concatenate([p.cs_volume for p in pieces])))
+        for head, got in zip(heads, pieces):
+            cat = (lambda c: got[0][c]) if len(got) == 1 else (lambda c: np.concatenate([q[c] for q in got]))
+            out.append(replace(head, motions=(start, stop), event=cat(0), cef=cat(1), cs_volume=cat(2)))
         return out[0], out[1]
 
 
@@ -396,28 +396,32 @@ def _greedy(fit: np.ndarray, residual: np.ndarray, area: float, share: tuple, na
 # SEC-DED over the cells of its words with ≥ 3 flips). Passes go report block by report
 # block (cut from the image alone), each block's rows read from the parts it lies in.
 
-GROUP_SHIFT = 32  # key of a (size, group): size << 32 | group
+GROUP_SHIFT = 6  # key of a (size, group): size << 6 | group (groups ≤ 32 for int32 CEF)
+GROUP_KEYS = 9 << GROUP_SHIFT
 
 
 def event_group(cef: np.ndarray) -> np.ndarray:
     """CEF group of event rows (int64): 0 for CEF 0, else ``⌊log2 CEF⌋ + 1`` (1; 2–3; 4–7; …).
     Binned, not the single-bit groups' CEF values: events are sampled uniformly per size,
     not per group, so most CEF values get no or one measured row (DECISIONS)."""
-    cef = np.asarray(cef, dtype=np.int64)
-    group = np.zeros(cef.shape, dtype=np.int64)
-    pos = cef > 0
-    group[pos] = np.frexp(cef[pos].astype(np.float64))[1]  # 2^(e-1) ≤ cef < 2^e: e = ⌊log2 cef⌋ + 1
-    return group
+    # frexp: cef = f·2^e with 0.5 ≤ f < 1, so e = ⌊log2 cef⌋ + 1 (and e = 0 for cef = 0)
+    return np.frexp(np.asarray(cef, dtype=np.float64))[1].astype(np.int64)
 
 
-def _group_keys(ids: np.ndarray, cef: np.ndarray) -> np.ndarray:
-    return ((ids % 8 + 1) << GROUP_SHIFT) | event_group(cef)
+def _group_keys(ids: np.ndarray, cef: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
+    """``size << 6 | group`` of each row (int64), ``chunk`` rows at a time (the float
+    temporaries of ``event_group`` stay small)."""
+    out = np.empty(ids.size, dtype=np.int64)
+    for a in range(0, ids.size, chunk):
+        b = a + chunk
+        out[a:b] = ((ids[a:b] % 8 + 1) << GROUP_SHIFT) | event_group(cef[a:b])
+    return out
 
 
 @dataclass(frozen=True, eq=False)
 class GroupTable:
     """One kind's (unprotected or SEC-DED) estimates per (size, CEF group) of the rows with
-    C ≠ ∅: ``key`` (size << 32 | group, ascending), their rows ``rows`` (R_kg), measured
+    C ≠ ∅: ``key`` (size << 6 | group, ascending), their rows ``rows`` (R_kg), measured
     rows ``measured`` (n_kg), SDC-C sum ``sdc`` (s_kg), the P(SDC-C) an unmeasured row of
     the group gets (``p``), and per size (index k) ``weight`` = share_k / N_k and the
     calibration ``factor`` c_k (1.0 where nothing needed it)."""
@@ -567,35 +571,30 @@ def _blocks(spec, image, parts: McuParts, counts):
 
 
 def _tally_groups(blocks) -> tuple[tuple, tuple]:
-    """Integer tallies ``(key, R, n, s)`` per (size, group), unprotected and under SEC-DED."""
-    acc = [{}, {}]
+    """Integer tallies ``(key, R, n, s)`` per (size, group) present, unprotected and under SEC-DED."""
+    acc = [np.zeros((3, GROUP_KEYS), np.int64) for _ in range(2)]
     for _, _, *kinds in blocks:
         for table, (ids, cef, m_ids, m_sdc) in zip(acc, kinds):
             key = _group_keys(ids, cef)
             at = np.searchsorted(ids, m_ids)
             require(bool(np.all(at < ids.size) and np.array_equal(ids[np.minimum(at, max(ids.size - 1, 0))], m_ids)),
                     "counts", "a measured event is no Phase-1 row with C ≠ ∅", "events sampled from the rows")
-            uniq, inverse = np.unique(key, return_inverse=True)
-            r = np.bincount(inverse, minlength=uniq.size)
-            n = np.bincount(inverse[at], minlength=uniq.size)
-            s = np.bincount(inverse[at], weights=m_sdc, minlength=uniq.size)  # exact: integers < 2^53
-            for j, g in enumerate(uniq.tolist()):
-                t = table.setdefault(g, [0, 0, 0])
-                t[0] += int(r[j])
-                t[1] += int(n[j])
-                t[2] += int(s[j])
+            table[0] += np.bincount(key, minlength=GROUP_KEYS)
+            table[1] += np.bincount(key[at], minlength=GROUP_KEYS)
+            table[2] += np.bincount(key[at], weights=m_sdc, minlength=GROUP_KEYS).astype(np.int64)  # exact below 2^53
     out = []
     for table in acc:
-        keys = sorted(table)
-        out.append((np.array(keys, np.int64), *(np.array([table[g][i] for g in keys], np.int64) for i in range(3))))
+        key = np.flatnonzero(table[0])
+        out.append((key, *table[:, key]))
     return out[0], out[1]
 
 
 def _row_values(ids, cef, m_ids, m_sdc, table: GroupTable) -> np.ndarray:
     """``share_k / N_k · P`` of each row: its measurement, else its group's estimate."""
     size = ids % 8 + 1
-    p = table.p[np.searchsorted(table.key, _group_keys(ids, cef))] if table.key.size else np.zeros(ids.size)
-    value = table.weight[size] * p
+    p = np.zeros(GROUP_KEYS)
+    p[table.key] = table.p
+    value = table.weight[size] * p[_group_keys(ids, cef)]
     at = np.searchsorted(ids, m_ids)
     value[at] = table.weight[size[at]] * m_sdc / max(table.n_environments, 1)
     return value

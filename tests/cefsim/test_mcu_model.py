@@ -60,7 +60,7 @@ def test_group_table_hand_case():
     Size 2: every group with unmeasured rows measured at 0 (a: R 3, n 3, SDC-C 6; b: R 5,
     n 1, 0): the unmeasured rows get P̂_2 = 6 / (4·2). Size 3: nothing measured: 0."""
     summary = mcu.McuSummary(np.array([1, 2, 3]), np.array([100, 90, 80]), np.array([20, 8, 7]), np.zeros(3, np.int64), 0)
-    key = np.array([(1 << 32) | 1, (1 << 32) | 2, (1 << 32) | 3, (2 << 32) | 1, (2 << 32) | 4, (3 << 32) | 2])
+    key = (np.array([1, 1, 1, 2, 2, 3]) << mcu.GROUP_SHIFT) | np.array([1, 2, 3, 1, 4, 2])
     t = mcu.group_table(key, [10, 6, 4, 3, 5, 7], [2, 0, 2, 3, 1, 0], [4, 0, 0, 6, 0, 0], summary,
                         {1: 0.9, 2: 0.08, 3: 0.02}, 2)
     assert t.p.tolist() == pytest.approx([8 / 11, 4 / 11, 0.0, 0.75, 0.75, 0.0], rel=1e-15)
@@ -273,9 +273,12 @@ def test_model_is_streamed_by_report_block(sampled, monkeypatch):
     and the pass's peak (NumPy allocations) well below the one-block pass's."""
     _, _, r = sampled
     wb, sites = r.image.word_bits, int(r.image.indptr[-1]) * r.image.word_bits
+    # the parts held in memory (a campaign reads them from disk one at a time), so the
+    # traced peak is the pass's own
+    parts = mcu.McuParts.of([r.mcu.parts.part(i) for i in range(len(r.mcu.parts))])
 
     def run():
-        model = _model(r)
+        model = mcu.EventModel(r.spec, r.image, parts, r.mcu.plans["D1"], r.mcu.counts["D1"])
         tracemalloc.start()
         n = 0
         for b in model.models():
@@ -295,7 +298,7 @@ def test_model_is_streamed_by_report_block(sampled, monkeypatch):
     assert np.array_equal(model.word_fit, whole.word_fit) and np.array_equal(model.word_ecc, whole.word_ecc)
     assert np.array_equal(np.concatenate([b.site for b in bits]), whole_bits[0].site)
     assert np.array_equal(np.concatenate([b.p for b in bits]), whole_bits[0].p)
-    assert peak < peak_whole / 2  # measured 1.07 vs 2.71 MB: what is left is the part being read
+    assert peak < peak_whole / 5  # measured 0.21 vs 2.17 MB
     # counts in other motion ranges (each shard's counts cut in two): the same model
     counts = []
     for c in r.mcu.counts["D1"]():
