@@ -530,18 +530,19 @@ def _spread_rows(ids, value, row_indptr, word_indptr, columns, interleave, word_
 
 
 def _counts_stream(counts):
-    """``take(hi)`` → the measured ``(event, sdc, ecc_event, ecc_sdc)`` with ids below
-    ``hi`` not taken before, read forward from ``counts()`` (motion order)."""
+    """``take(stop, hi)`` → the measured ``(event, sdc, ecc_event, ecc_sdc)`` with ids below
+    ``hi`` (the first id of motion ``stop``) not taken before, read forward from
+    ``counts()`` (motion order, contiguous ranges, any cut) until a piece reaches ``stop``."""
     it = iter(counts())
     buf = [np.zeros(0, np.int64) for _ in range(4)]
-    done = [False]
+    reached = [-1]
 
-    def take(hi: int):
-        while not done[0] and all(b.size == 0 or b[-1] < hi for b in (buf[0], buf[2])):
+    def take(stop: int, hi: int):
+        while reached[0] < stop:
             c = next(it, None)
             if c is None:
-                done[0] = True
                 break
+            reached[0] = int(c.motions[1])
             buf[:] = [np.concatenate([b, np.asarray(x, np.int64)]) for b, x in
                       zip(buf, (c.event, c.sdc, c.ecc_event, c.ecc_sdc))]
         cut, ecc_cut = int(np.searchsorted(buf[0], hi)), int(np.searchsorted(buf[2], hi))
@@ -562,7 +563,7 @@ def _blocks(spec, image, parts: McuParts, counts):
     take = _counts_stream(counts)
     for a, b in report_block_motions(image):
         rows = parts.rows_in(layout, a, b)
-        m = take(layout.id_range(a, b)[1])
+        m = take(b, layout.id_range(a, b)[1])
         out = []
         for p, ids, sdc in zip(rows, m[0::2], m[1::2]):
             keep = p.cs_volume > 0
