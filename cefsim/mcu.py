@@ -48,6 +48,7 @@ from .analysis.sampling import leveugle_n
 from .analysis.stats import effective_size, wilson_interval
 from .errors import require
 from .events import EventPhase1Result, bit_cef, event_flips, event_layout, event_sdc_counts, run_event_phase1
+from .events.layout import event_origin
 
 MCU_STREAM = 0x4D435032  # seed label of the event sampling hash ("MCP2")
 FULL = 1 << 53  # inclusion threshold meaning "every row"
@@ -496,12 +497,7 @@ def _spread_rows(ids, value, row_indptr, word_indptr, columns, interleave, word_
         v = value[e]
         if v == 0.0:
             continue
-        size = ids[e] % 8 + 1
-        cell = ids[e] // 8
-        g, column = cell // columns, cell % columns
-        if not (row_indptr[motion] <= g < row_indptr[motion + 1]):
-            motion = np.searchsorted(row_indptr, g, side="right") - 1
-        base = word_indptr[motion] + (g - row_indptr[motion]) * interleave
+        motion, base, column, size = event_origin(ids[e], row_indptr, word_indptr, columns, interleave, motion)
         for t in range(size):
             c = column + t
             cw[t] = base + c % interleave

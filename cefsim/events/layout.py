@@ -265,6 +265,21 @@ def event_flips(layout: EventLayout, ids: np.ndarray) -> tuple[np.ndarray, np.nd
     return _event_flips(ids, layout.row_indptr, layout.word_indptr, layout.columns, layout.interleave)
 
 
+@njit(cache=True, inline="always")
+def event_origin(event_id, row_indptr, word_indptr, columns, interleave, motion):
+    """``(motion, base, column, size)`` of an event id: its motion (``motion`` is the
+    previous event's, a hint: ids in ascending order decode in O(1) each), the address of
+    its row's first word, its first column and its size. Column ``c`` of the row is bit
+    ``c // interleave`` of the word at ``base + c % interleave`` (SPEC §15)."""
+    size = event_id % 8 + 1
+    cell = event_id // 8
+    g, column = cell // columns, cell % columns
+    if not (row_indptr[motion] <= g < row_indptr[motion + 1]):
+        motion = np.searchsorted(row_indptr, g, side="right") - 1
+    base = word_indptr[motion] + (g - row_indptr[motion]) * interleave
+    return motion, base, column, size
+
+
 @njit(cache=True)
 def _event_flips(ids, row_indptr, word_indptr, columns, interleave):
     n_max = 0
@@ -276,12 +291,7 @@ def _event_flips(ids, row_indptr, word_indptr, columns, interleave):
     n = 0
     motion = 0
     for e in range(ids.size):
-        size = ids[e] % 8 + 1
-        cell = ids[e] // 8
-        g, column = cell // columns, cell % columns
-        if not (row_indptr[motion] <= g < row_indptr[motion + 1]):
-            motion = np.searchsorted(row_indptr, g, side="right") - 1
-        base = word_indptr[motion] + (g - row_indptr[motion]) * interleave
+        motion, base, column, size = event_origin(ids[e], row_indptr, word_indptr, columns, interleave, motion)
         first = n
         for t in range(size):
             c = column + t

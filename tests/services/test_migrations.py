@@ -3,6 +3,8 @@ ORM models match what the migrations create."""
 
 from __future__ import annotations
 
+import contextlib
+
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
@@ -39,6 +41,18 @@ def _insert_campaign(conn, campaign_id: str = "c1") -> None:
         "VALUES (:c, '{}', 'd', 'succeeded', 'done', 0, '2026-01-01', '2026-01-01')"), {"c": campaign_id})
 
 
+@contextlib.contextmanager
+def _at_head(tmp_path, name: str):
+    """``(url, engine)`` of a SQLite database upgraded to head."""
+    url = f"sqlite:///{tmp_path / name}"
+    migrate.upgrade(url)
+    engine = create_engine(url)
+    try:
+        yield url, engine
+    finally:
+        engine.dispose()
+
+
 def test_sqlite_upgrade_and_downgrade(tmp_path):
     _roundtrip(f"sqlite:///{tmp_path / 'm.sqlite'}")
 
@@ -56,10 +70,7 @@ def test_downgrade_below_the_file_store_refuses_while_files_live_there(tmp_path)
     downgrade stops, naming it, and leaves the schema as it was."""
     from sqlalchemy import text
 
-    url = f"sqlite:///{tmp_path / 'm3.sqlite'}"
-    migrate.upgrade(url)
-    engine = create_engine(url)
-    try:
+    with _at_head(tmp_path, "m3.sqlite") as (url, engine):
         with engine.begin() as conn:
             _insert_campaign(conn)
             conn.execute(text("INSERT INTO files (campaign_id, name, media_type, size, path) "
@@ -69,8 +80,6 @@ def test_downgrade_below_the_file_store_refuses_while_files_live_there(tmp_path)
         with engine.connect() as conn:
             assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0008_file_store"
             assert conn.execute(text("SELECT path FROM files")).scalar() == "c1/bits-A2.parquet"
-    finally:
-        engine.dispose()
 
 
 def test_downgrade_below_the_shard_file_store_refuses_while_results_live_there(tmp_path):
@@ -78,10 +87,7 @@ def test_downgrade_below_the_shard_file_store_refuses_while_results_live_there(t
     below 0009: the downgrade stops, naming the row, and leaves the schema as it was."""
     from sqlalchemy import text
 
-    url = f"sqlite:///{tmp_path / 'm4.sqlite'}"
-    migrate.upgrade(url)
-    engine = create_engine(url)
-    try:
+    with _at_head(tmp_path, "m4.sqlite") as (url, engine):
         with engine.begin() as conn:
             _insert_campaign(conn)
             conn.execute(text(
@@ -93,8 +99,6 @@ def test_downgrade_below_the_shard_file_store_refuses_while_results_live_there(t
         with engine.connect() as conn:
             assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0009_shard_file_store"
             assert conn.execute(text("SELECT result_path FROM shards")).scalar() == "shards/7.bin"
-    finally:
-        engine.dispose()
 
 
 def _compression(engine) -> dict[str, str]:

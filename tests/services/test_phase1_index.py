@@ -11,22 +11,31 @@ from sqlalchemy import select, update
 from .conftest import TINY_SPEC
 
 
+def _own_phase1(client, seed: int, densities=("D1",)) -> tuple[dict, dict, str]:
+    """``(spec, campaign, phase1 key)`` of a finished campaign with a Phase 1 of its own."""
+    from services.campaigns.models import Campaign
+    from services.database import session_scope
+
+    spec = copy.deepcopy(TINY_SPEC)
+    spec["motion_set"]["seed"] = seed
+    spec["environments"]["densities"] = list(densities)
+    done = client.post("/v1/campaigns", json=spec).json()
+    assert done["status"] == "succeeded", done
+    with session_scope() as db_session:
+        return spec, done, db_session.get(Campaign, done["id"]).phase1_key
+
+
 def test_index_from_stored_summaries_and_deleted_with_the_phase1(client):
     from cefsim.phase1 import Phase1Index
     from services.artifacts import service as artifacts
     from services.artifacts.models import Artifact
     from services.campaigns import results
-    from services.campaigns.models import Campaign, Shard
+    from services.campaigns.models import Shard
     from services.campaigns.service import phase1_scope
     from services.database import session_scope
 
-    spec = copy.deepcopy(TINY_SPEC)
-    spec["motion_set"]["seed"] = 61  # a Phase 1 of its own
-    spec["environments"]["densities"] = ["D1"]
-    done = client.post("/v1/campaigns", json=spec).json()
-    assert done["status"] == "succeeded", done
+    _, done, p1_key = _own_phase1(client, 61)
     with session_scope() as db_session:
-        p1_key = db_session.get(Campaign, done["id"]).phase1_key
         rows = db_session.scalars(select(Shard.index).where(Shard.scope == phase1_scope(p1_key))).all()
         index_bytes = db_session.get(Artifact, p1_key).data
     assert len(rows) == 3  # SHARD_MOTIONS 32: 96 motions in three parts
@@ -53,21 +62,12 @@ def test_parts_of_a_phase1_that_fits_are_decoded_once_per_process(client, monkey
     read it again); a larger one is not kept at all (passes would only churn an LRU)."""
     import numpy as np
 
+    from cefsim.spec import parse_spec
     from services.campaigns import results
-    from services.campaigns.models import Campaign
     from services.config import get_settings
-    from services.database import session_scope
     from services.worker.pipeline import _inputs
 
-    from cefsim.spec import parse_spec
-
-    spec = copy.deepcopy(TINY_SPEC)
-    spec["motion_set"]["seed"] = 62  # a Phase 1 of its own
-    spec["environments"]["densities"] = ["D1"]
-    done = client.post("/v1/campaigns", json=spec).json()
-    assert done["status"] == "succeeded", done
-    with session_scope() as db_session:
-        p1_key = db_session.get(Campaign, done["id"]).phase1_key
+    spec, _, p1_key = _own_phase1(client, 62)
     image = _inputs(parse_spec(spec))[1]
     fetched: list[int] = []
     real = results._result
@@ -104,15 +104,11 @@ def test_large_shard_results_live_in_the_file_store_and_go_with_the_campaign(cli
 
     monkeypatch.setattr(get_settings(), "inline_file_bytes", 2048)
     results.PART_CACHE.clear()
-    spec = copy.deepcopy(TINY_SPEC)
-    spec["motion_set"]["seed"] = 63  # a Phase 1 of its own
-    done = client.post("/v1/campaigns", json=spec).json()
-    assert done["status"] == "succeeded", done
+    spec, done, p1_key = _own_phase1(client, 63, TINY_SPEC["environments"]["densities"])
     assert client.get(f"/v1/campaigns/{done['id']}/files/report.json").content == report_json_bytes(
         run_campaign(parse_spec(spec))[0])
     root = get_settings().files_root
     with session_scope() as db_session:
-        p1_key = db_session.get(Campaign, done["id"]).phase1_key
         rows = db_session.execute(select(Shard.kind, Shard.result, Shard.result_path, Shard.result_size).where(
             (Shard.campaign_id == done["id"]) | (Shard.scope == phase1_scope(p1_key)))).all()
         owner = db_session.get(Campaign, done["id"]).owner_id
