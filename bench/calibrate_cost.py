@@ -1,6 +1,7 @@
 """Calibrate the cost model (SPEC §13): measure, fit, write ``cefsim/cost_model.json``.
 
     PYTHONPATH=$PWD .venv/bin/python bench/calibrate_cost.py [--quick] [--raw FILE] [--fit-only FILE]
+    PYTHONPATH=$PWD .venv/bin/python bench/calibrate_cost.py --rescale-phase1 bench/out/scale-phase1.json
 
 Two parts, both in this process (numba kernels compiled once, cache on disk):
 
@@ -12,6 +13,11 @@ Two parts, both in this process (numba kernels compiled once, cache on disk):
    modes), step by step through ``cefsim.campaign``: CPU seconds (process time, all
    threads), wall seconds and peak RSS of each step (a sampler thread reads
    /proc/self/statm every 5 ms), and the bytes each artifact would store.
+
+``--rescale-phase1 SCALE.json``: the model's Phase-1 CPU terms of each accelerator times
+the geometric mean of measured / predicted Phase-1 CPU over the paper-scale ``phase1``
+runs of ``bench/scale.py --json`` files (the small campaigns fit the terms' shape; the
+paper-scale runs set their level); nothing else changes.
 
 The fit (``cefsim.cost.fit_model``) is linear least squares per step on the features of
 ``cefsim.cost`` (voxels: per robot, in ``G³``/``G²``/``G`` with a motion-length term;
@@ -495,6 +501,30 @@ def admission_summary(model: dict) -> str:
     return "\n".join(lines)
 
 
+def rescale_phase1(paths: list[str], out: str) -> None:
+    """Scale each accelerator's Phase-1 CPU terms to paper-scale ``bench/scale.py`` runs."""
+    model = json.loads(Path(out).read_text())
+    ratios: dict[str, list[float]] = {}
+    for path in paths:
+        for run in json.loads(Path(path).read_text())["runs"]:
+            pred = (run.get("pred") or {}).get("cpu")
+            if run.get("case") == "phase1" and run.get("status") == "ok" and pred and run.get("cpu"):
+                ratios.setdefault(run["accelerator"], []).append(float(run["cpu"]) / float(pred))
+    record = model.setdefault("phase1_rescaled", {})
+    for acc, values in sorted(ratios.items()):
+        factor = math.exp(sum(math.log(v) for v in values) / len(values))
+        terms = model["cpu"]["phase1"][acc]
+        for name in terms:
+            terms[name] *= factor
+        spread = [v / factor for v in values]
+        print(f"{acc}: {len(values)} runs, measured / predicted {min(values):.2f}-{max(values):.2f} -> terms x "
+              f"{factor:.3f}, after {min(spread):.2f}-{max(spread):.2f}")
+        previous = record.get(acc, {}).get("factor", 1.0)
+        record[acc] = {"factor": previous * factor, "runs": len(values), "from": [Path(p).name for p in paths]}
+    Path(out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
+    print(f"model -> {out}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="a few minutes: fewer sizes (model is then rough)")
@@ -503,7 +533,12 @@ def main() -> int:
     parser.add_argument("--campaigns-from", help="reuse the (non-bitset) campaigns of a raw file written earlier")
     parser.add_argument("--geometry-from", help="reuse the geometry part of a raw file written earlier")
     parser.add_argument("--out", default=str(cost.MODEL_PATH), help="model file to write")
+    parser.add_argument("--rescale-phase1", nargs="+", metavar="SCALE_JSON",
+                        help="only scale the Phase-1 CPU terms to bench/scale.py phase1 runs (see above)")
     args = parser.parse_args()
+    if args.rescale_phase1:
+        rescale_phase1(args.rescale_phase1, args.out)
+        return 0
     print(f"load average {os.getloadavg()} on {os.cpu_count()} cores (shared machine)", flush=True)
     if args.fit_only:
         raw = json.loads(Path(args.fit_only).read_text())
