@@ -82,16 +82,19 @@ def _inputs(spec: CampaignSpec):
     return _load(ms_key, cc.MotionSet), _load(image_key(spec, ms_key), cc.Image)
 
 
-def _ensure_rows(rows: list[Shard]) -> None:
+def _ensure_rows(rows: list[Shard]) -> bool:
     """Insert, in one transaction, the rows of every scope among ``rows`` that has none yet
-    (a campaign in flight across an upgrade may have some scopes and not others)."""
+    (a campaign in flight across an upgrade may have some scopes and not others); True if
+    this call inserted some."""
     scopes = {row.scope for row in rows}
     try:
         with session_scope() as db_session:
             have = set(db_session.scalars(select(Shard.scope).where(Shard.scope.in_(scopes)).distinct()))
-            db_session.add_all(row for row in rows if row.scope not in have)
+            new = [row for row in rows if row.scope not in have]
+            db_session.add_all(new)
+        return bool(new)
     except IntegrityError:
-        pass  # a concurrent step created them
+        return False  # a concurrent step created them
 
 
 def _retry_failed(scope: str) -> None:
@@ -598,6 +601,8 @@ def _next_round(campaign_id: str, density: str) -> Next | None:
     if spec.mode == "exhaustive":
         return None
     rounds = results.phase2_rounds(campaign_id, density)
+    if _pending(_rows_of(campaign_id, "phase2", density)):
+        return Next()  # a concurrent last shard of the round created (and sent) the next round first
     motion_set, image = _inputs(spec)
     phase1 = results.phase1_parts(phase1_key(spec, motion_set_key(spec)), image)
     plans = [_load(plan_key(spec, density, round=r), cc.Phase2Plan) for r in range(rounds)]
@@ -607,9 +612,11 @@ def _next_round(campaign_id: str, density: str) -> Next | None:
         return None
     STORE.get_or_create(plan_key(spec, density, round=rounds), lambda: decided, cc.Phase2Plan)
     scope = campaigns.phase2_scope(campaign_id, density, rounds)
-    _ensure_rows(_motion_rows(scope, "phase2", campaign_id, motion_set.n_motions, density,
-                              first_index=rounds * campaigns.ROUND_STRIDE))
-    return Next.of("phase2_shard", _pending(Shard.scope == scope))
+    created = _ensure_rows(_motion_rows(scope, "phase2", campaign_id, motion_set.n_motions, density,
+                                        first_index=rounds * campaigns.ROUND_STRIDE))
+    # sent by the step that created the rows (a duplicate decided the same round and finds
+    # them); rows created but never sent (that step died) are sent again by ``plan`` on resume
+    return Next.of("phase2_shard", _pending(Shard.scope == scope) if created else [])
 
 
 def report_density(row_id: int) -> Next | None:

@@ -364,3 +364,37 @@ def test_executor_handles_exactly_the_declared_steps_and_refuses_undeclared_tran
         pipeline.run("plan_density", 1)
     monkeypatch.setitem(pipeline.HANDLERS, "plan_density", lambda row_id: pipeline.Next([("phase2_shard", 7)]))
     assert pipeline.run("plan_density", 1).ids("phase2_shard") == [7]
+
+
+def test_a_round_is_sent_once_when_its_last_shards_land_together(client, monkeypatch):
+    """Two last shards of a round landing at once both decide the next round (the same
+    one); only the step that created its rows sends them, so no Phase 2 row is delivered
+    twice (a worker with --concurrency 2 did: 15 step runs for 12 rows). The campaign is
+    the in-process one."""
+    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.spec import parse_spec
+    from services.worker import pipeline
+
+    spec = {**TINY_SPEC, "margin": "relative", "motion_set": {**TINY_SPEC["motion_set"], "seed": 64}}
+    report, results = run_campaign(parse_spec(spec))
+    assert max(results.rounds.values()) > 1, results.rounds
+    real, decided = pipeline._next_round, []
+
+    def landed_together(campaign_id, density):
+        first, second = real(campaign_id, density), real(campaign_id, density)
+        decided.append((first, second))
+        return first
+
+    monkeypatch.setattr(pipeline, "_next_round", landed_together)
+    campaign_id = _queued_campaign(spec)
+    queue, sent = [("start", campaign_id)], []
+    while queue:
+        kind, arg = queue.pop(0)
+        nxt = pipeline.run(kind, arg)
+        sent += [a for k, a in nxt.messages if k == "phase2_shard"]
+        queue += nxt.messages
+    assert client.get(f"/v1/campaigns/{campaign_id}/files/report.json").content == report_json_bytes(report)
+    new_rounds = [(first, second) for first, second in decided if first is not None and first.ids("phase2_shard")]
+    assert len(new_rounds) == sum(n - 1 for n in results.rounds.values())
+    assert all(second is not None and not second.messages for _, second in new_rounds)
+    assert len(sent) == len(set(sent))  # every Phase 2 row sent once
