@@ -87,7 +87,7 @@ SHARD_MOTIONS = 512
 MAX_SHARDS = 64
 # A worker process keeps a Phase 1 whose decoded parts (16 B a row) all fit in this
 # (services.config.Settings.part_cache_bytes); the report keeps its first models in
-# memory for the curves' pass (cefsim.analysis.mitigation.SPILL_MEMORY_BYTES).
+# memory for the curves' pass (cefsim.analysis.mitigation.ModelSpill).
 PART_CACHE_BYTES = 256 << 20
 ROW_BYTES = 16
 SPILL_MEMORY_BYTES = 64 << 20

@@ -196,17 +196,11 @@ def _shard_row(shard_id: int) -> tuple[str | None, str | None]:
 def _phase1_fault_sites(shard_id: int) -> int:
     """``fault_sites`` of a finished Phase 1 shard's result (an npz member, read alone)."""
     import numpy as np
-    from sqlalchemy import select
 
     from .campaigns.models import Shard, ShardStatus
-    from .database import session_scope
+    from .campaigns.results import stored_result
 
-    from .campaigns.files import shard_result
-
-    with session_scope() as db_session:
-        row = db_session.execute(select(Shard.result, Shard.result_path).where(
-            Shard.id == shard_id, Shard.kind == "phase1", Shard.status == ShardStatus.done.value)).first()
-    blob = None if row is None else shard_result(*row)
+    blob = stored_result(Shard.id == shard_id, Shard.kind == "phase1", Shard.status == ShardStatus.done.value)
     if not blob:
         return 0
     with np.load(io.BytesIO(blob), allow_pickle=False) as npz:

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cost import SPILL_MEMORY_BYTES  # models a second pass keeps in memory; the rest go to local disk
 from ..errors import require
 from ..spec import HEURISTICS
 from .fit import MBIT, SIL_BOUNDS
@@ -44,7 +45,6 @@ ECC_CHECK_BITS = {"A3": 7, "A3_scaled": 7, "A4": 8}
 # (name, area factor, FIT reduction factor) of the latch-hardening techniques (paper Table).
 LATCHES = (("none", 1.0, 1.0), ("RCC", 1.15, 6.3), ("SEUT", 2.0, 37.0), ("TMR", 3.5, 1e6))
 CURVE_POINTS = 201
-SPILL_MEMORY_BYTES = 64 << 20  # models a second pass keeps in memory; the rest go to local disk (cefsim.cost too)
 
 
 @dataclass(frozen=True)

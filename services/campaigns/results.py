@@ -15,6 +15,8 @@ from threading import Lock
 
 from sqlalchemy import func, select
 
+from cefsim.cost import ROW_BYTES  # a decoded Phase-1 row (the cost model counts the cache with it)
+
 from ..artifacts import service as artifacts
 from ..config import get_settings
 from ..database import session_scope
@@ -23,11 +25,15 @@ from .models import Shard
 from .service import ROUND_STRIDE, phase1_scope
 
 
-def _result(scope: str, index: int) -> bytes:
+def stored_result(*where) -> bytes | None:
+    """The result of the shard row matching ``where``, from the row or the file store."""
     with session_scope() as db_session:
-        row = db_session.execute(select(Shard.result, Shard.result_path)
-                                 .where(Shard.scope == scope, Shard.index == index)).first()
-    data = None if row is None else shard_result(*row)
+        row = db_session.execute(select(Shard.result, Shard.result_path).where(*where)).first()
+    return None if row is None else shard_result(*row)
+
+
+def _result(scope: str, index: int) -> bytes:
+    data = stored_result(Shard.scope == scope, Shard.index == index)
     if data is None:
         raise LookupError(f"shard {scope}#{index} has no result")
     return data
@@ -71,7 +77,6 @@ def index_phase1(p1_key: str) -> None:
     artifacts.save(p1_key, Phase1Index([(a, b) for _, a, b in rows], summaries))
 
 
-ROW_BYTES = 16  # a decoded Phase-1 row: site int64, cef int32, cs_volume int32
 
 
 class _PartCache:
@@ -92,22 +97,22 @@ class _PartCache:
 
     def get(self, key: tuple):
         with self._lock:
-            part = self._parts.get(key)
-            if part is not None:
-                self._parts.move_to_end(key)
-            return part
+            entry = self._parts.get(key)
+            if entry is None:
+                return None
+            self._parts.move_to_end(key)
+            return entry[0]
 
     def put(self, key: tuple, part) -> None:
-        size = int(part.site.nbytes + part.cef.nbytes + part.cs_volume.nbytes)
+        size = artifacts.footprint(part)
         budget = get_settings().part_cache_bytes
         with self._lock:
             if key in self._parts or size > budget:
                 return
-            self._parts[key] = part
+            self._parts[key] = (part, size)
             self._bytes += size
             while self._bytes > budget:
-                _, old = self._parts.popitem(last=False)
-                self._bytes -= int(old.site.nbytes + old.cef.nbytes + old.cs_volume.nbytes)
+                self._bytes -= self._parts.popitem(last=False)[1][1]
 
     def held_bytes(self) -> int:
         with self._lock:
@@ -156,9 +161,7 @@ def _density_rows(campaign_id: str, density: str) -> list[tuple[int, int, int, i
 
 
 def _result_of(row_id: int) -> bytes:
-    with session_scope() as db_session:
-        row = db_session.execute(select(Shard.result, Shard.result_path).where(Shard.id == row_id)).first()
-    data = None if row is None else shard_result(*row)
+    data = stored_result(Shard.id == row_id)
     if data is None:
         raise LookupError(f"shard {row_id} has no result")
     return data
