@@ -11,6 +11,8 @@ COPY pyproject.toml ./
 COPY cefsim ./cefsim
 COPY services ./services
 RUN pip install '.[service]'
+# numba's kernel cache, baked in so a fresh worker does not compile for minutes (cefsim/warm.py)
+RUN cd / && python -m cefsim.warm  # the installed package, not /app/cefsim
 # Migrations are read from the working directory (services/migrate.py).
 COPY alembic.ini ./
 COPY migrations ./migrations

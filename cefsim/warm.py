@@ -1,0 +1,59 @@
+"""Compile the numba kernels into numba's on-disk cache ahead of the first campaign.
+
+    python -m cefsim.warm            # a few minutes on a fresh install, seconds once cached
+
+The kernels are ``cache=True``: the first process that calls one compiles it (tens of
+seconds per accelerator, minutes for the mcu event kernels) and every later process
+loads it. A container image runs this at build time (``Dockerfile``) so a fresh worker
+does not spend its first campaign compiling; the test suite starts it beside the tests
+(``tests/conftest.py``) so the second core compiles kernels the tests reach later.
+
+It runs tiny campaigns (G = 8, 32 motions, 20 environments) of every accelerator: the
+mcu ones first (single-bit kernels come with them), in the three modes, with and without
+interleaving, so each kernel's signatures are the ones real campaigns use.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+ACCELERATORS = ("A1", "A2", "A3", "A3_scaled", "A4")
+MCU = {"kind": "mcu", "sizes": {"1": 0.9, "2": 0.08, "3": 0.02}}
+
+
+def warm_specs():
+    """The campaigns whose runs compile every kernel, most expensive compiles first."""
+    from .spec import parse_spec
+
+    base = {"robot": "jaco2", "motion_set": {"poses": 16, "motions": 32, "grid": 8, "seed": 1},
+            "environments": {"densities": ["D1"], "count": 20, "seed": 2}}
+    for interleave, mode in ((2, "cef-aware"), (1, "exhaustive")):
+        for acc in ACCELERATORS:
+            yield parse_spec({**base, "accelerator": acc, "mode": mode,
+                              "fault_model": {**MCU, "interleave": interleave}})
+    for acc in ACCELERATORS:
+        yield parse_spec({**base, "accelerator": acc, "mode": "uniform"})
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m cefsim.warm", description=__doc__.splitlines()[0])
+    p.add_argument("--quiet", action="store_true", help="print nothing")
+    args = p.parse_args(argv)
+    from .campaign import run_campaign
+
+    start = time.perf_counter()
+    for spec in warm_specs():
+        t = time.perf_counter()
+        run_campaign(spec)
+        if not args.quiet:
+            kind = spec.fault_model.kind
+            print(f"{spec.accelerator:9} {spec.mode:10} {kind:6} {time.perf_counter() - t:6.1f} s", flush=True)
+    if not args.quiet:
+        print(f"kernels cached in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

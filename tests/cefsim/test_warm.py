@@ -1,0 +1,22 @@
+"""python -m cefsim.warm: the campaigns that fill numba's kernel cache."""
+
+from __future__ import annotations
+
+from cefsim import warm
+from cefsim.cost import ACCELERATORS
+
+
+def test_warm_specs_cover_every_accelerator_mode_and_fault_model():
+    specs = list(warm.warm_specs())
+    seen = {(s.accelerator, s.mode, s.fault_model.kind) for s in specs}
+    for acc in ACCELERATORS:
+        assert {(acc, "cef-aware", "mcu"), (acc, "exhaustive", "mcu"), (acc, "uniform", "single")} <= seen
+    assert {s.fault_model.interleave for s in specs if s.fault_model.kind == "mcu"} == {1, 2}
+    assert specs[0].fault_model.kind == "mcu"  # the longest compiles first
+
+
+def test_warm_runs_every_campaign_and_prints_one_line_each(capsys):
+    assert warm.main([]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(list(warm.warm_specs())) + 1
+    assert lines[-1].startswith("kernels cached in")

@@ -1,0 +1,24 @@
+"""Suite-wide hooks."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+WARM_FROM_ITEMS = 200  # a whole-suite run, not a single file's
+
+
+def pytest_collection_finish(session):
+    # numba compiles a kernel on its first call (minutes in all on a fresh checkout, one
+    # core busy); python -m cefsim.warm fills the on-disk cache on the other core, mcu
+    # event kernels first, so tests reaching them later load them instead.
+    if len(session.items) >= WARM_FROM_ITEMS:
+        session.config._cef_warm = subprocess.Popen(
+            [sys.executable, "-m", "cefsim.warm", "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def pytest_sessionfinish(session):
+    warm = getattr(session.config, "_cef_warm", None)
+    if warm is not None and warm.poll() is None:
+        warm.kill()
+        warm.wait()
