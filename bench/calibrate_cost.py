@@ -2,6 +2,7 @@
 
     PYTHONPATH=$PWD .venv/bin/python bench/calibrate_cost.py [--quick] [--raw FILE] [--fit-only FILE]
     PYTHONPATH=$PWD .venv/bin/python bench/calibrate_cost.py --rescale-phase1 bench/out/scale-phase1.json
+    PYTHONPATH=$PWD .venv/bin/python bench/calibrate_cost.py --rescale-phase2 bench/out/scale-service-jaco2.json
 
 Two parts, both in this process (numba kernels compiled once, cache on disk):
 
@@ -18,6 +19,15 @@ Two parts, both in this process (numba kernels compiled once, cache on disk):
 the geometric mean of measured / predicted Phase-1 CPU over the paper-scale ``phase1``
 runs of ``bench/scale.py --json`` files (the small campaigns fit the terms' shape; the
 paper-scale runs set their level); nothing else changes.
+
+``--rescale-phase2 SCALE.json``: the same for the cef-aware Phase-2 terms, from the
+``service`` runs (one worker: the Phase-2 steps' seconds, as a share of the run's CPU).
+First each accelerator's ``rounds_growth`` takes the measured Phase-2 runs over the
+model's round-0 pilot where that is larger than the one recorded (an accelerator with
+none was priced at the rounds' cap); then an accelerator whose predicted runs are within
+2× of the measured ones gets its size terms scaled (not the per-step constant) (elsewhere the error is in the
+runs, not in their price, and is left; so are the accelerators priced by the
+environment-bitset kernel's terms).
 
 The fit (``cefsim.cost.fit_model``) is linear least squares per step on the features of
 ``cefsim.cost`` (voxels: per robot, in ``G³``/``G²``/``G`` with a motion-length term;
@@ -525,6 +535,70 @@ def rescale_phase1(paths: list[str], out: str) -> None:
     print(f"model -> {out}")
 
 
+def scale_run_spec(run: dict) -> dict:
+    """The spec of a ``bench/scale.py`` run (its ``spec`` field, or rebuilt as ``spec_of`` does)."""
+    if run.get("spec"):
+        return run["spec"]
+    spec = {"robot": run["robot"], "accelerator": run["accelerator"], "mode": "cef-aware",
+            "motion_set": {"poses": run["poses"], "motions": run["motions"], "grid": run["grid"], "seed": 1},
+            "environments": {"densities": run["densities"], "count": run["count"], "seed": 2}}
+    if run.get("address_bits"):
+        spec["accelerator_options"] = {"address_bits": run["address_bits"]}
+    return spec
+
+
+def rescale_phase2(paths: list[str], out: str) -> None:
+    """Set rounds growth and scale the cef-aware Phase-2 CPU terms to paper-scale service runs."""
+    from cefsim.spec import parse_spec
+
+    model = json.loads(Path(out).read_text())
+    runs = [run for path in paths for run in json.loads(Path(path).read_text())["runs"]
+            if run.get("case") == "service" and run.get("status") == "ok" and run.get("where") == "1 worker"
+            and run.get("steps", {}).get("phase2_shard") and run.get("fi_runs")]
+    growth = model["rounds_growth"].setdefault("cef-aware", {})
+    for run in runs:
+        acc = run["accelerator"]
+        est = cost.estimate(parse_spec(scale_run_spec(run)), model=model)
+        measured = float(run["fi_runs"]) / float(est.fi_runs_round0)
+        if measured > growth.get(acc, 0.0):
+            print(f"{acc}: rounds growth {growth.get(acc, 'cap')} -> {measured:.3f} "
+                  f"({run['robot']} G={run['grid']}: {run['fi_runs']:,} runs, pilot {est.fi_runs_round0:,.0f})")
+            growth[acc] = round(measured, 3)
+    ratios: dict[str, list[float]] = {}
+    for run in runs:
+        acc = run["accelerator"]
+        est = cost.estimate(parse_spec(scale_run_spec(run)), model=model)
+        step_seconds = sum(v[0] for v in run["steps"].values())
+        phase2_cpu = run["steps"]["phase2_shard"][0] * float(run["cpu"]) / step_seconds
+        if acc in model["cpu"].get("phase2_bitsets", {}):  # priced by the bitset kernel's terms, not the runs'
+            print(f"{acc}: Phase 2 priced by the environment-bitset terms; left")
+            continue
+        runs_ratio = float(est.fi_runs) / float(run["fi_runs"])
+        if not 0.5 <= runs_ratio <= 2.0:
+            print(f"{acc}: predicted Phase-2 runs {runs_ratio:.1f}x the measured ({run['robot']} G={run['grid']}); "
+                  "its price is left")
+            continue
+        # the per-step constant is a fixed overhead: the size terms carry the error
+        const = model["cpu"]["phase2"][f"{acc}/cef-aware"].get("const", 0.0)
+        ratios.setdefault(acc, []).append(max(phase2_cpu - const, 1e-9) / max(dict(est.cpu_by_step)["phase2"] - const, 1e-9))
+    record = model.setdefault("phase2_rescaled", {})
+    for acc, values in sorted(ratios.items()):
+        factor = math.exp(sum(math.log(v) for v in values) / len(values))
+        table = model["cpu"]["phase2"][f"{acc}/cef-aware"]
+        for name in table:
+            if name != "const":
+                table[name] *= factor
+        print(f"{acc}: {len(values)} runs, Phase-2 CPU measured / predicted {min(values):.2f}-{max(values):.2f} "
+              f"-> terms x {factor:.3f}")
+        previous = record.get(acc, {}).get("factor", 1.0)
+        record[acc] = {"factor": previous * factor, "runs": len(values), "from": [Path(p).name for p in paths]}
+    model["rounds_growth"]["_source"] = model["rounds_growth"].get("_source", "") + (
+        f" Raised from bench/scale.py service runs by calibrate_cost.py --rescale-phase2 "
+        f"({', '.join(Path(p).name for p in paths)}) where they measured more.")
+    Path(out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
+    print(f"model -> {out}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="a few minutes: fewer sizes (model is then rough)")
@@ -535,7 +609,13 @@ def main() -> int:
     parser.add_argument("--out", default=str(cost.MODEL_PATH), help="model file to write")
     parser.add_argument("--rescale-phase1", nargs="+", metavar="SCALE_JSON",
                         help="only scale the Phase-1 CPU terms to bench/scale.py phase1 runs (see above)")
+    parser.add_argument("--rescale-phase2", nargs="+", metavar="SCALE_JSON",
+                        help="only set rounds growth and scale the cef-aware Phase-2 CPU terms to bench/scale.py "
+                             "service runs (see above)")
     args = parser.parse_args()
+    if args.rescale_phase2:
+        rescale_phase2(args.rescale_phase2, args.out)
+        return 0
     if args.rescale_phase1:
         rescale_phase1(args.rescale_phase1, args.out)
         return 0
