@@ -89,7 +89,8 @@ def environment_access_counts(
 
     Returns
     -------
-    int64, shape ``(indptr[stop] − indptr[start],)`` — aligned with those words.
+    int64, shape ``(indptr[stop] − indptr[start],)`` — aligned with those words; where a
+    query reads every word (A1, A2, A4) a read-only broadcast of ``E`` (no per-word memory).
     """
     stop = image.n_motions if stop is None else int(stop)
     w0, w1 = int(image.indptr[start]), int(image.indptr[stop])
@@ -99,7 +100,7 @@ def environment_access_counts(
     check_grid(image.grid)
     grid = int(image.grid)
     if image.accelerator in EVERY_WORD_PER_QUERY:
-        return np.full(w1 - w0, n_env, dtype=np.int64)
+        return np.broadcast_to(np.int64(n_env), (w1 - w0,))
     if image.accelerator in OCTREES:
         return _cube_sums(obstacle_multiplicity(ip, voxels, grid), node_cubes(image, start, stop, address_bits), grid)
     raise ValueError(f"no access model for {image.accelerator}")

@@ -184,6 +184,9 @@ def structure_fit(model: BitProbabilities, n_words: int, word_bits: int, scale: 
     return scale * (model.base * word_bits + extra)
 
 
+WORD_SUM_COLUMNS = ("cef", "cs_volume")  # Phase-1 columns whose per-structure sums rank a heuristic
+
+
 def word_sum_arrays(image) -> dict[str, np.ndarray]:
     """Zeroed per-structure sums of the Phase-1 columns ``cef`` and ``cs_volume``, shape
     ``(n_words,)``: int32 where no word's sum can reach 2³¹ (a bit's CEF is at most the
@@ -192,7 +195,7 @@ def word_sum_arrays(image) -> dict[str, np.ndarray]:
     the pair."""
     bound = int(image.word_bits) * 6 * int(image.grid) ** 3
     dtype = np.int32 if bound < 2**31 else np.int64
-    return {name: np.zeros(int(image.indptr[-1]), dtype=dtype) for name in ("cef", "cs_volume")}
+    return {name: np.zeros(int(image.indptr[-1]), dtype=dtype) for name in WORD_SUM_COLUMNS}
 
 
 def add_word_sums(sums: dict[str, np.ndarray], rows, lo_site: int, hi_site: int, word_bits: int) -> None:
@@ -254,6 +257,8 @@ def structure_scores(
         return word_sums(phase1, image, heuristic)
     if heuristic == "access_frequency":
         require(access is not None, "access", "access counts are needed", "int64 reads per word")
+        if access.size and access.strides == (0,):  # every word read alike: a broadcast stays one
+            return np.broadcast_to(np.float64(access[0]), access.shape)
         return np.asarray(access, dtype=np.float64)
     if heuristic == "box_volume":
         require(image.accelerator == "A2", "heuristic", "box_volume needs box words", "A2 only")
@@ -273,8 +278,12 @@ def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
     n = scores.size
     stream = "uniform" if heuristic == "uniform" else "ties"
     index = np.int32 if n < 2**31 else np.int64  # int32 halves A1's ~10⁸ words
-    perm = stream_rng(seed, "mitigation", stream).permutation(n).astype(index, copy=False)
-    if heuristic != "uniform":  # one temporary at a time: each is 0.15-0.3 GB for PUMA 761 × A1
+    perm = np.arange(n, dtype=index)  # shuffled in place: permutation(n)'s numbers without its int64 array
+    stream_rng(seed, "mitigation", stream).shuffle(perm)
+    # equal scores (access_frequency where every word is read alike): the stable sort
+    # would keep the permutation, so it is skipped
+    if heuristic != "uniform" and n and scores.min() != scores.max():
+        # one temporary at a time: each is 0.15-0.3 GB for PUMA 761 × A1
         key = scores[perm]
         np.negative(key, out=key)
         by_score = np.argsort(key, kind="stable")

@@ -29,6 +29,7 @@ from .mitigation import (
     mitigation_plans,
     placement_map,
     structure_extra,
+    WORD_SUM_COLUMNS,
     word_sum_arrays,
 )
 from ..errors import require
@@ -195,8 +196,9 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
         access = density_access(image, envs)
     sums = None
     if orderings is None:
-        sums = word_sum_arrays(image)
+        sums = {}  # allocated once the other orders are built (8 B/word less at their peak)
         orderings = density_independent_orderings(spec, image, phase1, access, sums=sums)
+        sums.update(word_sum_arrays(image))
     elif envs is not None and "access_frequency" in applicable_heuristics(image.accelerator):
         measured = curve_ordering(heuristic_ordering("access_frequency", spec=spec, image=image, phase1=phase1,
                                                      access=access))
@@ -287,12 +289,13 @@ def density_independent_orderings(spec, image, phase1, access, sums: dict | None
     """Protection orders of every applicable heuristic but ``ideal`` (which needs a density's
     model) and — without ``access`` — ``access_frequency`` (each density measures its own);
     each as the curves need it (:func:`curve_ordering`), built one at a time. With
-    ``sums`` (:func:`word_sum_arrays`, filled by a density's models pass) the ``cef`` and
+    ``sums`` (a dict holding :func:`word_sum_arrays` by the time the orders are built,
+    filled by a density's models pass) the ``cef`` and
     ``cs_volume`` orders are functions building them from the sums after that pass (as
     ``ideal`` for :func:`mitigation_section`) instead of a pass of their own."""
 
     def order(name: str):
-        if sums is not None and name in sums:
+        if sums is not None and name in WORD_SUM_COLUMNS:
             return lambda _per_structure: make_ordering(name, phase1=phase1, image=image, seed=spec.seed,
                                                         scores=sums.pop(name))
         return curve_ordering(heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access))
