@@ -246,7 +246,7 @@ def structure_scores(
     access: np.ndarray | None = None,
     ideal: BitProbabilities | None = None,
 ) -> np.ndarray:
-    """Score of every structure for a structure-ranking heuristic (float64, ``(n_words,)``;
+    """Score of every structure for a structure-ranking heuristic (float64, ``(n_words,)``, read-only where all are equal;
     ``cef``/``cs_volume`` of Phase-1 parts: exact integers, :func:`word_sums`).
 
     ``ideal`` is the per-bit model whose structure sums rank ``ideal`` (exhaustive when
@@ -267,7 +267,10 @@ def structure_scores(
         require(ideal is not None, "ideal", "a per-bit model is needed", "BitProbabilities")
         return structure_fit(ideal, n_words, word_bits, 1.0)
     require(heuristic == "uniform", "heuristic", f"{heuristic!r} is unknown", " | ".join(HEURISTICS))
-    return np.zeros(n_words)
+    return np.broadcast_to(np.float64(0.0), (n_words,))  # equal scores: no per-structure array
+
+
+RANK_BLOCK = 1 << 20  # structures per block of the orders' per-structure passes
 
 
 def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
@@ -291,7 +294,8 @@ def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
         perm = perm[by_score]
         del by_score
     rank = np.empty(n, dtype=index)
-    rank[perm] = np.arange(n, dtype=index)
+    for start in range(0, n, RANK_BLOCK):  # rank[perm] = arange(n), without the arange
+        rank[perm[start:start + RANK_BLOCK]] = np.arange(start, min(n, start + RANK_BLOCK), dtype=index)
     return rank
 
 
@@ -362,7 +366,10 @@ class CurveOrdering:
         self.heuristic, self.word_bits, self.granule = ordering.heuristic, ordering.word_bits, ordering.granule
         self.n_words = ordering.n_words
         self.budgets = curve_budgets(ordering, points)
-        self.word_bin = np.searchsorted(self.budgets // self.word_bits, ordering.word_rank, side="right").astype(np.uint8)
+        cuts, rank = self.budgets // self.word_bits, ordering.word_rank
+        self.word_bin = np.empty(rank.size, dtype=np.uint8)
+        for start in range(0, rank.size, RANK_BLOCK):  # searchsorted's int64 per block only
+            self.word_bin[start:start + RANK_BLOCK] = np.searchsorted(cuts, rank[start:start + RANK_BLOCK], side="right")
 
     protected_bits = Ordering.protected_bits
 
@@ -393,7 +400,7 @@ def bit_position_ordering(fields, word_bits: int, seed, n_words: int) -> Orderin
     for bit in range(word_bits - 1, -1, -1):
         slot[bit] = level_bits[level[bit]]
         level_bits[level[bit]] += 1
-    tie = structure_order(np.zeros(n_words), seed, "bit_position")
+    tie = structure_order(np.broadcast_to(np.float64(0.0), (n_words,)), seed, "bit_position")
     return Ordering("bit_position", tie, word_bits, level, slot, level_bits)
 
 
@@ -605,7 +612,8 @@ def structure_extra(models, n_words: int, word_bits: int) -> np.ndarray:
         if word.size:
             w0, w1 = int(word[0]), int(word[-1]) + 1
             extra[w0:w1] = np.bincount(word - w0, weights=model.p - model.base, minlength=w1 - w0)
-    return base * word_bits + extra
+    extra += base * word_bits  # in place: one per-structure float array, not two
+    return extra
 
 
 def technique_table(accelerator: str, word_bits: int) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
@@ -684,6 +692,26 @@ def mitigation_plan(
     )[0]
 
 
+def blocked_sum(block_sum, n: int, leaf: int = RANK_BLOCK) -> float:
+    """``np.sum`` of an ``(n,)`` float64 expression, bit for bit, without building it:
+    ``block_sum(lo, hi)`` is ``np.sum`` of its ``[lo, hi)`` slice. numpy sums a contiguous
+    array pairwise, halving ``[lo, hi)`` at ``(n // 2)`` rounded down to a multiple of 8;
+    summing the same tree, each leaf by ``np.sum``, gives the same float (tested). Ranges
+    of ≤ 128 are numpy's unrolled base case, so a leaf is never smaller."""
+    leaf = max(int(leaf), 128)
+    if n <= leaf:
+        return float(block_sum(0, n))
+
+    def tree(lo: int, hi: int) -> float:
+        if hi - lo <= leaf:
+            return float(block_sum(lo, hi))
+        half = (hi - lo) // 2
+        half -= half % 8
+        return tree(lo, lo + half) + tree(lo + half, hi)
+
+    return tree(0, n)
+
+
 def mitigation_plans(
     fit_per_structure: np.ndarray,
     *,
@@ -723,8 +751,8 @@ def mitigation_plans(
             tech = techniques_from_counts(f, counts[level], cuts[level])
         else:
             tech = np.zeros(n, dtype=np.int8)
-        left = float(np.sum(f * factor[tech]))
-        extra = float(np.sum(area[tech] - 1.0)) / max(n, 1)
+        left = blocked_sum(lambda lo, hi: np.sum(f[lo:hi] * factor[tech[lo:hi]]), n)
+        extra = blocked_sum(lambda lo, hi: np.sum(area[tech[lo:hi]] - 1.0), n) / max(n, 1)
         summary = {
             "sil_target": level,
             "fit_bound": bound,

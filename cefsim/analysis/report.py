@@ -82,12 +82,15 @@ def mitigation_section(models, orderings, *, image, scale, accelerator, storage_
     ``models()`` yields the model's :class:`BitProbabilities` range by range; it is called
     once, and its models are kept (:class:`ModelSpill`) for the curves' pass. ``orderings``
     maps a heuristic to its ordering, or to a function of the per-structure FIT sums that
-    builds it (``ideal``; any order whose scores the models' pass computes)."""
+    builds it (``ideal``; any order whose scores the models' pass computes); the section
+    takes the orders and empties ``orderings``, so they are freed once the curves are built."""
     n_words, wb = int(image.indptr[-1]), int(image.word_bits)
     spill = ModelSpill()
     try:
         per_structure = structure_extra(spill.keep(models()), n_words, wb)  # ideal's scores: FIT / scale
-        orderings = {name: curve_ordering(o(per_structure)) if callable(o) else o for name, o in orderings.items()}
+        given, orderings = orderings, {name: curve_ordering(o(per_structure)) if callable(o) else o
+                                       for name, o in orderings.items()}
+        given.clear()
         per_structure *= scale
         profiles = None
         for model in spill:
@@ -99,6 +102,7 @@ def mitigation_section(models, orderings, *, image, scale, accelerator, storage_
     finally:
         spill.close()
     curves = {name: fit_reduction_curve(profiles[name], ordering) for name, ordering in orderings.items()}
+    del profiles, orderings  # the orders' per-structure arrays go before the plans' sort
     if plan_factor != 1.0:  # plans judged on the FIT that ``sil`` is judged on (SPEC §8)
         per_structure *= plan_factor  # in place: a per-word float array less
     plans = [
@@ -226,8 +230,10 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
     plan_factor = 1.0
     if plan.mode != "exhaustive" and fit["estimate"] > 0:
         plan_factor = float(fit["ci_high"]) / float(fit["estimate"])
+    section_orderings = {**orderings, "ideal": ideal}
+    del orderings  # mitigation_section empties section_orderings: its orders are freed before the plans
     entry["mitigation"] = mitigation_section(
-        models, {**orderings, "ideal": ideal}, image=image, scale=scale,
+        models, section_orderings, image=image, scale=scale,
         accelerator=image.accelerator, storage_share=tuple(accelerator_of(image).storage_share),
         plan_factor=plan_factor,
     )

@@ -65,3 +65,51 @@ def test_curve_ordering_bins_every_bit_as_the_full_ordering():
         sites = np.arange(n_words * word_bits)
         assert np.array_equal(binned.bins(sites, budgets), full.bins(sites, budgets))
         assert binned.word_bin.nbytes * 4 == full.word_rank.astype(np.int32).nbytes
+
+
+def _reference_rank(scores, seed, heuristic):
+    """The protection order as first written: permutation(n), a stable argsort, rank[perm] = arange."""
+    from cefsim.analysis.sampling import stream_rng
+
+    n = scores.size
+    perm = stream_rng(seed, "mitigation", "uniform" if heuristic == "uniform" else "ties").permutation(n)
+    if heuristic != "uniform":
+        perm = perm[np.argsort(-scores[perm], kind="stable")]
+    rank = np.empty(n, dtype=np.int64)
+    rank[perm] = np.arange(n)
+    return rank
+
+
+@pytest.mark.parametrize("block", [7, 1 << 20])
+def test_structure_order_in_blocks_equals_the_plain_sort(monkeypatch, block):
+    """Blocked rank assignment, the in-place int32 shuffle and skipping the sort of equal
+    scores give the ranks of the plain sort, ties and constant scores included."""
+    from cefsim.analysis import mitigation
+
+    monkeypatch.setattr(mitigation, "RANK_BLOCK", block)
+    rng = np.random.default_rng(11)
+    for n in (0, 1, 5, 64, 1001):
+        cases = {"uniform": np.zeros(n), "cef": rng.integers(0, 4, n).astype(np.int32),
+                 "ideal": rng.random(n), "access_frequency": np.broadcast_to(np.float64(300.0), (n,))}
+        for heuristic, scores in cases.items():
+            got = mitigation.structure_order(scores, 9, heuristic)
+            assert got.dtype == np.int32
+            assert np.array_equal(got, _reference_rank(np.asarray(scores, dtype=np.float64), 9, heuristic)), (n, heuristic)
+        full = mitigation.Ordering("cef", mitigation.structure_order(cases["cef"], 9, "cef"), 16)
+        bins = np.searchsorted(mitigation.curve_budgets(full) // 16, full.word_rank, side="right")
+        assert np.array_equal(mitigation.CurveOrdering(full).word_bin, bins)
+
+
+def test_blocked_sum_is_numpys_sum_bit_for_bit():
+    """The plans' FIT left and area, summed block by block without the (n,) temporary,
+    equal np.sum of the whole expression to the last bit (numpy's pairwise tree)."""
+    from cefsim.analysis.mitigation import blocked_sum
+
+    rng = np.random.default_rng(2)
+    factor = np.array([1.0, 0.31, 0.017, 0.0])
+    for n in (0, 1, 9, 1000, 4099, 65537, 1_000_003):
+        f = rng.random(n) * 10.0 ** rng.uniform(-12, 3, n)
+        tech = rng.integers(0, 4, n).astype(np.int8)
+        whole = float(np.sum(f * factor[tech]))
+        for leaf in (8, 128, 129, 4096, 1 << 20):  # 8: numpy's base case of 128 is the smallest leaf
+            assert blocked_sum(lambda lo, hi: np.sum(f[lo:hi] * factor[tech[lo:hi]]), n, leaf) == whole, (n, leaf)
