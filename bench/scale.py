@@ -485,6 +485,7 @@ class Bench:
             if rec["status"] == "failed" and self.learn_width(robot, grid, acc, log.read_text(errors="replace")):
                 continue
             rec["pred"] = prediction(estimate(spec, self.work))
+            rec["spec"] = spec  # what bench/calibrate_cost.py --rescale-phase* prices again
             return self.record(rec)
 
     def service(self, robot: str, grid: int, acc: str, densities: list[str], case: str, workers: int) -> dict:
@@ -500,6 +501,7 @@ class Bench:
             if rec["status"] != "ok" and self.learn_width(robot, grid, acc, rec.get("error", "")):
                 continue
             rec["pred"] = prediction(estimate(spec, self.work))
+            rec["spec"] = spec  # what bench/calibrate_cost.py --rescale-phase* prices again
             return self.record(rec)
 
 
