@@ -22,9 +22,10 @@ paper-scale runs set their level); nothing else changes.
 
 ``--rescale-phase2 SCALE.json``: the same for the cef-aware Phase-2 terms, from the
 ``service`` runs (one worker: the Phase-2 steps' seconds, as a share of the run's CPU).
-First each accelerator's ``rounds_growth`` takes the measured Phase-2 runs over the
-model's round-0 pilot where that is larger than the one recorded (an accelerator with
-none was priced at the rounds' cap); then an accelerator whose predicted runs are within
+First each accelerator's ``rounds_growth`` gets a point at the runs' environment count:
+the geometric mean over the runs of measured Phase-2 runs over the model's round-0
+pilot (it varies by robot, 4–19× for A1/A4 at 10,000 environments; an accelerator with
+no point was priced at the rounds' cap); then an accelerator whose predicted runs are within
 2× of the measured ones gets its size terms scaled (not the per-step constant) (elsewhere the error is in the
 runs, not in their price, and is left; so are the accelerators priced by the
 environment-bitset kernel's terms).
@@ -556,14 +557,17 @@ def rescale_phase2(paths: list[str], out: str) -> None:
             if run.get("case") == "service" and run.get("status") == "ok" and run.get("where") == "1 worker"
             and run.get("steps", {}).get("phase2_shard") and run.get("fi_runs")]
     growth = model["rounds_growth"].setdefault("cef-aware", {})
+    measured: dict[tuple[str, int], list[tuple[float, str]]] = {}
     for run in runs:
-        acc = run["accelerator"]
         est = cost.estimate(parse_spec(scale_run_spec(run)), model=model)
-        measured = float(run["fi_runs"]) / float(est.fi_runs_round0)
-        if measured > growth.get(acc, 0.0):
-            print(f"{acc}: rounds growth {growth.get(acc, 'cap')} -> {measured:.3f} "
-                  f"({run['robot']} G={run['grid']}: {run['fi_runs']:,} runs, pilot {est.fi_runs_round0:,.0f})")
-            growth[acc] = round(measured, 3)
+        key = (run["accelerator"], int(run["count"]))
+        measured.setdefault(key, []).append((float(run["fi_runs"]) / float(est.fi_runs_round0), run["robot"]))
+    for (acc, E), values in sorted(measured.items()):  # a point per environment count: the runs' geometric mean
+        points = {int(e): float(g) for e, g in growth.get(acc, [])}
+        points[E] = round(math.exp(sum(math.log(v) for v, _ in values) / len(values)), 3)
+        print(f"{acc}: rounds growth at {E:,} environments {points[E]} (" +
+              ", ".join(f"{robot} {v:.2f}" for v, robot in values) + ")")
+        growth[acc] = [[e, g] for e, g in sorted(points.items())]
     ratios: dict[str, list[float]] = {}
     for run in runs:
         acc = run["accelerator"]
@@ -592,9 +596,6 @@ def rescale_phase2(paths: list[str], out: str) -> None:
               f"-> terms x {factor:.3f}")
         previous = record.get(acc, {}).get("factor", 1.0)
         record[acc] = {"factor": previous * factor, "runs": len(values), "from": [Path(p).name for p in paths]}
-    model["rounds_growth"]["_source"] = model["rounds_growth"].get("_source", "") + (
-        f" Raised from bench/scale.py service runs by calibrate_cost.py --rescale-phase2 "
-        f"({', '.join(Path(p).name for p in paths)}) where they measured more.")
     Path(out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
     print(f"model -> {out}")
 

@@ -273,15 +273,35 @@ def _rounds_cap(pilot: float, population: float, spec) -> float:
     return min(population, pilot * SEQUENTIAL_GROWTH ** max(rounds - 1, 0))
 
 
-def _rounds_expected(pilot: float, cap: float, spec, model: dict) -> float:
+def rounds_growth(model: dict, mode: str, accelerator: str, environments: float) -> float | None:
+    """Measured growth of a relative margin's sample over its round-0 pilot, at
+    ``environments`` per density: ``rounds_growth[mode][accelerator]`` is one value or
+    ``[[environments, growth], …]`` measured points, interpolated in log–log between
+    them and the nearest point's value outside (A1: 51 at 300 environments, 6.6 at 10,000,
+    the geometric mean of 4.1–16 over three robots); None if not measured."""
+    entry = model.get("rounds_growth", {}).get(mode, {}).get(accelerator)
+    if entry is None or isinstance(entry, int | float):
+        return None if entry is None else float(entry)
+    points = sorted((float(e), float(g)) for e, g in entry)
+    E = float(environments)
+    if E <= points[0][0]:
+        return points[0][1]
+    for (e0, g0), (e1, g1) in zip(points, points[1:]):
+        if E <= e1:
+            t = math.log(E / e0) / math.log(e1 / e0)
+            return math.exp(math.log(g0) + t * math.log(g1 / g0))
+    return points[-1][1]
+
+
+def _rounds_expected(pilot: float, cap: float, spec, model: dict, environments: float) -> float:
     """Sample the rounds of a relative margin are expected to end at: the pilot times the
     growth measured on paper-scale campaigns of this mode and accelerator
-    (``rounds_growth`` in the model, written by the benches), at most the cap; an
-    accelerator not measured is priced at the cap."""
+    (:func:`rounds_growth`, written by the benches), at most the cap; an accelerator not
+    measured is priced at the cap."""
     if getattr(spec, "margin", "absolute") != "relative":
         return pilot
-    growth = model.get("rounds_growth", {}).get(spec.mode, {}).get(spec.accelerator)
-    return cap if growth is None else min(cap, pilot * float(growth))
+    growth = rounds_growth(model, spec.mode, spec.accelerator, environments)
+    return cap if growth is None else min(cap, pilot * growth)
 
 
 def _groups(model: dict, acc: str, rows: float) -> float:
@@ -298,7 +318,7 @@ def phase2_runs(spec, s: dict, model: dict | None = None, *, bound: bool = False
     model = model or load_model()
     E, D, rows = s["environments"], s["densities"], s["rows"]
     rounds = _rounds_cap if bound else (lambda pilot, population, spec: _rounds_expected(
-        pilot, _rounds_cap(pilot, population, spec), spec, model))
+        pilot, _rounds_cap(pilot, population, spec), spec, model, E))
     if spec.mode == "exhaustive":
         return rows * E * D, rows * E * D
     if spec.mode == "uniform":

@@ -63,6 +63,8 @@ def test_estimates_grow_with_every_size(acc, mode, grow):
     small = cost.estimate(spec(accelerator=acc, mode=mode))
     big = cost.estimate(spec(accelerator=acc, mode=mode, **grow))
     for q in QUANTITIES:
+        if q == "peak_bytes_whole" and "count" in grow.get("environments", {}) and mode == "cef-aware":
+            continue  # more environments per site, fewer sites (rounds growth falls with E): a smaller per-site term
         assert getattr(big, q) >= getattr(small, q), q
     assert big.cpu_seconds > small.cpu_seconds
 
@@ -104,11 +106,17 @@ def test_cost_is_linear_in_fault_sites(acc, mode):
 
 @pytest.mark.parametrize("mode", ["exhaustive", "cef-aware"])
 def test_cost_is_linear_in_environments(mode):
-    ests = [cost.estimate(spec(mode=mode, environments={"count": 1000 * n})) for n in (1, 2, 3)]
+    """Linear at an absolute margin; a relative margin's rounds grow less with more
+    environments per site (measured growth points), but the cost still grows."""
+    ests = [cost.estimate(spec(mode=mode, margin="absolute", environments={"count": 1000 * n})) for n in (1, 2, 3)]
     for q in ("fi_runs", "cpu_seconds"):
         v = [getattr(e, q) for e in ests]
         assert v[1] > v[0]
         assert v[2] - v[1] == pytest.approx(v[1] - v[0], rel=1e-6)
+    relative = [cost.estimate(spec(mode=mode, environments={"count": 1000 * n})) for n in (1, 2, 3, 30)]
+    for q in ("fi_runs", "cpu_seconds"):
+        v = [getattr(e, q) for e in relative]
+        assert v == sorted(v) and v[0] < v[-1], q
 
 
 def test_uniform_sample_does_not_grow_with_large_populations():
@@ -248,7 +256,7 @@ def test_relative_margin_is_modelled_as_measured_and_bounded_at_the_rounds_cap()
     assert r.fi_runs_round0 == a.fi_runs == a.fi_runs_round0 == a.fi_runs_max
     cap = min(a.fi_runs * cost.SEQUENTIAL_GROWTH**2, r.phase1_rows * 1000)
     assert r.fi_runs_max == pytest.approx(cap, rel=1e-6)
-    growth = cost.load_model()["rounds_growth"]["cef-aware"][relative.accelerator]
+    growth = cost.rounds_growth(cost.load_model(), "cef-aware", relative.accelerator, 1000)
     assert r.fi_runs == pytest.approx(min(cap, a.fi_runs * growth), rel=1e-6)
     assert r.cpu_seconds_max >= r.cpu_seconds > a.cpu_seconds
     many = cost.estimate(absolute.model_copy(update={"margin": "relative", "max_rounds": 100}))
@@ -258,6 +266,19 @@ def test_relative_margin_is_modelled_as_measured_and_bounded_at_the_rounds_cap()
     assert capped.fi_runs == capped.fi_runs_max == 12345
     unmeasured = cost.estimate(spec(mode="uniform"))  # no growth measured for uniform: the cap
     assert unmeasured.fi_runs == unmeasured.fi_runs_max > unmeasured.fi_runs_round0
+
+
+def test_rounds_growth_is_interpolated_between_measured_environment_counts():
+    """Growth points ``[[E, g], …]``: the measured values at their E, log-log between them,
+    the nearest end outside; a single value holds at every E; unmeasured is None."""
+    model = {"rounds_growth": {"cef-aware": {"A1": [[10_000, 4.0], [100, 64.0]], "A2": 2.0}}}
+    growth = lambda acc, E: cost.rounds_growth(model, "cef-aware", acc, E)
+    assert growth("A1", 100) == 64.0 and growth("A1", 10_000) == pytest.approx(4.0)
+    assert growth("A1", 1000) == pytest.approx(16.0)  # halfway in log E: the geometric mean
+    assert growth("A1", 10) == 64.0 and growth("A1", 10**6) == 4.0
+    assert growth("A2", 10) == growth("A2", 10**6) == 2.0
+    assert growth("A3", 1000) is None
+    assert growth("A1", 300) > growth("A1", 3000) > growth("A1", 9000)
 
 
 def test_sequential_constants_match_the_rounds():
