@@ -512,6 +512,23 @@ def admission_summary(model: dict) -> str:
     return "\n".join(lines)
 
 
+def geomean(values: list[float]) -> float:
+    return math.exp(sum(math.log(v) for v in values) / len(values))
+
+
+def scale_terms(model: dict, record: str, acc: str, table: dict, values: list[float], paths: list[str],
+                keep: tuple[str, ...] = ()) -> float:
+    """Scale ``table``'s CPU terms (but ``keep``) by the geometric mean of measured /
+    predicted ``values``; the product of the factors so far is kept in ``model[record]``."""
+    factor = geomean(values)
+    for name in table:
+        if name not in keep:
+            table[name] *= factor
+    previous = model.setdefault(record, {}).get(acc, {}).get("factor", 1.0)
+    model[record][acc] = {"factor": previous * factor, "runs": len(values), "from": [Path(p).name for p in paths]}
+    return factor
+
+
 def rescale_phase1(paths: list[str], out: str) -> None:
     """Scale each accelerator's Phase-1 CPU terms to paper-scale ``bench/scale.py`` runs."""
     model = json.loads(Path(out).read_text())
@@ -521,17 +538,11 @@ def rescale_phase1(paths: list[str], out: str) -> None:
             pred = (run.get("pred") or {}).get("cpu")
             if run.get("case") == "phase1" and run.get("status") == "ok" and pred and run.get("cpu"):
                 ratios.setdefault(run["accelerator"], []).append(float(run["cpu"]) / float(pred))
-    record = model.setdefault("phase1_rescaled", {})
     for acc, values in sorted(ratios.items()):
-        factor = math.exp(sum(math.log(v) for v in values) / len(values))
-        terms = model["cpu"]["phase1"][acc]
-        for name in terms:
-            terms[name] *= factor
+        factor = scale_terms(model, "phase1_rescaled", acc, model["cpu"]["phase1"][acc], values, paths)
         spread = [v / factor for v in values]
         print(f"{acc}: {len(values)} runs, measured / predicted {min(values):.2f}-{max(values):.2f} -> terms x "
               f"{factor:.3f}, after {min(spread):.2f}-{max(spread):.2f}")
-        previous = record.get(acc, {}).get("factor", 1.0)
-        record[acc] = {"factor": previous * factor, "runs": len(values), "from": [Path(p).name for p in paths]}
     Path(out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
     print(f"model -> {out}")
 
@@ -564,7 +575,7 @@ def rescale_phase2(paths: list[str], out: str) -> None:
         measured.setdefault(key, []).append((float(run["fi_runs"]) / float(est.fi_runs_round0), run["robot"]))
     for (acc, E), values in sorted(measured.items()):  # a point per environment count: the runs' geometric mean
         points = {int(e): float(g) for e, g in growth.get(acc, [])}
-        points[E] = round(math.exp(sum(math.log(v) for v, _ in values) / len(values)), 3)
+        points[E] = round(geomean([v for v, _ in values]), 3)
         print(f"{acc}: rounds growth at {E:,} environments {points[E]} (" +
               ", ".join(f"{robot} {v:.2f}" for v, robot in values) + ")")
         growth[acc] = [[e, g] for e, g in sorted(points.items())]
@@ -585,17 +596,11 @@ def rescale_phase2(paths: list[str], out: str) -> None:
         # the per-step constant is a fixed overhead: the size terms carry the error
         const = model["cpu"]["phase2"][f"{acc}/cef-aware"].get("const", 0.0)
         ratios.setdefault(acc, []).append(max(phase2_cpu - const, 1e-9) / max(dict(est.cpu_by_step)["phase2"] - const, 1e-9))
-    record = model.setdefault("phase2_rescaled", {})
     for acc, values in sorted(ratios.items()):
-        factor = math.exp(sum(math.log(v) for v in values) / len(values))
-        table = model["cpu"]["phase2"][f"{acc}/cef-aware"]
-        for name in table:
-            if name != "const":
-                table[name] *= factor
+        factor = scale_terms(model, "phase2_rescaled", acc, model["cpu"]["phase2"][f"{acc}/cef-aware"], values, paths,
+                             keep=("const",))
         print(f"{acc}: {len(values)} runs, Phase-2 CPU measured / predicted {min(values):.2f}-{max(values):.2f} "
               f"-> terms x {factor:.3f}")
-        previous = record.get(acc, {}).get("factor", 1.0)
-        record[acc] = {"factor": previous * factor, "runs": len(values), "from": [Path(p).name for p in paths]}
     Path(out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
     print(f"model -> {out}")
 
