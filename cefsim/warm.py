@@ -10,7 +10,7 @@ does not spend its first campaign compiling; the test suite starts it beside the
 
 It runs tiny campaigns (G = 8, 32 motions, 20 environments) of every accelerator: the
 mcu ones first (single-bit kernels come with them), in the three modes, with and without
-interleaving, so each kernel's signatures are the ones real campaigns use.
+interleaving, so each kernel's signatures are the ones real campaigns use; A2 first.
 """
 
 from __future__ import annotations
@@ -19,7 +19,9 @@ import argparse
 import sys
 import time
 
-ACCELERATORS = ("A1", "A2", "A3", "A3_scaled", "A4")
+# A2 first: its mcu kernels are the longest compile (91 s of 157) and the suite's first
+# mcu test (test_cost) runs an A2 campaign
+ACCELERATORS = ("A2", "A1", "A3", "A3_scaled", "A4")
 MCU = {"kind": "mcu", "sizes": {"1": 0.9, "2": 0.08, "3": 0.02}}
 
 

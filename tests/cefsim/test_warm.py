@@ -12,7 +12,7 @@ def test_warm_specs_cover_every_accelerator_mode_and_fault_model():
     for acc in ACCELERATORS:
         assert {(acc, "cef-aware", "mcu"), (acc, "exhaustive", "mcu"), (acc, "uniform", "single")} <= seen
     assert {s.fault_model.interleave for s in specs if s.fault_model.kind == "mcu"} == {1, 2}
-    assert specs[0].fault_model.kind == "mcu"  # the longest compiles first
+    assert (specs[0].fault_model.kind, specs[0].accelerator) == ("mcu", "A2")  # the longest compile first
 
 
 def test_warm_runs_every_campaign_and_prints_one_line_each(capsys):
