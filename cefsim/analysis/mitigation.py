@@ -246,8 +246,9 @@ def structure_scores(
     access: np.ndarray | None = None,
     ideal: BitProbabilities | None = None,
 ) -> np.ndarray:
-    """Score of every structure for a structure-ranking heuristic (float64, ``(n_words,)``, read-only where all are equal;
-    ``cef``/``cs_volume`` of Phase-1 parts: exact integers, :func:`word_sums`).
+    """Score of every structure for a structure-ranking heuristic (``(n_words,)``, read-only
+    where all are equal): float64, or exact integers for ``cef``/``cs_volume`` of Phase-1
+    parts (:func:`word_sums`) and ``access_frequency`` (the counts as given).
 
     ``ideal`` is the per-bit model whose structure sums rank ``ideal`` (exhaustive when
     available). ``uniform`` scores all structures equal (order = seeded permutation).
@@ -257,9 +258,7 @@ def structure_scores(
         return word_sums(phase1, image, heuristic)
     if heuristic == "access_frequency":
         require(access is not None, "access", "access counts are needed", "int64 reads per word")
-        if access.size and access.strides == (0,):  # every word read alike: a broadcast stays one
-            return np.broadcast_to(np.float64(access[0]), access.shape)
-        return np.asarray(access, dtype=np.float64)
+        return np.asarray(access)  # exact integers as they are (a broadcast where all words are read alike)
     if heuristic == "box_volume":
         require(image.accelerator == "A2", "heuristic", "box_volume needs box words", "A2 only")
         return box_volumes(image.words, image.grid).astype(np.float64)
