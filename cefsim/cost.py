@@ -280,8 +280,10 @@ def rounds_growth(model: dict, mode: str, accelerator: str, environments: float)
     them and the nearest point's value outside (A1: 51 at 300 environments, 6.6 at 10,000,
     the geometric mean of 4.1–16 over three robots); None if not measured."""
     entry = model.get("rounds_growth", {}).get(mode, {}).get(accelerator)
-    if entry is None or isinstance(entry, int | float):
-        return None if entry is None else float(entry)
+    if entry is None:
+        return None
+    if isinstance(entry, int | float):
+        return float(entry)
     points = sorted((float(e), float(g)) for e, g in entry)
     E = float(environments)
     if E <= points[0][0]:

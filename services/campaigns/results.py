@@ -77,8 +77,6 @@ def index_phase1(p1_key: str) -> None:
     artifacts.save(p1_key, Phase1Index([(a, b) for _, a, b in rows], summaries))
 
 
-
-
 class _PartCache:
     """Decoded Phase-1 parts kept per process, least recently used first out, within
     ``CEF_PART_CACHE_BYTES``. Only a Phase 1 whose parts all fit is kept: the steps read a
