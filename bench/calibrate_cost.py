@@ -25,10 +25,10 @@ paper-scale runs set their level); nothing else changes.
 First each accelerator's ``rounds_growth`` gets a point at the runs' environment count:
 the geometric mean over the runs of measured Phase-2 runs over the model's round-0
 pilot (it varies by robot, 4–19× for A1/A4 at 10,000 environments; an accelerator with
-no point was priced at the rounds' cap); then an accelerator whose predicted runs are within
-2× of the measured ones gets its size terms scaled (not the per-step constant) (elsewhere the error is in the
-runs, not in their price, and is left; so are the accelerators priced by the
-environment-bitset kernel's terms).
+no point was priced at the rounds' cap); then an accelerator whose predicted runs are
+within 2× of the measured ones gets its size terms scaled, not the per-step constant.
+Elsewhere the error is in the runs, not in their price, and is left; so are the
+accelerators priced by the environment-bitset kernel's terms.
 
 The fit (``cefsim.cost.fit_model``) is linear least squares per step on the features of
 ``cefsim.cost`` (voxels: per robot, in ``G³``/``G²``/``G`` with a motion-length term;
@@ -548,15 +548,16 @@ def rescale_phase1(paths: list[str], out: str) -> None:
 
 
 def scale_run_spec(run: dict) -> dict:
-    """The spec of a ``bench/scale.py`` run (its ``spec`` field, or rebuilt as ``spec_of`` does)."""
+    """The spec of a ``bench/scale.py`` run: its ``spec`` field, or (runs recorded before
+    it was kept) ``scale.spec_of`` on the run's sizes."""
     if run.get("spec"):
         return run["spec"]
-    spec = {"robot": run["robot"], "accelerator": run["accelerator"], "mode": "cef-aware",
-            "motion_set": {"poses": run["poses"], "motions": run["motions"], "grid": run["grid"], "seed": 1},
-            "environments": {"densities": run["densities"], "count": run["count"], "seed": 2}}
-    if run.get("address_bits"):
-        spec["accelerator_options"] = {"address_bits": run["address_bits"]}
-    return spec
+    from types import SimpleNamespace
+
+    from scale import spec_of  # bench/scale.py, beside this file
+
+    sizes = SimpleNamespace(poses=run["poses"], motions=run["motions"], count=run["count"], margin=None)
+    return spec_of(run["robot"], run["grid"], run["accelerator"], sizes, run["densities"], run.get("address_bits"))
 
 
 def rescale_phase2(paths: list[str], out: str) -> None:
@@ -582,12 +583,12 @@ def rescale_phase2(paths: list[str], out: str) -> None:
     ratios: dict[str, list[float]] = {}
     for run in runs:
         acc = run["accelerator"]
-        est = cost.estimate(parse_spec(scale_run_spec(run)), model=model)
-        step_seconds = sum(v[0] for v in run["steps"].values())
-        phase2_cpu = run["steps"]["phase2_shard"][0] * float(run["cpu"]) / step_seconds
         if acc in model["cpu"].get("phase2_bitsets", {}):  # priced by the bitset kernel's terms, not the runs'
             print(f"{acc}: Phase 2 priced by the environment-bitset terms; left")
             continue
+        est = cost.estimate(parse_spec(scale_run_spec(run)), model=model)
+        step_seconds = sum(v[0] for v in run["steps"].values())
+        phase2_cpu = run["steps"]["phase2_shard"][0] * float(run["cpu"]) / step_seconds
         runs_ratio = float(est.fi_runs) / float(run["fi_runs"])
         if not 0.5 <= runs_ratio <= 2.0:
             print(f"{acc}: predicted Phase-2 runs {runs_ratio:.1f}x the measured ({run['robot']} G={run['grid']}); "
