@@ -277,55 +277,60 @@ def compact_rows(out_ptr, n_rows, ids, cef, cs):
 # --- A2: box registers --------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
-def _box_has(b, x, y, z):
-    return b[0] <= x <= b[3] and b[1] <= y <= b[4] and b[2] <= z <= b[5]
+# A box is a row (x1, y1, z1, x2, y2, z2) of a 2-D int64 array, and the helpers take it
+# as ``(array, row)``: a row view (``a[i]``) in these loops costs an atomic incref and
+# decref of its array (measured: a quarter of the A2 event kernel's time).
 
 
 @njit(cache=True, inline="always")
-def _boxes_meet(a, b):
+def _box_has(b, i, x, y, z):
+    return b[i, 0] <= x <= b[i, 3] and b[i, 1] <= y <= b[i, 4] and b[i, 2] <= z <= b[i, 5]
+
+
+@njit(cache=True, inline="always")
+def _boxes_meet(a, i, b, j):
     return (
-        a[0] <= b[3] and b[0] <= a[3] and a[1] <= b[4] and b[1] <= a[4] and a[2] <= b[5] and b[2] <= a[5]
+        a[i, 0] <= b[j, 3] and b[j, 0] <= a[i, 3] and a[i, 1] <= b[j, 4] and b[j, 1] <= a[i, 4]
+        and a[i, 2] <= b[j, 5] and b[j, 2] <= a[i, 5]
     )  # fmt: skip
 
 
 @njit(cache=True, inline="always")
-def _box_difference(o, n, n_valid, out, scratch):
-    """Box ``o`` minus box ``n`` (ignored unless ``n_valid``) as at most 6 disjoint boxes
-    written to ``out`` (rows of x1, y1, z1, x2, y2, z2); returns how many. ``scratch``:
-    int64 (4, 3) work space (no allocation per event)."""
-    lo, hi, ilo, ihi = scratch[0], scratch[1], scratch[2], scratch[3]
+def _box_difference(o, i, n, j, n_valid, out, first, scratch):
+    """Box ``o[i]`` minus box ``n[j]`` (ignored unless ``n_valid``) as at most 6 disjoint
+    boxes written to rows ``first…`` of ``out``; returns how many. ``scratch``: int64
+    (4, 3) work space (rows lo, hi, inner lo, inner hi; no allocation per event)."""
     empty = not n_valid
     for a in range(3):
-        lo[a], hi[a] = o[a], o[a + 3]
-        ilo[a], ihi[a] = max(o[a], n[a]), min(o[a + 3], n[a + 3])
-        if ilo[a] > ihi[a]:
+        scratch[0, a], scratch[1, a] = o[i, a], o[i, a + 3]
+        scratch[2, a], scratch[3, a] = max(o[i, a], n[j, a]), min(o[i, a + 3], n[j, a + 3])
+        if scratch[2, a] > scratch[3, a]:
             empty = True
     if empty:
         for b in range(6):
-            out[0, b] = o[b]
+            out[first, b] = o[i, b]
         return 1
-    count = 0
+    count = first
     for a in range(3):
-        if lo[a] < ilo[a]:
+        if scratch[0, a] < scratch[2, a]:
             for b in range(3):
-                out[count, b], out[count, b + 3] = lo[b], hi[b]
-            out[count, a + 3] = ilo[a] - 1
+                out[count, b], out[count, b + 3] = scratch[0, b], scratch[1, b]
+            out[count, a + 3] = scratch[2, a] - 1
             count += 1
-        if hi[a] > ihi[a]:
+        if scratch[1, a] > scratch[3, a]:
             for b in range(3):
-                out[count, b], out[count, b + 3] = lo[b], hi[b]
-            out[count, a] = ihi[a] + 1
+                out[count, b], out[count, b + 3] = scratch[0, b], scratch[1, b]
+            out[count, a] = scratch[3, a] + 1
             count += 1
-        lo[a], hi[a] = ilo[a], ihi[a]
-    return count
+        scratch[0, a], scratch[1, a] = scratch[2, a], scratch[3, a]
+    return count - first
 
 
 @njit(cache=True, inline="always")
-def _set_corners(row, w, k):
+def _set_corners(b, i, w, k):
     m = (np.int64(1) << k) - 1
-    for i in range(6):
-        row[i] = (w >> (i * k)) & m
+    for f in range(6):
+        b[i, f] = (w >> (f * k)) & m
 
 
 @njit(cache=True, inline="always")
@@ -376,10 +381,10 @@ def _build_sums(sums, swept, off, cover, faces, size, k):
 
 
 @njit(cache=True, inline="always")
-def _box_sum(sums, t, b, x0, y0, z0, nx, ny):
-    """Sum of table ``t`` over box ``b`` (inside the bounding box)."""
-    xa, ya, za = b[0] - x0, b[1] - y0, b[2] - z0  # inclusive low, shifted by the zero layer
-    xb, yb, zb = b[3] - x0 + 1, b[4] - y0 + 1, b[5] - z0 + 1
+def _box_sum(sums, t, b, i, x0, y0, z0, nx, ny):
+    """Sum of table ``t`` over box ``b[i]`` (inside the bounding box)."""
+    xa, ya, za = b[i, 0] - x0, b[i, 1] - y0, b[i, 2] - z0  # inclusive low, shifted by the zero layer
+    xb, yb, zb = b[i, 3] - x0 + 1, b[i, 4] - y0 + 1, b[i, 5] - z0 + 1
     s = nx * ny
     return (
         sums[t, xb + nx * yb + s * zb] - sums[t, xa + nx * yb + s * zb] - sums[t, xb + nx * ya + s * zb]
@@ -406,7 +411,7 @@ def _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, ex
             grown[n_grown] = j
             n_grown += 1
     for j in range(nb):
-        n_parts = _box_difference(old[j], new[j], valid[j], parts, scratch)
+        n_parts = _box_difference(old, j, new, j, valid[j], parts, 0, scratch)
         for q in range(n_parts):
             # a part lies in old box j, outside new box j: only the other boxes
             # meeting it can hold its voxels (and only then may another box's
@@ -414,10 +419,10 @@ def _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, ex
             n_old = 0
             n_new = 0
             for jj in range(nb):
-                if jj != j and _boxes_meet(parts[q], old[jj]):
+                if jj != j and _boxes_meet(parts, q, old, jj):
                     others[n_old] = jj
                     n_old += 1
-                if jj != j and valid[jj] and _boxes_meet(parts[q], new[jj]):
+                if jj != j and valid[jj] and _boxes_meet(parts, q, new, jj):
                     keepers[n_new] = jj
                     n_new += 1
             for z in range(parts[q, 2], parts[q, 5] + 1):
@@ -434,13 +439,13 @@ def _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, ex
                             stamp[v] = current
                             left = cover[off + i] - 1
                             for t in range(n_old):
-                                if _box_has(old[others[t]], x, y, z):
+                                if _box_has(old, others[t], x, y, z):
                                     left -= 1
                             if left > 0:
                                 continue
                         kept = False
                         for t in range(n_new):
-                            if _box_has(new[keepers[t]], x, y, z):
+                            if _box_has(new, keepers[t], x, y, z):
                                 kept = True
                         if kept:
                             continue
@@ -471,7 +476,7 @@ def _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, ex
                                 continue
                             ux, uy, uz = u & (size - 1), (u >> k) & (size - 1), u >> 2 * k
                             for t in range(n_grown):
-                                if _box_has(new[grown[t]], ux, uy, uz):
+                                if _box_has(new, grown[t], ux, uy, uz):
                                     c -= 1
                                     break
     return c, nc
@@ -521,8 +526,8 @@ def box_register_events(
                 nb = ev_ptr[e + 1] - ev_ptr[e]
                 for j in range(nb):
                     w = np.int64(words[flip_word[ev_ptr[e] + j]])
-                    _set_corners(old[j], w, k)
-                    _set_corners(new[j], w ^ np.int64(flip_mask[ev_ptr[e] + j]), k)
+                    _set_corners(old, j, w, k)
+                    _set_corners(new, j, w ^ np.int64(flip_mask[ev_ptr[e] + j]), k)
                     valid[j] = new[j, 0] <= new[j, 3] and new[j, 1] <= new[j, 4] and new[j, 2] <= new[j, 5]
                 nc = 0
                 c = 0
@@ -540,13 +545,13 @@ def box_register_events(
                     # from the tables, each voxel with its own faces (A = ∅)
                     apart = True
                     for j in range(nb):
-                        n_parts = _box_difference(old[j], new[j], valid[j], parts, scratch)
+                        n_parts = _box_difference(old, j, new, j, valid[j], parts, 0, scratch)
                         for q in range(n_parts):
                             for jj in range(nb):
-                                if jj != j and _boxes_meet(parts[q], old[jj]):
+                                if jj != j and _boxes_meet(parts, q, old, jj):
                                     apart = False
-                            nc += _box_sum(sums, 0, parts[q], x0, y0, z0, nx, ny)
-                            c += _box_sum(sums, 1, parts[q], x0, y0, z0, nx, ny)
+                            nc += _box_sum(sums, 0, parts, q, x0, y0, z0, nx, ny)
+                            c += _box_sum(sums, 1, parts, q, x0, y0, z0, nx, ny)
                         if not apart:
                             break
                     if apart:
@@ -566,7 +571,7 @@ def box_register_events(
                     for j in range(nb):
                         if not valid[j]:
                             continue
-                        n_parts = _box_difference(new[j], old[j], True, parts, scratch)
+                        n_parts = _box_difference(new, j, old, j, True, parts, 0, scratch)
                         for q in range(n_parts):
                             for z in range(parts[q, 2], parts[q, 5] + 1):
                                 for y in range(parts[q, 1], parts[q, 4] + 1):
@@ -592,23 +597,23 @@ _MAX_PIECES = 64  # boxes of a lost intersection or of the grown union (more: vi
 
 
 @njit(cache=True, inline="always")
-def _intersect(a, b, out):
-    """``a ∩ b`` (box rows x1, y1, z1, x2, y2, z2) into ``out``; False when empty."""
-    for i in range(3):
-        lo = max(a[i], b[i])
-        hi = min(a[i + 3], b[i + 3])
+def _intersect(a, i, b, j, out, o):
+    """``a[i] ∩ b[j]`` into ``out[o]``; False when empty."""
+    for f in range(3):
+        lo = max(a[i, f], b[j, f])
+        hi = min(a[i, f + 3], b[j, f + 3])
         if lo > hi:
             return False
-        out[i] = lo
-        out[i + 3] = hi
+        out[o, f] = lo
+        out[o, f + 3] = hi
     return True
 
 
 @njit(cache=True, inline="always")
-def _tab_sum(tab, nt, t, b, x0, y0, z0, nx, ny):
-    """Sum of table ``t`` (of ``nt`` interleaved per cell) over box ``b`` inside the bounding box."""
-    xa, ya, za = b[0] - x0, b[1] - y0, b[2] - z0
-    xb, yb, zb = b[3] - x0 + 1, b[4] - y0 + 1, b[5] - z0 + 1
+def _tab_sum(tab, nt, t, b, i, x0, y0, z0, nx, ny):
+    """Sum of table ``t`` (of ``nt`` interleaved per cell) over box ``b[i]`` inside the bounding box."""
+    xa, ya, za = b[i, 0] - x0, b[i, 1] - y0, b[i, 2] - z0
+    xb, yb, zb = b[i, 3] - x0 + 1, b[i, 4] - y0 + 1, b[i, 5] - z0 + 1
     s = nx * ny
     return (
         tab[(xb + nx * yb + s * zb) * nt + t] - tab[(xa + nx * yb + s * zb) * nt + t]
@@ -674,44 +679,39 @@ def _build_level_tables(tab, nt, levels, e_levels, swept, cover, exposed, faces,
 
 
 @njit(cache=True, inline="always")
-def _meets_dilated(a, b):
-    """Whether box ``a`` meets box ``b`` grown by one voxel on every side."""
+def _meets_dilated(a, i, b, j):
+    """Whether box ``a[i]`` meets box ``b[j]`` grown by one voxel on every side."""
     return (
-        a[0] <= b[3] + 1 and b[0] - 1 <= a[3] and a[1] <= b[4] + 1 and b[1] - 1 <= a[4]
-        and a[2] <= b[5] + 1 and b[2] - 1 <= a[5]
+        a[i, 0] <= b[j, 3] + 1 and b[j, 0] - 1 <= a[i, 3] and a[i, 1] <= b[j, 4] + 1 and b[j, 1] - 1 <= a[i, 4]
+        and a[i, 2] <= b[j, 5] + 1 and b[j, 2] - 1 <= a[i, 5]
     )  # fmt: skip
 
 
 @njit(cache=True, inline="always")
-def _level_region(r, lvl, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union, nu, box, shifted, box3):
-    """``(cs_volume, cef, exact)`` of the voxels of box ``r`` at cover level ``lvl``
+def _level_region(r, ri, lvl, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union, nu, work):
+    """``(cs_volume, cef, exact)`` of the voxels of box ``r[ri]`` at cover level ``lvl``
     outside ``U`` (``union[:nu]``, disjoint boxes): their count, their exposed faces less
     those whose neighbour lies in ``U``; not ``exact`` when that needs a direction table
-    above ``e_levels``."""
+    above ``e_levels``. ``work``: int64 (3, 6) rows for ``r ∩ u``, a shifted slab and its
+    part in ``U``."""
     t_n = 2 * (lvl - 1)
     t_e = 2 * levels + 6 * (lvl - 1)
-    nc = _tab_sum(tab, nt, t_n, r, x0, y0, z0, nx, ny)
-    c = _tab_sum(tab, nt, t_n + 1, r, x0, y0, z0, nx, ny)
+    nc = _tab_sum(tab, nt, t_n, r, ri, x0, y0, z0, nx, ny)
+    c = _tab_sum(tab, nt, t_n + 1, r, ri, x0, y0, z0, nx, ny)
     for u in range(nu):
-        if not _meets_dilated(r, union[u]):
+        if not _meets_dilated(r, ri, union, u):
             continue
-        inside = True  # r and u overlap on every axis: r ∩ u is not in C
-        for a in range(3):
-            box[a] = max(r[a], union[u, a])
-            box[a + 3] = min(r[a + 3], union[u, a + 3])
-            if box[a] > box[a + 3]:
-                inside = False
-        if inside:
-            nc -= _tab_sum(tab, nt, t_n, box, x0, y0, z0, nx, ny)
-            c -= _tab_sum(tab, nt, t_n + 1, box, x0, y0, z0, nx, ny)
+        if _intersect(r, ri, union, u, work, 0):  # r ∩ u is not in C
+            nc -= _tab_sum(tab, nt, t_n, work, 0, x0, y0, z0, nx, ny)
+            c -= _tab_sum(tab, nt, t_n + 1, work, 0, x0, y0, z0, nx, ny)
         for axis in range(3):
             # faces along ``axis``: the other two axes overlap as they are, this one shifted
             other = True
             for a in range(3):
                 if a != axis:
-                    shifted[a] = max(r[a], union[u, a])
-                    shifted[a + 3] = min(r[a + 3], union[u, a + 3])
-                    if shifted[a] > shifted[a + 3]:
+                    work[1, a] = max(r[ri, a], union[u, a])
+                    work[1, a + 3] = min(r[ri, a + 3], union[u, a + 3])
+                    if work[1, a] > work[1, a + 3]:
                         other = False
             if not other:
                 continue
@@ -719,20 +719,20 @@ def _level_region(r, lvl, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union, 
                 return 0, 0, False
             for d in (2 * axis, 2 * axis + 1):
                 step = -1 if d & 1 else 1  # v + d ∈ u  ⇔  v ∈ u shifted by −d
-                shifted[axis] = max(r[axis], union[u, axis] + step)
-                shifted[axis + 3] = min(r[axis + 3], union[u, axis + 3] + step)
-                if shifted[axis] > shifted[axis + 3]:
+                work[1, axis] = max(r[ri, axis], union[u, axis] + step)
+                work[1, axis + 3] = min(r[ri, axis + 3], union[u, axis + 3] + step)
+                if work[1, axis] > work[1, axis + 3]:
                     continue
-                c -= _tab_sum(tab, nt, t_e + d, shifted, x0, y0, z0, nx, ny)
+                c -= _tab_sum(tab, nt, t_e + d, work, 1, x0, y0, z0, nx, ny)
                 for u2 in range(nu):  # ... and not itself in U
-                    if _intersect(shifted, union[u2], box3):
-                        c += _tab_sum(tab, nt, t_e + d, box3, x0, y0, z0, nx, ny)
+                    if _intersect(work, 1, union, u2, work, 2):
+                        c += _tab_sum(tab, nt, t_e + d, work, 2, x0, y0, z0, nx, ny)
     return nc, c, True
 
 
 @njit(cache=True, inline="always")
 def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, lparts, n_lost, losers, grow, union,
-                 pieces, spare, r_a, r_b, box, box2, scratch):  # fmt: skip
+                 pieces, spare, r_a, r_b, regions, region_level, work, box2, scratch):  # fmt: skip
     """``(cef, cs_volume, exact)`` of one A2 event from the level tables, or ``exact``
     False when it needs more levels or pieces than the buffers hold (then visit).
 
@@ -741,8 +741,10 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
     box gains it (``v ∉ U``, ``U = ∪_j new_j \\ old_j``): ``C`` is the disjoint union over
     ``T`` of ``∩_T L_j \\ U`` restricted to cover count ``|T|``. Its faces are its voxels'
     exposed faces less those toward ``U`` (outside ``S_m``, ``A = U \\ S_m``): per direction
-    ``d``, voxels of ``∩_T L_j \\ U`` exposed in ``d`` whose neighbour lies in ``U``. Only
-    the pieces of ``U`` next to a lost part can matter, so the others are dropped."""
+    ``d``, voxels of ``∩_T L_j \\ U`` exposed in ``d`` whose neighbour lies in ``U``. The
+    boxes of ``∩_T L_j`` without a voxel of level ``|T|`` are dropped first (an event
+    with none left is 0 without building ``U``), then the pieces of ``U`` next to none of
+    the rest."""
     n_s = 0
     for j in range(nb):
         n_lost[j] = 0
@@ -751,11 +753,57 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
             and new[j, 3] >= old[j, 3] and new[j, 4] >= old[j, 4] and new[j, 5] >= old[j, 5]
         ):  # fmt: skip
             continue
-        n_lost[j] = _box_difference(old[j], new[j], valid[j], lparts[j], scratch)
+        n_lost[j] = _box_difference(old, j, new, j, valid[j], lparts, 6 * j, scratch)  # rows 6j… of lparts
         if n_lost[j] > 0:
             losers[n_s] = j
             n_s += 1
     if n_s == 0:
+        return 0, 0, True
+    # the candidate regions: per T, the boxes of R = ∩_T L_j (T = {a}: a's lost parts)
+    # holding a voxel of cover level |T|; only they can hold a critical voxel
+    n_reg = 0
+    for subset in range(1, 1 << n_s):
+        lvl = 0
+        for i in range(n_s):
+            lvl += (subset >> i) & 1
+        nr = -1
+        for i in range(n_s):
+            if not (subset >> i) & 1:
+                continue
+            a = losers[i]
+            if nr < 0:
+                for q in range(n_lost[a]):
+                    for b in range(6):
+                        r_a[q, b] = lparts[6 * a + q, b]
+                nr = n_lost[a]
+                continue
+            n_next = 0
+            for p in range(nr):
+                for q in range(n_lost[a]):
+                    if _intersect(r_a, p, lparts, 6 * a + q, r_b, n_next):  # r_b has a spare row
+                        n_next += 1
+                        if n_next > _MAX_PIECES:
+                            return 0, 0, False
+            for p in range(n_next):
+                for b in range(6):
+                    r_a[p, b] = r_b[p, b]
+            nr = n_next
+            if nr == 0:
+                break
+        if nr <= 0:
+            continue
+        if lvl > levels:
+            return 0, 0, False
+        for p in range(nr):
+            if _tab_sum(tab, nt, 2 * (lvl - 1), r_a, p, x0, y0, z0, nx, ny) == 0:
+                continue
+            if n_reg >= _MAX_PIECES:
+                return 0, 0, False
+            for b in range(6):
+                regions[n_reg, b] = r_a[p, b]
+            region_level[n_reg] = lvl
+            n_reg += 1
+    if n_reg == 0:
         return 0, 0, True
     nu = 0  # U as disjoint boxes
     for j in range(nb):
@@ -764,14 +812,13 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
             and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
         ):  # fmt: skip
             continue
-        ng = _box_difference(new[j], old[j], True, grow, scratch)
+        ng = _box_difference(new, j, old, j, True, grow, 0, scratch)
         for q in range(ng):
             near = False
-            for i in range(n_s):
-                a = losers[i]
-                for p in range(n_lost[a]):
-                    if _meets_dilated(grow[q], lparts[a, p]):
-                        near = True
+            for i in range(n_reg):
+                if _meets_dilated(grow, q, regions, i):
+                    near = True
+                    break
             if not near:
                 continue
             # grow[q] minus every box of U so far, as disjoint pieces
@@ -781,7 +828,7 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
             for u in range(nu):
                 n_next = 0
                 for p in range(n_p):
-                    cnt = _box_difference(pieces[p], union[u], True, box2, scratch)
+                    cnt = _box_difference(pieces, p, union, u, True, box2, 0, scratch)
                     if n_next + cnt > _MAX_PIECES:
                         return 0, 0, False
                     for i in range(cnt):
@@ -802,58 +849,13 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
             nu += n_p
     c = 0
     nc = 0
-    for i in range(n_s):  # T = {a}: voxels only box a covers
-        a = losers[i]
-        for p in range(n_lost[a]):
-            dn, dc, exact = _level_region(lparts[a, p], 1, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union, nu, box,
-                                          box2[0], box2[1])  # fmt: skip
-            if not exact:
-                return 0, 0, False
-            nc += dn
-            c += dc
-    for subset in range(1, 1 << n_s):  # |T| ≥ 2: R = ∩_T L_j as disjoint boxes
-        lvl = 0
-        for i in range(n_s):
-            lvl += (subset >> i) & 1
-        if lvl < 2:
-            continue
-        nr = -1
-        for i in range(n_s):
-            if not (subset >> i) & 1:
-                continue
-            a = losers[i]
-            if nr < 0:
-                for q in range(n_lost[a]):
-                    for b in range(6):
-                        r_a[q, b] = lparts[a, q, b]
-                nr = n_lost[a]
-                continue
-            n_next = 0
-            for p in range(nr):
-                for q in range(n_lost[a]):
-                    if _intersect(r_a[p], lparts[a, q], box):
-                        if n_next >= _MAX_PIECES:
-                            return 0, 0, False
-                        for b in range(6):
-                            r_b[n_next, b] = box[b]
-                        n_next += 1
-            for p in range(n_next):
-                for b in range(6):
-                    r_a[p, b] = r_b[p, b]
-            nr = n_next
-            if nr == 0:
-                break
-        if nr <= 0:
-            continue
-        if lvl > levels:
+    for i in range(n_reg):
+        dn, dc, exact = _level_region(regions, i, region_level[i], tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union,
+                                      nu, work)  # fmt: skip
+        if not exact:
             return 0, 0, False
-        for p in range(nr):
-            dn, dc, exact = _level_region(r_a[p], lvl, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union, nu, box,
-                                          box2[0], box2[1])  # fmt: skip
-            if not exact:
-                return 0, 0, False
-            nc += dn
-            c += dc
+        nc += dn
+        c += dc
     return c, nc, True
 
 
@@ -894,7 +896,7 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
         old = np.empty((MAX_WORDS, 6), dtype=np.int64)
         new = np.empty((MAX_WORDS, 6), dtype=np.int64)
         valid = np.empty(MAX_WORDS, dtype=np.bool_)
-        lparts = np.empty((MAX_WORDS, 6, 6), dtype=np.int64)
+        lparts = np.empty((6 * MAX_WORDS, 6), dtype=np.int64)  # box j's lost parts: rows 6j…
         n_lost = np.empty(MAX_WORDS, dtype=np.int64)
         losers = np.empty(MAX_WORDS, dtype=np.int64)
         grow = np.empty((6, 6), dtype=np.int64)
@@ -902,8 +904,10 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
         pieces = np.empty((_MAX_PIECES, 6), dtype=np.int64)
         spare = np.empty((_MAX_PIECES, 6), dtype=np.int64)
         r_a = np.empty((_MAX_PIECES, 6), dtype=np.int64)
-        r_b = np.empty((_MAX_PIECES, 6), dtype=np.int64)
-        box = np.empty(6, dtype=np.int64)
+        r_b = np.empty((_MAX_PIECES + 1, 6), dtype=np.int64)
+        regions = np.empty((_MAX_PIECES, 6), dtype=np.int64)
+        region_level = np.empty(_MAX_PIECES, dtype=np.int64)
+        work = np.empty((3, 6), dtype=np.int64)
         box2 = np.empty((6, 6), dtype=np.int64)
         parts = np.empty((6, 6), dtype=np.int64)
         scratch = np.empty((4, 3), dtype=np.int64)
@@ -921,7 +925,7 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
             index_voxels(where, swept)
             cover[: swept.size] = 0
             for j in range(word_indptr[m], word_indptr[m + 1]):
-                _set_corners(old[0], np.int64(words[j]), k)
+                _set_corners(old, 0, np.int64(words[j]), k)
                 for z in range(old[0, 2], old[0, 5] + 1):
                     for y in range(old[0, 1], old[0, 4] + 1):
                         for x in range(old[0, 0], old[0, 3] + 1):
@@ -962,16 +966,16 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
                                 if flips < 3:  # corrected (1) or detected (2): not a flip of the residual
                                     masks[i] = 0
                             if masks[i] != 0:
-                                _set_corners(old[nb], row_words[i], k)
-                                _set_corners(new[nb], row_words[i] ^ masks[i], k)
+                                _set_corners(old, nb, row_words[i], k)
+                                _set_corners(new, nb, row_words[i] ^ masks[i], k)
                                 valid[nb] = new[nb, 0] <= new[nb, 3] and new[nb, 1] <= new[nb, 4] and new[nb, 2] <= new[nb, 5]
                                 masks[i] = 0
                                 nb += 1
                         if due or nb == 0:
                             continue
                         c, nc, exact = _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, lparts,
-                                                    n_lost, losers, grow, union, pieces, spare, r_a, r_b, box, box2,
-                                                    scratch)  # fmt: skip
+                                                    n_lost, losers, grow, union, pieces, spare, r_a, r_b, regions,
+                                                    region_level, work, box2, scratch)  # fmt: skip
                         if not exact:
                             current += 1
                             no_added = True
