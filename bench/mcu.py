@@ -20,6 +20,14 @@ own process; in it, after a numba warm-up on 64 motions:
   for each SIL whether no ECC / ECC at each interleave meets it (judged on the upper end
   of the FIT interval), with ECC's area overhead.
 
+With ``--campaigns``, the whole mcu campaign as a user runs it, after the library
+calls: ``cefsim run SPEC --out DIR --no-cache`` (cef-aware, D2, ``--count``
+environments, the same shares) per accelerator × interleave, each a child process
+(``bench/scale.py``'s ``run_child``: wall, CPU and peak RSS from its rusage) beside the
+cost model's prediction (``cefsim estimate``), and from its report.json the single-bit
+vs MCU FIT, the DUE FIT, SEC-DED without / with interleaving and the cheapest plan per
+SIL (``mcu.mitigation.best``). ``--campaigns-only`` skips the library calls.
+
 The machine is shared: ``os.getloadavg()`` is printed beside the timings.
 """
 
@@ -181,6 +189,54 @@ def worker(name: str, args) -> dict:
     return out
 
 
+def campaign(name: str, interleave: int, args) -> dict:
+    """One mcu campaign through ``cefsim run`` (see the module docstring)."""
+    import tempfile
+    from pathlib import Path
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from scale import cefsim, estimate, prediction, run_child
+
+    motions = args.motions or 32_768  # --motions: a smaller motion set, not its first motions
+    spec = {
+        "robot": "jaco2", "accelerator": name,
+        "motion_set": {"poses": motions // 2, "motions": motions, "grid": 32, "seed": 1},
+        "environments": {"densities": ["D2"], "count": args.count, "seed": 2}, "mode": "cef-aware",
+        "fault_model": {"kind": "mcu", "sizes": {str(k): v for k, v in SHARES.items()}, "interleave": interleave},
+    }  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="cef-mcu-") as tmp:
+        work = Path(tmp)
+        pred = prediction(estimate(spec, work))
+        (work / "spec.json").write_text(json.dumps(spec))
+        load_before = os.getloadavg()
+        run = run_child(cefsim("run", str(work / "spec.json"), "--out", str(work / "out"), "--no-cache"),
+                        "cefsim run", work / "run.log", timeout=4 * 3600)  # fmt: skip
+        if run["rc"] != 0:
+            return {"accelerator": name, "interleave": interleave, "failed": (work / "run.log").read_text()[-2000:]}
+        mcu = json.loads((work / "out" / "report.json").read_text())["densities"]["D2"]["mcu"]
+    ecc = mcu["ecc"]
+    return {
+        "accelerator": name, "interleave": interleave,
+        "wall_s": round(run["wall"], 1), "cpu_s": round(run["cpu"], 1),
+        "peak_rss_gib": round(run["procs"][0]["peak"] / 2**30, 2),
+        "predicted": {"cpu_s": round(pred.get("cpu", 0.0), 1), "peak_gib": round((pred.get("peak_whole") or 0) / 2**30, 2)},
+        "load": [load_before, os.getloadavg()],
+        "fit_single": mcu["single_bit"]["fit"], "fit_mcu": mcu["fit"], "fit_by_size": mcu["fit_by_size"],
+        "sil_single": mcu["single_bit"]["sil"], "sil_mcu": mcu["sil"], "due_fit": mcu["due"]["fit"],
+        "secded": {"interleave": ecc["without_interleaving"]["interleave"],
+                   "sdc_fit_ci_high": ecc["without_interleaving"]["sdc_fit"]["ci_high"],
+                   "due_fit": ecc["without_interleaving"]["due_fit"]},
+        "secded_interleaved": {"interleave": ecc["with_interleaving"]["interleave"],
+                               "due_fit": ecc["with_interleaving"]["due_fit"]},
+        "cheapest_plan_per_sil": {
+            b["sil_target"]: {"family": b["family"], "feasible": b["feasible"],
+                              "area_overhead_percent": round(b["area_overhead_percent"], 3),
+                              "fit_after": b["fit_after"]}
+            for b in mcu["mitigation"]["best"]
+        },
+    }  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--accelerators", nargs="+", default=["A2", "A4"])
@@ -189,12 +245,14 @@ def main() -> None:
     parser.add_argument("--sample", type=int, default=2000, help="Phase 1 rows measured per event size")
     parser.add_argument("--count", type=int, default=10_000)
     parser.add_argument("--store", default="/tmp/cef-bench-store")
+    parser.add_argument("--campaigns", action="store_true", help="also run the whole mcu campaign (cefsim run) per case")
+    parser.add_argument("--campaigns-only", action="store_true", help="only the whole campaigns")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         print(json.dumps(worker(args.worker, args), default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
         return
-    for name in args.accelerators:
+    for name in [] if args.campaigns_only else args.accelerators:
         cmd = [sys.executable, __file__, "--worker", name, "--interleave", *map(str, args.interleave),
                "--sample", str(args.sample), "--count", str(args.count), "--store", args.store]  # fmt: skip
         if args.motions is not None:
@@ -204,7 +262,11 @@ def main() -> None:
             print(done.stderr, file=sys.stderr)
             raise SystemExit(done.returncode)
         result = json.loads(done.stdout.strip().splitlines()[-1])
-        print(json.dumps(result, indent=1))
+        print(json.dumps(result, indent=1), flush=True)
+    if args.campaigns or args.campaigns_only:
+        for name in args.accelerators:
+            for interleave in args.interleave:
+                print(json.dumps({"campaign": campaign(name, interleave, args)}, indent=1), flush=True)
 
 
 if __name__ == "__main__":

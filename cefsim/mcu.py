@@ -696,6 +696,8 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
         options = [(name, plans[lv - 1]) for name, plans in families.items()]
         feasible = [o for o in options if o[1]["feasible"]]
         name, p = min(feasible or options, key=lambda o: (o[1]["area_overhead_percent"], o[1]["fit_after"]))
+        if p["feasible"] and p["area_overhead_percent"] == 0:
+            name = "none"  # met unprotected: every family's plan protects nothing
         best.append({"sil_target": lv, "family": name, "feasible": p["feasible"], "fit_after": p["fit_after"],
                      "area_overhead_percent": p["area_overhead_percent"]})
     protect_all = {

@@ -208,6 +208,12 @@ def test_secded_plan_hand_case(tmp_path):
         assert plan["area_overhead_percent"] == pytest.approx(100 * 0.98 * 8 / 64 * count / word_fit.size)
         best = m["mitigation"]["best"][lv - 1]
         assert best["family"] == "secded_interleaved" and best["feasible"]
+    assert len(levels) < len(SIL_BOUNDS), "the hand case must meet a SIL unprotected too"
+    for lv in set(SIL_BOUNDS) - set(levels):  # met without protection: no family named
+        best = m["mitigation"]["best"][lv - 1]
+        assert best == {"sil_target": lv, "family": "none", "feasible": True, "fit_after": best["fit_after"],
+                        "area_overhead_percent": 0.0}
+        assert best["fit_after"] == pytest.approx(total, rel=1e-12)
 
 
 def test_study_compares_single_and_mcu_interleaves(tmp_path):
