@@ -284,17 +284,54 @@ def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
     stream_rng(seed, "mitigation", stream).shuffle(perm)
     # equal scores (access_frequency where every word is read alike): the stable sort
     # would keep the permutation, so it is skipped
-    if heuristic != "uniform" and n and scores.min() != scores.max():
-        # one temporary at a time: each is 0.15-0.3 GB for PUMA 761 × A1
-        key = scores[perm]
-        np.negative(key, out=key)
-        by_score = np.argsort(key, kind="stable")
-        del key
-        perm = perm[by_score]
-        del by_score
+    if heuristic == "uniform" or not n or scores.min() == scores.max():
+        return _rank_of(perm, index)
+    low = scores.min()
+    above = np.concatenate([np.flatnonzero(scores[perm[start:start + RANK_BLOCK]] != low) + start
+                            for start in range(0, n, RANK_BLOCK)])
+    if above.size <= n // 2:
+        return _rank_above_lowest(scores, perm, above, low, index)
+    del above
+    # one temporary at a time: each is 0.15-0.3 GB for PUMA 761 × A1
+    key = scores[perm]
+    np.negative(key, out=key)
+    by_score = np.argsort(key, kind="stable")
+    del key
+    perm = perm[by_score]
+    del by_score
+    return _rank_of(perm, index)
+
+
+def _rank_of(order: np.ndarray, index) -> np.ndarray:
+    """``rank[order] = arange(n)`` in blocks (no (n,) ``arange``)."""
+    n = order.size
     rank = np.empty(n, dtype=index)
-    for start in range(0, n, RANK_BLOCK):  # rank[perm] = arange(n), without the arange
-        rank[perm[start:start + RANK_BLOCK]] = np.arange(start, min(n, start + RANK_BLOCK), dtype=index)
+    for start in range(0, n, RANK_BLOCK):
+        rank[order[start:start + RANK_BLOCK]] = np.arange(start, min(n, start + RANK_BLOCK), dtype=index)
+    return rank
+
+
+def _rank_above_lowest(scores: np.ndarray, perm: np.ndarray, above: np.ndarray, low, index) -> np.ndarray:
+    """The stable sort's ranks when most structures share the lowest score (A4's words
+    without Phase-1 rows): the others (``perm[above]``, ``above`` ascending) sorted by
+    descending score, ties in permutation order, come first; the lowest follow in
+    permutation order — what the stable sort of the whole permuted key gives, with
+    per-structure temporaries for the others only."""
+    words = perm[above]
+    del above
+    key = scores[words]
+    np.negative(key, out=key)
+    by_score = np.argsort(key, kind="stable")
+    del key
+    rank = np.empty(perm.size, dtype=index)
+    rank[words[by_score]] = np.arange(words.size, dtype=index)
+    placed = words.size
+    del words, by_score
+    for start in range(0, perm.size, RANK_BLOCK):
+        block = perm[start:start + RANK_BLOCK]
+        lowest = block[scores[block] == low]
+        rank[lowest] = np.arange(placed, placed + lowest.size, dtype=index)
+        placed += lowest.size
     return rank
 
 

@@ -82,15 +82,18 @@ def _reference_rank(scores, seed, heuristic):
 
 @pytest.mark.parametrize("block", [7, 1 << 20])
 def test_structure_order_in_blocks_equals_the_plain_sort(monkeypatch, block):
-    """Blocked rank assignment, the in-place int32 shuffle and skipping the sort of equal
-    scores give the ranks of the plain sort, ties and constant scores included."""
+    """Blocked rank assignment, the in-place int32 shuffle, skipping the sort of equal
+    scores and sorting only the structures above the lowest score when most share it
+    (cs_volume, fit) give the ranks of the plain sort, ties and constant scores included."""
     from cefsim.analysis import mitigation
 
     monkeypatch.setattr(mitigation, "RANK_BLOCK", block)
     rng = np.random.default_rng(11)
     for n in (0, 1, 5, 64, 1001):
+        sparse = np.where(rng.random(n) < 0.8, 0.0, rng.integers(1, 5, n) / 4)  # most at the lowest score, ties above
         cases = {"uniform": np.zeros(n), "cef": rng.integers(0, 4, n).astype(np.int32),
-                 "ideal": rng.random(n), "access_frequency": np.broadcast_to(np.float64(300.0), (n,))}
+                 "ideal": rng.random(n), "access_frequency": np.broadcast_to(np.float64(300.0), (n,)),
+                 "cs_volume": (sparse * 4).astype(np.int64) + 7, "fit": sparse}  # lowest 7 / 0: the sparse path
         for heuristic, scores in cases.items():
             got = mitigation.structure_order(scores, 9, heuristic)
             assert got.dtype == np.int32
