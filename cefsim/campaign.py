@@ -16,6 +16,7 @@ import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -57,7 +58,7 @@ from .store import ArtifactStore, environments_key, motion_set_key
 __all__ = [
     "CampaignResults", "EnvironmentSet", "Image", "MotionSet", "Phase1Result", "Phase2Counts", "Phase2Plan",
     "Roadmap", "SweptPart", "assemble_motion_set", "prepare_roadmap", "sweep_ranges", "sweep_shard",
-    "access_counts", "assemble_report", "bundle_files", "check_spec", "density_figure", "density_report",
+    "access_counts", "assemble_report", "bundle_files", "bundle_writers", "check_spec", "density_figure", "density_report",
     "environments_key", "finish_report", "get_accelerator",
     "merge_phase1", "merge_phase2", "motion_set_key", "motion_shards", "phase1_shard", "phase2_shard", "placement",
     "plan_density", "prepare_environments", "prepare_image", "prepare_motion_set", "report_json_bytes",
@@ -320,27 +321,38 @@ def report_json_bytes(report: dict) -> bytes:
     return (json.dumps(report, sort_keys=True, indent=2, allow_nan=False) + "\n").encode()
 
 
+def bundle_writers(
+    results: CampaignResults, report: dict, density_figures: Mapping[str, str] | None = None, *, bits: bool = True
+) -> dict[str, Callable[[BinaryIO], None]]:
+    """The SPEC §11 bundle as ``{file name: write(binary file)}``, in bundle order: each
+    function streams its file into the target (the image of jaco2 at G = 64 × A4 is
+    1 GB: no file is held whole in memory). ``density_figures``: :func:`density_figure`
+    of some densities, already drawn. ``bits=False`` leaves out ``bits-<A>.parquet`` and
+    ``events-<A>.parquet`` (GBs at paper scale; their writers take a path)."""
+    acc = results.spec.accelerator
+    writers: dict[str, Callable[[BinaryIO], None]] = {"motion_set.npz": results.motion_set.write,
+                                                      f"image-{acc}.npz": results.image.write}
+    if bits:
+        writers[bits_name(results.spec)] = lambda f: write_bits(results, f)
+    if bits and results.mcu is not None:
+        writers[events_name(results.spec)] = lambda f: write_events(results, f)
+    report_json, html = report_json_bytes(report), render_html(report, density_figures).encode()
+    writers["report.json"] = lambda f: f.write(report_json)
+    writers["report.html"] = lambda f: f.write(html)
+    for label, envs in results.environments.items():
+        writers[f"environments-{label}.npz"] = envs.write
+    return writers
+
+
 def bundle_files(
     results: CampaignResults, report: dict, density_figures: Mapping[str, str] | None = None, *, bits: bool = True
 ) -> dict[str, bytes]:
-    """The SPEC §11 bundle as ``{file name: bytes}``; the CLI writes it, the API serves it.
-    ``density_figures``: :func:`density_figure` of some densities, already drawn.
-    ``bits=False`` leaves out ``bits-<A>.parquet`` (GBs at paper scale): :func:`write_bits`
-    streams it to a file instead."""
-    acc = results.spec.accelerator
-    files = {"motion_set.npz": results.motion_set.to_bytes(), f"image-{acc}.npz": results.image.to_bytes()}
-    if bits:
+    """:func:`bundle_writers`' files as ``{file name: bytes}`` (small campaigns, tests)."""
+    files = {}
+    for name, write in bundle_writers(results, report, density_figures, bits=bits).items():
         buf = io.BytesIO()
-        write_bits(results, buf)
-        files[bits_name(results.spec)] = buf.getvalue()
-    if bits and results.mcu is not None:
-        buf = io.BytesIO()
-        write_events(results, buf)
-        files[events_name(results.spec)] = buf.getvalue()
-    files["report.json"] = report_json_bytes(report)
-    files["report.html"] = render_html(report, density_figures).encode()
-    for label, envs in results.environments.items():
-        files[f"environments-{label}.npz"] = envs.to_bytes()
+        write(buf)
+        files[name] = buf.getvalue()
     return files
 
 
@@ -415,12 +427,13 @@ def phase1_identity(spec: CampaignSpec) -> tuple:
     return spec.robot, spec.motion_set.model_dump_json(), spec.accelerator_variant()
 
 
-def write_bundle(out_dir: str | Path, files: Mapping[str, bytes]) -> Path:
-    """Write bundle files into ``out_dir`` (created if needed)."""
+def write_bundle(out_dir: str | Path, writers: Mapping[str, Callable[[BinaryIO], None]]) -> Path:
+    """Write bundle files (:func:`bundle_writers`) into ``out_dir`` (created if needed)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for name, data in files.items():
-        (out / name).write_bytes(data)
+    for name, write in writers.items():
+        with open(out / name, "wb") as f:
+            write(f)
     return out
 
 

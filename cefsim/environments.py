@@ -82,8 +82,13 @@ class EnvironmentSet:
 
     def to_bytes(self) -> bytes:
         buffer = io.BytesIO()
+        self.write(buffer)
+        return buffer.getvalue()
+
+    def write(self, target) -> None:
+        """Write :meth:`to_bytes`'s archive into the binary file ``target``, array by array."""
         np.savez(
-            buffer,
+            target,
             obstacle_indptr=self.obstacle_indptr.astype(np.int64),
             obstacle_voxels=self.obstacle_voxels.astype(np.int32),
             density_percent=np.float64(self.density_percent),
@@ -93,7 +98,6 @@ class EnvironmentSet:
             target_percent=np.float64(self.target_percent),
             seed=np.int64(self.seed),
         )
-        return buffer.getvalue()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> EnvironmentSet:
@@ -112,7 +116,7 @@ class EnvironmentSet:
     def save(self, path) -> None:
         """Write ``environments-<density>.npz`` to ``path`` (the exact name given)."""
         with open(path, "wb") as f:
-            f.write(self.to_bytes())
+            self.write(f)
 
     @classmethod
     def load(cls, path) -> EnvironmentSet:

@@ -386,7 +386,7 @@ def _finalize(w: Walk, step) -> list[Message]:
     w.report = w.compute(step)(spec, w.motion_set, w.image, w.phase1, sections)
     w.results = results = w.campaign_results()
     if w.out_dir is not None:
-        out = cc.write_bundle(w.out_dir, cc.bundle_files(results, w.report, bits=False))
+        out = cc.write_bundle(w.out_dir, cc.bundle_writers(results, w.report, bits=False))
         cc.write_bits(results, out / cc.bits_name(spec))
         if results.mcu is not None:
             cc.write_events(results, out / cc.events_name(spec))

@@ -80,8 +80,14 @@ class MotionSet:
     def to_bytes(self) -> bytes:
         """The SPEC §11 ``motion_set.npz`` archive."""
         buffer = io.BytesIO()
+        self.write(buffer)
+        return buffer.getvalue()
+
+    def write(self, target) -> None:
+        """Write :meth:`to_bytes`'s archive into the binary file ``target``, array by array
+        (the archive is never held whole in memory)."""
         np.savez(
-            buffer,
+            target,
             poses=self.poses.astype(np.float64),
             edges=self.edges.astype(np.int32),
             swept_indptr=self.swept_indptr.astype(np.int64),
@@ -91,7 +97,6 @@ class MotionSet:
             robot=np.str_(self.robot),
             joints=np.array(self.joints, dtype=np.str_),
         )
-        return buffer.getvalue()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> MotionSet:
@@ -110,7 +115,7 @@ class MotionSet:
     def save(self, path) -> None:
         """Write ``motion_set.npz`` to ``path`` (the exact name given)."""
         with open(path, "wb") as f:
-            f.write(self.to_bytes())
+            self.write(f)
 
     @classmethod
     def load(cls, path) -> MotionSet:

@@ -265,7 +265,7 @@ class Image:
         """Write the SPEC §11 file (keys ``word_bits``, ``indptr``, ``words``, plus
         ``accelerator`` and ``grid``)."""
         with open(path, "wb") as f:
-            np.savez(f, **self._arrays())
+            self.write(f)
 
     @classmethod
     def load(cls, path) -> "Image":
@@ -274,8 +274,12 @@ class Image:
 
     def to_bytes(self) -> bytes:
         buf = io.BytesIO()
-        np.savez(buf, **self._arrays())
+        self.write(buf)
         return buf.getvalue()
+
+    def write(self, target) -> None:
+        """Write :meth:`to_bytes`'s archive into the binary file ``target``, array by array."""
+        np.savez(target, **self._arrays())
 
     @classmethod
     def from_bytes(cls, data: bytes) -> "Image":

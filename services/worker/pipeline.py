@@ -13,7 +13,6 @@ by content so a second write is a no-op.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from collections.abc import Callable
@@ -702,13 +701,14 @@ def finalize(campaign_id: str) -> Next:
     )
     report = cc.assemble_report(spec, motion_set, image, phase1, {label: parts[label]["section"] for label in labels})
     digests: dict[str, str] = {}
-    bits = _bits_file(campaign_id, finished, digests)  # first: its passes are the step's peak
+    # the exports first: their passes are the step's peak
+    exports = [_stored_file(campaign_id, cc.bits_name(spec), lambda path: cc.write_bits(finished, path), digests)]
     if finished.mcu is not None:  # events-<A>.parquet (SPEC §15), as the bits export
-        bits = [bits, _bits_file(campaign_id, finished, digests, cc.events_name(spec), cc.write_events)]
-    files = cc.bundle_files(finished, report, {label: parts[label]["figure"] for label in labels}, bits=False)
-    rows = [CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=len(data),
-                         data=data) for name, data in files.items()] + (bits if isinstance(bits, list) else [bits])
-    digests.update({name: hashlib.sha256(data).hexdigest() for name, data in files.items()})
+        exports.append(_stored_file(campaign_id, cc.events_name(spec), lambda path: cc.write_events(finished, path),
+                                    digests))
+    writers = cc.bundle_writers(finished, report, {label: parts[label]["figure"] for label in labels}, bits=False)
+    rows = [_stored_file(campaign_id, name, lambda path, write=write: _write_to(path, write), digests)
+            for name, write in writers.items()] + exports
     lease.drop()  # before the row lock below, which the heartbeat's UPDATE would wait on
     with session_scope() as db_session:
         # Row lock (a no-op on SQLite, whose writers are serialized anyway): a second
@@ -722,14 +722,17 @@ def finalize(campaign_id: str) -> Next:
     return Next()
 
 
-def _bits_file(campaign_id: str, finished: cc.CampaignResults, digests: dict[str, str], name: str | None = None,
-               write=None) -> CampaignFile:
-    """``bits-<A>.parquet`` (or ``name`` written by ``write``), written part by part to the
-    file store; kept in the row when it is small (``CEF_INLINE_FILE_BYTES``)."""
-    name = name or cc.bits_name(finished.spec)
+def _write_to(path, write) -> None:
+    with open(path, "wb") as f:
+        write(f)
+
+
+def _stored_file(campaign_id: str, name: str, write: Callable, digests: dict[str, str]) -> CampaignFile:
+    """Bundle file ``name``, streamed by ``write(path)`` to the file store (the image of a
+    large campaign is GBs); kept in the row when it is small (``CEF_INLINE_FILE_BYTES``)."""
     path = bundle_files.scratch(campaign_id, name)
     try:
-        (write or cc.write_bits)(finished, path)
+        write(path)
         size, digests[name] = path.stat().st_size, bundle_files.sha256_of(path)
         row = CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=size)
         if size <= get_settings().inline_file_bytes:

@@ -60,8 +60,9 @@ def test_redis_postgres_real_worker(pg_url, queue_name, tmp_path, in_process_bun
 def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
     """Two cef-worker processes carry one campaign between them (motion-set sweep, Phase 1,
     the plan, Phase 2 in two rounds and the report section): both do work, every row runs once,
-    and the bundle is the in-process one, byte for byte. The bits export goes to the
-    file store (``CEF_INLINE_FILE_BYTES=0``), is served from there and deleted with the campaign."""
+    and the bundle is the in-process one, byte for byte. Every bundle file (the bits export,
+    the image, the motion set...) is streamed to the file store (``CEF_INLINE_FILE_BYTES=0``),
+    served from there and deleted with the campaign."""
     from cefsim.campaign import bundle_files, run_campaign
     from cefsim.spec import parse_spec
 
@@ -86,10 +87,11 @@ def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
         assert stored.read_bytes() == expected[bits]
         engine = create_engine(pg_url)
         with engine.connect() as conn:
-            row = conn.execute(text("SELECT data IS NULL, path, size FROM files WHERE campaign_id = :c AND name = :n"),
-                               {"c": status["id"], "n": bits}).one()
+            rows = conn.execute(text("SELECT name, data IS NULL, path, size FROM files WHERE campaign_id = :c"),
+                                {"c": status["id"]}).all()
         engine.dispose()
-        assert row == (True, f"{status['id']}/{bits}", len(expected[bits]))
+        # every bundle file was streamed to the file store, the image and motion set too
+        assert sorted(rows) == sorted((name, True, f"{status['id']}/{name}", len(data)) for name, data in expected.items())
         rows = {kind: _shards(pg_url, status["id"], kind) for kind in ("sweep", "phase1", "plan", "phase2", "report")}
         client.delete(status["id"])
         assert not stored.parent.exists()
