@@ -101,7 +101,17 @@ class EnvironmentSet:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> EnvironmentSet:
-        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        return cls.load(io.BytesIO(data))
+
+    def save(self, path) -> None:
+        """Write ``environments-<density>.npz`` to ``path`` (the exact name given)."""
+        with open(path, "wb") as f:
+            self.write(f)
+
+    @classmethod
+    def load(cls, path) -> EnvironmentSet:
+        """Read an ``environments-<density>.npz`` from a path or binary file, array by array."""
+        with np.load(path, allow_pickle=False) as z:
             return cls(
                 robot=str(z["robot"]),
                 grid=int(z["grid"]),
@@ -112,16 +122,6 @@ class EnvironmentSet:
                 obstacle_indptr=z["obstacle_indptr"],
                 obstacle_voxels=z["obstacle_voxels"],
             )
-
-    def save(self, path) -> None:
-        """Write ``environments-<density>.npz`` to ``path`` (the exact name given)."""
-        with open(path, "wb") as f:
-            self.write(f)
-
-    @classmethod
-    def load(cls, path) -> EnvironmentSet:
-        with open(path, "rb") as f:
-            return cls.from_bytes(f.read())
 
 
 def parse_density(density: str | float) -> tuple[str, float]:

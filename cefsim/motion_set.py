@@ -100,7 +100,17 @@ class MotionSet:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> MotionSet:
-        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        return cls.load(io.BytesIO(data))
+
+    def save(self, path) -> None:
+        """Write ``motion_set.npz`` to ``path`` (the exact name given)."""
+        with open(path, "wb") as f:
+            self.write(f)
+
+    @classmethod
+    def load(cls, path) -> MotionSet:
+        """Read a ``motion_set.npz`` from a path or binary file, array by array."""
+        with np.load(path, allow_pickle=False) as z:
             return cls(
                 robot=str(z["robot"]),
                 grid=int(z["grid"]),
@@ -111,16 +121,6 @@ class MotionSet:
                 swept_voxels=z["swept_voxels"],
                 joints=_joints(z),
             )
-
-    def save(self, path) -> None:
-        """Write ``motion_set.npz`` to ``path`` (the exact name given)."""
-        with open(path, "wb") as f:
-            self.write(f)
-
-    @classmethod
-    def load(cls, path) -> MotionSet:
-        with open(path, "rb") as f:
-            return cls.from_bytes(f.read())
 
 
 def _joints(archive) -> tuple[str, ...]:

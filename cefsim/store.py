@@ -67,13 +67,13 @@ class ArtifactStore:
         cls = KINDS[name]
         path = self.path(key, name)
         if path.exists():
-            return cls.from_bytes(path.read_bytes())
+            return cls.load(path)  # array by array, not the file's bytes first
         artifact = build()
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{key}.", suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as f:
-                f.write(artifact.to_bytes())
+                artifact.write(f)
             os.replace(tmp, path)
         except BaseException:
             os.unlink(tmp)

@@ -283,8 +283,7 @@ class Image:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> "Image":
-        with np.load(io.BytesIO(data), allow_pickle=False) as a:
-            return cls._from_arrays(a)
+        return cls.load(io.BytesIO(data))
 
 
 MOTIONS_PER_STEP = 4096  # motions per progress step

@@ -3,8 +3,12 @@
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import io
 import json
+import os
+import threading
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -21,6 +25,7 @@ from ..database import session_scope
 from .models import Artifact
 
 T = TypeVar("T")
+log = logging.getLogger("cef.artifacts")
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,27 +127,93 @@ def load(key: str, kind: type[T], *, cache: bool = True) -> T | None:
             _cache.pop(key, None)
         return None
     with session_scope() as db_session:
-        data = db_session.scalar(select(Artifact.data).where(Artifact.key == key))
-    if data is None:
+        row = db_session.execute(select(Artifact.data, Artifact.path, Artifact.size).where(Artifact.key == key)).one_or_none()
+    if row is None:
         return None
-    obj = kind.from_bytes(data)
+    data, path, size = row
+    file = None if path is None else get_settings().files_root / path
+    if file is not None and not file.exists():  # a file store wiped or not shared: rebuilt and stored again
+        log.warning("artifact %s: its file %s is missing; read as not stored", key, path)
+        return None
+    if file is None:
+        obj = kind.from_bytes(data)
+    elif hasattr(kind, "load"):  # a streaming kind reads its file array by array
+        obj = kind.load(file)
+    else:
+        obj = kind.from_bytes(file.read_bytes())
     if cache:
-        _remember(key, obj, len(data))
+        _remember(key, obj, size)
     return obj
 
 
 def save(key: str, obj: object, *, cache: bool = True) -> None:
-    """Store ``obj.to_bytes()`` under ``key`` unless someone already did (same bytes);
-    ``cache=False`` keeps it out of the process's cache (large parts read once each)."""
-    data = obj.to_bytes()
-    try:
-        with session_scope() as db_session:
-            if not exists(db_session=db_session, key=key):
-                db_session.add(Artifact(key=key, kind=type(obj).__name__, size=len(data), data=data))
-    except IntegrityError:
-        pass  # a concurrent worker stored the same content first
+    """Store ``obj`` under ``key`` unless someone already did (same bytes): in the row, or
+    above ``CEF_INLINE_FILE_BYTES`` in the file store (:func:`_blob`); ``cache=False`` keeps
+    it out of the process's cache (large parts read once each)."""
+    with session_scope() as db_session:
+        row = db_session.execute(select(Artifact.path).where(Artifact.key == key)).one_or_none()
+    size = None
+    if row is not None and row.path is not None and not (get_settings().files_root / row.path).exists():
+        _blob(key, obj, to_file=True)  # its row outlived its file: the same bytes again, at the same path
+    elif row is None:
+        data, path, size = _blob(key, obj)
+        try:
+            with session_scope() as db_session:
+                if not exists(db_session=db_session, key=key):
+                    db_session.add(Artifact(key=key, kind=type(obj).__name__, size=size, data=data, path=path))
+        except IntegrityError:
+            pass  # a concurrent worker stored the same content first (its file, if any, is the same bytes)
     if cache:
-        _remember(key, obj, len(data))
+        _remember(key, obj, size or 0)
+
+
+ARTIFACTS = "artifacts"  # folder of the file store holding large artifacts
+
+
+def artifact_path(key: str) -> str:
+    """Relative path of artifact ``key`` in the file store (keys hold ``/``: named by their hash)."""
+    return f"{ARTIFACTS}/{hashlib.sha256(key.encode()).hexdigest()}.bin"
+
+
+def _blob(key: str, obj, to_file: bool = False) -> tuple[bytes | None, str | None, int]:
+    """``(data, path, size)`` of ``obj`` for its row: its bytes, or — above
+    ``CEF_INLINE_FILE_BYTES``, or always with ``to_file`` — the file store path it was
+    written to (temporary name, then renamed). Kinds with ``write(file)`` (image, motion
+    set, environments) stream into the file; the others are encoded with ``to_bytes``
+    first."""
+    settings = get_settings()
+    write = getattr(obj, "write", None)
+    if write is None:
+        data = obj.to_bytes()
+        if len(data) <= settings.inline_file_bytes and not to_file:
+            return data, None, len(data)
+        write = lambda f: f.write(data)  # noqa: E731
+    relative = artifact_path(key)
+    final = settings.files_root / relative
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.stem}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+        size = tmp.stat().st_size
+        if size <= settings.inline_file_bytes and not to_file:
+            return tmp.read_bytes(), None, size
+        os.replace(tmp, final)
+        return None, relative, size
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def stored_paths(*, db_session: Session, condition) -> list[str]:
+    """File store paths of the artifacts matching ``condition`` (before deleting their rows)."""
+    return list(db_session.scalars(select(Artifact.path).where(condition, Artifact.path.is_not(None))))
+
+
+def remove_files(paths) -> None:
+    """Delete artifacts' files from the store (their rows are gone)."""
+    root = get_settings().files_root
+    for path in paths:
+        (root / path).unlink(missing_ok=True)
 
 
 def get_or_create(key: str, build: Callable[[], T], kind: type[T]) -> T:

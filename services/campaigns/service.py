@@ -8,7 +8,7 @@ import hashlib
 import uuid
 from collections.abc import Sequence
 
-from sqlalchemy import case, func, select, text, update
+from sqlalchemy import and_, case, func, select, text, update
 from sqlalchemy import delete as delete_rows
 from sqlalchemy.orm import Session
 
@@ -278,6 +278,7 @@ def delete(*, db_session: Session, campaign: Campaign) -> dict:
     shards and the artifacts no other campaign's spec names. Rows of shared scopes
     (a motion set's sweep, a Phase 1) it created pass to another campaign using them.
     Returns what was removed: ``{"files", "shards", "artifacts"}`` counts."""
+    from ..artifacts import service as artifact_store
     from ..artifacts.models import Artifact
 
     others = db_session.scalars(select(Campaign).where(Campaign.id != campaign.id)).all()
@@ -298,20 +299,24 @@ def delete(*, db_session: Session, campaign: Campaign) -> dict:
     removed = {
         "files": db_session.execute(delete_rows(CampaignFile).where(CampaignFile.campaign_id == campaign.id)).rowcount,
         "shards": db_session.execute(delete_rows(Shard).where(Shard.campaign_id == campaign.id)).rowcount,
-        "artifacts": db_session.execute(delete_rows(Artifact).where(Artifact.key.in_(sorted(mine)))).rowcount if mine else 0,
+        "artifacts": 0,
     }
-    for key in mine:  # an mcu campaign's event parts, plans and counts live under its Phase 1 / plan keys
-        removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
-            Artifact.key.startswith(versioned("events", f"{key}/"), autoescape=True))).rowcount
+    gone = [Artifact.key.in_(sorted(mine))] if mine else []
+    # an mcu campaign's event parts, plans and counts live under its Phase 1 / plan keys
+    gone += [Artifact.key.startswith(versioned("events", f"{key}/"), autoescape=True) for key in mine]
     if campaign.phase1_key in mine:  # its parts' summaries (results.part_summary_key)
-        removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
-            Artifact.key.startswith(f"{campaign.phase1_key}/summary/", autoescape=True))).rowcount
+        gone.append(Artifact.key.startswith(f"{campaign.phase1_key}/summary/", autoescape=True))
     for counts in (key for key in mine if key.startswith("counts.")):  # the placement maps made from them
-        removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(
-            Artifact.key.startswith("placement.", autoescape=True), Artifact.key.contains(f"/{counts}/", autoescape=True))).rowcount
+        gone.append(and_(Artifact.key.startswith("placement.", autoescape=True),
+                         Artifact.key.contains(f"/{counts}/", autoescape=True)))
+    artifact_files = []
+    for condition in gone:
+        artifact_files += artifact_store.stored_paths(db_session=db_session, condition=condition)
+        removed["artifacts"] += db_session.execute(delete_rows(Artifact).where(condition)).rowcount
     db_session.execute(delete_rows(Campaign).where(Campaign.id == campaign.id))
     from .files import remove, remove_shard_results
 
     remove(campaign.id)
     remove_shard_results(stored_results)
+    artifact_store.remove_files(artifact_files)
     return removed

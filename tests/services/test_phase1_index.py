@@ -93,9 +93,12 @@ def test_large_shard_results_live_in_the_file_store_and_go_with_the_campaign(cli
     """A shard result above ``CEF_INLINE_FILE_BYTES`` is written to the file store (row:
     ``result`` NULL, ``result_path``, ``result_size``) and read from there by every later
     step — the report is the in-process one, byte for byte; the owner's stored bytes count
-    it; deleting the campaign removes the files with the rows."""
+    it; deleting the campaign removes the files with the rows. Artifacts above it (the
+    image, the motion set, the environments...) live there too, streamed in and out."""
     from cefsim.campaign import report_json_bytes, run_campaign
     from cefsim.spec import parse_spec
+    from services.artifacts import service as artifacts
+    from services.artifacts.models import Artifact
     from services.campaigns import results
     from services.campaigns.models import Campaign, Shard
     from services.campaigns.service import phase1_scope, stored_bytes
@@ -113,11 +116,56 @@ def test_large_shard_results_live_in_the_file_store_and_go_with_the_campaign(cli
             (Shard.campaign_id == done["id"]) | (Shard.scope == phase1_scope(p1_key)))).all()
         owner = db_session.get(Campaign, done["id"]).owner_id
         charged = stored_bytes(db_session=db_session, owner_id=owner)
+        blobs = db_session.execute(select(Artifact.key, Artifact.kind, Artifact.data, Artifact.path, Artifact.size)).all()
     stored = [(kind, path, size) for kind, result, path, size in rows if path is not None]
     assert {kind for kind, _, _ in stored} >= {"phase1"}
     assert all(result is None for _, result, path, _ in rows if path is not None)
     assert all((root / path).stat().st_size == size > 2048 for _, path, size in stored)
     assert charged >= sum(size for _, _, size in stored)
 
+    in_store = [(key, kind, path, size) for key, kind, data, path, size in blobs if path is not None]
+    assert {kind for _, kind, _, _ in in_store} >= {"Image", "MotionSet"}  # this motion set's own (seed 63)
+    assert all(data is None for _, _, data, path, _ in blobs if path is not None)
+    assert all(path == artifacts.artifact_path(key) and (root / path).stat().st_size == size > 2048
+               for key, _, path, size in in_store)
+    assert all(size <= 2048 for key, _, data, path, size in blobs if path is None and key.startswith(p1_key))
+
     assert client.delete(f"/v1/campaigns/{done['id']}").status_code == 204
     assert not any((root / path).exists() for _, path, _ in stored)
+    assert not any((root / artifacts.artifact_path(key)).exists() for key, kind, _, _ in in_store
+                   if kind in ("Image", "MotionSet"))  # no other campaign used them
+
+
+def test_large_artifact_round_trip_and_a_lost_file_is_stored_again(client, monkeypatch):
+    """Above ``CEF_INLINE_FILE_BYTES`` an artifact is a file named by its key's hash (row:
+    ``data`` NULL); it reads back equal, streamed kinds array by array; a row whose file
+    is gone (a wiped store) reads as not stored, and saving it again writes the file back."""
+    import numpy as np
+
+    from cefsim.campaign import EnvironmentSet
+    from services.artifacts import service as artifacts
+    from services.artifacts.models import Artifact
+    from services.config import get_settings
+    from services.database import session_scope
+
+    monkeypatch.setattr(get_settings(), "inline_file_bytes", 2048)
+    rng = np.random.default_rng(5)
+    envs = EnvironmentSet(robot="jaco2", grid=16, label="D1", target_percent=1.0, density_percent=1.0, seed=9,
+                          obstacle_indptr=np.array([0, 3000], np.int64),
+                          obstacle_voxels=np.sort(rng.choice(16**3, 3000, replace=False)).astype(np.int32))
+    small = artifacts.Json({"a": 1})
+    for key, obj in (("test-artifact/envs", envs), ("test-artifact/small", small)):
+        artifacts.save(key, obj, cache=False)
+    with session_scope() as db_session:
+        rows = {r.key: r for r in db_session.query(Artifact).filter(Artifact.key.startswith("test-artifact/"))}
+        big, little = rows["test-artifact/envs"], rows["test-artifact/small"]
+        assert big.data is None and big.path == artifacts.artifact_path("test-artifact/envs")
+        assert little.path is None and little.data == small.to_bytes()
+    file = get_settings().files_root / big.path
+    assert file.read_bytes() == envs.to_bytes() and big.size == file.stat().st_size
+    back = artifacts.load("test-artifact/envs", EnvironmentSet, cache=False)
+    assert back.to_bytes() == envs.to_bytes()
+    file.unlink()
+    assert artifacts.load("test-artifact/envs", EnvironmentSet, cache=False) is None
+    artifacts.save("test-artifact/envs", envs, cache=False)
+    assert file.read_bytes() == envs.to_bytes()
