@@ -338,16 +338,6 @@ def box_levels(sizes: np.ndarray, interleave: int) -> tuple[int, int]:
 
 def _phase1_rows(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray, lo: int, hi: int):
     """``(event, cef, cs_volume)`` of the events of motions ``[lo, hi)`` with an effect."""
-    if image.accelerator == "A4":  # events enumerated in the kernel from the swept voxels
-        part = motion_slice(image, motion_set, lo, hi)
-        bound = np.diff(part.voxel_indptr) * int(sizes.sum())
-        out_ptr = np.concatenate([[0], np.cumsum(bound)]).astype(np.int64)
-        ids, cef, cs, n_rows = kernels.flat_octree_phase1(
-            part.word_indptr, part.voxels, part.voxel_indptr, exposed_face_counts(part.voxels, part.voxel_indptr, check_grid(part.grid)),
-            check_grid(part.grid), layout.row_indptr[lo : hi + 1],
-            layout.interleave, sizes, out_ptr,
-        )  # fmt: skip
-        return kernels.compact_rows(out_ptr, n_rows, ids, cef, cs)
     events = candidate_events(image, motion_set, layout, sizes, lo, hi)
     if events.size == 0:
         return events, np.zeros(0, np.int32), np.zeros(0, np.int32)
@@ -367,20 +357,52 @@ def box_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray,
     in batches of motions written into one scratch slot array and compacted into the
     result (sized for every event site; only the rows' pages are ever touched, and the
     result is a view of its first rows)."""
-    bound = motion_event_counts(layout, sizes, start, stop)
-    cuts = list(range(start, stop, BOX_BATCH)) + [stop]
-    per_batch = [int(bound[a - start : b - start].sum()) for a, b in zip(cuts, cuts[1:])]
-    scratch = [np.empty(max(per_batch, default=0), dtype) for dtype in (np.int64, np.int32, np.int32)]
-    out = [np.empty(int(bound.sum()), dtype) for dtype in (np.int64, np.int32, np.int32)]
     levels, e_levels = box_levels(sizes, layout.interleave)
-    pos = 0
-    for lo, hi in zip(cuts, cuts[1:]):
+
+    def batch(lo, hi, out_ptr, *scratch):
         part = motion_slice(image, motion_set, lo, hi)
-        out_ptr = np.concatenate([[0], np.cumsum(bound[lo - start : hi - start])]).astype(np.int64)
-        n_rows = kernels.box_register_phase1(
+        return kernels.box_register_phase1(
             part.words, part.word_indptr, part.voxels, part.voxel_indptr, part.grid, check_grid(part.grid),
             layout.row_indptr[lo : hi + 1], layout.interleave, sizes, levels, e_levels, secded, out_ptr, *scratch,
         )  # fmt: skip
+
+    return slotted_rows(motion_event_counts(layout, sizes, start, stop), start, stop, BOX_BATCH, batch, progress)
+
+
+def flat_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray, start: int, stop: int, progress=None):
+    """``(event, cef, cs_volume)`` of A4's events of motions ``[start, stop)`` with an
+    effect: enumerated in the kernel from the swept voxels (``kernels.flat_octree_phase1``;
+    a motion's slot: its swept voxels × the sum of the sizes)."""
+
+    def batch(lo, hi, out_ptr, *scratch):
+        part = motion_slice(image, motion_set, lo, hi)
+        faces = exposed_face_counts(part.voxels, part.voxel_indptr, check_grid(part.grid))
+        return kernels.flat_octree_phase1(
+            part.word_indptr, part.voxels, part.voxel_indptr, faces, check_grid(part.grid),
+            layout.row_indptr[lo : hi + 1], layout.interleave, sizes, out_ptr, *scratch,
+        )  # fmt: skip
+
+    bound = np.diff(np.asarray(motion_set.swept_indptr[start : stop + 1], dtype=np.int64)) * int(sizes.sum())
+    return slotted_rows(bound, start, stop, A4_BATCH, batch, progress)
+
+
+def slotted_rows(bound: np.ndarray, start: int, stop: int, batch_motions: int, batch, progress=None):
+    """``(event, cef, cs_volume)`` of a kernel that writes each motion's rows into its own
+    slot: ``bound`` (int64, one per motion of ``[start, stop)``) the slots' sizes;
+    ``batch(lo, hi, out_ptr, ids, cef, cs)`` runs the kernel on motions ``[lo, hi)`` into
+    scratch slots (one scratch reused by every batch) and returns each motion's rows. They
+    are compacted straight into arrays sized for every slot, of which only the rows' pages
+    are ever touched (no per-batch result and no concatenation: each row is written
+    twice, and the pages of first touch — the VM's cost — are those of the scratch and of
+    the rows); the result is a view of their first rows."""
+    cuts = list(range(start, stop, batch_motions)) + [stop]
+    per_batch = [int(bound[a - start : b - start].sum()) for a, b in zip(cuts, cuts[1:])]
+    scratch = [np.empty(max(per_batch, default=0), dtype) for dtype in (np.int64, np.int32, np.int32)]
+    out = [np.empty(int(bound.sum()), dtype) for dtype in (np.int64, np.int32, np.int32)]
+    pos = 0
+    for lo, hi in zip(cuts, cuts[1:]):
+        out_ptr = np.concatenate([[0], np.cumsum(bound[lo - start : hi - start])]).astype(np.int64)
+        n_rows = batch(lo, hi, out_ptr, *scratch)
         pos = kernels.compact_rows_into(out_ptr, n_rows, *scratch, *out, pos)
         if progress is not None:
             progress(hi - start, stop - start)
@@ -399,8 +421,9 @@ def run_event_phase1(
     sizes = check_sizes(sizes)
     stop = image.n_motions if stop is None else stop
     require(0 <= start <= stop <= image.n_motions, "stop", f"motion range [{start}, {stop})", f"0 ≤ start ≤ stop ≤ {image.n_motions}")
-    if image.accelerator == "A2":
-        event, cef, cs = box_phase1(image, motion_set, layout, sizes, start, stop, progress)
+    if image.accelerator in ("A2", "A4"):  # events enumerated in the kernel, written into slots
+        phase1 = box_phase1 if image.accelerator == "A2" else flat_phase1
+        event, cef, cs = phase1(image, motion_set, layout, sizes, start, stop, progress)
         return EventPhase1Result(image.accelerator, image.word_bits, layout.interleave, sizes,
                                  event_counts(layout, sizes, start, stop), (start, stop), event, cef, cs)
     ids, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]

@@ -158,7 +158,7 @@ def flat_octree_events(
 
 
 @njit(cache=True, parallel=True)
-def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, interleave, sizes, out_ptr):
+def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, interleave, sizes, out_ptr, ids, cef, cs):
     """Phase 1 of A4 without a list of events: every event site of ``sizes`` that flips
     a swept voxel's bit (the others have no effect), in id order, with its CEF and CS
     volume (``flat_octree_events``'s argument). A row's occupied columns are found from
@@ -168,15 +168,13 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, 
 
     ``first_rows`` (n_motions + 1): global row of each motion's first row;
     ``out_ptr`` (n_motions + 1): motion ``m`` writes at most ``out_ptr[m+1] − out_ptr[m]``
-    rows from ``out_ptr[m]`` (its swept voxels × the sum of the sizes). Returns
-    ``(id int64, cef int32, cs int32, n_rows int64 per motion)``.
+    rows (its swept voxels × the sum of the sizes) from ``out_ptr[m]`` into ``ids``
+    (int64), ``cef``, ``cs`` (int32), at least ``out_ptr[-1]`` long. Returns ``n_rows``
+    (int64 per motion).
     """
     n_motions = word_indptr.size - 1
     columns = 64 * interleave
     max_size = sizes[-1]
-    ids = np.empty(out_ptr[-1], dtype=np.int64)
-    cef = np.empty(out_ptr[-1], dtype=np.int32)
-    cs = np.empty(out_ptr[-1], dtype=np.int32)
     n_rows = np.zeros(n_motions, dtype=np.int64)
     for chunk in prange(CHUNKS):
         where = np.full(1 << 3 * k, -1, dtype=np.int32)
@@ -241,12 +239,14 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, 
                 i0 = i1
             n_rows[m] = n - out_ptr[m]
             clear_voxels(where, swept)
-    return ids, cef, cs, n_rows
+    return n_rows
 
 
 @njit(cache=True)
 def compact_rows_into(out_ptr, n_rows, ids, cef, cs, dst_id, dst_cef, dst_cs, pos):
-    """:func:`compact_rows` written to ``dst_*[pos:]``; returns the position after them."""
+    """The first ``n_rows[m]`` rows of each motion's slot ``out_ptr[m]:out_ptr[m+1]`` of
+    ``ids``/``cef``/``cs``, in order, written to ``dst_*[pos:]``; returns the position
+    after them."""
     for m in range(n_rows.size):
         for i in range(n_rows[m]):
             dst_id[pos] = ids[out_ptr[m] + i]
@@ -254,24 +254,6 @@ def compact_rows_into(out_ptr, n_rows, ids, cef, cs, dst_id, dst_cef, dst_cs, po
             dst_cs[pos] = cs[out_ptr[m] + i]
             pos += 1
     return pos
-
-
-@njit(cache=True)
-def compact_rows(out_ptr, n_rows, ids, cef, cs):
-    """The first ``n_rows[m]`` rows of each motion's slot ``out_ptr[m]:out_ptr[m+1]``,
-    concatenated: ``(id, cef, cs)``."""
-    start = np.zeros(n_rows.size + 1, dtype=np.int64)
-    for m in range(n_rows.size):
-        start[m + 1] = start[m] + n_rows[m]
-    out_id = np.empty(start[-1], dtype=np.int64)
-    out_cef = np.empty(start[-1], dtype=np.int32)
-    out_cs = np.empty(start[-1], dtype=np.int32)
-    for m in range(n_rows.size):  # memory-bound: one thread is enough
-        for i in range(n_rows[m]):
-            out_id[start[m] + i] = ids[out_ptr[m] + i]
-            out_cef[start[m] + i] = cef[out_ptr[m] + i]
-            out_cs[start[m] + i] = cs[out_ptr[m] + i]
-    return out_id, out_cef, out_cs
 
 
 # --- A2: box registers --------------------------------------------------------------
