@@ -309,6 +309,14 @@ def _box_difference(o, i, n, j, n_valid, out, first, scratch):
 
 
 @njit(cache=True, inline="always")
+def _copy_boxes(dst, d0, src, s0, n):
+    """Rows ``src[s0 : s0 + n]`` into ``dst[d0 : d0 + n]`` (boxes; no views)."""
+    for p in range(n):
+        for b in range(6):
+            dst[d0 + p, b] = src[s0 + p, b]
+
+
+@njit(cache=True, inline="always")
 def _set_corners(b, i, w, k):
     m = (np.int64(1) << k) - 1
     for f in range(6):
@@ -754,9 +762,7 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
                 continue
             a = losers[i]
             if nr < 0:
-                for q in range(n_lost[a]):
-                    for b in range(6):
-                        r_a[q, b] = lparts[6 * a + q, b]
+                _copy_boxes(r_a, 0, lparts, 6 * a, n_lost[a])
                 nr = n_lost[a]
                 continue
             n_next = 0
@@ -766,9 +772,7 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
                         n_next += 1
                         if n_next > _MAX_PIECES:
                             return 0, 0, False
-            for p in range(n_next):
-                for b in range(6):
-                    r_a[p, b] = r_b[p, b]
+            _copy_boxes(r_a, 0, r_b, 0, n_next)
             nr = n_next
             if nr == 0:
                 break
@@ -781,8 +785,7 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
                 continue
             if n_reg >= _MAX_PIECES:
                 return 0, 0, False
-            for b in range(6):
-                regions[n_reg, b] = r_a[p, b]
+            _copy_boxes(regions, n_reg, r_a, p, 1)
             region_level[n_reg] = lvl
             n_reg += 1
     if n_reg == 0:
@@ -805,29 +808,22 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
                 continue
             # grow[q] minus every box of U so far, as disjoint pieces
             n_p = 1
-            for b in range(6):
-                pieces[0, b] = grow[q, b]
+            _copy_boxes(pieces, 0, grow, q, 1)
             for u in range(nu):
                 n_next = 0
                 for p in range(n_p):
                     cnt = _box_difference(pieces, p, union, u, True, box2, 0, scratch)
                     if n_next + cnt > _MAX_PIECES:
                         return 0, 0, False
-                    for i in range(cnt):
-                        for b in range(6):
-                            spare[n_next + i, b] = box2[i, b]
+                    _copy_boxes(spare, n_next, box2, 0, cnt)
                     n_next += cnt
-                for p in range(n_next):
-                    for b in range(6):
-                        pieces[p, b] = spare[p, b]
+                _copy_boxes(pieces, 0, spare, 0, n_next)
                 n_p = n_next
                 if n_p == 0:
                     break
             if nu + n_p > _MAX_PIECES:
                 return 0, 0, False
-            for p in range(n_p):
-                for b in range(6):
-                    union[nu + p, b] = pieces[p, b]
+            _copy_boxes(union, nu, pieces, 0, n_p)
             nu += n_p
     c = 0
     nc = 0
