@@ -10,8 +10,9 @@ x-cef-env: &cef-env
   CEF_BROKER_URL: redis://redis:6379/0
   CEF_WORKER_CONCURRENCY: "1"
   CEF_LOG_FORMAT: json
-  # Bundle files too large for the database (the bits export at paper scale): a volume
-  # that the API (serves them) and every worker (writes them) share.
+  # Bundle files, shard results and artifacts too large for the database (the bits
+  # export, Phase-1 parts, images and motion sets at paper scale): a volume that the API
+  # (serves the files) and every worker (writes and reads them all) share.
   CEF_FILE_DIR: /files
   # With several workers per host, CEF_NUMBA_THREADS = cores / workers avoids oversubscription.
   # CEF_NUMBA_THREADS: "2"
