@@ -284,14 +284,12 @@ def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
     stream_rng(seed, "mitigation", stream).shuffle(perm)
     # equal scores (access_frequency where every word is read alike): the stable sort
     # would keep the permutation, so it is skipped
-    if heuristic == "uniform" or not n or scores.min() == scores.max():
+    low = scores.min() if n else None
+    if heuristic == "uniform" or not n or low == scores.max():
         return _rank_of(perm, index)
-    low = scores.min()
-    above = np.concatenate([np.flatnonzero(scores[perm[start:start + RANK_BLOCK]] != low) + start
-                            for start in range(0, n, RANK_BLOCK)])
-    if above.size <= n // 2:
-        return _rank_above_lowest(scores, perm, above, low, index)
-    del above
+    lowest = sum(int(np.count_nonzero(scores[start:start + RANK_BLOCK] == low)) for start in range(0, n, RANK_BLOCK))
+    if n - lowest <= n // 2:
+        return _rank_above_lowest(scores, perm, low, index)
     # one temporary at a time: each is 0.15-0.3 GB for PUMA 761 × A1
     key = scores[perm]
     np.negative(key, out=key)
@@ -311,14 +309,14 @@ def _rank_of(order: np.ndarray, index) -> np.ndarray:
     return rank
 
 
-def _rank_above_lowest(scores: np.ndarray, perm: np.ndarray, above: np.ndarray, low, index) -> np.ndarray:
+def _rank_above_lowest(scores: np.ndarray, perm: np.ndarray, low, index) -> np.ndarray:
     """The stable sort's ranks when most structures share the lowest score (A4's words
-    without Phase-1 rows): the others (``perm[above]``, ``above`` ascending) sorted by
-    descending score, ties in permutation order, come first; the lowest follow in
-    permutation order — what the stable sort of the whole permuted key gives, with
-    per-structure temporaries for the others only."""
-    words = perm[above]
-    del above
+    without Phase-1 rows): the others, in permutation order, sorted by descending score
+    (ties keep that order) come first; the lowest follow in permutation order — what the
+    stable sort of the whole permuted key gives, with per-structure temporaries for the
+    others only."""
+    blocks = [perm[start:start + RANK_BLOCK] for start in range(0, perm.size, RANK_BLOCK)]  # views
+    words = np.concatenate([block[scores[block] != low] for block in blocks])
     key = scores[words]
     np.negative(key, out=key)
     by_score = np.argsort(key, kind="stable")
@@ -327,8 +325,7 @@ def _rank_above_lowest(scores: np.ndarray, perm: np.ndarray, above: np.ndarray, 
     rank[words[by_score]] = np.arange(words.size, dtype=index)
     placed = words.size
     del words, by_score
-    for start in range(0, perm.size, RANK_BLOCK):
-        block = perm[start:start + RANK_BLOCK]
+    for block in blocks:
         lowest = block[scores[block] == low]
         rank[lowest] = np.arange(placed, placed + lowest.size, dtype=index)
         placed += lowest.size
