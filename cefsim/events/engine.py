@@ -353,10 +353,8 @@ def box_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray,
                secded: bool = False):  # fmt: skip
     """``(event, cef, cs_volume)`` of A2's events of motions ``[start, stop)`` with an
     effect (with ``secded``: of what SEC-DED on every word lets through). Events are
-    enumerated in the kernel, each from per-level tables (``kernels.box_register_phase1``),
-    in batches of motions written into one scratch slot array and compacted into the
-    result (sized for every event site; only the rows' pages are ever touched, and the
-    result is a view of its first rows)."""
+    enumerated in the kernel, each from per-level tables (``kernels.box_register_phase1``;
+    a motion's slot: its event sites, :func:`slotted_rows`)."""
     levels, e_levels = box_levels(sizes, layout.interleave)
 
     def batch(lo, hi, out_ptr, *scratch):
@@ -372,7 +370,7 @@ def box_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray,
 def flat_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray, start: int, stop: int, progress=None):
     """``(event, cef, cs_volume)`` of A4's events of motions ``[start, stop)`` with an
     effect: enumerated in the kernel from the swept voxels (``kernels.flat_octree_phase1``;
-    a motion's slot: its swept voxels × the sum of the sizes)."""
+    a motion's slot: its swept voxels × the sum of the sizes, :func:`slotted_rows`)."""
 
     def batch(lo, hi, out_ptr, *scratch):
         part = motion_slice(image, motion_set, lo, hi)

@@ -702,13 +702,11 @@ def finalize(campaign_id: str) -> Next:
     report = cc.assemble_report(spec, motion_set, image, phase1, {label: parts[label]["section"] for label in labels})
     digests: dict[str, str] = {}
     # the exports first: their passes are the step's peak
-    exports = [_stored_file(campaign_id, cc.bits_name(spec), lambda path: cc.write_bits(finished, path), digests)]
+    exports = [_stored_file(campaign_id, cc.bits_name(spec), lambda f: cc.write_bits(finished, f), digests)]
     if finished.mcu is not None:  # events-<A>.parquet (SPEC §15), as the bits export
-        exports.append(_stored_file(campaign_id, cc.events_name(spec), lambda path: cc.write_events(finished, path),
-                                    digests))
+        exports.append(_stored_file(campaign_id, cc.events_name(spec), lambda f: cc.write_events(finished, f), digests))
     writers = cc.bundle_writers(finished, report, {label: parts[label]["figure"] for label in labels}, bits=False)
-    rows = [_stored_file(campaign_id, name, lambda path, write=write: _write_to(path, write), digests)
-            for name, write in writers.items()] + exports
+    rows = [_stored_file(campaign_id, name, write, digests) for name, write in writers.items()] + exports
     lease.drop()  # before the row lock below, which the heartbeat's UPDATE would wait on
     with session_scope() as db_session:
         # Row lock (a no-op on SQLite, whose writers are serialized anyway): a second
@@ -722,17 +720,14 @@ def finalize(campaign_id: str) -> Next:
     return Next()
 
 
-def _write_to(path, write) -> None:
-    with open(path, "wb") as f:
-        write(f)
-
-
 def _stored_file(campaign_id: str, name: str, write: Callable, digests: dict[str, str]) -> CampaignFile:
-    """Bundle file ``name``, streamed by ``write(path)`` to the file store (the image of a
-    large campaign is GBs); kept in the row when it is small (``CEF_INLINE_FILE_BYTES``)."""
+    """Bundle file ``name``, streamed by ``write(binary file)`` (``cc.bundle_writers``) to
+    the file store (the image of a large campaign is GBs); kept in the row when it is small
+    (``CEF_INLINE_FILE_BYTES``)."""
     path = bundle_files.scratch(campaign_id, name)
     try:
-        write(path)
+        with open(path, "wb") as f:
+            write(f)
         size, digests[name] = path.stat().st_size, bundle_files.sha256_of(path)
         row = CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=size)
         if size <= get_settings().inline_file_bytes:
