@@ -10,7 +10,10 @@ own process; in it, after a numba warm-up on 64 motions:
 * single-bit Phase 1 (``run_phase1``) — the baseline — then event Phase 1
   (``run_event_phase1``) at every interleave: wall, CPU and peak RSS of each step (RSS
   sampled every 20 ms, so each step's own peak) and the wall and CPU ratios to the
-  baseline (on a loaded machine the CPU ratio is the steadier one);
+  baseline (on a loaded machine the CPU ratio is the steadier one). A single call's
+  time varies by ±30 % (DECISIONS), so the baseline and every interleave also run
+  ``--repeat`` times, alternating, and ``min_ratio_to_single`` / ``min_cpu_ratio_to_single``
+  compare the fastest of each (the judge of the ≤ 3× target);
 * the report's passes over the event rows: word scores (``_word_scores``, once per
   density in a campaign) and the bits export's ``bit_cef`` (``chunked_bit_cef``);
 * Phase 2 on D2 (``--count`` environments): ``--sample`` Phase 1 rows per event size,
@@ -128,9 +131,22 @@ def worker(name: str, args) -> dict:
         few = sample_event_rows(p, 20, seed=1)
         event_sdc_counts(image, ms, lay, few, envs)
         ecc_event_sdc(image, ms, lay, few, envs)
+    # min of --repeat calls of each, alternating (single, then every interleave, again)
+    timings = {"single": [], **{i: [] for i in args.interleave}}
+    for _ in range(args.repeat - 1):
+        with Meter() as m:
+            run_phase1(image, ms, 0, n)
+        timings["single"].append((m.wall, m.cpu))
+        for interleave in args.interleave:
+            with Meter() as m:
+                run_event_phase1(image, ms, event_layout(image, interleave), list(SHARES), 0, n)
+            timings[interleave].append((m.wall, m.cpu))
     with Meter() as m:
         single = run_phase1(image, ms, 0, n)
-    out["phase1_single"] = m.row() | {"rows": int(single.site.size), "fault_sites": int(single.fault_sites)}
+    timings["single"].append((m.wall, m.cpu))
+    fastest = lambda key: tuple(min(t[j] for t in timings[key]) for j in (0, 1))
+    out["phase1_single"] = m.row() | {"rows": int(single.site.size), "fault_sites": int(single.fault_sites),
+                                      "runs_wall_cpu": [[round(a, 3), round(b, 3)] for a, b in timings["single"]]}
     base, base_cpu = m.wall, m.cpu
     out["interleave"] = {}
     for interleave in args.interleave:
@@ -138,9 +154,13 @@ def worker(name: str, args) -> dict:
         entry = {}
         with Meter() as m:
             p1 = run_event_phase1(image, ms, lay, list(SHARES), 0, n)
+        timings[interleave].append((m.wall, m.cpu))
+        (w_min, c_min), (bw_min, bc_min) = fastest(interleave), fastest("single")
         entry["phase1"] = m.row() | {
             "rows": int(p1.event.size), "events": p1.events.tolist(), "ratio_to_single": round(m.wall / base, 2),
             "cpu_ratio_to_single": round(m.cpu / base_cpu, 2),
+            "runs_wall_cpu": [[round(a, 3), round(b, 3)] for a, b in timings[interleave]],
+            "min_ratio_to_single": round(w_min / bw_min, 2), "min_cpu_ratio_to_single": round(c_min / bc_min, 2),
             "load": os.getloadavg(),
         }  # fmt: skip
         # the report's passes over the event rows (per density: word scores; the bits
@@ -244,6 +264,7 @@ def main() -> None:
     parser.add_argument("--motions", type=int, default=None, help="first N motions only (default all)")
     parser.add_argument("--sample", type=int, default=2000, help="Phase 1 rows measured per event size")
     parser.add_argument("--count", type=int, default=10_000)
+    parser.add_argument("--repeat", type=int, default=3, help="Phase 1 calls of each kind; ratios of the fastest")
     parser.add_argument("--store", default="/tmp/cef-bench-store")
     parser.add_argument("--campaigns", action="store_true", help="also run the whole mcu campaign (cefsim run) per case")
     parser.add_argument("--campaigns-only", action="store_true", help="only the whole campaigns")
@@ -254,7 +275,8 @@ def main() -> None:
         return
     for name in [] if args.campaigns_only else args.accelerators:
         cmd = [sys.executable, __file__, "--worker", name, "--interleave", *map(str, args.interleave),
-               "--sample", str(args.sample), "--count", str(args.count), "--store", args.store]  # fmt: skip
+               "--sample", str(args.sample), "--count", str(args.count), "--store", args.store,
+               "--repeat", str(args.repeat)]  # fmt: skip
         if args.motions is not None:
             cmd += ["--motions", str(args.motions)]
         done = subprocess.run(cmd, capture_output=True, text=True)

@@ -48,7 +48,8 @@ from .motion_set import (
 )
 from .analysis.phase2 import Phase2Parts, Phase2Tally, density_tally, first_round_plan, next_round_plan
 from .analysis.phase2 import tally as phase2_tally
-from .analysis.report import spec_round_config
+from .analysis.phase2 import group_estimates
+from .analysis.report import density_models, spec_round_config
 from .phase1 import BitsParquetWriter, Phase1Parts, Phase1Result, Phase1Summary, run_phase1
 from . import mcu as _mcu
 from .mcu import McuCounts, McuCountsParts, McuPart, McuParts, McuPlan, McuResults, McuSummary, is_mcu
@@ -201,11 +202,21 @@ def mcu_phase2_shard(spec: CampaignSpec, plan: McuPlan, image: Image, motion_set
     return _mcu.mcu_phase2_shard(spec, plan, image, motion_set, envs, parts, start, stop)
 
 
+def single_bit_models(image: Image, phase1, plan: Phase2Plan, counts, totals: Phase2Tally | None = None) -> Callable:
+    """The per-bit models of one density's single-bit analysis, as its report section
+    builds them: ``models()`` yields one per report block (``totals``: the density's tally
+    if known, else read from the parts). An mcu campaign's size 1 (SPEC §15)."""
+    if totals is None:
+        totals = phase2_tally(plan, phase1, counts, image)
+    return density_models(plan, phase1, counts, image, group_estimates(plan, totals=totals), totals)
+
+
 def mcu_density_report(spec: CampaignSpec, image: Image, section: dict, parts: McuParts, plan: McuPlan,
-                       counts: McuCountsParts, envs: EnvironmentSet) -> dict:
+                       counts: McuCountsParts, envs: EnvironmentSet, single_models: Callable) -> dict:
     """The density section of an mcu campaign: ``section`` (single-bit, from
-    :func:`density_report`) with the SPEC §15 numbers in its headline fields and ``mcu``."""
-    return _mcu.merge_section(section, _mcu.mcu_section(spec, image, parts, plan, counts, envs, section))
+    :func:`density_report`) with the SPEC §15 numbers in its headline fields and ``mcu``;
+    ``single_models`` (:func:`single_bit_models`) the same density's single-bit per-bit models."""
+    return _mcu.merge_section(section, _mcu.mcu_section(spec, image, parts, plan, counts, envs, section, single_models))
 
 
 def site_bounds(image: Image, start: int, stop: int) -> tuple[int, int]:
@@ -280,7 +291,9 @@ def finish_report(results: CampaignResults) -> dict:
         for label, envs in results.environments.items():
             single = density_report(spec, image, results.phase1, results.plans[label], results.counts[label], envs,
                                     None, rounds=rounds.get(label, 1))
-            sections[label] = mcu_density_report(spec, image, single, m.parts, m.plans[label], m.counts[label], envs)
+            models = single_bit_models(image, results.phase1, results.plans[label], results.counts[label])
+            sections[label] = mcu_density_report(spec, image, single, m.parts, m.plans[label], m.counts[label], envs,
+                                                 models)
         return assemble_report(spec, results.motion_set, image, results.phase1, sections)
     # access frequency is measured on each density's environments (density_section), so
     # the motion set's own reads (a word array) are not computed
@@ -309,7 +322,8 @@ def placement(
     ``mcu`` (an mcu campaign's event parts, the density's event plan and counts): on the
     event-aware scores and FIT, as the report's ``mcu`` curves."""
     if mcu is not None:
-        return _mcu.mcu_placement(spec, image, *mcu, heuristic, budget, envs)
+        return _mcu.mcu_placement(spec, image, *mcu, single_bit_models(image, phase1, plan, counts), heuristic, budget,
+                                  envs)
     access = None
     if heuristic == "access_frequency" and envs is None:
         access = access_counts(image, motion_set)

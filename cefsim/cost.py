@@ -49,7 +49,8 @@ importing the simulator. How each quantity is modelled:
   counts and the bundle, bytes per item fitted to what the artifacts serialize to.
 - Multi-cell upsets (SPEC §15, ``fault_model: mcu``): the whole single-bit campaign plus
   event sites counted from the layout (:func:`event_sites`), event rows a measured share
-  of them, event Phase 2 runs as ``cefsim.mcu`` sizes them; CPU of the event + SEC-DED
+  of them, event Phase 2 runs as ``cefsim.mcu`` sizes them (sizes ≥ 2: size 1 is the single
+  bits, measured by the single-bit Phase 2); CPU of the event + SEC-DED
   Phase 1 as the single-bit Phase 1 per fault site times the per-event ratio measured by
   ``bench/mcu.py`` per accelerator and interleave (``mcu`` in the model file), event
   Phase 2 and the report's event passes per run / per row, peak and stored bytes per
@@ -384,7 +385,7 @@ def _by_interleave(table: dict, acc: str, interleave: int) -> tuple[float, bool]
 
 
 def _mcu_target(spec, rows: float) -> float:
-    """Rows of one size measured by event Phase 2 (``cefsim.mcu._target``: all for
+    """Rows of one size ≥ 2 measured by event Phase 2 (``cefsim.mcu._target``: all for
     exhaustive, else ``M`` or Leveugle's n with the margin read as absolute)."""
     if rows <= 0 or spec.mode == "exhaustive":
         return max(rows, 0.0)
@@ -410,6 +411,8 @@ def mcu_sizes(spec, s: dict, model: dict) -> dict[str, float]:
     runs = 0.0
     B = float(s["word_bits"])
     for k in fault_shares(spec):
+        if k == 1:  # size 1 is the single bits: its P(SDC | 1) comes from the single-bit Phase 2
+            continue
         sites_k = s["fault_sites"] * max(0.0, 1.0 - (k - 1) / (B * I))
         target = _mcu_target(spec, sites_k * share)
         runs += target * (2.0 if k >= 2 * I + 1 else 1.0)

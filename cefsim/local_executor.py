@@ -371,7 +371,9 @@ def _report_density(w: Walk, step, row: Row) -> None:
     section = w.compute(step)(spec, w.image, w.phase1, d.plans[0], d.counts, d.envs, None, rounds=len(d.plans),
                               totals=totals)
     if w.mcu:
-        section = cc.mcu_density_report(spec, w.image, section, w.mcu_parts, d.mcu_plan, w.mcu_counts(label), d.envs)
+        models = cc.single_bit_models(w.image, w.phase1, d.plans[0], d.counts, totals)
+        section = cc.mcu_density_report(spec, w.image, section, w.mcu_parts, d.mcu_plan, w.mcu_counts(label), d.envs,
+                                        models)
     d.section = section
 
 

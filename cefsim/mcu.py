@@ -10,7 +10,10 @@ report) plus, on the same motion ranges:
 * per density, the sampling plan (:func:`mcu_plan`, from the summaries alone): a
   per-size inclusion threshold on a counter-based hash of the event id, so a shard
   decides which of its rows are measured without knowing the others — the same events
-  whatever the sharding;
+  whatever the sharding. Size 1 is not sampled: its events are the single bits, whose
+  ``P(SDC)`` the single-bit Phase 2 of the same density already estimates (CEF strata,
+  relative-margin rounds), so the report takes ``P(SDC | 1)``, its interval and its
+  per-bit model from there (:class:`SingleBits`);
 * Phase 2 (:func:`mcu_phase2_shard`): SDC-C of the sampled rows with C ≠ ∅ (unprotected)
   and of the sampled residual rows (under SEC-DED) → :class:`McuCounts` per range;
 * the report (:func:`mcu_section`): ``P(SDC | k)``, the SPEC §15 FIT and FIT by size,
@@ -239,9 +242,12 @@ class McuPlan:
         return cls(**json.loads(data))
 
 
-def _target(spec, rows: int) -> int:
-    """Rows of one size to measure: all (exhaustive), else ``M`` or Leveugle's n over the
-    size's rows with the spec's confidence and error margin (SPEC §6), at most all."""
+def _target(spec, size: int, rows: int) -> int:
+    """Rows of one size to measure: none of size 1 (the single bits, :class:`SingleBits`),
+    else all (exhaustive), else ``M`` or Leveugle's n over the size's rows with the spec's
+    confidence and error margin (SPEC §6), at most all."""
+    if size == 1:
+        return 0
     if rows == 0 or spec.mode == "exhaustive":
         return rows
     if spec.M is not None:
@@ -258,8 +264,9 @@ def mcu_plan(spec, label: str, summary: McuSummary, n_environments: int) -> McuP
     """The event sampling plan of one density, from the Phase 1 summary alone."""
     index = spec.density_labels().index(label)
     key = int(SeedSequence([int(spec.seed), index, MCU_STREAM]).generate_state(1, np.uint64)[0])
-    target = [_target(spec, int(r)) for r in summary.rows]
-    ecc_target = [_target(spec, int(r)) for r in summary.ecc_rows]
+    ks = summary.sizes.tolist()
+    target = [_target(spec, k, int(r)) for k, r in zip(ks, summary.rows)]
+    ecc_target = [_target(spec, k, int(r)) for k, r in zip(ks, summary.ecc_rows)]
     return McuPlan(
         sizes=summary.sizes.tolist(),
         threshold=[_threshold(t, int(r)) for t, r in zip(target, summary.rows)],
@@ -341,13 +348,30 @@ def _tally(counts: Sequence[McuCounts] | Callable, plan: McuPlan) -> dict:
     return n
 
 
-def _p_by_size(summary: McuSummary, rows: np.ndarray, measured: dict, n_env: int, confidence: float) -> dict:
-    """``P(SDC | k)`` per size from integer tallies (the rules of ``p_sdc_by_size``)."""
+@dataclass(frozen=True, eq=False)
+class SingleBits:
+    """The single-bit analysis of the same density, the source of size 1 (its events are
+    the single bits): ``p_sdc`` (``{estimate, ci_low, ci_high}``, the single-bit section's)
+    and ``models()``, which yields its per-bit models (:class:`BitProbabilities`, P(SDC-C)
+    per bit) over :func:`~cefsim.phase1.report_blocks`, one pass per call."""
+
+    p_sdc: dict
+    models: Callable
+
+
+def _p_by_size(summary: McuSummary, rows: np.ndarray, measured: dict, n_env: int, confidence: float,
+               single: SingleBits | None = None) -> dict:
+    """``P(SDC | k)`` per size from integer tallies (the rules of ``p_sdc_by_size``);
+    size 1 from ``single`` when given (the unprotected kind: SEC-DED corrects it)."""
     out = {}
     for i, k in enumerate(summary.sizes.tolist()):
         r, n_k = int(rows[i]), int(summary.events[i])
         n, s = measured[k]
         weight = r / n_k if n_k else 0.0
+        if k == 1 and single is not None:
+            out[1] = {**{key: float(single.p_sdc[key]) for key in ("estimate", "ci_low", "ci_high")}, "events": n_k,
+                      "rows": r, "measured": 0, "sdc": 0, "source": "single-bit analysis"}
+            continue
         if n == 0:  # nothing measured: 0, bounded by every row failing in every environment
             est, low, high = 0.0, 0.0, (weight if r else 0.0)
         else:
@@ -600,23 +624,47 @@ def _row_values(ids, cef, m_ids, m_sdc, table: GroupTable) -> np.ndarray:
 class EventModel:
     """One density's event-aware model: the group tables (``table``, ``ecc_table``), the
     per-word FIT / scale unprotected (``word_fit``) and under SEC-DED (``word_ecc``), and
-    :meth:`models` (the per-bit model, report block by block)."""
+    :meth:`models` (the per-bit model, report block by block). Size 1 is ``share_1 / N_1``
+    times the single-bit per-bit model (``single``; SEC-DED corrects every size-1 event),
+    sizes ≥ 2 their rows' values split over their cells (``single=None``: those alone);
+    ``base`` is what every bit carries (non-zero for uniform campaigns only, as the
+    single-bit model's)."""
 
-    def __init__(self, spec, image, parts: McuParts, plan: McuPlan, counts):
+    def __init__(self, spec, image, parts: McuParts, plan: McuPlan, counts, single: SingleBits | None):
         self._args = (spec, image, parts, counts)
         summary, shares_ = parts.summary, shares(spec)
+        self.single = single
+        n_1 = int(summary.events[summary.sizes.tolist().index(1)]) if 1 in summary.sizes.tolist() else 0
+        require(n_1 in (0, int(image.fault_sites)), "parts", "size-1 events are not the image's bits",
+                "one size-1 event per fault site")
+        self.single_weight = shares_.get(1, 0.0) / n_1 if n_1 and single else 0.0  # share_1 / N_1 per unit of P(SDC-C)
+        self.base = 0.0
         t, t_ecc = _tally_groups(_blocks(spec, image, parts, counts))
         self.table = group_table(*t, summary, shares_, plan.n_environments)
         self.ecc_table = group_table(*t_ecc, summary, shares_, plan.n_environments)
         for table, rows in ((self.table, summary.rows), (self.ecc_table, summary.ecc_rows)):
             by_size = [int(table.rows[table.size() == k].sum()) for k in summary.sizes.tolist()]
             require(by_size == [int(r) for r in rows], "parts", "event rows differ from the summaries", "the parts' rows")
-        n_words = int(image.indptr[-1])
+        n_words, wb = int(image.indptr[-1]), int(image.word_bits)
         self.word_fit, self.word_ecc = np.zeros(n_words), np.zeros(n_words)
         none = np.zeros(0)
-        for _, _, rows, ecc in _blocks(spec, image, parts, counts):
+        for (a, b, rows, ecc), bits in self._with_single(_blocks(spec, image, parts, counts)):
             self._spread(rows, self.table, False, self.word_fit, none, 0)
             self._spread(ecc, self.ecc_table, True, self.word_ecc, none, 0)
+            if bits is not None:
+                lo = int(image.indptr[a])
+                words = self.word_fit[lo:int(image.indptr[b])]
+                self.base = self.single_weight * bits.base
+                if bits.base:
+                    words += self.base * wb
+                words += self.single_weight * np.bincount(bits.site // wb - lo, weights=bits.p - bits.base,
+                                                          minlength=words.size)
+
+    def _with_single(self, blocks):
+        """``(block, single-bit model of its sites or None)`` per report block."""
+        if not self.single_weight:
+            return ((block, None) for block in blocks)
+        return zip(blocks, self.single.models(), strict=True)
 
     def _spread(self, rows, table, residual, word_out, bit_out, bit_lo) -> None:
         spec, image = self._args[:2]
@@ -631,18 +679,26 @@ class EventModel:
         report block in order (sites ascending, blocks on word boundaries)."""
         spec, image, parts, counts = self._args
         wb, total = int(image.word_bits), int(image.indptr[-1]) * int(image.word_bits)
-        for a, b, rows, _ in _blocks(spec, image, parts, counts):
+        for (a, b, rows, _), single in self._with_single(_blocks(spec, image, parts, counts)):
             lo, hi = int(image.indptr[a]) * wb, int(image.indptr[b]) * wb
             bits = np.zeros(hi - lo)
             self._spread(rows, self.table, False, np.zeros(0), bits, lo)
-            site = np.flatnonzero(bits)
-            yield BitProbabilities(0.0, site + lo, bits[site], total)
+            base = 0.0
+            if single is not None:
+                base = self.single_weight * single.base
+                bits[single.site - lo] += self.single_weight * (single.p - single.base)
+                if base:
+                    bits += base
+            site = np.flatnonzero(bits != base)
+            yield BitProbabilities(base, site + lo, bits[site], total)
 
 
-def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, single: dict, access=None) -> dict:
+def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, single: dict, single_models: Callable,
+                access=None) -> dict:
     """The ``mcu`` entry of one density (JSON types) from the event parts and this
     density's counts (``counts()`` yields its :class:`McuCounts` in motion order; called
-    a few times). ``single`` is the density's single-bit section (its FIT goes beside)."""
+    a few times). ``single`` is the density's single-bit section (its FIT goes beside, its
+    ``P(SDC)`` is ``P(SDC | 1)``) and ``single_models()`` its per-bit models (:class:`SingleBits`)."""
     from .accelerators import accelerator_of
     from .analysis.report import fit_scale, plain
 
@@ -653,7 +709,8 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
     t = _tally(counts(), plan)
     measured = {k: (v[0], v[1]) for k, v in t.items()}
     ecc_measured = {k: (v[2], v[3]) for k, v in t.items()}
-    p_by = _p_by_size(summary, summary.rows, measured, n_env, conf)
+    single_bits = SingleBits(single["p_sdc"], single_models)
+    p_by = _p_by_size(summary, summary.rows, measured, n_env, conf, single_bits)
     fit, extra = _fit(bits_cdm, p_by, shares_, fit_raw, reuse_n)
     p_ecc = _p_by_size(summary, summary.ecc_rows, ecc_measured, n_env, conf)
     fit_ecc, extra_ecc = _fit(bits_cdm, p_ecc, shares_, fit_raw, reuse_n)
@@ -665,11 +722,12 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
     require(all(c["passes"] == 0 for c in outcomes_i.values()), "fault_model.interleave",
             "an event puts several cells in a word at the interleaved layout", "interleave ≥ largest size")
     fi_runs = sum(v[0] + v[2] for v in t.values()) * n_env
-    model, orderings = _event_model(spec, image, parts, plan, counts, envs, access)
+    model, orderings = _event_model(spec, image, parts, plan, counts, envs, access, single_bits)
     word_fit, word_ecc = model.word_fit, model.word_ecc
     n_words, wb = int(image.indptr[-1]), int(image.word_bits)
     acc = accelerator_of(image)
-    profiles = {name: StreamedProfile(o, curve_budgets(o), scale, 0.0, n_words * wb) for name, o in orderings.items()}
+    profiles = {name: StreamedProfile(o, curve_budgets(o), scale, model.base, n_words * wb)
+                for name, o in orderings.items()}
     for bits in model.models():
         for profile in profiles.values():
             profile.add(bits)
@@ -744,7 +802,7 @@ def _measured(parts: McuParts, plan: McuPlan, counts) -> tuple[dict, dict]:
     return {k: (v[0], v[1]) for k, v in t.items()}, {k: (v[2], v[3]) for k, v in t.items()}
 
 
-def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, access):
+def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, access, single: SingleBits):
     """The :class:`EventModel` of one density and the orderings of every applicable
     heuristic (``cef``/``cs_volume``: word sums of the bits' event-averaged CEF / CS
     volume; ``ideal``: the model's word FIT)."""
@@ -753,7 +811,7 @@ def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, acce
     shares_ = shares(spec)
     layout = layout_of(spec, image)
     n_words = int(image.indptr[-1])
-    model = EventModel(spec, image, parts, plan, counts)
+    model = EventModel(spec, image, parts, plan, counts, single)
     cef_score, cs_score = np.zeros(n_words), np.zeros(n_words)
     for i in range(len(parts)):
         _word_scores(parts.part(i).events, layout, shares_, cef_score, cs_score)
@@ -769,16 +827,18 @@ def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, acce
     return model, orderings
 
 
-def mcu_placement(spec, image, parts: McuParts, plan: McuPlan, counts, heuristic: str, budget, envs=None) -> dict:
+def mcu_placement(spec, image, parts: McuParts, plan: McuPlan, counts, single_models: Callable, heuristic: str,
+                  budget, envs=None) -> dict:
     """Placement map (SPEC §8) of an mcu campaign's density: the structures a heuristic
-    protects for ``budget``, with the event FIT left — the report's ``mcu`` curves at that budget."""
+    protects for ``budget``, with the event FIT left — the report's ``mcu`` curves at that
+    budget (``single_models``: the density's single-bit per-bit models, size 1's)."""
     from .analysis.mitigation import placement_map
     from .analysis.report import applicable_heuristics, fit_scale
 
     allowed = applicable_heuristics(image.accelerator)
     require(heuristic in allowed, "heuristic", f"{heuristic!r} does not apply to {image.accelerator}", ", ".join(allowed))
     bits_cdm, reuse_n, fit_raw, _ = fit_scale(spec, image, single_fault_sites(image))
-    model, orderings = _event_model(spec, image, parts, plan, counts, envs, None)
+    model, orderings = _event_model(spec, image, parts, plan, counts, envs, None, SingleBits({}, single_models))
     return placement_map(model.models(), orderings[heuristic], image, bits_cdm / 2**20 * fit_raw * reuse_n, budget)
 
 

@@ -495,7 +495,7 @@ def mcu_html(report: dict) -> list[str]:
         for k, p in m["p_sdc_by_size"].items():
             f = m["fit_by_size"][k]
             rows.append(f"<tr><td>{html.escape(label)}</td><td>{k}</td><td>{_fmt(m['fault_model']['sizes'].get(k))}</td>"
-                        f"<td>{_fmt(p['events'])}</td><td>{_fmt(p['rows'])}</td><td>{_fmt(p['measured'])}</td>"
+                        f"<td>{_fmt(p['events'])}</td><td>{_fmt(p['rows'])}</td><td>{html.escape(p.get('source') or _fmt(p['measured']))}</td>"
                         f"<td>{_fmt(p['estimate'])}</td><td>{_ci(p)}</td>"
                         f"<td>{_fmt(f['estimate'])}</td></tr>")
     out += ["<h3>FIT by event size</h3>", "<table>" + "".join(rows) + "</table>"]

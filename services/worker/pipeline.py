@@ -650,7 +650,8 @@ def _report_part(spec: CampaignSpec, campaign_id: str, density: str) -> dict:
     if cc.is_mcu(spec):
         section = cc.mcu_density_report(spec, image, section, results.mcu_parts(spec, motion_set_key(spec)),
                                         _load(mcu_plan_key(spec, density), cc.McuPlan),
-                                        results.mcu_counts_parts(spec, campaign_id, density), envs)
+                                        results.mcu_counts_parts(spec, campaign_id, density), envs,
+                                        cc.single_bit_models(image, phase1, density_plan, counts, totals))
     return {"section": section, "figure": cc.density_figure(density, section)}
 
 

@@ -65,11 +65,19 @@ def test_mcu_fit_by_size_recomputed_from_the_events_export(mcu_run):
     d = report["densities"]["D1"]
     m = d["mcu"]
     p = _fit_from_events(table, results.image, 2, SHARES, 40)
+    # size 1 is the single bits: its P(SDC | 1) and interval are the single-bit analysis's
+    # (no size-1 event is measured again), the other sizes' are the events'
+    single = m["single_bit"]["p_sdc"]
+    assert m["p_sdc_by_size"]["1"]["source"] == "single-bit analysis" and m["p_sdc_by_size"]["1"]["measured"] == 0
+    assert all(m["p_sdc_by_size"]["1"][key] == single[key] for key in ("estimate", "ci_low", "ci_high"))
+    assert np.all(np.asarray(table.column("sdc_D1").is_null())[table.column("size").to_numpy() == 1])
+    assert single["estimate"] > 0 and p[1] == 0.0
+    p[1] = single["estimate"]
     scale = _scale(report)
     for k, share in SHARES.items():
         assert m["p_sdc_by_size"][k]["estimate"] == pytest.approx(p[int(k)], rel=1e-12)
         assert m["fit_by_size"][k]["estimate"] == pytest.approx(scale * share * p[int(k)], rel=1e-12)
-        assert m["p_sdc_by_size"][k]["measured"] > 0
+        assert m["p_sdc_by_size"][k]["measured"] > 0 or k == "1"
     total = scale * sum(share * p[int(k)] for k, share in SHARES.items())
     assert m["fit"]["estimate"] == pytest.approx(total, rel=1e-12) and d["fit"] == m["fit"]  # the headline
     assert m["fit"]["ci_low"] <= m["fit"]["estimate"] <= m["fit"]["ci_high"]
@@ -111,20 +119,28 @@ def test_word_scores_agree_with_word_fit_scores(mcu_run):
     ``word_fit_scores`` of every row with C ≠ ∅ at its model value (measured or its
     group's estimate)."""
     from cefsim.analysis.ecc import word_fit_scores
-    from cefsim.mcu import EventModel, _row_values
+    from cefsim.analysis.mitigation import structure_fit
+    from cefsim.campaign import single_bit_models
+    from cefsim.mcu import EventModel, SingleBits, _row_values
 
     _, report, r = mcu_run
     m, layout = r.mcu, event_layout(r.image, 2)
-    model = EventModel(r.spec, r.image, m.parts, m.plans["D1"], m.counts["D1"])
+    models = single_bit_models(r.image, r.phase1, r.plans["D1"], r.counts["D1"])
+    model = EventModel(r.spec, r.image, m.parts, m.plans["D1"], m.counts["D1"], SingleBits({}, models))
     events, _ = m.parts.rows_in(layout, 0, r.image.n_motions)
     keep = events.cs_volume > 0
     ids, cef = events.event[keep], events.cef[keep]
     c = next(iter(m.counts["D1"]))
     assert len(m.parts) == 1 and 0 < c.event.size < ids.size  # sampled: most rows take their group's estimate
+    assert np.all(c.event % 8 + 1 > 1)  # size 1 is not measured again
     value = _row_values(ids, cef, c.event, c.sdc, model.table)
+    assert np.all(value[ids % 8 + 1 == 1] == 0)  # size-1 rows: the single-bit model below, not a group's
     word, fit_u, _ = word_fit_scores(layout, ids, value, np.zeros(ids.size), 1, np.ones(ids.size), 1.0)
-    assert np.allclose(model.word_fit[word], fit_u, rtol=1e-12, atol=0) and np.isclose(model.word_fit.sum(), fit_u.sum(), rtol=1e-12)
-    assert np.count_nonzero(model.word_fit) == np.count_nonzero(fit_u)
+    expected = sum(structure_fit(b, model.word_fit.size, r.image.word_bits, 0.9 / r.image.fault_sites) for b in models())
+    expected[word] += fit_u
+    assert np.allclose(model.word_fit, expected, rtol=1e-12, atol=0)
+    assert np.isclose(model.word_fit.sum(), expected.sum(), rtol=1e-12)
+    assert np.count_nonzero(model.word_fit) == np.count_nonzero(expected)
 
 
 def test_bit_cef_by_motion_chunks_is_the_whole(mcu_run, monkeypatch):

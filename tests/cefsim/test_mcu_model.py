@@ -14,6 +14,7 @@ import pytest
 import cefsim.mcu as mcu
 import cefsim.phase1 as phase1
 from cefsim.analysis.ecc import word_fit_scores
+from cefsim.analysis.mitigation import structure_fit
 from cefsim.campaign import run_campaign
 from cefsim.events import event_counts, event_flips, event_layout
 from cefsim.spec import parse_spec
@@ -48,9 +49,24 @@ def exhaustive():
     return report, r
 
 
-def _model(r, counts=None, spec=None, plan=None):
+def _single(r) -> mcu.SingleBits:
+    """The density's single-bit analysis (size 1 of the event model)."""
+    from cefsim.campaign import single_bit_models
+
+    return mcu.SingleBits({}, single_bit_models(r.image, r.phase1, r.plans["D1"], r.counts["D1"]))
+
+
+def _model(r, counts=None, spec=None, plan=None, single=True):
+    """The density's event model (``single=False``: sizes ≥ 2 alone, without the single bits)."""
     m = r.mcu
-    return mcu.EventModel(spec or r.spec, r.image, m.parts, plan or m.plans["D1"], counts or m.counts["D1"])
+    return mcu.EventModel(spec or r.spec, r.image, m.parts, plan or m.plans["D1"], counts or m.counts["D1"],
+                          _single(r) if single else None)
+
+
+def _single_words(r) -> np.ndarray:
+    """Size 1's part of the per-word FIT / scale: share_1 / N_1 times the single-bit model."""
+    n_words = int(r.image.indptr[-1])
+    return sum(structure_fit(b, n_words, r.image.word_bits, 0.9 / r.image.fault_sites) for b in _single(r).models())
 
 
 def test_group_table_hand_case():
@@ -95,7 +111,7 @@ def _expected_word_fit(table, image, layout, label="D1"):
     n_k = dict(zip(ks, event_counts(layout, ks).tolist()))
     p = np.zeros(size.size)
     unmeasured_groups = 0
-    for k in ks:
+    for k in ks[1:]:  # size 1 is the single-bit model's (not measured as events)
         of_k = rows & (size == k)
         m = of_k & measured
         p_k = sdc[m].sum() / (m.sum() * n_env)
@@ -121,13 +137,14 @@ def test_unmeasured_events_get_their_groups_estimate(sampled):
     layout = event_layout(r.image, 1)
     table = pq.read_table(out / "events-A2.parquet")
     expected, ids, rows, measured, unmeasured_groups = _expected_word_fit(table, r.image, layout)
-    model = _model(r)
-    assert np.allclose(model.word_fit, expected, rtol=1e-12, atol=0)
+    model, events_only = _model(r), _model(r, single=False)
+    assert np.allclose(events_only.word_fit, expected, rtol=1e-12, atol=0)
+    assert np.allclose(model.word_fit, expected + _single_words(r), rtol=1e-12, atol=0)
     assert unmeasured_groups > 0  # groups nothing was measured in take the size's estimate
     # words no measured event touches score > 0 now (they scored 0 before)
     _, touched, _ = event_flips(layout, ids[measured])
     untouched = np.setdiff1d(np.arange(model.word_fit.size), touched)
-    assert np.count_nonzero(model.word_fit[untouched] > 0) > 0.5 * untouched.size > 0
+    assert np.count_nonzero(events_only.word_fit[untouched] > 0) > 0.5 * untouched.size > 0
     # the model's FIT is the headline FIT (SPEC §15), by construction per size
     m = report["densities"]["D1"]["mcu"]
     assert _scale(report) * model.word_fit.sum() == pytest.approx(m["fit"]["estimate"], rel=1e-12)
@@ -136,7 +153,9 @@ def test_unmeasured_events_get_their_groups_estimate(sampled):
         m["ecc"]["without_interleaving"]["sdc_fit"]["estimate"], rel=1e-12)
     for curve in m["mitigation"]["curves"].values():
         assert curve["fit_left"][0] == pytest.approx(m["fit"]["estimate"], rel=1e-12)
-    assert m["mitigation"]["model"]["unprotected"]["1"]["groups"] > m["mitigation"]["model"]["unprotected"]["1"]["groups_measured"]
+    described = m["mitigation"]["model"]["unprotected"]
+    assert any(described[k]["groups"] > described[k]["groups_measured"] for k in ("2", "3"))
+    assert m["mitigation"]["model"]["unprotected"]["1"]["groups_measured"] == 0
 
 
 def _counts_of(r, spec) -> list:
@@ -183,10 +202,12 @@ def test_exhaustive_model_is_the_measured_one(exhaustive):
     spec, m = r.spec, r.mcu
     plan, counts = m.plans["D1"], list(m.counts["D1"]())
     model = _model(r)
+    single = _single_words(r)
     for residual, got in ((False, model.word_fit), (True, model.word_ecc)):
         old = _measured_only(r, spec, plan, counts, residual)
-        assert np.allclose(got, old, rtol=1e-12, atol=0) and got.sum() > 0
-    assert set(model.table.factor.tolist()) == {1.0} and np.all(model.table.measured == model.table.rows)
+        assert np.allclose(got, old + (0 if residual else single), rtol=1e-12, atol=0) and got.sum() > 0
+    assert set(model.table.factor.tolist()) == {1.0}
+    assert np.all((model.table.measured == model.table.rows) | (model.table.size() == 1))
     # per bit: each measured event's FIT split over its cells (cell by cell from the layout)
     layout = mcu.layout_of(spec, r.image)
     bits = np.zeros(int(r.image.indptr[-1]) * r.image.word_bits)
@@ -197,6 +218,8 @@ def test_exhaustive_model_is_the_measured_one(exhaustive):
             cells = layout.flips(e)
             for address, bit in cells:
                 bits[(int(r.image.indptr[motion]) + address) * r.image.word_bits + bit] += value / len(cells)
+    for b in _single(r).models():  # size 1: the single-bit exhaustive fractions
+        bits[b.site] += 0.9 / r.image.fault_sites * b.p
     got = np.zeros_like(bits)
     for b in model.models():
         got[b.site] = b.p
@@ -230,12 +253,12 @@ def test_sampled_model_approaches_the_exhaustive_one(exhaustive):
     the group model's per-word FIT correlates with the exhaustive one where the
     measured-only scores hardly do (few words have a measured event), its top 10 % of
     words holds more of the exhaustive FIT, and at M = 100 it is near the grouping's own
-    ceiling (every row its group's exhaustive mean). Measured over seeds 1–5 (DECISIONS):
-    Pearson 0.46–0.68 (M = 20) and 0.59–0.69 (M = 100) vs 0.06–0.18 measured-only, ceiling
-    0.69; top 10 % 0.23–0.35 / 0.31–0.35 vs 0.13–0.19, ceiling 0.35, ideal 0.47. The bounds
-    sit ~0.1 below the worst seed."""
+    ceiling (every row its group's exhaustive mean). On the events' part (sizes ≥ 2; size 1
+    is the single-bit model), measured over seeds 1–5: Pearson 0.41–0.74 (M = 20) and
+    0.62–0.74 (M = 100) vs 0.05–0.25 measured-only, ceiling 0.74; top 10 % 0.24–0.39 /
+    0.36–0.38 vs 0.13–0.17, ceiling 0.37, ideal 0.48. The bounds sit below the worst seed."""
     report, r = exhaustive
-    whole = _model(r)
+    whole = _model(r, single=False)  # the events' part: size 1 is the single-bit model
     truth, truth_ecc = whole.word_fit, whole.word_ecc
     ceiling = _group_oracle(r, whole)
     corr = lambda a, b: float(np.corrcoef(a, b)[0, 1])
@@ -244,7 +267,7 @@ def test_sampled_model_approaches_the_exhaustive_one(exhaustive):
         for seed in (1, 2, 3):
             spec = parse_spec({**EXHAUSTIVE, "mode": "cef-aware", "M": M, "seed": seed})
             plan, counts = _counts_of(r, spec)
-            model = _model(r, lambda: iter(counts), spec, plan)
+            model = _model(r, lambda: iter(counts), spec, plan, single=False)
             old = _measured_only(r, spec, plan, counts)
             at.setdefault(M, []).append((corr(model.word_fit, truth), _captured(truth, model.word_fit)))
             assert corr(model.word_fit, truth) > corr(old, truth) + 0.25
@@ -264,7 +287,7 @@ def test_sampled_model_approaches_the_exhaustive_one(exhaustive):
     # every row measured: the exhaustive model itself
     spec = parse_spec({**EXHAUSTIVE, "mode": "cef-aware", "M": 10**6, "seed": 1})
     plan, counts = _counts_of(r, spec)
-    assert np.array_equal(_model(r, lambda: iter(counts), spec, plan).word_fit, truth)
+    assert np.array_equal(_model(r, lambda: iter(counts), spec, plan, single=False).word_fit, truth)
 
 
 def test_model_is_streamed_by_report_block(sampled, monkeypatch):
@@ -278,7 +301,7 @@ def test_model_is_streamed_by_report_block(sampled, monkeypatch):
     parts = mcu.McuParts.of([r.mcu.parts.part(i) for i in range(len(r.mcu.parts))])
 
     def run():
-        model = mcu.EventModel(r.spec, r.image, parts, r.mcu.plans["D1"], r.mcu.counts["D1"])
+        model = mcu.EventModel(r.spec, r.image, parts, r.mcu.plans["D1"], r.mcu.counts["D1"], _single(r))
         tracemalloc.start()
         n = 0
         for b in model.models():

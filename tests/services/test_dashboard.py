@@ -120,7 +120,8 @@ def test_mcu_section_tables_carry_the_reports_mcu_figures(tmp_path):
     for label, k, share, events, rows_k, measured, p, fit in by_size["rows"]:
         m = report["densities"][label]["mcu"]
         assert share == {1: "90 %", 2: "8 %", 3: "2 %"}[k]
-        assert p == m["p_sdc_by_size"][str(k)] and (events, rows_k, measured) == (p["events"], p["rows"], p["measured"])
+        assert p == m["p_sdc_by_size"][str(k)] and (events, rows_k) == (p["events"], p["rows"])
+        assert measured == ("single-bit analysis" if k == 1 else p["measured"])
         assert fit == m["fit_by_size"][str(k)]
     # the terms add up to the MCU FIT of each density
     for label in rows:

@@ -45,7 +45,9 @@ export function mcuTables(report) {
     const m = d.mcu;
     for (const k of Object.keys(m.fit_by_size).sort((a, b) => Number(a) - Number(b))) {
       const p = m.p_sdc_by_size[k];
-      bySize.rows.push([label, Number(k), pct(m.fault_model.sizes[k]), p.events, p.rows, p.measured, p, m.fit_by_size[k]]);
+      // size 1 is the single bits: measured by the single-bit analysis, named as its source
+      bySize.rows.push([label, Number(k), pct(m.fault_model.sizes[k]), p.events, p.rows, p.source || p.measured, p,
+        m.fit_by_size[k]]);
     }
   }
   return {
