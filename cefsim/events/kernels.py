@@ -837,6 +837,45 @@ def _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
     return c, nc, True
 
 
+@njit(cache=True, inline="always")
+def _single_flip_parts(old, new, valid, lost, gained, col, scratch):
+    """Row ``col`` of ``lost``/``gained``: the part box 0 loses (``old \\ new``) and gains
+    (``new \\ old``) under a one-bit flip, which moves one coordinate: each is one box or
+    none; a first entry > its last marks none."""
+    lost[col, 0], lost[col, 3] = 1, 0
+    gained[col, 0], gained[col, 3] = 1, 0
+    if not valid[0]:  # the box is gone: it loses all of itself
+        _copy_boxes(lost, col, old, 0, 1)
+        return
+    if not (new[0, 0] <= old[0, 0] and new[0, 1] <= old[0, 1] and new[0, 2] <= old[0, 2]
+            and new[0, 3] >= old[0, 3] and new[0, 4] >= old[0, 4] and new[0, 5] >= old[0, 5]):  # fmt: skip
+        _box_difference(old, 0, new, 0, True, lost, col, scratch)
+    if not (new[0, 0] >= old[0, 0] and new[0, 1] >= old[0, 1] and new[0, 2] >= old[0, 2]
+            and new[0, 3] <= old[0, 3] and new[0, 4] <= old[0, 4] and new[0, 5] <= old[0, 5]):  # fmt: skip
+        _box_difference(new, 0, old, 0, True, gained, col, scratch)
+
+
+@njit(cache=True, inline="always")
+def _flips_independent(lost, gained, col, s):
+    """Whether the single flips of columns ``col … col + s − 1`` (each in its own word)
+    leave each other's effect alone: no two lose a common voxel and none gains a voxel
+    next to (or in) what another loses. Then the event's C is the disjoint union of the
+    flips' C and its CEF and CS volume their sums: a critical voxel is covered only by
+    boxes losing it (so by one flip's box alone) and in no gained part, and its faces
+    toward a gained part are next to that flip's lost part."""
+    for a in range(col, col + s):
+        if lost[a, 0] > lost[a, 3]:
+            continue
+        for b in range(col, col + s):
+            if b == a:
+                continue
+            if b > a and lost[b, 0] <= lost[b, 3] and _boxes_meet(lost, a, lost, b):
+                return False
+            if gained[b, 0] <= gained[b, 3] and _meets_dilated(gained, b, lost, a):
+                return False
+    return True
+
+
 @njit(cache=True, parallel=True)
 def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first_rows, interleave, sizes, levels, e_levels,
                         secded, out_ptr, ids, cef, cs):  # fmt: skip
@@ -845,6 +884,9 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
     ``box_register_events``'s result. Per motion: cover counts, exposed directions and
     :func:`_build_level_tables` for cover levels 1…``levels``; each event from the tables
     (:func:`_table_event`), or by visiting its lost voxels when it needs a deeper level.
+    At ``interleave ≥ 2`` (no SEC-DED) a row's one-bit flips are evaluated first, the
+    largest size − 1 columns ahead of the events that use them: an event whose cells lie in distinct words
+    and whose flips leave each other alone (:func:`_flips_independent`) is their sum.
     With ``secded``, SEC-DED on every word first (``cefsim.analysis.ecc``): an event with a
     2-flip word is a DUE (no row), 1-flip words are corrected, the rest (≥ 3 flips) is
     evaluated — ``run_ecc_phase1``'s rows.
@@ -894,6 +936,16 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
         grown = np.empty(MAX_WORDS, dtype=np.int64)
         row_words = np.empty(interleave, dtype=np.int64)
         masks = np.zeros(interleave, dtype=np.int64)
+        single_c = np.zeros(columns, dtype=np.int64)  # a row's one-bit flips: CEF, CS volume, lost and gained parts
+        single_n = np.zeros(columns, dtype=np.int64)
+        lost = np.empty((columns + 6, 6), dtype=np.int64)
+        gained = np.empty((columns + 6, 6), dtype=np.int64)
+        split = interleave > 1 and not secded
+        ahead = 0  # columns the one-bit flips run ahead of the events
+        if split:
+            for s in sizes:
+                ahead = max(ahead, s - 1)
+        first_task = 0 if split else 1  # task 0: a one-bit flip; task i > 0: an event of size sizes[i − 1]
         first, stop = chunk_range(n_motions, chunk)
         for m in range(first, stop):
             swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
@@ -924,48 +976,71 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
                 width = min(interleave, n_words - r * interleave)
                 for i in range(width):
                     row_words[i] = np.int64(words[word_indptr[m] + r * interleave + i])
-                for col in range(columns):
-                    for s in sizes:
+                # tasks of step ``st``: with ``split``, first the one-bit flip of column ``st``
+                # (kept: an event of flips in distinct words adds them up when they leave
+                # each other alone), then the events starting at column ``st − ahead``
+                for st in range(columns + ahead):
+                    for task in range(first_task, sizes.size + 1):
+                        if task == 0:
+                            col, s = st, 1
+                            if col >= columns:
+                                continue
+                            single_c[col], single_n[col] = 0, 0
+                            lost[col, 0], lost[col, 3], gained[col, 0], gained[col, 3] = 1, 0, 1, 0
+                        else:
+                            col, s = st - ahead, sizes[task - 1]
+                            if col < 0:
+                                continue
                         if not _valid(col, s, width, columns, interleave):
                             continue
-                        for t in range(col, col + s):
-                            masks[t % interleave] |= np.int64(1) << (t // interleave)
-                        nb = 0
-                        due = False
-                        for i in range(width):
-                            if masks[i] != 0 and secded:
-                                flips = 0
-                                x = masks[i]
-                                while x:
-                                    flips += x & 1
-                                    x >>= 1
-                                if flips == 2:
-                                    due = True
-                                if flips < 3:  # corrected (1) or detected (2): not a flip of the residual
+                        if task > 0 and split and s <= interleave and (s == 1 or _flips_independent(lost, gained, col, s)):
+                            c, nc = 0, 0
+                            for t in range(col, col + s):
+                                c += single_c[t]
+                                nc += single_n[t]
+                        else:
+                            for t in range(col, col + s):
+                                masks[t % interleave] |= np.int64(1) << (t // interleave)
+                            nb = 0
+                            due = False
+                            for i in range(width):
+                                if masks[i] != 0 and secded:
+                                    flips = 0
+                                    x = masks[i]
+                                    while x:
+                                        flips += x & 1
+                                        x >>= 1
+                                    if flips == 2:
+                                        due = True
+                                    if flips < 3:  # corrected (1) or detected (2): not a flip of the residual
+                                        masks[i] = 0
+                                if masks[i] != 0:
+                                    _set_corners(old, nb, row_words[i], k)
+                                    _set_corners(new, nb, row_words[i] ^ masks[i], k)
+                                    valid[nb] = new[nb, 0] <= new[nb, 3] and new[nb, 1] <= new[nb, 4] and new[nb, 2] <= new[nb, 5]
                                     masks[i] = 0
-                            if masks[i] != 0:
-                                _set_corners(old, nb, row_words[i], k)
-                                _set_corners(new, nb, row_words[i] ^ masks[i], k)
-                                valid[nb] = new[nb, 0] <= new[nb, 3] and new[nb, 1] <= new[nb, 4] and new[nb, 2] <= new[nb, 5]
-                                masks[i] = 0
-                                nb += 1
-                        if due or nb == 0:
-                            continue
-                        c, nc, exact = _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, lparts,
-                                                    n_lost, losers, grow, union, pieces, spare, r_a, r_b, regions,
-                                                    region_level, work, box2, scratch)  # fmt: skip
-                        if not exact:
-                            current += 1
-                            no_added = True
-                            for j in range(nb):
-                                if valid[j] and not (
-                                    new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
-                                    and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
-                                ):  # fmt: skip
-                                    no_added = False
-                            c, nc = _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, exposed,
-                                                 faces, 0, size, k, parts, scratch, others, keepers, grown, crit)
-                        if nc > 0:
+                                    nb += 1
+                            if due or nb == 0:
+                                continue
+                            if task == 0:
+                                _single_flip_parts(old, new, valid, lost, gained, col, scratch)
+                            c, nc, exact = _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx, ny,
+                                                        lparts, n_lost, losers, grow, union, pieces, spare, r_a, r_b,
+                                                        regions, region_level, work, box2, scratch)  # fmt: skip
+                            if not exact:
+                                current += 1
+                                no_added = True
+                                for j in range(nb):
+                                    if valid[j] and not (
+                                        new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
+                                        and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
+                                    ):  # fmt: skip
+                                        no_added = False
+                                c, nc = _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, exposed,
+                                                     faces, 0, size, k, parts, scratch, others, keepers, grown, crit)
+                        if task == 0:
+                            single_c[col], single_n[col] = c, nc
+                        elif nc > 0:
                             ids[n] = ((first_rows[m] + r) * columns + col) * 8 + s - 1
                             cef[n], cs[n] = c, nc
                             n += 1

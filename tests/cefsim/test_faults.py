@@ -213,14 +213,16 @@ def test_fast_equals_golden_on_sampled_events_at_g32(name, interleave, jaco_smal
     assert_fast_equals_golden(image, jaco_small, layout, ids, phase1)
 
 
-@pytest.mark.parametrize("interleave", [1, 2, 4, 16])
-def test_a2_a4_phase1_rows_equal_the_event_list_path(interleave, jaco_small):
+@pytest.mark.parametrize(("interleave", "sizes"), [(1, (1, 2, 3, 5)), (2, (1, 2, 3, 5)), (4, (1, 2, 3, 5)),
+                                                  (16, (1, 2, 3, 5)), (4, (2, 3, 4))])
+def test_a2_a4_phase1_rows_equal_the_event_list_path(interleave, sizes, jaco_small):
     """run_event_phase1 enumerates A4 events in its kernel (and A2's box events with
-    its own tables): its rows equal flip_cef over the listed candidate events, short
-    rows (G = 8, I = 16: 8 words a motion) and sizes 1–3, 5 included."""
+    its own tables, at I ≥ 2 an event of flips in distinct words from its one-bit flips
+    when they leave each other alone): its rows equal flip_cef over the listed candidate
+    events, short rows (G = 8, I = 16: 8 words a motion), sizes 1–3, 5 included, and
+    sizes without 1 (A2 then computes the one-bit flips for no row of their own)."""
     from cefsim.events.engine import flip_cef
 
-    sizes = (1, 2, 3, 5)
     for name in ("A2", "A4"):
         for ms, n in ((synthetic_motion_set(3, 8, seed=5), 3), (synthetic_motion_set(2, 16, seed=6), 2), (jaco_small, 12)):
             image = encode_image(name, ms)
