@@ -856,22 +856,29 @@ def _single_flip_parts(old, new, valid, lost, gained, col, scratch):
 
 
 @njit(cache=True, inline="always")
-def _flips_independent(lost, gained, col, s):
-    """Whether the single flips of columns ``col … col + s − 1`` (each in its own word)
-    leave each other's effect alone: no two lose a common voxel and none gains a voxel
-    next to (or in) what another loses. Then the event's C is the disjoint union of the
-    flips' C and its CEF and CS volume their sums: a critical voxel is covered only by
-    boxes losing it (so by one flip's box alone) and in no gained part, and its faces
-    toward a gained part are next to that flip's lost part."""
-    for a in range(col, col + s):
-        if lost[a, 0] > lost[a, 3]:
-            continue
-        for b in range(col, col + s):
-            if b == a:
-                continue
-            if b > a and lost[b, 0] <= lost[b, 3] and _boxes_meet(lost, a, lost, b):
-                return False
-            if gained[b, 0] <= gained[b, 3] and _meets_dilated(gained, b, lost, a):
+def _flips_meet(lost, gained, a, b):
+    """Whether the one-bit flips of columns ``a`` and ``b`` may change each other's
+    effect: their lost parts meet, or one's gained part meets the other's lost part
+    grown by one voxel (``lost``/``gained`` rows: a box, or none when first > last)."""
+    la, lb = lost[a, 0] <= lost[a, 3], lost[b, 0] <= lost[b, 3]
+    if la and lb and _boxes_meet(lost, a, lost, b):
+        return True
+    if la and gained[b, 0] <= gained[b, 3] and _meets_dilated(gained, b, lost, a):
+        return True
+    return lb and gained[a, 0] <= gained[a, 3] and _meets_dilated(gained, a, lost, b)
+
+
+@njit(cache=True, inline="always")
+def _halves_independent(lost, gained, col, h, s):
+    """Whether the event of columns ``col … col + s − 1`` (one flip per word) is the sum of
+    its first ``h`` and its last ``s − h`` flips: no flip of one half meets one of the
+    other (:func:`_flips_meet`). Then its C is the disjoint union of the halves' C — a
+    critical voxel is covered only by boxes losing it, so by boxes of one half, and lies
+    in no gained part of the other — and its faces toward a gained part are next to that
+    half's lost parts: CEF and CS volume add up."""
+    for a in range(col, col + h):
+        for b in range(col + h, col + s):
+            if _flips_meet(lost, gained, a, b):
                 return False
     return True
 
@@ -884,9 +891,9 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
     ``box_register_events``'s result. Per motion: cover counts, exposed directions and
     :func:`_build_level_tables` for cover levels 1…``levels``; each event from the tables
     (:func:`_table_event`), or by visiting its lost voxels when it needs a deeper level.
-    At ``interleave ≥ 2`` (no SEC-DED) a row's one-bit flips are evaluated first, the
-    largest size − 1 columns ahead of the events that use them: an event whose cells lie in distinct words
-    and whose flips leave each other alone (:func:`_flips_independent`) is their sum.
+    At ``interleave ≥ 2`` (no SEC-DED) a row's events are evaluated size by size, from its
+    one-bit flips up: an event whose cells lie in distinct words and whose halves leave
+    each other alone (:func:`_halves_independent`) is the sum of the halves' results.
     With ``secded``, SEC-DED on every word first (``cefsim.analysis.ecc``): an event with a
     2-flip word is a DUE (no row), 1-flip words are corrected, the rest (≥ 3 flips) is
     evaluated — ``run_ecc_phase1``'s rows.
@@ -936,16 +943,20 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
         grown = np.empty(MAX_WORDS, dtype=np.int64)
         row_words = np.empty(interleave, dtype=np.int64)
         masks = np.zeros(interleave, dtype=np.int64)
-        single_c = np.zeros(columns, dtype=np.int64)  # a row's one-bit flips: CEF, CS volume, lost and gained parts
-        single_n = np.zeros(columns, dtype=np.int64)
-        lost = np.empty((columns + 6, 6), dtype=np.int64)
-        gained = np.empty((columns + 6, 6), dtype=np.int64)
         split = interleave > 1 and not secded
-        ahead = 0  # columns the one-bit flips run ahead of the events
-        if split:
-            for s in sizes:
-                ahead = max(ahead, s - 1)
-        first_task = 0 if split else 1  # task 0: a one-bit flip; task i > 0: an event of size sizes[i − 1]
+        max_size = 1
+        for s in sizes:
+            max_size = max(max_size, s)
+        need = np.zeros(max_size + 1, dtype=np.bool_)  # sizes a row computes with ``split``
+        need[1] = True
+        for s in sizes:
+            need[s] = True
+        passes = np.flatnonzero(need)
+        n_tasks = columns * (passes.size if split else sizes.size)
+        res_c = np.zeros((columns, max_size + 1), dtype=np.int64)  # a row's events by (column, size): CEF, CS volume
+        res_n = np.zeros((columns, max_size + 1), dtype=np.int64)
+        lost = np.empty((columns + 6, 6), dtype=np.int64)  # a row's one-bit flips: the box part each loses / gains
+        gained = np.empty((columns + 6, 6), dtype=np.int64)
         first, stop = chunk_range(n_motions, chunk)
         for m in range(first, stop):
             swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
@@ -976,74 +987,84 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
                 width = min(interleave, n_words - r * interleave)
                 for i in range(width):
                     row_words[i] = np.int64(words[word_indptr[m] + r * interleave + i])
-                # tasks of step ``st``: with ``split``, first the one-bit flip of column ``st``
-                # (kept: an event of flips in distinct words adds them up when they leave
-                # each other alone), then the events starting at column ``st − ahead``
-                for st in range(columns + ahead):
-                    for task in range(first_task, sizes.size + 1):
-                        if task == 0:
-                            col, s = st, 1
-                            if col >= columns:
-                                continue
-                            single_c[col], single_n[col] = 0, 0
+                # with ``split``: every needed size (1, then the event sizes ascending) at every
+                # column of the row, kept in ``res_*`` (an event of flips in distinct words is
+                # a sum of smaller ones when its halves leave each other alone), then the
+                # row's rows in id order; else each event in id order
+                for task in range(n_tasks):
+                    if split:
+                        s = passes[task // columns]
+                        col = task % columns
+                        res_c[col, s], res_n[col, s] = 0, 0
+                        if s == 1:
                             lost[col, 0], lost[col, 3], gained[col, 0], gained[col, 3] = 1, 0, 1, 0
-                        else:
-                            col, s = st - ahead, sizes[task - 1]
-                            if col < 0:
-                                continue
-                        if not _valid(col, s, width, columns, interleave):
-                            continue
-                        if task > 0 and split and s <= interleave and (s == 1 or _flips_independent(lost, gained, col, s)):
-                            c, nc = 0, 0
-                            for t in range(col, col + s):
-                                c += single_c[t]
-                                nc += single_n[t]
-                        else:
-                            for t in range(col, col + s):
-                                masks[t % interleave] |= np.int64(1) << (t // interleave)
-                            nb = 0
-                            due = False
-                            for i in range(width):
-                                if masks[i] != 0 and secded:
-                                    flips = 0
-                                    x = masks[i]
-                                    while x:
-                                        flips += x & 1
-                                        x >>= 1
-                                    if flips == 2:
-                                        due = True
-                                    if flips < 3:  # corrected (1) or detected (2): not a flip of the residual
-                                        masks[i] = 0
-                                if masks[i] != 0:
-                                    _set_corners(old, nb, row_words[i], k)
-                                    _set_corners(new, nb, row_words[i] ^ masks[i], k)
-                                    valid[nb] = new[nb, 0] <= new[nb, 3] and new[nb, 1] <= new[nb, 4] and new[nb, 2] <= new[nb, 5]
+                    else:
+                        col = task // sizes.size
+                        s = sizes[task % sizes.size]
+                    if not _valid(col, s, width, columns, interleave):
+                        continue
+                    whole = True
+                    c, nc = 0, 0
+                    if split and 1 < s <= interleave:
+                        for h in range(1, s):
+                            if need[h] and need[s - h] and _halves_independent(lost, gained, col, h, s):
+                                c = res_c[col, h] + res_c[col + h, s - h]
+                                nc = res_n[col, h] + res_n[col + h, s - h]
+                                whole = False
+                                break
+                    if whole:
+                        for t in range(col, col + s):
+                            masks[t % interleave] |= np.int64(1) << (t // interleave)
+                        nb = 0
+                        due = False
+                        for i in range(width):
+                            if masks[i] != 0 and secded:
+                                flips = 0
+                                x = masks[i]
+                                while x:
+                                    flips += x & 1
+                                    x >>= 1
+                                if flips == 2:
+                                    due = True
+                                if flips < 3:  # corrected (1) or detected (2): not a flip of the residual
                                     masks[i] = 0
-                                    nb += 1
-                            if due or nb == 0:
-                                continue
-                            if task == 0:
-                                _single_flip_parts(old, new, valid, lost, gained, col, scratch)
-                            c, nc, exact = _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx, ny,
-                                                        lparts, n_lost, losers, grow, union, pieces, spare, r_a, r_b,
-                                                        regions, region_level, work, box2, scratch)  # fmt: skip
-                            if not exact:
-                                current += 1
-                                no_added = True
-                                for j in range(nb):
-                                    if valid[j] and not (
-                                        new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
-                                        and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
-                                    ):  # fmt: skip
-                                        no_added = False
-                                c, nc = _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, exposed,
-                                                     faces, 0, size, k, parts, scratch, others, keepers, grown, crit)
-                        if task == 0:
-                            single_c[col], single_n[col] = c, nc
-                        elif nc > 0:
-                            ids[n] = ((first_rows[m] + r) * columns + col) * 8 + s - 1
-                            cef[n], cs[n] = c, nc
-                            n += 1
+                            if masks[i] != 0:
+                                _set_corners(old, nb, row_words[i], k)
+                                _set_corners(new, nb, row_words[i] ^ masks[i], k)
+                                valid[nb] = new[nb, 0] <= new[nb, 3] and new[nb, 1] <= new[nb, 4] and new[nb, 2] <= new[nb, 5]
+                                masks[i] = 0
+                                nb += 1
+                        if due or nb == 0:
+                            continue
+                        if split and s == 1:
+                            _single_flip_parts(old, new, valid, lost, gained, col, scratch)
+                        c, nc, exact = _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx, ny,
+                                                    lparts, n_lost, losers, grow, union, pieces, spare, r_a, r_b,
+                                                    regions, region_level, work, box2, scratch)  # fmt: skip
+                        if not exact:
+                            current += 1
+                            no_added = True
+                            for j in range(nb):
+                                if valid[j] and not (
+                                    new[j, 0] >= old[j, 0] and new[j, 1] >= old[j, 1] and new[j, 2] >= old[j, 2]
+                                    and new[j, 3] <= old[j, 3] and new[j, 4] <= old[j, 4] and new[j, 5] <= old[j, 5]
+                                ):  # fmt: skip
+                                    no_added = False
+                            c, nc = _lost_voxels(old, new, valid, nb, no_added, where, stamp, current, cover, exposed,
+                                                 faces, 0, size, k, parts, scratch, others, keepers, grown, crit)
+                    if split:
+                        res_c[col, s], res_n[col, s] = c, nc
+                    elif nc > 0:
+                        ids[n] = ((first_rows[m] + r) * columns + col) * 8 + s - 1
+                        cef[n], cs[n] = c, nc
+                        n += 1
+                if split:
+                    for col in range(columns):
+                        for s in sizes:
+                            if res_n[col, s] > 0:
+                                ids[n] = ((first_rows[m] + r) * columns + col) * 8 + s - 1
+                                cef[n], cs[n] = res_c[col, s], res_n[col, s]
+                                n += 1
             n_rows[m] = n - out_ptr[m]
             clear_voxels(where, swept)
     return n_rows
