@@ -44,7 +44,9 @@ class Settings(BaseSettings):
     artifact_cache: int = Field(32, ge=0, description="decoded artifacts kept per worker process")
     # A paper-scale motion set and image are a few hundred MB each: kept, so the shards of
     # a phase do not decode them again; rounds' plans and environments beyond it are not.
-    artifact_cache_bytes: int = Field(1 << 30, ge=0, description="bytes of decoded artifacts kept per worker process (their numpy arrays); a larger artifact is not kept")
+    # It grows with the memory budget: admitted with a raised budget, jaco2 G = 64 × A4's
+    # 1.07 GB image would otherwise be read again by each of its 384 Phase-2 shards.
+    artifact_cache_bytes: int | None = Field(None, ge=0, description="bytes of decoded artifacts kept per worker process (their numpy arrays); a larger artifact is not kept (default: a quarter of CEF_MEMORY_BUDGET, at least 1 GiB)")
     # A Phase 1 that fits is kept whole: the plan, every Phase 2 shard's tally, each
     # density's report and finalize read its parts again (a fetch and a decode each).
     part_cache_bytes: int = Field(PART_CACHE_BYTES, ge=0, description="bytes of decoded Phase-1 parts kept per worker process, only for a Phase 1 whose parts all fit")
@@ -85,6 +87,8 @@ class Settings(BaseSettings):
             self.database_url = f"sqlite:///{self.data_dir.resolve() / 'cef.sqlite'}"
         if not self.broker_url:
             self.broker_url = f"sqla+sqlite:///{self.data_dir.resolve() / 'broker.sqlite'}"
+        if self.artifact_cache_bytes is None:
+            self.artifact_cache_bytes = max(1 << 30, self.memory_budget // 4)
         return self
 
     @property

@@ -36,6 +36,17 @@ def test_default_budgets_are_the_models():
     assert Settings().budgets() == DEFAULT_BUDGETS
 
 
+def test_artifact_cache_grows_with_the_memory_budget():
+    """A quarter of the memory budget, at least 1 GiB, unless set: with the budget raised
+    to admit jaco2 G = 64 × A4, its 1.07 GB image stays decoded between shards."""
+    from services.config import Settings
+
+    assert Settings().artifact_cache_bytes == 1 << 30  # the default 4 GiB budget
+    assert Settings(memory_budget=12 * 2**30).artifact_cache_bytes == 3 * 2**30
+    assert Settings(memory_budget=2**30).artifact_cache_bytes == 1 << 30
+    assert Settings(memory_budget=12 * 2**30, artifact_cache_bytes=5).artifact_cache_bytes == 5
+
+
 def test_bounds_spec_is_refused_before_anything_is_stored(client):
     before = row_counts()
     response = client.post("/v1/campaigns", json=BOUNDS)
