@@ -13,7 +13,7 @@ report) plus, on the same motion ranges:
   whatever the sharding. Size 1 is not sampled: its events are the single bits, whose
   ``P(SDC)`` the single-bit Phase 2 of the same density already estimates (CEF strata,
   relative-margin rounds), so the report takes ``P(SDC | 1)``, its interval and its
-  per-bit model from there (:class:`SingleBits`);
+  per-bit model from there (:func:`mcu_section`'s ``single`` and ``single_models``);
 * Phase 2 (:func:`mcu_phase2_shard`): SDC-C of the sampled rows with C ≠ ∅ (unprotected)
   and of the sampled residual rows (under SEC-DED) → :class:`McuCounts` per range;
 * the report (:func:`mcu_section`): ``P(SDC | k)``, the SPEC §15 FIT and FIT by size,
@@ -42,6 +42,7 @@ from .analysis.mitigation import (
     ECC_CHECK_BITS,
     BitProbabilities,
     StreamedProfile,
+    add_structure_extra,
     curve_budgets,
     fit_reduction_curve,
     make_ordering,
@@ -243,7 +244,7 @@ class McuPlan:
 
 
 def _target(spec, size: int, rows: int) -> int:
-    """Rows of one size to measure: none of size 1 (the single bits, :class:`SingleBits`),
+    """Rows of one size to measure: none of size 1 (the single bits, measured by the single-bit Phase 2),
     else all (exhaustive), else ``M`` or Leveugle's n over the size's rows with the spec's
     confidence and error margin (SPEC §6), at most all."""
     if size == 1:
@@ -348,28 +349,18 @@ def _tally(counts: Sequence[McuCounts] | Callable, plan: McuPlan) -> dict:
     return n
 
 
-@dataclass(frozen=True, eq=False)
-class SingleBits:
-    """The single-bit analysis of the same density, the source of size 1 (its events are
-    the single bits): ``p_sdc`` (``{estimate, ci_low, ci_high}``, the single-bit section's)
-    and ``models()``, which yields its per-bit models (:class:`BitProbabilities`, P(SDC-C)
-    per bit) over :func:`~cefsim.phase1.report_blocks`, one pass per call."""
-
-    p_sdc: dict
-    models: Callable
-
-
 def _p_by_size(summary: McuSummary, rows: np.ndarray, measured: dict, n_env: int, confidence: float,
-               single: SingleBits | None = None) -> dict:
+               single_p_sdc: dict | None = None) -> dict:
     """``P(SDC | k)`` per size from integer tallies (the rules of ``p_sdc_by_size``);
-    size 1 from ``single`` when given (the unprotected kind: SEC-DED corrects it)."""
+    size 1 the single-bit ``P(SDC)`` (``{estimate, ci_low, ci_high}``) when given (the
+    unprotected kind: SEC-DED corrects it)."""
     out = {}
     for i, k in enumerate(summary.sizes.tolist()):
         r, n_k = int(rows[i]), int(summary.events[i])
         n, s = measured[k]
         weight = r / n_k if n_k else 0.0
-        if k == 1 and single is not None:
-            out[1] = {**{key: float(single.p_sdc[key]) for key in ("estimate", "ci_low", "ci_high")}, "events": n_k,
+        if k == 1 and single_p_sdc is not None:
+            out[1] = {**{key: float(single_p_sdc[key]) for key in ("estimate", "ci_low", "ci_high")}, "events": n_k,
                       "rows": r, "measured": 0, "sdc": 0, "source": "single-bit analysis"}
             continue
         if n == 0:  # nothing measured: 0, bounded by every row failing in every environment
@@ -625,46 +616,41 @@ class EventModel:
     """One density's event-aware model: the group tables (``table``, ``ecc_table``), the
     per-word FIT / scale unprotected (``word_fit``) and under SEC-DED (``word_ecc``), and
     :meth:`models` (the per-bit model, report block by block). Size 1 is ``share_1 / N_1``
-    times the single-bit per-bit model (``single``; SEC-DED corrects every size-1 event),
-    sizes ≥ 2 their rows' values split over their cells (``single=None``: those alone);
-    ``base`` is what every bit carries (non-zero for uniform campaigns only, as the
-    single-bit model's)."""
+    times the single-bit per-bit model (``single_models()``, as :func:`mcu_section`'s;
+    SEC-DED corrects every size-1 event), sizes ≥ 2 their rows' values split over their
+    cells (``single_models=None``: those alone); ``base`` is what every bit carries
+    (non-zero for uniform campaigns only, as the single-bit model's)."""
 
-    def __init__(self, spec, image, parts: McuParts, plan: McuPlan, counts, single: SingleBits | None):
+    def __init__(self, spec, image, parts: McuParts, plan: McuPlan, counts, single_models: Callable | None):
         self._args = (spec, image, parts, counts)
         summary, shares_ = parts.summary, shares(spec)
-        self.single = single
+        self.single_models = single_models
         n_1 = int(summary.events[summary.sizes.tolist().index(1)]) if 1 in summary.sizes.tolist() else 0
         require(n_1 in (0, int(image.fault_sites)), "parts", "size-1 events are not the image's bits",
                 "one size-1 event per fault site")
-        self.single_weight = shares_.get(1, 0.0) / n_1 if n_1 and single else 0.0  # share_1 / N_1 per unit of P(SDC-C)
-        self.base = 0.0
+        # share_1 / N_1 per unit of P(SDC-C)
+        self.single_weight = shares_.get(1, 0.0) / n_1 if n_1 and single_models else 0.0
         t, t_ecc = _tally_groups(_blocks(spec, image, parts, counts))
         self.table = group_table(*t, summary, shares_, plan.n_environments)
         self.ecc_table = group_table(*t_ecc, summary, shares_, plan.n_environments)
         for table, rows in ((self.table, summary.rows), (self.ecc_table, summary.ecc_rows)):
             by_size = [int(table.rows[table.size() == k].sum()) for k in summary.sizes.tolist()]
             require(by_size == [int(r) for r in rows], "parts", "event rows differ from the summaries", "the parts' rows")
-        n_words, wb = int(image.indptr[-1]), int(image.word_bits)
+        n_words = int(image.indptr[-1])
         self.word_fit, self.word_ecc = np.zeros(n_words), np.zeros(n_words)
         none = np.zeros(0)
-        for (a, b, rows, ecc), bits in self._with_single(_blocks(spec, image, parts, counts)):
+        for _, _, rows, ecc in _blocks(spec, image, parts, counts):
             self._spread(rows, self.table, False, self.word_fit, none, 0)
             self._spread(ecc, self.ecc_table, True, self.word_ecc, none, 0)
-            if bits is not None:
-                lo = int(image.indptr[a])
-                words = self.word_fit[lo:int(image.indptr[b])]
-                self.base = self.single_weight * bits.base
-                if bits.base:
-                    words += self.base * wb
-                words += self.single_weight * np.bincount(bits.site // wb - lo, weights=bits.p - bits.base,
-                                                          minlength=words.size)
+        self.base = 0.0
+        if self.single_weight:
+            self.base = add_structure_extra(self.word_fit, self.single_models(), int(image.word_bits), self.single_weight)
 
     def _with_single(self, blocks):
         """``(block, single-bit model of its sites or None)`` per report block."""
         if not self.single_weight:
             return ((block, None) for block in blocks)
-        return zip(blocks, self.single.models(), strict=True)
+        return zip(blocks, self.single_models(), strict=True)
 
     def _spread(self, rows, table, residual, word_out, bit_out, bit_lo) -> None:
         spec, image = self._args[:2]
@@ -698,7 +684,8 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
     """The ``mcu`` entry of one density (JSON types) from the event parts and this
     density's counts (``counts()`` yields its :class:`McuCounts` in motion order; called
     a few times). ``single`` is the density's single-bit section (its FIT goes beside, its
-    ``P(SDC)`` is ``P(SDC | 1)``) and ``single_models()`` its per-bit models (:class:`SingleBits`)."""
+    ``P(SDC)`` is ``P(SDC | 1)``) and ``single_models()`` its per-bit models
+    (:func:`cefsim.campaign.single_bit_models`), size 1's part of the event model."""
     from .accelerators import accelerator_of
     from .analysis.report import fit_scale, plain
 
@@ -709,8 +696,7 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
     t = _tally(counts(), plan)
     measured = {k: (v[0], v[1]) for k, v in t.items()}
     ecc_measured = {k: (v[2], v[3]) for k, v in t.items()}
-    single_bits = SingleBits(single["p_sdc"], single_models)
-    p_by = _p_by_size(summary, summary.rows, measured, n_env, conf, single_bits)
+    p_by = _p_by_size(summary, summary.rows, measured, n_env, conf, single["p_sdc"])
     fit, extra = _fit(bits_cdm, p_by, shares_, fit_raw, reuse_n)
     p_ecc = _p_by_size(summary, summary.ecc_rows, ecc_measured, n_env, conf)
     fit_ecc, extra_ecc = _fit(bits_cdm, p_ecc, shares_, fit_raw, reuse_n)
@@ -722,7 +708,7 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
     require(all(c["passes"] == 0 for c in outcomes_i.values()), "fault_model.interleave",
             "an event puts several cells in a word at the interleaved layout", "interleave ≥ largest size")
     fi_runs = sum(v[0] + v[2] for v in t.values()) * n_env
-    model, orderings = _event_model(spec, image, parts, plan, counts, envs, access, single_bits)
+    model, orderings = _event_model(spec, image, parts, plan, counts, envs, access, single_models)
     word_fit, word_ecc = model.word_fit, model.word_ecc
     n_words, wb = int(image.indptr[-1]), int(image.word_bits)
     acc = accelerator_of(image)
@@ -802,7 +788,7 @@ def _measured(parts: McuParts, plan: McuPlan, counts) -> tuple[dict, dict]:
     return {k: (v[0], v[1]) for k, v in t.items()}, {k: (v[2], v[3]) for k, v in t.items()}
 
 
-def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, access, single: SingleBits):
+def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, access, single_models: Callable):
     """The :class:`EventModel` of one density and the orderings of every applicable
     heuristic (``cef``/``cs_volume``: word sums of the bits' event-averaged CEF / CS
     volume; ``ideal``: the model's word FIT)."""
@@ -811,7 +797,7 @@ def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, acce
     shares_ = shares(spec)
     layout = layout_of(spec, image)
     n_words = int(image.indptr[-1])
-    model = EventModel(spec, image, parts, plan, counts, single)
+    model = EventModel(spec, image, parts, plan, counts, single_models)
     cef_score, cs_score = np.zeros(n_words), np.zeros(n_words)
     for i in range(len(parts)):
         _word_scores(parts.part(i).events, layout, shares_, cef_score, cs_score)
@@ -838,7 +824,7 @@ def mcu_placement(spec, image, parts: McuParts, plan: McuPlan, counts, single_mo
     allowed = applicable_heuristics(image.accelerator)
     require(heuristic in allowed, "heuristic", f"{heuristic!r} does not apply to {image.accelerator}", ", ".join(allowed))
     bits_cdm, reuse_n, fit_raw, _ = fit_scale(spec, image, single_fault_sites(image))
-    model, orderings = _event_model(spec, image, parts, plan, counts, envs, None, SingleBits({}, single_models))
+    model, orderings = _event_model(spec, image, parts, plan, counts, envs, None, single_models)
     return placement_map(model.models(), orderings[heuristic], image, bits_cdm / 2**20 * fit_raw * reuse_n, budget)
 
 

@@ -638,15 +638,27 @@ def structure_extra(models, n_words: int, word_bits: int) -> np.ndarray:
     """``base·word_bits + Σ_{b∈w} (P(b) − base)`` per structure (float64, ``(n_words,)``)
     from the models of consecutive site ranges (on word boundaries); times the FIT scale
     it is :func:`structure_fit`."""
-    extra, base = np.zeros(n_words), 0.0
+    extra = np.zeros(n_words)
+    add_structure_extra(extra, models, word_bits)
+    return extra
+
+
+def add_structure_extra(out: np.ndarray, models, word_bits: int, weight: float = 1.0) -> float:
+    """``out += weight · (base·word_bits + Σ_{b∈w} (P(b) − base))`` per structure, in place
+    (the base before the sums, so an ``out`` of zeros gets :func:`structure_extra`'s
+    floats); returns ``weight · base``. ``models``: consecutive site ranges on word
+    boundaries, one ``base``."""
+    base = None
     for model in models:
-        base = model.base
+        if base is None:
+            base = model.base
+            if base:
+                out += weight * base * word_bits
         word = model.site // word_bits
         if word.size:
             w0, w1 = int(word[0]), int(word[-1]) + 1
-            extra[w0:w1] = np.bincount(word - w0, weights=model.p - model.base, minlength=w1 - w0)
-    extra += base * word_bits  # in place: one per-structure float array, not two
-    return extra
+            out[w0:w1] += weight * np.bincount(word - w0, weights=model.p - model.base, minlength=w1 - w0)
+    return weight * (base or 0.0)
 
 
 def technique_table(accelerator: str, word_bits: int) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:

@@ -121,12 +121,12 @@ def test_word_scores_agree_with_word_fit_scores(mcu_run):
     from cefsim.analysis.ecc import word_fit_scores
     from cefsim.analysis.mitigation import structure_fit
     from cefsim.campaign import single_bit_models
-    from cefsim.mcu import EventModel, SingleBits, _row_values
+    from cefsim.mcu import EventModel, _row_values
 
     _, report, r = mcu_run
     m, layout = r.mcu, event_layout(r.image, 2)
     models = single_bit_models(r.image, r.phase1, r.plans["D1"], r.counts["D1"])
-    model = EventModel(r.spec, r.image, m.parts, m.plans["D1"], m.counts["D1"], SingleBits({}, models))
+    model = EventModel(r.spec, r.image, m.parts, m.plans["D1"], m.counts["D1"], models)
     events, _ = m.parts.rows_in(layout, 0, r.image.n_motions)
     keep = events.cs_volume > 0
     ids, cef = events.event[keep], events.cef[keep]

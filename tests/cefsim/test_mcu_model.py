@@ -49,11 +49,11 @@ def exhaustive():
     return report, r
 
 
-def _single(r) -> mcu.SingleBits:
-    """The density's single-bit analysis (size 1 of the event model)."""
+def _single(r):
+    """The density's single-bit per-bit models (size 1 of the event model)."""
     from cefsim.campaign import single_bit_models
 
-    return mcu.SingleBits({}, single_bit_models(r.image, r.phase1, r.plans["D1"], r.counts["D1"]))
+    return single_bit_models(r.image, r.phase1, r.plans["D1"], r.counts["D1"])
 
 
 def _model(r, counts=None, spec=None, plan=None, single=True):
@@ -66,7 +66,7 @@ def _model(r, counts=None, spec=None, plan=None, single=True):
 def _single_words(r) -> np.ndarray:
     """Size 1's part of the per-word FIT / scale: share_1 / N_1 times the single-bit model."""
     n_words = int(r.image.indptr[-1])
-    return sum(structure_fit(b, n_words, r.image.word_bits, 0.9 / r.image.fault_sites) for b in _single(r).models())
+    return sum(structure_fit(b, n_words, r.image.word_bits, 0.9 / r.image.fault_sites) for b in _single(r)())
 
 
 def test_group_table_hand_case():
@@ -218,7 +218,7 @@ def test_exhaustive_model_is_the_measured_one(exhaustive):
             cells = layout.flips(e)
             for address, bit in cells:
                 bits[(int(r.image.indptr[motion]) + address) * r.image.word_bits + bit] += value / len(cells)
-    for b in _single(r).models():  # size 1: the single-bit exhaustive fractions
+    for b in _single(r)():  # size 1: the single-bit exhaustive fractions
         bits[b.site] += 0.9 / r.image.fault_sites * b.p
     got = np.zeros_like(bits)
     for b in model.models():
