@@ -289,9 +289,11 @@ def finish_report(results: CampaignResults) -> dict:
         rounds = dict(results.rounds or {})
         sections = {}
         for label, envs in results.environments.items():
-            single = density_report(spec, image, results.phase1, results.plans[label], results.counts[label], envs,
-                                    None, rounds=rounds.get(label, 1))
-            models = single_bit_models(image, results.phase1, results.plans[label], results.counts[label])
+            plan, counts = results.plans[label], results.counts[label]
+            totals = phase2_tally(plan, results.phase1, counts, image)  # one pass for the section and its models
+            single = density_report(spec, image, results.phase1, plan, counts, envs, None, rounds=rounds.get(label, 1),
+                                    totals=totals)
+            models = single_bit_models(image, results.phase1, plan, counts, totals)
             sections[label] = mcu_density_report(spec, image, single, m.parts, m.plans[label], m.counts[label], envs,
                                                  models)
         return assemble_report(spec, results.motion_set, image, results.phase1, sections)
