@@ -18,12 +18,12 @@ Defaults (paper §5.1, decisions documented here):
 
 from __future__ import annotations
 
-import io
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from .archive import NpzArchive
 from .errors import ParameterError, require
 from .spec import DENSITY_PRESETS
 from .grid import Grid, check_grid
@@ -45,7 +45,7 @@ COUNT_STREAM, OBSTACLE_STREAM, PILOT_STREAM = 0xC0, 0x0B, 0x91
 
 
 @dataclass(frozen=True, eq=False)
-class EnvironmentSet:
+class EnvironmentSet(NpzArchive):
     """Environments of one density; the SPEC §11 ``environments-<density>.npz`` keys plus metadata.
 
     Attributes
@@ -80,11 +80,6 @@ class EnvironmentSet:
         """Obstacle voxels of environment ``e``: ascending int32 indices."""
         return self.obstacle_voxels[self.obstacle_indptr[e] : self.obstacle_indptr[e + 1]]
 
-    def to_bytes(self) -> bytes:
-        buffer = io.BytesIO()
-        self.write(buffer)
-        return buffer.getvalue()
-
     def write(self, target) -> None:
         """Write :meth:`to_bytes`'s archive into the binary file ``target``, array by array."""
         np.savez(
@@ -98,15 +93,6 @@ class EnvironmentSet:
             target_percent=np.float64(self.target_percent),
             seed=np.int64(self.seed),
         )
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> EnvironmentSet:
-        return cls.load(io.BytesIO(data))
-
-    def save(self, path) -> None:
-        """Write ``environments-<density>.npz`` to ``path`` (the exact name given)."""
-        with open(path, "wb") as f:
-            self.write(f)
 
     @classmethod
     def load(cls, path) -> EnvironmentSet:

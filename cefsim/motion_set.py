@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .archive import NpzArchive
 from .errors import require
 from .grid import Grid, check_grid
 from .robots import Robot, load_robot
@@ -38,7 +39,7 @@ MASK_BLOCK = 1 << 25
 
 
 @dataclass(frozen=True, eq=False)
-class MotionSet:
+class MotionSet(NpzArchive):
     """A motion set with its swept spaces; fields are the SPEC §11 ``motion_set.npz`` keys.
 
     Attributes
@@ -77,12 +78,6 @@ class MotionSet:
         """Swept space of motion ``m``: ascending int32 voxel indices."""
         return self.swept_voxels[self.swept_indptr[m] : self.swept_indptr[m + 1]]
 
-    def to_bytes(self) -> bytes:
-        """The SPEC §11 ``motion_set.npz`` archive."""
-        buffer = io.BytesIO()
-        self.write(buffer)
-        return buffer.getvalue()
-
     def write(self, target) -> None:
         """Write :meth:`to_bytes`'s archive into the binary file ``target``, array by array
         (the archive is never held whole in memory)."""
@@ -97,15 +92,6 @@ class MotionSet:
             robot=np.str_(self.robot),
             joints=np.array(self.joints, dtype=np.str_),
         )
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> MotionSet:
-        return cls.load(io.BytesIO(data))
-
-    def save(self, path) -> None:
-        """Write ``motion_set.npz`` to ``path`` (the exact name given)."""
-        with open(path, "wb") as f:
-            self.write(f)
 
     @classmethod
     def load(cls, path) -> MotionSet:

@@ -11,7 +11,6 @@ path, which only uses ``collision_vector`` and ``decode``.
 
 from __future__ import annotations
 
-import io
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Callable
@@ -19,6 +18,7 @@ from typing import Callable
 import numpy as np
 from numba import njit, prange
 
+from ..archive import NpzArchive
 from ..grid import check_grid
 
 Progress = Callable[[int, int], None] | None
@@ -194,7 +194,7 @@ class EffectBuffers:
 
 
 @dataclass(frozen=True, eq=False)
-class Image:
+class Image(NpzArchive):
     """The stored words of every motion (SPEC §11 ``image-<accelerator>.npz``).
 
     Attributes
@@ -261,29 +261,15 @@ class Image:
             words=np.asarray(a["words"], dtype=np.uint64),
         )
 
-    def save(self, path) -> None:
-        """Write the SPEC §11 file (keys ``word_bits``, ``indptr``, ``words``, plus
-        ``accelerator`` and ``grid``)."""
-        with open(path, "wb") as f:
-            self.write(f)
-
     @classmethod
     def load(cls, path) -> "Image":
         with np.load(path, allow_pickle=False) as a:
             return cls._from_arrays(a)
 
-    def to_bytes(self) -> bytes:
-        buf = io.BytesIO()
-        self.write(buf)
-        return buf.getvalue()
-
     def write(self, target) -> None:
-        """Write :meth:`to_bytes`'s archive into the binary file ``target``, array by array."""
+        """Write the SPEC §11 file (keys ``word_bits``, ``indptr``, ``words``, plus
+        ``accelerator`` and ``grid``) into the binary file ``target``, array by array."""
         np.savez(target, **self._arrays())
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> "Image":
-        return cls.load(io.BytesIO(data))
 
 
 MOTIONS_PER_STEP = 4096  # motions per progress step
