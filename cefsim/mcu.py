@@ -46,7 +46,7 @@ from .analysis.mitigation import (
     curve_budgets,
     fit_reduction_curve,
     make_ordering,
-    mitigation_plans,
+    plan_summaries,
 )
 from .analysis.sampling import leveugle_n
 from .analysis.stats import effective_size, wilson_interval
@@ -731,8 +731,7 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
                                for lv in SIL_BOUNDS],
     }
     if image.accelerator in ("A1", "A2"):
-        families["latches"] = [p.summary for p in mitigation_plans(f_hi, accelerator=image.accelerator, word_bits=wb,
-                                                                    storage_share=share)]
+        families["latches"] = plan_summaries(f_hi, accelerator=image.accelerator, word_bits=wb, storage_share=share)
     else:
         families["tmr"] = [_greedy(f_hi, f_hi * 1e-6, 3.5, share, "TMR", lv, 1.0) for lv in SIL_BOUNDS]
     best = []

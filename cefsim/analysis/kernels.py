@@ -719,10 +719,12 @@ def compensated_prefix_sums(x, out):
 
 @nb.njit(cache=True, inline="always")
 def _plan_left(total, P, g, row, free, k):
-    """FIT left from prefix sums of a plan (counts ``row`` with the free step at ``k``)."""
+    """FIT left from prefix sums of a plan (counts ``row`` with the free step at ``k``;
+    ``P`` may stop at the last positive FIT, :class:`~cefsim.analysis.knapsack.SortedFit`)."""
     s = 0.0
+    last = P.size - 1
     for j in range(row.size):
-        s += P[k if j == free else row[j]] * g[j]
+        s += P[min(k if j == free else row[j], last)] * g[j]
     return total - s
 
 

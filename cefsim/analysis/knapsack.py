@@ -74,29 +74,65 @@ def integer_weights(steps: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 class SortedFit:
-    """FIT of every structure sorted, with prefix sums of the largest: ``a`` (n,) float64
-    ascending, ``P`` (n + 1,) float64 with ``P[k]`` = sum of the ``k`` largest
-    (compensated, :func:`compensated_prefix_sums`), ``total = P[n]`` and ``err`` (bound
-    on the rounding of any ``P[k]``)."""
+    """FIT of every structure sorted, kept sparse: ``a`` (z,) float64 the positive FIT
+    ascending (``z ≤ n``; the ``n − z`` structures of FIT 0 are implied, in front of them),
+    ``P`` (z + 1,) float64 with ``P[k]`` the sum of the ``k`` largest (compensated,
+    :func:`compensated_prefix_sums`), ``total = P[z]`` and ``err`` (bound on the rounding
+    of any prefix sum). Zeros add nothing to a compensated sum (``s`` and ``c`` stay), so
+    the prefix sum of ``k > z`` is ``P[z]``: :meth:`prefix` is exactly the dense array's.
+    Most structures of a large image have FIT 0 (A4 at G = 64: the words without Phase-1
+    rows), and the sort then costs 16 B per structure of positive FIT only."""
 
     def __init__(self, f: np.ndarray):
         n = f.size
         self.n = n
-        self.a = np.sort(f)
-        self.P = np.empty(n + 1)
+        self.a = np.sort(_positive(f))
+        self.z = self.a.size
+        self.P = np.empty(self.z + 1)
         compensated_prefix_sums(self.a[::-1], self.P)
-        self.total = float(self.P[n])
+        self.total = float(self.P[self.z])
         self.err = 4 * _U * self.total + 2 * n * _U * _U * self.total
+
+    def prefix(self, k):
+        """Sum of the ``k`` largest FIT (``k`` an int or int64 array, ``0 ≤ k ≤ n``)."""
+        return self.P[np.minimum(k, self.z)]
+
+    def count_at_least(self, x: float) -> int:
+        """Structures of FIT ``≥ x``."""
+        return self.n if x <= 0.0 else self.z - int(np.searchsorted(self.a, x, "left"))
 
     def threshold(self, k: int) -> tuple[float, int]:
         """``(v, m)`` for the ``k`` largest (0 < k < n): ``v`` the ``k``-th largest FIT, ``m``
         how many structures of FIT exactly ``v`` are among them."""
-        v = float(self.a[self.n - k])
-        return v, k - (self.n - int(np.searchsorted(self.a, v, "right")))
+        if k > self.z:
+            return 0.0, k - self.z
+        v = float(self.a[self.z - k])
+        return v, k - (self.z - int(np.searchsorted(self.a, v, "right")))
+
+    def ascending_sum(self, lo: int, hi: int) -> float:
+        """``np.sum`` of the dense ascending array's ``[lo, hi)`` slice, bit for bit: its
+        zeros are virtual (:func:`~cefsim.analysis.mitigation.blocked_sum`'s tree of
+        numpy's pairwise sum, zero leaves 0.0, the one mixed leaf built)."""
+        zeros = self.n - self.z
+        if hi <= zeros:
+            return 0.0
+        if lo >= zeros:
+            return float(np.sum(self.a[lo - zeros : hi - zeros]))
+        from .mitigation import blocked_sum
+
+        def leaf(i: int, j: int) -> float:
+            i, j = lo + i, lo + j
+            if j <= zeros:
+                return 0.0
+            if i >= zeros:
+                return np.sum(self.a[i - zeros : j - zeros])
+            return np.sum(np.concatenate([np.zeros(zeros - i), self.a[: j - zeros]]))
+
+        return blocked_sum(leaf, hi - lo)
 
     def segment(self, k0: int, k1: int) -> float:
         """Sum of the structures ranked ``k0 … k1 − 1`` (largest first), pairwise."""
-        return float(np.sum(self.a[self.n - k1 : self.n - k0])) if k1 > k0 else 0.0
+        return self.ascending_sum(self.n - k1, self.n - k0) if k1 > k0 else 0.0
 
     def left_exact(self, k: np.ndarray, factor: np.ndarray) -> float:
         """FIT left with ``k[j−1]`` structures at technique ≥ j, summed slice by slice
@@ -107,8 +143,13 @@ class SortedFit:
         for t in range(S + 1):
             lo, hi = n - bounds[t], n - bounds[t + 1]
             if hi > lo:
-                left += float(factor[t]) * float(np.sum(self.a[lo:hi]))
+                left += float(factor[t]) * self.ascending_sum(lo, hi)
         return left
+
+
+def _positive(f: np.ndarray, block: int = 1 << 22) -> np.ndarray:
+    """The positive entries of ``f`` (block by block: no (n,) mask or index array)."""
+    return np.concatenate([f[i : i + block][f[i : i + block] > 0.0] for i in range(0, f.size, block)] or [f[:0]])
 
 
 def cheapest_counts(sf: SortedFit, area: np.ndarray, factor: np.ndarray, bound: float) -> tuple[np.ndarray, bool]:
@@ -146,17 +187,15 @@ class _Search:
 
     def counts_at(self, rho: float) -> np.ndarray:
         """LP counts at break ratio ``rho``: structures whose step-j gain per area ≥ rho."""
-        a, n = self.sf.a, self.n
-        return np.array([n - int(np.searchsorted(a, rho / r, "left")) for r in (self.g / self.w).tolist()], dtype=np.int64)
+        return np.array([self.sf.count_at_least(rho / r) for r in (self.g / self.w).tolist()], dtype=np.int64)
 
     def gain(self, ks: np.ndarray) -> float:
-        return float(np.dot(self.g, self.sf.P[ks]))
+        return float(np.dot(self.g, self.sf.prefix(ks)))
 
     def break_ratio(self) -> float:
         """Largest ``ρ`` whose upgrades (gain per area ≥ ρ) reach the gain ``G`` (bisection
         in log space; any ``ρ`` gives a valid bound, this one the LP's)."""
-        a, ratio = self.sf.a, self.g / self.w
-        positive = a[np.searchsorted(a, 0.0, "right"):]
+        positive, ratio = self.sf.a, self.g / self.w
         lo, hi = float(positive[0]) * float(ratio[-1]), float(positive[-1]) * float(ratio[0])
         if self.gain(self.counts_at(hi)) >= self.G:
             return hi
@@ -172,11 +211,12 @@ class _Search:
 
     def D(self, j: int, k: np.ndarray) -> np.ndarray:
         """Reduced cost ``D_j(k)`` (units) of step j at count ``k`` against the anchor."""
-        P, K = self.sf.P, int(self.K[j])
-        return self.w[j] * (k - K) - self.lam * self.g[j] * (P[k] - P[K])
+        prefix, K = self.sf.prefix, int(self.K[j])
+        return self.w[j] * (k - K) - self.lam * self.g[j] * (prefix(k) - prefix(K))
 
-    def window(self, j: int, limit: float) -> np.ndarray:
-        """Counts ``k`` of step j with ``D_j(k) ≤ limit`` (an interval around ``K_j``)."""
+    def window(self, j: int, limit: float) -> tuple[int, int]:
+        """Counts ``k`` of step j with ``D_j(k) ≤ limit``: the interval ``[lo, top]``
+        around ``K_j`` (as bounds: the free step's may be all ``n + 1`` counts)."""
         K, n = int(self.K[j]), self.n
         lo, hi = K, n  # last k ≥ K with D ≤ limit
         while lo < hi:
@@ -193,7 +233,7 @@ class _Search:
                 hi = mid
             else:
                 lo = mid + 1
-        return np.arange(lo, top + 1, dtype=np.int64)
+        return lo, top
 
     def left_near(self, ks: np.ndarray) -> float:
         """FIT left of plan ``ks`` summed directly, from the anchor plan ``K`` (summed once
@@ -243,9 +283,10 @@ class _Search:
         """Best plan (cost, FIT left, counts) among the core ``Σ D ≤ gamma`` (and ``best``)."""
         S, n = self.S, self.n
         limit = gamma + S * self.slack
-        windows = [self.window(j, limit) for j in range(S)]
-        free = int(np.argmax([x.size for x in windows]))
+        bounds = [self.window(j, limit) for j in range(S)]
+        free = int(np.argmax([top - lo + 1 for lo, top in bounds]))
         enum = [j for j in range(S) if j != free]
+        windows = {j: np.arange(bounds[j][0], bounds[j][1] + 1, dtype=np.int64) for j in enum}  # enumerated
         uncertain = []
         big = np.iinfo(np.int64).max
         for ks, _ in self._combos(enum, windows, limit):
@@ -284,7 +325,7 @@ class _Search:
                     ks[free] += 1
         return best
 
-    def _combos(self, enum: list[int], windows: list[np.ndarray], limit: float):
+    def _combos(self, enum: list[int], windows: dict[int, np.ndarray], limit: float):
         """Counts of the enumerated steps (m, len(enum)) with ``Σ D ≤ limit``, in chunks."""
         ks, ds = np.zeros((1, 0), dtype=np.int64), np.zeros(1)
         yield from self._extend(ks, ds, enum, windows, limit)

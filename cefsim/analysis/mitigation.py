@@ -173,6 +173,72 @@ class ModelSpill:
             self._tmp = None
 
 
+class DiskArrays:
+    """Arrays kept on local disk between the passes that use them, as ``.npy`` files in a
+    temporary directory (``dir``, default the system's) removed by :meth:`close` or when
+    collected: :meth:`put` a whole array or :meth:`append` consecutive blocks of one, and
+    :meth:`pop` it back whole."""
+
+    def __init__(self, dir: str | None = None):
+        self.dir = dir
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self._dtypes: dict[str, np.dtype] = {}
+
+    def _path(self, name: str) -> Path:
+        if self._tmp is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="cefsim-arrays-", dir=self.dir)
+        return Path(self._tmp.name) / f"{name}.bin"
+
+    def put(self, name: str, array: np.ndarray) -> None:
+        self._path(name).unlink(missing_ok=True)
+        self.append(name, array)
+
+    def append(self, name: str, block: np.ndarray) -> None:
+        require(self._dtypes.setdefault(name, block.dtype) == block.dtype, "block", f"{block.dtype} after "
+                f"{self._dtypes[name]}", "one dtype per array")
+        with open(self._path(name), "ab") as f:
+            np.ascontiguousarray(block).tofile(f)
+
+    def pop(self, name: str) -> np.ndarray:
+        path = self._path(name)
+        array = np.fromfile(path, dtype=self._dtypes.pop(name))
+        path.unlink()
+        return array
+
+    def close(self) -> None:
+        self._dtypes.clear()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+
+class WordSums:
+    """:func:`word_sum_arrays` filled block by block in site order (:meth:`add`, every
+    block once, as a models' pass reads them) and kept on local disk: :meth:`pop` reads
+    one column back whole. The ``cef``/``cs_volume`` orders then need neither a pass of
+    their own nor two per-structure arrays held through the models' pass."""
+
+    def __init__(self, image, dir: str | None = None):
+        self.disk, self.word_bits, self.n_words = DiskArrays(dir), int(image.word_bits), int(image.indptr[-1])
+        self.dtype = word_sum_dtype(image)
+        self.done = 0  # words added so far
+
+    def add(self, rows, lo_site: int, hi_site: int) -> None:
+        w0, w1 = lo_site // self.word_bits, hi_site // self.word_bits
+        require(w0 == self.done, "block", f"words from {w0}", f"the next block (from word {self.done})")
+        word = np.asarray(rows.site, dtype=np.int64) // self.word_bits - w0
+        for name in WORD_SUM_COLUMNS:
+            self.disk.append(name, np.bincount(word, weights=getattr(rows, name), minlength=w1 - w0).astype(self.dtype))
+        self.done = w1
+
+    def pop(self, name: str) -> np.ndarray:
+        require(self.done == self.n_words, "sums", f"{self.done} of {self.n_words} words added", "every block")
+        return self.disk.pop(name)
+
+    def close(self) -> None:
+        self.disk.close()
+
+
 def fit_per_probability(bits_cdm: int, fault_sites: int, fit_raw: float, reuse_n: int) -> float:
     """FIT contributed by one fault site of ``P(SDC-C) = 1`` (Eq. 2 divided over the sites)."""
     return float(bits_cdm) / MBIT * float(fit_raw) * float(reuse_n) / float(fault_sites)
@@ -193,9 +259,12 @@ def word_sum_arrays(image) -> dict[str, np.ndarray]:
     6·G³ faces of the grid, its CS volume at most G³), int64 otherwise. Exact integers, so
     their orderings equal those of float sums, at half the memory of one float array for
     the pair."""
-    bound = int(image.word_bits) * 6 * int(image.grid) ** 3
-    dtype = np.int32 if bound < 2**31 else np.int64
-    return {name: np.zeros(int(image.indptr[-1]), dtype=dtype) for name in WORD_SUM_COLUMNS}
+    return {name: np.zeros(int(image.indptr[-1]), dtype=word_sum_dtype(image)) for name in WORD_SUM_COLUMNS}
+
+
+def word_sum_dtype(image) -> type:
+    """:func:`word_sum_arrays`' integer type: int32 while a word's sum stays below 2³¹."""
+    return np.int32 if int(image.word_bits) * 6 * int(image.grid) ** 3 < 2**31 else np.int64
 
 
 def add_word_sums(sums: dict[str, np.ndarray], rows, lo_site: int, hi_site: int, word_bits: int) -> None:
@@ -272,24 +341,36 @@ def structure_scores(
 RANK_BLOCK = 1 << 20  # structures per block of the orders' per-structure passes
 
 
-def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
+def structure_order(scores: np.ndarray, seed, heuristic: str, place=None) -> np.ndarray | None:
     """Protection order of structures: descending score, ties by the seeded permutation.
 
-    Returns ``rank`` (int32, int64 beyond 2³¹ structures; ``(n_words,)``): position of each structure in the order.
+    Returns ``rank`` (int32, int64 beyond 2³¹ structures; ``(n_words,)``): position of each
+    structure in the order. With ``place(words, start)`` given, the order is handed to it
+    instead — runs of structures at positions ``start, start + 1, …`` — and no rank array
+    is built (:meth:`CurveOrdering.from_scores`: 4 B per structure less at the peak).
     """
     n = scores.size
     stream = "uniform" if heuristic == "uniform" else "ties"
     index = np.int32 if n < 2**31 else np.int64  # int32 halves A1's ~10⁸ words
+    rank = None
+    if place is None:
+        rank = np.empty(n, dtype=index)
+
+        def place(words: np.ndarray, start: int) -> None:
+            rank[words] = np.arange(start, start + words.size, dtype=index)
+
     perm = np.arange(n, dtype=index)  # shuffled in place: permutation(n)'s numbers without its int64 array
     stream_rng(seed, "mitigation", stream).shuffle(perm)
     # equal scores (access_frequency where every word is read alike): the stable sort
     # would keep the permutation, so it is skipped
     low = scores.min() if n else None
     if heuristic == "uniform" or not n or low == scores.max():
-        return _rank_of(perm, index)
+        _place_in_blocks(perm, 0, place)
+        return rank
     lowest = sum(int(np.count_nonzero(scores[start:start + RANK_BLOCK] == low)) for start in range(0, n, RANK_BLOCK))
     if n - lowest <= n // 2:
-        return _rank_above_lowest(scores, perm, low, index)
+        _place_above_lowest(scores, perm, low, place)
+        return rank
     # one temporary at a time: each is 0.15-0.3 GB for PUMA 761 × A1
     key = scores[perm]
     np.negative(key, out=key)
@@ -297,20 +378,19 @@ def structure_order(scores: np.ndarray, seed, heuristic: str) -> np.ndarray:
     del key
     perm = perm[by_score]
     del by_score
-    return _rank_of(perm, index)
-
-
-def _rank_of(order: np.ndarray, index) -> np.ndarray:
-    """``rank[order] = arange(n)`` in blocks (no (n,) ``arange``)."""
-    n = order.size
-    rank = np.empty(n, dtype=index)
-    for start in range(0, n, RANK_BLOCK):
-        rank[order[start:start + RANK_BLOCK]] = np.arange(start, min(n, start + RANK_BLOCK), dtype=index)
+    _place_in_blocks(perm, 0, place)
     return rank
 
 
-def _rank_above_lowest(scores: np.ndarray, perm: np.ndarray, low, index) -> np.ndarray:
-    """The stable sort's ranks when most structures share the lowest score (A4's words
+def _place_in_blocks(order: np.ndarray, start: int, place) -> None:
+    """``place`` the structures of ``order`` (at positions from ``start``) a block at a time
+    (no (n,) ``arange``)."""
+    for i in range(0, order.size, RANK_BLOCK):
+        place(order[i:i + RANK_BLOCK], start + i)
+
+
+def _place_above_lowest(scores: np.ndarray, perm: np.ndarray, low, place) -> None:
+    """The stable sort's order when most structures share the lowest score (A4's words
     without Phase-1 rows): the others, in permutation order, sorted by descending score
     (ties keep that order) come first; the lowest follow in permutation order — what the
     stable sort of the whole permuted key gives, with per-structure temporaries for the
@@ -321,15 +401,15 @@ def _rank_above_lowest(scores: np.ndarray, perm: np.ndarray, low, index) -> np.n
     np.negative(key, out=key)
     by_score = np.argsort(key, kind="stable")
     del key
-    rank = np.empty(perm.size, dtype=index)
-    rank[words[by_score]] = np.arange(words.size, dtype=index)
+    words = words[by_score]
+    del by_score
+    _place_in_blocks(words, 0, place)
     placed = words.size
-    del words, by_score
+    del words
     for block in blocks:
         lowest = block[scores[block] == low]
-        rank[lowest] = np.arange(placed, placed + lowest.size, dtype=index)
+        place(lowest, placed)
         placed += lowest.size
-    return rank
 
 
 @dataclass(frozen=True)
@@ -395,14 +475,33 @@ class CurveOrdering:
     def __init__(self, ordering: Ordering, points: int = CURVE_POINTS):
         require(ordering.granule == ordering.word_bits, "ordering", "bit-granular orders keep their ranks",
                 "a structure ordering")
-        require(points < 255, "points", f"{points} curve points", "< 255 (uint8 bins)")
-        self.heuristic, self.word_bits, self.granule = ordering.heuristic, ordering.word_bits, ordering.granule
-        self.n_words = ordering.n_words
-        self.budgets = curve_budgets(ordering, points)
-        cuts, rank = self.budgets // self.word_bits, ordering.word_rank
-        self.word_bin = np.empty(rank.size, dtype=np.uint8)
+        self._empty(ordering.heuristic, ordering.word_bits, ordering.n_words, points)
+        rank = ordering.word_rank
         for start in range(0, rank.size, RANK_BLOCK):  # searchsorted's int64 per block only
-            self.word_bin[start:start + RANK_BLOCK] = np.searchsorted(cuts, rank[start:start + RANK_BLOCK], side="right")
+            self.word_bin[start:start + RANK_BLOCK] = np.searchsorted(self._cuts, rank[start:start + RANK_BLOCK],
+                                                                      side="right")
+
+    @classmethod
+    def from_scores(cls, heuristic: str, scores: np.ndarray, seed, word_bits: int,
+                    points: int = CURVE_POINTS) -> "CurveOrdering":
+        """``CurveOrdering(Ordering(heuristic, structure_order(scores, seed, heuristic), word_bits))``
+        without its rank array: the bins are written as :func:`structure_order` places the
+        structures."""
+        self = cls.__new__(cls)
+        self._empty(heuristic, int(word_bits), scores.size, points)
+        structure_order(scores, seed, heuristic, self._place)
+        return self
+
+    def _empty(self, heuristic: str, word_bits: int, n_words: int, points: int) -> None:
+        require(points < 255, "points", f"{points} curve points", "< 255 (uint8 bins)")
+        self.heuristic, self.word_bits, self.granule, self.n_words = heuristic, word_bits, word_bits, n_words
+        self.budgets = curve_budgets(self, points)
+        self._cuts = self.budgets // self.word_bits
+        self.word_bin = np.empty(n_words, dtype=np.uint8)
+
+    def _place(self, words: np.ndarray, start: int) -> None:
+        """Structures ``words`` at order positions ``start, start + 1, …``."""
+        self.word_bin[words] = np.searchsorted(self._cuts, np.arange(start, start + words.size), side="right")
 
     protected_bits = Ordering.protected_bits
 
@@ -437,14 +536,18 @@ def bit_position_ordering(fields, word_bits: int, seed, n_words: int) -> Orderin
     return Ordering("bit_position", tie, word_bits, level, slot, level_bits)
 
 
-def make_ordering(heuristic: str, *, phase1, image, seed, fields=None, access=None, ideal=None, scores=None) -> Ordering:
+def make_ordering(heuristic: str, *, phase1, image, seed, fields=None, access=None, ideal=None, scores=None,
+                  curve: bool = False) -> "Ordering | CurveOrdering":
     """The protection order of one heuristic (see :func:`structure_scores`); ``scores``
-    (per structure) given replace the heuristic's own (``ideal``: :func:`structure_extra`)."""
+    (per structure) given replace the heuristic's own (``ideal``: :func:`structure_extra`).
+    ``curve``: as the curves need it (:func:`curve_ordering`), built without its rank array."""
     wb = int(image.word_bits)
     if heuristic == "bit_position":
         return bit_position_ordering(fields, wb, seed, int(image.indptr[-1]))
     if scores is None:
         scores = structure_scores(heuristic, phase1=phase1, image=image, word_bits=wb, access=access, ideal=ideal)
+    if curve:
+        return CurveOrdering.from_scores(heuristic, scores, seed, wb)
     return Ordering(heuristic, structure_order(scores, seed, heuristic), wb)
 
 
@@ -766,7 +869,19 @@ def mitigation_plans(
     sil_targets=tuple(SIL_BOUNDS),
 ) -> list[MitigationPlan]:
     """:func:`mitigation_plan` for several SIL targets, sharing one sort of the FIT
-    (a float64 copy and its prefix sums: 16 B per structure while the plans are solved)."""
+    (:class:`~cefsim.analysis.knapsack.SortedFit`: 16 B per structure of positive FIT
+    while the plans are solved)."""
+    return list(_plans(fit_per_structure, accelerator, word_bits, storage_share, sil_targets))
+
+
+def plan_summaries(fit_per_structure: np.ndarray, *, accelerator: str, word_bits: int,
+                   storage_share: tuple[float, float], sil_targets=tuple(SIL_BOUNDS)) -> list[dict]:
+    """The summaries of :func:`mitigation_plans`, each plan's techniques (1 B per
+    structure) freed before the next is built."""
+    return [plan.summary for plan in _plans(fit_per_structure, accelerator, word_bits, storage_share, sil_targets)]
+
+
+def _plans(fit_per_structure, accelerator, word_bits, storage_share, sil_targets) -> Iterator[MitigationPlan]:
     for level in sil_targets:
         require(level in SIL_BOUNDS, "sil_target", f"{level!r}", "1 | 2 | 3 | 4")
     names, area, factor = technique_table(accelerator, word_bits)
@@ -789,7 +904,6 @@ def mitigation_plans(
         counts = {level: cheapest_counts(sf, area, factor, SIL_BOUNDS[level])[0] for level in upgrading}
         cuts = {level: [sf.threshold(k) if 0 < k < n else (0.0, 0) for k in c.tolist()] for level, c in counts.items()}
         del sf  # the sort's 16 B per structure go before the per-plan arrays
-    plans = []
     for level in sil_targets:
         bound = SIL_BOUNDS[level]
         if level in counts and counts[level].any():
@@ -809,8 +923,8 @@ def mitigation_plans(
             "structures": {name: int(np.count_nonzero(tech == i)) for i, name in enumerate(names) if i > 0},
             "protect_all": dict(protect_all),
         }
-        plans.append(MitigationPlan(tech, names, summary))
-    return plans
+        yield MitigationPlan(tech, names, summary)
+        del tech
 
 
 def greedy_techniques(fit_per_structure: np.ndarray, *, accelerator: str, word_bits: int,

@@ -17,20 +17,19 @@ import numpy as np
 from .fit import SIL_BOUNDS
 from .mitigation import (
     HEURISTICS,
+    DiskArrays,
     ModelSpill,
     StreamedProfile,
-    add_word_sums,
+    WordSums,
     bit_probabilities,
     curve_budgets,
-    curve_ordering,
     fit_per_probability,
     fit_reduction_curve,
     make_ordering,
-    mitigation_plans,
+    plan_summaries,
     placement_map,
     structure_extra,
     WORD_SUM_COLUMNS,
-    word_sum_arrays,
 )
 from ..errors import require
 from .phase2 import as_counts_parts, estimate, group_estimates, tally
@@ -81,17 +80,25 @@ def mitigation_section(models, orderings, *, image, scale, accelerator, storage_
 
     ``models()`` yields the model's :class:`BitProbabilities` range by range; it is called
     once, and its models are kept (:class:`ModelSpill`) for the curves' pass. ``orderings``
-    maps a heuristic to its ordering, or to a function of the per-structure FIT sums that
-    builds it (``ideal``; any order whose scores the models' pass computes); the section
-    takes the orders and empties ``orderings``, so they are freed once the curves are built."""
+    maps a heuristic to its ordering as the curves need it (:func:`curve_ordering`), to a
+    function building one (called after the models' pass, one at a time), or — ``ideal`` —
+    to a function of the per-structure FIT sums (its scores); the section takes the orders
+    and empties ``orderings``, so they are freed once the curves are built. ``ideal`` is
+    built first: the per-structure sums then wait on local disk (:class:`DiskArrays`, 8 B
+    per structure) through the other orders and the curves' pass, until the plans."""
     n_words, wb = int(image.indptr[-1]), int(image.word_bits)
-    spill = ModelSpill()
+    spill, disk = ModelSpill(), DiskArrays()
     try:
         per_structure = structure_extra(spill.keep(models()), n_words, wb)  # ideal's scores: FIT / scale
-        given, orderings = orderings, {name: curve_ordering(o(per_structure)) if callable(o) else o
-                                       for name, o in orderings.items()}
-        given.clear()
-        per_structure *= scale
+        given, names = dict(orderings), list(orderings)
+        orderings.clear()
+        built = {"ideal": given.pop("ideal")(per_structure)} if callable(given.get("ideal")) else {}
+        disk.put("per_structure", per_structure)
+        del per_structure
+        for name in list(given):
+            o = given.pop(name)
+            built[name] = o() if callable(o) else o
+        orderings = {name: built.pop(name) for name in names}  # in the heuristics' order
         profiles = None
         for model in spill:
             if profiles is None:
@@ -99,26 +106,25 @@ def mitigation_section(models, orderings, *, image, scale, accelerator, storage_
                             for name, o in orderings.items()}
             for profile in profiles.values():
                 profile.add(model)
+        spill.close()
+        curves = {name: fit_reduction_curve(profiles[name], ordering) for name, ordering in orderings.items()}
+        del profiles, orderings  # the orders' per-structure arrays go before the plans' sort
+        per_structure = disk.pop("per_structure")
     finally:
         spill.close()
-    curves = {name: fit_reduction_curve(profiles[name], ordering) for name, ordering in orderings.items()}
-    del profiles, orderings  # the orders' per-structure arrays go before the plans' sort
+        disk.close()
+    per_structure *= scale
     if plan_factor != 1.0:  # plans judged on the FIT that ``sil`` is judged on (SPEC §8)
         per_structure *= plan_factor  # in place: a per-word float array less
-    plans = [
-        plan.summary
-        for plan in mitigation_plans(
-            per_structure, accelerator=accelerator, word_bits=wb, storage_share=storage_share
-        )
-    ]
+    plans = plan_summaries(per_structure, accelerator=accelerator, word_bits=wb, storage_share=storage_share)
     return {"curves": curves, "plans": plans}
 
 
 def density_models(plan, phase1, counts, image, groups, totals, sums: dict | None = None):
     """A function yielding one density's per-bit models over :func:`report_blocks` (one
     pass per call; each block's Phase-1 rows and counts read from their parts).
-    ``sums`` (:func:`word_sum_arrays`): filled from the same rows during a pass, so the
-    ``cef``/``cs_volume`` orders need no pass of their own."""
+    ``sums`` (:class:`~cefsim.analysis.mitigation.WordSums`): filled from the same rows
+    during a pass, so the ``cef``/``cs_volume`` orders need no pass of their own."""
     from ..phase1 import as_parts, report_blocks
 
     parts, counts = as_parts(phase1, image), as_counts_parts(counts, plan.fault_sites)
@@ -129,7 +135,7 @@ def density_models(plan, phase1, counts, image, groups, totals, sums: dict | Non
         for lo, hi in blocks:
             rows = parts.rows_between(lo, hi)
             if sums is not None:
-                add_word_sums(sums, rows, lo, hi, wb)
+                sums.add(rows, lo, hi)
             yield bit_probabilities(plan, rows, counts.rows_between(lo, hi), groups, totals)
 
     return models
@@ -146,15 +152,15 @@ def fit_scale(spec, image, phase1) -> tuple[int, int, float, float]:
     return bits_cdm, reuse_n, fit_raw, fit_per_probability(bits_cdm, int(phase1.fault_sites), fit_raw, reuse_n)
 
 
-def heuristic_ordering(name: str, *, spec, image, phase1, access=None, model=None):
+def heuristic_ordering(name: str, *, spec, image, phase1, access=None, model=None, curve: bool = False):
     """The seeded protection order of heuristic ``name`` (``model`` for ``ideal``,
-    ``access`` for ``access_frequency``)."""
+    ``access`` for ``access_frequency``); ``curve``: as the curves need it."""
     from ..accelerators import accelerator_of
 
     if name == "ideal":
-        return make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, ideal=model)
+        return make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, ideal=model, curve=curve)
     fields = accelerator_of(image).fields(image.grid)
-    return make_ordering(name, phase1=phase1, image=image, seed=spec.seed, fields=fields, access=access)
+    return make_ordering(name, phase1=phase1, image=image, seed=spec.seed, fields=fields, access=access, curve=curve)
 
 
 def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget, access=None, envs=None) -> dict:
@@ -200,12 +206,11 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
         access = density_access(image, envs)
     sums = None
     if orderings is None:
-        sums = {}  # allocated once the other orders are built (8 B/word less at their peak)
+        sums = WordSums(image)  # filled by the models' pass, kept on local disk until the orders
         orderings = density_independent_orderings(spec, image, phase1, access, sums=sums)
-        sums.update(word_sum_arrays(image))
     elif envs is not None and "access_frequency" in applicable_heuristics(image.accelerator):
-        measured = curve_ordering(heuristic_ordering("access_frequency", spec=spec, image=image, phase1=phase1,
-                                                     access=access))
+        measured = heuristic_ordering("access_frequency", spec=spec, image=image, phase1=phase1, access=access,
+                                      curve=True)
         # in the heuristics' order, as density_independent_orderings builds them (report.html lists them so)
         orderings = {name: measured if name == "access_frequency" else orderings[name]
                      for name in applicable_heuristics(image.accelerator)
@@ -222,7 +227,7 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
     entry = estimate(plan, None, None, bits_cdm=bits_cdm, fit_raw=fit_raw, reuse_n=reuse_n, totals=totals,
                      rounds=sequential)
     models = density_models(plan, phase1, counts, image, group_estimates(plan, totals=totals), totals, sums)
-    ideal = lambda scores: make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, scores=scores)
+    ideal = lambda scores: make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, scores=scores, curve=True)
     entry["density_percent"] = float(density_percent)
     # Plans on the FIT ``sil`` is judged on, the interval's upper end (SPEC §8): every
     # structure's FIT scaled by FIT_high / FIT_estimate (1 for exhaustive, exact).
@@ -232,11 +237,15 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
         plan_factor = float(fit["ci_high"]) / float(fit["estimate"])
     section_orderings = {**orderings, "ideal": ideal}
     del orderings  # mitigation_section empties section_orderings: its orders are freed before the plans
-    entry["mitigation"] = mitigation_section(
-        models, section_orderings, image=image, scale=scale,
-        accelerator=image.accelerator, storage_share=tuple(accelerator_of(image).storage_share),
-        plan_factor=plan_factor,
-    )
+    try:
+        entry["mitigation"] = mitigation_section(
+            models, section_orderings, image=image, scale=scale,
+            accelerator=image.accelerator, storage_share=tuple(accelerator_of(image).storage_share),
+            plan_factor=plan_factor,
+        )
+    finally:
+        if sums is not None:
+            sums.close()
     entry["mitigation"]["ideal_source"] = "exhaustive" if plan.mode == "exhaustive" else "estimated per-bit P(SDC-C)"
     if plan.mode != "exhaustive":
         entry["mitigation"]["plans_fit"] = (
@@ -291,20 +300,22 @@ def density_access(image, envs):
     return environment_access_counts(image, envs)
 
 
-def density_independent_orderings(spec, image, phase1, access, sums: dict | None = None) -> dict:
+def density_independent_orderings(spec, image, phase1, access, sums=None) -> dict:
     """Protection orders of every applicable heuristic but ``ideal`` (which needs a density's
     model) and — without ``access`` — ``access_frequency`` (each density measures its own);
-    each as the curves need it (:func:`curve_ordering`), built one at a time. With
-    ``sums`` (a dict holding :func:`word_sum_arrays` by the time the orders are built,
-    filled by a density's models pass) the ``cef`` and
-    ``cs_volume`` orders are functions building them from the sums after that pass (as
-    ``ideal`` for :func:`mitigation_section`) instead of a pass of their own."""
+    each as the curves need it (:func:`curve_ordering`), built one at a time, or a function
+    building it when :func:`mitigation_section` needs it: ``bit_position`` (its ranks are
+    4 B/word), and with ``sums`` (:class:`~cefsim.analysis.mitigation.WordSums`, filled by
+    a density's models pass) the ``cef`` and ``cs_volume`` orders, from the sums after that
+    pass instead of a pass of their own."""
 
     def order(name: str):
         if sums is not None and name in WORD_SUM_COLUMNS:
-            return lambda _per_structure: make_ordering(name, phase1=phase1, image=image, seed=spec.seed,
-                                                        scores=sums.pop(name))
-        return curve_ordering(heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access))
+            return lambda: make_ordering(name, phase1=phase1, image=image, seed=spec.seed, scores=sums.pop(name),
+                                         curve=True)
+        if name == "bit_position":  # its ranks are 4 B/word: built when the curves are
+            return lambda: heuristic_ordering(name, spec=spec, image=image, phase1=phase1)
+        return heuristic_ordering(name, spec=spec, image=image, phase1=phase1, access=access, curve=True)
 
     return {
         name: order(name)

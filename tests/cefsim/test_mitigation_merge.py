@@ -98,6 +98,10 @@ def test_structure_order_in_blocks_equals_the_plain_sort(monkeypatch, block):
             got = mitigation.structure_order(scores, 9, heuristic)
             assert got.dtype == np.int32
             assert np.array_equal(got, _reference_rank(np.asarray(scores, dtype=np.float64), 9, heuristic)), (n, heuristic)
+            full = mitigation.Ordering(heuristic, got, 16)
+            binned = mitigation.CurveOrdering.from_scores(heuristic, scores, 9, 16)  # no rank array on the way
+            assert np.array_equal(binned.word_bin, mitigation.CurveOrdering(full).word_bin), (n, heuristic)
+            assert np.array_equal(binned.budgets, mitigation.curve_budgets(full))
         full = mitigation.Ordering("cef", mitigation.structure_order(cases["cef"], 9, "cef"), 16)
         bins = np.searchsorted(mitigation.curve_budgets(full) // 16, full.word_rank, side="right")
         assert np.array_equal(mitigation.CurveOrdering(full).word_bin, bins)
@@ -116,3 +120,52 @@ def test_blocked_sum_is_numpys_sum_bit_for_bit():
         whole = float(np.sum(f * factor[tech]))
         for leaf in (8, 128, 129, 4096, 1 << 20):  # 8: numpy's base case of 128 is the smallest leaf
             assert blocked_sum(lambda lo, hi: np.sum(f[lo:hi] * factor[tech[lo:hi]]), n, leaf) == whole, (n, leaf)
+
+
+class _DenseSortedFit:
+    """The plans' sort as first written: every structure's FIT sorted, prefix sums of all."""
+
+    def __init__(self, f):
+        from cefsim.analysis.kernels import compensated_prefix_sums
+
+        self.n, self.a = f.size, np.sort(f)
+        self.P = np.empty(self.n + 1)
+        compensated_prefix_sums(self.a[::-1], self.P)
+
+    def threshold(self, k):
+        v = float(self.a[self.n - k])
+        return v, k - (self.n - int(np.searchsorted(self.a, v, "right")))
+
+    def segment(self, k0, k1):
+        return float(np.sum(self.a[self.n - k1:self.n - k0])) if k1 > k0 else 0.0
+
+
+def test_sparse_sorted_fit_is_the_dense_sort_bit_for_bit():
+    """The plans' sort keeps the positive FIT only; its prefix sums, thresholds, counts and
+    pairwise slice sums (over the implied zeros: numpy's tree with virtual zero leaves) are
+    the dense sort's, bit for bit, at sizes where the pairwise tree has many leaves."""
+    from cefsim.analysis.knapsack import SortedFit
+
+    rng = np.random.default_rng(4)
+    factor = np.array([1.0, 0.3, 0.01])
+    for n, share in ((1, 0.0), (1000, 0.5), (2_500_003, 0.9), (2_500_003, 0.0), (3000, 1.0)):
+        f = rng.random(n) * 10.0 ** rng.uniform(-9, 2, n)
+        f[rng.random(n) < share] = 0.0
+        f[rng.random(n) < 0.05] = 0.25  # ties
+        sparse, dense = SortedFit(f), _DenseSortedFit(f)
+        assert sparse.a.size == np.count_nonzero(f) and sparse.total == float(dense.P[n])
+        ks = np.unique(np.concatenate([[0, n], rng.integers(0, n + 1, 200), sparse.z + np.arange(-3, 4)]).clip(0, n))
+        assert np.array_equal(sparse.prefix(ks), dense.P[ks])
+        for k in ks.tolist():
+            if 0 < k < n:
+                assert sparse.threshold(k) == dense.threshold(k), (n, k)
+            x = float(f[k % n])
+            assert sparse.count_at_least(x) == int(np.count_nonzero(f >= x))
+        zeros = n - sparse.z
+        cuts = np.concatenate([rng.integers(0, n + 1, (30, 2)), [[zeros - 5, zeros + 7], [0, n], [zeros, n]]])
+        for k0, k1 in np.sort(cuts.clip(0, n), axis=1).tolist():
+            assert sparse.segment(k0, k1) == dense.segment(k0, k1), (n, k0, k1)
+            k = np.array([k1, k0])
+            left = sum(float(factor[t]) * float(np.sum(dense.a[lo:hi])) for t, (lo, hi) in
+                       enumerate([(0, n - k1), (n - k1, n - k0), (n - k0, n)]) if hi > lo)
+            assert sparse.left_exact(k, factor) == left, (n, k0, k1)
