@@ -19,8 +19,8 @@ import argparse
 import sys
 import time
 
-# A2 first: its mcu kernels are the longest compile (91 s of 157) and the suite's first
-# mcu test (test_cost) runs an A2 campaign
+# A2 first: its mcu kernels are the longest compile (76 s cold) and the suite's first mcu
+# tests (test_ecc, test_faults) reach them; test_cost's mcu campaign runs last (after_warm)
 ACCELERATORS = ("A2", "A1", "A3", "A3_scaled", "A4")
 MCU = {"kind": "mcu", "sizes": {"1": 0.9, "2": 0.08, "3": 0.02}}
 

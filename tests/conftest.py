@@ -8,6 +8,14 @@ import sys
 WARM_FROM_ITEMS = 200  # a whole-suite run, not a single file's
 
 
+def pytest_collection_modifyitems(session, config, items):
+    # tests marked ``after_warm`` are the first to reach a kernel that cefsim.warm compiles
+    # early (the A2 event kernels: 76 s cold); at the end of a whole-suite run they load it
+    # from the cache instead of compiling it a second time beside warm
+    if len(items) >= WARM_FROM_ITEMS:
+        items[:] = [i for i in items if "after_warm" not in i.keywords] + [i for i in items if "after_warm" in i.keywords]
+
+
 def pytest_collection_finish(session):
     # numba compiles a kernel on its first call (minutes in all on a fresh checkout, one
     # core busy); python -m cefsim.warm fills the on-disk cache on the other core, mcu

@@ -340,6 +340,7 @@ def test_mcu_event_sites_match_the_layout_enumeration():
                 assert model == pytest.approx(exact, rel=1e-12)
 
 
+@pytest.mark.after_warm
 def test_small_real_mcu_campaign_is_predicted_within_2x():
     """A real mcu campaign in process: its event sites, event rows and event Phase 2 runs
     (report.json's ``mcu`` sections) vs the estimate; CPU loosely, as the single-bit test."""
