@@ -43,7 +43,9 @@ def test_bad_axis_path_refused_naming_it_and_the_allowed_ones(client):
 
 def test_over_budget_refused_before_anything_is_stored(client):
     before = _counts()
-    huge = {"name": "huge", "base": {"motion_set": {"poses": 65_536, "motions": 131_072, "grid": 32},
+    # G = 64: every campaign far over the default memory and CPU budgets, whatever the
+    # cost model's coefficients (at G = 32 an A4 exhaustive campaign now fits in memory)
+    huge = {"name": "huge", "base": {"motion_set": {"poses": 65_536, "motions": 131_072, "grid": 64},
                                      "environments": {"densities": ["D1", "D2", "D3", "D4"], "count": 100_000}},
             "axes": {"accelerator": ["A2", "A4"], "mode": ["exhaustive"]}}
     response = client.post("/v1/studies", json=huge)
