@@ -9,10 +9,9 @@ WARM_FROM_ITEMS = 200  # a whole-suite run, not a single file's
 
 
 def pytest_collection_modifyitems(session, config, items):
-    # tests marked ``after_warm`` would be the first to reach kernels that cefsim.warm
-    # compiles (the event kernels: minutes cold; test_access's four accelerators); at the end
-    # of a whole-suite run they load them from the cache instead of compiling them a second
-    # time beside warm
+    # tests marked ``after_warm`` are the first to reach a kernel that cefsim.warm compiles
+    # early (the A2 event kernels: 76 s cold); at the end of a whole-suite run they load it
+    # from the cache instead of compiling it a second time beside warm
     if len(items) >= WARM_FROM_ITEMS:
         items[:] = [i for i in items if "after_warm" not in i.keywords] + [i for i in items if "after_warm" in i.keywords]
 

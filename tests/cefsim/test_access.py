@@ -18,8 +18,6 @@ from cefsim.environments import generate_environments
 from cefsim.phase1 import run_phase1
 from cefsim.synthetic import synthetic_motion_set
 
-pytestmark = pytest.mark.after_warm  # first to reach kernels cefsim.warm compiles (tests/conftest.py)
-
 
 def _voxel(x, y, z, g=8):
     return x + g * y + g * g * z

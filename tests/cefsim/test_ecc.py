@@ -21,8 +21,6 @@ from cefsim.analysis.ecc import (
 from cefsim.events import all_events, event_flips, event_layout, event_sdc_counts, golden_flip_effect, p_sdc_by_size
 from cefsim.synthetic import synthetic_motion_set
 
-pytestmark = pytest.mark.after_warm  # first to reach kernels cefsim.warm compiles (tests/conftest.py)
-
 
 def test_one_two_three_flips_in_a_word():
     # three events: 1 flip in word 10; 2 flips in word 11; 3 flips in word 12

@@ -34,8 +34,6 @@ from cefsim.phase1 import run_phase1
 from cefsim.spec import parse_spec
 from cefsim.synthetic import synthetic_motion_set
 
-pytestmark = pytest.mark.after_warm  # first to reach kernels cefsim.warm compiles (tests/conftest.py)
-
 SIZES = (1, 2, 3)
 
 

@@ -13,8 +13,6 @@ from cefsim.campaign import report_json_bytes, run_campaign
 from cefsim.events import event_counts, event_layout
 from cefsim.spec import parse_spec
 
-pytestmark = pytest.mark.after_warm  # first to reach kernels cefsim.warm compiles (tests/conftest.py)
-
 BASE = {
     "robot": "al5d",
     "accelerator": "A2",

@@ -19,8 +19,6 @@ from cefsim.campaign import run_campaign
 from cefsim.events import event_counts, event_flips, event_layout
 from cefsim.spec import parse_spec
 
-pytestmark = pytest.mark.after_warm  # first to reach kernels cefsim.warm compiles (tests/conftest.py)
-
 SHARES = {"1": 0.9, "2": 0.08, "3": 0.02}
 SAMPLED = {
     "robot": "al5d", "accelerator": "A2", "motion_set": {"poses": 48, "motions": 64, "grid": 16, "seed": 5},
