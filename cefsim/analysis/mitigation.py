@@ -174,8 +174,8 @@ class ModelSpill:
 
 
 class DiskArrays:
-    """Arrays kept on local disk between the passes that use them, as ``.npy`` files in a
-    temporary directory (``dir``, default the system's) removed by :meth:`close` or when
+    """Arrays kept on local disk between the passes that use them, as raw files (their
+    dtypes kept here) in a temporary directory (``dir``, default the system's) removed by :meth:`close` or when
     collected: :meth:`put` a whole array or :meth:`append` consecutive blocks of one, and
     :meth:`pop` it back whole."""
 
@@ -226,9 +226,8 @@ class WordSums:
     def add(self, rows, lo_site: int, hi_site: int) -> None:
         w0, w1 = lo_site // self.word_bits, hi_site // self.word_bits
         require(w0 == self.done, "block", f"words from {w0}", f"the next block (from word {self.done})")
-        word = np.asarray(rows.site, dtype=np.int64) // self.word_bits - w0
-        for name in WORD_SUM_COLUMNS:
-            self.disk.append(name, np.bincount(word, weights=getattr(rows, name), minlength=w1 - w0).astype(self.dtype))
+        for name, block in block_word_sums(rows, lo_site, hi_site, self.word_bits):
+            self.disk.append(name, block.astype(self.dtype))
         self.done = w1
 
     def pop(self, name: str) -> np.ndarray:
@@ -271,9 +270,17 @@ def add_word_sums(sums: dict[str, np.ndarray], rows, lo_site: int, hi_site: int,
     """Add the rows of sites ``[lo_site, hi_site)`` (on word boundaries, every row of the
     range) to :func:`word_sum_arrays`."""
     w0, w1 = lo_site // word_bits, hi_site // word_bits
+    for name, block in block_word_sums(rows, lo_site, hi_site, word_bits):
+        sums[name][w0:w1] = block
+
+
+def block_word_sums(rows, lo_site: int, hi_site: int, word_bits: int):
+    """``(column, Σ per word)`` of each :data:`WORD_SUM_COLUMNS` over the rows of sites
+    ``[lo_site, hi_site)`` (on word boundaries; float64 of exact integers, one per word)."""
+    w0, w1 = lo_site // word_bits, hi_site // word_bits
     word = np.asarray(rows.site, dtype=np.int64) // word_bits - w0
-    for name, values in sums.items():
-        values[w0:w1] = np.bincount(word, weights=getattr(rows, name), minlength=w1 - w0)
+    for name in WORD_SUM_COLUMNS:
+        yield name, np.bincount(word, weights=getattr(rows, name), minlength=w1 - w0)
 
 
 def word_sums(phase1, image, column: str) -> np.ndarray:
