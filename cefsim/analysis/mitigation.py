@@ -518,12 +518,6 @@ class CurveOrdering:
         return self.word_bin[np.asarray(site, dtype=np.int64) // self.word_bits]
 
 
-def curve_ordering(ordering: Ordering) -> "Ordering | CurveOrdering":
-    """``ordering`` as the curves need it: structure orders binned (:class:`CurveOrdering`),
-    bit-granular ones (bit_position) as they are."""
-    return CurveOrdering(ordering) if ordering.granule == ordering.word_bits else ordering
-
-
 def bit_position_ordering(fields, word_bits: int, seed, n_words: int) -> Ordering:
     """Ordering for ``bit_position``: level = distance from the field's MSB.
 
@@ -547,7 +541,8 @@ def make_ordering(heuristic: str, *, phase1, image, seed, fields=None, access=No
                   curve: bool = False) -> "Ordering | CurveOrdering":
     """The protection order of one heuristic (see :func:`structure_scores`); ``scores``
     (per structure) given replace the heuristic's own (``ideal``: :func:`structure_extra`).
-    ``curve``: as the curves need it (:func:`curve_ordering`), built without its rank array."""
+    ``curve``: as the curves need it — structure orders as :class:`CurveOrdering`, built
+    without their rank array; ``bit_position`` as it is."""
     wb = int(image.word_bits)
     if heuristic == "bit_position":
         return bit_position_ordering(fields, wb, seed, int(image.indptr[-1]))

@@ -80,7 +80,7 @@ def mitigation_section(models, orderings, *, image, scale, accelerator, storage_
 
     ``models()`` yields the model's :class:`BitProbabilities` range by range; it is called
     once, and its models are kept (:class:`ModelSpill`) for the curves' pass. ``orderings``
-    maps a heuristic to its ordering as the curves need it (:func:`curve_ordering`), to a
+    maps a heuristic to its ordering as the curves need it (``make_ordering(..., curve=True)``), to a
     function building one (called after the models' pass, one at a time), or — ``ideal`` —
     to a function of the per-structure FIT sums (its scores); the section takes the orders
     and empties ``orderings``, so they are freed once the curves are built. ``ideal`` is
@@ -303,7 +303,7 @@ def density_access(image, envs):
 def density_independent_orderings(spec, image, phase1, access, sums=None) -> dict:
     """Protection orders of every applicable heuristic but ``ideal`` (which needs a density's
     model) and — without ``access`` — ``access_frequency`` (each density measures its own);
-    each as the curves need it (:func:`curve_ordering`), built one at a time, or a function
+    each as the curves need it (``make_ordering(..., curve=True)``), built one at a time, or a function
     building it when :func:`mitigation_section` needs it: ``bit_position`` (its ranks are
     4 B/word), and with ``sums`` (:class:`~cefsim.analysis.mitigation.WordSums`, filled by
     a density's models pass) the ``cef`` and ``cs_volume`` orders, from the sums after that

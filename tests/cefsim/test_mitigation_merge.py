@@ -53,12 +53,12 @@ def test_merge_equals_global_sort(accelerator, word_bits, seed):
 def test_curve_ordering_bins_every_bit_as_the_full_ordering():
     """A structure ordering reduced to uint8 curve bins puts every bit in the bin its
     position falls in (budgets are whole structures), at a quarter of the memory."""
-    from cefsim.analysis.mitigation import CurveOrdering, Ordering, curve_budgets, curve_ordering, structure_order
+    from cefsim.analysis.mitigation import CurveOrdering, Ordering, curve_budgets, structure_order
 
     rng = np.random.default_rng(5)
     for n_words, word_bits in ((1, 3), (7, 24), (1000, 30), (4097, 64)):
         full = Ordering("uniform", structure_order(rng.random(n_words), 3, "uniform"), word_bits)
-        binned = curve_ordering(full)
+        binned = CurveOrdering(full)
         assert isinstance(binned, CurveOrdering) and binned.word_bin.dtype == np.uint8
         budgets = curve_budgets(full)
         assert np.array_equal(curve_budgets(binned), budgets)
