@@ -20,15 +20,22 @@ the geometric mean of measured / predicted Phase-1 CPU over the paper-scale ``ph
 runs of ``bench/scale.py --json`` files (the small campaigns fit the terms' shape; the
 paper-scale runs set their level); nothing else changes.
 
+``--rescale-sweep SCALE.json``: the same for each robot's motion-set (sweep) terms, from
+the ``service`` runs' ``sweep_shard`` steps.
+
 ``--rescale-phase2 SCALE.json``: the same for the cef-aware Phase-2 terms, from the
 ``service`` runs (one worker: the Phase-2 steps' seconds, as a share of the run's CPU).
-First each accelerator's ``rounds_growth`` gets a point at the runs' environment count:
-the geometric mean over the runs of measured Phase-2 runs over the model's round-0
-pilot (it varies by robot, 4–19× for A1/A4 at 10,000 environments; an accelerator with
-no point was priced at the rounds' cap); then an accelerator whose predicted runs are
-within 2× of the measured ones gets its size terms scaled, not the per-step constant.
-Elsewhere the error is in the runs, not in their price, and is left; so are the
-accelerators priced by the environment-bitset kernel's terms.
+First each accelerator's ``rounds_growth`` gets a point at the runs' grid and
+environment count: the geometric mean over the runs of measured Phase-2 runs over the
+model's round-0 pilot (it varies by robot, 4–19× for A1/A4 at 10,000 environments and
+G = 32, ~1,100× at G = 64; an accelerator or grid with no point is priced at the rounds'
+cap). Then Phase 2 is priced in the kernel regime each run took (at its measured runs):
+a run in the environment-bitset regime gives ``bitset_work``'s price directly ((CPU −
+const) / bitset_work, the geometric mean over the runs; the small campaigns' fit left
+it 0 for A1 and A2); in the pass regime, an accelerator whose predicted runs are within
+2× of the measured ones gets its size terms scaled, not the per-step constant.
+Elsewhere the error is in the runs, not in their price, and is left. ``--rounds-only`` /
+``--price-only`` do one of the two; ``--accelerators`` keeps those accelerators' runs.
 
 The fit (``cefsim.cost.fit_model``) is linear least squares per step on the features of
 ``cefsim.cost`` (voxels: per robot, in ``G³``/``G²``/``G`` with a motion-length term;
@@ -547,6 +554,32 @@ def rescale_phase1(paths: list[str], out: str) -> None:
     print(f"model -> {out}")
 
 
+def step_cpu(run: dict, step: str) -> float:
+    """CPU seconds of a service run's step: its seconds as a share of the run's CPU."""
+    return run["steps"][step][0] * float(run["cpu"]) / sum(v[0] for v in run["steps"].values())
+
+
+def rescale_sweep(paths: list[str], out: str) -> None:
+    """Scale each robot's motion-set (sweep) CPU terms to paper-scale service runs."""
+    from cefsim.spec import parse_spec
+
+    model = json.loads(Path(out).read_text())
+    ratios: dict[str, list[float]] = {}
+    for path in paths:
+        for run in json.loads(Path(path).read_text())["runs"]:
+            if not (run.get("case") == "service" and run.get("status") == "ok" and run.get("steps", {}).get("sweep_shard")):
+                continue
+            est = cost.estimate(parse_spec(scale_run_spec(run)), model=model)
+            ratios.setdefault(run["robot"], []).append(step_cpu(run, "sweep_shard") / dict(est.cpu_by_step)["motion_set"])
+    for robot, values in sorted(ratios.items()):
+        factor = scale_terms(model, "motion_set_rescaled", robot, model["cpu"]["motion_set"][robot], values, paths)
+        spread = [v / factor for v in values]
+        print(f"{robot}: {len(values)} runs, sweep CPU measured / predicted {min(values):.2f}-{max(values):.2f} -> terms x "
+              f"{factor:.3f}, after {min(spread):.2f}-{max(spread):.2f}")
+    Path(out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
+    print(f"model -> {out}")
+
+
 def scale_run_spec(run: dict) -> dict:
     """The spec of a ``bench/scale.py`` run: its ``spec`` field, or (runs recorded before
     it was kept) ``scale.spec_of`` on the run's sizes."""
@@ -560,35 +593,54 @@ def scale_run_spec(run: dict) -> dict:
     return spec_of(run["robot"], run["grid"], run["accelerator"], sizes, run["densities"], run.get("address_bits"))
 
 
-def rescale_phase2(paths: list[str], out: str) -> None:
-    """Set rounds growth and scale the cef-aware Phase-2 CPU terms to paper-scale service runs."""
+def rescale_phase2(paths: list[str], out: str, rounds: bool = True, price: bool = True,
+                   accelerators: list[str] | None = None) -> None:
+    """Set rounds growth (``rounds``) and price the cef-aware Phase 2 (``price``) from paper-scale service runs."""
     from cefsim.spec import parse_spec
 
     model = json.loads(Path(out).read_text())
     runs = [run for path in paths for run in json.loads(Path(path).read_text())["runs"]
             if run.get("case") == "service" and run.get("status") == "ok" and run.get("where") == "1 worker"
-            and run.get("steps", {}).get("phase2_shard") and run.get("fi_runs")]
+            and run.get("steps", {}).get("phase2_shard") and run.get("fi_runs")
+            and (accelerators is None or run["accelerator"] in accelerators)]
     growth = model["rounds_growth"].setdefault("cef-aware", {})
-    measured: dict[tuple[str, int], list[tuple[float, str]]] = {}
-    for run in runs:
+    measured: dict[tuple[str, int, int], list[tuple[float, str]]] = {}
+    for run in runs if rounds else ():
         est = cost.estimate(parse_spec(scale_run_spec(run)), model=model)
-        key = (run["accelerator"], int(run["count"]))
+        key = (run["accelerator"], int(run["grid"]), int(run["count"]))
         measured.setdefault(key, []).append((float(run["fi_runs"]) / float(est.fi_runs_round0), run["robot"]))
-    for (acc, E), values in sorted(measured.items()):  # a point per environment count: the runs' geometric mean
-        points = {int(e): float(g) for e, g in growth.get(acc, [])}
+    for (acc, grid, E), values in sorted(measured.items()):  # a point per grid and environment count: the runs' geometric mean
+        by_grid = growth.get(acc, {})
+        if not isinstance(by_grid, dict):  # points measured before grids were told apart: the paper's G = 32
+            by_grid = {"32": by_grid}
+        points = {int(e): float(g) for e, g in by_grid.get(str(grid), [])}
         points[E] = round(geomean([v for v, _ in values]), 3)
-        print(f"{acc}: rounds growth at {E:,} environments {points[E]} (" +
+        print(f"{acc}: rounds growth at G = {grid}, {E:,} environments {points[E]} (" +
               ", ".join(f"{robot} {v:.2f}" for v, robot in values) + ")")
-        growth[acc] = [[e, g] for e, g in sorted(points.items())]
+        by_grid[str(grid)] = [[e, g] for e, g in sorted(points.items())]
+        growth[acc] = by_grid
+    if not price:
+        Path(out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
+        print(f"model -> {out}")
+        return
     ratios: dict[str, list[float]] = {}
+    bitset_price: dict[str, list[float]] = {}
+    # the terms are priced at the paper's grid; a run at another grid sets that grid's factor
+    other_grids = [run for run in runs if int(run["grid"]) != cost.PAPER_GRID]
     for run in runs:
-        acc = run["accelerator"]
-        if acc in model["cpu"].get("phase2_bitsets", {}):  # priced by the bitset kernel's terms, not the runs'
-            print(f"{acc}: Phase 2 priced by the environment-bitset terms; left")
+        if int(run["grid"]) != cost.PAPER_GRID:
             continue
-        est = cost.estimate(parse_spec(scale_run_spec(run)), model=model)
-        step_seconds = sum(v[0] for v in run["steps"].values())
-        phase2_cpu = run["steps"]["phase2_shard"][0] * float(run["cpu"]) / step_seconds
+        acc = run["accelerator"]
+        spec = parse_spec(scale_run_spec(run))
+        est = cost.estimate(spec, model=model)
+        phase2_cpu = step_cpu(run, "phase2_shard")
+        measured_sizes = cost._with_runs(cost.sizes(spec, model), float(run["fi_runs"]), "cef-aware")
+        if acc in model["cpu"].get("phase2_bitsets", {}) and cost.bitset_regime(
+                measured_sizes["plan_sites"], measured_sizes["motions"], cost.density_percents(spec)):
+            # the bitset kernel: ∝ bits × |S_m| × E / 64 (bitset_work) at the measured runs
+            const = model["cpu"]["phase2_bitsets"][acc].get("const", 0.0)
+            bitset_price.setdefault(acc, []).append(max(phase2_cpu - const, 1e-9) / measured_sizes["bitset_work"])
+            continue
         runs_ratio = float(est.fi_runs) / float(run["fi_runs"])
         if not 0.5 <= runs_ratio <= 2.0:
             print(f"{acc}: predicted Phase-2 runs {runs_ratio:.1f}x the measured ({run['robot']} G={run['grid']}); "
@@ -602,6 +654,30 @@ def rescale_phase2(paths: list[str], out: str) -> None:
                              keep=("const",))
         print(f"{acc}: {len(values)} runs, Phase-2 CPU measured / predicted {min(values):.2f}-{max(values):.2f} "
               f"-> terms x {factor:.3f}")
+    for acc, values in sorted(bitset_price.items()):
+        # set, not scaled: the small campaigns' fit left it 0 for A1 and A2 (their bitset
+        # Phase 2 is too short there to tell from the constant)
+        coef = geomean(values)
+        model["cpu"]["phase2_bitsets"][acc]["bitset_work"] = coef
+        model.setdefault("phase2_bitsets_priced", {})[acc] = {
+            "bitset_work": coef, "runs": len(values), "from": [Path(p).name for p in paths]}
+        print(f"{acc}: {len(values)} runs in the bitset regime, s per bitset_work {min(values):.3g}-{max(values):.3g} "
+              f"-> {coef:.3g}")
+    grid_ratios: dict[tuple[str, int], list[float]] = {}
+    terms_only = {**model, "phase2_grid": {}}
+    for run in other_grids:
+        est = cost.estimate(parse_spec(scale_run_spec(run)), model=terms_only)
+        runs_ratio = float(est.fi_runs) / float(run["fi_runs"])
+        if not 0.5 <= runs_ratio <= 2.0:
+            print(f"{run['accelerator']}: predicted Phase-2 runs {runs_ratio:.1f}x the measured "
+                  f"({run['robot']} G={run['grid']}); no grid factor from it")
+            continue
+        grid_ratios.setdefault((run["accelerator"], int(run["grid"])), []).append(
+            step_cpu(run, "phase2_shard") / dict(est.cpu_by_step)["phase2"])
+    for (acc, grid), values in sorted(grid_ratios.items()):
+        model.setdefault("phase2_grid", {}).setdefault(acc, {})[str(grid)] = round(geomean(values), 3)
+        print(f"{acc}: Phase-2 CPU at G = {grid} measured / terms {min(values):.2f}-{max(values):.2f} "
+              f"-> factor {model['phase2_grid'][acc][str(grid)]}")
     Path(out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
     print(f"model -> {out}")
 
@@ -619,12 +695,23 @@ def main() -> int:
     parser.add_argument("--rescale-phase2", nargs="+", metavar="SCALE_JSON",
                         help="only set rounds growth and scale the cef-aware Phase-2 CPU terms to bench/scale.py "
                              "service runs (see above)")
+    parser.add_argument("--rounds-only", action="store_true",
+                        help="with --rescale-phase2: only set rounds growth, leave the Phase-2 CPU terms")
+    parser.add_argument("--price-only", action="store_true",
+                        help="with --rescale-phase2: only price Phase 2, leave rounds growth")
+    parser.add_argument("--accelerators", nargs="+", help="with --rescale-phase2: only these accelerators' runs")
+    parser.add_argument("--rescale-sweep", nargs="+", metavar="SCALE_JSON",
+                        help="only scale each robot's motion-set CPU terms to bench/scale.py service runs (see above)")
     args = parser.parse_args()
     if args.rescale_phase2:
-        rescale_phase2(args.rescale_phase2, args.out)
+        rescale_phase2(args.rescale_phase2, args.out, rounds=not args.price_only, price=not args.rounds_only,
+                       accelerators=args.accelerators)
         return 0
     if args.rescale_phase1:
         rescale_phase1(args.rescale_phase1, args.out)
+        return 0
+    if args.rescale_sweep:
+        rescale_sweep(args.rescale_sweep, args.out)
         return 0
     print(f"load average {os.getloadavg()} on {os.cpu_count()} cores (shared machine)", flush=True)
     if args.fit_only:

@@ -25,8 +25,8 @@ importing the simulator. How each quantity is modelled:
   accelerator fitted to the measured plans, paper scale included; with a given ``M`` the
   non-empty groups); uniform Leveugle on ``sites·E`` pairs. A relative margin (SPEC §6)
   samples in rounds after that pilot: ``fi_runs``/``cpu_seconds`` price the pilot times the
-  growth measured on paper-scale campaigns of the mode and accelerator
-  (``rounds_growth``; an accelerator not measured is priced at the cap), and
+  growth measured on paper-scale campaigns of the mode, accelerator and grid
+  (``rounds_growth``; an accelerator or grid not measured is priced at the cap), and
   ``fi_runs_max``/``cpu_seconds_max`` the rounds' cap (``pilot ×
   SEQUENTIAL_GROWTH^(max_rounds−1)``, at most the population and ``max_fi_runs``), the
   bound no pilot can tighten before it has run.
@@ -34,7 +34,9 @@ importing the simulator. How each quantity is modelled:
   obstacle voxels, fault sites, rows, FI runs, environment × motion and environment ×
   swept-voxel products), coefficients per robot (sweep), accelerator and mode where
   kernels differ; cef-aware Phase 2 of A1/A2/A4 per density in the kernel regime the
-  engine picks (environment bitsets for few bits per motion, else an environment pass).
+  engine picks (environment bitsets for few bits per motion, else an environment pass),
+  times a measured factor per grid above G = 32 (:func:`phase2_grid_factor`); sweep and
+  Phase-2 terms scaled to paper-scale runs (``bench/calibrate_cost.py --rescale-*``).
 - Peak bytes per process: a fixed process base plus bytes per resident item (swept
   voxels, obstacle voxels, words, rows, sampled sites). ``layout="sharded"`` (SPEC §13,
   how the steps run, what admission uses): the larger of a shard process (whole motion
@@ -274,18 +276,12 @@ def _rounds_cap(pilot: float, population: float, spec) -> float:
     return min(population, pilot * SEQUENTIAL_GROWTH ** max(rounds - 1, 0))
 
 
-def rounds_growth(model: dict, mode: str, accelerator: str, environments: float) -> float | None:
-    """Measured growth of a relative margin's sample over its round-0 pilot, at
-    ``environments`` per density: ``rounds_growth[mode][accelerator]`` is one value or
-    ``[[environments, growth], …]`` measured points, interpolated in log–log between
-    them and the nearest point's value outside (A1: 51 at 300 environments, 6.6 at 10,000,
-    the geometric mean of 4.1–16 over three robots); None if not measured."""
-    entry = model.get("rounds_growth", {}).get(mode, {}).get(accelerator)
-    if entry is None:
-        return None
-    if isinstance(entry, int | float):
-        return float(entry)
-    points = sorted((float(e), float(g)) for e, g in entry)
+def _growth_at(points, environments: float) -> float:
+    """``[[environments, growth], …]`` (or one value) at ``environments``: log–log between
+    the points, the nearest point's value outside."""
+    if isinstance(points, int | float):
+        return float(points)
+    points = sorted((float(e), float(g)) for e, g in points)
     E = float(environments)
     if E <= points[0][0]:
         return points[0][1]
@@ -296,14 +292,42 @@ def rounds_growth(model: dict, mode: str, accelerator: str, environments: float)
     return points[-1][1]
 
 
+def rounds_growth(model: dict, mode: str, accelerator: str, environments: float, grid: int = 32) -> float | None:
+    """Measured growth of a relative margin's sample over its round-0 pilot, at
+    ``environments`` per density and ``grid``: ``rounds_growth[mode][accelerator]`` is one
+    value, ``[[environments, growth], …]`` measured points (interpolated in log–log between
+    them, the nearest point's value outside; A1: 51 at 300 environments, 6.6 at 10,000, the
+    geometric mean of 4.1–16 over three robots), or such points per grid ``{"32": …,
+    "64": …}``: log–log in the grid between measured grids, the smallest's below it. None
+    if not measured, or above the largest grid measured (a smaller voxel makes P(SDC) of a
+    bit smaller and the relative margin's rounds longer: jaco2 A4 at 10,000 environments
+    grows 7.7× at G = 32 and ~1,000× at G = 64)."""
+    entry = model.get("rounds_growth", {}).get(mode, {}).get(accelerator)
+    if entry is None:
+        return None
+    if not isinstance(entry, dict):
+        return _growth_at(entry, environments)
+    grids = sorted((int(g), points) for g, points in entry.items())
+    if grid <= grids[0][0]:
+        return _growth_at(grids[0][1], environments)
+    for (g0, p0), (g1, p1) in zip(grids, grids[1:]):
+        if grid == g1:
+            return _growth_at(p1, environments)
+        if grid < g1:
+            v0, v1 = _growth_at(p0, environments), _growth_at(p1, environments)
+            t = math.log(grid / g0) / math.log(g1 / g0)
+            return math.exp(math.log(v0) + t * math.log(v1 / v0))
+    return None
+
+
 def _rounds_expected(pilot: float, cap: float, spec, model: dict, environments: float) -> float:
     """Sample the rounds of a relative margin are expected to end at: the pilot times the
     growth measured on paper-scale campaigns of this mode and accelerator
-    (:func:`rounds_growth`, written by the benches), at most the cap; an accelerator not
-    measured is priced at the cap."""
+    (:func:`rounds_growth`, written by the benches), at most the cap; an accelerator or
+    grid not measured is priced at the cap."""
     if getattr(spec, "margin", "absolute") != "relative":
         return pilot
-    growth = rounds_growth(model, spec.mode, spec.accelerator, environments)
+    growth = rounds_growth(model, spec.mode, spec.accelerator, environments, int(spec.motion_set.grid))
     return cap if growth is None else min(cap, pilot * growth)
 
 
@@ -471,7 +495,32 @@ def bitset_regime(sites_per_density: float, motions: int, density_percents: list
     return sites_per_density / touched < BITSET_BITS_PER_PERCENT * mean_percent
 
 
+PAPER_GRID = 32  # the grid the CPU terms are fitted at; others take a measured factor
+
+
+def phase2_grid_factor(model: dict, mode: str, accelerator: str, grid: int) -> float:
+    """Measured / modelled cef-aware Phase-2 CPU at ``grid`` (``phase2_grid[acc]``:
+    ``{"64": factor}``, written by ``bench/calibrate_cost.py --rescale-phase2``): 1 at and
+    below :data:`PAPER_GRID`, log–log between measured grids, the largest's above it.
+    The terms are linear in the work; at G = 64 the per-cube and per-voxel environment
+    tables (8× G = 32's) no longer fit in cache, and A3's Phase 2 costs ~9× its terms."""
+    points = model.get("phase2_grid", {}).get(accelerator) if mode == "cef-aware" else None
+    if not points or grid <= PAPER_GRID:
+        return 1.0
+    known = [(PAPER_GRID, 1.0)] + sorted((int(g), float(f)) for g, f in points.items())
+    for (g0, f0), (g1, f1) in zip(known, known[1:]):
+        if grid <= g1:
+            t = math.log(grid / g0) / math.log(g1 / g0)
+            return math.exp(math.log(f0) + t * math.log(f1 / f0))
+    return known[-1][1]
+
+
 def _phase2_cpu(spec, s: dict, model: dict) -> float:
+    return _phase2_terms_cpu(spec, s, model) * phase2_grid_factor(
+        model, spec.mode, spec.accelerator, int(spec.motion_set.grid))
+
+
+def _phase2_terms_cpu(spec, s: dict, model: dict) -> float:
     acc, mode, cpu = spec.accelerator, spec.mode, model["cpu"]
     pass_coef = cpu["phase2"][f"{acc}/{mode}"]
     if not (mode == "cef-aware" and acc in cpu.get("phase2_bitsets", {})):
@@ -545,7 +594,10 @@ def _sharded_steps(s: dict, share: float, envs_share: float, plan_sites: float, 
                   # the kernels' per-site working set of the shard's own sites (the plan's
                   # site list itself is 16 B/site; exhaustive plans list none)
                   "plan_sites": 0.0 if mode == "exhaustive" else plan_sites * share, "part_cache_bytes": cached},
-        "report": {"motion_set_voxels": s["swept_voxels"], "words": s["words"], "rows": block_rows,
+        # per word: its sums and orders; per word with a Phase-1 row (at most the rows),
+        # the plans' sort of its score (A1: every word; A4 at G = 64: a fifth)
+        "report": {"motion_set_voxels": s["swept_voxels"], "words": s["words"],
+                   "scored_words": min(s["words"], s["rows"]), "rows": block_rows,
                    "part_cache_bytes": cached, "kept_model_bytes": min(s["rows"] * ROW_BYTES, SPILL_MEMORY_BYTES)},
         # finalize writes the bits export one report block at a time (numpy columns, the
         # Arrow tables of the pending row groups and their concatenation)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import time
@@ -162,8 +163,10 @@ def test_puma_a1_exhaustive_is_the_paper_heavyweight():
     assert puma.peak_bytes_whole > 8 * 2**30  # every row in one process: the OOM of issue 10
     assert puma.peak_bytes < cost.DEFAULT_BUDGETS.memory_bytes  # the sharded data path fits
     cost.admit(puma, cost.DEFAULT_BUDGETS)
-    # its report process dominates: per-word arrays of ~4·10⁷ words
-    assert max(puma.peak_by_part, key=lambda kv: kv[1])[0] == "words"
+    # its report process dominates: per-word arrays of ~4·10⁷ words, every one scored
+    parts = dict(puma.peak_by_part)
+    per_word = parts.pop("words") + parts.pop("scored_words")
+    assert per_word > max(parts.values())
 
 
 def test_the_bounds_spec_is_refused_naming_the_factor():
@@ -279,6 +282,65 @@ def test_rounds_growth_is_interpolated_between_measured_environment_counts():
     assert growth("A2", 10) == growth("A2", 10**6) == 2.0
     assert growth("A3", 1000) is None
     assert growth("A1", 300) > growth("A1", 3000) > growth("A1", 9000)
+
+
+def test_rounds_growth_per_grid_is_interpolated_between_measured_grids():
+    """Growth points per grid: each grid's points at its grid, log-log in the grid between
+    measured grids, the smallest grid's below it, None (the cap) above the largest."""
+    model = {"rounds_growth": {"cef-aware": {"A4": {"32": [[300, 64.0], [10_000, 8.0]], "64": [[10_000, 512.0]]}}}}
+    growth = lambda G, E: cost.rounds_growth(model, "cef-aware", "A4", E, G)
+    assert growth(32, 10_000) == pytest.approx(8.0) and growth(64, 10_000) == 512.0
+    assert growth(8, 300) == growth(32, 300) == 64.0
+    assert growth(45, 10_000) == pytest.approx(8.0 * 64.0 ** math.log2(45 / 32))
+    assert growth(64, 300) == 512.0  # one point holds at every environment count
+    assert growth(128, 10_000) is None
+    shipped = cost.load_model()
+    assert shipped["rounds_growth"]["cef-aware"]["A4"]["64"]  # measured at G = 64 (bench/out)
+    coarse = cost.estimate(spec(accelerator="A4", motion_set={"grid": 128}))
+    assert coarse.fi_runs == coarse.fi_runs_max > coarse.fi_runs_round0  # above G = 64: the cap
+
+
+# Paper-scale runs recorded by bench/scale.py (the model's calibration sample at G = 32
+# and G = 64), and those whose peaks were measured on today's report step
+RECORDED = ("scale-service-jaco2.json", "scale-campaign-al5d.json", "scale-campaign-puma761.json",
+            "scale-puma761-A1-service-filestore.json", "scale-campaign-jaco2-g64.json",
+            "scale-campaign-jaco2-g64-A3.json", "scale-jaco2-g64-A4-report-memory.json")
+RECORDED_PEAKS = ("scale-jaco2-g64-A4-report-memory.json", "scale-campaign-puma761-A1-report-memory.json")
+
+
+def _recorded_runs(names):
+    import json
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[2] / "bench"))
+    try:
+        from calibrate_cost import scale_run_spec
+    finally:
+        sys.path.pop(0)
+    out = Path(__file__).parents[2] / "bench" / "out"
+    for name in names:
+        for run in json.loads((out / name).read_text())["runs"]:
+            if run.get("case") in ("campaign", "service") and run.get("status") == "ok" and run.get("fi_runs"):
+                yield name, run, cost.estimate(parse_spec(scale_run_spec(run)))
+
+
+def test_the_model_predicts_the_recorded_paper_scale_runs_within_2x():
+    """CPU seconds of every recorded paper-scale campaign (three robots at G = 32, jaco2 at
+    G = 64, every accelerator; in process and through one worker) within 2× of the model,
+    and the peaks measured on today's report step; jaco2 G = 64 × A4 (3.7 GiB) admitted
+    at the default 4 GiB. (FI runs are not within 2× per robot: a relative margin's
+    rounds grow 4–19× over the pilot at G = 32 by robot; the model takes their mean.)"""
+    ratios = {}
+    for name, run, est in _recorded_runs(RECORDED):
+        key = f"{name}:{run['robot']}:G{run['grid']}:{run['accelerator']}:{run['where']}"
+        ratios[key] = (run["cpu"] / est.cpu_seconds,)
+    for name, run, est in _recorded_runs(RECORDED_PEAKS):
+        peak = max(p["peak"] for p in run["procs"])
+        ratios[f"{name}:{run['accelerator']}:{run['where']}:peak"] = (peak / est.peak_bytes,)
+        cost.admit(est, cost.DEFAULT_BUDGETS)
+    assert len(ratios) >= 30
+    outside = {k: [round(r, 2) for r in v] for k, v in ratios.items() if not all(0.5 <= r <= 2.0 for r in v)}
+    assert not outside, outside
 
 
 def test_sequential_constants_match_the_rounds():
