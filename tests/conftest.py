@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 WARM_FROM_ITEMS = 200  # a whole-suite run, not a single file's
 
 
@@ -16,13 +18,25 @@ def pytest_collection_modifyitems(session, config, items):
         items[:] = [i for i in items if "after_warm" not in i.keywords] + [i for i in items if "after_warm" in i.keywords]
 
 
-def pytest_collection_finish(session):
+def _start_warm(config) -> None:
     # numba compiles a kernel on its first call (minutes in all on a fresh checkout, one
-    # core busy); python -m cefsim.warm fills the on-disk cache on the other core, mcu
-    # event kernels first, so tests reaching them later load them instead.
-    if len(session.items) >= WARM_FROM_ITEMS:
-        session.config._cef_warm = subprocess.Popen(
+    # core busy); python -m cefsim.warm fills the on-disk cache beside the tests, mcu
+    # event kernels first, so tests reaching them later load them instead. Once per run:
+    # by pytest itself, or by the xdist controller for all its workers.
+    if getattr(config, "_cef_warm", None) is None:
+        config._cef_warm = subprocess.Popen(
             [sys.executable, "-m", "cefsim.warm", "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def pytest_collection_finish(session):
+    if len(session.items) >= WARM_FROM_ITEMS and not hasattr(session.config, "workerinput"):
+        _start_warm(session.config)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_node_collection_finished(node, ids):
+    if len(ids) >= WARM_FROM_ITEMS:
+        _start_warm(node.config)
 
 
 def pytest_sessionfinish(session):
