@@ -300,12 +300,15 @@ def test_rounds_growth_per_grid_is_interpolated_between_measured_grids():
     assert coarse.fi_runs == coarse.fi_runs_max > coarse.fi_runs_round0  # above G = 64: the cap
 
 
-# Paper-scale runs recorded by bench/scale.py (the model's calibration sample at G = 32
-# and G = 64), and those whose peaks were measured on today's report step
+# Paper-scale runs recorded by bench/scale.py: the model's calibration sample at G = 32
+# and G = 64, and later runs (al5d G = 64, out of the sample); the peaks of those that ran
+# today's report step
 RECORDED = ("scale-service-jaco2.json", "scale-campaign-al5d.json", "scale-campaign-puma761.json",
             "scale-puma761-A1-service-filestore.json", "scale-campaign-jaco2-g64.json",
-            "scale-campaign-jaco2-g64-A3.json", "scale-jaco2-g64-A4-report-memory.json")
-RECORDED_PEAKS = ("scale-jaco2-g64-A4-report-memory.json", "scale-campaign-puma761-A1-report-memory.json")
+            "scale-campaign-jaco2-g64-A3.json", "scale-jaco2-g64-A4-report-memory.json",
+            "scale-jaco2-g64-A2.json", "scale-campaign-al5d-g64-A4.json")
+RECORDED_PEAKS = ("scale-jaco2-g64-A4-report-memory.json", "scale-campaign-puma761-A1-report-memory.json",
+                  "scale-jaco2-g64-A2.json", "scale-campaign-al5d-g64-A4.json")
 
 
 def _recorded_runs(names):
