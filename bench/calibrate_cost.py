@@ -545,10 +545,17 @@ def rescale_phase1(paths: list[str], out: str) -> None:
             pred = (run.get("pred") or {}).get("cpu")
             if run.get("case") == "phase1" and run.get("status") == "ok" and pred and run.get("cpu"):
                 ratios.setdefault(run["accelerator"], []).append(float(run["cpu"]) / float(pred))
-    for acc, values in sorted(ratios.items()):
-        factor = scale_terms(model, "phase1_rescaled", acc, model["cpu"]["phase1"][acc], values, paths)
+    apply_scales(model, "phase1_rescaled", ratios, lambda acc: model["cpu"]["phase1"][acc], paths, out, "Phase-1 CPU")
+
+
+def apply_scales(model: dict, record: str, ratios: dict[str, list[float]], table_of, paths: list[str], out: str,
+                 what: str) -> None:
+    """Scale each key's CPU terms (``table_of(key)``) by the geometric mean of its measured
+    / predicted ``ratios``, print the spread before and after, and write the model."""
+    for key, values in sorted(ratios.items()):
+        factor = scale_terms(model, record, key, table_of(key), values, paths)
         spread = [v / factor for v in values]
-        print(f"{acc}: {len(values)} runs, measured / predicted {min(values):.2f}-{max(values):.2f} -> terms x "
+        print(f"{key}: {len(values)} runs, {what} measured / predicted {min(values):.2f}-{max(values):.2f} -> terms x "
               f"{factor:.3f}, after {min(spread):.2f}-{max(spread):.2f}")
     Path(out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
     print(f"model -> {out}")
@@ -571,13 +578,8 @@ def rescale_sweep(paths: list[str], out: str) -> None:
                 continue
             est = cost.estimate(parse_spec(scale_run_spec(run)), model=model)
             ratios.setdefault(run["robot"], []).append(step_cpu(run, "sweep_shard") / dict(est.cpu_by_step)["motion_set"])
-    for robot, values in sorted(ratios.items()):
-        factor = scale_terms(model, "motion_set_rescaled", robot, model["cpu"]["motion_set"][robot], values, paths)
-        spread = [v / factor for v in values]
-        print(f"{robot}: {len(values)} runs, sweep CPU measured / predicted {min(values):.2f}-{max(values):.2f} -> terms x "
-              f"{factor:.3f}, after {min(spread):.2f}-{max(spread):.2f}")
-    Path(out).write_text(json.dumps(model, indent=1, sort_keys=True) + "\n")
-    print(f"model -> {out}")
+    apply_scales(model, "motion_set_rescaled", ratios, lambda robot: model["cpu"]["motion_set"][robot], paths, out,
+                 "sweep CPU")
 
 
 def scale_run_spec(run: dict) -> dict:

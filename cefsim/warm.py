@@ -42,6 +42,8 @@ def warm_specs():
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m cefsim.warm", description=__doc__.splitlines()[0])
     p.add_argument("--quiet", action="store_true", help="print nothing")
+    p.add_argument("--progress", metavar="FILE",
+                   help="append a line per campaign done (accelerator, mode, fault model, interleave), then 'done'")
     args = p.parse_args(argv)
     from .campaign import run_campaign
 
@@ -49,12 +51,20 @@ def main(argv: list[str] | None = None) -> int:
     for spec in warm_specs():
         t = time.perf_counter()
         run_campaign(spec)
+        kind = spec.fault_model.kind
         if not args.quiet:
-            kind = spec.fault_model.kind
             print(f"{spec.accelerator:9} {spec.mode:10} {kind:6} {time.perf_counter() - t:6.1f} s", flush=True)
+        _progress(args.progress, f"{spec.accelerator} {spec.mode} {kind} {spec.fault_model.interleave}")
     if not args.quiet:
         print(f"kernels cached in {time.perf_counter() - start:.1f} s")
+    _progress(args.progress, "done")
     return 0
+
+
+def _progress(path: str | None, line: str) -> None:
+    if path:
+        with open(path, "a") as f:
+            f.write(line + "\n")
 
 
 if __name__ == "__main__":

@@ -2,12 +2,28 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+import tempfile
+import time
+from pathlib import Path
 
 import pytest
 
 WARM_FROM_ITEMS = 200  # a whole-suite run, not a single file's
+# cefsim.warm's progress file, named by the first pytest process (the xdist controller),
+# inherited by its workers; it exists once warm has started, its first line warm's pid
+WARM_PROGRESS = "CEF_TEST_WARM_PROGRESS"
+WARM_WAIT_SECONDS = 900
+
+
+def pytest_configure(config):
+    if not hasattr(config, "workerinput") and WARM_PROGRESS not in os.environ:
+        fd, path = tempfile.mkstemp(prefix="cef-warm-", suffix=".progress")
+        os.close(fd)
+        os.unlink(path)
+        os.environ[WARM_PROGRESS] = path
 
 
 def pytest_collection_modifyitems(session, config, items):
@@ -24,8 +40,12 @@ def _start_warm(config) -> None:
     # event kernels first, so tests reaching them later load them instead. Once per run:
     # by pytest itself, or by the xdist controller for all its workers.
     if getattr(config, "_cef_warm", None) is None:
+        progress = os.environ[WARM_PROGRESS]
         config._cef_warm = subprocess.Popen(
-            [sys.executable, "-m", "cefsim.warm", "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            [sys.executable, "-m", "cefsim.warm", "--quiet", "--progress", progress],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        with open(progress, "w") as f:
+            f.write(f"{config._cef_warm.pid}\n")
 
 
 def pytest_collection_finish(session):
@@ -44,3 +64,27 @@ def pytest_sessionfinish(session):
     if warm is not None and warm.poll() is None:
         warm.kill()
         warm.wait()
+    if not hasattr(session.config, "workerinput"):
+        Path(os.environ.get(WARM_PROGRESS, "")).unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except (ProcessLookupError, PermissionError):
+        return False
+    return not Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
+
+
+@pytest.fixture(scope="session")
+def a2_event_kernels():
+    """Wait, in a whole-suite run, until cefsim.warm has compiled the A2 event kernels
+    (its first campaign; `box_register_phase1` alone is 126 s cold) instead of compiling
+    them a second time beside it on a 2-core machine; at once when warm is not running."""
+    path = Path(os.environ.get(WARM_PROGRESS, "/nonexistent"))
+    deadline = time.monotonic() + WARM_WAIT_SECONDS
+    while path.exists() and time.monotonic() < deadline:
+        lines = path.read_text().splitlines()
+        if len(lines) > 1 or (lines and lines[0].isdigit() and not _alive(int(lines[0]))):
+            return  # A2's mcu campaign done (or warm gone: compile here)
+        time.sleep(0.5)

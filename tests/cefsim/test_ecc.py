@@ -21,6 +21,9 @@ from cefsim.analysis.ecc import (
 from cefsim.events import all_events, event_flips, event_layout, event_sdc_counts, golden_flip_effect, p_sdc_by_size
 from cefsim.synthetic import synthetic_motion_set
 
+# a whole-suite run waits for cefsim.warm's A2 event kernels instead of compiling them twice
+pytestmark = pytest.mark.usefixtures("a2_event_kernels")
+
 
 def test_one_two_three_flips_in_a_word():
     # three events: 1 flip in word 10; 2 flips in word 11; 3 flips in word 12

@@ -34,6 +34,9 @@ from cefsim.phase1 import run_phase1
 from cefsim.spec import parse_spec
 from cefsim.synthetic import synthetic_motion_set
 
+# a whole-suite run waits for cefsim.warm's A2 event kernels instead of compiling them twice
+pytestmark = pytest.mark.usefixtures("a2_event_kernels")
+
 SIZES = (1, 2, 3)
 
 

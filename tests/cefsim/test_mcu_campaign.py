@@ -13,6 +13,9 @@ from cefsim.campaign import report_json_bytes, run_campaign
 from cefsim.events import event_counts, event_layout
 from cefsim.spec import parse_spec
 
+# a whole-suite run waits for cefsim.warm's A2 event kernels instead of compiling them twice
+pytestmark = pytest.mark.usefixtures("a2_event_kernels")
+
 BASE = {
     "robot": "al5d",
     "accelerator": "A2",

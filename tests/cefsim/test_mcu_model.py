@@ -19,6 +19,9 @@ from cefsim.campaign import run_campaign
 from cefsim.events import event_counts, event_flips, event_layout
 from cefsim.spec import parse_spec
 
+# a whole-suite run waits for cefsim.warm's A2 event kernels instead of compiling them twice
+pytestmark = pytest.mark.usefixtures("a2_event_kernels")
+
 SHARES = {"1": 0.9, "2": 0.08, "3": 0.02}
 SAMPLED = {
     "robot": "al5d", "accelerator": "A2", "motion_set": {"poses": 48, "motions": 64, "grid": 16, "seed": 5},

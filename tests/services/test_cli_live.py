@@ -8,6 +8,7 @@ import csv
 import io
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -26,9 +27,15 @@ SMALL_SPEC = {
 PHASES = ["queued", "prepare", "phase1", "phase2", "report", "done"]
 
 
+WATCH_LINE = re.compile(r"^(queued|running|succeeded|failed|cancelled) (\w+)( \d+/\d+)?  \d+%$")
+
+
 def _phases(err: str) -> list[str]:
-    """The phase column of ``cef watch``'s one-line-per-phase output."""
-    return [line.split()[1] for line in err.splitlines() if line.strip()]
+    """The phase column of ``cef watch``'s one-line-per-phase output. ``cef`` runs in
+    the test process, whose stderr also takes what other threads print there (under
+    xdist, a thread left by an earlier file once wrote a line of one word): only the
+    watch's lines count."""
+    return [m.group(2) for m in map(WATCH_LINE.match, err.splitlines()) if m]
 
 
 @pytest.mark.integration

@@ -16,6 +16,9 @@ from .test_api import only_error
 MCU_SPEC = {**copy.deepcopy(TINY_SPEC), "environments": {"densities": ["D1"], "count": 20, "seed": 2},
             "fault_model": {"kind": "mcu", "sizes": {"1": 0.9, "2": 0.08, "3": 0.02}, "interleave": 2}}
 
+# a whole-suite run waits for cefsim.warm's A2 event kernels instead of compiling them twice
+pytestmark = pytest.mark.usefixtures("a2_event_kernels")
+
 
 @pytest.mark.parametrize(
     ("fault_model", "field", "words"),
@@ -27,6 +30,7 @@ MCU_SPEC = {**copy.deepcopy(TINY_SPEC), "environments": {"densities": ["D1"], "c
         ({"kind": "single", "interleave": 2}, "fault_model", "need kind 'mcu'"),
     ],
 )
+
 def test_bad_fault_models_are_a_422_naming_the_field(client, fault_model, field, words):
     error = only_error(client.post("/v1/campaigns", json={**TINY_SPEC, "fault_model": fault_model}))
     assert error["field"] == field
