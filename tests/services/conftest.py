@@ -32,6 +32,18 @@ PG_ADMIN = os.environ.get("CEF_TEST_PG_ADMIN", "postgresql://postgres@127.0.0.1:
 REDIS = os.environ.get("CEF_TEST_REDIS", "redis://127.0.0.1:6379/13")
 
 
+def assert_over_budget(spec) -> None:
+    """Fail at once if the cost model would admit ``spec`` (a dict or a parsed spec) at the
+    default budgets: a test that posts it expecting a 422 would otherwise run it eagerly
+    inside the POST, for hours."""
+    from cefsim.cost import DEFAULT_BUDGETS, admit, estimate
+    from cefsim.errors import ParameterError
+    from cefsim.spec import parse_spec
+
+    with pytest.raises(ParameterError):
+        admit(estimate(parse_spec(spec) if isinstance(spec, dict) else spec), DEFAULT_BUDGETS)
+
+
 @pytest.fixture(scope="session")
 def unit_env(tmp_path_factory) -> Iterator[dict]:
     """Settings for in-process tests: a temporary data dir, eager Celery."""

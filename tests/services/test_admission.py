@@ -10,7 +10,7 @@ import sys
 import pytest
 from sqlalchemy import func, select
 
-from .conftest import TINY_SPEC
+from .conftest import TINY_SPEC, assert_over_budget
 
 BOUNDS = {"robot": "puma761", "accelerator": "A1", "mode": "exhaustive",
           "motion_set": {"poses": 65_536, "motions": 131_072, "grid": 128, "seed": 1},
@@ -48,6 +48,7 @@ def test_artifact_cache_grows_with_the_memory_budget():
 
 
 def test_bounds_spec_is_refused_before_anything_is_stored(client):
+    assert_over_budget(BOUNDS)
     before = row_counts()
     response = client.post("/v1/campaigns", json=BOUNDS)
     assert response.status_code == 422, response.text

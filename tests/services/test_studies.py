@@ -12,7 +12,7 @@ from sqlalchemy import func, select
 from cefsim.analysis.study_report import study_bundle
 from cefsim.study import allowed_axis_paths, expand_study
 
-from .conftest import TINY_SPEC
+from .conftest import TINY_SPEC, assert_over_budget
 
 
 def _counts() -> dict[str, int]:
@@ -48,6 +48,8 @@ def test_over_budget_refused_before_anything_is_stored(client):
     huge = {"name": "huge", "base": {"motion_set": {"poses": 65_536, "motions": 131_072, "grid": 64},
                                      "environments": {"densities": ["D1", "D2", "D3", "D4"], "count": 100_000}},
             "axes": {"accelerator": ["A2", "A4"], "mode": ["exhaustive"]}}
+    for campaign in expand_study(huge).campaigns:
+        assert_over_budget(campaign.spec)
     response = client.post("/v1/studies", json=huge)
     assert response.status_code == 422, response.text
     detail = response.json()["detail"][0]
