@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import secrets
+import warnings
 from collections.abc import Iterator
 
 import psycopg
@@ -30,6 +32,21 @@ KEYS: dict[str, int] = {}
 
 PG_ADMIN = os.environ.get("CEF_TEST_PG_ADMIN", "postgresql://postgres@127.0.0.1:5432/postgres")
 REDIS = os.environ.get("CEF_TEST_REDIS", "redis://127.0.0.1:6379/13")
+
+
+WATCH_LINE = re.compile(r"^(queued|running|succeeded|failed|cancelled) (\w+)( \d+/\d+)?  \d+%$")
+
+
+def watch_phases(err: str) -> list[str]:
+    """The phase column of ``cef watch``'s one-line-per-phase stderr. ``cef`` runs in the
+    test process, whose stderr also takes what other threads print there: under xdist a
+    line of one word reached it twice (source not found). Only the watch's lines count;
+    the others are reported as a warning, so the suite's summary shows them."""
+    lines = [line for line in err.splitlines() if line.strip()]
+    foreign = [line for line in lines if not WATCH_LINE.match(line)]
+    if foreign:
+        warnings.warn(f"stderr beside cef watch's lines: {foreign!r}", stacklevel=2)
+    return [WATCH_LINE.match(line).group(2) for line in lines if WATCH_LINE.match(line)]
 
 
 def assert_over_budget(spec) -> None:

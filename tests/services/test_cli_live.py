@@ -8,7 +8,6 @@ import csv
 import io
 import json
 import os
-import re
 import subprocess
 import sys
 
@@ -16,6 +15,8 @@ import pytest
 
 from services.client.cli import main as cef
 from services.launcher import BIN, ROOT, LocalService
+
+from .conftest import watch_phases
 
 SMALL_SPEC = {
     "robot": "jaco2",
@@ -25,17 +26,6 @@ SMALL_SPEC = {
     "mode": "cef-aware",
 }
 PHASES = ["queued", "prepare", "phase1", "phase2", "report", "done"]
-
-
-WATCH_LINE = re.compile(r"^(queued|running|succeeded|failed|cancelled) (\w+)( \d+/\d+)?  \d+%$")
-
-
-def _phases(err: str) -> list[str]:
-    """The phase column of ``cef watch``'s one-line-per-phase output. ``cef`` runs in
-    the test process, whose stderr also takes what other threads print there (under
-    xdist, a thread left by an earlier file once wrote a line of one word): only the
-    watch's lines count."""
-    return [m.group(2) for m in map(WATCH_LINE.match, err.splitlines()) if m]
 
 
 @pytest.mark.integration
@@ -59,7 +49,7 @@ def test_every_cef_command_live(tmp_path, capsys, monkeypatch):
         out, err = capsys.readouterr()
         campaign_id = out.split()[0]
         assert "succeeded" in out.splitlines()[-1] and campaign_id in out.splitlines()[-1]
-        phases = _phases(err)
+        phases = watch_phases(err)
         assert phases[-1] == "done" and phases == sorted(set(phases), key=PHASES.index), err
         assert "\r" not in err and " 0/0" not in err  # no counts before there is anything to count
 
@@ -73,7 +63,7 @@ def test_every_cef_command_live(tmp_path, capsys, monkeypatch):
         second = capsys.readouterr().out.strip()
         assert cef([*url, "watch", second]) == 0
         out, err = capsys.readouterr()
-        assert out.startswith(f"{second}  succeeded") and _phases(err)[-1] == "done"
+        assert out.startswith(f"{second}  succeeded") and watch_phases(err)[-1] == "done"
 
         # report: report.json, one slice, the HTML.
         assert cef([*url, "report", campaign_id]) == 0

@@ -14,7 +14,7 @@ from services.client import CefClient
 from services.client.cli import main as cef_cli
 from services.launcher import LocalService
 
-from .conftest import REDIS, SHARD_MOTIONS, TINY_SPEC
+from .conftest import REDIS, SHARD_MOTIONS, TINY_SPEC, watch_phases
 
 pytestmark = pytest.mark.integration
 
@@ -121,7 +121,7 @@ def test_embedded_default_no_redis(tmp_path, in_process_bundle, capsys, monkeypa
         captured = capsys.readouterr()
         campaign_id = captured.out.split()[0]
         # Not a terminal: a line per phase, in order, instead of a bar redrawn with \r.
-        phases = [line.split()[1] for line in captured.err.splitlines()]
+        phases = watch_phases(captured.err)
         order = ["queued", "prepare", "phase1", "phase2", "report", "done"]
         assert phases[-1] == "done" and "\r" not in captured.err
         assert phases == sorted(set(phases), key=order.index), captured.err
