@@ -276,6 +276,12 @@ def _rounds_cap(pilot: float, population: float, spec) -> float:
     return min(population, pilot * SEQUENTIAL_GROWTH ** max(rounds - 1, 0))
 
 
+def _loglog(x: float, x0: float, y0: float, x1: float, y1: float) -> float:
+    """``y`` at ``x`` on the line through ``(x0, y0)`` and ``(x1, y1)`` in log–log."""
+    t = math.log(x / x0) / math.log(x1 / x0)
+    return math.exp(math.log(y0) + t * math.log(y1 / y0))
+
+
 def _growth_at(points, environments: float) -> float:
     """``[[environments, growth], …]`` (or one value) at ``environments``: log–log between
     the points, the nearest point's value outside."""
@@ -287,8 +293,7 @@ def _growth_at(points, environments: float) -> float:
         return points[0][1]
     for (e0, g0), (e1, g1) in zip(points, points[1:]):
         if E <= e1:
-            t = math.log(E / e0) / math.log(e1 / e0)
-            return math.exp(math.log(g0) + t * math.log(g1 / g0))
+            return _loglog(E, e0, g0, e1, g1)
     return points[-1][1]
 
 
@@ -314,9 +319,7 @@ def rounds_growth(model: dict, mode: str, accelerator: str, environments: float,
         if grid == g1:
             return _growth_at(p1, environments)
         if grid < g1:
-            v0, v1 = _growth_at(p0, environments), _growth_at(p1, environments)
-            t = math.log(grid / g0) / math.log(g1 / g0)
-            return math.exp(math.log(v0) + t * math.log(v1 / v0))
+            return _loglog(grid, g0, _growth_at(p0, environments), g1, _growth_at(p1, environments))
     return None
 
 
@@ -510,8 +513,7 @@ def phase2_grid_factor(model: dict, mode: str, accelerator: str, grid: int) -> f
     known = [(PAPER_GRID, 1.0)] + sorted((int(g), float(f)) for g, f in points.items())
     for (g0, f0), (g1, f1) in zip(known, known[1:]):
         if grid <= g1:
-            t = math.log(grid / g0) / math.log(g1 / g0)
-            return math.exp(math.log(f0) + t * math.log(f1 / f0))
+            return _loglog(grid, g0, f0, g1, f1)
     return known[-1][1]
 
 
