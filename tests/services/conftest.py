@@ -8,6 +8,7 @@ Redis and a fresh PostgreSQL database, or on the embedded default (SQLite, no Re
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import re
 import secrets
@@ -59,6 +60,32 @@ def assert_over_budget(spec) -> None:
 
     with pytest.raises(ParameterError):
         admit(estimate(parse_spec(spec) if isinstance(spec, dict) else spec), DEFAULT_BUDGETS)
+
+
+# Loggers ``services.observability.configure_logging`` sets (besides the root).
+CONFIGURED_LOGGERS = ("multiprocessing", "uvicorn", "uvicorn.error", "uvicorn.access", "celery", "celery.task", "celery.worker")
+
+
+def _pytests(handler: logging.Handler) -> bool:
+    return type(handler).__module__.startswith("_pytest")
+
+
+@pytest.fixture(autouse=True)
+def restore_logging() -> Iterator[None]:
+    """Put the logging configuration back after each test. A test that runs ``cef-api``'s
+    or ``cef-worker``'s ``main`` in process installs a root handler on the ``sys.stderr``
+    of that moment, a capture stream pytest closes after the test; under xdist a later
+    file in the same process then printed '--- Logging error ---' tracebacks into its
+    own captured stderr."""
+    loggers = [logging.getLogger(name) for name in ("", *CONFIGURED_LOGGERS)]
+    saved = [(list(logger.handlers), logger.propagate, logger.level) for logger in loggers]
+    capturing = logging._warnings_showwarning is not None  # what captureWarnings(True) sets
+    yield
+    for logger, (handlers, propagate, level) in zip(loggers, saved):
+        # pytest's own capture handlers are per test phase: keep the current ones
+        logger.handlers[:] = [h for h in handlers if not _pytests(h)] + [h for h in logger.handlers if _pytests(h)]
+        logger.propagate, logger.level = propagate, level
+    logging.captureWarnings(capturing)
 
 
 @pytest.fixture(scope="session")

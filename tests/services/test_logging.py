@@ -93,3 +93,27 @@ def test_api_and_worker_write_json_lines(tmp_path, monkeypatch):
     polls = [r for r in api if r["logger"] == "cef.http" and r.get("route") == "/v1/campaigns/{campaign_id}"]
     assert polls and all(r["campaign_id"] == campaign_id and r["status"] == 200 for r in polls)
     assert all(isinstance(r["seconds"], float) for r in polls)
+
+
+_ROOT_BEFORE: list = []
+
+
+def test_a_cli_main_in_process_configures_logging(capsys):
+    """``cef-api keys list`` run in process installs its stderr handler on the root (first
+    half of the pair: the next test checks it is gone)."""
+    from services.api.main import main
+
+    _ROOT_BEFORE[:] = [h for h in logging.getLogger().handlers if not type(h).__module__.startswith("_pytest")]
+    main(["keys", "list"])
+    added = [h for h in logging.getLogger().handlers if h not in _ROOT_BEFORE and not type(h).__module__.startswith("_pytest")]
+    assert added and all(isinstance(h, logging.StreamHandler) for h in added)
+
+
+def test_the_next_test_does_not_inherit_that_handler(capsys):
+    """The handler wrote to the previous test's closed capture stream: under xdist a later
+    file logged '--- Logging error ---' into its own stderr (tests/services/conftest.py::
+    restore_logging). Records logged now reach no closed stream."""
+    now = [h for h in logging.getLogger().handlers if not type(h).__module__.startswith("_pytest")]
+    assert now == _ROOT_BEFORE
+    logging.getLogger("cef.test").warning("after restore")
+    assert "Logging error" not in capsys.readouterr().err
