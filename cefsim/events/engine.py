@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..accelerators import EffectBuffers, Image, get_accelerator, motion_slice
-from ..accelerators.base import Progress, exposed_directions, exposed_face_counts, output_arrays
+from ..accelerators.base import Progress, exposed_directions, output_arrays
 from ..accelerators.box import _cover_counts
 from ..errors import require
 from ..grid import check_grid, exposed_faces, to_mask
@@ -374,9 +374,8 @@ def flat_phase1(image: Image, motion_set, layout: EventLayout, sizes: np.ndarray
 
     def batch(lo, hi, out_ptr, *scratch):
         part = motion_slice(image, motion_set, lo, hi)
-        faces = exposed_face_counts(part.voxels, part.voxel_indptr, check_grid(part.grid))
         return kernels.flat_octree_phase1(
-            part.word_indptr, part.voxels, part.voxel_indptr, faces, check_grid(part.grid),
+            part.word_indptr, part.voxels, part.voxel_indptr, check_grid(part.grid),
             layout.row_indptr[lo : hi + 1], layout.interleave, sizes, out_ptr, *scratch,
         )  # fmt: skip
 

@@ -157,14 +157,26 @@ def flat_octree_events(
     return cef, cs, n_added
 
 
+@njit(cache=True, inline="always")
+def _adjacent(a, b, k):
+    """Whether voxels ``a`` and ``b`` share a face (grid of side ``2^k``)."""
+    low = (1 << k) - 1
+    dx = abs((a & low) - (b & low))
+    dy = abs(((a >> k) & low) - ((b >> k) & low))
+    dz = abs((a >> 2 * k) - (b >> 2 * k))
+    return dx + dy + dz == 1
+
+
 @njit(cache=True, parallel=True)
-def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, interleave, sizes, out_ptr, ids, cef, cs):
+def flat_octree_phase1(word_indptr, voxels, voxel_indptr, k, first_rows, interleave, sizes, out_ptr, ids, cef, cs):
     """Phase 1 of A4 without a list of events: every event site of ``sizes`` that flips
     a swept voxel's bit (the others have no effect), in id order, with its CEF and CS
     volume (``flat_octree_events``'s argument). A row's occupied columns are found from
-    its words' swept bits; the starts of events touching them follow. CEF: the exposed
-    faces (``faces``, aligned with ``voxels``) of the flipped swept voxels, less one per
-    flipped empty voxel next to one of them (it joins ``A`` and covers that face).
+    its words' swept bits; the starts of events touching them follow, and each start's
+    event grows one cell at a time through the sizes (an event of size ``s + 1`` is the
+    one of size ``s`` and its next cell). CEF: the exposed faces of the flipped swept
+    voxels, less one per face between a flipped swept voxel and a flipped empty one (the
+    empty one joins ``A`` and covers that face).
 
     ``first_rows`` (n_motions + 1): global row of each motion's first row;
     ``out_ptr`` (n_motions + 1): motion ``m`` writes at most ``out_ptr[m+1] − out_ptr[m]``
@@ -175,17 +187,28 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, 
     n_motions = word_indptr.size - 1
     columns = 64 * interleave
     max_size = sizes[-1]
+    wanted = np.zeros(max_size + 1, dtype=np.bool_)
+    for size in sizes:
+        wanted[size] = True
     n_rows = np.zeros(n_motions, dtype=np.int64)
     for chunk in prange(CHUNKS):
         where = np.full(1 << 3 * k, -1, dtype=np.int32)
-        crit = np.empty(MAX_WORDS, dtype=np.int64)
-        add = np.empty(MAX_WORDS, dtype=np.int64)
+        faces = np.zeros(1 << 3 * k, dtype=np.int32)  # exposed faces of this motion's swept voxels
+        cells = np.empty(MAX_WORDS, dtype=np.int64)
+        swept_cell = np.empty(MAX_WORDS, dtype=np.bool_)
         masks = np.zeros(interleave, dtype=np.int64)
         cols = np.empty(columns, dtype=np.int64)
         first, stop = chunk_range(n_motions, chunk)
         for m in range(first, stop):
             swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
             index_voxels(where, swept)
+            for i in range(swept.size):
+                e = 0
+                for d in range(6):
+                    u = neighbour(swept[i], d, k)
+                    if u < 0 or where[u] < 0:
+                        e += 1
+                faces[swept[i]] = e
             n_words = word_indptr[m + 1] - word_indptr[m]
             n = out_ptr[m]
             i0 = 0
@@ -212,29 +235,26 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, 
                 for q in range(n_cols):
                     p = cols[q]  # the first occupied column at or after every start below
                     for c in range(max(p - max_size + 1, last + 1, 0), p + 1):
-                        for size in sizes:
-                            if c <= p - size or not _valid(c, size, width, columns, interleave):
-                                continue
-                            nc = 0
-                            na = 0
-                            f = 0
-                            for t in range(c, c + size):
-                                v = ((r * interleave + t % interleave) << 6) + t // interleave
-                                if where[v] >= 0:
-                                    crit[nc] = v
-                                    nc += 1
-                                    f += faces[voxel_indptr[m] + where[v]]
-                                else:
-                                    add[na] = v
-                                    na += 1
-                            for j in range(na):
-                                for d in range(6):
-                                    u = neighbour(add[j], d, k)
-                                    if u >= 0 and where[u] >= 0 and _in_list(crit, nc, u):
-                                        f -= 1
-                            ids[n] = ((first_rows[m] + r) * columns + c) * 8 + size - 1
-                            cef[n], cs[n] = f, nc
-                            n += 1
+                        nc = 0
+                        f = 0
+                        for size in range(1, max_size + 1):
+                            if not _valid(c, size, width, columns, interleave):
+                                break  # so are the larger sizes
+                            t = c + size - 1
+                            v = ((r * interleave + t % interleave) << 6) + t // interleave
+                            hit = where[v] >= 0
+                            if hit:
+                                f += faces[v]
+                                nc += 1
+                            for j in range(size - 1):  # faces between the new cell and the others
+                                if swept_cell[j] != hit and _adjacent(cells[j], v, k):
+                                    f -= 1
+                            cells[size - 1] = v
+                            swept_cell[size - 1] = hit
+                            if nc > 0 and wanted[size]:  # an event without a swept cell has no effect
+                                ids[n] = ((first_rows[m] + r) * columns + c) * 8 + size - 1
+                                cef[n], cs[n] = f, nc
+                                n += 1
                     last = p
                 i0 = i1
             n_rows[m] = n - out_ptr[m]
@@ -242,18 +262,23 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, faces, k, first_rows, 
     return n_rows
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def compact_rows_into(out_ptr, n_rows, ids, cef, cs, dst_id, dst_cef, dst_cs, pos):
     """The first ``n_rows[m]`` rows of each motion's slot ``out_ptr[m]:out_ptr[m+1]`` of
     ``ids``/``cef``/``cs``, in order, written to ``dst_*[pos:]``; returns the position
-    after them."""
+    after them. Motions copy in parallel (the first touch of ``dst``'s pages is most of
+    the cost)."""
+    at = np.empty(n_rows.size + 1, dtype=np.int64)
+    at[0] = pos
     for m in range(n_rows.size):
+        at[m + 1] = at[m] + n_rows[m]
+    for m in prange(n_rows.size):
+        src, dst = out_ptr[m], at[m]
         for i in range(n_rows[m]):
-            dst_id[pos] = ids[out_ptr[m] + i]
-            dst_cef[pos] = cef[out_ptr[m] + i]
-            dst_cs[pos] = cs[out_ptr[m] + i]
-            pos += 1
-    return pos
+            dst_id[dst + i] = ids[src + i]
+            dst_cef[dst + i] = cef[src + i]
+            dst_cs[dst + i] = cs[src + i]
+    return at[-1]
 
 
 # --- A2: box registers --------------------------------------------------------------
@@ -855,32 +880,130 @@ def _single_flip_parts(old, new, valid, lost, gained, col, scratch):
         _box_difference(new, 0, old, 0, True, gained, col, scratch)
 
 
-@njit(cache=True, inline="always")
-def _flips_meet(lost, gained, a, b):
-    """Whether the one-bit flips of columns ``a`` and ``b`` may change each other's
-    effect: their lost parts meet, or one's gained part meets the other's lost part
-    grown by one voxel (``lost``/``gained`` rows: a box, or none when first > last)."""
-    la, lb = lost[a, 0] <= lost[a, 3], lost[b, 0] <= lost[b, 3]
-    if la and lb and _boxes_meet(lost, a, lost, b):
-        return True
-    if la and gained[b, 0] <= gained[b, 3] and _meets_dilated(gained, b, lost, a):
-        return True
-    return lb and gained[a, 0] <= gained[a, 3] and _meets_dilated(gained, a, lost, b)
+NEVER = 1 << 30  # no contact at any cover level
 
 
 @njit(cache=True, inline="always")
-def _halves_independent(lost, gained, col, h, s):
-    """Whether the event of columns ``col … col + s − 1`` (one flip per word) is the sum of
-    its first ``h`` and its last ``s − h`` flips: no flip of one half meets one of the
-    other (:func:`_flips_meet`). Then its C is the disjoint union of the halves' C — a
-    critical voxel is covered only by boxes losing it, so by boxes of one half, and lies
-    in no gained part of the other — and its faces toward a gained part are next to that
-    half's lost parts: CEF and CS volume add up."""
+def _gain_level(gained, b, lost, a, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, work):
+    """The lowest cover level ``L`` at which flip ``b``'s gained part changes what flip
+    ``a``'s lost part gives: it covers a voxel of that part of level ``L`` (``b``'s box did
+    not cover it, and a growing flip loses nothing, so in an event of ``s`` flips such a
+    voxel can be critical when ``L ≤ s − 1``), or holds the neighbour across an exposed
+    face of one (an empty voxel joining ``A``). ``e_levels + 1`` when they touch but no
+    table up to ``e_levels`` shows it, :data:`NEVER` when they do not touch. ``work``: a
+    spare row."""
+    if not (lost[a, 0] <= lost[a, 3] and gained[b, 0] <= gained[b, 3] and _meets_dilated(gained, b, lost, a)):
+        return NEVER
+    inside = _intersect(lost, a, gained, b, work, 0)
+    for lvl in range(1, e_levels + 1):
+        if inside and _tab_sum(tab, nt, 2 * (lvl - 1), work, 0, x0, y0, z0, nx, ny) > 0:
+            return lvl
+        for axis in range(3):
+            other = True
+            for f in range(3):
+                if f != axis:
+                    work[1, f] = max(lost[a, f], gained[b, f])
+                    work[1, f + 3] = min(lost[a, f + 3], gained[b, f + 3])
+                    if work[1, f] > work[1, f + 3]:
+                        other = False
+            if not other:
+                continue
+            for d in (2 * axis, 2 * axis + 1):
+                step = -1 if d & 1 else 1  # v + d ∈ gained  ⇔  v ∈ gained shifted by −d
+                work[1, axis] = max(lost[a, axis], gained[b, axis] + step)
+                work[1, axis + 3] = min(lost[a, axis + 3], gained[b, axis + 3] + step)
+                if work[1, axis] <= work[1, axis + 3] and _tab_sum(tab, nt, 2 * levels + 6 * (lvl - 1) + d, work, 1, x0, y0,
+                                                                   z0, nx, ny) > 0:  # fmt: skip
+                    return lvl
+    return e_levels + 1
+
+
+@njit(cache=True, inline="always")
+def _row_pairs(lost, gained, columns, reach, pair_gain, pair_n, pair_c, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, work):
+    """For the one-bit flips of a row, every pair ``(col, col + d)``, ``0 < d < reach``:
+    ``pair_gain[col, d]``, the lowest level at which a gain of one meets what the other
+    loses (:func:`_gain_level`, either way); ``pair_n``/``pair_c[col, d]``, the voxels of
+    cover level 2 both lose and their exposed faces (critical when only these two boxes,
+    both flipped, cover them: the pair's term of :func:`_halves_sum`), -1 above
+    ``levels``."""
+    for col in range(columns):
+        for d in range(1, reach):
+            b = col + d
+            if b >= columns:
+                break
+            pair_gain[col, d] = min(
+                _gain_level(gained, b, lost, col, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, work),
+                _gain_level(gained, col, lost, b, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, work),
+            )  # fmt: skip
+            pair_n[col, d], pair_c[col, d] = 0, 0
+            if lost[col, 0] <= lost[col, 3] and lost[b, 0] <= lost[b, 3] and _intersect(lost, col, lost, b, work, 0):
+                if levels < 2:
+                    pair_n[col, d] = -1
+                else:
+                    pair_n[col, d] = _tab_sum(tab, nt, 2, work, 0, x0, y0, z0, nx, ny)
+                    pair_c[col, d] = _tab_sum(tab, nt, 3, work, 0, x0, y0, z0, nx, ny)
+
+
+@njit(cache=True, inline="always")
+def _halves_sum(lost, col, h, s, pair_gain, pair_n, pair_c, tab, nt, levels, x0, y0, z0, nx, ny, work):
+    """``(ok, cef, cs_volume)``: when ``ok``, the event of columns ``col … col + s − 1``
+    (one flip per word; ``lost`` rows: the part each one-bit flip loses, a box or none
+    when first > last; a one-bit flip only shrinks or only grows its box) is its first
+    ``h`` flips' result plus its last ``s − h`` flips' result plus the returned terms.
+
+    No gained part of one half may meet what the other half loses at a level below ``s``
+    (``pair_gain`` of :func:`_row_pairs`). Then a voxel critical for a half stays critical
+    — only a gain could cover it again — and keeps its faces, and the event's other
+    critical voxels are those covered by a set ``T`` of flipped boxes from both halves
+    that all lose them: the voxels of cover level ``|T|`` in ``∩_T L_j`` (disjoint over
+    ``T``, no gain covers or touches them), counted with their exposed faces from the
+    level tables (pairs: ``pair_n``/``pair_c``). Not ``ok`` when such a set is above
+    ``levels``."""
     for a in range(col, col + h):
         for b in range(col + h, col + s):
-            if _flips_meet(lost, gained, a, b):
-                return False
-    return True
+            if pair_gain[a, b - a] <= s - 1:
+                return False, 0, 0
+    first = (1 << h) - 1  # flips col … col + h − 1 as bits of a subset
+    c = 0
+    nc = 0
+    for subset in range(3, 1 << s):
+        if subset & first == 0 or subset & ~first == 0:
+            continue  # within one half: in that half's result
+        n_t = 0
+        lo = -1
+        for i in range(s):
+            if (subset >> i) & 1:
+                n_t += 1
+                if lo < 0:
+                    lo = i
+                hi = i
+        if n_t == 2:
+            dn = pair_n[col + lo, hi - lo]
+            if dn < 0:
+                return False, 0, 0
+            nc += dn
+            c += pair_c[col + lo, hi - lo]
+            continue
+        n_t = 0
+        for i in range(s):
+            if (subset >> i) & 1:
+                a = col + i
+                if lost[a, 0] > lost[a, 3]:
+                    n_t = -1  # a member loses nothing
+                    break
+                if n_t == 0:
+                    _copy_boxes(work, 1, lost, a, 1)
+                elif not _intersect(work, 1, lost, a, work, 1):
+                    n_t = -1
+                    break
+                n_t += 1
+        if n_t < 0:
+            continue
+        if n_t > levels:
+            return False, 0, 0
+        nc += _tab_sum(tab, nt, 2 * (n_t - 1), work, 1, x0, y0, z0, nx, ny)
+        c += _tab_sum(tab, nt, 2 * (n_t - 1) + 1, work, 1, x0, y0, z0, nx, ny)
+    return True, c, nc
 
 
 @njit(cache=True, parallel=True)
@@ -892,8 +1015,9 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
     :func:`_build_level_tables` for cover levels 1…``levels``; each event from the tables
     (:func:`_table_event`), or by visiting its lost voxels when it needs a deeper level.
     At ``interleave ≥ 2`` (no SEC-DED) a row's events are evaluated size by size, from its
-    one-bit flips up: an event whose cells lie in distinct words and whose halves leave
-    each other alone (:func:`_halves_independent`) is the sum of the halves' results.
+    one-bit flips up: an event whose cells lie in distinct words, where no gain of one
+    half meets what the other half loses, is the sum of the halves' results and of the
+    voxels both halves' flips lose together (:func:`_halves_sum`).
     With ``secded``, SEC-DED on every word first (``cefsim.analysis.ecc``): an event with a
     2-flip word is a DUE (no row), 1-flip words are corrected, the rest (≥ 3 flips) is
     evaluated — ``run_ecc_phase1``'s rows.
@@ -956,6 +1080,9 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
         res_c = np.zeros((columns, max_size + 1), dtype=np.int64)  # a row's events by (column, size): CEF, CS volume
         res_n = np.zeros((columns, max_size + 1), dtype=np.int64)
         lost = np.empty((columns + 6, 6), dtype=np.int64)  # a row's one-bit flips: the box part each loses / gains
+        pair_gain = np.empty((columns, max_size), dtype=np.int64)  # a row's pairs of one-bit flips (_row_pairs)
+        pair_n = np.empty((columns, max_size), dtype=np.int64)
+        pair_c = np.empty((columns, max_size), dtype=np.int64)
         gained = np.empty((columns + 6, 6), dtype=np.int64)
         first, stop = chunk_range(n_motions, chunk)
         for m in range(first, stop):
@@ -992,6 +1119,9 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
                 # a sum of smaller ones when its halves leave each other alone), then the
                 # row's rows in id order; else each event in id order
                 for task in range(n_tasks):
+                    if split and task == columns:  # the one-bit flips are done
+                        _row_pairs(lost, gained, columns, min(max_size, interleave), pair_gain, pair_n, pair_c, tab, nt,
+                                   levels, e_levels, x0, y0, z0, nx, ny, work)  # fmt: skip
                     if split:
                         s = passes[task // columns]
                         col = task % columns
@@ -1007,9 +1137,13 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
                     c, nc = 0, 0
                     if split and 1 < s <= interleave:
                         for h in range(1, s):
-                            if need[h] and need[s - h] and _halves_independent(lost, gained, col, h, s):
-                                c = res_c[col, h] + res_c[col + h, s - h]
-                                nc = res_n[col, h] + res_n[col + h, s - h]
+                            if not (need[h] and need[s - h]):
+                                continue
+                            ok, dc, dn = _halves_sum(lost, col, h, s, pair_gain, pair_n, pair_c, tab, nt, levels, x0, y0,
+                                                     z0, nx, ny, work)  # fmt: skip
+                            if ok:
+                                c = res_c[col, h] + res_c[col + h, s - h] + dc
+                                nc = res_n[col, h] + res_n[col + h, s - h] + dn
                                 whole = False
                                 break
                     if whole:
