@@ -237,11 +237,14 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, k, first_rows, interle
                     for c in range(max(p - max_size + 1, last + 1, 0), p + 1):
                         nc = 0
                         f = 0
+                        w, b = c % interleave, c // interleave  # the next cell: bit b of the row's word w
                         for size in range(1, max_size + 1):
                             if not _valid(c, size, width, columns, interleave):
                                 break  # so are the larger sizes
-                            t = c + size - 1
-                            v = ((r * interleave + t % interleave) << 6) + t // interleave
+                            v = ((r * interleave + w) << 6) + b
+                            w += 1
+                            if w == interleave:
+                                w, b = 0, b + 1
                             hit = where[v] >= 0
                             if hit:
                                 f += faces[v]
@@ -703,6 +706,22 @@ def _meets_dilated(a, i, b, j):
 
 
 @njit(cache=True, inline="always")
+def _face_slab(r, ri, g, gi, d, out, o):
+    """The voxels of box ``r[ri]`` whose neighbour in direction ``d`` lies in box
+    ``g[gi]``, as box ``out[o]``; False when there are none."""
+    axis = d >> 1
+    step = -1 if d & 1 else 1  # v + d ∈ g  ⇔  v ∈ g shifted by −d
+    for f in range(3):
+        shift = step if f == axis else 0
+        lo = max(r[ri, f], g[gi, f] + shift)
+        hi = min(r[ri, f + 3], g[gi, f + 3] + shift)
+        if lo > hi:
+            return False
+        out[o, f], out[o, f + 3] = lo, hi
+    return True
+
+
+@njit(cache=True, inline="always")
 def _level_region(r, ri, lvl, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, union, nu, work):
     """``(cs_volume, cef, exact)`` of the voxels of box ``r[ri]`` at cover level ``lvl``
     outside ``U`` (``union[:nu]``, disjoint boxes): their count, their exposed faces less
@@ -719,29 +738,15 @@ def _level_region(r, ri, lvl, tab, nt, levels, e_levels, x0, y0, z0, nx, ny, uni
         if _intersect(r, ri, union, u, work, 0):  # r ∩ u is not in C
             nc -= _tab_sum(tab, nt, t_n, work, 0, x0, y0, z0, nx, ny)
             c -= _tab_sum(tab, nt, t_n + 1, work, 0, x0, y0, z0, nx, ny)
-        for axis in range(3):
-            # faces along ``axis``: the other two axes overlap as they are, this one shifted
-            other = True
-            for a in range(3):
-                if a != axis:
-                    work[1, a] = max(r[ri, a], union[u, a])
-                    work[1, a + 3] = min(r[ri, a + 3], union[u, a + 3])
-                    if work[1, a] > work[1, a + 3]:
-                        other = False
-            if not other:
+        for d in range(6):  # faces toward u: those of voxels of r whose neighbour is in u
+            if not _face_slab(r, ri, union, u, d, work, 1):
                 continue
             if lvl > e_levels:
                 return 0, 0, False
-            for d in (2 * axis, 2 * axis + 1):
-                step = -1 if d & 1 else 1  # v + d ∈ u  ⇔  v ∈ u shifted by −d
-                work[1, axis] = max(r[ri, axis], union[u, axis] + step)
-                work[1, axis + 3] = min(r[ri, axis + 3], union[u, axis + 3] + step)
-                if work[1, axis] > work[1, axis + 3]:
-                    continue
-                c -= _tab_sum(tab, nt, t_e + d, work, 1, x0, y0, z0, nx, ny)
-                for u2 in range(nu):  # ... and not itself in U
-                    if _intersect(work, 1, union, u2, work, 2):
-                        c += _tab_sum(tab, nt, t_e + d, work, 2, x0, y0, z0, nx, ny)
+            c -= _tab_sum(tab, nt, t_e + d, work, 1, x0, y0, z0, nx, ny)
+            for u2 in range(nu):  # ... and not itself in U
+                if _intersect(work, 1, union, u2, work, 2):
+                    c += _tab_sum(tab, nt, t_e + d, work, 2, x0, y0, z0, nx, ny)
     return nc, c, True
 
 
@@ -898,23 +903,10 @@ def _gain_level(gained, b, lost, a, tab, nt, levels, e_levels, x0, y0, z0, nx, n
     for lvl in range(1, e_levels + 1):
         if inside and _tab_sum(tab, nt, 2 * (lvl - 1), work, 0, x0, y0, z0, nx, ny) > 0:
             return lvl
-        for axis in range(3):
-            other = True
-            for f in range(3):
-                if f != axis:
-                    work[1, f] = max(lost[a, f], gained[b, f])
-                    work[1, f + 3] = min(lost[a, f + 3], gained[b, f + 3])
-                    if work[1, f] > work[1, f + 3]:
-                        other = False
-            if not other:
-                continue
-            for d in (2 * axis, 2 * axis + 1):
-                step = -1 if d & 1 else 1  # v + d ∈ gained  ⇔  v ∈ gained shifted by −d
-                work[1, axis] = max(lost[a, axis], gained[b, axis] + step)
-                work[1, axis + 3] = min(lost[a, axis + 3], gained[b, axis + 3] + step)
-                if work[1, axis] <= work[1, axis + 3] and _tab_sum(tab, nt, 2 * levels + 6 * (lvl - 1) + d, work, 1, x0, y0,
-                                                                   z0, nx, ny) > 0:  # fmt: skip
-                    return lvl
+        for d in range(6):
+            if _face_slab(lost, a, gained, b, d, work, 1) and _tab_sum(tab, nt, 2 * levels + 6 * (lvl - 1) + d, work, 1, x0,
+                                                                       y0, z0, nx, ny) > 0:  # fmt: skip
+                return lvl
     return e_levels + 1
 
 
@@ -1118,19 +1110,24 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
                 # column of the row, kept in ``res_*`` (an event of flips in distinct words is
                 # a sum of smaller ones when its halves leave each other alone), then the
                 # row's rows in id order; else each event in id order
+                col, step = (-1, 0) if split else (0, -1)  # the task's column and pass or size, stepped (no division)
                 for task in range(n_tasks):
                     if split and task == columns:  # the one-bit flips are done
                         _row_pairs(lost, gained, columns, min(max_size, interleave), pair_gain, pair_n, pair_c, tab, nt,
                                    levels, e_levels, x0, y0, z0, nx, ny, work)  # fmt: skip
                     if split:
-                        s = passes[task // columns]
-                        col = task % columns
+                        col += 1
+                        if col == columns:
+                            col, step = 0, step + 1
+                        s = passes[step]
                         res_c[col, s], res_n[col, s] = 0, 0
                         if s == 1:
                             lost[col, 0], lost[col, 3], gained[col, 0], gained[col, 3] = 1, 0, 1, 0
                     else:
-                        col = task // sizes.size
-                        s = sizes[task % sizes.size]
+                        step += 1
+                        if step == sizes.size:
+                            col, step = col + 1, 0
+                        s = sizes[step]
                     if not _valid(col, s, width, columns, interleave):
                         continue
                     whole = True
@@ -1147,8 +1144,12 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
                                 whole = False
                                 break
                     if whole:
-                        for t in range(col, col + s):
-                            masks[t % interleave] |= np.int64(1) << (t // interleave)
+                        w, b = col % interleave, col // interleave  # column col: bit b of word w
+                        for t in range(s):
+                            masks[w] |= np.int64(1) << b
+                            w += 1
+                            if w == interleave:
+                                w, b = 0, b + 1
                         nb = 0
                         due = False
                         for i in range(width):
