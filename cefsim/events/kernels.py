@@ -1171,11 +1171,16 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
                                 nb += 1
                         if due or nb == 0:
                             continue
-                        if split and s == 1:
+                        if s == 1:  # one flip: C is the part it loses at cover 1, no gain covers or touches it
                             _single_flip_parts(old, new, valid, lost, gained, col, scratch)
-                        c, nc, exact = _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx, ny,
-                                                    lparts, n_lost, losers, grow, union, pieces, spare, r_a, r_b,
-                                                    regions, region_level, work, box2, scratch)  # fmt: skip
+                            exact = True
+                            if lost[col, 0] <= lost[col, 3]:
+                                nc = _tab_sum(tab, nt, 0, lost, col, x0, y0, z0, nx, ny)
+                                c = _tab_sum(tab, nt, 1, lost, col, x0, y0, z0, nx, ny)
+                        else:
+                            c, nc, exact = _table_event(old, new, valid, nb, tab, nt, levels, e_levels, x0, y0, z0, nx,
+                                                        ny, lparts, n_lost, losers, grow, union, pieces, spare, r_a, r_b,
+                                                        regions, region_level, work, box2, scratch)  # fmt: skip
                         if not exact:
                             current += 1
                             no_added = True
