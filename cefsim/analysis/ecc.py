@@ -135,10 +135,11 @@ def run_ecc_phase1(image, motion_set, layout, sizes, start: int = 0, stop: int |
         event, cef, cs = box_phase1(image, motion_set, layout, sizes, start, stop, secded=True)
         return EventPhase1Result(image.accelerator, image.word_bits, layout.interleave, sizes, counts, (start, stop),
                                  event, cef, cs)
+    passable = sizes[(sizes + layout.interleave - 1) // layout.interleave >= 3]  # some word can take ≥ 3 cells
     ids, cefs, volumes = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)], [np.zeros(0, np.int32)]
     for lo in range(start, stop, EVENT_BATCH):
         hi = min(stop, lo + EVENT_BATCH)
-        events = candidate_events(image, motion_set, layout, sizes, lo, hi)
+        events = candidate_events(image, motion_set, layout, passable, lo, hi)
         outcome, res_ptr, res_word, res_mask = ecc_residual(*event_flips(layout, events))
         passing = np.flatnonzero(outcome == PASSES)
         if passing.size == 0:
