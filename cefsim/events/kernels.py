@@ -367,47 +367,49 @@ def _swept_box(swept, size, k):
 
 @njit(cache=True)
 def _build_sums(sums, swept, off, cover, faces, size, k):
-    """3D summed-area tables over the bounding box of one motion's swept voxels:
-    ``sums[0]`` counts voxels covered by exactly one box, ``sums[1]`` sums their
-    exposed faces. Returns the box origin and extents ``(x0, y0, z0, nx, ny)``."""
+    """3D summed-area tables over the bounding box of one motion's swept voxels, two
+    interleaved per cell (read with :func:`_tab_sum`, ``nt = 2``): table 0 counts voxels
+    covered by exactly one box, table 1 sums their exposed faces. Returns the box origin
+    and extents ``(x0, y0, z0, nx, ny)``."""
     x0, y0, z0, nx, ny, nz = _swept_box(swept, size, k)
-    sums[:, : nx * ny * nz] = 0
+    sums[: 2 * nx * ny * nz] = 0
     for i in range(swept.size):
         if cover[off + i] == 1:
             v = swept[i]
             x, y, z = (v & (size - 1)) - x0 + 1, ((v >> k) & (size - 1)) - y0 + 1, (v >> 2 * k) - z0 + 1
             c = x + nx * (y + ny * z)
-            sums[0, c] += 1
-            sums[1, c] += faces[off + i]
+            sums[2 * c] += 1
+            sums[2 * c + 1] += faces[off + i]
     for t in range(2):
         for z in range(1, nz):
             for y in range(1, ny):
                 for x in range(1, nx):
                     c = x + nx * (y + ny * z)
-                    sums[t, c] += sums[t, c - 1]
+                    sums[2 * c + t] += sums[2 * (c - 1) + t]
         for z in range(1, nz):
             for y in range(1, ny):
                 for x in range(1, nx):
                     c = x + nx * (y + ny * z)
-                    sums[t, c] += sums[t, c - nx]
+                    sums[2 * c + t] += sums[2 * (c - nx) + t]
         for z in range(1, nz):
             for y in range(1, ny):
                 for x in range(1, nx):
                     c = x + nx * (y + ny * z)
-                    sums[t, c] += sums[t, c - nx * ny]
+                    sums[2 * c + t] += sums[2 * (c - nx * ny) + t]
     return x0, y0, z0, nx, ny
 
 
 @njit(cache=True, inline="always")
-def _box_sum(sums, t, b, i, x0, y0, z0, nx, ny):
-    """Sum of table ``t`` over box ``b[i]`` (inside the bounding box)."""
+def _tab_sum(tab, nt, t, b, i, x0, y0, z0, nx, ny):
+    """Sum of table ``t`` (of ``nt`` interleaved per cell) over box ``b[i]`` inside the bounding box."""
     xa, ya, za = b[i, 0] - x0, b[i, 1] - y0, b[i, 2] - z0  # inclusive low, shifted by the zero layer
     xb, yb, zb = b[i, 3] - x0 + 1, b[i, 4] - y0 + 1, b[i, 5] - z0 + 1
     s = nx * ny
     return (
-        sums[t, xb + nx * yb + s * zb] - sums[t, xa + nx * yb + s * zb] - sums[t, xb + nx * ya + s * zb]
-        - sums[t, xb + nx * yb + s * za] + sums[t, xa + nx * ya + s * zb] + sums[t, xa + nx * yb + s * za]
-        + sums[t, xb + nx * ya + s * za] - sums[t, xa + nx * ya + s * za]
+        tab[(xb + nx * yb + s * zb) * nt + t] - tab[(xa + nx * yb + s * zb) * nt + t]
+        - tab[(xb + nx * ya + s * zb) * nt + t] - tab[(xb + nx * yb + s * za) * nt + t]
+        + tab[(xa + nx * ya + s * zb) * nt + t] + tab[(xa + nx * yb + s * za) * nt + t]
+        + tab[(xb + nx * ya + s * za) * nt + t] - tab[(xa + nx * ya + s * za) * nt + t]
     )  # fmt: skip
 
 
@@ -531,7 +533,7 @@ def box_register_events(
         keepers = np.empty(MAX_WORDS, dtype=np.int64)
         grown = np.empty(MAX_WORDS, dtype=np.int64)
         crit = np.empty(max(max_voxels, 1), dtype=np.int64)
-        sums = np.empty((2, (size + 1) ** 3), dtype=np.int64)
+        sums = np.empty(2 * (size + 1) ** 3, dtype=np.int64)
         first, stop = chunk_range(n_motions, chunk)
         for m in range(first, stop):
             off = voxel_indptr[m]
@@ -568,8 +570,8 @@ def box_register_events(
                             for jj in range(nb):
                                 if jj != j and _boxes_meet(parts, q, old, jj):
                                     apart = False
-                            nc += _box_sum(sums, 0, parts, q, x0, y0, z0, nx, ny)
-                            c += _box_sum(sums, 1, parts, q, x0, y0, z0, nx, ny)
+                            nc += _tab_sum(sums, 2, 0, parts, q, x0, y0, z0, nx, ny)
+                            c += _tab_sum(sums, 2, 1, parts, q, x0, y0, z0, nx, ny)
                         if not apart:
                             break
                     if apart:
@@ -625,20 +627,6 @@ def _intersect(a, i, b, j, out, o):
         out[o, f] = lo
         out[o, f + 3] = hi
     return True
-
-
-@njit(cache=True, inline="always")
-def _tab_sum(tab, nt, t, b, i, x0, y0, z0, nx, ny):
-    """Sum of table ``t`` (of ``nt`` interleaved per cell) over box ``b[i]`` inside the bounding box."""
-    xa, ya, za = b[i, 0] - x0, b[i, 1] - y0, b[i, 2] - z0
-    xb, yb, zb = b[i, 3] - x0 + 1, b[i, 4] - y0 + 1, b[i, 5] - z0 + 1
-    s = nx * ny
-    return (
-        tab[(xb + nx * yb + s * zb) * nt + t] - tab[(xa + nx * yb + s * zb) * nt + t]
-        - tab[(xb + nx * ya + s * zb) * nt + t] - tab[(xb + nx * yb + s * za) * nt + t]
-        + tab[(xa + nx * ya + s * zb) * nt + t] + tab[(xa + nx * yb + s * za) * nt + t]
-        + tab[(xb + nx * ya + s * za) * nt + t] - tab[(xa + nx * ya + s * za) * nt + t]
-    )  # fmt: skip
 
 
 @njit(cache=True)
