@@ -1,7 +1,8 @@
 """Write the regression fixtures: report.json and bundle digests of small campaigns.
 
 Run only when a change deliberately alters results, and say so in the commit:
-    PYTHONPATH=. .venv/bin/python tests/regression/make_fixtures.py
+    PYTHONPATH=. .venv/bin/python tests/regression/make_fixtures.py [NAME ...]
+(names: only those fixtures; default every one).
 """
 
 from __future__ import annotations
@@ -15,8 +16,9 @@ HERE = Path(__file__).parent
 FIXTURES = HERE / "fixtures"
 
 
-def _spec(robot: str, accelerator: str, mode: str, grid: int = 16, motions: int = 96, count: int = 30) -> dict:
-    return {
+def _spec(robot: str, accelerator: str, mode: str, grid: int = 16, motions: int = 96, count: int = 30,
+          fault_model: dict | None = None) -> dict:  # fmt: skip
+    spec = {
         "robot": robot,
         "accelerator": accelerator,
         "motion_set": {"poses": 64, "motions": motions, "grid": grid, "seed": 1},
@@ -24,6 +26,11 @@ def _spec(robot: str, accelerator: str, mode: str, grid: int = 16, motions: int 
         "mode": mode,
         "seed": 3,
     }
+    return spec if fault_model is None else spec | {"fault_model": fault_model}
+
+
+def _mcu(interleave: int, sizes: dict | None = None) -> dict:
+    return {"kind": "mcu", "sizes": sizes or {"1": 0.9, "2": 0.08, "3": 0.02}, "interleave": interleave}
 
 
 # Every accelerator in every mode on jaco2 at G=16; the other robots and G=32 once each.
@@ -35,6 +42,14 @@ SPECS = {
     "al5d-A2-cef-aware-g32": _spec("al5d", "A2", "cef-aware", grid=32),
     "puma761-A1-cef-aware": _spec("puma761", "A1", "cef-aware", motions=48),
     "puma761-A4-exhaustive": _spec("puma761", "A4", "exhaustive", motions=48),
+} | {  # multi-cell upsets (SPEC §15): every event kernel, interleaves 1–4, sizes up to 8
+    "jaco2-A1-mcu-i1": _spec("jaco2", "A1", "cef-aware", fault_model=_mcu(1)),
+    "jaco2-A2-mcu-i2": _spec("jaco2", "A2", "cef-aware", fault_model=_mcu(2)),
+    "jaco2-A2-mcu-i4": _spec("jaco2", "A2", "cef-aware", fault_model=_mcu(4)),
+    "jaco2-A2-mcu-wide-i2": _spec("jaco2", "A2", "cef-aware", fault_model=_mcu(2, {"1": 0.7, "5": 0.2, "8": 0.1})),
+    "jaco2-A3-mcu-i2": _spec("jaco2", "A3", "cef-aware", fault_model=_mcu(2)),
+    "jaco2-A4-mcu-i4": _spec("jaco2", "A4", "cef-aware", fault_model=_mcu(4)),
+    "jaco2-A4-mcu-wide-i1": _spec("jaco2", "A4", "cef-aware", fault_model=_mcu(1, {"1": 0.7, "5": 0.2, "8": 0.1})),
 }
 
 
@@ -54,14 +69,19 @@ def run(spec: dict) -> dict[str, bytes]:
     return files
 
 
-def main() -> None:
+def main(names: list[str]) -> None:
+    unknown = sorted(set(names) - set(SPECS))
+    if unknown:
+        raise SystemExit(f"unknown fixtures {unknown}; known: {sorted(SPECS)}")
     FIXTURES.mkdir(exist_ok=True)
-    for name, spec in SPECS.items():
-        files = run(spec)
+    for name in names or SPECS:
+        files = run(SPECS[name])
         (FIXTURES / f"{name}.report.json.gz").write_bytes(gzip.compress(files["report.json"], mtime=0))
         (FIXTURES / f"{name}.digests.json").write_text(json.dumps(bundle_digests(files), indent=1) + "\n")
         print(name, len(files["report.json"]))
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(sys.argv[1:])

@@ -43,7 +43,9 @@ def float_differences(got, want, path: str = "") -> list[tuple[float, str]]:
 
 
 @pytest.mark.parametrize("name", sorted(SPECS))
-def test_campaign_matches_fixture(name):
+def test_campaign_matches_fixture(name, request):
+    if "fault_model" in SPECS[name]:
+        request.getfixturevalue("a2_event_kernels")  # in a whole-suite run, after warm compiled the event kernels
     files = run(SPECS[name])
     expected_report = gzip.decompress((FIXTURES / f"{name}.report.json.gz").read_bytes())
     digests = bundle_digests(files)
