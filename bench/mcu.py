@@ -29,7 +29,9 @@ environments, the same shares) per accelerator × interleave, each a child proce
 (``bench/scale.py``'s ``run_child``: wall, CPU and peak RSS from its rusage) beside the
 cost model's prediction (``cefsim estimate``), and from its report.json the single-bit
 vs MCU FIT, the DUE FIT, SEC-DED without / with interleaving and the cheapest plan per
-SIL (``mcu.mitigation.best``). ``--campaigns-only`` skips the library calls.
+SIL (``mcu.mitigation.best``). ``--campaigns-only`` skips the library calls; ``--json
+PATH`` also writes the campaigns' runs in ``bench/scale.py``'s format (spec, CPU, peak,
+FI runs), which ``tests/cefsim/test_cost.py`` holds the cost model to.
 
 The machine is shared: ``os.getloadavg()`` is printed beside the timings.
 """
@@ -233,13 +235,22 @@ def campaign(name: str, interleave: int, args) -> dict:
                         "cefsim run", work / "run.log", timeout=4 * 3600)  # fmt: skip
         if run["rc"] != 0:
             return {"accelerator": name, "interleave": interleave, "failed": (work / "run.log").read_text()[-2000:]}
-        mcu = json.loads((work / "out" / "report.json").read_text())["densities"]["D2"]["mcu"]
+        report = json.loads((work / "out" / "report.json").read_text())
+    mcu = report["densities"]["D2"]["mcu"]
     ecc = mcu["ecc"]
-    return {
+    # bench/scale.py's run record (``--json``): the cost model's tests read these
+    record = {"case": "campaign", "where": "in process", "robot": "jaco2", "grid": 32, "poses": motions // 2,
+              "motions": motions, "accelerator": name, "densities": ["D2"], "count": args.count, "spec": spec,
+              "wall": run["wall"], "cpu": run["cpu"], "procs": run["procs"], "status": "ok",
+              "fi_runs": sum(d.get("fi_runs", 0) for d in report["densities"].values()), "pred": pred,
+              "load": [load_before, os.getloadavg()]}  # fmt: skip
+    return record, {
         "accelerator": name, "interleave": interleave,
         "wall_s": round(run["wall"], 1), "cpu_s": round(run["cpu"], 1),
         "peak_rss_gib": round(run["procs"][0]["peak"] / 2**30, 2),
-        "predicted": {"cpu_s": round(pred.get("cpu", 0.0), 1), "peak_gib": round((pred.get("peak_whole") or 0) / 2**30, 2)},
+        # the admitted peak (the sharded data path, as the campaign runs) and the former whole layout's
+        "predicted": {"cpu_s": round(pred.get("cpu", 0.0), 1), "peak_gib": round(pred["peak"] / 2**30, 2),
+                      "peak_whole_gib": round((pred.get("peak_whole") or 0) / 2**30, 2)},
         "load": [load_before, os.getloadavg()],
         "fit_single": mcu["single_bit"]["fit"], "fit_mcu": mcu["fit"], "fit_by_size": mcu["fit_by_size"],
         "sil_single": mcu["single_bit"]["sil"], "sil_mcu": mcu["sil"], "due_fit": mcu["due"]["fit"],
@@ -268,6 +279,7 @@ def main() -> None:
     parser.add_argument("--store", default="/tmp/cef-bench-store")
     parser.add_argument("--campaigns", action="store_true", help="also run the whole mcu campaign (cefsim run) per case")
     parser.add_argument("--campaigns-only", action="store_true", help="only the whole campaigns")
+    parser.add_argument("--json", help="with --campaigns: write the campaigns' runs here in bench/scale.py's format")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -286,9 +298,18 @@ def main() -> None:
         result = json.loads(done.stdout.strip().splitlines()[-1])
         print(json.dumps(result, indent=1), flush=True)
     if args.campaigns or args.campaigns_only:
+        runs = []
         for name in args.accelerators:
             for interleave in args.interleave:
-                print(json.dumps({"campaign": campaign(name, interleave, args)}, indent=1), flush=True)
+                record, summary = campaign(name, interleave, args)
+                runs.append(record)
+                print(json.dumps({"campaign": summary}, indent=1), flush=True)
+                if args.json:
+                    meta = {"argv": sys.argv[1:], "cores": os.cpu_count(), "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                            "commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                                     cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()}  # fmt: skip
+                    with open(args.json, "w") as f:
+                        json.dump({"meta": meta, "runs": runs}, f, indent=1)
 
 
 if __name__ == "__main__":

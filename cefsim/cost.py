@@ -453,7 +453,9 @@ def _mcu_cpu(spec, s: dict, m: dict, single_phase1: float, model: dict) -> dict[
     site times the measured per-event ratio, per event site) and, when a size can put
     ≥ 3 cells in a word (``k > 2I``), the SEC-DED residual Phase 1 likewise; event Phase 2
     (measured CPU per event × environment run) and the report's passes over the event
-    rows (word scores per density, the bits export's ``bit_cef`` once)."""
+    rows (word scores per density, the bits export's ``bit_cef`` once), times what the
+    whole report and bundle steps of a campaign take over those passes
+    (``mcu.report_campaign_factor``)."""
     mcu, acc, I = model["mcu"], spec.accelerator, interleave_of(spec)
     ratio, _ = _by_interleave(mcu["phase1_ratio"], acc, I)
     if max(fault_shares(spec)) > 2 * I:
@@ -461,10 +463,12 @@ def _mcu_cpu(spec, s: dict, m: dict, single_phase1: float, model: dict) -> dict[
     per_run, _ = _by_interleave(mcu["phase2_per_run"], acc, I)
     scores, _ = _by_interleave(mcu["report_per_row"]["word_scores"], acc, I)
     bits, _ = _by_interleave(mcu["report_per_row"]["bit_cef"], acc, I)
+    # the campaign's report and bundle steps over what the two passes alone take (measured)
+    factor, _ = _by_interleave(mcu["report_campaign_factor"], acc, I)
     return {
         "mcu_phase1": single_phase1 * ratio * m["event_sites"] / max(s["fault_sites"], 1.0),
         "mcu_phase2": per_run * m["mcu_fi_runs"],
-        "mcu_report": m["event_rows"] * (scores * s["densities"] + bits),
+        "mcu_report": m["event_rows"] * (scores * s["densities"] + bits) * factor,
     }
 
 
@@ -608,6 +612,22 @@ def _sharded_steps(s: dict, share: float, envs_share: float, plan_sites: float, 
     }
 
 
+def _mcu_step_parts(s: dict, m: dict, share: float, per_row: float, coef: dict) -> dict[str, tuple[tuple[str, int], ...]]:
+    """Bytes an mcu campaign adds to the steps of :func:`_sharded_steps`: an event Phase 1
+    shard its event rows (``per_row`` each); the report step a base, its per-word event
+    arrays (the event model's word FIT and SEC-DED FIT, the word scores, the heuristics'
+    orders and the plans' sorts) and a little per event row; the bundle the bits export's
+    ``bit_cef`` over one report block's event rows (``mcu.report_peak``, measured)."""
+    block_rows = min(m["event_rows"], m["event_rows"] / max(s["fault_sites"], 1.0) * REPORT_BLOCK_SITES)
+    return {
+        "shard": (("event_rows", int(m["event_rows"] * share * per_row)),),
+        "report": (("event_report_base", int(coef["bytes_fixed"])),
+                   ("event_words", int(s["words"] * coef["bytes_per_word"])),
+                   ("event_rows_report", int(m["event_rows"] * coef["bytes_per_event_row"]))),
+        "bundle": (("event_block_rows", int(block_rows * coef["bytes_per_block_event_row"])),),
+    }  # fmt: skip
+
+
 def shard_count(motions: int, shard_motions: int = SHARD_MOTIONS, max_shards: int = MAX_SHARDS) -> int:
     """Shards per phase, as ``services.config.Settings.shard_count``."""
     return max(1, min(max_shards, -(-motions // shard_motions)))
@@ -663,13 +683,15 @@ def estimate(
     n_shards = shard_count(s["motions"], shard_motions, max_shards)
     share = min(1.0, SHARD_SKEW / n_shards)
     one_density = s["obstacle_voxels_max"] / max(s["obstacle_voxels"], 1.0)
-    shard_parts = max((_parts(mem["per_item_sharded"], items) for items in
-                       _sharded_steps(s, share, one_density, plan_sites, spec.mode).values()),
-                      key=lambda parts: sum(v for _, v in parts))
-    if m["event_sites"]:  # event rows beside the single-bit ones, in a shard and in one process
+    step_parts = {name: _parts(mem["per_item_sharded"], items)
+                  for name, items in _sharded_steps(s, share, one_density, plan_sites, spec.mode).items()}
+    if m["event_sites"]:  # what the event rows add to each step, and to one process
         per_row, _ = _by_interleave(model["mcu"]["peak_bytes_per_row"], spec.accelerator, interleave_of(spec))
-        shard_parts = shard_parts + (("event_rows", int(m["event_rows"] * share * per_row)),)
-        whole_parts = whole_parts + (("event_rows", int(m["event_rows"] * per_row)),)
+        added = _mcu_step_parts(s, m, share, per_row, model["mcu"]["report_peak"])
+        for name, parts in added.items():
+            step_parts[name] += parts
+        whole_parts += (("event_rows", int(m["event_rows"] * per_row)),) + added["report"]
+    shard_parts = max(step_parts.values(), key=lambda parts: sum(v for _, v in parts))
     peak_parts = shard_parts if layout == "sharded" else whole_parts
     peak = mem["base"] + sum(v for _, v in peak_parts)
     stored_parts = _parts(model["stored"], s)

@@ -306,9 +306,11 @@ def test_rounds_growth_per_grid_is_interpolated_between_measured_grids():
 RECORDED = ("scale-service-jaco2.json", "scale-campaign-al5d.json", "scale-campaign-puma761.json",
             "scale-puma761-A1-service-filestore.json", "scale-campaign-jaco2-g64.json",
             "scale-campaign-jaco2-g64-A3.json", "scale-jaco2-g64-A4-report-memory.json",
-            "scale-jaco2-g64-A2.json", "scale-campaign-al5d-g64-A4.json")
+            "scale-jaco2-g64-A2.json", "scale-campaign-al5d-g64-A4.json", "mcu-campaigns.json",
+            "mcu-campaigns-a4.json")
 RECORDED_PEAKS = ("scale-jaco2-g64-A4-report-memory.json", "scale-campaign-puma761-A1-report-memory.json",
-                  "scale-jaco2-g64-A2.json", "scale-campaign-al5d-g64-A4.json")
+                  "scale-jaco2-g64-A2.json", "scale-campaign-al5d-g64-A4.json", "mcu-campaigns.json",
+                  "mcu-campaigns-a4.json")
 
 
 def _recorded_runs(names):
@@ -329,17 +331,23 @@ def _recorded_runs(names):
 
 def test_the_model_predicts_the_recorded_paper_scale_runs_within_2x():
     """CPU seconds of every recorded paper-scale campaign (three robots at G = 32, jaco2 at
-    G = 64, every accelerator; in process and through one worker) within 2× of the model,
-    and the peaks measured on today's report step; jaco2 G = 64 × A4 (3.7 GiB) admitted
+    G = 64, every accelerator; in process and through one worker; jaco2 mcu campaigns of
+    A2 and A4 at I = 1/2/4) within 2× of the model, and the peaks measured on today's
+    report step; jaco2 G = 64 × A4 (3.7 GiB) admitted
     at the default 4 GiB. (FI runs are not within 2× per robot: a relative margin's
     rounds grow 4–19× over the pilot at G = 32 by robot; the model takes their mean.)"""
     ratios = {}
+
+    def key(name, run):
+        fault_model = (run.get("spec") or {}).get("fault_model", {})
+        mcu = f":mcu I={fault_model['interleave']}" if fault_model.get("kind") == "mcu" else ""
+        return f"{name}:{run['robot']}:G{run['grid']}:{run['accelerator']}:{run['where']}{mcu}"
+
     for name, run, est in _recorded_runs(RECORDED):
-        key = f"{name}:{run['robot']}:G{run['grid']}:{run['accelerator']}:{run['where']}"
-        ratios[key] = (run["cpu"] / est.cpu_seconds,)
+        ratios[key(name, run)] = (run["cpu"] / est.cpu_seconds,)
     for name, run, est in _recorded_runs(RECORDED_PEAKS):
         peak = max(p["peak"] for p in run["procs"])
-        ratios[f"{name}:{run['accelerator']}:{run['where']}:peak"] = (peak / est.peak_bytes,)
+        ratios[key(name, run) + ":peak"] = (peak / est.peak_bytes,)
         cost.admit(est, cost.DEFAULT_BUDGETS)
     assert len(ratios) >= 30
     outside = {k: [round(r, 2) for r in v] for k, v in ratios.items() if not all(0.5 <= r <= 2.0 for r in v)}
@@ -382,6 +390,34 @@ def test_mcu_spec_is_priced_above_single_by_the_calibrated_factor(acc, interleav
     assert mcu.cpu_seconds > single.cpu_seconds and mcu.peak_bytes > single.peak_bytes
     assert mcu.stored_bytes > single.stored_bytes and mcu.mcu_fi_runs > 0
     assert (single.event_sites, single.event_rows, single.mcu_fi_runs, single.mcu_model) == (0, 0, 0, "")
+
+
+def test_mcu_steps_carry_their_event_arrays_and_g64_a4_is_refused():
+    """What the event rows add to each step of the sharded data path (``mcu.report_peak``):
+    a Phase 1 shard its share of them, the report step its per-word event arrays and a
+    part per event row, the bundle one report block's rows. jaco2 G = 64 × A4 (134 M
+    words: 6 GiB of per-word event arrays at the 48 B/word measured at G = 32) is refused
+    at the default 4 GiB, naming the memory per process and the event words; its
+    single-bit campaign is admitted (3.7 GiB)."""
+    coef = cost.load_model()["mcu"]["report_peak"]
+    paper = {"motion_set": {"poses": 16384, "motions": 32768, "grid": 64}, "environments": {"count": 10000, "densities": ["D2"]}}
+    mcu_spec = spec(accelerator="A4", fault_model={**MCU, "interleave": 4}, **paper)
+    est, single = cost.estimate(mcu_spec), cost.estimate(spec(accelerator="A4", **paper))
+    s = cost.sizes(mcu_spec)
+    parts = dict(est.peak_by_part)
+    assert parts["event_words"] == int(s["words"] * coef["bytes_per_word"])
+    assert parts["event_rows_report"] == pytest.approx(est.event_rows * coef["bytes_per_event_row"], rel=1e-6)
+    assert est.peak_bytes == sum(parts.values()) > single.peak_bytes
+    cost.admit(single, cost.DEFAULT_BUDGETS)
+    with pytest.raises(ParameterError) as refused:
+        cost.admit(est, cost.DEFAULT_BUDGETS)
+    assert refused.value.field == "peak_bytes" and "event_words" in refused.value.message
+    assert "CEF_MEMORY_BUDGET" in refused.value.allowed
+    # at G = 32 the same spec fits; its report step is the peak (per-word arrays)
+    small = cost.estimate(spec(accelerator="A4", fault_model={**MCU, "interleave": 4},
+                               **{**paper, "motion_set": {**paper["motion_set"], "grid": 32}}))
+    cost.admit(small, cost.DEFAULT_BUDGETS)
+    assert "event_words" in dict(small.peak_by_part)
 
 
 def test_mcu_event_sites_match_the_layout_enumeration():
