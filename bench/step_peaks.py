@@ -13,17 +13,15 @@ are fitted to these figures; the whole process's peak is what ``bench/scale.py``
 from __future__ import annotations
 
 import json
+import os
 import sys
 import threading
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from mcu import Meter  # noqa: E402  (bench/mcu.py, beside this file: stdlib imports only)
 
-def rss_gib() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 2**20
-    return 0.0
+rss_gib = Meter.rss  # this process's resident set, GiB
 
 
 def main(spec_path: str, out_dir: str) -> None:
