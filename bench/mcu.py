@@ -299,15 +299,15 @@ def main() -> None:
         print(json.dumps(result, indent=1), flush=True)
     if args.campaigns or args.campaigns_only:
         runs = []
+        meta = {"argv": sys.argv[1:], "cores": os.cpu_count(), "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                "commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                         cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()}  # fmt: skip
         for name in args.accelerators:
             for interleave in args.interleave:
                 record, summary = campaign(name, interleave, args)
                 runs.append(record)
                 print(json.dumps({"campaign": summary}, indent=1), flush=True)
-                if args.json:
-                    meta = {"argv": sys.argv[1:], "cores": os.cpu_count(), "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                            "commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                                     cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()}  # fmt: skip
+                if args.json:  # rewritten after every campaign: a cut-off run keeps what it measured
                     with open(args.json, "w") as f:
                         json.dump({"meta": meta, "runs": runs}, f, indent=1)
 

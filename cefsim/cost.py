@@ -582,6 +582,11 @@ def _resident(s: dict, share: float, envs_share: float, plan_sites: float) -> di
     }
 
 
+def _block_rows(rows: float, s: dict) -> float:
+    """Of ``rows`` spread evenly over the fault sites, those of one report block."""
+    return min(rows, rows / max(s["fault_sites"], 1.0) * REPORT_BLOCK_SITES)
+
+
 def _sharded_steps(s: dict, share: float, envs_share: float, plan_sites: float, mode: str) -> dict[str, dict[str, float]]:
     """Items resident in the three heaviest processes of the sharded data path (SPEC §13):
     a Phase 1/2 shard (the whole motion set and image, the shard's swept voxels and
@@ -590,7 +595,7 @@ def _sharded_steps(s: dict, share: float, envs_share: float, plan_sites: float, 
     plans' sort —, one report block's rows) and the bundle (motion set, image, the bits
     export's working set for one report block). The peak is the largest of them. An
     exhaustive plan lists no sites: its shards measure their own Phase-1 rows."""
-    block_rows = min(s["rows"], s["rows"] / max(s["fault_sites"], 1.0) * REPORT_BLOCK_SITES)
+    block_rows = _block_rows(s["rows"], s)
     # a worker keeps a Phase 1 that fits its part cache, whatever step it runs
     cached = s["rows"] * ROW_BYTES if s["rows"] * ROW_BYTES <= PART_CACHE_BYTES else 0.0
     return {
@@ -618,7 +623,7 @@ def _mcu_step_parts(s: dict, m: dict, share: float, per_row: float, coef: dict) 
     arrays (the event model's word FIT and SEC-DED FIT, the word scores, the heuristics'
     orders and the plans' sorts) and a little per event row; the bundle the bits export's
     ``bit_cef`` over one report block's event rows (``mcu.report_peak``, measured)."""
-    block_rows = min(m["event_rows"], m["event_rows"] / max(s["fault_sites"], 1.0) * REPORT_BLOCK_SITES)
+    block_rows = _block_rows(m["event_rows"], s)
     return {
         "shard": (("event_rows", int(m["event_rows"] * share * per_row)),),
         "report": (("event_report_base", int(coef["bytes_fixed"])),
