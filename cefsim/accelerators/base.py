@@ -359,6 +359,21 @@ def neighbour(v, d, k):
 
 
 @njit(cache=True, inline="always")
+def exposed_of(v, where, k):
+    """``(directions, count)`` of swept voxel ``v``'s exposed faces: bit ``d`` set when its
+    neighbour in direction ``d`` is outside the grid or not swept (``where`` < 0, the
+    motion's map of :func:`index_voxels`), and how many."""
+    e = 0
+    n = 0
+    for d in range(6):
+        u = neighbour(v, d, k)
+        if u < 0 or where[u] < 0:
+            e |= 1 << d
+            n += 1
+    return e, n
+
+
+@njit(cache=True, inline="always")
 def index_voxels(where, swept):
     """Dense voxel → position map of one motion: ``where[swept[i]] = i``. A chunk of
     motions shares one scratch ``where`` (all -1), cleared by :func:`clear_voxels`."""
@@ -386,12 +401,7 @@ def exposed_directions(voxels, indptr, k):
             swept = voxels[indptr[m] : indptr[m + 1]]
             index_voxels(where, swept)
             for i in range(swept.size):
-                e = 0
-                for d in range(6):
-                    u = neighbour(swept[i], d, k)
-                    if u < 0 or where[u] < 0:
-                        e |= 1 << d
-                out[indptr[m] + i] = e
+                out[indptr[m] + i] = exposed_of(swept[i], where, k)[0]
             clear_voxels(where, swept)
     return out
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..accelerators.base import CHUNKS, chunk_range, clear_voxels, index_voxels, neighbour
+from ..accelerators.base import CHUNKS, chunk_range, clear_voxels, exposed_of, index_voxels, neighbour
 from ..accelerators.octree import _added, _detects, _morton, _partials_before, _undetected
 from .layout import _valid
 
@@ -203,12 +203,7 @@ def flat_octree_phase1(word_indptr, voxels, voxel_indptr, k, first_rows, interle
             swept = voxels[voxel_indptr[m] : voxel_indptr[m + 1]]
             index_voxels(where, swept)
             for i in range(swept.size):
-                e = 0
-                for d in range(6):
-                    u = neighbour(swept[i], d, k)
-                    if u < 0 or where[u] < 0:
-                        e += 1
-                faces[swept[i]] = e
+                faces[swept[i]] = exposed_of(swept[i], where, k)[1]
             n_words = word_indptr[m + 1] - word_indptr[m]
             n = out_ptr[m]
             i0 = 0
@@ -1079,15 +1074,7 @@ def box_register_phase1(words, word_indptr, voxels, voxel_indptr, size, k, first
                         for x in range(old[0, 0], old[0, 3] + 1):
                             cover[where[x + size * (y + size * z)]] += 1
             for i in range(swept.size):
-                e = 0
-                f = 0
-                for d in range(6):
-                    u = neighbour(swept[i], d, k)
-                    if u < 0 or where[u] < 0:
-                        e |= 1 << d
-                        f += 1
-                exposed[i] = e
-                faces[i] = f
+                exposed[i], faces[i] = exposed_of(swept[i], where, k)
             x0, y0, z0, nx, ny = _build_level_tables(tab, nt, levels, e_levels, swept, cover, exposed, faces, size, k)
             n_words = word_indptr[m + 1] - word_indptr[m]
             for r in range((n_words + interleave - 1) // interleave):
