@@ -7,10 +7,14 @@ RUN apt-get update && apt-get install -y --no-install-recommends build-essential
     && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /app
+# Exactly the locked versions and hashes (requirements/service.txt, `make lock`), then the
+# project itself without resolving again.
+COPY requirements/service.txt ./requirements/service.txt
+RUN pip install --require-hashes --no-deps -r requirements/service.txt
 COPY pyproject.toml ./
 COPY cefsim ./cefsim
 COPY services ./services
-RUN pip install '.[service]'
+RUN pip install --no-deps --no-build-isolation . && pip check
 # numba's kernel cache, baked in so a fresh worker does not compile for minutes (cefsim/warm.py)
 RUN cd / && python -m cefsim.warm  # the installed package, not /app/cefsim
 # Migrations are read from the working directory (services/migrate.py).
