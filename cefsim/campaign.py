@@ -20,6 +20,7 @@ from typing import BinaryIO
 
 import numpy as np
 
+from . import content as _content
 from . import phase1 as _phase1
 from .accelerators import Image, access_counts, encode_image, get_accelerator
 from .analysis import (
@@ -63,7 +64,7 @@ __all__ = [
     "environments_key", "finish_report", "get_accelerator",
     "merge_phase1", "merge_phase2", "motion_set_key", "motion_shards", "phase1_shard", "phase2_shard", "placement",
     "plan_density", "prepare_environments", "prepare_image", "prepare_motion_set", "report_json_bytes",
-    "run_campaign", "write_bundle",
+    "run_campaign", "write_bundle", "write_checksums", "CHECKSUMS", "checksums_json",
 ]
 
 Progress = Callable[[int, int], None] | None
@@ -369,7 +370,24 @@ def bundle_files(
         buf = io.BytesIO()
         write(buf)
         files[name] = buf.getvalue()
+    files[CHECKSUMS] = checksums_json(_content.checksums(files))
     return files
+
+
+# SPEC §11: the SHA-256 of each bundle file's bytes and of its content (cefsim.content).
+CHECKSUMS = "checksums.json"
+
+
+def checksums_json(entries: Mapping[str, Mapping[str, str]]) -> bytes:
+    """``checksums.json`` from ``{file: {"sha256": ..., "content_sha256": ...}}`` of every
+    other bundle file (:func:`cefsim.content.checksums`)."""
+    return (json.dumps({name: dict(entries[name]) for name in sorted(entries)}, indent=1) + "\n").encode()
+
+
+def write_checksums(out_dir: str | Path, names: Sequence[str]) -> None:
+    """Write ``checksums.json`` into a bundle folder, over its files ``names``."""
+    out = Path(out_dir)
+    (out / CHECKSUMS).write_bytes(checksums_json(_content.checksums({name: out / name for name in names})))
 
 
 def bits_name(spec: CampaignSpec) -> str:

@@ -388,10 +388,14 @@ def _finalize(w: Walk, step) -> list[Message]:
     w.report = w.compute(step)(spec, w.motion_set, w.image, w.phase1, sections)
     w.results = results = w.campaign_results()
     if w.out_dir is not None:
-        out = cc.write_bundle(w.out_dir, cc.bundle_writers(results, w.report, bits=False))
+        writers = cc.bundle_writers(results, w.report, bits=False)
+        out = cc.write_bundle(w.out_dir, writers)
+        names = [*writers, cc.bits_name(spec)]
         cc.write_bits(results, out / cc.bits_name(spec))
         if results.mcu is not None:
+            names.append(cc.events_name(spec))
             cc.write_events(results, out / cc.events_name(spec))
+        cc.write_checksums(out, names)
     return []
 
 

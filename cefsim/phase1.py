@@ -22,6 +22,7 @@ import numpy as np
 
 from .accelerators import EffectBuffers, Image, access_counts, accelerator_of, motion_slice
 from .accelerators.base import Progress
+from .archive import parquet_writer
 from .errors import require
 from .grid import exposed_faces, to_mask
 
@@ -510,14 +511,13 @@ class BitsParquetWriter:
     def __init__(self, path, image: Image, sdc_names: list[str] | tuple[str, ...] = (),
                  float_names: list[str] | tuple[str, ...] = ()):
         import pyarrow as pa
-        import pyarrow.parquet as pq
 
         self._pa = pa
         self.image, self.sdc_names, self.float_names = image, tuple(sdc_names), tuple(float_names)
         fields = [(name, pa.int32()) for name in ("motion", "address", "bit", "cef", "cs_volume")]
         self.schema = pa.schema(fields + [(name, pa.int64()) for name in self.sdc_names]
                                 + [(name, pa.float64()) for name in self.float_names])
-        self._writer = pq.ParquetWriter(path, self.schema)
+        self._writer = parquet_writer(path, self.schema)
         self._pending: list = []
         self._pending_rows = 0
         self._next_motion = 0

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..archive import parquet_writer
 from .engine import EventPhase1Result
 from .layout import EventLayout
 
@@ -32,12 +33,11 @@ class EventsParquetWriter:
 
     def __init__(self, path, sdc_names: list[str] = ()):
         import pyarrow as pa
-        import pyarrow.parquet as pq
 
         self._names = list(sdc_names)
         fields = [(n, pa.int32()) for n in ("motion", "row", "column", "size", "cef", "cs_volume")]
         self.schema = pa.schema(fields + [(n, pa.int64()) for n in self._names])
-        self._writer = pq.ParquetWriter(path, self.schema)
+        self._writer = parquet_writer(path, self.schema)
         self._last = -1
         self._pending: list = []
         self._pending_rows = 0

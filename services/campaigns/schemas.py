@@ -47,7 +47,9 @@ class CampaignRead(BaseModel):
     started_at: UtcDatetime | None
     finished_at: UtcDatetime | None
     checksum: str | None = Field(None, description="SHA-256 over the bundle files' SHA-256s (report.json among them), "
-                                                   "once succeeded; same spec and seeds, same checksum")
+                                                   "once succeeded: the bytes of this build (same spec, seeds and "
+                                                   "install, same checksum); checksums.json has each file's "
+                                                   "content_sha256 for comparing across builds (SPEC §11)")
     files: list[str] = Field(default_factory=list, description="bundle files, once succeeded")
 
 

@@ -25,6 +25,7 @@ from sqlalchemy.exc import IntegrityError
 
 from cefsim import campaign as cc
 from cefsim import steps as graph
+from cefsim.content import content_sha256
 from cefsim.errors import CefsimError
 from cefsim.spec import CampaignSpec, parse_spec
 
@@ -702,12 +703,16 @@ def finalize(campaign_id: str) -> Next:
     )
     report = cc.assemble_report(spec, motion_set, image, phase1, {label: parts[label]["section"] for label in labels})
     digests: dict[str, str] = {}
+    contents: dict[str, str] = {}  # content_sha256 per file (checksums.json)
     # the exports first: their passes are the step's peak
-    exports = [_stored_file(campaign_id, cc.bits_name(spec), lambda f: cc.write_bits(finished, f), digests)]
+    exports = [_stored_file(campaign_id, cc.bits_name(spec), lambda f: cc.write_bits(finished, f), digests, contents)]
     if finished.mcu is not None:  # events-<A>.parquet (SPEC §15), as the bits export
-        exports.append(_stored_file(campaign_id, cc.events_name(spec), lambda f: cc.write_events(finished, f), digests))
+        exports.append(_stored_file(campaign_id, cc.events_name(spec), lambda f: cc.write_events(finished, f), digests,
+                                    contents))
     writers = cc.bundle_writers(finished, report, {label: parts[label]["figure"] for label in labels}, bits=False)
-    rows = [_stored_file(campaign_id, name, write, digests) for name, write in writers.items()] + exports
+    rows = [_stored_file(campaign_id, name, write, digests, contents) for name, write in writers.items()] + exports
+    checksums = cc.checksums_json({name: {"sha256": digests[name], "content_sha256": contents[name]} for name in digests})
+    rows.append(_stored_file(campaign_id, cc.CHECKSUMS, lambda f: f.write(checksums), digests, contents))
     lease.drop()  # before the row lock below, which the heartbeat's UPDATE would wait on
     with session_scope() as db_session:
         # Row lock (a no-op on SQLite, whose writers are serialized anyway): a second
@@ -721,15 +726,18 @@ def finalize(campaign_id: str) -> Next:
     return Next()
 
 
-def _stored_file(campaign_id: str, name: str, write: Callable, digests: dict[str, str]) -> CampaignFile:
+def _stored_file(campaign_id: str, name: str, write: Callable, digests: dict[str, str],
+                 contents: dict[str, str]) -> CampaignFile:
     """Bundle file ``name``, streamed by ``write(binary file)`` (``cc.bundle_writers``) to
     the file store (the image of a large campaign is GBs); kept in the row when it is small
-    (``CEF_INLINE_FILE_BYTES``)."""
+    (``CEF_INLINE_FILE_BYTES``). Its byte and content digests go into ``digests`` and
+    ``contents``."""
     path = bundle_files.scratch(campaign_id, name)
     try:
         with open(path, "wb") as f:
             write(f)
         size, digests[name] = path.stat().st_size, bundle_files.sha256_of(path)
+        contents[name] = content_sha256(name, path)
         row = CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=size)
         if size <= get_settings().inline_file_bytes:
             row.data = path.read_bytes()
