@@ -1,8 +1,12 @@
-"""Write the regression fixtures: report.json and bundle digests of small campaigns.
+"""Write the regression fixtures of small campaigns: report.json, the bundle's other files
+themselves (``fixtures/files/<sha256><suffix>``, shared by content key), and per fixture
+the SHA-256 of each file with the versions of the writers that made those bytes.
 
 Run only when a change deliberately alters results, and say so in the commit:
     PYTHONPATH=. .venv/bin/python tests/regression/make_fixtures.py [NAME ...]
-(names: only those fixtures; default every one).
+(names: only those fixtures; default every one). Run it in the locked install
+(requirements/lock.txt); the writer versions it records say which bytes the test may
+also compare exactly.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from pathlib import Path
 
 HERE = Path(__file__).parent
 FIXTURES = HERE / "fixtures"
+FILES = FIXTURES / "files"  # the recorded bundle files, named by the SHA-256 of their bytes
 
 
 def _spec(robot: str, accelerator: str, mode: str, grid: int = 16, motions: int = 96, count: int = 30,
@@ -58,6 +63,24 @@ def bundle_digests(files: dict[str, bytes]) -> dict[str, str]:
     return {name: hashlib.sha256(data).hexdigest() for name, data in sorted(files.items())}
 
 
+def writer_versions() -> dict[str, str]:
+    """The libraries whose versions decide a bundle file's bytes (not its content): pyarrow
+    writes the Parquet files (its version is in their footer), numpy the npz members."""
+    import numpy
+    import pyarrow
+
+    return {"pyarrow": pyarrow.__version__, "numpy": numpy.__version__}
+
+
+def writer_of(name: str) -> str | None:
+    """The library in :func:`writer_versions` whose bytes ``name`` is, if any."""
+    return {".parquet": "pyarrow", ".npz": "numpy"}.get(Path(name).suffix)
+
+
+def recorded_file(name: str, digest: str) -> Path:
+    return FILES / f"{digest}{Path(name).suffix}"
+
+
 def run(spec: dict) -> dict[str, bytes]:
     """The bundle of ``spec`` without report.html (figures are slow and not numbers)."""
     from cefsim.campaign import bundle_files, run_campaign
@@ -73,11 +96,17 @@ def main(names: list[str]) -> None:
     unknown = sorted(set(names) - set(SPECS))
     if unknown:
         raise SystemExit(f"unknown fixtures {unknown}; known: {sorted(SPECS)}")
-    FIXTURES.mkdir(exist_ok=True)
+    FILES.mkdir(parents=True, exist_ok=True)
     for name in names or SPECS:
         files = run(SPECS[name])
+        del files["checksums.json"]  # derived from the others: the test checks it against them
+        digests = bundle_digests(files)
         (FIXTURES / f"{name}.report.json.gz").write_bytes(gzip.compress(files["report.json"], mtime=0))
-        (FIXTURES / f"{name}.digests.json").write_text(json.dumps(bundle_digests(files), indent=1) + "\n")
+        for file, data in files.items():
+            if file != "report.json":
+                recorded_file(file, digests[file]).write_bytes(data)
+        record = {"writers": writer_versions(), "sha256": digests}
+        (FIXTURES / f"{name}.digests.json").write_text(json.dumps(record, indent=1) + "\n")
         print(name, len(files["report.json"]))
 
 
