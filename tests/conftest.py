@@ -88,3 +88,34 @@ def a2_event_kernels():
         if len(lines) > 1 or (lines and lines[0].isdigit() and not _alive(int(lines[0]))):
             return  # A2's mcu campaign done (or warm gone: compile here)
         time.sleep(0.5)
+
+
+# --- no skipping under CI ------------------------------------------------------------------
+# With CI=true a skipped test fails the run: the project's own files install what the tests
+# need (requirements/lock.txt, scripts/ensure-test-tools.sh), so a skip there means a missing
+# install step that would otherwise pass as green. A skip that is right even under CI goes on
+# this list, by node id prefix, with the reason.
+UNDER_CI = os.environ.get("CI") == "true"
+CI_ALLOWED_SKIPS: dict[str, str] = {}
+
+
+def _allowed_under_ci(nodeid: str) -> bool:
+    return any(nodeid.startswith(prefix) for prefix in CI_ALLOWED_SKIPS)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    if UNDER_CI and report.skipped and not hasattr(report, "wasxfail") and not _allowed_under_ci(report.nodeid):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome, report.longrepr = "failed", f"skipped under CI=true (not in CI_ALLOWED_SKIPS): {reason}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    outcome = yield
+    report = outcome.get_result()
+    if UNDER_CI and report.skipped and not _allowed_under_ci(report.nodeid):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome, report.longrepr = "failed", f"module skipped under CI=true (not in CI_ALLOWED_SKIPS): {reason}"

@@ -355,7 +355,8 @@ def test_the_model_predicts_the_recorded_paper_scale_runs_within_2x():
 
 
 def test_sequential_constants_match_the_rounds():
-    sequential = pytest.importorskip("cefsim.analysis.sequential")
+    from cefsim.analysis import sequential
+
     assert cost.SEQUENTIAL_GROWTH == sequential.DEFAULT_GROWTH
     assert cost.DEFAULT_MAX_ROUNDS == sequential.DEFAULT_MAX_ROUNDS
 
@@ -423,7 +424,6 @@ def test_mcu_steps_carry_their_event_arrays_and_g64_a4_is_refused():
 def test_mcu_event_sites_match_the_layout_enumeration():
     """``cost.event_sites`` from a fault-site count equals ``event_counts`` of the layout
     (A4 and A3: rows always full; A2: short last rows make the model an upper bound)."""
-    pytest.importorskip("numba")
     from cefsim.accelerators import encode_image
     from cefsim.events import event_counts, event_layout
     from cefsim.synthetic import synthetic_motion_set

@@ -6,9 +6,9 @@ Enter the key, see a bad spec refused field by field, submit a campaign and canc
 another, watch the first finish in the list, open its page (summary table, figures,
 plans), download a placement CSV and a bundle file and compare them with the API's.
 
-``scripts/ensure-browser.sh`` (run by ``make test``) installs chromium and
-chromium-driver; without them the test is skipped, except under CI (``CI=true``), where
-it fails. ``CEF_SCREENSHOT=1`` saves ``docs/dashboard.png`` (the list) and
+``scripts/ensure-test-tools.sh`` (run by ``make test``) installs chromium and
+chromium-driver; without them the test is skipped, except under CI (``CI=true``), where a
+skip fails the run (tests/conftest.py). ``CEF_SCREENSHOT=1`` saves ``docs/dashboard.png`` (the list) and
 ``docs/dashboard-campaign.png`` (a campaign's page)."""
 
 from __future__ import annotations
@@ -31,22 +31,16 @@ pytestmark = pytest.mark.integration
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
-UNDER_CI = os.environ.get("CI") == "true"
 _missing = [str(p) for p in (CHROMIUM, CHROMEDRIVER) if not p.exists()]
-if _missing and not UNDER_CI:
-    pytest.skip(f"no {' and '.join(_missing)} (scripts/ensure-browser.sh installs chromium and chromium-driver); "
-                "under CI this test runs", allow_module_level=True)
-try:
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-    from selenium.common.exceptions import NoSuchElementException, StaleElementReferenceException
-    from selenium.webdriver.common.by import By
-    from selenium.webdriver.support import expected_conditions as EC
-    from selenium.webdriver.support.ui import Select, WebDriverWait
-except ImportError:
-    if UNDER_CI:
-        raise
-    pytest.skip("selenium is not installed (pip install -e '.[test]')", allow_module_level=True)
+if _missing:
+    pytest.skip(f"no {' and '.join(_missing)} (scripts/ensure-test-tools.sh installs chromium and chromium-driver)",
+                allow_module_level=True)
+from selenium import webdriver  # noqa: E402  (the test extra, locked: a hard dependency)
+from selenium.common.exceptions import NoSuchElementException, StaleElementReferenceException  # noqa: E402
+from selenium.webdriver.chrome.service import Service  # noqa: E402
+from selenium.webdriver.common.by import By  # noqa: E402
+from selenium.webdriver.support import expected_conditions as EC  # noqa: E402
+from selenium.webdriver.support.ui import Select, WebDriverWait  # noqa: E402
 
 LAUNCH_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -71,7 +65,7 @@ def downloads(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory, downloads):
-    assert not _missing, f"{', '.join(_missing)} missing: run scripts/ensure-browser.sh (make test does)"
+    assert not _missing, f"{', '.join(_missing)} missing: run scripts/ensure-test-tools.sh (make test does)"
     mp = pytest.MonkeyPatch()
     # The driver path is given, so Selenium Manager is skipped; if it ever ran, this makes it fail loudly.
     mp.setenv("SE_MANAGER_PATH", "/nonexistent/selenium-manager")
@@ -245,8 +239,7 @@ def test_study_in_chromium(service, browser, downloads):
     """A study (SPEC §14) of the campaign above and a uniform one, submitted with the form:
     listed with its progress, followed to the end, its comparison table and figures."""
     api = httpx.Client(base_url=service.url, headers={"Authorization": f"Bearer {service.key}"}, timeout=30)
-    if api.get("/v1/studies").status_code == 404:
-        pytest.skip("this build has no studies API (GET /v1/studies answers 404): the page hides its section")
+    assert api.get("/v1/studies").status_code == 200
     wait = WebDriverWait(browser, 15, ignored_exceptions=(NoSuchElementException, StaleElementReferenceException))
     browser.get(service.url + "/#/")
     browser.execute_script("localStorage.setItem('cef-api-key', arguments[0]); location.reload()", service.key)
