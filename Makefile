@@ -37,6 +37,7 @@ tools:
 	bash scripts/ensure-test-tools.sh
 
 test: $(STAMP) services tools
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest -q -n auto --dist loadfile $(PYTEST_ARGS)
 
 # Rewrite both locks from pyproject.toml (+ requirements/*.in): the newest versions it allows
@@ -52,6 +53,7 @@ test-latest: services tools
 	$(LATEST)/bin/python -m pip install --quiet --upgrade pip
 	$(LATEST)/bin/python -m pip install --quiet --upgrade -e '.[service,test]'
 	$(LATEST)/bin/python -m pip freeze --exclude-editable > $(LATEST)/versions.txt
+	$(LATEST)/bin/lint-imports --no-cache
 	$(LATEST)/bin/python -m pytest -q -n auto --dist loadfile $(PYTEST_ARGS)
 
 bench: $(STAMP)

@@ -1,7 +1,7 @@
 """Numbers a reader can set beside the paper's (issue 11): jaco2, A1, A2, A3_scaled, A4, D1–D4.
 
 Per accelerator one exhaustive, one cef-aware and one uniform campaign (the relative
-2.5 % margin of the paper, SPEC §6) run in process with ``cefsim.campaign.run_campaign``
+2.5 % margin of the paper, SPEC §6) run in process with ``cefsim.local_executor.run_campaign``
 (Phase 1 computed once per accelerator and shared by its three campaigns; motion set and
 environments from the artifact cache). Prints, each beside the paper's figure:
 
@@ -98,7 +98,8 @@ class Runner:
         self.timings: list[tuple[str, float, float]] = []
 
     def run(self, spec_dict: dict, label: str) -> dict | None:
-        from cefsim.campaign import report_json_bytes, run_campaign
+        from cefsim.campaign import report_json_bytes
+        from cefsim.local_executor import run_campaign
         from cefsim.spec import parse_spec
 
         spec = parse_spec(spec_dict)

@@ -101,15 +101,8 @@ def worker(name: str, args) -> dict:
     from cefsim.analysis.fit import SIL_BOUNDS, fit_rate, sil_level
     from cefsim.analysis.mitigation import ECC_CHECK_BITS
     from cefsim.campaign import prepare_environments, prepare_motion_set
-    from cefsim.events import (
-        EventSdcCounts,
-        event_layout,
-        event_sdc_counts,
-        mcu_fit,
-        p_sdc_by_size,
-        run_event_phase1,
-        sample_event_rows,
-    )
+    from cefsim.analysis.event_sdc import EventSdcCounts, event_sdc_counts, mcu_fit, p_sdc_by_size, sample_event_rows
+    from cefsim.events import event_layout, run_event_phase1
     from cefsim.mcu import _word_scores, chunked_bit_cef
     from cefsim.phase1 import run_phase1
     from cefsim.spec import parse_spec

@@ -30,7 +30,7 @@ import time
 
 SMALL = """
 import time
-from cefsim.campaign import run_campaign
+from cefsim.local_executor import run_campaign
 from cefsim.spec import parse_spec
 spec = {"robot": "jaco2", "accelerator": "A4", "mode": "uniform", "error_margin": 0.3, "max_rounds": 20,
         "motion_set": {"poses": 64, "motions": 96, "grid": 16, "seed": 1},

@@ -34,7 +34,7 @@ REDIS = "redis://127.0.0.1:6379/14"
 # (what `cefsim run SPEC --out DIR` does).
 IN_PROCESS = """
 import json, sys, tempfile, time
-from cefsim.campaign import run_campaign
+from cefsim.local_executor import run_campaign
 from cefsim.spec import parse_spec
 spec = parse_spec(json.loads(sys.argv[1]))
 with tempfile.TemporaryDirectory() as out:

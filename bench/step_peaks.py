@@ -26,7 +26,7 @@ rss_gib = Meter.rss  # this process's resident set, GiB
 
 def main(spec_path: str, out_dir: str) -> None:
     import cefsim.local_executor as executor
-    from cefsim.campaign import run_campaign
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
 
     high = [0.0]

@@ -67,7 +67,8 @@ def main() -> int:
     args = parser.parse_args()
 
     from cefsim.store import ArtifactStore
-    from cefsim.study import estimate_campaign, expand_study, run_study
+    from cefsim.study import estimate_campaign, expand_study
+    from cefsim.local_executor import run_study
 
     spec = study_spec(args)
     study = expand_study(spec)

@@ -50,7 +50,7 @@ from .motion_set import (
 from .analysis.phase2 import Phase2Parts, Phase2Tally, density_tally, first_round_plan, next_round_plan
 from .analysis.phase2 import tally as phase2_tally
 from .analysis.phase2 import group_estimates
-from .analysis.report import density_models, spec_round_config
+from .analysis.report import density_models, report_json_bytes, spec_round_config
 from .phase1 import BitsParquetWriter, Phase1Parts, Phase1Result, Phase1Summary, run_phase1
 from . import mcu as _mcu
 from .mcu import McuCounts, McuCountsParts, McuPart, McuParts, McuPlan, McuResults, McuSummary, is_mcu
@@ -64,7 +64,7 @@ __all__ = [
     "environments_key", "finish_report", "get_accelerator",
     "merge_phase1", "merge_phase2", "motion_set_key", "motion_shards", "phase1_shard", "phase2_shard", "placement",
     "plan_density", "prepare_environments", "prepare_image", "prepare_motion_set", "report_json_bytes",
-    "run_campaign", "write_bundle", "write_checksums", "CHECKSUMS", "checksums_json",
+    "write_bundle", "write_checksums", "CHECKSUMS", "checksums_json",
 ]
 
 Progress = Callable[[int, int], None] | None
@@ -333,11 +333,6 @@ def placement(
     return density_placement(spec, image, phase1, plan, counts, heuristic, budget, access=access, envs=envs)
 
 
-def report_json_bytes(report: dict) -> bytes:
-    """The canonical serialization of report.json."""
-    return (json.dumps(report, sort_keys=True, indent=2, allow_nan=False) + "\n").encode()
-
-
 def bundle_writers(
     results: CampaignResults, report: dict, density_figures: Mapping[str, str] | None = None, *, bits: bool = True
 ) -> dict[str, Callable[[BinaryIO], None]]:
@@ -424,35 +419,6 @@ def _counts_parts(counts, image: Image) -> Phase2Parts:
     from .analysis.phase2 import as_counts_parts
 
     return as_counts_parts(counts, image.fault_sites)
-
-
-def run_campaign(
-    spec: CampaignSpec,
-    out_dir: str | Path | None = None,
-    *,
-    store: ArtifactStore | None = None,
-    n_shards: int | None = None,
-    progress: Callable[[str, int, int], None] | None = None,
-    spill: SpillDir | None = None,
-    reuse: CampaignResults | None = None,
-) -> tuple[dict, CampaignResults]:
-    """Run a whole campaign in process; write the bundle to ``out_dir`` if given.
-
-    ``progress(stage, done, total)`` is called as the work advances. Phase 1 and Phase 2
-    run in ``n_shards`` motion ranges (default: as the service shards,
-    :func:`cefsim.cost.shard_count`) whose results go to ``spill`` (default: a temporary
-    directory that lives as long as ``results`` read from it); the number of shards
-    never changes a result. ``reuse``: results of an earlier campaign; if it has the
-    same Phase 1 (:func:`phase1_identity`), its motion set, image and Phase 1 are taken.
-
-    The campaign is run by walking :mod:`cefsim.steps` (:mod:`cefsim.local_executor`):
-    the same kinds, compute functions and transitions the service's executor runs.
-    """
-    from .local_executor import run
-
-    check_spec(spec)
-    report, results, _ = run(spec, out_dir, store=store, n_shards=n_shards, progress=progress, spill=spill, reuse=reuse)
-    return report, results
 
 
 def phase1_identity(spec: CampaignSpec) -> tuple:

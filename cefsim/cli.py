@@ -100,7 +100,7 @@ def _store(args):
 
 
 def cmd_run(args) -> int:
-    from .campaign import run_campaign
+    from .local_executor import run_campaign
     from .spec import parse_spec
 
     data = _read_spec(args.spec)
@@ -117,7 +117,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_study(args) -> int:
-    from .study import expand_study, run_study
+    from .study import expand_study
+    from .local_executor import run_study
 
     try:
         data = json.loads(Path(args.study).read_text())

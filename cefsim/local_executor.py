@@ -1,6 +1,6 @@
 """The in-process executor of the campaign graph (:mod:`cefsim.steps`, SPEC §13).
 
-:func:`cefsim.campaign.run_campaign` (``cefsim run``, studies, the benches) runs a
+:func:`cefsim.local_executor.run_campaign` (``cefsim run``, studies, the benches) runs a
 campaign by walking the same declaration the service's executor
 (``services.worker.pipeline``) runs. The walk starts at ``start`` and passes messages
 ``(kind, row)``; for each message it
@@ -36,6 +36,10 @@ from pathlib import Path
 from . import campaign as cc
 from . import steps
 from .phase1 import as_parts
+from .spec import CampaignSpec
+from .store import ArtifactStore
+from .study import Study, StudyCampaign
+from .study_report import study_bundle
 
 START = "start"
 # The motion set is swept as one block-aligned range in process (one process, nobody to
@@ -427,7 +431,84 @@ check_handlers()
 
 
 def run(spec, out_dir=None, *, store=None, n_shards=None, progress=None, spill=None, reuse=None):
-    """:func:`cefsim.campaign.run_campaign`'s walk: ``(report, results, walk)``."""
+    """:func:`cefsim.local_executor.run_campaign`'s walk: ``(report, results, walk)``."""
     walk = Walk(spec, store=store, n_shards=n_shards, progress=progress, spill=spill, reuse=reuse)
     report, results = walk.run(out_dir)
     return report, results, walk
+
+
+def run_campaign(
+    spec: CampaignSpec,
+    out_dir: str | Path | None = None,
+    *,
+    store: ArtifactStore | None = None,
+    n_shards: int | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    spill: cc.SpillDir | None = None,
+    reuse: cc.CampaignResults | None = None,
+) -> tuple[dict, cc.CampaignResults]:
+    """Run a whole campaign in process; write the bundle to ``out_dir`` if given.
+
+    ``progress(stage, done, total)`` is called as the work advances. Phase 1 and Phase 2
+    run in ``n_shards`` motion ranges (default: as the service shards,
+    :func:`cefsim.cost.shard_count`) whose results go to ``spill`` (default: a temporary
+    directory that lives as long as ``results`` read from it); the number of shards
+    never changes a result. ``reuse``: results of an earlier campaign; if it has the
+    same Phase 1 (:func:`cefsim.campaign.phase1_identity`), its motion set, image and Phase 1 are taken.
+
+    The campaign is run by walking :mod:`cefsim.steps` (:func:`run` above):
+    the same kinds, compute functions and transitions the service's executor runs.
+    """
+    cc.check_spec(spec)
+    report, results, _ = run(spec, out_dir, store=store, n_shards=n_shards, progress=progress, spill=spill, reuse=reuse)
+    return report, results
+
+
+def run_study(
+    study: Study,
+    out_dir: str | Path | None = None,
+    *,
+    store=None,
+    n_shards: int | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    on_campaign: Callable[[StudyCampaign, dict], None] | None = None,
+) -> dict[str, bytes]:
+    """Run every campaign of the study once (by content) and return the study bundle
+    ``{report.json, report.html, table.csv}``; written to ``out_dir`` if given, with each
+    campaign's report.json under ``campaigns/<id>/``.
+
+    ``store``: an :class:`~cefsim.store.ArtifactStore` shared by the campaigns (motion
+    sets and environments are built once); campaigns with the same Phase 1 compute it once. ``on_campaign(campaign, report)`` is called
+    after each campaign (the bench times them).
+    """
+    unique = study.unique
+    for c in unique:
+        cc.check_spec(c.spec)
+    # Campaigns sharing a Phase 1 run one after the other and take it from the previous
+    # one (the service shares it by content key); the bundle does not depend on the order.
+    first = {}
+    for c in unique:
+        first.setdefault(cc.phase1_identity(c.spec), len(first))
+    unique = sorted(unique, key=lambda c: first[cc.phase1_identity(c.spec)])
+    reports: dict[str, dict] = {}
+    previous = None
+    for i, c in enumerate(unique):
+        say = None
+        if progress is not None:
+            label = f"[{i + 1}/{len(unique)}] " + " ".join(f"{v}" for v in c.axis_values.values())
+            say = lambda stage, done, total, label=label: progress(f"{label} {stage}", done, total)
+        report, previous = run_campaign(c.spec, None, store=store, n_shards=n_shards, progress=say, reuse=previous)
+        reports[c.campaign_id] = report
+        if out_dir is not None:
+            target = Path(out_dir) / "campaigns" / c.campaign_id
+            target.mkdir(parents=True, exist_ok=True)
+            (target / "report.json").write_bytes(cc.report_json_bytes(report))
+        if on_campaign is not None:
+            on_campaign(c, report)
+    files = study_bundle(study, reports)
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, data in files.items():
+            (out / name).write_bytes(data)
+    return files

@@ -51,7 +51,8 @@ from .analysis.mitigation import (
 from .analysis.sampling import leveugle_n
 from .analysis.stats import effective_size, wilson_interval
 from .errors import require
-from .events import EventPhase1Result, bit_cef, event_flips, event_layout, event_sdc_counts, run_event_phase1
+from .analysis.event_sdc import event_sdc_counts
+from .events import EventPhase1Result, bit_cef, event_flips, event_layout, run_event_phase1
 from .events.layout import event_origin
 
 MCU_STREAM = 0x4D435032  # seed label of the event sampling hash ("MCP2")

@@ -7,7 +7,7 @@ combined, whose campaigns wait on a row, and which kinds it may send next. The s
 executor (``services.worker.pipeline``) has one handler per kind, checked against this
 declaration at import, and refuses a transition the graph does not declare; the
 in-process executor (:mod:`cefsim.local_executor`, behind
-:func:`cefsim.campaign.run_campaign`) walks the same declaration: rows cut by ``shard``,
+:func:`cefsim.local_executor.run_campaign`) walks the same declaration: rows cut by ``shard``,
 work by ``compute`` (looked up by name), ``merge`` when a group's rows landed, on along
 ``next``, with one handler per kind, and refuses an undeclared kind or transition.
 

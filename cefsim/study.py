@@ -19,9 +19,8 @@ import hashlib
 import itertools
 import json
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -278,63 +277,3 @@ def admit_study(study: Study, budgets: StudyBudgets) -> dict[str, Any]:
         except ParameterError as err:
             raise ParameterError(err.field, f"campaign at {where}: {err.message}", err.allowed) from None
     return estimate
-
-
-# ---------------------------------------------------------------------------------------
-# In process
-
-
-Progress = Callable[[str, int, int], None] | None
-
-
-def run_study(
-    study: Study,
-    out_dir: str | Path | None = None,
-    *,
-    store=None,
-    n_shards: int | None = None,
-    progress: Progress = None,
-    on_campaign: Callable[[StudyCampaign, dict], None] | None = None,
-) -> dict[str, bytes]:
-    """Run every campaign of the study once (by content) and return the study bundle
-    ``{report.json, report.html, table.csv}``; written to ``out_dir`` if given, with each
-    campaign's report.json under ``campaigns/<id>/``.
-
-    ``store``: an :class:`~cefsim.store.ArtifactStore` shared by the campaigns (motion
-    sets and environments are built once); campaigns with the same Phase 1 compute it once. ``on_campaign(campaign, report)`` is called
-    after each campaign (the bench times them).
-    """
-    from .analysis.study_report import study_bundle
-    from .campaign import check_spec, phase1_identity, report_json_bytes, run_campaign
-
-    unique = study.unique
-    for c in unique:
-        check_spec(c.spec)
-    # Campaigns sharing a Phase 1 run one after the other and take it from the previous
-    # one (the service shares it by content key); the bundle does not depend on the order.
-    first = {}
-    for c in unique:
-        first.setdefault(phase1_identity(c.spec), len(first))
-    unique = sorted(unique, key=lambda c: first[phase1_identity(c.spec)])
-    reports: dict[str, dict] = {}
-    previous = None
-    for i, c in enumerate(unique):
-        say = None
-        if progress is not None:
-            label = f"[{i + 1}/{len(unique)}] " + " ".join(f"{v}" for v in c.axis_values.values())
-            say = lambda stage, done, total, label=label: progress(f"{label} {stage}", done, total)
-        report, previous = run_campaign(c.spec, None, store=store, n_shards=n_shards, progress=say, reuse=previous)
-        reports[c.campaign_id] = report
-        if out_dir is not None:
-            target = Path(out_dir) / "campaigns" / c.campaign_id
-            target.mkdir(parents=True, exist_ok=True)
-            (target / "report.json").write_bytes(report_json_bytes(report))
-        if on_campaign is not None:
-            on_campaign(c, report)
-    files = study_bundle(study, reports)
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        for name, data in files.items():
-            (out / name).write_bytes(data)
-    return files

@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--progress", metavar="FILE",
                    help="append a line per campaign done (accelerator, mode, fault model, interleave), then 'done'")
     args = p.parse_args(argv)
-    from .campaign import run_campaign
+    from .local_executor import run_campaign
 
     start = time.perf_counter()
     for spec in warm_specs():

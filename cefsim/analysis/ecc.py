@@ -108,7 +108,7 @@ def ecc_event_sdc(image, motion_set, layout, ids: np.ndarray, envs) -> tuple[np.
     """``(outcome int8, sdc int64)`` per event (ids ascending): SDC-C counts of what ECC
     lets through (0 for corrected and DUE events)."""
     from ..events.layout import event_flips
-    from ..events.sdc import flip_sdc_counts
+    from .event_sdc import flip_sdc_counts
 
     ids = np.asarray(ids, dtype=np.int64)
     require(bool(np.all(np.diff(ids) > 0)), "ids", "event ids are not ascending and unique", "sorted unique ids")

@@ -808,3 +808,23 @@ def core_plans(rows, free, lower, upper, P, g, w, total, target_maybe, target_su
                 c += w[j] * (k_maybe[i] if j == free else rows[i, j])
             uncertain[i] = c < best_cost
     return k_maybe, k_sure, best, best_cost, best_left, uncertain
+
+
+def blocked_sum(block_sum, n: int, leaf: int = 1 << 20) -> float:
+    """``np.sum`` of an ``(n,)`` float64 expression, bit for bit, without building it:
+    ``block_sum(lo, hi)`` is ``np.sum`` of its ``[lo, hi)`` slice. numpy sums a contiguous
+    array pairwise, halving ``[lo, hi)`` at ``(n // 2)`` rounded down to a multiple of 8;
+    summing the same tree, each leaf by ``np.sum``, gives the same float (tested). Ranges
+    of ≤ 128 are numpy's unrolled base case, so a leaf is never smaller."""
+    leaf = max(int(leaf), 128)
+    if n <= leaf:
+        return float(block_sum(0, n))
+
+    def tree(lo: int, hi: int) -> float:
+        if hi - lo <= leaf:
+            return float(block_sum(lo, hi))
+        half = (hi - lo) // 2
+        half -= half % 8
+        return tree(lo, lo + half) + tree(lo + half, hi)
+
+    return tree(0, n)

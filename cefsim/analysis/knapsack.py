@@ -53,7 +53,7 @@ from fractions import Fraction
 import numpy as np
 
 from ..errors import require
-from .kernels import compensated_prefix_sums, core_plans
+from .kernels import blocked_sum, compensated_prefix_sums, core_plans
 
 RELATIVE_TOLERANCE = 1e-9  # FIT bound tolerance of every plan (feasible iff left ≤ B·(1 + 1e-9))
 _U = np.finfo(np.float64).eps / 2  # unit roundoff
@@ -111,14 +111,13 @@ class SortedFit:
 
     def ascending_sum(self, lo: int, hi: int) -> float:
         """``np.sum`` of the dense ascending array's ``[lo, hi)`` slice, bit for bit: its
-        zeros are virtual (:func:`~cefsim.analysis.mitigation.blocked_sum`'s tree of
+        zeros are virtual (:func:`~cefsim.analysis.kernels.blocked_sum`'s tree of
         numpy's pairwise sum, zero leaves 0.0, the one mixed leaf built)."""
         zeros = self.n - self.z
         if hi <= zeros:
             return 0.0
         if lo >= zeros:
             return float(np.sum(self.a[lo - zeros : hi - zeros]))
-        from .mitigation import blocked_sum
 
         def leaf(i: int, j: int) -> float:
             i, j = lo + i, lo + j

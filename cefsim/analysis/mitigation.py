@@ -35,7 +35,7 @@ from ..cost import SPILL_MEMORY_BYTES  # models a second pass keeps in memory; t
 from ..errors import require
 from ..spec import HEURISTICS
 from .fit import MBIT, SIL_BOUNDS
-from .kernels import greedy_upgrade_counts
+from .kernels import blocked_sum, greedy_upgrade_counts
 from .knapsack import RELATIVE_TOLERANCE, SortedFit, cheapest_counts, techniques_from_counts
 from .sampling import stream_rng
 
@@ -840,26 +840,6 @@ def mitigation_plan(
         fit_per_structure, accelerator=accelerator, word_bits=word_bits,
         storage_share=storage_share, sil_targets=(sil_target,),
     )[0]
-
-
-def blocked_sum(block_sum, n: int, leaf: int = RANK_BLOCK) -> float:
-    """``np.sum`` of an ``(n,)`` float64 expression, bit for bit, without building it:
-    ``block_sum(lo, hi)`` is ``np.sum`` of its ``[lo, hi)`` slice. numpy sums a contiguous
-    array pairwise, halving ``[lo, hi)`` at ``(n // 2)`` rounded down to a multiple of 8;
-    summing the same tree, each leaf by ``np.sum``, gives the same float (tested). Ranges
-    of ≤ 128 are numpy's unrolled base case, so a leaf is never smaller."""
-    leaf = max(int(leaf), 128)
-    if n <= leaf:
-        return float(block_sum(0, n))
-
-    def tree(lo: int, hi: int) -> float:
-        if hi - lo <= leaf:
-            return float(block_sum(lo, hi))
-        half = (hi - lo) // 2
-        half -= half % 8
-        return tree(lo, lo + half) + tree(lo + half, hi)
-
-    return tree(0, n)
 
 
 def mitigation_plans(

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import html
 import io
+import json
 import math
 from collections.abc import Mapping
 
@@ -649,3 +650,8 @@ def render_html(report: dict, density_figures: Mapping[str, str] | None = None) 
              "td,th{border:1px solid #ccc;padding:3px 6px;text-align:right}figure{margin:0}")
     return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>CEF campaign report</title>"
             f"<style>{style}</style></head><body>" + "\n".join(body) + "</body></html>\n")
+
+
+def report_json_bytes(report: dict) -> bytes:
+    """The canonical serialization of a report.json (a campaign's or a study's)."""
+    return (json.dumps(report, sort_keys=True, indent=2, allow_nan=False) + "\n").encode()

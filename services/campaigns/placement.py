@@ -10,6 +10,7 @@ campaign's Phase 1 and Phase 2 parts one at a time.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 from cefsim.errors import ParameterError
 from cefsim.spec import CampaignSpec
@@ -40,14 +41,14 @@ def stored(key: str) -> dict | None:
     return blob.value
 
 
-def fetch(campaign_id: str, key: str, density: str, heuristic: str, budget: float | int, *, wait: float) -> dict | None:
-    """The map under ``key``: stored, or asked of a worker (``cef.placement``) and waited
-    for up to ``wait`` seconds; None if it is not ready by then."""
+def fetch(campaign_id: str, key: str, density: str, heuristic: str, budget: float | int, *, wait: float,
+          ask: Callable[[str, str, str, float | int], None]) -> dict | None:
+    """The map under ``key``: stored, or asked of a worker (``ask(campaign_id, density,
+    heuristic, budget)``, the API's ``enqueue_placement``) and waited for up to ``wait``
+    seconds; None if it is not ready by then."""
     if (found := stored(key)) is not None:
         return found
-    from ..worker.app import celery_app  # the Celery app only, not the tasks (no simulator)
-
-    celery_app.signature("cef.placement", args=(campaign_id, density, heuristic, budget)).apply_async()
+    ask(campaign_id, density, heuristic, budget)
     deadline = time.monotonic() + wait
     while (found := stored(key)) is None and time.monotonic() < deadline:
         time.sleep(0.1)

@@ -5,7 +5,7 @@ A study's campaigns are ordinary campaign rows: a point of the study whose spec 
 (same owner, same spec digest) a succeeded, queued or running campaign reuses it; any
 other gets a new campaign, queued by the caller after commit. Another key's campaigns
 are never looked at. The study report is built from the campaigns' stored report.json
-by the same code as ``cefsim study`` (``cefsim.analysis.study_report``).
+by the same code as ``cefsim study`` (``cefsim.study_report``).
 """
 
 from __future__ import annotations
@@ -171,7 +171,7 @@ def report_file(*, db_session: Session, study: Study, name: str) -> bytes:
     cached = getattr(study, _COLUMN[name])
     if cached is not None:
         return cached
-    from cefsim.analysis.study_report import study_bundle
+    from cefsim.study_report import study_bundle
 
     plan = plan_of(study)
     rows = members(db_session=db_session, study=study)

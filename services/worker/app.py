@@ -62,3 +62,8 @@ celery_app = create_celery(get_settings())
 def enqueue_start(campaign_id: str) -> None:
     """Send the first step by name, so the API process need not import cefsim."""
     celery_app.signature(STEP_TASK, args=("start", campaign_id)).apply_async()
+
+
+def enqueue_placement(campaign_id: str, density: str, heuristic: str, budget: float | int) -> None:
+    """Ask a worker for a placement map (``cef.placement``), by name as above."""
+    celery_app.signature("cef.placement", args=(campaign_id, density, heuristic, budget)).apply_async()

@@ -8,7 +8,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from cefsim.campaign import report_json_bytes, run_campaign
+from cefsim.campaign import report_json_bytes
+from cefsim.local_executor import run_campaign
 from cefsim.cli import main as cefsim_main
 from cefsim.spec import parse_spec
 

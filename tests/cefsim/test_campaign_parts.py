@@ -16,7 +16,8 @@ import pytest
 
 import cefsim.phase1 as phase1_module
 from cefsim.analysis.phase2 import plan_phase2
-from cefsim.campaign import bundle_files, prepare_image, prepare_motion_set, run_campaign
+from cefsim.campaign import bundle_files, prepare_image, prepare_motion_set
+from cefsim.local_executor import run_campaign
 from cefsim.phase1 import Phase1Parts, Phase1Result, report_blocks, run_phase1
 from cefsim.spec import parse_spec
 

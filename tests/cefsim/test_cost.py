@@ -205,7 +205,8 @@ def test_to_dict_has_the_spec_fields():
 
 def test_small_real_campaign_is_predicted_within_2x():
     """A real campaign in process: what it computes and stores vs the estimate."""
-    from cefsim.campaign import bundle_files, run_campaign
+    from cefsim.campaign import bundle_files
+    from cefsim.local_executor import run_campaign
 
     s = spec(motion_set={"poses": 128, "motions": 256, "grid": 16}, environments={"count": 50})
     est = cost.estimate(s, layout="whole")

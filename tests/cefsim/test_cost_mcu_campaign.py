@@ -17,7 +17,7 @@ from .test_cost import MCU, spec
 def test_small_real_mcu_campaign_is_predicted_within_2x():
     """A real mcu campaign in process: its event sites, event rows and event Phase 2 runs
     (report.json's ``mcu`` sections) vs the estimate; CPU loosely, as the single-bit test."""
-    from cefsim.campaign import run_campaign
+    from cefsim.local_executor import run_campaign
 
     s = spec(motion_set={"poses": 128, "motions": 256, "grid": 16}, environments={"count": 50},
              fault_model={**MCU, "interleave": 2})

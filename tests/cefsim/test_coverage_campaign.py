@@ -31,6 +31,7 @@ import pytest
 
 from cefsim import campaign as cc
 from cefsim.analysis.phase2 import Phase2Parts, estimate, tally
+from cefsim.local_executor import run_campaign
 from cefsim.analysis.report import fit_scale, spec_round_config
 from cefsim.phase1 import Phase1Parts
 from cefsim.spec import parse_spec
@@ -92,7 +93,7 @@ class Case:
 
     def __init__(self, name: str, store: ArtifactStore):
         self.name = name
-        report, results = cc.run_campaign(spec(name, "cef-aware", 0), store=store, n_shards=2)
+        report, results = run_campaign(spec(name, "cef-aware", 0), store=store, n_shards=2)
         parts = results.phase1
         # the same two Phase-1 parts, held in memory (run_campaign's spill files would be
         # read again at every step of every seed)
@@ -174,7 +175,7 @@ def test_the_steps_here_are_run_campaigns(cases, name, variant):
     seeds = (0, 3) if variant == "uniform" else (0,)
     for seed in seeds:
         s = spec(name, variant, seed)
-        report, _ = cc.run_campaign(s, reuse=case.results)
+        report, _ = run_campaign(s, reuse=case.results)
         wired = report["densities"][LABEL]
         mine = case.density(s)
         for key in ("margin", "fi_runs", "fi_runs_exhaustive", "interval_method"):

@@ -18,7 +18,8 @@ from cefsim.analysis.ecc import (
     run_ecc_phase1,
     word_fit_scores,
 )
-from cefsim.events import all_events, event_flips, event_layout, event_sdc_counts, golden_flip_effect, p_sdc_by_size
+from cefsim.analysis.event_sdc import event_sdc_counts, p_sdc_by_size
+from cefsim.events import all_events, event_flips, event_layout, golden_flip_effect
 from cefsim.synthetic import synthetic_motion_set
 
 # a whole-suite run waits for cefsim.warm's A2 event kernels instead of compiling them twice
@@ -130,7 +131,7 @@ def test_ecc_phase1_and_sdc_on_residuals_equal_golden(name):
     assert unprotected.sum() == pytest.approx((weight * plain).sum() * 100.0 / envs.n_environments)
     assert secded.sum() == pytest.approx((weight * sdc_ecc).sum() * 100.0 / envs.n_environments)
     # P(SDC | k) under ECC from the residual Phase 1 and residual counts
-    from cefsim.events import EventSdcCounts
+    from cefsim.analysis.event_sdc import EventSdcCounts
 
     measured = EventSdcCounts(ids[outcome == PASSES], sdc_ecc[outcome == PASSES], envs.n_environments)
     p = p_sdc_by_size(ecc, EventSdcCounts(ecc.event, measured.sdc[np.searchsorted(measured.event, ecc.event)], 30))

@@ -13,6 +13,7 @@ import pytest
 
 from cefsim import campaign as cc
 from cefsim import local_executor as lx
+from cefsim.local_executor import run_campaign
 from cefsim import steps
 from cefsim.spec import parse_spec
 from cefsim.store import ArtifactStore
@@ -100,7 +101,7 @@ def test_walk_calls_exactly_the_graphs_compute_functions(rounds_walk):
 
 def test_walk_is_what_run_campaign_returns_and_reports_the_same_stages(rounds_walk):
     report, results, _, _, stages = rounds_walk
-    again, _ = cc.run_campaign(parse_spec(SPEC), n_shards=3)
+    again, _ = run_campaign(parse_spec(SPEC), n_shards=3)
     assert cc.report_json_bytes(again) == cc.report_json_bytes(report)
     finished = [stage for stage, done, total in stages if done >= total]
     # each stage finishes once, in the order cefsim run's log lines have always had
@@ -198,7 +199,7 @@ def test_mcu_work_runs_inside_the_declared_steps(monkeypatch):
     the event plan beside plan_density, event Phase 2 beside round-0 phase2_shard: no
     other kind is visited."""
     single = parse_spec(TINY)
-    _, previous = cc.run_campaign(single, n_shards=2)
+    _, previous = run_campaign(single, n_shards=2)
     extras = ["mcu_phase1_shard", "mcu_plan_density", "mcu_phase2_shard", "mcu_density_report"]
     calls = _spied(monkeypatch, extras + ["phase1_shard"])
     report, results, walk = _walk(MCU, reuse=previous)
@@ -210,5 +211,5 @@ def test_mcu_work_runs_inside_the_declared_steps(monkeypatch):
     assert calls["mcu_phase2_shard"] == n  # round 0 only
     assert results.mcu is not None and "mcu" in report["densities"]["D2"]
     monkeypatch.undo()
-    fresh, _ = cc.run_campaign(parse_spec(MCU), n_shards=2)
+    fresh, _ = run_campaign(parse_spec(MCU), n_shards=2)
     assert cc.report_json_bytes(fresh) == cc.report_json_bytes(report)

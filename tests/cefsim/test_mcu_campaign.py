@@ -9,7 +9,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from cefsim.analysis.fit import SIL_BOUNDS
-from cefsim.campaign import report_json_bytes, run_campaign
+from cefsim.campaign import report_json_bytes
+from cefsim.local_executor import run_campaign
 from cefsim.events import event_counts, event_layout
 from cefsim.spec import parse_spec
 
@@ -236,7 +237,8 @@ def test_secded_plan_hand_case(tmp_path):
 
 
 def test_study_compares_single_and_mcu_interleaves(tmp_path):
-    from cefsim.study import expand_study, run_study
+    from cefsim.study import expand_study
+    from cefsim.local_executor import run_study
 
     study = {"name": "mcu", "base": {**BASE, "mode": "exhaustive", "environments": {"densities": ["D1"], "count": 20, "seed": 6}},
              "axes": {"fault_model": [{"kind": "single"}] + [{"kind": "mcu", "sizes": SHARES, "interleave": i}

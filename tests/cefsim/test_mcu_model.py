@@ -15,7 +15,7 @@ import cefsim.mcu as mcu
 import cefsim.phase1 as phase1
 from cefsim.analysis.ecc import word_fit_scores
 from cefsim.analysis.mitigation import structure_fit
-from cefsim.campaign import run_campaign
+from cefsim.local_executor import run_campaign
 from cefsim.events import event_counts, event_flips, event_layout
 from cefsim.spec import parse_spec
 

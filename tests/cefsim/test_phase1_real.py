@@ -155,7 +155,8 @@ def test_campaign_at_a_wider_address_reports_its_own_sizes():
 
     import pyarrow.parquet as pq
 
-    from cefsim.campaign import bundle_files, run_campaign
+    from cefsim.campaign import bundle_files
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
 
     spec = parse_spec({"robot": "al5d", "accelerator": "A3", "accelerator_options": {"address_bits": 9},

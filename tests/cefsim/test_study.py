@@ -9,7 +9,6 @@ import json
 
 import pytest
 
-from cefsim.analysis.study_report import cef_over, study_bundle, study_report
 from cefsim.errors import ParameterError
 from cefsim.spec import parse_spec
 from cefsim.store import ArtifactStore
@@ -19,8 +18,9 @@ from cefsim.study import (
     admit_study,
     allowed_axis_paths,
     expand_study,
-    run_study,
 )
+from cefsim.local_executor import run_study
+from cefsim.study_report import cef_over, study_bundle, study_report
 
 TINY_BASE = {
     "robot": "jaco2",
@@ -237,7 +237,8 @@ def test_campaigns_sharing_a_phase1_compute_it_once(small_bundle, monkeypatch):
     study's bytes are those of campaigns run on their own (the small_bundle fixture ran them
     the same way; here every campaign's report.json is checked against a lone run)."""
     import cefsim.campaign as campaign
-    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.campaign import report_json_bytes
+    from cefsim.local_executor import run_campaign
 
     root, files = small_bundle
     calls = []

@@ -83,7 +83,8 @@ def recorded_file(name: str, digest: str) -> Path:
 
 def run(spec: dict) -> dict[str, bytes]:
     """The bundle of ``spec`` without report.html (figures are slow and not numbers)."""
-    from cefsim.campaign import bundle_files, run_campaign
+    from cefsim.campaign import bundle_files
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
 
     report, results = run_campaign(parse_spec(spec))

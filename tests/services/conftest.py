@@ -144,7 +144,8 @@ def finished(client) -> dict:
 @pytest.fixture(scope="session")
 def in_process_bundle() -> dict[str, bytes]:
     """The SPEC §11 bundle of TINY_SPEC computed in process, the reference for the service."""
-    from cefsim.campaign import bundle_files, run_campaign
+    from cefsim.campaign import bundle_files
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
 
     report, results = run_campaign(parse_spec(TINY_SPEC))

@@ -39,7 +39,8 @@ def test_two_widths_on_one_motion_set_share_no_phase1_and_match_in_process(clien
     """A3 at a = 8 then at a = 9 on the same motion set (eager workers): the second
     computes its own image and Phase 1 instead of reusing the first's, and its
     report.json is the in-process one, byte for byte."""
-    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.campaign import report_json_bytes
+    from cefsim.local_executor import run_campaign
 
     base = {"robot": "jaco2", "accelerator": "A3", "motion_set": {"poses": 40, "motions": 48, "grid": 16, "seed": 61},
             "environments": {"densities": ["D2"], "count": 10, "seed": 2}}

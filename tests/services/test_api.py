@@ -318,7 +318,8 @@ def test_phase2_rounds_once_despite_duplicates(client):
     the report is the in-process one, for a cef-aware and a uniform campaign."""
     from sqlalchemy import select
 
-    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.campaign import report_json_bytes
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
     from services.campaigns.models import Shard
     from services.campaigns.service import ROUND_STRIDE
@@ -371,7 +372,8 @@ def test_a_round_is_sent_once_when_its_last_shards_land_together(client, monkeyp
     one); only the step that created its rows sends them, so no Phase 2 row is delivered
     twice (a worker with --concurrency 2 did: 15 step runs for 12 rows). The campaign is
     the in-process one."""
-    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.campaign import report_json_bytes
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
     from services.worker import pipeline
 

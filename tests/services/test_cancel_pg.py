@@ -121,7 +121,8 @@ def _call(client: CefClient, method: str, template: str, campaign_id: str):
 
 
 def test_cancel_running_campaign_then_next_campaign_succeeds(service, tmp_path):
-    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.campaign import report_json_bytes
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
 
     svc, rows, mine, theirs = service

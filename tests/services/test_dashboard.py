@@ -93,7 +93,7 @@ def test_mcu_section_tables_carry_the_reports_mcu_figures(tmp_path):
     """The campaign page's multi-cell upset section (mcu.js) on a real mcu campaign's
     report.json: the fault model, single-bit vs MCU FIT and SIL, DUE FIT and SEC-DED per
     density, and the FIT term of every event size; nothing for a single-bit report."""
-    from cefsim.campaign import run_campaign
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
 
     spec = parse_spec(MCU_SPEC)

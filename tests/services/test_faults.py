@@ -165,7 +165,8 @@ def spec_for(motion_seed: int, **fields) -> dict:
 
 @functools.lru_cache(maxsize=None)
 def _reference(spec_json: str) -> bytes:
-    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.campaign import report_json_bytes
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
 
     report, _ = run_campaign(parse_spec(json.loads(spec_json)))

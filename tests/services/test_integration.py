@@ -63,7 +63,8 @@ def test_two_workers_share_one_campaign(pg_url, queue_name, tmp_path):
     and the bundle is the in-process one, byte for byte. Every bundle file (the bits export,
     the image, the motion set...) is streamed to the file store (``CEF_INLINE_FILE_BYTES=0``),
     served from there and deleted with the campaign."""
-    from cefsim.campaign import bundle_files, run_campaign
+    from cefsim.campaign import bundle_files
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
 
     spec = copy.deepcopy(TINY_SPEC)

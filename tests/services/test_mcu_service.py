@@ -39,7 +39,8 @@ def test_bad_fault_models_are_a_422_naming_the_field(client, fault_model, field,
 
 @pytest.mark.integration
 def test_mcu_campaign_through_a_real_worker_is_the_in_process_bundle(tmp_path, monkeypatch):
-    from cefsim.campaign import bundle_files, placement, run_campaign
+    from cefsim.campaign import bundle_files, placement
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
 
     report, results = run_campaign(parse_spec(MCU_SPEC))

@@ -95,7 +95,8 @@ def test_large_shard_results_live_in_the_file_store_and_go_with_the_campaign(cli
     step — the report is the in-process one, byte for byte; the owner's stored bytes count
     it; deleting the campaign removes the files with the rows. Artifacts above it (the
     image, the motion set, the environments...) live there too, streamed in and out."""
-    from cefsim.campaign import report_json_bytes, run_campaign
+    from cefsim.campaign import report_json_bytes
+    from cefsim.local_executor import run_campaign
     from cefsim.spec import parse_spec
     from services.artifacts import service as artifacts
     from services.artifacts.models import Artifact

@@ -9,7 +9,7 @@ import json
 
 from sqlalchemy import func, select
 
-from cefsim.analysis.study_report import study_bundle
+from cefsim.study_report import study_bundle
 from cefsim.study import allowed_axis_paths, expand_study
 
 from .conftest import TINY_SPEC, assert_over_budget

@@ -12,7 +12,8 @@ import pytest
 from sqlalchemy import create_engine, text
 
 from cefsim.store import ArtifactStore
-from cefsim.study import expand_study, run_study
+from cefsim.study import expand_study
+from cefsim.local_executor import run_study
 from services.client import CefClient
 from services.client.cli import main as cef_cli
 from services.launcher import LocalService

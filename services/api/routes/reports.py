@@ -19,6 +19,7 @@ from ...campaigns import placement as placement_service
 from ...campaigns import service as campaigns
 from ...campaigns.models import Campaign
 from ...config import get_settings
+from ...worker.app import enqueue_placement
 from ..deps import CampaignDep, FinishedCampaignDep, SessionDep
 from ..errors import ApiError
 from ..responses import CAMPAIGN_ERRORS as ERRORS
@@ -136,7 +137,8 @@ def placement(
     amount = int(budget) if budget > 1 else float(budget)
     key = placement_service.key_of(spec, campaign.motion_set_key, label, heuristic, amount)
     try:
-        result = placement_service.fetch(campaign.id, key, label, heuristic, amount, wait=get_settings().placement_wait)
+        result = placement_service.fetch(campaign.id, key, label, heuristic, amount, wait=get_settings().placement_wait,
+                                         ask=enqueue_placement)
     except placement_service.PlacementFailed as failed:
         detail = failed.detail
         raise ApiError(detail["status"], detail["field"], detail["message"], detail["allowed"]) from None

@@ -1,7 +1,7 @@
 """Studies (SPEC §14): submit, list, inspect, cancel, and the study report files.
 
 The report files are built on their first request once every campaign succeeded (from
-the campaigns' stored report.json, by ``cefsim.analysis.study_report``) and kept on the
+the campaigns' stored report.json, by ``cefsim.study_report``) and kept on the
 study row, so the worker pipeline is untouched and later requests are a row read.
 """
 

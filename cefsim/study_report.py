@@ -20,9 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from .compare import FIXED_FRACTIONS, MEAN_GRID, PAPER_POOLS, compare_curves, geometric_mean
-from .fit import SIL_BOUNDS
-from .report import _label_axes, _pyplot, _svg, plain
+from .analysis.compare import FIXED_FRACTIONS, MEAN_GRID, PAPER_POOLS, compare_curves, geometric_mean, pool
+from .analysis.fit import SIL_BOUNDS
+from .analysis.report import _label_axes, _pyplot, _svg, plain, report_json_bytes
+from .spec import density_label
+from .study import design_axes, estimate_campaign, same_inputs_key
 
 MODE_PREFERENCE = ("exhaustive", "cef-aware", "uniform")  # whose curves and FIT stand for a design point
 
@@ -76,14 +78,11 @@ def _axis_words(value: Any) -> str:
 
 def density_labels(report: dict) -> list[str]:
     """A campaign report's density labels in its spec's order."""
-    from ..spec import density_label
-
     return [density_label(v) for v in report["spec"]["environments"]["densities"]]
 
 
 def _references(study, reports: Mapping[str, dict]) -> dict[str, str]:
     """same-inputs key → id of the exhaustive campaign on those inputs (first in study order)."""
-    from ..study import same_inputs_key
 
     refs: dict[str, str] = {}
     for c in study.unique:
@@ -94,7 +93,6 @@ def _references(study, reports: Mapping[str, dict]) -> dict[str, str]:
 
 def study_table(study, reports: Mapping[str, dict]) -> list[dict]:
     """One row per campaign × density (SPEC §14), campaigns in study order."""
-    from ..study import same_inputs_key
 
     refs = _references(study, reports)
     rows = []
@@ -162,7 +160,6 @@ def table_csv(report: dict) -> bytes:
 
 def _design_points(study, reports: Mapping[str, dict]) -> dict[str, str]:
     """same-inputs key → the campaign that stands for that design (exhaustive first)."""
-    from ..study import same_inputs_key
 
     best: dict[str, str] = {}
     rank = {m: i for i, m in enumerate(MODE_PREFERENCE)}
@@ -207,8 +204,6 @@ def heuristics_section(study, reports: Mapping[str, dict]) -> dict:
         }
     # pooled across accelerators as the paper pools (cefsim.analysis.compare.pool, which
     # reproduces the paper's 12.30 / 9.60 / 4.23 from its per-accelerator figures)
-    from .compare import pool
-
     figures = {h: {a: per_accelerator[a][h]["geomean"] for a in per_accelerator if h in per_accelerator[a]}
                for h in PAPER_POOLS}
     pooled = {h: {"accelerators": p["accelerators"], "geomean": p["value"], "missing": p["missing"]}
@@ -232,7 +227,6 @@ def _front(points: list[dict], x: str, y: str) -> list[int]:
 def pareto_section(study, reports: Mapping[str, dict]) -> dict:
     """FIT (upper end of its interval) against ``bits_cdm`` per design and density, and
     FIT after each SIL plan against its area overhead; the non-dominated points marked."""
-    from ..study import design_axes
 
     axes = design_axes(study)
     by_id = {c.campaign_id: c for c in study.unique}
@@ -297,7 +291,6 @@ def _cef_share(reports: Mapping[str, dict], study, accelerator: str, key: str) -
 
 
 def _cpu_hours(study, mode: str, accelerator: str | None = None) -> float | None:
-    from ..study import estimate_campaign
 
     picked = [c for c in study.unique if c.spec.mode == mode and (accelerator is None or c.spec.accelerator == accelerator)]
     if not picked:
@@ -307,7 +300,6 @@ def _cpu_hours(study, mode: str, accelerator: str | None = None) -> float | None
 
 def paper_section(study, reports: Mapping[str, dict], table: list[dict], heuristics: dict) -> list[dict]:
     """One row per SPEC §9 claim and per figure of the paper's results section (§6)."""
-    from ..study import estimate_campaign
 
     rows = []
     cef_rows = _rows_of(table, mode="cef-aware")
@@ -443,16 +435,10 @@ def study_report(study, reports: Mapping[str, dict]) -> dict:
     })
 
 
-def report_bytes(report: dict) -> bytes:
-    return (json.dumps(report, sort_keys=True, indent=2, allow_nan=False) + "\n").encode()
-
-
 def canonical_reports(reports: Mapping[str, dict]) -> dict[str, dict]:
     """Campaign reports as read back from their report.json bytes (keys sorted), so
     everything iterated over them (heuristics, densities) runs in one order whether they
     come from memory (in process) or from the stored files (service)."""
-    from ..campaign import report_json_bytes
-
     return {k: json.loads(report_json_bytes(v)) for k, v in reports.items()}
 
 
@@ -461,7 +447,7 @@ def study_bundle(study, reports: Mapping[str, dict]) -> dict[str, bytes]:
     reports = canonical_reports(reports)
     report = study_report(study, reports)
     return {
-        "report.json": report_bytes(report),
+        "report.json": report_json_bytes(report),
         "report.html": render_study_html(report, reports).encode(),
         "table.csv": table_csv(report),
     }

@@ -18,12 +18,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.random import SeedSequence, default_rng
 
-from ..analysis.fit import fit_rate
-from ..analysis.kernels import count_sdc_all_envs, count_sdc_env_bitsets
-from ..analysis.stats import effective_size, wilson_interval
 from ..errors import require
-from .engine import EventPhase1Result, event_effects, flip_effects
-from .layout import EventLayout, event_flips
+from ..events.engine import EventPhase1Result, event_effects, flip_effects
+from ..events.layout import EventLayout, event_flips
+from .fit import fit_rate
+from .kernels import count_sdc_all_envs, count_sdc_env_bitsets
+from .stats import effective_size, wilson_interval
 
 SAMPLE_STREAM = 0x4D43  # SeedSequence label of event sampling ("MC")
 MAX_EVENTS_PER_CHUNK = 1 << 16  # events whose C/A lists are held at once
