@@ -26,8 +26,6 @@ spec gives the same bytes at any shard count.
 
 from __future__ import annotations
 
-import io
-import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -50,6 +48,7 @@ from .analysis.mitigation import (
 )
 from .analysis.sampling import leveugle_n
 from .analysis.stats import effective_size, wilson_interval
+from .archive import NpzRecord, array
 from .errors import require
 from .analysis.event_sdc import event_sdc_counts
 from .events import EventPhase1Result, bit_cef, event_flips, event_layout, run_event_phase1
@@ -97,12 +96,8 @@ def secded_check_bits(accelerator: str, word_bits: int) -> int:
 # --- Phase 1 -------------------------------------------------------------------------
 
 
-def _result_bytes(p: EventPhase1Result) -> np.ndarray:
-    return np.frombuffer(p.to_bytes(), dtype=np.uint8)
-
-
 @dataclass(frozen=True, eq=False)
-class McuPart:
+class McuPart(NpzRecord):
     """Event Phase 1 of one motion range: ``events`` (unprotected) and ``ecc`` (the
     residual of SEC-DED on every word, same layout)."""
 
@@ -113,16 +108,6 @@ class McuPart:
     def motions(self) -> tuple[int, int]:
         return self.events.motions
 
-    def to_bytes(self) -> bytes:
-        buf = io.BytesIO()
-        np.savez(buf, events=_result_bytes(self.events), ecc=_result_bytes(self.ecc))
-        return buf.getvalue()
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> "McuPart":
-        with np.load(io.BytesIO(data), allow_pickle=False) as a:
-            return cls(EventPhase1Result.from_bytes(a["events"].tobytes()), EventPhase1Result.from_bytes(a["ecc"].tobytes()))
-
 
 def _rows_by_size(p: EventPhase1Result) -> np.ndarray:
     """Rows with C ≠ ∅ (cs_volume > 0) per size of ``p.sizes``."""
@@ -131,15 +116,15 @@ def _rows_by_size(p: EventPhase1Result) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class McuSummary:
+class McuSummary(NpzRecord):
     """Integer counts of event Phase 1 parts, mergeable (``+``): per size (``sizes``)
     the event sites ``events`` (N_k), the rows with C ≠ ∅ unprotected (``rows``, R_k) and
     under SEC-DED (``ecc_rows``); ``phase1_rows`` all rows (cef or cs_volume > 0)."""
 
-    sizes: np.ndarray
-    events: np.ndarray
-    rows: np.ndarray
-    ecc_rows: np.ndarray
+    sizes: np.ndarray = array(np.int64)
+    events: np.ndarray = array(np.int64)
+    rows: np.ndarray = array(np.int64)
+    ecc_rows: np.ndarray = array(np.int64)
     phase1_rows: int
 
     @classmethod
@@ -159,13 +144,6 @@ class McuSummary:
     @classmethod
     def from_dict(cls, d: dict) -> "McuSummary":
         return cls(*(np.array(d[k], dtype=np.int64) for k in ("sizes", "events", "rows", "ecc_rows")), int(d["phase1_rows"]))
-
-    def to_bytes(self) -> bytes:
-        return json.dumps(self.to_dict(), sort_keys=True).encode()
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> "McuSummary":
-        return cls.from_dict(json.loads(data))
 
 
 def mcu_phase1_shard(spec, image, motion_set, start: int, stop: int, progress=None) -> McuPart:
@@ -224,7 +202,7 @@ class McuParts:
 
 
 @dataclass(frozen=True, eq=False)
-class McuPlan:
+class McuPlan(NpzRecord):
     """Per-size inclusion thresholds (of 2^53) of rows with C ≠ ∅, unprotected and under
     SEC-DED, and the hash key of one density's event sampling."""
 
@@ -235,13 +213,6 @@ class McuPlan:
     ecc_target: list[int]
     key: int
     n_environments: int
-
-    def to_bytes(self) -> bytes:
-        return json.dumps(self.__dict__, sort_keys=True).encode()
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> "McuPlan":
-        return cls(**json.loads(data))
 
 
 def _target(spec, size: int, rows: int) -> int:
@@ -298,28 +269,16 @@ def _sample(p: EventPhase1Result, plan: McuPlan, thresholds: list[int], salt: in
 
 
 @dataclass(frozen=True, eq=False)
-class McuCounts:
+class McuCounts(NpzRecord):
     """SDC-C of one motion range's sampled events: ``event``/``sdc`` unprotected,
     ``ecc_event``/``ecc_sdc`` of what SEC-DED lets through (ids ascending)."""
 
     motions: tuple[int, int]
-    event: np.ndarray
-    sdc: np.ndarray
-    ecc_event: np.ndarray
-    ecc_sdc: np.ndarray
+    event: np.ndarray = array(np.int64)
+    sdc: np.ndarray = array(np.int64)
+    ecc_event: np.ndarray = array(np.int64)
+    ecc_sdc: np.ndarray = array(np.int64)
     n_environments: int
-
-    def to_bytes(self) -> bytes:
-        buf = io.BytesIO()
-        np.savez(buf, motions=np.array(self.motions, np.int64), event=self.event, sdc=self.sdc,
-                 ecc_event=self.ecc_event, ecc_sdc=self.ecc_sdc, n_environments=np.array(self.n_environments, np.int64))
-        return buf.getvalue()
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> "McuCounts":
-        with np.load(io.BytesIO(data), allow_pickle=False) as a:
-            return cls(tuple(int(m) for m in a["motions"]), a["event"].astype(np.int64), a["sdc"].astype(np.int64),
-                       a["ecc_event"].astype(np.int64), a["ecc_sdc"].astype(np.int64), int(a["n_environments"]))
 
 
 def mcu_phase2_shard(spec, plan: McuPlan, image, motion_set, envs, parts: McuParts, start: int, stop: int) -> McuCounts:

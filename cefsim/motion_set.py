@@ -10,14 +10,13 @@ voxelized conservatively (SPEC §1, :func:`swept_spaces`).
 
 from __future__ import annotations
 
-import io
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .archive import NpzArchive
+from .archive import NpzArchive, NpzRecord, array
 from .errors import require
 from .grid import Grid, check_grid
 from .robots import Robot, load_robot
@@ -263,7 +262,7 @@ def _sweep_range(
 
 
 @dataclass(frozen=True, eq=False)
-class Roadmap:
+class Roadmap(NpzRecord):
     """A motion set before its swept spaces: the poses and edges (cheap), from which the
     swept spaces are computed by motion range (the costly part, sharded by the service).
 
@@ -273,48 +272,24 @@ class Roadmap:
     robot: str
     grid: int
     reach_m: float
-    poses: np.ndarray
-    edges: np.ndarray
+    poses: np.ndarray = array(np.float64, 2)
+    edges: np.ndarray = array(np.int32, 2)
     joints: tuple[str, ...] = ()
 
     @property
     def n_motions(self) -> int:
         return int(self.edges.shape[0])
 
-    def to_bytes(self) -> bytes:
-        buffer = io.BytesIO()
-        np.savez(buffer, poses=self.poses.astype(np.float64), edges=self.edges.astype(np.int32),
-                 grid=np.int64(self.grid), reach_m=np.float64(self.reach_m), robot=np.str_(self.robot),
-                 joints=np.array(self.joints, dtype=np.str_))
-        return buffer.getvalue()
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> Roadmap:
-        with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            return cls(robot=str(z["robot"]), grid=int(z["grid"]), reach_m=float(z["reach_m"]),
-                       poses=z["poses"], edges=z["edges"], joints=_joints(z))
-
 
 @dataclass(frozen=True, eq=False)
-class SweptPart:
+class SweptPart(NpzRecord):
     """Swept spaces of motions ``[start, stop)`` of a roadmap: ``counts`` int64
     (stop − start,) voxels per motion, ``voxels`` int32 ascending within each motion."""
 
     start: int
     stop: int
-    counts: np.ndarray
-    voxels: np.ndarray
-
-    def to_bytes(self) -> bytes:
-        buffer = io.BytesIO()
-        np.savez(buffer, range=np.array([self.start, self.stop], np.int64), counts=self.counts, voxels=self.voxels)
-        return buffer.getvalue()
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> SweptPart:
-        with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            start, stop = (int(x) for x in z["range"])
-            return cls(start, stop, z["counts"], z["voxels"])
+    counts: np.ndarray = array(np.int64)
+    voxels: np.ndarray = array(np.int32)
 
 
 def generate_roadmap(robot: str, n_poses: int, n_motions: int, grid: int, seed: int, progress: Progress = None) -> Roadmap:

@@ -22,7 +22,7 @@ import numpy as np
 
 from .accelerators import EffectBuffers, Image, access_counts, accelerator_of, motion_slice
 from .accelerators.base import Progress
-from .archive import parquet_writer
+from .archive import NpzRecord, array, parquet_writer
 from .errors import require
 from .grid import exposed_faces, to_mask
 
@@ -176,7 +176,7 @@ def fault_effects(image: Image, motion_set, sites: np.ndarray) -> FaultEffects:
 
 
 @dataclass(frozen=True, eq=False)
-class Phase1Result:
+class Phase1Result(NpzRecord):
     """CEF and CS volume of every fault site of motions ``[motions[0], motions[1])``.
 
     Only sites with ``cef > 0`` or ``cs_volume > 0`` have a row; every other site has
@@ -193,9 +193,9 @@ class Phase1Result:
     word_bits: int
     fault_sites: int
     motions: tuple[int, int]
-    site: np.ndarray
-    cef: np.ndarray
-    cs_volume: np.ndarray
+    site: np.ndarray = array(np.int64)
+    cef: np.ndarray = array(np.int32)
+    cs_volume: np.ndarray = array(np.int32)
 
     def cef_groups(self) -> tuple[np.ndarray, np.ndarray]:
         """``(values, counts)`` int64: bits per CEF value, ascending; the zero group
@@ -235,33 +235,6 @@ class Phase1Result:
             cef=np.concatenate([p.cef for p in parts]),
             cs_volume=np.concatenate([p.cs_volume for p in parts]),
         )
-
-    def to_bytes(self) -> bytes:
-        buf = io.BytesIO()
-        np.savez(
-            buf,
-            accelerator=np.array(self.accelerator),
-            word_bits=np.array(self.word_bits, dtype=np.int64),
-            fault_sites=np.array(self.fault_sites, dtype=np.int64),
-            motions=np.array(self.motions, dtype=np.int64),
-            site=self.site,
-            cef=self.cef,
-            cs_volume=self.cs_volume,
-        )
-        return buf.getvalue()
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> "Phase1Result":
-        with np.load(io.BytesIO(data), allow_pickle=False) as a:
-            return cls(
-                accelerator=str(a["accelerator"]),
-                word_bits=int(a["word_bits"]),
-                fault_sites=int(a["fault_sites"]),
-                motions=tuple(int(m) for m in a["motions"]),
-                site=a["site"].astype(np.int64),
-                cef=a["cef"].astype(np.int32),
-                cs_volume=a["cs_volume"].astype(np.int32),
-            )
 
 
 class Phase1Parts:

@@ -15,7 +15,7 @@ STEP_VERSIONS: dict[str, int] = {
     "phase1": 2,  # the Phase 1 engine (cefsim.phase1); 2: the key holds the index of the parts (Phase1Index)
     "plan": 3,  # Phase 2 sampling (cefsim.analysis.phase2.plan_phase2); 2: exhaustive plans list no sites; 3: later rounds hold positions, mapped to sites by the shards
     "counts": 1,  # Phase 2 kernels (cefsim.analysis.kernels)
-    "events": 2,  # mcu (SPEC §15): event Phase 1 parts, event sampling plans and counts (cefsim.mcu); 2: size 1 not sampled (the single bits)
+    "events": 3,  # mcu (SPEC §15): event Phase 1 parts, event sampling plans and counts (cefsim.mcu); 2: size 1 not sampled (the single bits); 3: plans and summaries stored as npz (archive.NpzRecord), not JSON
     "placement": 3,  # placement maps (cefsim.analysis.mitigation.placement_map); 2: access frequency on the density's environments; 3: mcu size 1 from the single-bit model
 }
 

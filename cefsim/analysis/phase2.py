@@ -18,10 +18,11 @@ import io
 import math
 import os
 from collections.abc import Callable
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 
+from ..archive import NpzRecord, array
 from ..errors import require
 from .fit import fit_summary
 from .kernels import (
@@ -48,25 +49,8 @@ VOXEL_BLOCKS = 8
 GROUP_CHUNK = 1 << 22
 
 
-def _to_npz(obj) -> bytes:
-    buf = io.BytesIO()
-    np.savez(buf, **{f.name: np.asarray(getattr(obj, f.name)) for f in fields(obj)})
-    return buf.getvalue()
-
-
-def _from_npz(cls, data: bytes):
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        values = {}
-        for f in fields(cls):
-            if f.name not in z.files and f.default_factory is not MISSING:
-                continue  # a field added since (its default)
-            a = z[f.name]
-            values[f.name] = a.item() if a.ndim == 0 else a
-        return cls(**values)
-
-
 @dataclass(frozen=True, eq=False)
-class Phase2Plan:
+class Phase2Plan(NpzRecord):
     """What Phase 2 measures for one density.
 
     Attributes
@@ -99,19 +83,12 @@ class Phase2Plan:
     n_environments: int
     confidence: float
     error_margin: float
-    group_cef: np.ndarray
-    group_bits: np.ndarray
-    group_target: np.ndarray
-    sites: np.ndarray
-    pair_env: np.ndarray
-    positions: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-
-    def to_bytes(self) -> bytes:
-        return _to_npz(self)
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> "Phase2Plan":
-        return _from_npz(cls, data)
+    group_cef: np.ndarray = array(np.int64)
+    group_bits: np.ndarray = array(np.int64)
+    group_target: np.ndarray = array(np.int64)
+    sites: np.ndarray = array(np.int64)
+    pair_env: np.ndarray = array(np.int64)
+    positions: np.ndarray = array(np.int64, default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def deferred(self) -> bool:
@@ -133,7 +110,7 @@ def plan_sites(plan: Phase2Plan, phase1, image, lo_site: int, hi_site: int) -> n
 
 
 @dataclass(frozen=True, eq=False)
-class Phase2Counts:
+class Phase2Counts(NpzRecord):
     """Integer Phase-2 measurements, one row per measured fault site.
 
     Attributes
@@ -143,9 +120,9 @@ class Phase2Counts:
     sdc : int64 (R,)  of those, environments giving SDC-C
     """
 
-    site: np.ndarray
-    n_eval: np.ndarray
-    sdc: np.ndarray
+    site: np.ndarray = array(np.int64)
+    n_eval: np.ndarray = array(np.int64)
+    sdc: np.ndarray = array(np.int64)
 
     @classmethod
     def merge(cls, parts: list["Phase2Counts"]) -> "Phase2Counts":
@@ -156,18 +133,6 @@ class Phase2Counts:
         require(bool(np.all(np.diff(site) > 0)), "parts", "shards overlap", "disjoint motion ranges")
         cat = lambda name: np.concatenate([getattr(p, name) for p in parts])[order] if parts else site.copy()
         return cls(site=site, n_eval=cat("n_eval"), sdc=cat("sdc"))
-
-    def to_bytes(self, tally: "Phase2Tally | None" = None) -> bytes:
-        """npz of the counts; with ``tally`` (:meth:`Phase2Tally.members`) beside them."""
-        if tally is None:
-            return _to_npz(self)
-        buf = io.BytesIO()
-        np.savez(buf, **{f.name: np.asarray(getattr(self, f.name)) for f in fields(self)}, **tally.members())
-        return buf.getvalue()
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> "Phase2Counts":
-        return _from_npz(cls, data)
 
 
 def site_motion(indptr: np.ndarray, word_bits: int, sites: np.ndarray) -> np.ndarray:

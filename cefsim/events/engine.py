@@ -15,7 +15,6 @@ ids, so the Phase 2 kernels (``cefsim.analysis.kernels``) evaluate events unchan
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +22,7 @@ import numpy as np
 from ..accelerators import EffectBuffers, Image, get_accelerator, motion_slice
 from ..accelerators.base import Progress, exposed_directions, output_arrays
 from ..accelerators.box import _cover_counts
+from ..archive import NpzRecord, array
 from ..errors import require
 from ..grid import check_grid, exposed_faces, to_mask
 from ..phase1 import FaultEffect, FaultEffects, _check_pair, _csr, _sorted_unique, swept_space
@@ -213,7 +213,7 @@ def candidate_events(image: Image, motion_set, layout: EventLayout, sizes, start
 
 
 @dataclass(frozen=True, eq=False)
-class EventPhase1Result:
+class EventPhase1Result(NpzRecord):
     """CEF and CS volume of every event site of motions ``[motions[0], motions[1])``.
 
     Only events with ``cef > 0`` or ``cs_volume > 0`` have a row; ``events[i]`` counts
@@ -233,12 +233,12 @@ class EventPhase1Result:
     accelerator: str
     word_bits: int
     interleave: int
-    sizes: np.ndarray
-    events: np.ndarray
+    sizes: np.ndarray = array(np.int64)
+    events: np.ndarray = array(np.int64)
     motions: tuple[int, int]
-    event: np.ndarray
-    cef: np.ndarray
-    cs_volume: np.ndarray
+    event: np.ndarray = array(np.int64)
+    cef: np.ndarray = array(np.int32)
+    cs_volume: np.ndarray = array(np.int32)
 
     @property
     def size(self) -> np.ndarray:
@@ -279,37 +279,6 @@ class EventPhase1Result:
             cef=np.concatenate([q.cef for q in parts]),
             cs_volume=np.concatenate([q.cs_volume for q in parts]),
         )
-
-    def to_bytes(self) -> bytes:
-        buf = io.BytesIO()
-        np.savez(
-            buf,
-            accelerator=np.array(self.accelerator),
-            word_bits=np.array(self.word_bits, dtype=np.int64),
-            interleave=np.array(self.interleave, dtype=np.int64),
-            sizes=self.sizes.astype(np.int64),
-            events=self.events.astype(np.int64),
-            motions=np.array(self.motions, dtype=np.int64),
-            event=self.event,
-            cef=self.cef,
-            cs_volume=self.cs_volume,
-        )
-        return buf.getvalue()
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> "EventPhase1Result":
-        with np.load(io.BytesIO(data), allow_pickle=False) as a:
-            return cls(
-                accelerator=str(a["accelerator"]),
-                word_bits=int(a["word_bits"]),
-                interleave=int(a["interleave"]),
-                sizes=a["sizes"].astype(np.int64),
-                events=a["events"].astype(np.int64),
-                motions=tuple(int(m) for m in a["motions"]),
-                event=a["event"].astype(np.int64),
-                cef=a["cef"].astype(np.int32),
-                cs_volume=a["cs_volume"].astype(np.int32),
-            )
 
 
 def motion_event_counts(layout: EventLayout, sizes: np.ndarray, start: int, stop: int) -> np.ndarray:

@@ -231,7 +231,7 @@ def test_density_figures_drawn_apart_are_the_same_page(report):
 
 
 def test_shard_tallies_travel_with_their_counts_and_add_up_to_the_round(built, motion_set, envs):
-    """A shard's tally is stored in its counts' npz (``Phase2Counts.to_bytes(tally)``): the
+    """A shard's tally is stored in its counts' npz (``Phase2Counts.to_bytes(**tally.members())``): the
     counts read back unchanged, the tally read back equal, and the shards' tallies of a
     round add up to the round's tally computed from every count at once."""
     from cefsim import campaign as cc
@@ -244,7 +244,7 @@ def test_shard_tallies_travel_with_their_counts_and_add_up_to_the_round(built, m
     parts = [run_phase2_shard(plan, image, motion_set, envs, a, b, phase1) for a, b in cuts]
     tallies = [cc.shard_tally(plan, phase1, c, image, a, b) for c, (a, b) in zip(parts, cuts)]
     for c, t in zip(parts, tallies):
-        data = c.to_bytes(t)
+        data = c.to_bytes(**t.members())
         back = Phase2Counts.from_bytes(data)
         assert all(np.array_equal(getattr(back, k), getattr(c, k)) for k in ("site", "n_eval", "sdc"))
         got = Phase2Tally.from_members(data)
