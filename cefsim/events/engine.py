@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..accelerators import EffectBuffers, Image, get_accelerator, motion_slice
+from ..accelerators import EffectBuffers, Image, accelerator_of, motion_slice
 from ..accelerators.base import Progress, exposed_directions, output_arrays
 from ..accelerators.box import _cover_counts
 from ..archive import NpzRecord, array
@@ -49,7 +49,7 @@ BOX_BATCH = 1024  # A2 lists no events either: its slots (16 B per event site, ~
 def golden_flip_effect(image: Image, motion_set, motion: int, flips) -> FaultEffect:
     """Algorithm 1 for a set of flips ``[(address within the motion, bit), …]`` of one
     motion, all applied to the stored words together."""
-    acc, grid = get_accelerator(image.accelerator), image.grid
+    acc, grid = accelerator_of(image), image.grid
     swept = swept_space(motion_set, motion)
     words = image.motion_words(motion).copy()
     for address, bit in flips:
@@ -90,7 +90,7 @@ def _flip_kernel(image: Image, part, flip_ptr, flip_word, flip_mask, motion_ptr,
             part.words, part.word_indptr, part.voxels, part.voxel_indptr, *context, part.grid, k,
             flip_ptr, flip_word, flip_mask, motion_ptr, with_added, *arrays,
         )  # fmt: skip
-    acc = get_accelerator(name)
+    acc = accelerator_of(image)  # A3: the address width the image's words carry
     if context is None:
         context = acc.fault_context(part)
     codes, by_code, exposed, cube = context
@@ -111,7 +111,7 @@ def _context(image: Image, part):
             _cover_counts(part.words, part.word_indptr, part.voxels, part.voxel_indptr, part.grid, k),
         )
     if image.accelerator in ("A3", "A3_scaled"):
-        return get_accelerator(image.accelerator).fault_context(part)
+        return accelerator_of(image).fault_context(part)
     return None
 
 
@@ -206,7 +206,7 @@ def candidate_events(image: Image, motion_set, layout: EventLayout, sizes, start
         counts = np.diff(part.voxel_indptr)
         word = np.repeat(image.indptr[start:stop], counts) + (part.voxels.astype(np.int64) >> 6)
         return events_touching(layout, sizes, word, part.voxels.astype(np.int64) & 63)
-    cube = get_accelerator(image.accelerator).fault_context(part)[3]
+    cube = accelerator_of(image).fault_context(part)[3]
     used = np.flatnonzero(cube[:, 3] > 0) + part.word_offset
     wb = image.word_bits
     return events_touching(layout, sizes, np.repeat(used, wb), np.tile(np.arange(wb), used.size))
