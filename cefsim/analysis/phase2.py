@@ -587,7 +587,10 @@ def group_estimates(plan: Phase2Plan, phase1=None, counts=None, *, image=None, t
     sampled, runs, sdc = totals.sampled, totals.runs.astype(np.float64), totals.sdc
     E = plan.n_environments
     if plan.mode == "exhaustive":
-        p = sdc / (plan.group_bits * float(E))
+        # A group without bits (the CEF-0 group when every bit has CEF > 0) weighs nothing
+        # in Eq. 1: its p is 0, not 0/0.
+        with np.errstate(invalid="ignore", divide="ignore"):
+            p = np.where(plan.group_bits > 0, sdc / np.maximum(plan.group_bits * float(E), 1.0), 0.0)
         return GroupEstimates(plan.group_cef, plan.group_bits, plan.group_bits.copy(), sdc, p, p.copy(), p.copy())
     with np.errstate(invalid="ignore", divide="ignore"):
         p = np.where(runs > 0, sdc / np.maximum(runs, 1), np.nan)
