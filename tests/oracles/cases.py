@@ -7,6 +7,7 @@ compare against are made from it with the engine's own constructors.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -124,6 +125,7 @@ class Tally:
     sdc_checked: int = 0
     with_effect: int = 0
     disagreements: list = field(default_factory=list)
+    shapes: Counter = field(default_factory=Counter)  # examples per kind (grid, width, ...)
 
     def mismatch(self, where, what, oracle, engine) -> None:
         self.disagreements.append((where, what, oracle, engine))
@@ -136,7 +138,7 @@ class Tally:
         head = (
             f"{self.what}: {self.examples} examples, {self.checked} {self.unit} checked "
             f"({self.with_effect} with C ≠ ∅ or A ≠ ∅), {self.sdc_checked} SDC-C verdicts, "
-            f"{len(self.disagreements)} disagreements"
+            f"{len(self.disagreements)} disagreements; examples by kind {dict(sorted(self.shapes.items()))}"
         )
         assert not self.disagreements, head + "".join(f"\n  {d}" for d in self.disagreements[:8])
         assert self.checked >= minimum, head

@@ -35,7 +35,7 @@ from .test_single_bit import motion_words
 pytestmark = pytest.mark.usefixtures("a2_event_kernels")  # whole-suite runs: wait for warm's A2 kernels
 
 ACCELERATORS = ("A1", "A2", "A3", "A4")
-EXAMPLES = 22
+EXAMPLES = 26
 EVENTS = 24
 MINIMUM = 500
 
@@ -64,6 +64,7 @@ def test_events_match_the_naive_oracle(name):
     )
     def check(case, interleave, sizes):
         tally.examples += 1
+        tally.shapes[f"G={case.grid} I={interleave} max size={max(sizes)}"] += 1
         ms = motion_set(case)
         image = encode_image(name, ms)
         wb, grid = int(image.word_bits), case.grid

@@ -35,7 +35,7 @@ from . import naive
 from .cases import Tally, cases, environment_set, environments, motion_set, profile, sets_of
 
 ACCELERATORS = ("A1", "A2", "A3", "A3_scaled", "A4")
-EXAMPLES = 24  # hypothesis examples per accelerator
+EXAMPLES = 26  # hypothesis examples per accelerator
 BITS = 24  # fault sites per example (half uniform, half where an effect is possible)
 MINIMUM = 500  # fault sites per accelerator per run
 ENVIRONMENTS = 4
@@ -110,6 +110,7 @@ def test_single_bit_faults_match_the_naive_oracle(name):
     @given(case=cases(name))
     def check(case):
         tally.examples += 1
+        tally.shapes[f"G={case.grid} a={case.address_bits} motions={len(case.swept)}"] += 1
         ms = motion_set(case)
         image = encode_image(name, ms, address_bits=case.address_bits if name.startswith("A3") else None)
         acc, grid, a = accelerator_of(image), case.grid, case.address_bits
