@@ -26,10 +26,11 @@ from hypothesis import given, seed
 from hypothesis import strategies as st
 
 from cefsim.accelerators import encode_image
+from cefsim.errors import ParameterError
 from cefsim.events import event_effects, event_layout, event_sdc_counts, golden_event_effect, run_event_phase1
 
 from . import naive
-from .cases import Tally, cases, environment_set, environments, motion_set, profile, sets_of
+from .cases import Case, Tally, cases, environment_set, environments, motion_set, profile, sets_of
 from .test_single_bit import motion_words
 
 pytestmark = pytest.mark.usefixtures("a2_event_kernels")  # whole-suite runs: wait for warm's A2 kernels
@@ -116,3 +117,28 @@ def test_events_match_the_naive_oracle(name):
 
     check()
     print(tally.verdict(MINIMUM))
+
+
+@pytest.mark.xfail(strict=True, raises=ParameterError, reason=(
+    "engine bug: the event engine takes the A3 model of the default width (get_accelerator(image.accelerator) "
+    "in cefsim.events.engine: candidate_events, golden_flip_effect) instead of the image's own "
+    "(accelerator_of), so an mcu campaign of A3 at address_bits ≠ 8 — a spec the API accepts — is refused "
+    "mid-run with 'words of 25 bits given to A3 at address_bits 8'"))
+def test_events_of_an_a3_image_at_a_wider_address():
+    """A3 at a = 9, S = {(0,0,0)}, I = 1, size 1 (events are single bits): the naive oracle
+    gives the 19 lost bits of tests/oracles/test_anchors.py::test_a3_one_voxel, CEF 6 each."""
+    ms = motion_set(Case(8, (frozenset({0}),), 9, 0))
+    image = encode_image("A3", ms, address_bits=9)
+    layout = event_layout(image, 1)
+    words = motion_words(image, 0)
+    want = {}
+    for row, column, k, flips in naive.motion_events(len(words), 25, 1, [1]):
+        e = naive.fault_effect("A3", words, {0}, 8, flips, 9)
+        if e.cef or e.cs_volume:
+            want[naive.event_id(0, row, column, k, 25, 1)] = (e.cef, e.cs_volume)
+    assert len(want) == 19 and set(want.values()) == {(6, 1)}
+    phase1 = run_event_phase1(image, ms, layout, [1])
+    assert {int(e): (int(c), int(v)) for e, c, v in zip(phase1.event, phase1.cef, phase1.cs_volume)} == want
+    first = min(want)
+    g = golden_event_effect(image, ms, layout, first)
+    assert (int(g.cef), int(g.cs_volume)) == want[first]
