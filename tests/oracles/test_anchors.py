@@ -180,6 +180,35 @@ def test_a3_one_voxel(name, a, lost_bits):
     assert c.p_sdc == pytest.approx(lost_bits / ((1 << a) * wb * 2), rel=1e-12)
 
 
+def test_a3_full_flag_on_a_partial_octant_moves_its_siblings_child():
+    """A3 (a = 8), S = {(0,0,0), (5,0,0)}; one bit, where SPEC §4's r ("octants before o
+    whose partial flag is set and full flag clear") matters.
+
+    Breadth-first tree: entry 0 root, octants 0 ([0,4)³) and 1 ([4,8)×[0,4)²) partial →
+    status 0b101, next 1 (0x10005); entry 1 = octant 0 of the root, its octant 0 ([0,2)³)
+    partial, next 3 (0x30001); entry 2 = octant 1 of the root, its octant 0 ([4,6)×[0,2)²)
+    partial, next 4 (0x40001); entry 3 ([0,2)³): octant 0 = (0,0,0) full (0x2); entry 4
+    ([4,6)×[0,2)²): octant 1 = (5,0,0) full (0x8).
+
+    Flip bit 1 of entry 0: octant 0 of the root gets status 3 — the full flag wins, so
+    [0,4)³ is in the space — and no longer counts in r, so octant 1's child is
+    (next 1 + r 0) = entry 1 instead of entry 2. Entry 1 read at cube [4,8)×[0,4)²: its
+    octant 0 is partial, child (3 + 0) = entry 3 read at [4,6)×[0,2)²: octant 0 full →
+    (4,0,0). S' = [0,4)³ ∪ {(4,0,0)}: C = {(5,0,0)}, A = the 63 other voxels of [0,4)³
+    plus (4,0,0) (64). CEF of (5,0,0): −x is (4,0,0) ∈ A; +x (6,0,0), +y, +z uncovered;
+    −y, −z on the boundary → 5. CS 1.
+    SDC-C: E1 = {(5,0,0)} yes; E2 = {(5,0,0), (1,1,1)} no ((1,1,1) ∈ A) → P(SDC | b) = 1/2.
+    """
+    ms = motion(v(0, 0, 0), v(5, 0, 0))
+    c = single_bit_campaign("A3", ms, envs({v(5, 0, 0)}, {v(5, 0, 0), v(1, 1, 1)}))
+    assert c.image.words[:6].tolist() == [0x10005, 0x30001, 0x40001, 0x2, 0x8, 0]
+    added = sorted([u for u in (v(x, y, z) for x in range(4) for y in range(4) for z in range(4)) if u != 0] + [v(4, 0, 0)])
+    assert bit_effect(c, ms, 0, 1) == ([v(5, 0, 0)], added, 5, 1)
+    site = int(c.image.site_ids(0, 0, 1))
+    row = int(np.searchsorted(c.counts.site, site))
+    assert c.counts.site[row] == site and int(c.counts.sdc[row]) == 1
+
+
 def test_a4_two_voxels():
     """A4, S = {(0,0,0), (1,0,0)} = voxels 0 and 1: 8 words of 64 bits, 512 bits; word 0 bits
     0 and 1 set.
