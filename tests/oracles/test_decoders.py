@@ -10,9 +10,11 @@ arbitrary words (not only images the encoder wrote: faulty words may hold anythi
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, seed
 from hypothesis import strategies as st
 
 from cefsim.accelerators import get_accelerator
@@ -55,11 +57,13 @@ def word_sets(draw, name):
 def test_decode_and_collision_vector_match_the_naive_decoder(name):
     tally = Tally(f"decoders {name}", unit="word sets (decode and collision_vector on every voxel)")
 
+    @seed(zlib.crc32(name.encode()))  # distinct examples per accelerator
     @profile(EXAMPLES)
     @given(case=word_sets(name))
     def check(case):
         grid, a, words = case
         tally.examples += 1
+        tally.shapes[f"G={grid} a={a}" if name.startswith("A3") else f"G={grid}"] += 1
         acc = get_accelerator(name, a if name.startswith("A3") else None)
         arr = np.array(words, dtype=np.uint64)
         want = naive.decode(name, words, grid, a)
@@ -98,6 +102,7 @@ def test_exposed_faces_matches_the_naive_face_rule():
     def check(case):
         grid, critical, covered = case
         tally.examples += 1
+        tally.shapes[f"G={grid}"] += 1
         tally.checked += 1
         mask = np.zeros(grid**3, dtype=bool)
         mask[sorted(covered)] = True
