@@ -22,6 +22,7 @@ words are bit for bit what the spec prescribes, A2 boxes lie in S_m and cannot g
 from __future__ import annotations
 
 import zlib
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -101,6 +102,40 @@ def chosen_sites(name, image, case, rng) -> np.ndarray:
     return np.unique(np.concatenate([uniform, targeted]).astype(np.int64))
 
 
+def dense_environments(case, rng, count) -> list[frozenset]:
+    """Environments occupying ~15 % of the grid plus a voxel of a swept space."""
+    n = case.grid**3
+    out = []
+    for _ in range(count):
+        e = set(int(u) for u in rng.choice(n, int(0.15 * n), replace=False))
+        s = sorted(case.swept[int(rng.integers(len(case.swept)))])
+        e.add(int(s[int(rng.integers(len(s)))]))
+        out.append(frozenset(e))
+    return out
+
+
+def phase2_counts(image, ms, phase1, sites, envs, tally) -> dict:
+    """SDC-C count per site from run_phase2_shard in three modes: exhaustive (every
+    Phase-1 row), a cef-aware plan listing ``sites``, and uniform pairs (every site with
+    every environment). Between them and the two environment densities they take every
+    Phase 2 kernel: A1's environment-major one (exhaustive), A3's octree one, and for the
+    others the all-environments pass, the environment-bitset one (few sites per motion in
+    dense environments) and the pair kernel."""
+    E = len(envs)
+    env_set = environment_set(envs)
+    plan = plan_phase2("exhaustive", phase1, image, E, seed=0, label="oracle")
+    listed = replace(plan, mode="cef-aware", sites=sites, pair_env=np.zeros(0, np.int64))
+    pairs = replace(plan, mode="uniform", sites=np.repeat(sites, E), pair_env=np.tile(np.arange(E, dtype=np.int64), sites.size))
+    out = {}
+    for mode, p in (("exhaustive", plan), ("cef-aware", listed), ("uniform", pairs)):
+        counts = run_phase2_shard(p, image, ms, env_set, 0, ms.n_motions, phase1)
+        if mode != "exhaustive":
+            tally.check(mode, "Phase 2 sites", sites.tolist(), counts.site.tolist())
+            tally.check(mode, "Phase 2 n_eval", [E] * sites.size, counts.n_eval.tolist())
+        out[mode] = {int(s): int(c) for s, c in zip(counts.site, counts.sdc)}
+    return out
+
+
 @pytest.mark.parametrize("name", ACCELERATORS)
 def test_single_bit_faults_match_the_naive_oracle(name):
     tally = Tally(f"single-bit {name}")
@@ -121,11 +156,11 @@ def test_single_bit_faults_match_the_naive_oracle(name):
         rows = {int(s): (int(c), int(v)) for s, c, v in zip(phase1.site, phase1.cef, phase1.cs_volume)}
         fast = fault_effects(image, ms, sites)
         tally.check(None, "fault_effects sites", sites.tolist(), fast.site.tolist())
-        envs = environments(case, rng, ENVIRONMENTS)
-        env_set = environment_set(envs)
-        plan = plan_phase2("exhaustive", phase1, image, len(envs), seed=0, label="oracle")
-        counts = run_phase2_shard(plan, image, ms, env_set, 0, ms.n_motions, phase1)
-        measured = {int(s): int(c) for s, c in zip(counts.site, counts.sdc)}
+        # two environment sets: sparse (a few voxels each) and dense (~15 % of the grid),
+        # so that Phase 2 takes each of its kernels (see phase2_counts)
+        sparse = environments(case, rng, ENVIRONMENTS)
+        dense = dense_environments(case, rng, 2)
+        measured = {id(e): phase2_counts(image, ms, phase1, sites, e, tally) for e in (sparse, dense)}
         for i, site in enumerate(sites.tolist()):
             motion, address, b = locate(image, site)
             where = (f"G={case.grid} seed={case.seed} a={a}", motion, address, b)
@@ -141,20 +176,22 @@ def test_single_bit_faults_match_the_naive_oracle(name):
             tally.check(where, "fast (C, A, CEF, CS)", want, (*sets_of(fast, i), int(fast.cef[i]), int(fast.cs_volume[i])))
             expected_row = (oracle.cef, oracle.cs_volume) if oracle.cef or oracle.cs_volume else None
             tally.check(where, "run_phase1 row", expected_row, rows.get(site))
-            # SDC-C per environment: naive, golden CDM, exhaustive Phase 2
+            # SDC-C per environment: naive, golden CDM, Phase 2 (each mode's kernel)
             clean = np.array(words, dtype=np.uint64)
             faulty = np.array(naive.flip(words, [(address, b)]), dtype=np.uint64)
-            verdicts = [naive.sdc(swept, set(oracle.faulty), e) for e in envs]
-            golden_verdicts = []
-            for e in envs:
-                obstacles = np.array(sorted(e), dtype=np.int64)
-                golden_verdicts.append(
-                    bool(acc.collision_vector(clean, grid, obstacles).any())
-                    and not bool(acc.collision_vector(faulty, grid, obstacles).any())
-                )
-            tally.sdc_checked += len(envs)
-            tally.check(where, "golden SDC-C verdicts", verdicts, golden_verdicts)
-            tally.check(where, "Phase 2 SDC-C count", sum(verdicts), measured.get(site, 0))
+            for envs in (sparse, dense):
+                verdicts = [naive.sdc(swept, set(oracle.faulty), e) for e in envs]
+                golden_verdicts = []
+                for e in envs:
+                    obstacles = np.array(sorted(e), dtype=np.int64)
+                    golden_verdicts.append(
+                        bool(acc.collision_vector(clean, grid, obstacles).any())
+                        and not bool(acc.collision_vector(faulty, grid, obstacles).any())
+                    )
+                tally.sdc_checked += len(envs)
+                tally.check(where, "golden SDC-C verdicts", verdicts, golden_verdicts)
+                for mode, counts in measured[id(envs)].items():
+                    tally.check(where, f"Phase 2 {mode} SDC-C count", sum(verdicts), counts.get(site, 0))
 
     check()
     print(tally.verdict(MINIMUM))
