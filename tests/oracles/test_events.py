@@ -12,8 +12,9 @@ It must agree with the engine on
 - for random event sites (half uniform, half touching a bit that can matter): C, A,
   CEF and CS volume of the golden path (``golden_event_effect``) and of the fast engine
   (``event_effects``), the engine's Phase 1 row (``run_event_phase1``: present exactly
-  when CEF or CS volume is non-zero), and the SDC-C count against four random
-  environments (``event_sdc_counts``).
+  when CEF or CS volume is non-zero), and the SDC-C count against four sparse and two
+  dense random environments (``event_sdc_counts``: its all-environments and its bitset
+  kernel).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from cefsim.events import event_effects, event_layout, event_sdc_counts, golden_
 
 from . import naive
 from .cases import Case, Tally, cases, environment_set, environments, motion_set, profile, sets_of
-from .test_single_bit import motion_words
+from .test_single_bit import dense_environments, motion_words
 
 pytestmark = pytest.mark.usefixtures("a2_event_kernels")  # whole-suite runs: wait for warm's A2 kernels
 
@@ -94,10 +95,12 @@ def test_events_match_the_naive_oracle(name):
             rng.choice(np.array(touching, dtype=np.int64), min(n, len(touching)), replace=False),
         ]))  # fmt: skip
         fast = event_effects(image, ms, layout, chosen)
-        envs = environments(case, rng, 4)
-        sdc = event_sdc_counts(image, ms, layout, chosen, environment_set(envs))
+        # sparse and dense environments: the all-environments and the bitset kernel
+        env_sets = (environments(case, rng, 4), dense_environments(case, rng, 2))
+        sdc = [event_sdc_counts(image, ms, layout, chosen, environment_set(envs)) for envs in env_sets]
         tally.check(where0, "event_effects ids", chosen.tolist(), fast.site.tolist())
-        tally.check(where0, "event_sdc_counts ids", chosen.tolist(), sdc.event.tolist())
+        for counts in sdc:
+            tally.check(where0, "event_sdc_counts ids", chosen.tolist(), counts.event.tolist())
         for i, e in enumerate(chosen.tolist()):
             m, flips = sites[e]
             where = (where0, e, flips)
@@ -112,8 +115,9 @@ def test_events_match_the_naive_oracle(name):
             tally.check(where, "fast (C, A, CEF, CS)", want, (*sets_of(fast, i), int(fast.cef[i]), int(fast.cs_volume[i])))
             expected_row = (oracle.cef, oracle.cs_volume) if oracle.cef or oracle.cs_volume else None
             tally.check(where, "run_event_phase1 row", expected_row, rows.get(e))
-            tally.sdc_checked += len(envs)
-            tally.check(where, "SDC-C count", naive.sdc_count(swept, set(oracle.faulty), envs), int(sdc.sdc[i]))
+            for envs, counts in zip(env_sets, sdc):
+                tally.sdc_checked += len(envs)
+                tally.check(where, "SDC-C count", naive.sdc_count(swept, set(oracle.faulty), envs), int(counts.sdc[i]))
 
     check()
     print(tally.verdict(MINIMUM))

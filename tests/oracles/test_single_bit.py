@@ -12,9 +12,10 @@ equal
 - the fast engine (``fault_effects``: C_b, A_b, CEF, CS volume; ``run_phase1``: the
   site's row, or no row exactly when both are zero),
 
-and, against four random environments per example, the naive SDC-C verdict must equal
-the golden CDM's (``collision_vector`` of the fault-free and the faulty words) and the
-count of exhaustive Phase 2 (``run_phase2_shard``). Every example also checks the
+and, against four sparse and two dense random environments per example, the naive
+SDC-C verdict must equal the golden CDM's (``collision_vector`` of the fault-free and the
+faulty words) and the counts of Phase 2 (``run_phase2_shard``) in three modes, which
+between them take every Phase 2 kernel (:func:`phase2_counts`). Every example also checks the
 encoder against SPEC §4: the naive decoding of the fault-free words is S_m, A1/A3/A4
 words are bit for bit what the spec prescribes, A2 boxes lie in S_m and cannot grow.
 """
