@@ -2,6 +2,7 @@
 
 import io
 import math
+import hashlib
 import json
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from cefsim.campaign import report_json_bytes
 from cefsim.local_executor import run_campaign
 from cefsim.cli import main as cefsim_main
+from cefsim.content import content_sha256
 from cefsim.spec import parse_spec
 
 SMALL = {
@@ -36,8 +38,14 @@ def test_bundle_has_every_spec_file_with_spec_keys(small_run):
     names = {p.name for p in out.iterdir()}
     assert names == {
         "motion_set.npz", "image-A2.npz", "bits-A2.parquet", "report.json", "report.html",
-        "environments-D1.npz", "environments-D3.npz",
+        "environments-D1.npz", "environments-D3.npz", "checksums.json",
     }
+    # checksums.json (SPEC §11): each other file's byte digest and content digest
+    sums = json.loads((out / "checksums.json").read_text())
+    assert set(sums) == names - {"checksums.json"}
+    for name, entry in sums.items():
+        data = (out / name).read_bytes()
+        assert entry == {"sha256": hashlib.sha256(data).hexdigest(), "content_sha256": content_sha256(name, data)}
     ms = np.load(out / "motion_set.npz")
     assert {"poses", "edges", "swept_indptr", "swept_voxels", "grid", "reach_m", "robot"} <= set(ms.files)
     assert ms["poses"].dtype == np.float64 and ms["edges"].dtype == np.int32

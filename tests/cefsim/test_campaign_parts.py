@@ -66,9 +66,13 @@ def test_shard_count_never_changes_bytes_and_blocks_only_round(monkeypatch, acce
     assert by_shards[0] == by_shards[1]
     # the bundle's data files are exact; the report's sums over blocks differ in rounding only
     for name in one_block:
-        if name != "report.json":
+        if name not in ("report.json", "checksums.json"):
             assert one_block[name] == by_shards[0][name], name
     _close(json.loads(one_block["report.json"]), json.loads(by_shards[0]["report.json"]))
+    # checksums.json: the same for every file but the report's (report.html is left out here)
+    sums = [{k: v for k, v in json.loads(f["checksums.json"]).items() if not k.startswith("report.")}
+            for f in (one_block, by_shards[0])]
+    assert sums[0] == sums[1] and set(sums[0]) == set(one_block) - {"report.json", "checksums.json"}
 
 
 def test_plan_from_parts_equals_plan_from_merged_result():

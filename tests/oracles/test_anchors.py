@@ -21,7 +21,8 @@ import pytest
 
 from cefsim.accelerators import encode_image
 from cefsim.analysis import estimate, plan_phase2, run_phase2_shard
-from cefsim.events import event_layout, event_sdc_counts, golden_event_effect, mcu_fit, p_sdc_by_size, run_event_phase1
+from cefsim.analysis.event_sdc import event_sdc_counts, mcu_fit, p_sdc_by_size
+from cefsim.events import event_layout, golden_event_effect, run_event_phase1
 from cefsim.phase1 import fault_effects, golden_fault_effect, run_phase1
 
 G = 8
@@ -96,17 +97,15 @@ def test_a1_two_adjacent_voxels():
     assert bit_effect(c, ms, 1, 1) == ([v(1, 0, 0)], [v(3, 0, 0)], 5, 1)
     assert bit_effect(c, ms, 1, 6) == ([v(1, 0, 0)], [v(1, 0, 1)], 4, 1)
     assert (c.rows, c.cef_total, c.cs_total, c.sdc_total) == (18, 86, 18, 17)
-    # Eq. 1 from the engine's exhaustive counts; estimate()'s figure: see the xfail below
+    # Eq. 1 from the engine's exhaustive counts; estimate()'s figure: the test below
     assert c.sdc_total / (c.image.fault_sites * 3) == pytest.approx(float(Fraction(17, 54)), rel=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "engine bug found by this anchor: exhaustive group_estimates divides by the bits of the CEF-0 group, "
-    "which is empty when every bit has CEF > 0 (here all 18 A1 bits): 0/0 = NaN, and 0 · NaN poisons "
-    "Eq. 1 (estimate()['p_sdc'] is NaN instead of 17/54)"))
 def test_a1_two_adjacent_voxels_reported_p_sdc():
     """The P(SDC-C) estimate() reports for the campaign of test_a1_two_adjacent_voxels:
-    17/54 by hand (every bit has CEF 4 or 5, so the CEF-0 group has no bits)."""
+    17/54 by hand (every bit has CEF 4 or 5, so the CEF-0 group has no bits). This anchor
+    found exhaustive group_estimates dividing by the empty CEF-0 group's bits: 0/0 = NaN,
+    and 0 · NaN poisoned Eq. 1."""
     ms = motion(v(0, 0, 0), v(1, 0, 0))
     c = single_bit_campaign("A1", ms, envs({v(0, 0, 0)}, {v(1, 0, 0), v(1, 1, 0)}, {v(7, 7, 7)}))
     assert c.p_sdc == pytest.approx(float(Fraction(17, 54)), rel=1e-12)

@@ -27,8 +27,8 @@ from hypothesis import given, seed
 from hypothesis import strategies as st
 
 from cefsim.accelerators import encode_image
-from cefsim.errors import ParameterError
-from cefsim.events import event_effects, event_layout, event_sdc_counts, golden_event_effect, run_event_phase1
+from cefsim.analysis.event_sdc import event_sdc_counts
+from cefsim.events import event_effects, event_layout, golden_event_effect, run_event_phase1
 
 from . import naive
 from .cases import Case, Tally, cases, environment_set, environments, motion_set, profile, sets_of
@@ -123,14 +123,11 @@ def test_events_match_the_naive_oracle(name):
     print(tally.verdict(MINIMUM))
 
 
-@pytest.mark.xfail(strict=True, raises=ParameterError, reason=(
-    "engine bug: the event engine takes the A3 model of the default width (get_accelerator(image.accelerator) "
-    "in cefsim.events.engine: candidate_events, golden_flip_effect) instead of the image's own "
-    "(accelerator_of), so an mcu campaign of A3 at address_bits ≠ 8 — a spec the API accepts — is refused "
-    "mid-run with 'words of 25 bits given to A3 at address_bits 8'"))
 def test_events_of_an_a3_image_at_a_wider_address():
     """A3 at a = 9, S = {(0,0,0)}, I = 1, size 1 (events are single bits): the naive oracle
-    gives the 19 lost bits of tests/oracles/test_anchors.py::test_a3_one_voxel, CEF 6 each."""
+    gives the 19 lost bits of tests/oracles/test_anchors.py::test_a3_one_voxel, CEF 6 each.
+    This test found the event engine taking the A3 model of the default width instead of
+    the image's own, so an mcu campaign of A3 at address_bits ≠ 8 was refused mid-run."""
     ms = motion_set(Case(8, (frozenset({0}),), 9, 0))
     image = encode_image("A3", ms, address_bits=9)
     layout = event_layout(image, 1)

@@ -40,7 +40,7 @@ def test_submit_answers_202_with_location(client, finished):
     assert p["phase2"]["total"] == 12 and p["phase2"]["done"] == 12
     assert p["report"] == {"done": 2, "total": 2}  # a report section per density
     assert {"report.json", "report.html", "motion_set.npz", "image-A2.npz", "bits-A2.parquet",
-            "environments-D1.npz", "environments-D2.npz"} == set(finished["files"])
+            "environments-D1.npz", "environments-D2.npz", "checksums.json"} == set(finished["files"])
 
 
 def test_report_matches_in_process_run(client, finished, in_process_report):

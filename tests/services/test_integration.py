@@ -127,7 +127,7 @@ def test_embedded_default_no_redis(tmp_path, in_process_bundle, capsys, monkeypa
         assert phases[-1] == "done" and "\r" not in captured.err
         assert phases == sorted(set(phases), key=order.index), captured.err
         assert cef_cli(["--url", service.url, "download", campaign_id, "--all", "--out", str(tmp_path / "out")]) == 0
-        assert len(capsys.readouterr().out.splitlines()) == 7
+        assert len(capsys.readouterr().out.splitlines()) == len(in_process_bundle) == 8  # checksums.json too
         for name, data in in_process_bundle.items():
             assert (tmp_path / "out" / name).read_bytes() == data, name
         assert cef_cli(["--url", service.url, "placement", campaign_id, "--budget", "0.1", "--csv"]) == 0
