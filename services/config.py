@@ -57,6 +57,13 @@ class Settings(BaseSettings):
     # paper-scale bundle is 75 MB with one density (~155 MB with four) plus its shard
     # results, so the default holds some tens of paper-scale campaigns.
     max_stored_bytes_per_key: int = Field(20 * 2**30, ge=0, description="stored bytes per API key; over it new campaigns → 403 (0: no quota)")
+    # What a key's queued + running campaigns may be predicted to cost together (cefsim.cost
+    # estimates; docs/threat-model.md): by default two campaigns at the per-campaign budget.
+    max_cpu_seconds_per_key: float = Field(2 * DEFAULT_BUDGETS.cpu_seconds, ge=0, description="predicted CPU seconds of a key's queued + running campaigns, new ones included; more → 403 (0: no quota)")
+    max_submissions_per_minute: int = Field(60, ge=0, description="campaign and study submissions per API key in any 60 s; more → 429 (0: no limit)")
+    # Swagger UI and ReDoc load their scripts from a CDN: off unless asked for (the
+    # schema stays at /v1/openapi.json).
+    api_docs: bool = Field(False, description="serve /docs and /redoc (their assets come from a CDN)")
     # Operations (docs/operations.md).
     log_format: Literal["text", "json"] = Field("text", description="json: one JSON object per log line")
     worker_metrics_port: int | None = Field(None, ge=1, le=65535, description="cef-worker serves /metrics here (--metrics-port)")
@@ -145,6 +152,40 @@ def private_file(path: Path) -> None:
             os.fchmod(fd, 0o600)
     finally:
         os.close(fd)
+
+
+SERVICE_UMASK = 0o077
+
+
+def private_umask() -> None:
+    """What the service processes (cef-api, cef-worker) create is theirs alone: files
+    0600 and folders 0700, cefsim's included (a robot's unpacked meshes). Writers of the
+    file store also set those modes themselves (:func:`private_folder`, :func:`private_open`)."""
+    os.umask(SERVICE_UMASK)
+
+
+def private_folder(path: Path) -> Path:
+    """``path`` and any missing parents below an existing folder created 0700 whatever
+    the umask (existing folders are left as they are)."""
+    missing = []
+    at = path
+    while not at.exists():
+        missing.append(at)
+        at = at.parent
+    for folder in reversed(missing):
+        try:
+            folder.mkdir(mode=0o700)
+        except FileExistsError:
+            continue
+        os.chmod(folder, 0o700)  # mkdir's mode is masked by the umask
+    return path
+
+
+def private_open(path: Path, mode: str = "wb"):
+    """``open(path, mode)`` for writing a new file of the store, created 0600 whatever the umask."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)
+    return os.fdopen(fd, mode)
 
 
 @lru_cache

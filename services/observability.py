@@ -368,9 +368,18 @@ def api_metrics_response():
     return Response(generate_latest(_api_registry().registry), media_type=CONTENT_TYPE_LATEST)
 
 
+# The method label's values (SPEC §17: labels from fixed sets); any other method is "other".
+HTTP_METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS"})
+
+
+def method_label(method: str) -> str:
+    return method if method in HTTP_METHODS else "other"
+
+
 class HttpMetrics:
-    """ASGI middleware: request counts and latency by route template (bounded labels: an
-    unmatched path counts as ``unmatched``), and one log line per request."""
+    """ASGI middleware: request counts and latency by method and route template (bounded
+    labels: a method outside :data:`HTTP_METHODS` counts as ``other``, a path no route
+    template matches as ``unmatched``; never the raw path), and one log line per request."""
 
     def __init__(self, app, templates=None):
         """``templates()``: the app's path templates (its OpenAPI paths), read on first use."""
@@ -385,7 +394,7 @@ class HttpMetrics:
         for regex, template in self._compiled:
             if regex.match(path):
                 return template
-        return getattr(scope.get("route"), "path", None) or "unmatched"  # routes outside the schema (/metrics)
+        return "unmatched"
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -406,7 +415,7 @@ class HttpMetrics:
         finally:
             seconds = time.perf_counter() - began
             route = self.route_of(scope)
-            method = scope.get("method", "")
+            method = method_label(scope.get("method", ""))
             metrics.requests.labels(method, route, str(status)).inc()
             metrics.latency.labels(method, route).observe(seconds)
             campaign_id = (scope.get("path_params") or {}).get("campaign_id")

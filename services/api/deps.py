@@ -11,11 +11,13 @@ from sqlalchemy.orm import Session
 
 from ..auth import service as keys
 from ..auth.models import ApiKey
-from ..campaigns import service as campaigns
 from ..campaigns.models import Campaign, Status
 from ..config import Settings, get_settings
 from ..database import new_session
+from ..robots.models import UploadedRobot
+from ..studies.models import Study
 from .errors import ApiError
+from .tenancy import owner_filter, resolve  # noqa: F401  (owner_filter: re-exported for the routes)
 
 
 def _session() -> Iterator[Session]:
@@ -29,6 +31,8 @@ def _session() -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(_session)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 CampaignId = Annotated[str, Path(description="campaign id (32 hex digits)", max_length=64)]
+StudyId = Annotated[str, Path(description="study id (32 hex digits)", max_length=64)]
+RobotId = Annotated[str, Path(description="a built-in name or urdf-<12 hex digits>", max_length=64)]
 
 BEARER = "Bearer"
 
@@ -64,17 +68,18 @@ def _caller(
 CallerDep = Annotated[ApiKey | None, Depends(_caller)]
 
 
-def owner_filter(caller: ApiKey | None):
-    """What a caller may see: its own campaigns, or everything while auth is off."""
-    return campaigns.ANY if caller is None else caller.id
-
-
 def _campaign(campaign_id: CampaignId, db_session: SessionDep, caller: CallerDep) -> Campaign:
-    campaign = campaigns.get(db_session=db_session, campaign_id=campaign_id, owner_id=owner_filter(caller))
-    if campaign is None:
-        # Another owner's campaign is indistinguishable from one that does not exist.
-        raise ApiError(404, "campaign_id", f"no campaign {campaign_id}", "ids from GET /v1/campaigns")
-    return campaign
+    # Another owner's campaign is indistinguishable from one that does not exist.
+    return resolve("campaign", campaign_id, db_session=db_session, caller=caller)
+
+
+def _study(study_id: StudyId, db_session: SessionDep, caller: CallerDep) -> Study:
+    return resolve("study", study_id, db_session=db_session, caller=caller)
+
+
+def _robot(robot_id: RobotId, db_session: SessionDep, caller: CallerDep) -> UploadedRobot | None:
+    """None for a built-in robot, else the caller's upload."""
+    return resolve("robot", robot_id, db_session=db_session, caller=caller)
 
 
 def _finished(campaign: Annotated[Campaign, Depends(_campaign)]) -> Campaign:
@@ -85,3 +90,5 @@ def _finished(campaign: Annotated[Campaign, Depends(_campaign)]) -> Campaign:
 
 CampaignDep = Annotated[Campaign, Depends(_campaign)]
 FinishedCampaignDep = Annotated[Campaign, Depends(_finished)]
+StudyDep = Annotated[Study, Depends(_study)]
+RobotDep = Annotated[UploadedRobot | None, Depends(_robot)]

@@ -76,27 +76,3 @@ class BodyLimit:
             return await receive()
 
         await self.app(scope, replay, send)
-
-
-def admit_campaign(*, db_session, owner_id: int | None, settings) -> None:
-    """Refuse a new campaign of ``owner_id`` over its limits, holding the owner's submit
-    lock until the caller commits (so twelve concurrent POSTs cannot pass a limit of 4):
-    429 at CEF_MAX_ACTIVE_CAMPAIGNS queued + running, 403 at CEF_MAX_STORED_BYTES_PER_KEY
-    stored (0 turns the quota off). The caller rolls back on a refusal."""
-    from ..campaigns import service as campaigns
-    from .errors import ApiError
-
-    campaigns.lock_submissions(db_session=db_session, owner_id=owner_id)
-    active = campaigns.count_active(db_session=db_session, owner_id=owner_id)
-    if active >= settings.max_active_campaigns:
-        raise ApiError(429, "campaigns", f"{active} campaigns of this key are queued or running",
-                       f"at most {settings.max_active_campaigns} (CEF_MAX_ACTIVE_CAMPAIGNS); wait or cancel one",
-                       headers={"Retry-After": "30"})
-    quota = settings.max_stored_bytes_per_key
-    if quota:
-        stored = campaigns.stored_bytes(db_session=db_session, owner_id=owner_id)
-        if stored >= quota:
-            raise ApiError(403, "stored_bytes", f"the campaigns of this key store {stored:,} bytes, "
-                                                f"at or over its quota of {quota:,}",
-                           f"under {quota:,} bytes (CEF_MAX_STORED_BYTES_PER_KEY); delete finished campaigns "
-                           "(DELETE /v1/campaigns/{id}, cef delete ID)")

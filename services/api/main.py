@@ -12,10 +12,11 @@ from pathlib import Path
 from fastapi import APIRouter, FastAPI
 
 from .. import migrate, observability
-from ..config import get_settings
+from ..config import get_settings, private_umask
 
 
 from . import errors  # noqa: E402
+from .headers import SecurityHeaders  # noqa: E402
 from .limits import BodyLimit  # noqa: E402
 from .routes import campaigns, catalog, dashboard, health, reports, robots, studies  # noqa: E402
 
@@ -24,13 +25,16 @@ log = logging.getLogger("cef.api")
 
 
 def create_app() -> FastAPI:
+    settings = get_settings()
     app = FastAPI(
         title="CEF campaign service",
         version="1",
         description="CEF-aware fault-injection campaigns (SPEC §10–§12). Clients authenticate with "
                     "`Authorization: Bearer <key>` once keys exist; `/v1/healthz` and `/v1/catalog` are open.",
         openapi_url=f"{API_PREFIX}/openapi.json",
-        docs_url="/docs",
+        # Swagger UI and ReDoc load their assets from a CDN: only with CEF_API_DOCS.
+        docs_url="/docs" if settings.api_docs else None,
+        redoc_url="/redoc" if settings.api_docs else None,
     )
     v1 = APIRouter(prefix=API_PREFIX)
     for module in (campaigns, reports, studies, catalog, health, robots):
@@ -45,11 +49,22 @@ def create_app() -> FastAPI:
     app.include_router(dashboard.router)  # GET / and /dashboard/*: the web page, no key, not in the OpenAPI
     _link_campaign_operations(app)
     errors.install(app)
-    app.add_middleware(BodyLimit, max_bytes=get_settings().max_body_bytes,
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes,
                        overrides={f"{API_PREFIX}/robots": robots.MAX_REQUEST_BYTES})
-    # Outermost: counts 413s too; labels are the OpenAPI path templates.
-    app.add_middleware(observability.HttpMetrics, templates=lambda: list(app.openapi()["paths"]))
+    app.add_middleware(SecurityHeaders)  # outside BodyLimit: its 413s get nosniff too
+    # Outermost: counts 413s too; labels are the routes' path templates (fixed at startup).
+    app.add_middleware(observability.HttpMetrics, templates=lambda: [route.path for route in all_routes(app)])
     return app
+
+
+def all_routes(app: FastAPI) -> list:
+    """Every route of ``app`` with its full path, ``methods`` and ``endpoint``: included
+    routers flattened (this FastAPI keeps them as nested ``_IncludedRouter`` entries)."""
+    try:
+        from fastapi.routing import iter_route_contexts
+    except ImportError:  # an older FastAPI: app.routes is flat
+        return [route for route in app.routes if getattr(route, "path", None)]
+    return [route for route in iter_route_contexts(app.routes) if route.path]
 
 
 def _link_campaign_operations(app: FastAPI) -> None:
@@ -161,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--port", type=int, default=default(8000))
         p.add_argument("--log-level", default=default("info"))
     args = parser.parse_args(argv)
+    private_umask()
     settings = get_settings()
     observability.configure_logging(args.log_level, settings.log_format)
     migrate.upgrade(settings.database_url)

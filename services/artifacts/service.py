@@ -20,7 +20,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from ..config import get_settings
+from ..config import get_settings, private_folder, private_open
 from ..database import session_scope
 from .models import Artifact
 
@@ -190,10 +190,10 @@ def _blob(key: str, obj, to_file: bool = False) -> tuple[bytes | None, str | Non
         write = lambda f: f.write(data)  # noqa: E731
     relative = artifact_path(key)
     final = settings.files_root / relative
-    final.parent.mkdir(parents=True, exist_ok=True)
+    private_folder(final.parent)
     tmp = final.with_name(f".{final.stem}.{os.getpid()}.{threading.get_ident()}.tmp")
     try:
-        with open(tmp, "wb") as f:
+        with private_open(tmp) as f:
             write(f)
         size = tmp.stat().st_size
         if size <= settings.inline_file_bytes and not to_file:

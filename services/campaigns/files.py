@@ -6,7 +6,7 @@ worker share (``CEF_FILE_DIR``, default ``<data_dir>/files``; a volume in docker
 A stored bundle file is ``<root>/<campaign id>/<name>``, a shard result
 ``<root>/shards/<row id>.bin`` (Phase-1 rows pass between campaigns, so not under one);
 each is written to a temporary name and renamed, so a reader never sees half a file and
-two workers writing the same row write the same bytes. The row records the relative
+two workers writing the same row write the same bytes. Files are 0600, folders 0700. The row records the relative
 path and the size.
 """
 
@@ -18,7 +18,7 @@ import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
-from ..config import get_settings
+from ..config import get_settings, private_folder, private_open
 from .models import CampaignFile
 
 CHUNK = 1 << 20
@@ -30,16 +30,15 @@ def campaign_dir(campaign_id: str) -> Path:
 
 def place(campaign_id: str, name: str, source: Path) -> str:
     """Move the finished file ``source`` into the store; returns its relative path."""
-    folder = campaign_dir(campaign_id)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = private_folder(campaign_dir(campaign_id))
+    os.chmod(source, 0o600)
     os.replace(source, folder / name)  # atomic on one filesystem (source is made in the store)
     return f"{campaign_id}/{name}"
 
 
 def scratch(campaign_id: str, name: str) -> Path:
     """A temporary path in the store for a file being written (same filesystem as ``place``)."""
-    folder = campaign_dir(campaign_id)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = private_folder(campaign_dir(campaign_id))
     return folder / f".{name}.{os.getpid()}.tmp"
 
 
@@ -79,10 +78,9 @@ SHARDS = "shards"
 def store_shard_result(shard_id: int, data: bytes) -> str:
     """Write a shard's result into the store (temporary name, then renamed); returns its
     relative path."""
-    folder = get_settings().files_root / SHARDS
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = private_folder(get_settings().files_root / SHARDS)
     tmp = folder / f".{shard_id}.{os.getpid()}.tmp"
-    with open(tmp, "wb") as f:
+    with private_open(tmp) as f:
         f.write(data)
     os.replace(tmp, folder / f"{shard_id}.bin")
     return f"{SHARDS}/{shard_id}.bin"

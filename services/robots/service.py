@@ -15,7 +15,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from ..campaigns.service import ANY, _Any
-from ..config import get_settings
+from ..config import get_settings, private_folder, private_open
 from .models import UploadedRobot
 
 BUILTIN_ALLOWED = "a built-in robot or an id from GET /v1/robots"
@@ -101,12 +101,12 @@ def materialize(*, db_session: Session, robot_id: str) -> bool:
     row = get(db_session=db_session, robot_id=robot_id)
     if row is None:
         return False
-    folder = robot_dir() / robot_id
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = private_folder(robot_dir() / robot_id)
     if row.end_link:
-        (folder / "end_link").write_text(row.end_link)
+        with private_open(folder / "end_link", "w") as f:
+            f.write(row.end_link)
     name = "source.zip" if row.data[:4] == b"PK\x03\x04" else "source.urdf"
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".source.")
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".source.")  # 0600
     with os.fdopen(fd, "wb") as f:
         f.write(row.data)
     os.replace(tmp, folder / name)

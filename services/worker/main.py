@@ -8,7 +8,7 @@ import logging
 import os
 
 from .. import migrate, observability
-from ..config import get_settings
+from ..config import get_settings, private_umask
 from .app import celery_app
 
 log = logging.getLogger("cef.worker")
@@ -37,6 +37,7 @@ def numba_threads(configured: int | None, concurrency: int, cores: int) -> int |
 
 
 def main(argv: list[str] | None = None) -> None:
+    private_umask()
     settings = get_settings()
     parser = argparse.ArgumentParser(prog="cef-worker", description=__doc__)
     parser.add_argument("--concurrency", type=int, default=settings.worker_concurrency,

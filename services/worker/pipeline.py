@@ -43,7 +43,7 @@ from ..campaigns import files as bundle_files
 from ..campaigns import results
 from ..campaigns import service as campaigns
 from ..campaigns.models import ACTIVE, Campaign, CampaignFile, Phase, Shard, ShardStatus, Status
-from ..config import get_settings
+from ..config import get_settings, private_open
 from ..database import session_scope, utcnow
 from . import lease
 
@@ -727,7 +727,7 @@ def _stored_file(campaign_id: str, name: str, write: Callable, digests: dict[str
     (``CEF_INLINE_FILE_BYTES``)."""
     path = bundle_files.scratch(campaign_id, name)
     try:
-        with open(path, "wb") as f:
+        with private_open(path) as f:
             write(f)
         size, digests[name] = path.stat().st_size, bundle_files.sha256_of(path)
         row = CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=size)

@@ -239,7 +239,9 @@ def test_delete_refuses_an_active_campaign(client, unit_env):
 
 def test_stored_bytes_quota_refuses_new_campaigns(client, finished, unit_env):
     """The unit key stores the finished campaign's files and shards; a quota at that size
-    refuses a new campaign with 403 naming the setting; one byte more admits it."""
+    refuses a new campaign with 403 naming the setting; a quota with room for what is
+    stored, what its queued and running campaigns are predicted to store and the new
+    campaign's prediction admits it (services/api/admission.py)."""
     from sqlalchemy import text
 
     from services.api.main import app
@@ -270,7 +272,7 @@ def test_stored_bytes_quota_refuses_new_campaigns(client, finished, unit_env):
         assert detail["field"] == "stored_bytes" and f"{stored:,} bytes" in detail["message"]
         assert "CEF_MAX_STORED_BYTES_PER_KEY" in detail["allowed"] and "cef delete" in detail["allowed"]
         assert client.get("/v1/campaigns").json()["total"] == total  # nothing was created
-        app.dependency_overrides[get_settings] = quota(stored + 1)
+        app.dependency_overrides[get_settings] = quota(stored + 2**40)
         admitted = client.post("/v1/campaigns", json=spec)
         assert admitted.status_code == 202, admitted.text
     finally:

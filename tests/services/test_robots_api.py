@@ -51,7 +51,7 @@ def test_another_keys_robot_is_404_and_refused_in_a_campaign(client, uploaded, u
     assert uploaded["id"] not in [r["id"] for r in client.get("/v1/robots", headers=other).json()["items"]]
     spec = {**copy.deepcopy(TINY_SPEC), "robot": uploaded["id"]}
     response = client.post("/v1/campaigns", json=spec, headers=other)
-    assert response.status_code == 422 and response.json()["detail"][0]["field"] == "robot"
+    assert response.status_code == 404 and response.json()["detail"][0]["field"] == "robot"  # SPEC §16: as unknown
 
 
 def test_campaign_with_an_uploaded_robot_succeeds(client, uploaded):

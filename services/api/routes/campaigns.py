@@ -9,8 +9,6 @@ from fastapi.responses import JSONResponse
 from kombu.exceptions import OperationalError as BrokerError
 from sqlalchemy.orm import Session
 
-from cefsim import cost
-from cefsim.reachability import check_spec
 from cefsim.spec import CampaignSpec
 
 from ...campaigns import service as campaigns
@@ -19,10 +17,9 @@ from ...campaigns.schemas import CampaignPage, CampaignRead
 from ...worker.app import enqueue_start
 from ..deps import CallerDep, CampaignDep, SessionDep, SettingsDep, owner_filter
 from ..errors import ApiError
-from ..limits import admit_campaign
+from .. import admission, tenancy
 from ..responses import CAMPAIGN_ERRORS as ERRORS
 from ..responses import errors
-from .robots import require_usable
 
 router = APIRouter(prefix="/campaigns", tags=["campaigns"])
 
@@ -50,12 +47,6 @@ def to_read(campaign: Campaign, db_session: Session) -> CampaignRead:
 DRY_RUN = {200: {"description": "dry_run=true: the cost estimate (SPEC §13) and the admission verdict; nothing stored"}}
 
 
-def admission(spec: CampaignSpec, settings) -> tuple[cost.CostEstimate, dict]:
-    """The spec's cost estimate (peak per process with the deployment's shards) and verdict."""
-    est = cost.estimate(spec, shard_motions=settings.shard_motions, max_shards=settings.max_shards)
-    return est, cost.verdict(est, settings.budgets())
-
-
 @router.post("", status_code=202, response_model=CampaignRead, responses={**ERRORS, **errors(403, 429, 503), **DRY_RUN})
 def submit(spec: CampaignSpec, db_session: SessionDep, caller: CallerDep, settings: SettingsDep,
            response: Response,
@@ -64,20 +55,18 @@ def submit(spec: CampaignSpec, db_session: SessionDep, caller: CallerDep, settin
     """Queue a campaign (SPEC §10 spec; unknown fields, out-of-range values and densities
     the robot's obstacles cannot reach are refused, and so is a campaign whose predicted
     cost exceeds CEF_MAX_CPU_SECONDS, CEF_MAX_STORED_BYTES or CEF_MEMORY_BUDGET, with 422
-    naming the factor). At most CEF_MAX_ACTIVE_CAMPAIGNS queued + running campaigns per key
-    (429), and none while the key's campaigns store CEF_MAX_STORED_BYTES_PER_KEY or more (403)."""
-    require_usable(db_session=db_session, robot=spec.robot, caller=caller)
-    check_spec(spec)
-    est, verdict = admission(spec, settings)
+    naming the factor; a robot that is neither built in nor the key's own upload is 404).
+    Per key (services/api/admission.py, the same for studies): at most
+    CEF_MAX_SUBMISSIONS_PER_MINUTE submissions a minute and CEF_MAX_ACTIVE_CAMPAIGNS queued
+    + running campaigns (429); stored bytes under CEF_MAX_STORED_BYTES_PER_KEY and
+    predicted CPU seconds in flight under CEF_MAX_CPU_SECONDS_PER_KEY, this campaign's
+    included (403)."""
+    est = admission.check(spec, db_session=db_session, caller=caller, settings=settings)
     if dry_run:
-        return JSONResponse({"estimate": est.to_dict(), **verdict}, status_code=200)
-    cost.admit(est, settings.budgets())
-    owner_id = None if caller is None else caller.id
-    try:
-        admit_campaign(db_session=db_session, owner_id=owner_id, settings=settings)
-    except ApiError:
-        db_session.rollback()
-        raise
+        return JSONResponse({"estimate": est.to_dict(), **admission.verdict(est, settings)}, status_code=200)
+    admission.within_budget(est, settings)
+    owner_id = tenancy.owner_id(caller)
+    admission.admit(db_session=db_session, owner_id=owner_id, settings=settings, new=[est])
     campaign = campaigns.create(db_session=db_session, spec=spec, owner_id=owner_id)
     db_session.commit()
     try:

@@ -19,7 +19,8 @@ from ...campaigns import placement as placement_service
 from ...campaigns import service as campaigns
 from ...campaigns.models import Campaign
 from ...config import get_settings
-from ..deps import CampaignDep, FinishedCampaignDep, SessionDep
+from .. import tenancy
+from ..deps import CallerDep, CampaignDep, FinishedCampaignDep, SessionDep
 from ..errors import ApiError
 from ..responses import CAMPAIGN_ERRORS as ERRORS
 
@@ -94,12 +95,13 @@ def files(campaign: CampaignDep, db_session: SessionDep) -> dict:
 
 
 @router.get("/files/{name}", responses=ERRORS)
-def download(campaign: FinishedCampaignDep, name: str, db_session: SessionDep) -> StreamingResponse:
+def download(campaign: FinishedCampaignDep, name: str, db_session: SessionDep, caller: CallerDep) -> StreamingResponse:
     """One bundle file, streamed. Only names of the bundle are served (no paths)."""
-    stored = campaigns.get_file(db_session=db_session, campaign_id=campaign.id, name=name)
-    if stored is None:
+    try:
+        stored = tenancy.resolve("file", name, db_session=db_session, caller=caller, campaign=campaign)
+    except ApiError as missing:
         names = campaigns.file_names(db_session=db_session, campaign_id=campaign.id)
-        raise ApiError(404, "name", f"{name!r} is not a file of this campaign", ", ".join(names))
+        raise ApiError(404, "name", f"{name!r} is not a file of this campaign", ", ".join(names)) from missing
     headers = {"Content-Length": str(stored.size), "Content-Disposition": f'attachment; filename="{stored.name}"'}
     return StreamingResponse(bundle_files.chunks(stored), media_type=stored.media_type, headers=headers)
 

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, Path, UploadFile
-
-from cefsim.errors import ParameterError
+from fastapi import APIRouter, File, Form, UploadFile
 
 from ...robots import service as robots
-from ..deps import CallerDep, SessionDep, owner_filter
+from ..deps import CallerDep, RobotDep, RobotId, SessionDep, owner_filter
 from ..errors import ApiError
 from ..responses import errors
 
@@ -18,7 +16,6 @@ router = APIRouter(prefix="/robots", tags=["robots"])
 # The largest upload (SPEC §16: 20 MiB compressed) plus room for the multipart framing.
 MAX_UPLOAD_BYTES = 20 * (1 << 20)
 MAX_REQUEST_BYTES = MAX_UPLOAD_BYTES + 64 * 1024
-RobotId = Annotated[str, Path(description="a built-in name or urdf-<12 hex digits>", max_length=64)]
 
 
 def _builtin(name: str) -> dict:
@@ -56,26 +53,6 @@ def list_robots(db_session: SessionDep, caller: CallerDep) -> dict:
 
 
 @router.get("/{robot_id}", responses=errors(401, 404, 422, 500))
-def get_robot(robot_id: RobotId, db_session: SessionDep, caller: CallerDep) -> dict:
+def get_robot(robot_id: RobotId, robot: RobotDep) -> dict:
     """One robot's summary; another key's upload is 404."""
-    from cefsim.robots import ROBOTS
-
-    if robot_id in ROBOTS:
-        return _builtin(robot_id)
-    row = robots.get(db_session=db_session, robot_id=robot_id, owner_id=owner_filter(caller))
-    if row is None:
-        raise ApiError(404, "robot_id", f"no robot {robot_id}", "ids from GET /v1/robots")
-    return _uploaded(row)
-
-
-def require_usable(*, db_session, robot: str, caller) -> None:
-    """A campaign's robot must be a built-in or one of the caller's uploads (422 naming
-    ``robot`` otherwise, before cefsim would fetch it). Built-ins need no simulator here;
-    an upload does (its reachable densities are computed from its geometry)."""
-    from cefsim.spec import ROBOT_NAMES
-
-    if robot in ROBOT_NAMES:
-        return
-    if robots.get(db_session=db_session, robot_id=robot, owner_id=owner_filter(caller)) is None:
-        raise ParameterError("robot", f"no robot {robot} among this key's uploads", robots.BUILTIN_ALLOWED)
-    robots.install()
+    return _builtin(robot_id) if robot is None else _uploaded(robot)

@@ -9,39 +9,28 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Path, Query, Response
+from fastapi import APIRouter, Body, Query, Response
 from kombu.exceptions import OperationalError as BrokerError
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from cefsim.reachability import check_spec
-from cefsim.errors import ParameterError
-from cefsim.study import StudySpec, admit_study, expand_study
+from cefsim.study import StudySpec, estimate_study, expand_study
 
-from ...auth.models import ApiKey
 from ...campaigns import service as campaigns
 from ...campaigns.models import Status
 from ...studies import service as studies
 from ...studies.models import Study
 from ...studies.schemas import StudyCampaignRead, StudyPage, StudyRead, StudySummary
 from ...worker.app import enqueue_start
-from ..deps import CallerDep, SessionDep, SettingsDep, owner_filter
+from .. import admission, tenancy
+from ..deps import CallerDep, SessionDep, SettingsDep, StudyDep, owner_filter
 from ..errors import ApiError
 from ..responses import CAMPAIGN_ERRORS as ERRORS
 from ..responses import errors
 
 router = APIRouter(prefix="/studies", tags=["studies"])
 
-StudyId = Annotated[str, Path(description="study id (32 hex digits)", max_length=64)]
 MAX_PAGE = 200
 MAX_OFFSET = 2**31 - 1
-
-
-def _study(study_id: str, db_session: Session, caller: ApiKey | None) -> Study:
-    study = studies.get(db_session=db_session, study_id=study_id, owner_id=owner_filter(caller))
-    if study is None:
-        raise ApiError(404, "study_id", f"no study {study_id}", "ids from GET /v1/studies")
-    return study
 
 
 def to_read(study: Study, db_session: Session) -> StudyRead:
@@ -63,47 +52,40 @@ def _summary(study: Study, db_session: Session) -> StudySummary:
                         progress=studies.progress(db_session=db_session, rows=rows), created_at=study.created_at)
 
 
-def _active_studies(db_session: Session, owner_id) -> int:
-    rows, _ = studies.page(db_session=db_session, limit=MAX_PAGE, offset=0, owner_id=owner_id)
-    active = 0
-    for study in rows:
-        status, _ = studies.status_of(study, studies.members(db_session=db_session, study=study))
-        active += status in (Status.queued.value, Status.running.value)
-    return active
-
-
 # What the body may hold (cefsim.study.StudySpec checks it; the campaign paths inside
 # ``base`` and ``axes`` are checked there too, naming the path).
 STUDY_BODY_SCHEMA = StudySpec.model_json_schema()
 
 
-@router.post("", status_code=202, response_model=StudyRead, responses={**ERRORS, **errors(429, 503)})
+def _where(axis_values: dict) -> str:
+    return ", ".join(f"{p}={v}" for p, v in axis_values.items()) or "the base spec"
+
+
+@router.post("", status_code=202, response_model=StudyRead, responses={**ERRORS, **errors(403, 429, 503)})
 def submit(db_session: SessionDep, caller: CallerDep, settings: SettingsDep, response: Response,
            body: Annotated[dict[str, Any], Body(description="a study spec (SPEC §14)", openapi_examples=None,
                                                 json_schema_extra=STUDY_BODY_SCHEMA)]) -> StudyRead:
-    """Expand the study, check every campaign (SPEC §10, reachable densities), estimate
-    the whole study and admit or refuse it (422 naming the dominant factor) before
-    anything is stored; then link existing campaigns with the same spec (same key) and
-    queue the rest. At most CEF_MAX_ACTIVE_CAMPAIGNS queued + running studies per key
-    (a study's campaigns do not count against the campaign limit)."""
+    """Expand the study and admit it as its campaigns would be one by one, before anything
+    is stored (services/api/admission.py): every campaign checked (SPEC §10, a robot of
+    the key's own or built in — else 404 —, reachable densities) and within the
+    per-campaign budgets (422 naming the campaign and the dominant factor); then, for the
+    campaigns not linked to an existing one with the same spec (same key), the key's
+    submission rate and active-campaign limit (429) and its stored-bytes and CPU-seconds
+    quotas (403). Then link the existing campaigns and queue the new ones."""
     plan = expand_study(body)
+    estimates: dict[str, object] = {}
     for c in plan.unique:
-        try:
-            check_spec(c.spec)
-        except ParameterError as err:
-            where = ", ".join(f"{p}={v}" for p, v in c.axis_values.items())
-            raise ParameterError(err.field, f"campaign at {where}: {err.message}", err.allowed) from None
-    estimate = admit_study(plan, settings.budgets())
-    owner_id = None if caller is None else caller.id
-    if caller is not None:
-        # Serialize this key's submissions, as campaigns do.
-        db_session.scalar(select(ApiKey.id).where(ApiKey.id == caller.id).with_for_update())
-    active = _active_studies(db_session, owner_filter(caller) if caller is not None else campaigns.ANY)
-    if active >= settings.max_active_campaigns:
-        db_session.rollback()
-        raise ApiError(429, "studies", f"{active} studies of this key are queued or running",
-                       f"at most {settings.max_active_campaigns} (CEF_MAX_ACTIVE_CAMPAIGNS); wait or cancel one",
-                       headers={"Retry-After": "30"})
+        where = _where(c.axis_values)
+        est = admission.check(c.spec, db_session=db_session, caller=caller, settings=settings, where=where,
+                              robot_field="axes.robot" if "robot" in c.axis_values else "base.robot")
+        admission.within_budget(est, settings, where)
+        estimates[c.campaign_id] = est
+    estimate = estimate_study(plan)
+    owner_id = tenancy.owner_id(caller)
+    admission.lock(db_session=db_session, owner_id=owner_id)
+    new = [estimates[c.campaign_id] for c in plan.unique
+           if studies.find_reusable(db_session=db_session, digest=c.spec.digest(), owner_id=owner_id) is None]
+    admission.admit(db_session=db_session, owner_id=owner_id, settings=settings, new=new, what="study", locked=True)
     study, new_ids = studies.create(db_session=db_session, plan=plan, estimate=estimate, owner_id=owner_id)
     db_session.commit()
     try:
@@ -131,16 +113,15 @@ def list_studies(
 
 
 @router.get("/{study_id}", response_model=StudyRead, responses=ERRORS)
-def status(study_id: StudyId, db_session: SessionDep, caller: CallerDep) -> StudyRead:
+def status(study: StudyDep, db_session: SessionDep) -> StudyRead:
     """Status, progress over all campaigns, and each point's axis values and campaign."""
-    return to_read(_study(study_id, db_session, caller), db_session)
+    return to_read(study, db_session)
 
 
 @router.post("/{study_id}/cancel", response_model=StudyRead, responses=ERRORS)
-def cancel(study_id: StudyId, db_session: SessionDep, caller: CallerDep) -> StudyRead:
+def cancel(study: StudyDep, db_session: SessionDep) -> StudyRead:
     """Cancel the study and its queued or running campaigns (a campaign another active
     study also uses goes on for it); cancelling a cancelled study is a no-op."""
-    study = _study(study_id, db_session, caller)
     state, _ = studies.status_of(study, studies.members(db_session=db_session, study=study))
     if state in (Status.succeeded.value, Status.failed.value):
         raise ApiError(409, "study_id", f"study already {state}", "queued or running studies")
@@ -150,8 +131,7 @@ def cancel(study_id: StudyId, db_session: SessionDep, caller: CallerDep) -> Stud
     return to_read(study, db_session)
 
 
-def _report(study_id: str, name: str, db_session: Session, caller: ApiKey | None) -> Response:
-    study = _study(study_id, db_session, caller)
+def _report(study: Study, name: str, db_session: Session) -> Response:
     state, _ = studies.status_of(study, studies.members(db_session=db_session, study=study))
     if state != Status.succeeded.value:
         raise ApiError(409, "study_id", f"study is {state}, its report exists once every campaign succeeded", "succeeded")
@@ -164,18 +144,18 @@ _FILE = {200: {"description": "the file", "content": {"application/json": {}, "t
 
 
 @router.get("/{study_id}/report.json", response_model=None, responses={**ERRORS, **_FILE})
-def report_json(study_id: StudyId, db_session: SessionDep, caller: CallerDep) -> Response:
+def report_json(study: StudyDep, db_session: SessionDep) -> Response:
     """The study's report.json (SPEC §14): the same bytes as ``cefsim study``."""
-    return _report(study_id, "report.json", db_session, caller)
+    return _report(study, "report.json", db_session)
 
 
 @router.get("/{study_id}/report.html", response_model=None, responses={**ERRORS, **_FILE})
-def report_html(study_id: StudyId, db_session: SessionDep, caller: CallerDep) -> Response:
+def report_html(study: StudyDep, db_session: SessionDep) -> Response:
     """The study's report for people: the paper comparison and the figures of the whole matrix."""
-    return _report(study_id, "report.html", db_session, caller)
+    return _report(study, "report.html", db_session)
 
 
 @router.get("/{study_id}/table.csv", response_model=None, responses={**ERRORS, **_FILE})
-def table_csv(study_id: StudyId, db_session: SessionDep, caller: CallerDep) -> Response:
+def table_csv(study: StudyDep, db_session: SessionDep) -> Response:
     """One row per campaign × density: axis values, P(SDC-C), FIT, SIL, FI runs, speedup, error vs exhaustive."""
-    return _report(study_id, "table.csv", db_session, caller)
+    return _report(study, "table.csv", db_session)
