@@ -36,7 +36,7 @@ CROSS_FIELD_REFUSALS = (
     ("heuristic", "is not available for"),
     ("density", "is not a density of this campaign"),
     ("budget", " bits"),
-    ("robot", "among this key's uploads"),
+    ("campaigns", "queued or running"),  # a study adding more campaigns than CEF_MAX_ACTIVE_CAMPAIGNS
     ("accelerator_options.address_bits", "has no address width to set"),  # only A3 / A3_scaled have one
     # Admission (SPEC §13): a campaign's predicted cost against the deployment's budgets.
     ("peak_bytes", "exceeds the budget"), ("cpu_seconds", "exceeds the budget"), ("stored_bytes", "exceeds the budget"),  # a well-formed id of a robot this key never uploaded
