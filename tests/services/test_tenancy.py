@@ -517,3 +517,37 @@ def test_service_processes_run_with_a_private_umask(monkeypatch):
         assert os.umask(0o022) == SERVICE_UMASK == 0o077
     finally:
         os.umask(old)
+
+
+@pytest.mark.integration
+def test_a_real_api_keeps_what_it_writes_private(tmp_path):
+    """cef-api under umask 000: an upload's materialized and unpacked files (written by
+    cefsim too) are 0600 in 0700 folders, like the data dir's databases."""
+    import os
+    import stat
+
+    import httpx
+
+    from services.launcher import LocalService
+
+    data = tmp_path / "data"
+    old = os.umask(0)
+    try:
+        env = {"CEF_DATA_DIR": str(data), "CEFSIM_ROBOT_DIR": str(data / "robots")}
+        with LocalService(env, workers=0, log_dir=tmp_path / "logs") as service:
+            headers = bearer((data / "api-key").read_text().strip())
+            response = httpx.post(f"{service.url}/v1/robots", headers=headers, timeout=120,
+                                  files={"file": ("arm.zip", robot_zip(0.25), "application/octet-stream")})
+            assert response.status_code == 201, response.text
+            robot = response.json()["id"]
+            spec = {**spec_with("environments.densities", ["D1"]), "robot": robot}
+            dry = httpx.post(f"{service.url}/v1/campaigns", params={"dry_run": "true"}, json=spec, headers=headers,
+                             timeout=120)
+            assert dry.status_code == 200, dry.text  # materializes the upload from the database
+    finally:
+        os.umask(old)
+    written = [p for p in (data / "robots").rglob("*")]
+    assert any(p.name == "robot.urdf" for p in written) and any(p.name.startswith("source.") for p in written)
+    for path in [data / "robots", *written]:
+        mode = stat.S_IMODE(path.stat().st_mode)
+        assert mode == (0o700 if path.is_dir() else 0o600), (path, oct(mode))
