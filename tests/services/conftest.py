@@ -97,6 +97,9 @@ def unit_env(tmp_path_factory) -> Iterator[dict]:
         mp.delenv(name, raising=False)
     mp.setenv("CEF_DATA_DIR", str(data))
     mp.setenv("CEF_SHARD_MOTIONS", SHARD_MOTIONS)
+    # The unit key submits from every test file of a process (the fuzz run alone makes
+    # dozens a minute); the rate limit has its own test (test_tenancy.py).
+    mp.setenv("CEF_MAX_SUBMISSIONS_PER_MINUTE", "0")
     from services.config import get_settings
 
     get_settings.cache_clear()
