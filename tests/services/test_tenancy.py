@@ -404,7 +404,10 @@ def test_made_up_methods_and_raw_paths_add_no_metric_series(client, finished):
 
     from services.api.main import app
 
-    assert routes <= {r.path for r in iter_route_contexts(app.routes)} | {"unmatched"}, routes
+    # (The registry is the process's: other tests' throwaway apps add their own templates.)
+    templates = {r.path for r in iter_route_contexts(app.routes)} | {"unmatched"}
+    assert {"/v1/campaigns", "/v1/campaigns/{campaign_id}", "/dashboard/{name}", "unmatched"} <= routes & templates
+    assert not any("/random/" in route or "/no/such" in route or "nope" in route for route in routes), routes
     assert "/v1/campaigns/{campaign_id}" in routes and "/dashboard/{name}" in routes
     assert not any(finished["id"] in route or "abc123" in route for route in routes)
     from services.observability import HTTP_METHODS as label_methods
