@@ -485,7 +485,7 @@ def test_the_file_store_is_private_whatever_the_umask(unit_env, tmp_path, monkey
     old = os.umask(0o022)
     try:
         files.store_shard_result(7, b"part")
-        pipeline._stored_file("c" * 32, "bits-A2.parquet", lambda f: f.write(b"x" * 10), {})
+        pipeline._stored_file("c" * 32, "report.html", lambda f: f.write(b"x" * 10), {}, {})
 
         class Blob:
             def to_bytes(self):
