@@ -154,6 +154,6 @@ PARQUET_OPTIONS = {
 def parquet_writer(target, schema):
     """A ``pyarrow.parquet.ParquetWriter`` on a path or binary file with
     :data:`PARQUET_OPTIONS`; the caller fixes the row-group size in ``write_table``."""
-    import pyarrow.parquet as pq
+    import pyarrow.parquet as pq  # deferred: heavy, only the exports need it
 
     return pq.ParquetWriter(target, schema, **PARQUET_OPTIONS)

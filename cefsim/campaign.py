@@ -56,6 +56,7 @@ from . import mcu as _mcu
 from .mcu import McuCounts, McuCountsParts, McuPart, McuParts, McuPlan, McuResults, McuSummary, is_mcu
 from .spec import CampaignSpec
 from .store import ArtifactStore, environments_key, motion_set_key
+from .analysis.phase2 import as_counts_parts
 
 __all__ = [
     "CampaignResults", "EnvironmentSet", "Image", "MotionSet", "Phase1Result", "Phase2Counts", "Phase2Plan",
@@ -416,7 +417,6 @@ def write_bits(results: CampaignResults, target) -> None:
 
 
 def _counts_parts(counts, image: Image) -> Phase2Parts:
-    from .analysis.phase2 import as_counts_parts
 
     return as_counts_parts(counts, image.fault_sites)
 

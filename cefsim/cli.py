@@ -51,7 +51,7 @@ class _Bars:
                 print(f"{stage}: {total:,} done in {now - self.since:.1f} s", file=self.stream, flush=True)
                 self.since = now
             return
-        from tqdm import tqdm
+        from tqdm import tqdm  # deferred: only a terminal's progress bars need it
 
         bar = self.bars.get(stage)
         if bar is None:

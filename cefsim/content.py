@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
+from numpy.lib import format as npy
 
 BLOCK_BYTES = 16 << 20
 
@@ -83,7 +84,7 @@ class _opened:
 
 
 def _parquet_digest(source) -> str:
-    import pyarrow.parquet as pq
+    import pyarrow.parquet as pq  # deferred: heavy, and only Parquet files need it
 
     pf = pq.ParquetFile(source)
     schema = pf.schema_arrow
@@ -131,8 +132,6 @@ def _npz_digest(source) -> str:
 
 
 def _npy_header(f) -> tuple[np.dtype, tuple[int, ...], bool]:
-    from numpy.lib import format as npy
-
     version = npy.read_magic(f)
     shape, fortran, dtype = (npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0)(f)
     return np.dtype(dtype), tuple(shape), bool(fortran)

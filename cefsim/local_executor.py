@@ -40,6 +40,7 @@ from .spec import CampaignSpec
 from .store import ArtifactStore
 from .study import Study, StudyCampaign
 from .study_report import study_bundle
+from .cost import shard_count
 
 START = "start"
 # The motion set is swept as one block-aligned range in process (one process, nobody to
@@ -253,7 +254,6 @@ def _start(w: Walk, step) -> list[Message]:
             w.roadmap = cc.prepare_roadmap(spec, lambda done, _: say(done, total))
             return w.send("sweep_shard")
     w.image = w.compute(step)(spec, w.motion_set, w.say("image"))
-    from .cost import shard_count
 
     n = w.motion_set.n_motions
     w.ranges = cc.motion_shards(n, w.n_shards or shard_count(n))

@@ -53,6 +53,12 @@ from .errors import require
 from .analysis.event_sdc import event_sdc_counts
 from .events import EventPhase1Result, bit_cef, event_flips, event_layout, run_event_phase1
 from .events.layout import event_origin
+from .accelerators import accelerator_of
+from .analysis.mitigation import placement_map
+from .analysis.report import applicable_heuristics, density_access, fit_scale, heuristic_ordering, plain
+from .events import EventsParquetWriter
+from .events.engine import touching_counts
+from .phase1 import report_block_motions
 
 MCU_STREAM = 0x4D435032  # seed label of the event sampling hash ("MCP2")
 FULL = 1 << 53  # inclusion threshold meaning "every row"
@@ -528,7 +534,6 @@ def _blocks(spec, image, parts: McuParts, counts):
     """Per report block (motions ``[a, b)``, :func:`~cefsim.phase1.report_block_motions`):
     ``(a, b, (ids, cef, m_ids, m_sdc), (ecc ids, ecc cef, ecc m_ids, ecc m_sdc))``, the rows with
     C ≠ ∅ and the measurements among them, unprotected and under SEC-DED."""
-    from .phase1 import report_block_motions
 
     layout = layout_of(spec, image)
     take = _counts_stream(counts)
@@ -646,8 +651,6 @@ def mcu_section(spec, image, parts: McuParts, plan: McuPlan, counts, envs, singl
     a few times). ``single`` is the density's single-bit section (its FIT goes beside, its
     ``P(SDC)`` is ``P(SDC | 1)``) and ``single_models()`` its per-bit models
     (:func:`cefsim.campaign.single_bit_models`), size 1's part of the event model."""
-    from .accelerators import accelerator_of
-    from .analysis.report import fit_scale, plain
 
     bits_cdm, reuse_n, fit_raw, _ = fit_scale(spec, image, single_fault_sites(image))
     shares_ = shares(spec)
@@ -751,7 +754,6 @@ def _event_model(spec, image, parts: McuParts, plan: McuPlan, counts, envs, acce
     """The :class:`EventModel` of one density and the orderings of every applicable
     heuristic (``cef``/``cs_volume``: word sums of the bits' event-averaged CEF / CS
     volume; ``ideal``: the model's word FIT)."""
-    from .analysis.report import applicable_heuristics, density_access, heuristic_ordering
 
     shares_ = shares(spec)
     layout = layout_of(spec, image)
@@ -777,8 +779,6 @@ def mcu_placement(spec, image, parts: McuParts, plan: McuPlan, counts, single_mo
     """Placement map (SPEC §8) of an mcu campaign's density: the structures a heuristic
     protects for ``budget``, with the event FIT left — the report's ``mcu`` curves at that
     budget (``single_models``: the density's single-bit per-bit models, size 1's)."""
-    from .analysis.mitigation import placement_map
-    from .analysis.report import applicable_heuristics, fit_scale
 
     allowed = applicable_heuristics(image.accelerator)
     require(heuristic in allowed, "heuristic", f"{heuristic!r} does not apply to {image.accelerator}", ", ".join(allowed))
@@ -865,7 +865,6 @@ def write_events(target, spec, image, mcu: McuResults) -> None:
     """``events-<A>.parquet`` (SPEC §15) Phase-1 part by part, each with the densities'
     measurements of its motions (same bytes however the motions were split into parts
     only if the parts are the same; the parts are the shards' motion ranges)."""
-    from .events import EventsParquetWriter
 
     layout = layout_of(spec, image)
     names = [f"sdc_{label}" for label in mcu.counts]
@@ -912,7 +911,6 @@ def chunked_bit_cef(p: EventPhase1Result, layout, shares_: dict) -> tuple[np.nda
 def _word_scores(p: EventPhase1Result, layout, shares_: dict, cef_out: np.ndarray, cs_out: np.ndarray) -> None:
     """Add each word's sums of its bits' event-averaged CEF and CS volume (the rules of
     ``bit_cef``, both columns in one pass over the rows) to ``cef_out`` / ``cs_out``."""
-    from .events.engine import touching_counts
 
     weight_of = np.array([shares_.get(k, 0.0) for k in range(9)])
     for piece in _motion_chunks(p, layout):

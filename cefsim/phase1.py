@@ -483,7 +483,7 @@ class BitsParquetWriter:
 
     def __init__(self, path, image: Image, sdc_names: list[str] | tuple[str, ...] = (),
                  float_names: list[str] | tuple[str, ...] = ()):
-        import pyarrow as pa
+        import pyarrow as pa  # deferred: heavy, only the export needs it
 
         self._pa = pa
         self.image, self.sdc_names, self.float_names = image, tuple(sdc_names), tuple(float_names)

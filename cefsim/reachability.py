@@ -30,7 +30,7 @@ def reachable_density_range(robot: str, grid: int) -> tuple[float, float]:
     entry = _table().get("ranges", {}).get(robot, {}).get(str(int(grid)))
     if entry is not None:
         return float(entry[0]), float(entry[1])
-    from .environments import reachable_density_range as compute
+    from .environments import reachable_density_range as compute  # deferred: the API imports this module light
 
     return compute(robot, grid)
 
@@ -50,8 +50,8 @@ def check_spec(spec: CampaignSpec) -> None:
 
 
 def build_table(robots) -> dict:
-    from .environments import reachable_density_range as compute
-    from .store import GEOMETRY_VERSION
+    from .environments import reachable_density_range as compute  # deferred: the API imports this module light
+    from .store import GEOMETRY_VERSION  # deferred: as above
 
     return {"geometry_version": GEOMETRY_VERSION,
             "ranges": {robot: {str(g): list(compute(robot, g)) for g in GRIDS} for robot in robots}}

@@ -19,6 +19,8 @@ import argparse
 import sys
 import time
 
+from .spec import parse_spec
+
 # A2 first: its mcu kernels are the longest compile (76 s cold) and the suite's first mcu
 # tests (test_ecc, test_faults) reach them; test_cost's mcu campaign runs last (after_warm)
 ACCELERATORS = ("A2", "A1", "A3", "A3_scaled", "A4")
@@ -27,8 +29,6 @@ MCU = {"kind": "mcu", "sizes": {"1": 0.9, "2": 0.08, "3": 0.02}}
 
 def warm_specs():
     """The campaigns whose runs compile every kernel, most expensive compiles first."""
-    from .spec import parse_spec
-
     base = {"robot": "jaco2", "motion_set": {"poses": 16, "motions": 32, "grid": 8, "seed": 1},
             "environments": {"densities": ["D1"], "count": 20, "seed": 2}}
     for interleave, mode in ((2, "cef-aware"), (1, "exhaustive")):
@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--progress", metavar="FILE",
                    help="append a line per campaign done (accelerator, mode, fault model, interleave), then 'done'")
     args = p.parse_args(argv)
-    from .local_executor import run_campaign
+    from .local_executor import run_campaign  # deferred: --help and --progress parsing stay fast
 
     start = time.perf_counter()
     for spec in warm_specs():

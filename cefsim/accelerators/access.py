@@ -28,6 +28,7 @@ import numpy as np
 
 from ..grid import check_grid
 from .base import Image
+from .octree import _node_cubes
 
 # every word read once per query: parallel-compare registers (A1, A2), the flattened
 # octree as the paper describes it (A4)
@@ -49,7 +50,6 @@ def _address_mask(image: Image, address_bits: int | None) -> int:
 def node_cubes(image: Image, start: int = 0, stop: int | None = None, address_bits: int | None = None) -> np.ndarray:
     """A3/A3_scaled: cube ``(x, y, z, size)`` of each entry of motions ``[start, stop)`` in
     the fault-free tree (int64, ``(n_words, 4)``), size 0 for entries not in use."""
-    from .octree import _node_cubes
 
     stop = image.n_motions if stop is None else int(stop)
     w0, w1 = int(image.indptr[start]), int(image.indptr[stop])

@@ -19,7 +19,6 @@ import numpy as np
 from numba import njit, prange
 
 from ..archive import NpzArchive
-from ..grid import check_grid
 
 Progress = Callable[[int, int], None] | None
 

@@ -26,6 +26,9 @@ import numpy as np
 
 from ..errors import require
 from .fit import fit_rate
+from ..events.engine import EVENT_BATCH, EventPhase1Result, box_phase1, candidate_events, flip_cef
+from ..events.layout import EventLayout, all_events, check_sizes, event_counts, event_flips
+from .event_sdc import flip_sdc_counts
 
 CORRECTED, DUE, PASSES = 0, 1, 2
 OUTCOMES = {CORRECTED: "corrected", DUE: "due", PASSES: "passes"}
@@ -72,7 +75,6 @@ def ecc_event_counts(layout, sizes, start: int = 0, stop: int | None = None) -> 
     row, so one representative row per row width is classified and multiplied by the
     number of such rows (no enumeration of the ~10⁹ events of A4).
     """
-    from ..events.layout import EventLayout, all_events, check_sizes, event_flips
 
     stop = layout.n_motions if stop is None else stop
     sizes = check_sizes(sizes)
@@ -107,8 +109,6 @@ def due_fit(bits_cdm: int, counts: dict, shares: dict, fit_raw: float, reuse_n: 
 def ecc_event_sdc(image, motion_set, layout, ids: np.ndarray, envs) -> tuple[np.ndarray, np.ndarray]:
     """``(outcome int8, sdc int64)`` per event (ids ascending): SDC-C counts of what ECC
     lets through (0 for corrected and DUE events)."""
-    from ..events.layout import event_flips
-    from .event_sdc import flip_sdc_counts
 
     ids = np.asarray(ids, dtype=np.int64)
     require(bool(np.all(np.diff(ids) > 0)), "ids", "event ids are not ascending and unique", "sorted unique ids")
@@ -121,8 +121,6 @@ def run_ecc_phase1(image, motion_set, layout, sizes, start: int = 0, stop: int |
     are the ``PASSES`` events whose residual has an effect, with the residual's CEF and
     CS volume (``events`` still counts all event sites, so ``p_sdc_by_size`` on it and
     on residual SDC-C counts gives ``P(SDC | k)`` under ECC)."""
-    from ..events.engine import EVENT_BATCH, EventPhase1Result, box_phase1, candidate_events, flip_cef
-    from ..events.layout import check_sizes, event_counts, event_flips
 
     sizes = check_sizes(sizes)
     stop = image.n_motions if stop is None else stop
@@ -186,7 +184,6 @@ def word_fit_scores(
         Exact per word for ``I = 1``; with interleaving an event spans words whose
         protection is assumed equal.
     """
-    from ..events.layout import event_flips
 
     ids = np.asarray(ids, dtype=np.int64)
     flip_ptr, word, mask = event_flips(layout, ids)

@@ -38,6 +38,7 @@ from .fit import MBIT, SIL_BOUNDS
 from .kernels import blocked_sum, greedy_upgrade_counts
 from .knapsack import RELATIVE_TOLERANCE, SortedFit, cheapest_counts, techniques_from_counts
 from .sampling import stream_rng
+from ..phase1 import Phase1Parts
 
 LATCH_ACCELERATORS = ("A1", "A2")
 # SEC-DED check bits per word (SPEC §8); corrects every single-bit error.
@@ -288,7 +289,6 @@ def word_sums(phase1, image, column: str) -> np.ndarray:
     (``(n_words,)``, exact integers), part by part (a word's bits are in one part, so the
     sums do not depend on the parts); both columns come from one pass and are kept on
     the parts object."""
-    from ..phase1 import Phase1Parts
 
     wb = int(image.word_bits)
     if not isinstance(phase1, Phase1Parts):

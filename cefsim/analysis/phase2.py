@@ -35,6 +35,11 @@ from .kernels import (
 )
 from .sampling import group_sample_sizes, leveugle_n, sample_without_replacement, stream_rng
 from .stats import INTERVAL_METHOD, clopper_pearson, effective_size, mover_interval, wilson_interval
+from dataclasses import replace
+from ..accelerators import accelerator_of
+from ..phase1 import as_parts, fault_effects
+from .sequential import CefGroups, CefRounds, GroupTally, RoundConfig, UniformRounds, fi_run_counts, group_intervals, margin_report, next_round, next_uniform_round, round_positions, uniform_margin_report, uniform_pairs
+from .stats import DESIGN_INTERVAL_METHOD, interval_margin
 
 MODES = ("cef-aware", "uniform", "exhaustive")
 # Candidate bits per kernel call; bounds the memory of fault effects and indices.
@@ -225,7 +230,6 @@ def plan_phase2(
 
 
 def _as_parts(phase1, image):
-    from ..phase1 import as_parts  # cefsim.phase1 imports the accelerators, which import this package
 
     return as_parts(phase1, image)
 
@@ -326,7 +330,6 @@ def run_phase2_shard(
     Phase2Counts
         One row per measured site in the range (exhaustive: one per Phase-1 row).
     """
-    from ..phase1 import fault_effects
 
     stop = motion_set.n_motions if stop is None else int(stop)
     require(envs.n_environments == plan.n_environments, "envs", "environment count differs from the plan", f"{plan.n_environments}")
@@ -347,7 +350,6 @@ def run_phase2_shard(
     n_voxels = int(motion_set.grid) ** 3
     if plan.mode != "uniform" and image.accelerator in OCTREE_ACCELERATORS:
         # straight from the octree words: no C_b / A_b lists (A_b of upper nodes is huge)
-        from ..accelerators import accelerator_of
 
         k = int(motion_set.grid).bit_length() - 1
         cube_bits, level_off = cube_env_bitsets(env_indptr, env_voxels, k)
@@ -540,7 +542,6 @@ def density_tally(plan: Phase2Plan, summed: Callable[[], "Phase2Tally | None"], 
     total = summed()
     if total is None:
         return None
-    from dataclasses import replace
 
     return replace(total, zero_rows=int(_as_parts(phase1, image).summary.cef_rows[0]))
 
@@ -711,8 +712,6 @@ def estimate(
 
 def _sampled_entry(plan, totals, groups, p_sdc, rounds, *, bits_cdm, fit_raw, reuse_n) -> dict:
     """Density entry of a sampled mode run in rounds (see :func:`estimate`)."""
-    from .sequential import fi_run_counts
-    from .stats import DESIGN_INTERVAL_METHOD, interval_margin
 
     config, n_rounds, zero_rows = rounds
     report, design = rounds_entry(plan, totals, config, n_rounds, zero_rows)
@@ -747,7 +746,6 @@ def _sampled_entry(plan, totals, groups, p_sdc, rounds, *, bits_cdm, fit_raw, re
 
 def replace_groups(groups: GroupEstimates, low: np.ndarray, high: np.ndarray) -> GroupEstimates:
     """``groups`` with other intervals (NaN kept where the group's had none: nothing sampled)."""
-    from dataclasses import replace
 
     none = np.isnan(groups.ci_low) | np.isnan(groups.ci_high)
     return replace(groups, ci_low=np.where(none, np.nan, low), ci_high=np.where(none, np.nan, high))
@@ -779,7 +777,6 @@ def round_config(
     expected_p=None, m_policy: str = "per-group", max_rounds: int, max_fi_runs=None,
 ):
     """The :class:`~cefsim.analysis.sequential.RoundConfig` of a density's rounds."""
-    from .sequential import RoundConfig
 
     return RoundConfig(seed=seed, label=str(label), mode=mode, confidence=float(confidence),
                        error_margin=float(error_margin), margin=margin, M=M, expected_p=expected_p,
@@ -796,9 +793,6 @@ def round_state(plan: Phase2Plan, config, zero_rows: int, sizes: tuple, totals: 
     """The sequential library's state after the rounds ``sizes`` whose counts add up to
     ``totals`` (``None``: no round measured yet). ``zero_rows``: Phase-1 rows of CEF 0
     (the CEF-0 group's population, :func:`plan_phase2`)."""
-    from dataclasses import replace
-
-    from .sequential import CefGroups, CefRounds, GroupTally, UniformRounds
 
     if plan.mode == "uniform":
         n_eval, sdc = (0, 0) if totals is None else (int(totals.n_eval), int(totals.sdc_total))
@@ -815,9 +809,6 @@ def next_round_plan(plans: list[Phase2Plan], phase1, image, config, totals: Phas
     """The plan of the round after ``plans`` (rounds 0…r, whose counts add up to
     ``totals``), or ``None`` when the rounds are over (margin met, a cap, population
     exhausted). Exhaustive campaigns have one round."""
-    from dataclasses import replace
-
-    from .sequential import next_round, next_uniform_round, round_positions, uniform_pairs
 
     base = plans[0]
     if base.mode == "exhaustive":
@@ -845,9 +836,6 @@ def next_round_plan(plans: list[Phase2Plan], phase1, image, config, totals: Phas
 def first_round_plan(plan: Phase2Plan, phase1, image, config) -> Phase2Plan:
     """Round 0: ``plan`` (:func:`plan_phase2`) unless ``max_fi_runs`` trims the pilot, then
     the trimmed draw (the same streams)."""
-    from dataclasses import replace
-
-    from .sequential import next_round, next_uniform_round, round_positions
 
     if plan.mode == "exhaustive" or config.max_fi_runs is None:
         return plan
@@ -857,7 +845,6 @@ def first_round_plan(plan: Phase2Plan, phase1, image, config) -> Phase2Plan:
         size = next_uniform_round(state) or 0
         if size == plan.sites.size:
             return plan
-        from .sampling import sample_without_replacement
 
         ids = sample_without_replacement(stream_rng(config.seed, "phase2", "uniform", config.label),
                                          int(plan.fault_sites) * plan.n_environments, int(size))
@@ -875,7 +862,6 @@ def rounds_entry(plan: Phase2Plan, totals: Phase2Tally, config, rounds: int, zer
     ``report`` the :func:`~cefsim.analysis.sequential.margin_report` (uniform:
     ``uniform_margin_report``) dict, ``groups`` the per-group ``(p, low, high)`` of a
     cef-aware relative margin (design-effect intervals) or ``None``."""
-    from .sequential import group_intervals, margin_report, uniform_margin_report
 
     if plan.mode == "uniform":
         state = round_state(plan, config, zero_rows, (0,) * int(rounds), totals)

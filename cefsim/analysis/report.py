@@ -34,6 +34,11 @@ from .mitigation import (
 )
 from ..errors import require
 from .phase2 import as_counts_parts, estimate, group_estimates, tally
+from ..accelerators import accelerator_of
+from ..accelerators.access import cef_share_counts, environment_access_counts, merge_share_counts
+from ..phase1 import as_parts, report_blocks
+from .compare import compare_curves, geometric_mean
+from .phase2 import round_config
 
 
 def plain(value):
@@ -126,7 +131,6 @@ def density_models(plan, phase1, counts, image, groups, totals, sums: dict | Non
     pass per call; each block's Phase-1 rows and counts read from their parts).
     ``sums`` (:class:`~cefsim.analysis.mitigation.WordSums`): filled from the same rows
     during a pass, so the ``cef``/``cs_volume`` orders need no pass of their own."""
-    from ..phase1 import as_parts, report_blocks
 
     parts, counts = as_parts(phase1, image), as_counts_parts(counts, plan.fault_sites)
     blocks = report_blocks(image)
@@ -144,7 +148,6 @@ def density_models(plan, phase1, counts, image, groups, totals, sums: dict | Non
 
 def fit_scale(spec, image, phase1) -> tuple[int, int, float, float]:
     """``(bits_cdm, reuse_n, fit_raw, FIT per unit of mean P(SDC-C))`` of a campaign (Eq. 2)."""
-    from ..accelerators import accelerator_of
 
     acc = accelerator_of(image)
     bits_cdm = int(acc.bits_cdm(image))
@@ -156,7 +159,6 @@ def fit_scale(spec, image, phase1) -> tuple[int, int, float, float]:
 def heuristic_ordering(name: str, *, spec, image, phase1, access=None, model=None, curve: bool = False):
     """The seeded protection order of heuristic ``name`` (``model`` for ``ideal``,
     ``access`` for ``access_frequency``); ``curve``: as the curves need it."""
-    from ..accelerators import accelerator_of
 
     if name == "ideal":
         return make_ordering("ideal", phase1=phase1, image=image, seed=spec.seed, ideal=model, curve=curve)
@@ -182,7 +184,6 @@ def density_placement(spec, image, phase1, plan, counts, heuristic: str, budget,
 
 def spec_round_config(spec, seed=0, label: str = ""):
     """The spec's Phase-2 round configuration (SPEC §6) for a density's sampling ``seed``."""
-    from .phase2 import round_config
 
     return round_config(spec.mode, seed=seed, label=label, confidence=spec.confidence, error_margin=spec.error_margin,
                         margin=spec.margin, M=spec.M, expected_p=spec.expected_p, m_policy=spec.m_policy,
@@ -200,7 +201,6 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
     ``cef``/``cs_volume`` scores in one pass; the curves from the models kept on local
     disk). ``totals``: the density's :func:`tally` if known (the service sums its
     shards' stored tallies, :func:`~cefsim.analysis.phase2.density_tally`), else read."""
-    from ..accelerators import accelerator_of
 
     bits_cdm, reuse_n, fit_raw, scale = fit_scale(spec, image, phase1)
     if envs is not None:  # access frequency measured on this density's environments (SPEC §8)
@@ -221,7 +221,6 @@ def density_section(spec, image, phase1, plan, counts, density_percent: float, a
         totals = tally(plan, phase1, counts, image)
     sequential = None
     if plan.mode != "exhaustive":
-        from ..phase1 import as_parts
 
         zero_rows = int(as_parts(phase1, image).summary.cef_rows[0])
         sequential = (spec_round_config(spec), int(rounds), zero_rows)
@@ -264,7 +263,6 @@ def cef_over_section(curves: Mapping[str, dict]) -> dict:
     f = 0.01…0.99 with its count of finite points, and where each curve reaches FIT 0
     (:func:`cefsim.analysis.compare.compare_curves`). ``ideal`` is among the X (the paper's
     "lower FIT rate than ideal", < 1 where ideal does better)."""
-    from .compare import compare_curves
 
     if "cef" not in curves:
         return {}
@@ -276,7 +274,6 @@ def cef_over_summary(densities: Mapping[str, dict]) -> dict:
     :func:`cefsim.analysis.compare.per_accelerator` pools one accelerator (the paper's
     per-accelerator figure; studies then pool across accelerators with
     :func:`~cefsim.analysis.compare.pool`), with the densities it used."""
-    from .compare import geometric_mean
 
     out: dict = {}
     names = []
@@ -296,7 +293,6 @@ def cef_over_summary(densities: Mapping[str, dict]) -> dict:
 def density_access(image, envs):
     """Reads of every word over one collision query per environment of the density, its
     obstacle voxels as input (SPEC §8; :func:`~cefsim.accelerators.access.environment_access_counts`)."""
-    from ..accelerators.access import environment_access_counts
 
     return environment_access_counts(image, envs)
 
@@ -350,8 +346,6 @@ def octree_shares(image, phase1) -> dict:
     use (reached by the fault-free tree), summed Phase-1 part by part; ``{}`` otherwise."""
     if image.accelerator not in ("A3", "A3_scaled"):
         return {}
-    from ..accelerators.access import cef_share_counts, merge_share_counts
-    from ..phase1 import as_parts
 
     merged = merge_share_counts([cef_share_counts(part, image) for part in as_parts(phase1, image)])
     return {"entry_shares": merged}
@@ -397,7 +391,7 @@ def _svg(fig) -> str:
 
 
 def _pyplot():
-    import matplotlib
+    import matplotlib  # deferred: heavy, only the figures need it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -26,6 +26,7 @@ import numpy as np
 from scipy import stats
 
 from .sampling import normal_quantile
+from ..errors import require
 
 INTERVAL_METHOD = (
     "per group: Wilson score interval, bit as sampling unit, finite-population "
@@ -215,6 +216,5 @@ def interval_margin(estimate: float, low: float, high: float, margin: str, error
 
 
 def require_margin(margin: str) -> None:
-    from ..errors import require
 
     require(margin in MARGINS, "margin", f"{margin!r} is unknown", " | ".join(MARGINS))

@@ -37,6 +37,7 @@ from .layout import (
     events_touching,
     valid_events,
 )
+from .layout import cell_position
 
 EVENT_BATCH = 256  # motions per kernel call with event lists: a batch holds ~10⁶–10⁷ events
 A4_BATCH = 1024  # A4 lists no events: its rows (~1 kB a motion) bound a batch, as in single-bit Phase 1
@@ -419,7 +420,6 @@ def run_event_phase1(
 
 def touching_counts(layout: EventLayout, size: int, word: np.ndarray, bit: np.ndarray) -> np.ndarray:
     """Number of event sites of ``size`` that flip each given cell (global word, bit)."""
-    from .layout import cell_position
 
     row, column, width = cell_position(layout, word, bit)
     I, C = layout.interleave, layout.columns

@@ -15,6 +15,7 @@ import numpy as np
 from ..archive import parquet_writer
 from .engine import EventPhase1Result
 from .layout import EventLayout
+from ..phase1 import BITS_ROW_GROUP
 
 
 def _lookup(keys: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -32,7 +33,7 @@ class EventsParquetWriter:
     """
 
     def __init__(self, path, sdc_names: list[str] = ()):
-        import pyarrow as pa
+        import pyarrow as pa  # deferred: heavy, only the export needs it
 
         self._names = list(sdc_names)
         fields = [(n, pa.int32()) for n in ("motion", "row", "column", "size", "cef", "cs_volume")]
@@ -46,7 +47,7 @@ class EventsParquetWriter:
     def write(self, phase1: EventPhase1Result, layout: EventLayout, sdc_columns: dict | None = None) -> None:
         """One shard: its Phase 1 rows plus measured events (``{"sdc_<d>": counts}``, each
         with ``event`` int64 and ``sdc`` int64, e.g. ``EventSdcCounts``) of that shard."""
-        import pyarrow as pa
+        import pyarrow as pa  # deferred: heavy, only the export needs it
 
         measured = {
             name: (np.asarray(m.event, dtype=np.int64), np.asarray(m.sdc, dtype=np.int64))
@@ -83,11 +84,10 @@ class EventsParquetWriter:
             self._last = int(rows[-1])
 
     def _flush(self, final: bool) -> None:
-        from ..phase1 import BITS_ROW_GROUP
 
         if not self._pending_rows or (not final and self._pending_rows < BITS_ROW_GROUP):
             return
-        import pyarrow as pa
+        import pyarrow as pa  # deferred: heavy, only the export needs it
 
         table = pa.concat_tables(self._pending).combine_chunks()
         n = table.num_rows if final else table.num_rows // BITS_ROW_GROUP * BITS_ROW_GROUP

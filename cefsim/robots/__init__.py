@@ -93,7 +93,7 @@ def _builtin(name: str) -> Robot:
     if name in PAPER_ROBOTS:
         path = DATA_DIR / f"{name}.urdf"
         return build_robot(name, Source(path.read_bytes(), "", {}, None), path)
-    import pybullet_data
+    import pybullet_data  # deferred: only the built-in URDFs' meshes need it
 
     relative, end_link = PYBULLET_ROBOTS[name]
     path = Path(pybullet_data.getDataPath()) / relative

@@ -261,7 +261,7 @@ def count_triangles(data: bytes, kind: str) -> int:
 
 def load_mesh_points(data: bytes, kind: str, ref: str) -> tuple[np.ndarray, int]:
     """Vertices ``(n, 3)`` m of a mesh file's triangles and its triangle count (trimesh)."""
-    import trimesh
+    import trimesh  # deferred: heavy, only mesh uploads need it
 
     try:
         mesh = trimesh.load_mesh(io.BytesIO(data), file_type=kind, process=False)
