@@ -255,13 +255,54 @@ def estimate_campaign(spec: CampaignSpec) -> CampaignCost:
 StudyBudgets = cost.Budgets
 
 
+def _shared_inputs(spec: CampaignSpec) -> dict[str, tuple]:
+    """The content a campaign shares with others, by what the service keys it on: the
+    motion set (robot, motion set), the environments (and the grid they are on), the
+    image and Phase 1 (and the accelerator variant). Steps and stored parts of one key
+    are computed and stored once per study (``run_study``, the service's content keys)."""
+    motion_set = (spec.robot, spec.motion_set.model_dump_json())
+    phase1 = motion_set + (spec.accelerator_variant(),)
+    environments = motion_set + (spec.environments.model_dump_json(),)
+    return {"motion_set": motion_set, "swept_voxels": motion_set, "environments": environments,
+            "obstacle_voxels": environments, "image": phase1, "phase1": phase1, "words": phase1,
+            "phase1_rows": phase1}
+
+
 def estimate_study(study: Study) -> dict[str, Any]:
-    """Per unique campaign estimate and the study's totals (JSON types)."""
-    rows = []
+    """Per unique campaign estimate (each as if alone) and the study's totals (JSON
+    types), in which what campaigns share by content (motion sets, environments, images
+    and Phase 1: :func:`_shared_inputs`) is counted once. ``total`` also gives the sums
+    without sharing (``*_unshared``), the share of CPU the sharing saves, and the ideal
+    wall time on N workers (CPU / N: a lower bound, steps assumed perfectly parallel)."""
+    rows, cpu, stored, seen = [], 0.0, 0, set()
+    fault_sites = phase1_rows = 0
     for c in study.unique:
+        est = cost.estimate(c.spec)
         rows.append({"campaign": c.campaign_id, "axis_values": c.axis_values, **estimate_campaign(c.spec).as_dict()})
-    total = {k: sum(r[k] for r in rows) for k in ("fault_sites", "phase1_rows", "fi_runs", "cpu_seconds", "stored_bytes")}
-    total["peak_bytes"] = max((r["peak_bytes"] for r in rows), default=0)
+        shared = _shared_inputs(c.spec)
+        for step, seconds in est.cpu_by_step:
+            key = (step, shared[step]) if step in shared else None
+            if key is None or key not in seen:
+                cpu += seconds
+                seen.add(key)
+        for part, size in est.stored_by_part:
+            key = ("stored", part, shared[part]) if part in shared else None
+            if key is None or key not in seen:
+                stored += size
+                seen.add(key)
+        if ("sites", shared["phase1"]) not in seen:
+            seen.add(("sites", shared["phase1"]))
+            fault_sites += int(est.fault_sites)
+            phase1_rows += int(est.phase1_rows)
+    unshared_cpu = sum(r["cpu_seconds"] for r in rows)
+    total = {
+        "fault_sites": fault_sites, "phase1_rows": phase1_rows, "fi_runs": sum(r["fi_runs"] for r in rows),
+        "cpu_seconds": cpu, "stored_bytes": stored,
+        "peak_bytes": max((r["peak_bytes"] for r in rows), default=0),
+        "cpu_seconds_unshared": unshared_cpu, "stored_bytes_unshared": sum(r["stored_bytes"] for r in rows),
+        "shared_cpu_fraction": 0.0 if not unshared_cpu else 1.0 - cpu / unshared_cpu,
+        "ideal_wall_seconds": {str(n): cpu / n for n in (1, 2, 4, 16, 64)},
+    }
     return {"campaigns": rows, "total": total}
 
 

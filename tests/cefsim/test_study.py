@@ -12,6 +12,7 @@ import pytest
 from cefsim.errors import ParameterError
 from cefsim.spec import parse_spec
 from cefsim.store import ArtifactStore
+from cefsim.study import estimate_study as study_estimate
 from cefsim.study import (
     MAX_STUDY_CAMPAIGNS,
     StudyBudgets,
@@ -112,7 +113,9 @@ def test_admission_names_the_dominant_factor():
     study = expand_study({"base": TINY_BASE, "axes": {"accelerator": ["A2", "A4"]}})
     estimate = admit_study(study, StudyBudgets(cpu_seconds=1e9, stored_bytes=10**15, memory_bytes=10**15))
     assert [r["campaign"] for r in estimate["campaigns"]] == [c.campaign_id for c in study.unique]
-    assert estimate["total"]["cpu_seconds"] == pytest.approx(sum(r["cpu_seconds"] for r in estimate["campaigns"]))
+    # A2 and A4 share the motion set and the environments: counted once in the total
+    assert estimate["total"]["cpu_seconds_unshared"] == pytest.approx(sum(r["cpu_seconds"] for r in estimate["campaigns"]))
+    assert estimate["total"]["cpu_seconds"] < estimate["total"]["cpu_seconds_unshared"]
     # A budget between the two campaigns' predictions refuses the costlier one, by name.
     cheap, dear = sorted(zip(estimate["campaigns"], study.unique), key=lambda rc: rc[0]["cpu_seconds"])
     between = (cheap[0]["cpu_seconds"] + dear[0]["cpu_seconds"]) / 2
@@ -252,3 +255,33 @@ def test_campaigns_sharing_a_phase1_compute_it_once(small_bundle, monkeypatch):
     for c in study.unique:
         lone, _ = run_campaign(c.spec, store=ArtifactStore(root / "cache"))
         assert report_json_bytes(lone) == (root / "out" / "campaigns" / c.campaign_id / "report.json").read_bytes()
+
+
+def test_study_estimate_counts_shared_inputs_once():
+    """Three modes of one accelerator share the motion set, the environments, the image
+    and Phase 1; two accelerators share only the motion set and environments. The total
+    counts each shared step and stored part once, the rows each campaign as if alone."""
+    from cefsim import cost
+
+    study = expand_study({"base": TINY_BASE | {"accelerator": "A2"},
+                          "axes": {"mode": ["exhaustive", "cef-aware", "uniform"]}})
+    estimate = study_estimate(study)
+    ests = [cost.estimate(c.spec) for c in study.unique]
+    steps = [dict(e.cpu_by_step) for e in ests]
+    shared = ("motion_set", "environments", "image", "phase1")
+    want = sum(steps[0][k] for k in shared) + sum(v for s in steps for k, v in s.items() if k not in shared)
+    total = estimate["total"]
+    assert total["cpu_seconds"] == pytest.approx(want)
+    assert total["fault_sites"] == ests[0].fault_sites and total["fi_runs"] == sum(e.fi_runs for e in ests)
+    parts = [dict(e.stored_by_part) for e in ests]
+    kept = ("swept_voxels", "obstacle_voxels", "words", "phase1_rows")
+    assert total["stored_bytes"] == sum(parts[0].get(k, 0) for k in kept) + sum(
+        v for p in parts for k, v in p.items() if k not in kept)
+    assert total["shared_cpu_fraction"] == pytest.approx(1 - want / total["cpu_seconds_unshared"])
+    assert total["ideal_wall_seconds"]["4"] == pytest.approx(want / 4)
+    # a second accelerator shares the motion set and environments only
+    two = study_estimate(expand_study({"base": TINY_BASE, "axes": {"accelerator": ["A2", "A4"]}}))["total"]
+    a2, a4 = (dict(cost.estimate(c.spec).cpu_by_step) for c in expand_study(
+        {"base": TINY_BASE, "axes": {"accelerator": ["A2", "A4"]}}).unique)
+    assert two["cpu_seconds"] == pytest.approx(sum(a2.values()) + sum(a4.values()) - a4["motion_set"] - a4["environments"])
+
