@@ -35,6 +35,7 @@ import stat
 import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
+from xml.parsers import expat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,6 +52,9 @@ MAX_COMPRESSED = 20 * MiB
 MAX_UNCOMPRESSED = 100 * MiB
 MAX_FILES = 200
 MAX_TRIANGLES = 10**6
+MAX_XML_DEPTH = 64
+MAX_XML_ELEMENTS = 10**5
+MAX_LENGTH_M = 100.0  # every length and position, m (and every other number's bound)
 ROBOT_ID = re.compile(r"urdf-[0-9a-f]{12}")
 JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed")
 GEOMETRY_TYPES = ("box", "cylinder", "sphere", "capsule", "mesh")
@@ -159,8 +163,56 @@ def source_from_upload(filename: str, data: bytes, end_link: str | None = None) 
     return Source(data, "", {}, end_link)
 
 
+class _Refused(Exception):
+    """Raised inside expat's handlers to stop the pre-scan at once."""
+
+    def __init__(self, error: ParameterError):
+        self.error = error
+
+
+def _prescan(urdf: bytes) -> None:
+    """Refuse, with a streaming parse that builds nothing, XML deeper than
+    :data:`MAX_XML_DEPTH`, with more than :data:`MAX_XML_ELEMENTS` elements, or with any
+    DTD or entity declaration (before ElementTree builds a tree of it)."""
+    parser = expat.ParserCreate()
+    depth = count = 0
+
+    def start(name, _attrs):
+        nonlocal depth, count
+        depth += 1
+        count += 1
+        if depth > MAX_XML_DEPTH:
+            raise _Refused(ParameterError("urdf", f"element <{name[:40]}> is nested {depth} deep",
+                                          f"XML depth at most {MAX_XML_DEPTH}"))
+        if count > MAX_XML_ELEMENTS:
+            raise _Refused(ParameterError("urdf", f"more than {MAX_XML_ELEMENTS:,} XML elements",
+                                          f"at most {MAX_XML_ELEMENTS:,} elements"))
+
+    def end(_name):
+        nonlocal depth
+        depth -= 1
+
+    def dtd(*_args):
+        raise _Refused(ParameterError("urdf", "DTDs and XML entities are refused (DTDForbidden)",
+                                      "plain URDF XML without <!DOCTYPE> or entities"))
+
+    parser.StartElementHandler, parser.EndElementHandler = start, end
+    parser.StartDoctypeDeclHandler = parser.EntityDeclHandler = dtd
+    try:
+        parser.Parse(urdf, True)
+    except _Refused as refused:
+        raise refused.error from None
+    except (expat.ExpatError, ValueError) as exc:
+        raise ParameterError("urdf", f"not well-formed XML ({exc})", "a URDF file") from None
+
+
 def parse_xml(urdf: bytes) -> ET.Element:
-    """The ``<robot>`` element; refuses DTDs, entities and malformed XML."""
+    """The ``<robot>`` element; refuses DTDs, entities, malformed XML, XML deeper than
+    :data:`MAX_XML_DEPTH` or larger than :data:`MAX_XML_ELEMENTS` elements, and any number
+    outside its rule (:func:`check_numbers`)."""
+    require(isinstance(urdf, bytes) and len(urdf) <= MAX_UNCOMPRESSED, "urdf", "URDF too large",
+            f"at most {MAX_UNCOMPRESSED // MiB} MiB")
+    _prescan(urdf)
     try:
         root = safe_fromstring(urdf, forbid_dtd=True, forbid_entities=True, forbid_external=True)
     except DefusedXmlException as exc:
@@ -169,7 +221,71 @@ def parse_xml(urdf: bytes) -> ET.Element:
     except (ET.ParseError, ValueError) as exc:
         raise ParameterError("urdf", f"not well-formed XML ({exc})", "a URDF file") from None
     require(root.tag == "robot", "urdf", f"root element <{root.tag}>", "<robot>")
+    check_numbers(root)
     return root
+
+
+# --- numbers: every one finite and within its rule ---------------------------------
+
+_LENGTHS = f"lengths and positions within ±{MAX_LENGTH_M:g} m"
+_BOUNDED = f"finite numbers within ±{MAX_LENGTH_M:g}"
+_SIZES = f"sizes in (0, {MAX_LENGTH_M:g}] m"
+# (element tag, attribute) → (how many numbers, low, high, open low?, the rule in words)
+NUMBER_RULES: dict[tuple[str, str], tuple[int, float, float, bool, str]] = {
+    ("origin", "xyz"): (3, -MAX_LENGTH_M, MAX_LENGTH_M, False, _LENGTHS),
+    ("origin", "rpy"): (3, -MAX_LENGTH_M, MAX_LENGTH_M, False, f"angles within ±{MAX_LENGTH_M:g} rad"),
+    ("axis", "xyz"): (3, -MAX_LENGTH_M, MAX_LENGTH_M, False, _BOUNDED),
+    ("limit", "lower"): (1, -MAX_LENGTH_M, MAX_LENGTH_M, False, f"joint limits within ±{MAX_LENGTH_M:g} (m or rad)"),
+    ("limit", "upper"): (1, -MAX_LENGTH_M, MAX_LENGTH_M, False, f"joint limits within ±{MAX_LENGTH_M:g} (m or rad)"),
+    ("limit", "effort"): (1, 0.0, 1e12, False, "finite effort >= 0"),
+    ("limit", "velocity"): (1, 0.0, 1e12, False, "finite velocity >= 0"),
+    ("mass", "value"): (1, 0.0, 1e12, False, "finite masses >= 0 kg"),
+    ("box", "size"): (3, 0.0, MAX_LENGTH_M, True, _SIZES),
+    ("cylinder", "radius"): (1, 0.0, MAX_LENGTH_M, True, _SIZES),
+    ("cylinder", "length"): (1, 0.0, MAX_LENGTH_M, True, _SIZES),
+    ("sphere", "radius"): (1, 0.0, MAX_LENGTH_M, True, _SIZES),
+    ("capsule", "radius"): (1, 0.0, MAX_LENGTH_M, True, _SIZES),
+    ("capsule", "length"): (1, 0.0, MAX_LENGTH_M, False, f"lengths in [0, {MAX_LENGTH_M:g}] m"),
+    ("mesh", "scale"): (3, -MAX_LENGTH_M, MAX_LENGTH_M, False, _BOUNDED),
+}
+for _name in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+    NUMBER_RULES[("inertia", _name)] = (1, -1e12, 1e12, False, "finite inertia")
+for _tag, _names in (("dynamics", ("damping", "friction")), ("mimic", ("multiplier", "offset")),
+                     ("safety_controller", ("soft_lower_limit", "soft_upper_limit", "k_position", "k_velocity")),
+                     ("calibration", ("rising", "falling"))):
+    for _name in _names:
+        NUMBER_RULES[(_tag, _name)] = (1, -1e12, 1e12, False, "finite numbers")
+
+
+def _number_error(where: str, tag: str, attribute: str, text: str, rule: str) -> ParameterError:
+    shown = text if len(text) <= 60 else text[:57] + "..."
+    return ParameterError("urdf", f"{where}: <{tag} {attribute}={shown!r}> breaks the rule", rule)
+
+
+def check_numbers(root: ET.Element) -> None:
+    """Every number a URDF element carries (:data:`NUMBER_RULES`) is finite and within its
+    stated range, and every ``<limit>`` is ordered; refusals name the element and the rule."""
+    for top in root:
+        where = f"{top.tag} {top.get('name')!r}" if top.get("name") is not None else f"<{top.tag}>"
+        for element in top.iter():
+            for attribute, text in element.attrib.items():
+                rule = NUMBER_RULES.get((element.tag, attribute))
+                if rule is None:
+                    continue
+                count, low, high, open_low, words = rule
+                try:
+                    values = np.array([float(v) for v in text.split()], dtype=np.float64)
+                except (ValueError, OverflowError):
+                    raise _number_error(where, element.tag, attribute, text, f"{count} number(s): {words}") from None
+                ok = (values.shape == (count,) and bool(np.isfinite(values).all())
+                      and bool(np.all(values > low if open_low else values >= low)) and bool(np.all(values <= high)))
+                if not ok:
+                    raise _number_error(where, element.tag, attribute, text, f"{count} number(s): {words}")
+            if element.tag == "limit" and element.get("lower") is not None and element.get("upper") is not None:
+                lower, upper = float(element.get("lower")), float(element.get("upper"))
+                if not lower <= upper:
+                    raise ParameterError("urdf", f"{where}: <limit lower={lower:g} upper={upper:g}> is not ordered",
+                                         "joint limits ordered: lower <= upper")
 
 
 def _mesh_refs(root: ET.Element) -> list[str]:
@@ -248,15 +364,24 @@ def robot_id(source: Source) -> str:
 # --- meshes -------------------------------------------------------------------------
 
 
+_OBJ_FACE = re.compile(rb"(?:^|[\r\n])[ \t\f\v]*f[ \t\f\v]")
+_OBJ_VERTEX = re.compile(rb"(?:^|[\r\n])[ \t\f\v]*v[ \t\f\v]")
+MAX_VERTICES = 3 * MAX_TRIANGLES
+_STL_FACET = re.compile(rb"(?<![A-Za-z_])facet[ \t\r\n\f\v]")
+
+
 def count_triangles(data: bytes, kind: str) -> int:
-    """Triangles a mesh file declares, without parsing it (an upper bound for a binary STL's
-    header, a lower bound for OBJ polygons; both refuse huge files cheaply)."""
+    """Triangles a mesh file declares, without parsing it, however it separates its fields
+    (spaces, tabs, CR/LF, leading blanks): a lower bound for OBJ polygons (every ``f``
+    line makes one or more), the facets of an ASCII STL, and for a binary STL the larger
+    of its header's count and its body's ``facet`` words. All refuse huge files cheaply."""
     if kind == "stl":
-        if data[:5].lower() == b"solid" and b"facet" in data[:1024]:
-            return data.count(b"facet normal")
-        return int.from_bytes(data[80:84], "little") if len(data) >= 84 else 0
-    # OBJ: every face line ("f ...") makes at least one triangle.
-    return data.count(b"\nf ") + data.startswith(b"f ")
+        facets = sum(1 for _ in _STL_FACET.finditer(data))
+        if data.lstrip()[:5].lower() == b"solid" and facets:
+            return facets
+        header = int.from_bytes(data[80:84], "little") if len(data) >= 84 else 0
+        return max(header, facets)
+    return sum(1 for _ in _OBJ_FACE.finditer(data))
 
 
 def load_mesh_points(data: bytes, kind: str, ref: str) -> tuple[np.ndarray, int]:
@@ -388,7 +513,7 @@ def build_robot(name: str, source: Source, urdf_path: Path) -> Robot:
     capsules, boxes, convexes = _shapes([by_name[name] for name in order], source)
     require(len(capsules.link) + len(boxes.link) + len(convexes) > 0, "collision", "the robot has no collision geometry",
             "<collision> with box, cylinder, sphere, capsule or mesh")
-    return Robot(
+    robot = Robot(
         name=name,
         dof=len(limits),
         joint_limits=np.array(limits, dtype=np.float64),
@@ -405,6 +530,26 @@ def build_robot(name: str, source: Source, urdf_path: Path) -> Robot:
         joint_names=tuple(names),
         content_sha256=hashlib.sha256(canonical_content(source)).hexdigest(),
     )
+    check_runnable(robot)
+    return robot
+
+
+def check_runnable(robot: Robot) -> None:
+    """Refuse a robot that parses but can never run a campaign: none of its collision
+    geometry moves with an actuated joint (every swept space would be the base), or it does
+    not fit a grid (its reach, an upper bound on how far its geometry gets from the base
+    origin, is not a positive length within :data:`MAX_LENGTH_M`)."""
+    moving = np.zeros(robot.n_links, dtype=bool)
+    for link in range(1, robot.n_links):  # parents come first
+        moving[link] = moving[robot.parent[link]] or robot.joint_index[link] >= 0
+    carried = robot.geometry_links()
+    require(bool(moving[carried].any()), "joint",
+            "no collision geometry moves: every link with geometry is held fixed to the base",
+            "at least one movable joint carrying collision geometry")
+    reach = robot.reach_m
+    require(np.isfinite(reach) and 0 < reach <= MAX_LENGTH_M, "robot",
+            f"the robot reaches {reach:.3g} m from its base origin, which no grid can hold",
+            f"a reach in (0, {MAX_LENGTH_M:g}] m (the grid is a cube of side 2·reach)")
 
 
 def _positive(element: ET.Element, attribute: str, what: str, count: int = 1, allow_zero: bool = False) -> np.ndarray:
@@ -483,9 +628,17 @@ def _mesh_points(shape: ET.Element, source: Source, what: str) -> tuple[np.ndarr
     declared = count_triangles(data, kind)
     require(declared <= MAX_TRIANGLES, "mesh", f"{what}: mesh {ref!r} has {declared:,} triangles",
             f"at most {MAX_TRIANGLES:,} triangles")
+    if kind == "obj":
+        vertices = sum(1 for _ in _OBJ_VERTEX.finditer(data))
+        require(vertices <= MAX_VERTICES, "mesh", f"{what}: mesh {ref!r} has {vertices:,} vertices",
+                f"at most {MAX_VERTICES:,} vertices")
     points, count = load_mesh_points(data, kind, ref)
     scale = np.ones(3) if shape.get("scale") is None else _float_attr(shape, "scale", what, 3)
-    return points * scale, count
+    points = points * scale
+    far = float(np.abs(points).max()) if len(points) else 0.0
+    require(far <= MAX_LENGTH_M, "mesh", f"{what}: mesh {ref!r} reaches {far:.3g} m from its link frame",
+            f"vertices (times scale) within ±{MAX_LENGTH_M:g} m")
+    return points, count
 
 
 # --- unpacking for pybullet -----------------------------------------------------------
