@@ -40,6 +40,12 @@ CALIBRATION_TOLERANCE = 0.01
 CALIBRATION_ROUNDS = 12
 PILOT_ENVIRONMENTS = 2048
 OBSTACLE_BATCH = 1 << 16
+# Every generation loop is bounded: an obstacle stream draws at most
+# MIN_DRAW_BATCHES + MAX_DRAWS_PER_OBSTACLE · ceil(n / OBSTACLE_BATCH) batches for n
+# obstacles (so at least 1 candidate in MAX_DRAWS_PER_OBSTACLE must clear the base).
+MIN_DRAW_BATCHES = 8
+MAX_DRAWS_PER_OBSTACLE = 64
+PILOT_OBSTACLES = 4096
 # SeedSequence stream labels.
 COUNT_STREAM, OBSTACLE_STREAM, PILOT_STREAM = 0xC0, 0x0B, 0x91
 
@@ -152,6 +158,15 @@ def base_keepout(robot: Robot, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     return coords.min(axis=0), coords.max(axis=0)
 
 
+def keepout_percent(keep_lo: np.ndarray, keep_hi: np.ndarray, grid: Grid) -> float:
+    """Share of the grid, percent, that the base keep-out box fills (no obstacle voxel there)."""
+    return float(100.0 * np.prod(keep_hi - keep_lo + 1) / grid.n_voxels)
+
+
+class NoRoomForObstacles(ParameterError):
+    """Too few candidate obstacles clear the robot's base within the draw budget."""
+
+
 class ObstacleStream:
     """Seeded, endless sequence of admissible obstacles as inclusive voxel ranges.
 
@@ -162,10 +177,12 @@ class ObstacleStream:
     def __init__(self, robot: Robot, grid: Grid, seed: int, stream: int):
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, stream]))
         self._grid = grid
+        self._robot = robot.name
         self._sides = obstacle_sides_m(robot)
         self._keep_lo, self._keep_hi = base_keepout(robot, grid)
         self._lo = np.empty((0, 3), dtype=np.int64)
         self._hi = np.empty((0, 3), dtype=np.int64)
+        self._batches = 0
 
     def _draw(self) -> None:
         g = self._grid
@@ -177,9 +194,20 @@ class ObstacleStream:
         self._hi = np.concatenate([self._hi, hi[~hits_base]])
 
     def first(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """The first ``n`` obstacles: ``lo, hi`` int64 ``(n, 3)`` voxel coordinates."""
+        """The first ``n`` obstacles: ``lo, hi`` int64 ``(n, 3)`` voxel coordinates.
+        Raises :class:`NoRoomForObstacles` after the draw budget (module constants)."""
+        budget = MIN_DRAW_BATCHES + MAX_DRAWS_PER_OBSTACLE * -(-n // OBSTACLE_BATCH)
         while len(self._lo) < n:
+            if self._batches >= budget:
+                g = self._grid
+                fill = keepout_percent(self._keep_lo, self._keep_hi, g)
+                raise NoRoomForObstacles(
+                    "robot",
+                    f"{self._robot}: only {len(self._lo):,} of {n:,} obstacles clear the base in "
+                    f"{self._batches * OBSTACLE_BATCH:,} draws; the base fills {fill:.0f} % of the {g.size}³ grid",
+                    "a base link that leaves room for obstacles in the grid")
             self._draw()
+            self._batches += 1
         return self._lo[:n], self._hi[:n]
 
 
@@ -204,8 +232,27 @@ def _percent(indptr: np.ndarray, size: int) -> float:
 
 def _mean_obstacle_voxels(robot: Robot, grid: Grid, seed: int) -> float:
     """Mean voxels of one obstacle, from a fixed pilot of 4096 obstacles."""
-    lo, hi = ObstacleStream(robot, grid, seed, PILOT_STREAM).first(4096)
+    lo, hi = ObstacleStream(robot, grid, seed, PILOT_STREAM).first(PILOT_OBSTACLES)
     return float(np.prod(hi - lo + 1, axis=1).mean())
+
+
+def density_facts(model: Robot, grid: int) -> dict:
+    """What decides the densities ``model``'s environments reach on a ``grid``³ grid:
+    ``base_fill_percent`` (the base keep-out box's share), ``low``/``high`` (the reachable
+    interval, percent; ``0, 0`` when no obstacle clears the base within the draw budget)
+    and ``room`` (False then). Bounded: the pilot draws a bounded number of candidates."""
+    check_grid(grid)
+    cube = Grid(grid, model.reach_m)
+    keep_lo, keep_hi = base_keepout(model, cube)
+    fill = keepout_percent(keep_lo, keep_hi, cube)
+    try:
+        voxels = _mean_obstacle_voxels(model, cube, 0)
+    except NoRoomForObstacles:
+        return {"grid": int(grid), "base_fill_percent": fill, "low": 0.0, "high": 0.0, "room": False}
+    free = 1.0 - np.prod(keep_hi - keep_lo + 1) / cube.n_voxels
+    p = voxels / (free * cube.n_voxels)
+    return {"grid": int(grid), "base_fill_percent": fill, "low": float(100.0 * voxels / cube.n_voxels),
+            "high": float(100.0 * free * (1.0 - (1.0 - p) ** MAX_MEAN_OBSTACLES)), "room": True}
 
 
 def reachable_density_range(robot: str, grid: int) -> tuple[float, float]:
@@ -213,16 +260,10 @@ def reachable_density_range(robot: str, grid: int) -> tuple[float, float]:
 
     ``low``: one obstacle per environment. ``high``: :data:`MAX_MEAN_OBSTACLES` obstacles
     per environment, estimated with independent placement over the voxels outside the
-    base keep-out box.
+    base keep-out box. ``(0, 0)`` when no obstacle clears the base (:func:`density_facts`).
     """
-    model = load_robot(robot)
-    check_grid(grid)
-    cube = Grid(grid, model.reach_m)
-    voxels = _mean_obstacle_voxels(model, cube, 0)
-    keep_lo, keep_hi = base_keepout(model, cube)
-    free = 1.0 - np.prod(keep_hi - keep_lo + 1) / cube.n_voxels
-    p = voxels / (free * cube.n_voxels)
-    return 100.0 * voxels / cube.n_voxels, float(100.0 * free * (1.0 - (1.0 - p) ** MAX_MEAN_OBSTACLES))
+    facts = density_facts(load_robot(robot), grid)
+    return facts["low"], facts["high"]
 
 
 def _calibrate(stream: ObstacleStream, u: np.ndarray, v: np.ndarray, size: int, target: float, mean: float):
@@ -261,11 +302,13 @@ def generate_environments(
             "count", f"{count!r} environments", "an integer >= 1")
     require(isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0,
             "seed", f"{seed!r} is not a non-negative integer", "an integer >= 0")
-    low, high = reachable_density_range(robot, grid)
+    facts = density_facts(model, grid)
+    low, high = facts["low"], facts["high"]
     if not low <= target <= high:
         raise ParameterError(
             "density",
-            f"{target:g} % is not reachable for {robot} on a {grid}³ grid with the default obstacles",
+            f"{target:g} % is not reachable for {robot} on a {grid}³ grid with the default obstacles "
+            f"(its base fills {facts['base_fill_percent']:.0f} % of the grid)",
             f"{low:.3g} % to {high:.3g} %",
         )
     cube = Grid(grid, model.reach_m)

@@ -32,6 +32,9 @@ POSE_STREAM = 0x9E05
 POSE_BATCH = 1024
 # Candidates drawn without finding one free pose before the robot is refused.
 MAX_BLIND_DRAWS = 8 * POSE_BATCH
+# At most this many draws per pose asked for (beyond the blind draws): a robot free in
+# fewer than 1 of 256 configurations is refused instead of sampled for hours.
+MAX_DRAWS_PER_POSE = 256
 # Motions voxelized at once (one dense bool mask each); fewer on grids where that would
 # exceed MASK_BLOCK voxels (32 MiB). Speed hardly depends on it (64 to 1024 within 10 %).
 SWEEP_BLOCK = 64
@@ -143,6 +146,7 @@ def sample_poses(robot: Robot, n_poses: int, seed: int, progress: Progress = Non
     low, high = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
     kept: list[np.ndarray] = []
     count = drawn = 0
+    budget = MAX_BLIND_DRAWS + MAX_DRAWS_PER_POSE * n_poses  # every loop here is bounded
     while count < n_poses:
         batch = low + (high - low) * rng.random((POSE_BATCH, robot.dof))
         free = batch[~self_colliding(robot, batch)][: n_poses - count]
@@ -150,6 +154,10 @@ def sample_poses(robot: Robot, n_poses: int, seed: int, progress: Progress = Non
         require(count + len(free) > 0 or drawn < MAX_BLIND_DRAWS, "robot",
                 f"{robot.name} self-collides in all {drawn} configurations drawn within its joint limits",
                 "a robot with collision-free configurations")
+        require(count + len(free) >= n_poses or drawn < budget, "robot",
+                f"{robot.name}: only {count + len(free)} of {n_poses} poses free of self-collision "
+                f"in {drawn} configurations drawn within its joint limits",
+                f"a robot free of self-collision in at least 1 of {MAX_DRAWS_PER_POSE} configurations")
         kept.append(free)
         count += len(free)
         if progress:

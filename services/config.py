@@ -77,9 +77,16 @@ class Settings(BaseSettings):
     step_time_limit: float = Field(7200.0, gt=0, description="seconds one step may run before it is stopped")
     heartbeat_seconds: float = Field(10.0, gt=0, description="how often a running step refreshes its heartbeat")
 
+    # Uploads (docs/uploads.md, SPEC §16): every upload is parsed and checked in a child
+    # process under these limits; running into one is a 422 naming it.
+    upload_memory_bytes: int = Field(1536 * 2**20, ge=2**28, description="address space of the child that checks an upload")
+    upload_cpu_seconds: float = Field(20.0, gt=0, le=3600, description="CPU seconds of the child that checks an upload")
+    upload_wall_seconds: float = Field(30.0, gt=0, le=3600, description="seconds the API waits for an upload's check")
+
     # Fault-injection tests only: widens the window in which a shard is in flight, so a
     # SIGKILL or an outage lands mid-shard deterministically. Never set in production.
     shard_delay: float = Field(0.0, ge=0, le=60, description="seconds each shard sleeps after being claimed (tests)")
+    step_delay: float = Field(0.0, ge=0, le=60, description="seconds every step sleeps once its attempt is counted (tests)")
 
     @model_validator(mode="after")
     def _embedded_defaults(self) -> "Settings":

@@ -60,16 +60,16 @@ def _owned(query, owner_id):
 
 
 def check(*, filename: str, data: bytes, end_link: str | None) -> dict:
-    """The SPEC §16 summary of an upload; raises ``ParameterError`` on any bad input
-    (before anything is stored)."""
-    from ..observability import import_pybullet_quietly
+    """The SPEC §16 summary of an upload with its derived facts under ``"facts"``; raises
+    ``ParameterError`` on any bad input (before anything is stored). Parsing and checking
+    run in a child process with the ``CEF_UPLOAD_*`` limits (:mod:`.sandbox`): this
+    process never parses an upload."""
+    from .sandbox import check_upload
 
-    import_pybullet_quietly()  # its banner would break JSON log lines
-    from cefsim.robots import robot_from_source, robot_summary
-    from cefsim.robots.urdf import source_from_upload
-
-    os.environ.setdefault("CEFSIM_ROBOT_DIR", str(robot_dir()))
-    return robot_summary(robot_from_source(source_from_upload(filename, data, end_link)))
+    settings = get_settings()
+    answer = check_upload(filename, data, end_link, memory=settings.upload_memory_bytes,
+                          cpu=settings.upload_cpu_seconds, wall=settings.upload_wall_seconds)
+    return {**answer["summary"], "facts": answer["facts"]}
 
 
 def create(*, db_session: Session, filename: str, data: bytes, end_link: str | None,
@@ -82,7 +82,22 @@ def create(*, db_session: Session, filename: str, data: bytes, end_link: str | N
                             size=len(data), data=data, summary=summary)
         db_session.add(row)
         db_session.flush()
+    elif "facts" not in (row.summary or {}):
+        row.summary = summary
+        db_session.flush()
     return row
+
+
+def facts(*, db_session: Session, row: UploadedRobot) -> dict:
+    """The stored derived facts of an upload (``cefsim.reachability.robot_facts``); a row
+    stored before facts existed is checked once more (in the child) and updated."""
+    stored = (row.summary or {}).get("facts")
+    if stored is None:
+        fresh = check(filename=row.filename, data=row.data, end_link=row.end_link)
+        row.summary = {**(row.summary or {}), "facts": fresh["facts"]}
+        db_session.flush()
+        stored = fresh["facts"]
+    return stored
 
 
 def get(*, db_session: Session, robot_id: str, owner_id: int | None | _Any = ANY) -> UploadedRobot | None:

@@ -66,8 +66,8 @@ def submit(spec: CampaignSpec, db_session: SessionDep, caller: CallerDep, settin
     cost exceeds CEF_MAX_CPU_SECONDS, CEF_MAX_STORED_BYTES or CEF_MEMORY_BUDGET, with 422
     naming the factor). At most CEF_MAX_ACTIVE_CAMPAIGNS queued + running campaigns per key
     (429), and none while the key's campaigns store CEF_MAX_STORED_BYTES_PER_KEY or more (403)."""
-    require_usable(db_session=db_session, robot=spec.robot, caller=caller)
-    check_spec(spec)
+    facts = require_usable(db_session=db_session, robot=spec.robot, caller=caller)
+    check_spec(spec, facts)
     est, verdict = admission(spec, settings)
     if dry_run:
         return JSONResponse({"estimate": est.to_dict(), **verdict}, status_code=200)
@@ -129,6 +129,10 @@ def delete(campaign: CampaignDep, db_session: SessionDep) -> Response:
     if campaign.status in ACTIVE:
         raise ApiError(409, "campaign_id", f"campaign is {campaign.status}", "succeeded, failed or cancelled "
                                                                              "campaigns (cancel it first)")
+    if str(campaign.spec.get("robot", "")).startswith("urdf-"):
+        from ...robots import service as robots
+
+        robots.install()  # its artifact keys name the upload's content (as before facts existed)
     campaigns.delete(db_session=db_session, campaign=campaign)
     db_session.commit()
     return Response(status_code=204)

@@ -68,14 +68,17 @@ def get_robot(robot_id: RobotId, db_session: SessionDep, caller: CallerDep) -> d
     return _uploaded(row)
 
 
-def require_usable(*, db_session, robot: str, caller) -> None:
+def require_usable(*, db_session, robot: str, caller) -> dict | None:
     """A campaign's robot must be a built-in or one of the caller's uploads (422 naming
-    ``robot`` otherwise, before cefsim would fetch it). Built-ins need no simulator here;
-    an upload does (its reachable densities are computed from its geometry)."""
+    ``robot`` otherwise, before cefsim would fetch it). Returns the upload's derived facts
+    stored at upload (``cefsim.reachability.robot_facts``: reachable densities per grid,
+    the base's share of the grid), None for a built-in: admission reads them, and never
+    parses, sweeps or generates anything in this process."""
     from cefsim.spec import ROBOT_NAMES
 
     if robot in ROBOT_NAMES:
-        return
-    if robots.get(db_session=db_session, robot_id=robot, owner_id=owner_filter(caller)) is None:
+        return None
+    row = robots.get(db_session=db_session, robot_id=robot, owner_id=owner_filter(caller))
+    if row is None:
         raise ParameterError("robot", f"no robot {robot} among this key's uploads", robots.BUILTIN_ALLOWED)
-    robots.install()
+    return robots.facts(db_session=db_session, row=row)

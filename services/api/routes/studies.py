@@ -29,6 +29,7 @@ from ..deps import CallerDep, SessionDep, SettingsDep, owner_filter
 from ..errors import ApiError
 from ..responses import CAMPAIGN_ERRORS as ERRORS
 from ..responses import errors
+from .robots import require_usable
 
 router = APIRouter(prefix="/studies", tags=["studies"])
 
@@ -87,9 +88,12 @@ def submit(db_session: SessionDep, caller: CallerDep, settings: SettingsDep, res
     queue the rest. At most CEF_MAX_ACTIVE_CAMPAIGNS queued + running studies per key
     (a study's campaigns do not count against the campaign limit)."""
     plan = expand_study(body)
+    facts = {}
     for c in plan.unique:
+        if c.spec.robot not in facts:  # an upload's stored facts: nothing computed here
+            facts[c.spec.robot] = require_usable(db_session=db_session, robot=c.spec.robot, caller=caller)
         try:
-            check_spec(c.spec)
+            check_spec(c.spec, facts[c.spec.robot])
         except ParameterError as err:
             where = ", ".join(f"{p}={v}" for p, v in c.axis_values.items())
             raise ParameterError(err.field, f"campaign at {where}: {err.message}", err.allowed) from None
