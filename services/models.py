@@ -5,6 +5,7 @@ from .auth.models import ApiKey
 from .campaigns.models import Campaign, CampaignFile, Shard
 from .database import Base
 from .robots.models import UploadedRobot
+from .worker.models import StepAttempt
 from .studies.models import Study, StudyCampaign
 
-__all__ = ["ApiKey", "Artifact", "Base", "Campaign", "CampaignFile", "Shard", "Study", "StudyCampaign", "UploadedRobot"]
+__all__ = ["ApiKey", "Artifact", "Base", "Campaign", "CampaignFile", "Shard", "StepAttempt", "Study", "StudyCampaign", "UploadedRobot"]

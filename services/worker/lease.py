@@ -158,3 +158,196 @@ def release(error: str | None, *, counted: bool) -> bool:
                 Shard.id == lease.shard_id, Shard.status == ShardStatus.running.value, Shard.worker == worker_id(),
             ).values(**values))
     return True
+
+
+# --- attempts of every step message (the executor's, so no step runs without them) ---
+
+class StepTimeLimit(Exception):
+    """The step ran past ``CEF_STEP_TIME_LIMIT`` (raised in it by the executor's timer)."""
+
+
+def _transient() -> tuple[type[BaseException], ...]:
+    from kombu.exceptions import OperationalError as BrokerError
+    from sqlalchemy.exc import OperationalError as DatabaseError
+
+    return DatabaseError, BrokerError
+
+
+def _not_counted() -> tuple[type[BaseException], ...]:
+    """Outcomes that are not a failed attempt: a live duplicate elsewhere, a cancellation,
+    a brief outage; and refusals (the campaign fails at once, nothing to try again)."""
+    from cefsim.errors import CefsimError
+
+    return (StepBusy, StepCancelled, StepFailed, CefsimError, *_transient())
+
+
+def _pid_gone(worker: str) -> bool:
+    """Whether ``host:pid`` names a process of this host that no longer exists."""
+    host, _, pid = worker.rpartition(":")
+    if host != socket.gethostname() or not pid.isdigit():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except OSError:
+        return False
+    return False
+
+
+def _lost(row) -> bool:
+    """A delivery in flight whose process is gone: dead on this host, or older than the
+    hard time limit (any host: it cannot still be running)."""
+    if row.worker is None or row.worker == worker_id():
+        return False
+    if _pid_gone(row.worker):
+        return True
+    hard = get_settings().step_time_limit + 120
+    return row.started_at is not None and _aware(row.started_at) < utcnow() - timedelta(seconds=hard)
+
+
+def _short(exc: BaseException) -> str:
+    text = str(exc).splitlines()[0][:200] if str(exc) else ""
+    return f"{type(exc).__name__}{': ' + text if text else ''}"
+
+
+def _begin(kind: str, ident: str, what: str) -> None:
+    from sqlalchemy import select
+    from sqlalchemy.exc import IntegrityError
+
+    from .models import StepAttempt
+
+    limit = get_settings().max_attempts
+    for _ in range(2):  # a concurrent first delivery may insert the row between our select and insert
+        try:
+            with session_scope() as db_session:
+                row = db_session.scalars(select(StepAttempt).where(
+                    StepAttempt.kind == kind, StepAttempt.ident == ident).with_for_update()).one_or_none()
+                if row is None:
+                    row = StepAttempt(kind=kind, ident=ident, failures=0)
+                    db_session.add(row)
+                    db_session.flush()
+                if _lost(row):  # its process died and nobody recorded how: an attempt that counts
+                    row.failures += 1
+                    row.error = _lost_text(row.worker)
+                    row.worker = None
+                failures, error = row.failures, row.error
+                if failures < limit:
+                    row.worker, row.started_at = worker_id(), utcnow()
+            break
+        except IntegrityError:
+            continue
+    else:
+        failures, error = 0, None
+    if failures >= limit:
+        raise StepFailed(f"step {kind} ({what}) failed {failures} times (CEF_MAX_ATTEMPTS); last attempt: "
+                         f"{error or 'its worker was killed'}")
+
+
+def _end(kind: str, ident: str, error: str | None, *, counted: bool, success: bool) -> None:
+    from sqlalchemy import delete
+
+    from .models import StepAttempt
+
+    try:
+        with session_scope() as db_session:
+            where = (StepAttempt.kind == kind, StepAttempt.ident == ident)
+            if success:
+                db_session.execute(delete(StepAttempt).where(*where))
+                return
+            values: dict = {"worker": None}
+            if counted:
+                values.update(failures=StepAttempt.failures + 1, error=error)
+            db_session.execute(update(StepAttempt).where(*where, StepAttempt.worker == worker_id()).values(**values))
+    except Exception:  # the database is away: the original outcome matters more
+        pass
+
+
+def record_lost(pid: int, reason: str) -> int:
+    """Called in the worker's main process when pool process ``pid`` died mid-step (a
+    signal, the kernel's OOM killer, the hard time limit): count the attempt it was
+    running, with the reason (``Worker exited prematurely: signal 11 (SIGSEGV)``).
+    Returns the rows updated."""
+    import re
+
+    from .models import StepAttempt
+
+    match = re.search(r"signal (\d+) \((\w+)\)", reason)
+    if match:
+        why = f"its worker process was killed by signal {match.group(1)} ({match.group(2)})"
+    elif "exitcode" in reason:
+        why = f"its worker process exited ({reason.split(':', 1)[-1].strip().rstrip('.')})"
+    else:
+        why = reason
+    worker = f"{socket.gethostname()}:{pid}"
+    try:
+        with session_scope() as db_session:
+            counted = db_session.execute(update(StepAttempt).where(StepAttempt.worker == worker).values(
+                failures=StepAttempt.failures + 1, error=why, worker=None)).rowcount
+            # A delivery that started since found the process gone and counted it already:
+            # name the reason there.
+            named = db_session.execute(update(StepAttempt).where(StepAttempt.error == _lost_text(worker)).values(
+                error=why)).rowcount
+        return counted + named
+    except Exception as exc:
+        import logging
+
+        logging.getLogger(__name__).warning("could not record the lost step of %s: %s", worker, _short(exc))
+        return 0
+
+
+def _lost_text(worker: str) -> str:
+    return f"its worker process ({worker}) was lost: killed, e.g. by the kernel"
+
+
+class _Timer:
+    """``CEF_STEP_TIME_LIMIT`` as SIGALRM in the step's (main) thread, raising
+    :class:`StepTimeLimit` when the step next runs Python; armed only when no outer
+    step's timer runs (eager, nested steps keep the outermost)."""
+
+    def __init__(self, seconds: float, what: str):
+        import signal
+
+        self.armed = False
+        if threading.current_thread() is not threading.main_thread() or signal.getitimer(signal.ITIMER_REAL)[0] > 0:
+            return
+
+        def expired(_signum, _frame):
+            raise StepTimeLimit(f"{what} ran longer than its time limit of {seconds:g} s (CEF_STEP_TIME_LIMIT)")
+
+        self._previous = signal.signal(signal.SIGALRM, expired)
+        signal.setitimer(signal.ITIMER_REAL, seconds)
+        self.armed = True
+
+    def disarm(self) -> None:
+        import signal
+
+        if self.armed:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, self._previous)
+            self.armed = False
+
+
+class attempt:
+    """``with attempt(kind, ident, what):`` around one step message (``pipeline.run``):
+    refuses with :class:`StepFailed` a step that failed ``CEF_MAX_ATTEMPTS`` times; counts
+    this attempt as in flight (a process killed meanwhile leaves it counted:
+    :func:`record_lost`, or the next delivery finds its process gone); stops it after
+    ``CEF_STEP_TIME_LIMIT``; on success forgets the step's failures; an exception not in
+    :func:`_not_counted` counts as a failed attempt."""
+
+    def __init__(self, kind: str, ident, what: str):
+        self.kind, self.ident, self.what = kind, str(ident), what
+
+    def __enter__(self) -> "attempt":
+        _begin(self.kind, self.ident, self.what)
+        self._timer = _Timer(get_settings().step_time_limit, self.what)
+        return self
+
+    def __exit__(self, kind, exc, _tb) -> bool:
+        self._timer.disarm()
+        if exc is None:
+            _end(self.kind, self.ident, None, counted=False, success=True)
+        else:
+            _end(self.kind, self.ident, _short(exc), counted=not isinstance(exc, _not_counted()), success=False)
+        return False

@@ -232,7 +232,20 @@ def run(kind: str, ident: int | str, redelivered: bool = False) -> Next:
     ``unit``). A row found done already means a duplicate — or, when ``redelivered``, an
     earlier delivery that may have died before sending its next messages: then the
     campaigns waiting on the row are reconciled. Raises ``RuntimeError`` on a transition
-    the graph does not declare (a bug, caught by the pipeline tests)."""
+    the graph does not declare (a bug, caught by the pipeline tests).
+
+    Every message runs inside :class:`lease.attempt`: a step that failed
+    ``CEF_MAX_ATTEMPTS`` times (raised, killed by a signal or the kernel, past its time
+    limit) raises ``StepFailed`` naming the step and the last failure, and no step runs
+    past ``CEF_STEP_TIME_LIMIT``."""
+    what = "resume" if kind == graph.RECONCILE else graph.STEP[kind].does
+    with lease.attempt(kind, ident, what):  # attempts and the time limit, for every step
+        if (seconds := get_settings().step_delay) > 0:
+            time.sleep(seconds)  # tests: a window in which the step is in flight
+        return _run(kind, ident, redelivered)
+
+
+def _run(kind: str, ident: int | str, redelivered: bool) -> Next:
     if kind == graph.RECONCILE:
         return reconcile(str(ident))
     nxt = HANDLERS[kind](ident)

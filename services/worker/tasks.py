@@ -11,7 +11,8 @@ import logging
 import re
 import threading
 
-from celery.exceptions import SoftTimeLimitExceeded
+from celery.exceptions import SoftTimeLimitExceeded, WorkerLostError
+from celery.worker.request import Request
 from kombu.exceptions import OperationalError as BrokerError
 from sqlalchemy.exc import OperationalError as DatabaseError
 
@@ -43,6 +44,8 @@ def user_message(exc: BaseException, step: str = "") -> str:
     where = f" in {step}" if step else ""
     if isinstance(exc, TRANSIENT):
         return f"the database or broker stayed unreachable{where} after {MAX_RETRIES} retries"
+    if isinstance(exc, lease.StepTimeLimit):
+        return str(exc)
     if isinstance(exc, SoftTimeLimitExceeded):
         return f"{step or 'a step'} ran longer than its time limit of {get_settings().step_time_limit:g} s (CEF_STEP_TIME_LIMIT)"
     text = _PATH.sub("<path>", str(exc).splitlines()[0] if str(exc) else "")[:300]
@@ -102,13 +105,34 @@ def send(nxt: pipeline.Next) -> None:
         step.delay(kind, ident)
 
 
-@celery_app.task(name=STEP_TASK, bind=True)
+class StepRequest(Request):
+    """The request of ``cef.step`` in the worker's main process: when the pool process
+    running it dies (a signal, the kernel's OOM killer) or passes the hard time limit,
+    the attempt it was running is counted with the reason (``lease.record_lost``) before
+    Celery requeues the message, so the next delivery knows the step and the signal."""
+
+    def on_failure(self, exc_info, send_failed_event=True, return_ok=False):
+        exc = exc_info.exception
+        exc = getattr(exc, "exc", exc)  # billiard wraps it in ExceptionWithTraceback
+        if isinstance(exc, WorkerLostError):
+            counted = lease.record_lost(self.worker_pid, str(exc)) if self.worker_pid else 0
+            log.warning("%s: pool process %s lost mid-step (%s); attempts recorded: %d", self.name, self.worker_pid,
+                        exc, counted)
+        return super().on_failure(exc_info, send_failed_event=send_failed_event, return_ok=return_ok)
+
+    def on_timeout(self, soft, timeout):
+        if not soft and self.worker_pid:
+            lease.record_lost(self.worker_pid, f"it ran past its hard time limit of {timeout:g} s and was killed")
+        return super().on_timeout(soft, timeout)
+
+
+@celery_app.task(name=STEP_TASK, bind=True, Request=StepRequest)
 def step(self, kind: str, ident, redelivered: bool = False) -> None:
     """The one task: a step of kind ``kind`` (``cefsim.steps``) on a campaign or row id."""
     _run(self, kind, ident, redelivered or _redelivered(self))
 
 
-@celery_app.task(name=LEGACY_START, bind=True)
+@celery_app.task(name=LEGACY_START, bind=True, Request=StepRequest)
 def start(self, campaign_id: str) -> None:
     """A start message sent before the one task existed (still queued across an upgrade)."""
     _run(self, "start", campaign_id, False)
