@@ -198,7 +198,10 @@ class ObstacleStream:
         Raises :class:`NoRoomForObstacles` after the draw budget (module constants)."""
         budget = MIN_DRAW_BATCHES + MAX_DRAWS_PER_OBSTACLE * -(-n // OBSTACLE_BATCH)
         while len(self._lo) < n:
-            if self._batches >= budget:
+            # Out of budget, or (after the first batches) on course to run out of it at
+            # the yield so far: stop now rather than draw in vain.
+            hopeless = self._batches >= MIN_DRAW_BATCHES and len(self._lo) * budget < n * self._batches
+            if self._batches >= budget or hopeless:
                 g = self._grid
                 fill = keepout_percent(self._keep_lo, self._keep_hi, g)
                 raise NoRoomForObstacles(
