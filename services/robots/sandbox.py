@@ -69,6 +69,22 @@ def check_upload(filename: str, data: bytes, end_link: str | None, *, memory: in
     raise ParameterError("file", f"checking the upload failed (exit status {code})", allowed)
 
 
+def inspect_upload(filename: str, data: bytes, end_link: str | None) -> dict:
+    """What the child computes (cefsim only): ``{"summary", "facts"}`` of an upload, or
+    ``ParameterError``. The fuzz tests and ``bench/fuzz_uploads.py`` call it too."""
+    from pathlib import Path
+
+    from cefsim.reachability import check_facts, robot_facts
+    from cefsim.robots import robot_summary
+    from cefsim.robots.urdf import build_robot, robot_id, source_from_upload
+
+    source = source_from_upload(filename, data, end_link)
+    robot = build_robot(robot_id(source), source, Path())
+    facts = robot_facts(robot, source)
+    check_facts(facts)
+    return {"summary": robot_summary(robot), "facts": facts}
+
+
 def _child(memory: int, cpu: float) -> int:
     import resource
 
@@ -81,18 +97,9 @@ def _child(memory: int, cpu: float) -> int:
     del raw
     try:
         from cefsim.errors import ParameterError as Refusal
-        from cefsim.reachability import check_facts, robot_facts
-        from cefsim.robots import robot_summary
-        from cefsim.robots.urdf import build_robot, robot_id, source_from_upload
-        from pathlib import Path
 
         try:
-            source = source_from_upload(header["filename"], data, header["end_link"])
-            del data
-            robot = build_robot(robot_id(source), source, Path())
-            facts = robot_facts(robot, source)
-            check_facts(facts)
-            answer = {"summary": robot_summary(robot), "facts": facts}
+            answer = inspect_upload(header["filename"], data, header["end_link"])
         except Refusal as exc:
             answer = {"error": {"field": exc.field, "message": exc.message, "allowed": exc.allowed}}
         except RecursionError:
