@@ -396,6 +396,8 @@ def load_mesh_points(data: bytes, kind: str, ref: str) -> tuple[np.ndarray, int]
         faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
     except Exception as exc:  # trimesh raises many kinds on garbage
         raise ParameterError("mesh", f"unreadable mesh {ref!r} ({type(exc).__name__}: {exc})", "STL or OBJ") from None
+    require(vertices.ndim == 2 and vertices.shape[1] == 3, "mesh",
+            f"unreadable mesh {ref!r} (vertices of shape {vertices.shape}, not x y z)", "STL or OBJ with 3-D vertices")
     require(len(vertices) >= 3 and np.isfinite(vertices).all(), "mesh",
             f"unreadable mesh {ref!r} (no finite vertices)", "STL or OBJ with triangles")
     if len(faces):  # pybullet collides with the hull of the vertices; faces only count

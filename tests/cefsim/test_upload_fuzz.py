@@ -50,3 +50,10 @@ def test_fuzzed_zip(data):
 @given(uploads())
 def test_fuzzed_any_upload(upload):
     _check(*upload)
+
+
+def test_found_by_the_fuzz_bench_two_coordinate_obj_vertices():
+    """bench/fuzz_uploads.py found OBJ vertices of two coordinates raising ValueError (500)."""
+    mesh = b"v 0 0\nv 1 0\nv 0 1\nv 1 1\nf 1 2 3\n"
+    assert outcome("a.zip", zip_bytes({"arm.urdf": arm_urdf().encode(), **mesh_files(), "meshes/hand.obj": mesh})) \
+        == "refused:mesh"
