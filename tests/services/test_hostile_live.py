@@ -7,6 +7,7 @@ uploads are parsed in a child process, never in the API."""
 from __future__ import annotations
 
 import copy
+import signal
 import threading
 import time
 
@@ -113,3 +114,8 @@ def test_hostile_uploads_keep_the_api_answering_and_small(tmp_path):
         assert probe.failures == 0 and probe.slowest < 1.0, (probe.failures, probe.slowest)
         assert peak_rss(service.api.pid) < 300 * MiB, peak_rss(service.api.pid)
         http.close()
+        # Nothing holds the API: SIGTERM stops it at once.
+        t = time.monotonic()
+        service.api.send_signal(signal.SIGTERM)
+        service.api.wait(timeout=15)
+        assert time.monotonic() - t < 15
