@@ -97,10 +97,23 @@ def _ensure_rows(rows: list[Shard]) -> bool:
 
 
 def _retry_failed(scope: str) -> None:
-    """A new campaign asks again for shared rows that failed an earlier one: fresh attempts."""
+    """A new campaign asks again for shared rows that failed an earlier one: fresh attempts
+    (the rows' claims and the executor's attempts of their steps, ``lease.attempt``)."""
+    from sqlalchemy import delete
+
+    from .models import StepAttempt
+
     with session_scope() as db_session:
+        failed = [str(i) for i in db_session.scalars(select(Shard.id).where(
+            Shard.scope == scope, Shard.status == ShardStatus.failed.value))]
+        if not failed:
+            return
         db_session.execute(update(Shard).where(Shard.scope == scope, Shard.status == ShardStatus.failed.value)
                            .values(status=ShardStatus.queued.value, attempts=0, heartbeat_at=None))
+        row_kinds = [kind for kind, step in graph.STEP.items() if step.unit == "row"]
+        for chunk in range(0, len(failed), 500):
+            db_session.execute(delete(StepAttempt).where(StepAttempt.kind.in_(row_kinds),
+                                                         StepAttempt.ident.in_(failed[chunk:chunk + 500])))
 
 
 def _motion_rows(scope: str, kind: str, campaign_id: str, n_motions: int, density: str | None = None,

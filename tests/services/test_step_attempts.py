@@ -70,3 +70,51 @@ def test_start_killed_by_sigsegv_fails_after_max_attempts_and_the_worker_goes_on
         assert second["status"] == "succeeded", second
         assert _in_flight(engine, "start", second["id"]) == (0, None)  # success forgets the attempts
         engine.dispose()
+
+
+def test_attempts_in_process(unit_env):
+    """lease.attempt: a raised step counts, a refusal does not, success forgets; a step at
+    CEF_MAX_ATTEMPTS is refused naming the step; a failed shared row asked for again by a
+    new campaign starts with fresh attempts."""
+    from sqlalchemy import select
+
+    from cefsim.errors import ParameterError
+    from cefsim.spec import parse_spec
+    from services.campaigns import service as campaigns
+    from services.campaigns.models import Shard
+    from services.config import get_settings
+    from services.database import session_scope
+    from services.worker import lease, pipeline
+    from services.worker.models import StepAttempt
+
+    def failures(kind, ident):
+        with session_scope() as db_session:
+            row = db_session.scalar(select(StepAttempt).where(StepAttempt.kind == kind, StepAttempt.ident == ident))
+            return None if row is None else row.failures
+
+    for _ in range(get_settings().max_attempts - 1):
+        with pytest.raises(RuntimeError), lease.attempt("start", "c-x", "prepare"):
+            raise RuntimeError("boom")
+    with pytest.raises(ParameterError), lease.attempt("start", "c-x", "prepare"):
+        raise ParameterError("robot", "refused")  # not a failed attempt
+    assert failures("start", "c-x") == get_settings().max_attempts - 1
+    with lease.attempt("start", "c-x", "prepare"):
+        pass
+    assert failures("start", "c-x") is None  # success forgets
+    for _ in range(get_settings().max_attempts):
+        with pytest.raises(RuntimeError), lease.attempt("plan", "c-y", "phase 2 planning"):
+            raise RuntimeError("boom")
+    with pytest.raises(lease.StepFailed, match=r"step plan \(phase 2 planning\) failed 3 times.*RuntimeError: boom"):
+        with lease.attempt("plan", "c-y", "phase 2 planning"):
+            pass
+    # A failed shared row, asked for again: fresh attempts for its step too.
+    with session_scope() as db_session:
+        campaign = campaigns.create(db_session=db_session, spec=parse_spec(copy.deepcopy(TINY_SPEC)))
+        shard = Shard(scope="phase1/k-test", index=0, kind="phase1", campaign_id=campaign.id, start=0, stop=8,
+                      status="failed", attempts=3)
+        db_session.add(shard)
+        db_session.flush()
+        shard_id = str(shard.id)
+        db_session.add(StepAttempt(kind="phase1_shard", ident=shard_id, failures=3))
+    pipeline._retry_failed("phase1/k-test")
+    assert failures("phase1_shard", shard_id) is None
