@@ -118,3 +118,25 @@ def test_attempts_in_process(unit_env):
         db_session.add(StepAttempt(kind="phase1_shard", ident=shard_id, failures=3))
     pipeline._retry_failed("phase1/k-test")
     assert failures("phase1_shard", shard_id) is None
+
+
+def test_every_step_has_a_time_limit(unit_env, monkeypatch):
+    """CEF_STEP_TIME_LIMIT is the executor's: a step past it raises StepTimeLimit, a
+    counted attempt whose message names the step and the limit."""
+    from sqlalchemy import select
+
+    from services.config import get_settings
+    from services.database import session_scope
+    from services.worker import lease
+    from services.worker.models import StepAttempt
+    from services.worker.tasks import user_message
+
+    monkeypatch.setattr(get_settings(), "step_time_limit", 0.3)
+    t = time.monotonic()
+    with pytest.raises(lease.StepTimeLimit) as stopped, lease.attempt("start", "c-slow", "prepare"):
+        time.sleep(5)
+    assert time.monotonic() - t < 2
+    assert user_message(stopped.value) == "prepare ran longer than its time limit of 0.3 s (CEF_STEP_TIME_LIMIT)"
+    with session_scope() as db_session:
+        row = db_session.scalar(select(StepAttempt).where(StepAttempt.kind == "start", StepAttempt.ident == "c-slow"))
+        assert row.failures == 1 and "StepTimeLimit" in row.error
