@@ -82,6 +82,7 @@ class Settings(BaseSettings):
     upload_memory_bytes: int = Field(1536 * 2**20, ge=2**28, description="address space of the child that checks an upload")
     upload_cpu_seconds: float = Field(20.0, gt=0, le=3600, description="CPU seconds of the child that checks an upload")
     upload_wall_seconds: float = Field(30.0, gt=0, le=3600, description="seconds the API waits for an upload's check")
+    upload_concurrency: int = Field(2, ge=1, le=64, description="upload checks (child processes) at once per API process")
 
     # Fault-injection tests only: widens the window in which a shard is in flight, so a
     # SIGKILL or an outage lands mid-shard deterministically. Never set in production.

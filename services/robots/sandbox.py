@@ -21,6 +21,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 
 from cefsim.errors import ParameterError
 
@@ -28,6 +29,21 @@ from cefsim.errors import ParameterError
 # counts memory, not thread stacks.
 _THREADS = {name: "1" for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
 MEMORY_EXIT = 75  # the child's exit status after a MemoryError it caught
+_slots: threading.BoundedSemaphore | None = None
+_slots_lock = threading.Lock()
+
+
+class Busy(Exception):
+    """``CEF_UPLOAD_CONCURRENCY`` checks are running and none ended within the wall limit
+    (the API answers 503 with Retry-After: not the upload's fault)."""
+
+
+def _slot(concurrency: int) -> threading.BoundedSemaphore:
+    global _slots
+    with _slots_lock:
+        if _slots is None:
+            _slots = threading.BoundedSemaphore(concurrency)
+        return _slots
 
 
 def _limits_text(memory: int, cpu: float, wall: float) -> str:
@@ -35,9 +51,22 @@ def _limits_text(memory: int, cpu: float, wall: float) -> str:
             f"{cpu:g} s of CPU (CEF_UPLOAD_CPU_SECONDS) and {wall:g} s (CEF_UPLOAD_WALL_SECONDS)")
 
 
-def check_upload(filename: str, data: bytes, end_link: str | None, *, memory: int, cpu: float, wall: float) -> dict:
+def check_upload(filename: str, data: bytes, end_link: str | None, *, memory: int, cpu: float, wall: float,
+                 concurrency: int = 2) -> dict:
     """``{"summary", "facts"}`` of an upload, checked in a limited child; raises
-    ``ParameterError`` for any refusal, including a limit the check ran into."""
+    ``ParameterError`` for any refusal, including a limit the check ran into. At most
+    ``concurrency`` children run at once per process (so N uploads cannot take N times
+    the memory limit); a caller that waits longer than ``wall`` for a slot gets :class:`Busy`."""
+    slots = _slot(concurrency)
+    if not slots.acquire(timeout=wall):
+        raise Busy(f"{concurrency} uploads are being checked (CEF_UPLOAD_CONCURRENCY)")
+    try:
+        return _check(filename, data, end_link, memory=memory, cpu=cpu, wall=wall)
+    finally:
+        slots.release()
+
+
+def _check(filename: str, data: bytes, end_link: str | None, *, memory: int, cpu: float, wall: float) -> dict:
     header = json.dumps({"filename": filename, "end_link": end_link}).encode() + b"\n"
     env = {**os.environ, **_THREADS, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
     allowed = _limits_text(memory, cpu, wall)

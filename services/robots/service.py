@@ -68,7 +68,8 @@ def check(*, filename: str, data: bytes, end_link: str | None) -> dict:
 
     settings = get_settings()
     answer = check_upload(filename, data, end_link, memory=settings.upload_memory_bytes,
-                          cpu=settings.upload_cpu_seconds, wall=settings.upload_wall_seconds)
+                          cpu=settings.upload_cpu_seconds, wall=settings.upload_wall_seconds,
+                          concurrency=settings.upload_concurrency)
     return {**answer["summary"], "facts": answer["facts"]}
 
 

@@ -60,3 +60,22 @@ def test_a_check_over_its_limits_is_422_naming_the_limit(client, monkeypatch):
     assert response.status_code == 422
     detail = response.json()["detail"][0]
     assert "took longer than 0.05 s" in detail["message"] and "CEF_UPLOAD_WALL_SECONDS" in detail["allowed"]
+
+
+def test_checks_at_once_are_bounded(client, monkeypatch):
+    """CEF_UPLOAD_CONCURRENCY children at most: with every slot taken, an upload waits up
+    to the wall limit, then gets 503 with Retry-After (not the upload's fault)."""
+    import threading
+
+    from services.config import get_settings
+    from services.robots import sandbox
+
+    monkeypatch.setattr(get_settings(), "upload_wall_seconds", 0.2)
+    monkeypatch.setattr(sandbox, "_slots", threading.BoundedSemaphore(1))
+    sandbox._slots.acquire()
+    try:
+        response = upload(client, filling_base(1.2))
+    finally:
+        sandbox._slots.release()
+    assert response.status_code == 503 and response.headers["Retry-After"] == "10", response.text
+    assert "CEF_UPLOAD_CONCURRENCY" in response.json()["detail"][0]["message"]

@@ -31,7 +31,7 @@ def _uploaded(row) -> dict:
     return {**row.summary, "builtin": False, "filename": row.filename, "created_at": row.created_at.isoformat()}
 
 
-@router.post("", status_code=201, responses=errors(401, 413, 422, 500))
+@router.post("", status_code=201, responses=errors(401, 413, 422, 500, 503))
 def upload(db_session: SessionDep, caller: CallerDep, file: Annotated[UploadFile, File(description="a .urdf, or a .zip with the URDF and its meshes")],
                  end_link: Annotated[str | None, Form(max_length=255)] = None) -> dict:
     """Check and store a robot; 201 with id, dof, joints, links, reach_m. Any problem is a
@@ -40,8 +40,13 @@ def upload(db_session: SessionDep, caller: CallerDep, file: Annotated[UploadFile
     if len(data) > MAX_UPLOAD_BYTES:
         raise ApiError(422, "file", f"upload larger than {MAX_UPLOAD_BYTES} bytes", "at most 20 MiB compressed")
     owner_id = None if caller is None else caller.id
-    row = robots.create(db_session=db_session, filename=file.filename or "robot", data=data, end_link=end_link or None,
-                        owner_id=owner_id)
+    from ...robots.sandbox import Busy
+
+    try:
+        row = robots.create(db_session=db_session, filename=file.filename or "robot", data=data,
+                            end_link=end_link or None, owner_id=owner_id)
+    except Busy as exc:
+        raise ApiError(503, "file", str(exc), "retry later", headers={"Retry-After": "10"}) from None
     db_session.commit()
     return _uploaded(row)
 
