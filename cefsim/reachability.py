@@ -101,6 +101,7 @@ def robot_facts(robot, source=None) -> dict:
         "faces": int(faces),
         "bbox_m": [[round(float(x), 6) for x in pts.min(axis=0)], [round(float(x), 6) for x in pts.max(axis=0)]],
         "reach_m": round(float(robot.reach_m), 6),
+        "content_sha256": robot.content_sha256,
         "base_fill_percent": round(grids["32"]["base_fill_percent"], 3),
         "grids": {g: {k: (round(x, 6) if isinstance(x, float) else x) for k, x in f.items()} for g, f in grids.items()},
     }

@@ -38,10 +38,19 @@ ROBOT_DIR_ENV = "CEFSIM_ROBOT_DIR"
 ROBOT_ALLOWED = " | ".join(ROBOTS) + " | urdf-<12 hex> (a URDF handed in with --robot FILE or uploaded)"
 
 __all__ = ["ROBOTS", "ROBOT_ALLOWED", "Boxes", "Capsules", "Convexes", "Robot", "load_robot", "register_robot_file",
-           "robot_dir", "is_robot_id", "robot_content_key", "add_robot_resolver", "robot_summary"]
+           "robot_dir", "is_robot_id", "robot_content_key", "add_robot_resolver", "robot_summary", "known_content"]
 
 _registered: dict[str, Robot] = {}
 _resolvers: list[Callable[[str], None]] = []
+_content: dict[str, str] = {}  # robot id → content SHA-256 known without loading it
+
+
+def known_content(robot_id: str, sha256: str) -> None:
+    """Tell :func:`robot_content_key` the content SHA-256 of upload ``robot_id`` (stored
+    with it at upload), so artifact keys are computed without parsing the robot."""
+    require(is_robot_id(robot_id) and isinstance(sha256, str) and len(sha256) == 64, "robot",
+            f"no content hash for {robot_id!r}", "an uploaded robot's id and SHA-256")
+    _content[robot_id] = sha256
 
 
 def add_robot_resolver(resolver: Callable[[str], None]) -> None:
@@ -104,7 +113,9 @@ def robot_content_key(name: str) -> dict[str, str]:
     """What artifact keys add for robot ``name``: nothing for the paper robots (their keys
     predate this and their URDFs ship with cefsim), else the full SHA-256 of the robot's
     content, so two different robots never share a cached artifact."""
-    return {} if name in PAPER_ROBOTS else {"robot_sha256": load_robot(name).content_sha256}
+    if name in PAPER_ROBOTS:
+        return {}
+    return {"robot_sha256": _content.get(name) or load_robot(name).content_sha256}
 
 
 def load_robot(name: str) -> Robot:

@@ -79,3 +79,30 @@ def test_checks_at_once_are_bounded(client, monkeypatch):
         sandbox._slots.release()
     assert response.status_code == 503 and response.headers["Retry-After"] == "10", response.text
     assert "CEF_UPLOAD_CONCURRENCY" in response.json()["detail"][0]["message"]
+
+
+def test_deleting_a_campaign_of_an_upload_does_not_parse_it(client, monkeypatch):
+    """The artifact keys of a campaign being deleted name its robot's content hash, read
+    from the facts stored at upload: the API never parses the upload to delete."""
+    from cefsim.spec import parse_spec
+    from services.campaigns import service as campaigns
+    from services.database import session_scope
+
+    from .conftest import KEYS
+
+    robot = upload(client, filling_base(1.3)).json()
+    spec = copy.deepcopy(TINY_SPEC) | {"robot": robot["id"]}
+    spec["environments"]["densities"] = ["D1"]
+    spec["motion_set"]["grid"] = 32
+    with session_scope() as db_session:
+        campaign = campaigns.create(db_session=db_session, spec=parse_spec(spec), owner_id=KEYS["key_id"])
+        campaign.status = "failed"
+        campaign_id = campaign.id
+    import cefsim.robots as robots
+
+    def forbidden(*_a, **_k):
+        raise AssertionError("the API parsed an upload")
+
+    monkeypatch.setattr(robots, "load_robot", forbidden)
+    response = client.delete(f"/v1/campaigns/{campaign_id}")
+    assert response.status_code == 204, response.text
