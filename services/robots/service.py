@@ -101,6 +101,23 @@ def facts(*, db_session: Session, row: UploadedRobot) -> dict:
     return stored
 
 
+def known_contents(*, db_session: Session) -> None:
+    """Give cefsim the content hash of every stored upload (from its facts), so artifact
+    keys (``cefsim.robots.robot_content_key``) are computed without parsing an upload in
+    this process; uploads stored before facts existed are loaded as before (``install``)."""
+    import cefsim.robots
+
+    missing = False
+    for robot_id, summary in db_session.execute(select(UploadedRobot.robot_id, UploadedRobot.summary)):
+        sha = ((summary or {}).get("facts") or {}).get("content_sha256")
+        if sha:
+            cefsim.robots.known_content(robot_id, sha)
+        else:
+            missing = True
+    if missing:
+        install()
+
+
 def get(*, db_session: Session, robot_id: str, owner_id: int | None | _Any = ANY) -> UploadedRobot | None:
     return db_session.scalar(_owned(select(UploadedRobot).where(UploadedRobot.robot_id == robot_id), owner_id)
                              .order_by(UploadedRobot.pk).limit(1))

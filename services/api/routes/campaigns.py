@@ -129,20 +129,9 @@ def delete(campaign: CampaignDep, db_session: SessionDep) -> Response:
     if campaign.status in ACTIVE:
         raise ApiError(409, "campaign_id", f"campaign is {campaign.status}", "succeeded, failed or cancelled "
                                                                              "campaigns (cancel it first)")
-    robot_id = str(campaign.spec.get("robot", ""))
-    if robot_id.startswith("urdf-"):
-        # Its artifact keys name the upload's content: from the stored facts, without
-        # parsing the upload in this process (a row stored before facts: loaded, as before).
-        import cefsim.robots
+    from ...robots import service as robots
 
-        from ...robots import service as robots
-
-        row = robots.get(db_session=db_session, robot_id=robot_id)
-        sha = ((row.summary or {}).get("facts") or {}).get("content_sha256") if row is not None else None
-        if sha:
-            cefsim.robots.known_content(robot_id, sha)
-        else:
-            robots.install()
+    robots.known_contents(db_session=db_session)  # artifact keys name uploads' content hashes
     campaigns.delete(db_session=db_session, campaign=campaign)
     db_session.commit()
     return Response(status_code=204)
