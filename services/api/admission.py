@@ -56,9 +56,9 @@ def check(spec: CampaignSpec, *, db_session: Session, caller: ApiKey | None, set
           robot_field: str = "robot") -> cost.CostEstimate:
     """Steps 1 of the module docstring for one campaign: 404 for a robot the caller does
     not own, 422 for an unreachable density; returns the estimate."""
-    require_robot(spec.robot, db_session=db_session, caller=caller, field=robot_field)
+    facts = require_robot(spec.robot, db_session=db_session, caller=caller, field=robot_field)
     try:
-        check_spec(spec)
+        check_spec(spec, facts)
     except ParameterError as err:
         raise _located(err, where) from None
     return estimate(spec, settings)

@@ -78,11 +78,17 @@ def resolve(kind: Kind, ident: str, *, db_session: Session, caller: ApiKey | Non
     return found
 
 
-def require_robot(robot: str, *, db_session: Session, caller: ApiKey | None, field: str = "robot") -> None:
+def require_robot(robot: str, *, db_session: Session, caller: ApiKey | None, field: str = "robot") -> dict | None:
     """A spec's robot must be a built-in or one of the caller's uploads (404 naming
     ``field`` otherwise, before cefsim may load it from any cache). For an upload, the
-    service's resolver is installed so cefsim fetches its geometry from the database."""
-    if resolve("robot", robot, db_session=db_session, caller=caller, field=field) is not None:
-        from ..robots import service as robots
+    service's resolver is installed so cefsim fetches its geometry from the database, and
+    the upload's derived facts stored at upload (``cefsim.reachability.robot_facts``:
+    reachable densities per grid, the base's share) are returned; None for a built-in.
+    Admission reads them: nothing is parsed, swept or generated in the API's process."""
+    row = resolve("robot", robot, db_session=db_session, caller=caller, field=field)
+    if row is None:
+        return None
+    from ..robots import service as robots
 
-        robots.install()
+    robots.install()
+    return robots.facts(db_session=db_session, row=row)

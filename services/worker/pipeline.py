@@ -98,10 +98,23 @@ def _ensure_rows(rows: list[Shard]) -> bool:
 
 
 def _retry_failed(scope: str) -> None:
-    """A new campaign asks again for shared rows that failed an earlier one: fresh attempts."""
+    """A new campaign asks again for shared rows that failed an earlier one: fresh attempts
+    (the rows' claims and the executor's attempts of their steps, ``lease.attempt``)."""
+    from sqlalchemy import delete
+
+    from .models import StepAttempt
+
     with session_scope() as db_session:
+        failed = [str(i) for i in db_session.scalars(select(Shard.id).where(
+            Shard.scope == scope, Shard.status == ShardStatus.failed.value))]
+        if not failed:
+            return
         db_session.execute(update(Shard).where(Shard.scope == scope, Shard.status == ShardStatus.failed.value)
                            .values(status=ShardStatus.queued.value, attempts=0, heartbeat_at=None))
+        row_kinds = [kind for kind, step in graph.STEP.items() if step.unit == "row"]
+        for chunk in range(0, len(failed), 500):
+            db_session.execute(delete(StepAttempt).where(StepAttempt.kind.in_(row_kinds),
+                                                         StepAttempt.ident.in_(failed[chunk:chunk + 500])))
 
 
 def _motion_rows(scope: str, kind: str, campaign_id: str, n_motions: int, density: str | None = None,
@@ -233,7 +246,20 @@ def run(kind: str, ident: int | str, redelivered: bool = False) -> Next:
     ``unit``). A row found done already means a duplicate — or, when ``redelivered``, an
     earlier delivery that may have died before sending its next messages: then the
     campaigns waiting on the row are reconciled. Raises ``RuntimeError`` on a transition
-    the graph does not declare (a bug, caught by the pipeline tests)."""
+    the graph does not declare (a bug, caught by the pipeline tests).
+
+    Every message runs inside :class:`lease.attempt`: a step that failed
+    ``CEF_MAX_ATTEMPTS`` times (raised, killed by a signal or the kernel, past its time
+    limit) raises ``StepFailed`` naming the step and the last failure, and no step runs
+    past ``CEF_STEP_TIME_LIMIT``."""
+    what = "resume" if kind == graph.RECONCILE else graph.STEP[kind].does
+    with lease.attempt(kind, ident, what):  # attempts and the time limit, for every step
+        if (seconds := get_settings().step_delay) > 0:
+            time.sleep(seconds)  # tests: a window in which the step is in flight
+        return _run(kind, ident, redelivered)
+
+
+def _run(kind: str, ident: int | str, redelivered: bool) -> Next:
     if kind == graph.RECONCILE:
         return reconcile(str(ident))
     nxt = HANDLERS[kind](ident)

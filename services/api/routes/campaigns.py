@@ -118,6 +118,9 @@ def delete(campaign: CampaignDep, db_session: SessionDep) -> Response:
     if campaign.status in ACTIVE:
         raise ApiError(409, "campaign_id", f"campaign is {campaign.status}", "succeeded, failed or cancelled "
                                                                              "campaigns (cancel it first)")
+    from ...robots import service as robots
+
+    robots.known_contents(db_session=db_session)  # artifact keys name uploads' content hashes
     campaigns.delete(db_session=db_session, campaign=campaign)
     db_session.commit()
     return Response(status_code=204)
