@@ -7,6 +7,7 @@
     cefsim phase1 --motion-set FILE --accelerator A --out DIR
     cefsim study STUDY.json --out DIR
     cefsim robot check FILE.urdf|FILE.zip
+    cefsim graph [--format mermaid|dot]
 
 ``--robot`` takes a built-in name, or a URDF/.zip file (SPEC §16).
 
@@ -217,6 +218,49 @@ def cmd_phase1(args) -> int:
     return 0
 
 
+def _step_label(kind, sep: str) -> str:
+    """A step's declaration in a few lines: unit (row kind), shard rule, work, artifact."""
+    unit = f"row ({kind.row})" if kind.row else kind.unit
+    lines = [kind.name, f"unit {unit}, shard {kind.shard}", f"waits {kind.waits}"]
+    if kind.compute:
+        lines.append(f"compute {kind.compute}")
+    if kind.makes:
+        lines.append(f"makes {kind.makes} v{kind.version}")
+    if kind.merge:
+        lines.append(f"merge {kind.merge.split(':')[0]}")
+    return sep.join(lines)
+
+
+def graph_text(fmt: str = "mermaid") -> str:
+    """The campaign graph of :data:`cefsim.steps.STEPS` as a Mermaid flowchart or a
+    Graphviz digraph: one node per step kind (row steps as rounded boxes), one edge per
+    declared transition, in declaration order (the same text for the same graph)."""
+    from .steps import STEPS
+
+    if fmt == "mermaid":
+        out = ["flowchart TD"]
+        for kind in STEPS:
+            label = _step_label(kind, "<br/>").replace('"', "'")
+            out.append(f'    {kind.name}("{label}")' if kind.row else f'    {kind.name}["{label}"]')
+        out += [f"    {kind.name} --> {target}" for kind in STEPS for target in kind.next]
+    elif fmt == "dot":
+        out = ["digraph campaign {", "    node [shape=box, fontname=Helvetica];"]
+        for kind in STEPS:
+            label = _step_label(kind, "\\n").replace('"', "'")
+            style = ', style=rounded' if kind.row else ""
+            out.append(f'    {kind.name} [label="{label}"{style}];')
+        out += [f"    {kind.name} -> {target};" for kind in STEPS for target in kind.next]
+        out.append("}")
+    else:
+        raise CefsimError(f"format: {fmt!r} is not one of mermaid, dot")
+    return "\n".join(out) + "\n"
+
+
+def cmd_graph(args) -> int:
+    sys.stdout.write(graph_text(args.format))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cefsim", description=__doc__.split("\n\n")[0])
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -282,6 +326,10 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("file")
     check.add_argument("--end-link", help="end link of the chain (default: the deepest link)")
     check.set_defaults(func=cmd_robot_check)
+
+    graph = sub.add_parser("graph", help="print the campaign graph (cefsim.steps) as a Mermaid flowchart or Graphviz dot")
+    graph.add_argument("--format", choices=("mermaid", "dot"), default="mermaid")
+    graph.set_defaults(func=cmd_graph)
     return parser
 
 
