@@ -225,7 +225,7 @@ def _step_label(kind, sep: str) -> str:
     if kind.compute:
         lines.append(f"compute {kind.compute}")
     if kind.makes:
-        lines.append(f"makes {kind.makes} v{kind.version}")
+        lines.append(f"makes {kind.makes}")
     if kind.merge:
         lines.append(f"merge {kind.merge.split(':')[0]}")
     return sep.join(lines)
