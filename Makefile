@@ -16,7 +16,7 @@ LATEST := .venv-latest
 COMPILE = $(BIN)/uv pip compile --quiet --universal --python-version 3.11 --generate-hashes \
 	--custom-compile-command "make lock"
 
-.PHONY: setup demo test bench services tools lock test-latest clean
+.PHONY: setup demo test bench services tools lock test-latest docs clean
 
 $(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -55,6 +55,12 @@ test-latest: services tools
 	$(LATEST)/bin/python -m pip freeze --exclude-editable > $(LATEST)/versions.txt
 	$(LATEST)/bin/lint-imports --no-cache
 	$(LATEST)/bin/python -m pytest -q -n auto --dist loadfile $(PYTEST_ARGS)
+
+# The API reference from the docstrings of cefsim and services (pdoc, from the test extra),
+# HTML in docs/api/ (git-ignored). A pdoc warning fails it, as it fails tests/cefsim/test_docs.py.
+docs: $(STAMP)
+	rm -rf docs/api
+	$(BIN)/python -W error::UserWarning -m pdoc --output-directory docs/api cefsim services
 
 bench: $(STAMP)
 	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import builtins
 import os
 import sys
 import time
@@ -170,7 +171,7 @@ class CefClient:
         response = self._request("GET", f"/campaigns/{campaign_id}/placement", params=params)
         return response.text if csv else response.json()
 
-    def files(self, campaign_id: str) -> list[str]:
+    def files(self, campaign_id: str) -> builtins.list[str]:  # builtins: the method list shadows it here
         return self._request("GET", f"/campaigns/{campaign_id}/files").json()["files"]
 
     def download(self, campaign_id: str, name: str, out_dir: str | Path = ".") -> Path:
@@ -187,7 +188,7 @@ class CefClient:
                     fh.write(chunk)
         return target
 
-    def download_all(self, campaign_id: str, out_dir: str | Path = ".") -> list[Path]:
+    def download_all(self, campaign_id: str, out_dir: str | Path = ".") -> builtins.list[Path]:
         return [self.download(campaign_id, name, out_dir) for name in self.files(campaign_id)]
 
     # Studies (SPEC §14) ----------------------------------------------------------------
