@@ -4,8 +4,11 @@ entry, and the API reference (pdoc, ``make docs``) builds without a warning."""
 
 from __future__ import annotations
 
+import json
+import os
 import re
-import warnings
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -83,14 +86,30 @@ def test_no_link_points_at_a_section_of_decisions_md():
         assert (ARCHITECTURE.parent / link).exists(), link
 
 
+# pdoc imports every module of both packages; some services modules set up the embedded
+# service on import (SQLite files under CEF_DATA_DIR, CEFSIM_ROBOT_DIR), so the build runs
+# in a child process of its own, in a temporary directory, through pdoc's Python API.
+BUILD = """
+import json, pathlib, sys, warnings
+import pdoc
+out = pathlib.Path(sys.argv[1])
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    pdoc.pdoc("cefsim", "services", output_directory=out / "api")
+(out / "warnings.json").write_text(json.dumps(
+    [f"{w.category.__name__}: {w.message} ({w.filename}:{w.lineno})" for w in caught]))
+"""
+
+
 @pytest.mark.slow
 def test_api_reference_builds_without_warnings(tmp_path):
-    import pdoc
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        pdoc.pdoc("cefsim", "services", output_directory=tmp_path)
-    problems = [f"{w.category.__name__}: {w.message} ({w.filename}:{w.lineno})" for w in caught]
+    env = {**os.environ, "CEF_DATA_DIR": str(tmp_path / "data"),
+           "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
+    env.pop("CEFSIM_ROBOT_DIR", None)
+    run = subprocess.run([sys.executable, "-c", BUILD, str(tmp_path)], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-4000:]
+    problems = json.loads((tmp_path / "warnings.json").read_text())
     assert not problems, "pdoc warned:\n" + "\n".join(problems)
-    assert (tmp_path / "cefsim" / "steps.html").exists()
-    assert (tmp_path / "services" / "worker" / "pipeline.html").exists()
+    api = tmp_path / "api"
+    assert (api / "cefsim" / "steps.html").exists() and (api / "services" / "worker" / "pipeline.html").exists()
