@@ -22,6 +22,8 @@ def robot_dir(tmp_path, monkeypatch):
 
     monkeypatch.setenv("CEFSIM_ROBOT_DIR", str(tmp_path / "robots"))
     monkeypatch.setattr(robots, "_registered", {})
+    # and no resolver a service test installed in this process (robots.install())
+    monkeypatch.setattr(robots, "_resolvers", [])
     return tmp_path / "robots"
 
 

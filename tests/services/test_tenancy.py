@@ -524,10 +524,13 @@ def test_service_processes_run_with_a_private_umask(monkeypatch):
 
 @pytest.mark.integration
 def test_a_real_api_keeps_what_it_writes_private(tmp_path):
-    """cef-api under umask 000: an upload's materialized and unpacked files (written by
-    cefsim too) are 0600 in 0700 folders, like the data dir's databases."""
+    """cef-api and cef-worker under umask 000: an upload's materialized and unpacked files
+    (written by cefsim too, in the worker: the API no longer materializes uploads, it
+    reads their stored facts) and the bundle files are 0600 in 0700 folders, like the data
+    dir's databases."""
     import os
     import stat
+    import time
 
     import httpx
 
@@ -537,16 +540,22 @@ def test_a_real_api_keeps_what_it_writes_private(tmp_path):
     old = os.umask(0)
     try:
         env = {"CEF_DATA_DIR": str(data), "CEFSIM_ROBOT_DIR": str(data / "robots")}
-        with LocalService(env, workers=0, log_dir=tmp_path / "logs") as service:
+        with LocalService(env, workers=1, log_dir=tmp_path / "logs") as service:
             headers = bearer((data / "api-key").read_text().strip())
             response = httpx.post(f"{service.url}/v1/robots", headers=headers, timeout=120,
                                   files={"file": ("arm.zip", robot_zip(0.25), "application/octet-stream")})
             assert response.status_code == 201, response.text
             robot = response.json()["id"]
             spec = {**spec_with("environments.densities", ["D1"]), "robot": robot}
-            dry = httpx.post(f"{service.url}/v1/campaigns", params={"dry_run": "true"}, json=spec, headers=headers,
-                             timeout=120)
-            assert dry.status_code == 200, dry.text  # materializes the upload from the database
+            submitted = httpx.post(f"{service.url}/v1/campaigns", json=spec, headers=headers, timeout=120)
+            assert submitted.status_code == 202, submitted.text
+            deadline = time.monotonic() + 300
+            while time.monotonic() < deadline:  # the worker materializes the upload and runs it
+                status = httpx.get(f"{service.url}/v1/campaigns/{submitted.json()['id']}", headers=headers).json()
+                if status["status"] in ("succeeded", "failed", "cancelled"):
+                    break
+                time.sleep(1)
+            assert status["status"] == "succeeded", status
     finally:
         os.umask(old)
     written = [p for p in (data / "robots").rglob("*")]
