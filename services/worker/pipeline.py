@@ -581,7 +581,7 @@ def phase2_shard(shard_id: int) -> Next | None:
             results.mcu_parts(spec, motion_set_key(spec)), claimed.start, claimed.stop), cc.McuCounts)
     # the shard's tally goes beside its counts: the next round is decided from these alone
     tally = cc.shard_tally(round_plan, phase1, part, image, claimed.start, claimed.stop)
-    if not _write_shard(shard_id, part.to_bytes(**tally.members())):
+    if not _write_shard(shard_id, part.to_bytes(**({} if tally is None else tally.members()))):
         return Next()
     return _density_landed(campaign_id, density, resend=False)
 

@@ -9,9 +9,9 @@ import pytest
 
 from cefsim.accelerators import encode_image
 from cefsim.errors import ParameterError
+from cefsim.analysis.event_sdc import EventSdcCounts, event_sdc_counts, mcu_fit, p_sdc_by_size, sample_event_rows
 from cefsim.events import (
     EventPhase1Result,
-    EventSdcCounts,
     EventsParquetWriter,
     all_events,
     bit_cef,
@@ -20,12 +20,8 @@ from cefsim.events import (
     event_effects,
     event_flips,
     event_layout,
-    event_sdc_counts,
     golden_event_effect,
-    mcu_fit,
-    p_sdc_by_size,
     run_event_phase1,
-    sample_event_rows,
     valid_events,
     write_events_parquet,
 )
