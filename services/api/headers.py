@@ -52,3 +52,34 @@ class SecurityHeaders:
             await send(message)
 
         await self.app(scope, receive, with_headers)
+
+
+HEAD_SCOPE_KEY = "cef.head"  # set on a HEAD request's scope (answered as a GET without its body)
+
+
+class HeadAsGet:
+    """HEAD on any GET route (RFC 9110 §9.3.2): routed as the GET, answered with the GET's
+    status and headers (Content-Length, Content-Type, ...) and no body. FastAPI routes
+    declare GET only, so HEAD was 405 while the 405s' ``Allow`` (``errors._allowed_methods``)
+    named it. The scope keeps ``cef.head`` so a route may skip producing the body (the
+    bundle file download does)."""
+
+    def __init__(self, app: ASGIApp):
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope.get("method") != "HEAD":
+            await self.app(scope, receive, send)
+            return
+        ended = False
+
+        async def headers_only(message: Message) -> None:
+            nonlocal ended
+            if message["type"] == "http.response.body":
+                if ended:
+                    return
+                ended = True
+                message = {"type": "http.response.body", "body": b"", "more_body": False}
+            await send(message)
+
+        await self.app({**scope, "method": "GET", HEAD_SCOPE_KEY: True}, receive, headers_only)

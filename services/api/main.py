@@ -16,7 +16,7 @@ from ..config import get_settings, private_umask
 
 
 from . import errors  # noqa: E402
-from .headers import SecurityHeaders  # noqa: E402
+from .headers import HeadAsGet, SecurityHeaders  # noqa: E402
 from .limits import BodyLimit  # noqa: E402
 from .routes import campaigns, catalog, dashboard, health, reports, robots, studies  # noqa: E402
 
@@ -51,6 +51,7 @@ def create_app() -> FastAPI:
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes,
                        overrides={f"{API_PREFIX}/robots": robots.MAX_REQUEST_BYTES})
+    app.add_middleware(HeadAsGet)  # HEAD answered as GET without the body
     app.add_middleware(SecurityHeaders)  # outside BodyLimit: its 413s get nosniff too
     # Outermost: counts 413s too; labels are the routes' path templates (fixed at startup).
     app.add_middleware(observability.HttpMetrics, templates=lambda: [route.path for route in all_routes(app)])

@@ -7,7 +7,7 @@ import io
 import json
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Header, Query
+from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import HTMLResponse, Response, StreamingResponse
 from sqlalchemy.orm import Session
 
@@ -23,6 +23,7 @@ from ...worker.app import enqueue_placement
 from .. import tenancy
 from ..deps import CallerDep, CampaignDep, FinishedCampaignDep, SessionDep
 from ..errors import ApiError
+from ..headers import HEAD_SCOPE_KEY
 from ..responses import CAMPAIGN_ERRORS as ERRORS
 
 router = APIRouter(prefix="/campaigns/{campaign_id}", tags=["reports"])
@@ -96,15 +97,17 @@ def files(campaign: CampaignDep, db_session: SessionDep) -> dict:
 
 
 @router.get("/files/{name}", responses=ERRORS)
-def download(campaign: FinishedCampaignDep, name: str, db_session: SessionDep, caller: CallerDep) -> StreamingResponse:
-    """One bundle file, streamed. Only names of the bundle are served (no paths)."""
+def download(campaign: FinishedCampaignDep, name: str, db_session: SessionDep, caller: CallerDep,
+             request: Request) -> StreamingResponse:
+    """One bundle file, streamed (HEAD: its headers only). Only names of the bundle are served (no paths)."""
     try:
         stored = tenancy.resolve("file", name, db_session=db_session, caller=caller, campaign=campaign)
     except ApiError as missing:
         names = campaigns.file_names(db_session=db_session, campaign_id=campaign.id)
         raise ApiError(404, "name", f"{name!r} is not a file of this campaign", ", ".join(names)) from missing
     headers = {"Content-Length": str(stored.size), "Content-Disposition": f'attachment; filename="{stored.name}"'}
-    return StreamingResponse(bundle_files.chunks(stored), media_type=stored.media_type, headers=headers)
+    body = iter(()) if request.scope.get(HEAD_SCOPE_KEY) else bundle_files.chunks(stored)  # HEAD reads nothing
+    return StreamingResponse(body, media_type=stored.media_type, headers=headers)
 
 
 @router.get("/placement", responses={**ERRORS, 200: {"content": {"application/json": {}, "text/csv": {}}},
