@@ -21,9 +21,11 @@ RUN cd / && python -m cefsim.warm  # the installed package, not /app/cefsim
 COPY alembic.ini ./
 COPY migrations ./migrations
 
-# /data (embedded default) and /keys (the first API key, docker-compose.yml) are the
-# service's own: mode 0700 (named volumes copy owner and mode from here).
-RUN useradd --create-home cef && install -d -m 0700 -o cef -g cef /data /keys
+# /data (embedded default), /keys (the first API key) and /files (CEF_FILE_DIR, the
+# bundle files API and workers share; docker-compose.yml) are the service's own: mode
+# 0700 (named volumes copy owner and mode from here; a mount point the image lacks is
+# created root-owned, which user cef could not write).
+RUN useradd --create-home cef && install -d -m 0700 -o cef -g cef /data /keys /files
 USER cef
 ENV CEF_DATA_DIR=/data
 EXPOSE 8000
