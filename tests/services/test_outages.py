@@ -1,7 +1,7 @@
 """What a real ``cef-api`` answers while what it depends on is down: ``/v1/healthz`` 503
 naming the broker (a redis-server of our own, killed) and then the database (PostgreSQL
 through a TCP proxy, cut), and a campaign submitted while the broker is down refused with
-503 (stored as failed, not left queued with no message)."""
+503, and so is a study (their campaigns stored as failed, not left queued with no message)."""
 
 from __future__ import annotations
 
@@ -46,6 +46,12 @@ def test_healthz_and_submission_while_the_broker_then_the_database_is_down(own_p
             assert refused.json()["detail"][0]["field"] == "broker"
             listed = http.get("/v1/campaigns").json()["items"]
             assert [(c["status"], c["error"]) for c in listed] == [("failed", "broker unreachable")]
+            base = {k: v for k, v in copy.deepcopy(spec).items() if k != "accelerator"}
+            base["motion_set"]["seed"] = 32
+            study = http.post("/v1/studies", json={"name": "down", "base": base, "axes": {"accelerator": ["A2"]}})
+            assert study.status_code == 503, study.text
+            assert study.json()["detail"][0]["field"] == "broker"
+            assert [c["error"] for c in http.get("/v1/campaigns").json()["items"]] == ["broker unreachable"] * 2
 
             redis.start()
             assert http.get("/v1/healthz").status_code == 200
