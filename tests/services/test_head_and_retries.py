@@ -23,8 +23,8 @@ def test_head_on_file_routes_is_the_get_without_its_body(client, finished):
         if "/files/" in path:
             assert int(head.headers["content-length"]) == len(got.content), path
             assert head.headers["content-disposition"] == got.headers["content-disposition"]
-    if "text/html" in client.head(f"/v1/campaigns/{cid}/report.html").headers["content-type"]:
-        assert "content-security-policy" in client.head(f"/v1/campaigns/{cid}/report.html").headers
+    html = client.head(f"/v1/campaigns/{cid}/report.html").headers
+    assert html["content-type"].startswith("text/html") and "sandbox" in html["content-security-policy"]
     # An error stays an error, still without a body.
     missing = client.head(f"/v1/campaigns/{cid}/files/nope.bin")
     assert missing.status_code == 404 and missing.content == b""
