@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from cefsim import cli, steps
+from cefsim.cli import main as cefsim_main
 
 ROOT = Path(__file__).resolve().parents[2]
 ARCHITECTURE = ROOT / "docs" / "ARCHITECTURE.md"
@@ -32,7 +33,7 @@ def _committed_diagram() -> str:
 
 
 def test_architecture_embeds_the_generated_graph(capsys):
-    assert cli.main(["graph", "--format", "mermaid"]) == 0
+    assert cefsim_main(["graph", "--format", "mermaid"]) == 0
     printed = capsys.readouterr().out
     assert printed == cli.graph_text("mermaid")
     assert _committed_diagram() == printed, (
@@ -49,7 +50,7 @@ def test_graph_has_every_step_and_transition_in_both_formats():
         for kind in steps.STEPS:
             assert f"{kind.name}<br/>" in text or f'"{kind.name}\\n' in text, (fmt, kind.name)
             assert f"shard {kind.shard}" in text
-    assert cli.main(["graph", "--format", "dot"]) == 0
+    assert cefsim_main(["graph", "--format", "dot"]) == 0
 
 
 def test_architecture_stays_short():
