@@ -99,7 +99,8 @@ def read_zip(data: bytes) -> dict[str, bytes]:
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
         infos = archive.infolist()
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError) as exc:
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, RuntimeError, EOFError, ValueError,
+            OSError) as exc:  # NotImplementedError: a zip version or method zipfile does not read
         raise ParameterError("file", f"not a readable zip archive ({exc})", "a .zip or a .urdf file") from None
     files = [i for i in infos if not i.is_dir()]
     require(len(files) <= MAX_FILES, "file", f"{len(files)} files in the archive", f"at most {MAX_FILES} files")
