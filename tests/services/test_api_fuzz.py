@@ -23,7 +23,8 @@ from schemathesis import GenerationMode
 
 from services.api.main import API_PREFIX
 
-SETTINGS = dict(deadline=None, suppress_health_check=list(HealthCheck), database=None)
+# derandomized: CI checks the same cases every run; depth and new cases belong to a bench run
+SETTINGS = dict(deadline=None, suppress_health_check=list(HealthCheck), database=None, derandomize=True)
 
 # The refusals JSON Schema cannot state, each depending on another field or on the
 # campaign (field, words of the message): a density the robot's obstacles cannot reach on
