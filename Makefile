@@ -50,7 +50,7 @@ lock: $(STAMP)
 # so that a dependency release that changes behaviour is found on purpose.
 test-latest: services tools
 	rm -rf $(LATEST) && $(PY) -m venv $(LATEST)
-	$(LATEST)/bin/python -m pip install --quiet --upgrade pip
+	$(LATEST)/bin/python -m pip install --quiet --upgrade pip setuptools wheel  # [build-system] requires, newest
 	$(LATEST)/bin/python -m pip install --quiet --upgrade -e '.[service,test]'
 	$(LATEST)/bin/python -m pip freeze --exclude-editable > $(LATEST)/versions.txt
 	$(LATEST)/bin/lint-imports --no-cache
