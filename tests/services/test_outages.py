@@ -19,6 +19,15 @@ from .test_faults import OwnRedis, Proxy
 pytestmark = pytest.mark.integration
 
 
+
+def _assert_degraded(http, *, down: str, up: str) -> None:
+    """/v1/healthz answers 503 "degraded", naming the dependency that is down."""
+    answer = http.get("/v1/healthz")
+    assert answer.status_code == 503, answer.text
+    body = answer.json()
+    assert body["status"] == "degraded" and body[up] == "ok"
+    assert body[down].startswith("unreachable (")
+
 def test_healthz_and_submission_while_the_broker_then_the_database_is_down(own_pg_url, tmp_path, queue_name):
     url = make_url(own_pg_url)
     proxy = Proxy((url.host, url.port or 5432))
@@ -35,11 +44,7 @@ def test_healthz_and_submission_while_the_broker_then_the_database_is_down(own_p
             assert http.get("/v1/healthz").json() == {"status": "ok", "database": "ok", "broker": "ok"}
 
             redis.kill()
-            down = http.get("/v1/healthz")
-            assert down.status_code == 503, down.text
-            body = down.json()
-            assert body["status"] == "degraded" and body["database"] == "ok"
-            assert body["broker"].startswith("unreachable (")
+            _assert_degraded(http, down="broker", up="database")
 
             refused = http.post("/v1/campaigns", json=spec)
             assert refused.status_code == 503, refused.text
@@ -56,11 +61,7 @@ def test_healthz_and_submission_while_the_broker_then_the_database_is_down(own_p
             redis.start()
             assert http.get("/v1/healthz").status_code == 200
             proxy.cut()
-            down = http.get("/v1/healthz")
-            assert down.status_code == 503, down.text
-            body = down.json()
-            assert body["status"] == "degraded" and body["broker"] == "ok"
-            assert body["database"].startswith("unreachable (")
+            _assert_degraded(http, down="database", up="broker")
 
             proxy.restore()
             assert http.get("/v1/healthz").status_code == 200
