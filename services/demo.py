@@ -8,6 +8,7 @@ prints the FIT/SIL summary per density and downloads the bundle, then stops both
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -38,14 +39,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.demo", description=__doc__)
     parser.add_argument("--data-dir", default=".cef", help="embedded database, broker and bundle (default ./.cef)")
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--spec", type=Path, help="a campaign spec (SPEC §10) to run instead of the demo's "
+                        "(jaco2 × A2, 1,024 motions at G = 32, D1–D4 × 1,000 environments)")
     args = parser.parse_args(argv)
+    spec = DEMO_SPEC if args.spec is None else json.loads(args.spec.read_text())
     data = Path(args.data_dir).resolve()
     env = {"CEF_DATA_DIR": str(data), "CEF_DATABASE_URL": "", "CEF_BROKER_URL": ""}
     print(f"starting cef-api and {args.workers} cef-worker on the embedded default in {data} ...")
     with LocalService(env, workers=args.workers, log_dir=data / "logs") as service, CefClient(service.url, data_dir=data) as client:
-        print(f"API at {service.url}/docs, healthy: {client.health()}")
+        print(f"API at {service.url}/v1 (OpenAPI: {service.url}/v1/openapi.json, dashboard: {service.url}/), "
+              f"healthy: {client.health()}")
         print(f"API key: {data / 'api-key'} (cef reads it with CEF_DATA_DIR={data})")
-        campaign = client.submit(DEMO_SPEC)
+        campaign = client.submit(spec)
         print(f"submitted campaign {campaign['id']}")
         status = client.watch(campaign["id"], timeout=900)
         if status["status"] != "succeeded":
