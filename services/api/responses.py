@@ -15,7 +15,7 @@ _WHY = {
     429: "too many queued + running campaigns for this key (CEF_MAX_ACTIVE_CAMPAIGNS) or submissions in the last "
          "minute (CEF_MAX_SUBMISSIONS_PER_MINUTE)",
     500: "internal error (no details leave the server)",
-    503: "database or broker unreachable",
+    503: "database or broker unreachable, a placement map still being computed, or every upload check slot busy (see Retry-After)",
 }
 
 
