@@ -37,6 +37,11 @@ def content_sha256(name: str, source: bytes | str | Path | BinaryIO) -> str:
         return _parquet_digest(_binary(source))
     if name.endswith(".npz"):
         return _npz_digest(_binary(source))
+    return bytes_sha256(source)
+
+
+def bytes_sha256(source: bytes | str | Path | BinaryIO) -> str:
+    """Hex SHA-256 of the bytes of ``source``, read in blocks."""
     digest = hashlib.sha256()
     with _opened(source) as f:
         for block in iter(lambda: f.read(BLOCK_BYTES), b""):
@@ -46,14 +51,13 @@ def content_sha256(name: str, source: bytes | str | Path | BinaryIO) -> str:
 
 def checksums(files: Mapping[str, bytes | str | Path]) -> dict[str, dict[str, str]]:
     """``{name: {"sha256": of the bytes, "content_sha256": of the content}}`` per file
-    (the bundle's ``checksums.json``), names in order."""
+    (the bundle's ``checksums.json``), names in order; a file whose content is its bytes
+    is read once."""
     out = {}
     for name in sorted(files):
-        digest = hashlib.sha256()
-        with _opened(files[name]) as f:
-            for block in iter(lambda: f.read(BLOCK_BYTES), b""):
-                digest.update(block)
-        out[name] = {"sha256": digest.hexdigest(), "content_sha256": content_sha256(name, files[name])}
+        sha = bytes_sha256(files[name])
+        content = content_sha256(name, files[name]) if name.endswith((".parquet", ".npz")) else sha
+        out[name] = {"sha256": sha, "content_sha256": content}
     return out
 
 
