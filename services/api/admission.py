@@ -75,24 +75,28 @@ def within_budget(est: cost.CostEstimate, settings, where: str = "") -> None:
         raise _located(err, where) from None
 
 
+def _own(model, owner_id):
+    """The rows of ``model`` (Campaign, Study) owned by ``owner_id`` (None: no key)."""
+    return model.owner_id.is_(None) if owner_id is None else model.owner_id == owner_id
+
+
 def _submissions_since(db_session: Session, owner_id, since) -> int:
     """Campaigns submitted on their own plus studies submitted, by the owner, since ``since``."""
     from ..studies.models import Study, StudyCampaign
 
-    own = (Campaign.owner_id.is_(None) if owner_id is None else Campaign.owner_id == owner_id)
     of_studies = select(StudyCampaign.campaign_id).where(StudyCampaign.reused.is_(False))
-    alone = db_session.scalar(select(func.count()).select_from(Campaign)
-                              .where(own, Campaign.created_at >= since, Campaign.id.not_in(of_studies)))
-    studies_own = (Study.owner_id.is_(None) if owner_id is None else Study.owner_id == owner_id)
-    studies = db_session.scalar(select(func.count()).select_from(Study).where(studies_own, Study.created_at >= since))
+    alone = db_session.scalar(select(func.count()).select_from(Campaign).where(
+        _own(Campaign, owner_id), Campaign.created_at >= since, Campaign.id.not_in(of_studies)))
+    studies = db_session.scalar(select(func.count()).select_from(Study).where(
+        _own(Study, owner_id), Study.created_at >= since))
     return int(alone or 0) + int(studies or 0)
 
 
 def _in_flight(db_session: Session, owner_id, settings) -> list[cost.CostEstimate]:
     """Estimates of the owner's queued + running campaigns (their stored specs estimated
     again: the cost model is arithmetic, and they are at most CEF_MAX_ACTIVE_CAMPAIGNS)."""
-    own = (Campaign.owner_id.is_(None) if owner_id is None else Campaign.owner_id == owner_id)
-    specs = db_session.scalars(select(Campaign.spec).where(own, Campaign.status.in_(ACTIVE))).all()
+    specs = db_session.scalars(select(Campaign.spec).where(
+        _own(Campaign, owner_id), Campaign.status.in_(ACTIVE))).all()
     return [estimate(CampaignSpec.model_validate(spec), settings) for spec in specs]
 
 
