@@ -19,17 +19,26 @@ One task runs at a time per worker process, so the current lease is process stat
 
 from __future__ import annotations
 
+import logging
 import os
+import re
+import signal
 import socket
 import threading
 from collections.abc import Callable
 from datetime import datetime, timedelta, timezone
 
-from sqlalchemy import update
+from kombu.exceptions import OperationalError as BrokerError
+from sqlalchemy import delete, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import OperationalError as DatabaseError
 
-from ..campaigns.models import Shard, ShardStatus
+from cefsim.errors import CefsimError
+
+from ..campaigns.models import Campaign, Shard, ShardStatus
 from ..config import get_settings
 from ..database import session_scope, utcnow
+from .models import StepAttempt
 
 
 class StepBusy(Exception):
@@ -87,8 +96,6 @@ class Lease:
         self._thread = threading.Thread(target=self._beat, name="cef-heartbeat", daemon=True)
 
     def _touch(self) -> None:
-        from ..campaigns.models import Campaign
-
         with session_scope() as db_session:
             if self.shard_id is not None:
                 db_session.execute(update(Shard).where(
@@ -167,17 +174,12 @@ class StepTimeLimit(Exception):
 
 
 def _transient() -> tuple[type[BaseException], ...]:
-    from kombu.exceptions import OperationalError as BrokerError
-    from sqlalchemy.exc import OperationalError as DatabaseError
-
     return DatabaseError, BrokerError
 
 
 def _not_counted() -> tuple[type[BaseException], ...]:
     """Outcomes that are not a failed attempt: a live duplicate elsewhere, a cancellation,
     a brief outage; and refusals (the campaign fails at once, nothing to try again)."""
-    from cefsim.errors import CefsimError
-
     return (StepBusy, StepCancelled, StepFailed, CefsimError, *_transient())
 
 
@@ -212,11 +214,6 @@ def _short(exc: BaseException) -> str:
 
 
 def _begin(kind: str, ident: str, what: str) -> None:
-    from sqlalchemy import select
-    from sqlalchemy.exc import IntegrityError
-
-    from .models import StepAttempt
-
     limit = get_settings().max_attempts
     for _ in range(2):  # a concurrent first delivery may insert the row between our select and insert
         try:
@@ -245,10 +242,6 @@ def _begin(kind: str, ident: str, what: str) -> None:
 
 
 def _end(kind: str, ident: str, error: str | None, *, counted: bool, success: bool) -> None:
-    from sqlalchemy import delete
-
-    from .models import StepAttempt
-
     try:
         with session_scope() as db_session:
             where = (StepAttempt.kind == kind, StepAttempt.ident == ident)
@@ -268,10 +261,6 @@ def record_lost(pid: int, reason: str) -> int:
     signal, the kernel's OOM killer, the hard time limit): count the attempt it was
     running, with the reason (``Worker exited prematurely: signal 11 (SIGSEGV)``).
     Returns the rows updated."""
-    import re
-
-    from .models import StepAttempt
-
     match = re.search(r"signal (\d+) \((\w+)\)", reason)
     if match:
         why = f"its worker process was killed by signal {match.group(1)} ({match.group(2)})"
@@ -290,8 +279,6 @@ def record_lost(pid: int, reason: str) -> int:
                 error=why)).rowcount
         return counted + named
     except Exception as exc:
-        import logging
-
         logging.getLogger(__name__).warning("could not record the lost step of %s: %s", worker, _short(exc))
         return 0
 
@@ -306,8 +293,6 @@ class _Timer:
     step's timer runs (eager, nested steps keep the outermost)."""
 
     def __init__(self, seconds: float, what: str):
-        import signal
-
         self.armed = False
         if threading.current_thread() is not threading.main_thread() or signal.getitimer(signal.ITIMER_REAL)[0] > 0:
             return
@@ -320,8 +305,6 @@ class _Timer:
         self.armed = True
 
     def disarm(self) -> None:
-        import signal
-
         if self.armed:
             signal.setitimer(signal.ITIMER_REAL, 0)
             signal.signal(signal.SIGALRM, self._previous)
