@@ -40,6 +40,11 @@ def content_sha256(name: str, source: bytes | str | Path | BinaryIO) -> str:
     return bytes_sha256(source)
 
 
+def content_is_bytes(name: str) -> bool:
+    """Whether bundle file ``name``'s content digest is the digest of its bytes."""
+    return not name.endswith((".parquet", ".npz"))
+
+
 def bytes_sha256(source: bytes | str | Path | BinaryIO) -> str:
     """Hex SHA-256 of the bytes of ``source``, read in blocks."""
     digest = hashlib.sha256()
@@ -56,7 +61,7 @@ def checksums(files: Mapping[str, bytes | str | Path]) -> dict[str, dict[str, st
     out = {}
     for name in sorted(files):
         sha = bytes_sha256(files[name])
-        content = content_sha256(name, files[name]) if name.endswith((".parquet", ".npz")) else sha
+        content = sha if content_is_bytes(name) else content_sha256(name, files[name])
         out[name] = {"sha256": sha, "content_sha256": content}
     return out
 

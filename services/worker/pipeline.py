@@ -25,7 +25,7 @@ from sqlalchemy.exc import IntegrityError
 
 from cefsim import campaign as cc
 from cefsim import steps as graph
-from cefsim.content import content_sha256
+from cefsim.content import content_is_bytes, content_sha256
 from cefsim.errors import CefsimError
 from cefsim.spec import CampaignSpec, parse_spec
 
@@ -763,7 +763,7 @@ def _stored_file(campaign_id: str, name: str, write: Callable, digests: dict[str
         with private_open(path) as f:
             write(f)
         size, digests[name] = path.stat().st_size, bundle_files.sha256_of(path)
-        contents[name] = content_sha256(name, path)
+        contents[name] = digests[name] if content_is_bytes(name) else content_sha256(name, path)
         row = CampaignFile(campaign_id=campaign_id, name=name, media_type=campaigns.media_type(name), size=size)
         if size <= get_settings().inline_file_bytes:
             row.data = path.read_bytes()
